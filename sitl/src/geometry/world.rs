@@ -1,0 +1,279 @@
+//! The world: arena + obstacles, with a grid fast path and a parry3d BVH for general queries.
+
+use parry3d::bounding_volume::Aabb;
+use parry3d::math::Pose;
+use parry3d::partitioning::{Bvh, BvhBuildStrategy};
+use parry3d::query::Ray;
+use parry3d::shape::{Ball, SharedShape};
+
+use super::{Arena, Grid, Obstacle, Proximity, RangeSensor};
+use crate::Vec3;
+
+/// Broad-phase cell size: the scene grid's 5 m, which keeps a bucket to about one obstacle.
+const GRID_CELL: f32 = 5.0;
+
+/// Immutable geometry of one scene. Built once per scene; every query takes `&self`.
+#[derive(Clone)]
+pub struct World {
+    arena: Arena,
+    obstacles: Vec<Obstacle>,
+    grid: Grid,
+    bvh: Bvh,
+    shapes: Vec<(SharedShape, Pose)>,
+    max_height: f32,
+}
+
+impl std::fmt::Debug for World {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("World")
+            .field("arena", &self.arena)
+            .field("obstacles", &self.obstacles.len())
+            .finish()
+    }
+}
+
+impl World {
+    /// Builds the grid and the BVH over `obstacles`.
+    pub fn new(arena: Arena, obstacles: Vec<Obstacle>) -> Self {
+        let grid = Grid::build(&obstacles, arena.size_x, arena.size_y, GRID_CELL);
+        let shapes: Vec<(SharedShape, Pose)> = obstacles.iter().map(Obstacle::parry_shape).collect();
+        let aabbs: Vec<Aabb> = shapes.iter().map(|(s, p)| s.compute_aabb(p)).collect();
+        let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &aabbs);
+        let max_height = obstacles.iter().map(Obstacle::height).fold(0.0, f32::max);
+        Self { arena, obstacles, grid, bvh, shapes, max_height }
+    }
+
+    /// The arena.
+    pub fn arena(&self) -> &Arena {
+        &self.arena
+    }
+
+    /// The obstacles, in the order indices refer to.
+    pub fn obstacles(&self) -> &[Obstacle] {
+        &self.obstacles
+    }
+
+    /// Fills `out[k]` with the range along ray `k` of `sensor` from `p` (hot path, exact for
+    /// prisms). Readings are capped at the sensor's maximum range.
+    pub fn scan(&self, sensor: &RangeSensor, p: Vec3, out: &mut [f32]) {
+        let k_rays = sensor.rays();
+        let out = &mut out[..k_rays];
+        let r = sensor.max_range();
+        let (x, y, alt) = (p.x, p.y, -p.z);
+        if sensor.sees_walls() {
+            for (k, o) in out.iter_mut().enumerate() {
+                let (dx, dy) = sensor.dir(k);
+                *o = self.arena.wall_distance(x, y, dx, dy).min(r);
+            }
+        } else {
+            out.fill(r);
+        }
+        if alt > self.max_height {
+            return;
+        }
+        let spacing = sensor.spacing();
+        let inv_spacing = 1.0 / spacing;
+        self.grid.for_each_near(x - r, y - r, x + r, y + r, |i| {
+            let o = &self.obstacles[i];
+            if alt > o.height() {
+                return;
+            }
+            let (cx, cy) = o.centre();
+            let (rx, ry) = (cx - x, cy - y);
+            let br = o.bounding_radius();
+            let d = (rx * rx + ry * ry).sqrt();
+            if d - br > r {
+                return;
+            }
+            let mut test = |k: usize| {
+                let (dx, dy) = sensor.dir(k);
+                if let Some(t) = o.horizontal_hit(x, y, alt, dx, dy, out[k]) {
+                    out[k] = out[k].min(t);
+                }
+            };
+            if d <= br * 1.0001 + 1e-4 {
+                // Inside the bounding circle every ray may hit.
+                (0..k_rays).for_each(&mut test);
+                return;
+            }
+            // Only rays within the bounding circle's angular half-width can hit.
+            let centre = ry.atan2(rx);
+            let half = (br / d).asin();
+            let k0 = ((centre - half) * inv_spacing).ceil() as i64;
+            let k1 = ((centre + half) * inv_spacing).floor() as i64;
+            let n = k_rays as i64;
+            for k in k0..=k1 {
+                test(k.rem_euclid(n) as usize);
+            }
+        });
+    }
+
+    /// The deepest contact of a sphere of `radius` at `p` with any obstacle, if it touches
+    /// one (`distance < radius`); `distance` is that of the centre to the surface.
+    pub fn obstacle_contact(&self, p: Vec3, radius: f32) -> Option<(usize, Proximity)> {
+        let mut best: Option<(usize, Proximity)> = None;
+        if -p.z - radius > self.max_height {
+            return None;
+        }
+        self.grid.for_each_near(p.x - radius, p.y - radius, p.x + radius, p.y + radius, |i| {
+            let prox = self.obstacles[i].proximity(p);
+            if prox.distance < radius && best.is_none_or(|(_, b)| prox.distance < b.distance) {
+                best = Some((i, prox));
+            }
+        });
+        best
+    }
+
+    /// Exact distance from `p` to the nearest obstacle surface (0 inside), searching the grid
+    /// out to `max` metres; returns `max` when nothing is nearer.
+    pub fn clearance_fast(&self, p: Vec3, max: f32) -> f32 {
+        let mut best = max;
+        self.grid.for_each_near(p.x - max, p.y - max, p.x + max, p.y + max, |i| {
+            best = best.min(self.obstacles[i].proximity(p).distance.max(0.0));
+        });
+        best
+    }
+
+    /// parry3d: first obstacle hit by a ray in any direction (`dir` need not be unit; the
+    /// result is in units of `dir`), within `max`.
+    pub fn cast_ray(&self, origin: Vec3, dir: Vec3, max: f32) -> Option<(usize, f32)> {
+        let ray = Ray::new(origin, dir);
+        self.bvh
+            .cast_ray(&ray, max, |i, best| {
+                let (s, pose) = &self.shapes[i as usize];
+                s.cast_ray(pose, &ray, best, true)
+            })
+            .map(|(i, t)| (i as usize, t))
+    }
+
+    /// parry3d: the nearest obstacle to `p` within `max` and the distance to it (0 inside).
+    pub fn nearest_obstacle(&self, p: Vec3, max: f32) -> Option<(usize, f32)> {
+        self.bvh
+            .project_point(p, max, |i, _| {
+                let (s, pose) = &self.shapes[i as usize];
+                Some(s.project_point(pose, p, true))
+            })
+            .map(|(i, (d, _))| (i as usize, d))
+    }
+
+    /// parry3d: whether a sphere of `radius` at `p` intersects any obstacle.
+    pub fn sphere_intersects(&self, p: Vec3, radius: f32) -> bool {
+        let ball = Ball::new(radius);
+        let pose = Pose::from_translation(p);
+        let aabb = Aabb::new(p - Vec3::splat(radius), p + Vec3::splat(radius));
+        self.bvh.intersect_aabb(&aabb).any(|i| {
+            let (s, sp) = &self.shapes[i as usize];
+            parry3d::query::intersection_test(&pose, &ball, sp, s.as_ref())
+                .is_ok_and(|r| r.intersecting)
+        })
+    }
+
+    /// Whether a sphere at `p` lies fully inside the arena's flight volume.
+    pub fn in_bounds(&self, p: Vec3, radius: f32) -> bool {
+        self.arena.inner_distance(p).0 >= radius
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng;
+    use rand::Rng;
+
+    fn random_world(seed: u64) -> World {
+        let mut r = rng::stream(seed, 0);
+        let obs = (0..60)
+            .map(|i| {
+                let (x, y) = (r.random_range(5.0..95.0), r.random_range(5.0..95.0));
+                let height = r.random_range(3.0..25.0);
+                if i % 2 == 0 {
+                    Obstacle::Cylinder { x, y, radius: r.random_range(0.3..2.0), height }
+                } else {
+                    Obstacle::Box {
+                        x,
+                        y,
+                        half_x: r.random_range(0.2..4.0),
+                        half_y: r.random_range(0.2..4.0),
+                        yaw: r.random_range(-3.2..3.2),
+                        height,
+                    }
+                }
+            })
+            .collect();
+        World::new(Arena::default(), obs)
+    }
+
+    /// The fast exact scan agrees with parry3d's ray casts on random worlds and points.
+    #[test]
+    fn scan_matches_parry_ray_casts() {
+        let sensor = RangeSensor::new(32, 12.0, false);
+        let mut out = vec![0.0; 32];
+        let mut checked = 0;
+        let mut worst = 0.0f32;
+        let mut loose = 0;
+        for seed in 0..10 {
+            let w = random_world(seed);
+            let mut r = rng::stream(seed, 1);
+            for _ in 0..200 {
+                let p = Vec3::new(r.random_range(0.0..100.0), r.random_range(0.0..100.0), -r.random_range(2.0..20.0));
+                if w.sphere_intersects(p, 0.01) {
+                    continue;
+                }
+                w.scan(&sensor, p, &mut out);
+                for (k, &got) in out.iter().enumerate() {
+                    let (dx, dy) = sensor.dir(k);
+                    // Brute force over every obstacle: checks the grid and the angular culling.
+                    let brute = w.obstacles().iter().filter_map(|o| o.horizontal_hit(p.x, p.y, -p.z, dx, dy, 12.0)).fold(12.0f32, f32::min);
+                    assert!((got - brute).abs() < 1e-5, "seed {seed} p {p:?} ray {k}: fast {got} brute {brute}");
+                    let want = w.cast_ray(p, Vec3::new(dx, dy, 0.0), 12.0).map_or(12.0, |h| h.1);
+                    // parry casts rays on cylinders by GJK, which stops a fraction of a
+                    // millimetre off the surface: at grazing incidence that is millimetres
+                    // along the ray. The closed form is exact, so allow that and count it.
+                    let err = (got - want).abs();
+                    assert!(err < 5e-2, "seed {seed} p {p:?} ray {k}: fast {got} parry {want}");
+                    if err > 1e-3 {
+                        loose += 1;
+                    }
+                    worst = worst.max(err);
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 50_000);
+        assert!(loose * 200 < checked, "{loose} of {checked} rays differ by over 1 mm");
+        eprintln!("largest fast-vs-parry range difference: {worst} m over {checked} rays, {loose} over 1 mm");
+    }
+
+    /// Fast contact and clearance agree with parry3d's intersection and projection.
+    #[test]
+    fn contacts_and_clearance_match_parry() {
+        for seed in 0..10 {
+            let w = random_world(seed);
+            let mut r = rng::stream(seed, 2);
+            for _ in 0..500 {
+                let p = Vec3::new(r.random_range(0.0..100.0), r.random_range(0.0..100.0), -r.random_range(0.5..28.0));
+                let rad = r.random_range(0.1..1.5);
+                let fast = w.obstacle_contact(p, rad).is_some();
+                let parry = w.sphere_intersects(p, rad);
+                let clear = w.clearance_fast(p, 30.0);
+                // Within a hair of touching, the two may round differently.
+                if (clear - rad).abs() > 1e-3 {
+                    assert_eq!(fast, parry, "seed {seed} p {p:?} r {rad} clearance {clear}");
+                }
+                let want = w.nearest_obstacle(p, 30.0).map_or(30.0, |h| h.1);
+                assert!((clear - want).abs() < 2e-3, "clearance fast {clear} parry {want}");
+            }
+        }
+    }
+
+    #[test]
+    fn walls_are_seen_when_enabled() {
+        let w = World::new(Arena::default(), vec![]);
+        let s = RangeSensor::new(4, 10.0, true);
+        let mut out = [0.0; 4];
+        w.scan(&s, Vec3::new(3.0, 50.0, -5.0), &mut out);
+        // Ray 2 points south, 3 m from the wall at x = 0.
+        assert!((out[2] - 3.0).abs() < 1e-4, "{out:?}");
+        assert_eq!(out[0], 10.0);
+    }
+}

@@ -1,0 +1,29 @@
+//! swarmpilot-sitl: the swarm simulator shared by training, the MAVLink SITL and evaluation.
+//!
+//! The crate owns everything that must be computed identically wherever a policy runs:
+//!
+//! - [`geometry`]: the arena, obstacles (vertical prisms), a parry3d BVH for general queries and
+//!   an exact fast path for the horizontal range sensor and collisions;
+//! - [`scene`]: seeded, feasibility-checked scene generation (forest, urban, cluttered) and the
+//!   scene file format that the daemon also takes as its map;
+//! - [`dynamics`]: a multirotor under its autopilot's velocity/position controller;
+//! - [`task`]: the versioned task contract (observation tokens, action mapping, reward terms,
+//!   episode metrics, observation history);
+//! - [`env`] and [`vec_env`]: one swarm episode, and M of them stepped as a batch into flat
+//!   buffers;
+//! - [`baseline`]: a classical potential-field policy that reads the same observation.
+//!
+//! Frames: world NED with its origin on the ground at the arena's south-west corner
+//! (x north, y east, z down, so altitude is `-z`).
+
+//TMP pub mod baseline;
+pub mod dynamics;
+//TMP pub mod env;
+pub mod geometry;
+pub mod rng;
+//TMP pub mod scene;
+//TMP pub mod task;
+//TMP pub mod vec_env;
+
+/// The vector type used throughout the simulator (glam's `Vec3`, as parry3d uses it).
+pub use parry3d::math::Vec3;
