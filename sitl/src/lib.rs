@@ -21,7 +21,7 @@ pub mod dynamics;
 //TMP pub mod env;
 pub mod geometry;
 pub mod rng;
-//TMP pub mod scene;
+pub mod scene;
 //TMP pub mod task;
 //TMP pub mod vec_env;
 

@@ -1,0 +1,428 @@
+//! The scene file format (TOML): save and load any scene; the daemon reads the same file as
+//! its map.
+//!
+//! ```toml
+//! format = 1
+//! name = "urban-50-seed1"
+//! kind = "urban"          # optional
+//! density = 0.5           # optional
+//! seed = 1                # optional
+//!
+//! [arena]
+//! size_x = 100.0          # north (m)
+//! size_y = 100.0          # east (m)
+//! floor = 2.0             # flight band, m above ground
+//! ceiling = 20.0
+//!
+//! [origin]                # WGS84 of the arena's south-west ground corner
+//! lat = 47.397742
+//! lon = 8.545594
+//! alt = 488.0
+//!
+//! [[obstacles]]
+//! shape = "cylinder"
+//! x = 12.5
+//! y = 40.0
+//! radius = 0.8
+//! height = 18.0
+//!
+//! [[obstacles]]
+//! shape = "box"
+//! x = 30.0
+//! y = 30.0
+//! half_x = 2.0
+//! half_y = 1.5
+//! yaw = 0.3               # radians from north towards east; optional, default 0
+//! height = 25.0
+//!
+//! [[drones]]              # optional: a map for the daemon needs none
+//! start = [3.0, 10.0, 8.0]   # north, east (m), altitude above ground (m)
+//! goal = [97.0, 60.0, 8.0]
+//! ```
+//!
+//! Loading refuses a malformed file with an error that names the file, the field (as a path
+//! such as `obstacles[3].radius`) and the problem.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::{GeoOrigin, Scene, SceneKind};
+use crate::Vec3;
+use crate::geometry::{Arena, Obstacle};
+
+/// The file format version this build reads and writes.
+pub const FORMAT: u32 = 1;
+
+/// A scene file could not be read, parsed or accepted.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneFileError {
+    /// The file could not be read or written.
+    #[error("{path}: {action}: {source}")]
+    Io {
+        /// File.
+        path: PathBuf,
+        /// "cannot read" or "cannot write".
+        action: &'static str,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML, or a field has the wrong type or is missing or unknown.
+    #[error("{path}:{line}: field `{field}`: {problem}")]
+    Syntax {
+        /// File.
+        path: PathBuf,
+        /// 1-based line of the problem (0 if unknown).
+        line: usize,
+        /// Field path, e.g. `obstacles[3].radius` (`.` for the document).
+        field: String,
+        /// What is wrong.
+        problem: String,
+    },
+    /// The file parses, but a value is unacceptable.
+    #[error("{path}: field `{field}`: {problem}")]
+    Invalid {
+        /// File.
+        path: PathBuf,
+        /// Field path.
+        field: String,
+        /// What is wrong.
+        problem: String,
+    },
+}
+
+impl SceneFileError {
+    /// The field at fault, if the error is about one.
+    pub fn field(&self) -> Option<&str> {
+        match self {
+            SceneFileError::Syntax { field, .. } | SceneFileError::Invalid { field, .. } => Some(field),
+            SceneFileError::Io { .. } => None,
+        }
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileScene {
+    format: u32,
+    name: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    kind: Option<SceneKind>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    density: Option<f32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    seed: Option<u64>,
+    arena: Arena,
+    #[serde(default)]
+    origin: GeoOrigin,
+    #[serde(default)]
+    obstacles: Vec<FileObstacle>,
+    #[serde(default)]
+    drones: Vec<FileDrone>,
+}
+
+/// Obstacles as written: a flat table (not a tagged enum) so that a bad value is reported
+/// at its own field rather than at the whole obstacle.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileObstacle {
+    shape: Shape,
+    x: f32,
+    y: f32,
+    height: f32,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    radius: Option<f32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    half_x: Option<f32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    half_y: Option<f32>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    yaw: Option<f32>,
+}
+
+#[derive(Clone, Copy, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+enum Shape {
+    Cylinder,
+    Box,
+}
+
+impl From<&Obstacle> for FileObstacle {
+    fn from(o: &Obstacle) -> Self {
+        match *o {
+            Obstacle::Cylinder { x, y, radius, height } => FileObstacle {
+                shape: Shape::Cylinder,
+                x,
+                y,
+                height,
+                radius: Some(radius),
+                half_x: None,
+                half_y: None,
+                yaw: None,
+            },
+            Obstacle::Box { x, y, half_x, half_y, yaw, height } => FileObstacle {
+                shape: Shape::Box,
+                x,
+                y,
+                height,
+                radius: None,
+                half_x: Some(half_x),
+                half_y: Some(half_y),
+                yaw: Some(yaw),
+            },
+        }
+    }
+}
+
+impl FileObstacle {
+    /// The obstacle, or the (field, problem) that prevents it.
+    fn to_obstacle(&self) -> Result<Obstacle, (&'static str, String)> {
+        let need = |v: Option<f32>, name: &'static str, shape: &str| {
+            v.ok_or((name, format!("required for a {shape}")))
+        };
+        let refuse = |v: Option<f32>, name: &'static str, shape: &str| match v {
+            Some(_) => Err((name, format!("does not apply to a {shape}"))),
+            None => Ok(()),
+        };
+        let o = match self.shape {
+            Shape::Cylinder => {
+                refuse(self.half_x, "half_x", "cylinder")?;
+                refuse(self.half_y, "half_y", "cylinder")?;
+                refuse(self.yaw, "yaw", "cylinder")?;
+                Obstacle::Cylinder { x: self.x, y: self.y, radius: need(self.radius, "radius", "cylinder")?, height: self.height }
+            }
+            Shape::Box => {
+                refuse(self.radius, "radius", "box")?;
+                Obstacle::Box {
+                    x: self.x,
+                    y: self.y,
+                    half_x: need(self.half_x, "half_x", "box")?,
+                    half_y: need(self.half_y, "half_y", "box")?,
+                    yaw: self.yaw.unwrap_or(0.0),
+                    height: self.height,
+                }
+            }
+        };
+        o.validate()?;
+        Ok(o)
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileDrone {
+    start: [f32; 3],
+    goal: [f32; 3],
+}
+
+fn to_ned(p: [f32; 3]) -> Vec3 {
+    Vec3::new(p[0], p[1], -p[2])
+}
+
+fn from_ned(p: Vec3) -> [f32; 3] {
+    [p.x, p.y, -p.z]
+}
+
+/// Serialises a scene to the TOML text of the file format.
+pub fn to_toml(scene: &Scene) -> String {
+    let f = FileScene {
+        format: FORMAT,
+        name: scene.name.clone(),
+        kind: scene.kind,
+        density: scene.density,
+        seed: scene.seed,
+        arena: scene.arena,
+        origin: scene.origin,
+        obstacles: scene.obstacles.iter().map(FileObstacle::from).collect(),
+        drones: scene
+            .starts
+            .iter()
+            .zip(&scene.goals)
+            .map(|(s, g)| FileDrone { start: from_ned(*s), goal: from_ned(*g) })
+            .collect(),
+    };
+    toml::to_string(&f).expect("a scene always serialises: it holds only numbers and strings")
+}
+
+/// Writes `scene` to `path`.
+pub fn save(scene: &Scene, path: &Path) -> Result<(), SceneFileError> {
+    std::fs::write(path, to_toml(scene))
+        .map_err(|source| SceneFileError::Io { path: path.to_owned(), action: "cannot write", source })
+}
+
+/// Reads and validates the scene file at `path`.
+pub fn load(path: &Path) -> Result<Scene, SceneFileError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| SceneFileError::Io { path: path.to_owned(), action: "cannot read", source })?;
+    parse(&text, path)
+}
+
+/// Parses and validates scene-file text; `path` is only used in error messages.
+pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneFileError> {
+    let line_of = |span: Option<std::ops::Range<usize>>| {
+        span.map_or(0, |s| text[..s.start.min(text.len())].matches('\n').count() + 1)
+    };
+    let de = toml::Deserializer::parse(text).map_err(|e| SceneFileError::Syntax {
+        path: path.to_owned(),
+        line: line_of(e.span()),
+        field: ".".into(),
+        problem: e.message().to_owned(),
+    })?;
+    let f: FileScene = serde_path_to_error::deserialize(de).map_err(|e| SceneFileError::Syntax {
+        path: path.to_owned(),
+        line: line_of(e.inner().span()),
+        field: e.path().to_string(),
+        problem: e.inner().message().to_owned(),
+    })?;
+    let invalid = |field: String, problem: String| SceneFileError::Invalid { path: path.to_owned(), field, problem };
+    if f.format != FORMAT {
+        return Err(invalid("format".into(), format!("this build reads format {FORMAT}, the file is format {}", f.format)));
+    }
+    f.arena.validate().map_err(|(field, problem)| invalid(format!("arena.{field}"), problem))?;
+    for (name, v) in [("origin.lat", f.origin.lat), ("origin.lon", f.origin.lon), ("origin.alt", f.origin.alt)] {
+        if !v.is_finite() {
+            return Err(invalid(name.into(), format!("must be a finite number, got {v}")));
+        }
+    }
+    if f.origin.lat.abs() > 90.0 {
+        return Err(invalid("origin.lat".into(), format!("must be within [-90, 90] degrees, got {}", f.origin.lat)));
+    }
+    if f.origin.lon.abs() > 180.0 {
+        return Err(invalid("origin.lon".into(), format!("must be within [-180, 180] degrees, got {}", f.origin.lon)));
+    }
+    if let Some(d) = f.density
+        && !(0.0..=1.0).contains(&d)
+    {
+        return Err(invalid("density".into(), format!("must be a share in [0, 1], got {d}")));
+    }
+    let obstacles = f
+        .obstacles
+        .iter()
+        .enumerate()
+        .map(|(i, o)| o.to_obstacle().map_err(|(field, problem)| invalid(format!("obstacles[{i}].{field}"), problem)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let world = crate::geometry::World::new(f.arena, obstacles);
+    for (i, d) in f.drones.iter().enumerate() {
+        for (what, p) in [("start", d.start), ("goal", d.goal)] {
+            let field = format!("drones[{i}].{what}");
+            if p.iter().any(|v| !v.is_finite()) {
+                return Err(invalid(field, format!("must be three finite numbers, got {p:?}")));
+            }
+            let q = to_ned(p);
+            if world.arena().inner_distance(q).0 < 0.0 {
+                return Err(invalid(field, format!("{p:?} lies outside the arena or its flight band")));
+            }
+            if let Some((o, _)) = world.obstacle_contact(q, 0.3) {
+                return Err(invalid(field, format!("{p:?} lies within 0.3 m of obstacles[{o}]")));
+            }
+        }
+    }
+    Ok(Scene {
+        name: f.name,
+        kind: f.kind,
+        density: f.density,
+        seed: f.seed,
+        arena: f.arena,
+        origin: f.origin,
+        obstacles: world.obstacles().to_vec(),
+        starts: f.drones.iter().map(|d| to_ned(d.start)).collect(),
+        goals: f.drones.iter().map(|d| to_ned(d.goal)).collect(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{SceneSpec, generate};
+
+    #[test]
+    fn generated_scenes_round_trip_exactly() {
+        for kind in SceneKind::PAPER {
+            let s = generate(&SceneSpec::new(kind, 0.5, 8, 5)).unwrap();
+            let back = parse(&to_toml(&s), Path::new("mem.toml")).unwrap();
+            assert_eq!(back, s, "{kind}");
+        }
+    }
+
+    #[test]
+    fn save_and_load_through_a_file() {
+        let s = generate(&SceneSpec::new(SceneKind::Cluttered, 0.25, 4, 9)).unwrap();
+        let dir = std::env::temp_dir().join(format!("swarmpilot-scene-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("s.toml");
+        save(&s, &path).unwrap();
+        assert_eq!(load(&path).unwrap(), s);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    const GOOD: &str = r#"
+format = 1
+name = "t"
+[arena]
+size_x = 50.0
+size_y = 50.0
+floor = 2.0
+ceiling = 20.0
+[[obstacles]]
+shape = "cylinder"
+x = 10.0
+y = 10.0
+radius = 1.0
+height = 10.0
+[[obstacles]]
+shape = "box"
+x = 20.0
+y = 20.0
+half_x = 1.0
+half_y = 2.0
+height = 10.0
+[[drones]]
+start = [3.0, 3.0, 5.0]
+goal = [45.0, 45.0, 5.0]
+"#;
+
+    fn err(text: &str) -> SceneFileError {
+        parse(text, Path::new("maps/bad.toml")).unwrap_err()
+    }
+
+    #[test]
+    fn good_file_loads() {
+        let s = parse(GOOD, Path::new("good.toml")).unwrap();
+        assert_eq!(s.obstacles.len(), 2);
+        assert_eq!(s.starts[0], Vec3::new(3.0, 3.0, -5.0));
+        assert_eq!(s.origin, GeoOrigin::default());
+    }
+
+    #[test]
+    fn malformed_files_name_file_field_and_problem() {
+        let cases: &[(&str, &str, &str)] = &[
+            (r#"radius = 1.0"#, r#"radius = "big""#, "obstacles[0].radius"),
+            (r#"radius = 1.0"#, r#"radius = -1.0"#, "obstacles[0].radius"),
+            (r#"radius = 1.0"#, r#"radiuss = 1.0"#, "obstacles[0]"),
+            (r#"radius = 1.0"#, r#"half_x = 1.0"#, "obstacles[0].half_x"),
+            (r#"shape = "box""#, r#"shape = "sphere""#, "obstacles[1].shape"),
+            (r#"half_y = 2.0"#, r#"yaw = 0.1"#, "obstacles[1].half_y"),
+            (r#"ceiling = 20.0"#, r#"ceiling = 1.0"#, "arena.ceiling"),
+            (r#"format = 1"#, r#"format = 2"#, "format"),
+            (r#"goal = [45.0, 45.0, 5.0]"#, r#"goal = [45.0, 45.0]"#, "drones[0].goal"),
+            (r#"goal = [45.0, 45.0, 5.0]"#, r#"goal = [10.0, 10.0, 5.0]"#, "drones[0].goal"),
+            (r#"start = [3.0, 3.0, 5.0]"#, r#"start = [3.0, 3.0, 50.0]"#, "drones[0].start"),
+            (r#"size_y = 50.0"#, r#""#, "arena"),
+        ];
+        for (from, to, field) in cases {
+            assert!(GOOD.contains(from));
+            let e = err(&GOOD.replacen(from, to, 1));
+            let msg = e.to_string();
+            assert!(msg.starts_with("maps/bad.toml"), "{msg}");
+            assert!(e.field().is_some_and(|f| f.starts_with(field)), "wanted field {field}, got: {msg}");
+        }
+        let e = err("format = 1\nname = \"x\"\n[arena\n");
+        assert!(e.to_string().contains("maps/bad.toml:3"), "{e}");
+    }
+
+    #[test]
+    fn missing_file_names_the_path() {
+        let e = load(Path::new("/nonexistent/scene.toml")).unwrap_err();
+        assert!(e.to_string().starts_with("/nonexistent/scene.toml: cannot read"), "{e}");
+    }
+}
