@@ -16,14 +16,14 @@
 //! Frames: world NED with its origin on the ground at the arena's south-west corner
 //! (x north, y east, z down, so altitude is `-z`).
 
-//TMP pub mod baseline;
+pub mod baseline;
 pub mod dynamics;
-//TMP pub mod env;
+pub mod env;
 pub mod geometry;
 pub mod rng;
 pub mod scene;
-//TMP pub mod task;
-//TMP pub mod vec_env;
+pub mod task;
+pub mod vec_env;
 
 /// The vector type used throughout the simulator (glam's `Vec3`, as parry3d uses it).
 pub use parry3d::math::Vec3;

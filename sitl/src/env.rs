@@ -1,0 +1,527 @@
+//! One swarm episode at a time: N drones in one scene, stepped by the task contract.
+
+use std::sync::Arc;
+
+use crate::Vec3;
+use crate::dynamics::{Command, Vehicle};
+use crate::geometry::{Arena, World};
+use crate::rng::{self, SimRng, splitmix64};
+use crate::scene::{GenerateError, Scene, SceneKind, SceneSpec, generate};
+use crate::task::{
+    CollisionMode, DroneEpisode, EpisodeAccumulator, Outcome, RewardTerms, TaskConfig, TokenLayout,
+};
+
+/// Where an environment's scenes come from.
+#[derive(Clone, Debug)]
+pub enum SceneSource {
+    /// A fresh scene from the generator every `episodes_per_scene` episodes.
+    Generated {
+        /// Family.
+        kind: SceneKind,
+        /// Density.
+        density: f32,
+        /// Arena.
+        arena: Arena,
+        /// Episodes flown in one scene before drawing the next (1 = a new scene each time).
+        episodes_per_scene: u32,
+    },
+    /// Always this scene (from a file, say); its starts and goals place the drones.
+    Fixed(Arc<Scene>),
+}
+
+impl SceneSource {
+    /// A generated source on the default arena, a new scene every episode.
+    pub fn generated(kind: SceneKind, density: f32) -> Self {
+        SceneSource::Generated { kind, density, arena: Arena::default(), episodes_per_scene: 1 }
+    }
+}
+
+/// The environment could not be built or reset.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The task configuration is unusable.
+    #[error("task.{field}: {problem}")]
+    Config {
+        /// Field.
+        field: &'static str,
+        /// Problem.
+        problem: String,
+    },
+    /// A scene could not be generated.
+    #[error(transparent)]
+    Scene(#[from] GenerateError),
+    /// A fixed scene places another number of drones.
+    #[error("the scene `{scene}` places {placed} drones, the environment has {drones}")]
+    DroneCount {
+        /// Scene name.
+        scene: String,
+        /// Drones the scene places.
+        placed: usize,
+        /// Drones asked for.
+        drones: usize,
+    },
+    /// No drones.
+    #[error("an environment needs at least one drone")]
+    NoDrones,
+}
+
+/// Where a drone is in its episode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Status {
+    /// Flying to its goal under the policy.
+    Flying,
+    /// Reached its goal; hovers there.
+    Arrived,
+    /// Crashed (crash mode only); out of the episode.
+    Crashed,
+}
+
+#[derive(Clone, Debug)]
+struct Drone {
+    vehicle: Vehicle,
+    start: Vec3,
+    goal: Vec3,
+    last_action: [f32; 3],
+    last_reward: f32,
+    status: Status,
+    prev_dist: f32,
+    touching_obstacle: bool,
+    touching_drone: bool,
+    acc: EpisodeAccumulator,
+}
+
+/// Output slices for one environment's step, each sized for its N drones.
+pub struct StepOut<'a> {
+    /// Observation of the step after this one (`[N][1 + n][D]`); after an episode end, the
+    /// first observation of the new episode.
+    pub obs: &'a mut [f32],
+    /// Total reward (`[N]`).
+    pub reward: &'a mut [f32],
+    /// Reward terms (`[N][5]`, order of [`RewardTerms::NAMES`]).
+    pub terms: &'a mut [f32],
+    /// 1 where the drone reached a terminal state this step (goal, crash).
+    pub terminated: &'a mut [u8],
+    /// 1 where the drone was cut off by the step limit this step.
+    pub truncated: &'a mut [u8],
+    /// 1 where the drone was flying during this step (its reward counts).
+    pub active: &'a mut [u8],
+    /// Last observation of the finished episode (`[N][1 + n][D]`), written only when the
+    /// episode ended this step.
+    pub final_obs: &'a mut [f32],
+}
+
+/// One swarm environment.
+pub struct SwarmEnv {
+    task: Arc<TaskConfig>,
+    layout: TokenLayout,
+    source: SceneSource,
+    index: u32,
+    seed: u64,
+    episode: u64,
+    step_in_episode: u32,
+    scene: Arc<Scene>,
+    world: Arc<World>,
+    drones: Vec<Drone>,
+    rng: SimRng,
+    ranges: Vec<f32>,
+    pairs: Vec<(u32, u32)>,
+    touched_obstacle: Vec<bool>,
+    touched_drone: Vec<bool>,
+    nearest: Vec<(f32, u32)>,
+    finished: Vec<DroneEpisode>,
+}
+
+impl SwarmEnv {
+    /// An environment of `drones` drones drawing scenes from `source`, seeded by `seed`.
+    /// `index` identifies it in episode records. It starts reset.
+    pub fn new(task: Arc<TaskConfig>, drones: usize, source: SceneSource, seed: u64, index: u32) -> Result<Self, EnvError> {
+        task.validate().map_err(|(field, problem)| EnvError::Config { field, problem })?;
+        if drones == 0 {
+            return Err(EnvError::NoDrones);
+        }
+        if let SceneSource::Fixed(s) = &source
+            && s.drones() != drones
+        {
+            return Err(EnvError::DroneCount { scene: s.name.clone(), placed: s.drones(), drones });
+        }
+        let k = task.sensor.rays();
+        let layout = task.layout();
+        let placeholder = Arc::new(Scene {
+            name: String::new(),
+            kind: None,
+            density: None,
+            seed: None,
+            arena: Arena::default(),
+            origin: Default::default(),
+            obstacles: vec![],
+            starts: vec![],
+            goals: vec![],
+        });
+        let mut env = Self {
+            layout,
+            source,
+            index,
+            seed,
+            episode: 0,
+            step_in_episode: 0,
+            world: Arc::new(placeholder.world()),
+            scene: placeholder,
+            drones: Vec::with_capacity(drones),
+            rng: rng::stream(seed, 0x5157),
+            ranges: vec![0.0; drones * k],
+            pairs: Vec::with_capacity(drones * drones.saturating_sub(1) / 2),
+            touched_obstacle: vec![false; drones],
+            touched_drone: vec![false; drones],
+            nearest: Vec::with_capacity(task.neighbours + 1),
+            finished: Vec::with_capacity(drones * 4),
+            task,
+        };
+        env.load_episode(drones)?;
+        Ok(env)
+    }
+
+    /// Seed of the scene for episode `episode` (generated sources).
+    fn scene_seed(&self, episode: u64) -> u64 {
+        let per = match self.source {
+            SceneSource::Generated { episodes_per_scene, .. } => u64::from(episodes_per_scene.max(1)),
+            SceneSource::Fixed(_) => 1,
+        };
+        splitmix64(self.seed ^ splitmix64(episode / per + 1))
+    }
+
+    fn load_episode(&mut self, n: usize) -> Result<(), EnvError> {
+        match &self.source {
+            SceneSource::Generated { kind, density, arena, episodes_per_scene } => {
+                let fresh = self.episode % u64::from((*episodes_per_scene).max(1)) == 0 || self.scene.starts.is_empty();
+                if fresh {
+                    let spec = SceneSpec { arena: *arena, ..SceneSpec::new(*kind, *density, n, self.scene_seed(self.episode)) };
+                    let scene = Arc::new(generate(&spec)?);
+                    self.world = Arc::new(scene.world());
+                    self.scene = scene;
+                }
+            }
+            SceneSource::Fixed(s) => {
+                if !Arc::ptr_eq(s, &self.scene) {
+                    self.scene = s.clone();
+                    self.world = Arc::new(s.world());
+                }
+            }
+        }
+        self.drones.clear();
+        for i in 0..n {
+            let params = self.task.dynamics.sample(&mut self.rng);
+            let (start, goal) = (self.scene.starts[i], self.scene.goals[i]);
+            self.drones.push(Drone {
+                vehicle: Vehicle::new(params, start),
+                start,
+                goal,
+                last_action: [0.0; 3],
+                last_reward: 0.0,
+                status: Status::Flying,
+                prev_dist: start.distance(goal),
+                touching_obstacle: false,
+                touching_drone: false,
+                acc: EpisodeAccumulator::new(),
+            });
+        }
+        self.step_in_episode = 0;
+        self.scan_all();
+        Ok(())
+    }
+
+    /// Ends the current episode without records and starts the next one.
+    pub fn reset(&mut self) -> Result<(), EnvError> {
+        self.episode += 1;
+        self.load_episode(self.drones.len())
+    }
+
+    fn scan_all(&mut self) {
+        let k = self.task.sensor.rays();
+        for (i, d) in self.drones.iter().enumerate() {
+            self.world.scan(&self.task.sensor, d.vehicle.pos, &mut self.ranges[i * k..(i + 1) * k]);
+        }
+    }
+
+    /// Writes every drone's current observation (`[N][1 + n][D]`) into `out`.
+    pub fn write_obs(&mut self, out: &mut [f32]) {
+        let d = self.layout.width();
+        let tokens = self.task.tokens();
+        let k = self.task.sensor.rays();
+        let n_nb = self.task.neighbours;
+        let r2 = self.task.neighbour_radius * self.task.neighbour_radius;
+        let n = self.drones.len();
+        assert_eq!(out.len(), n * tokens * d, "observation buffer size");
+        for (i, obs) in out.chunks_exact_mut(tokens * d).enumerate() {
+            obs.fill(0.0);
+            let me = &self.drones[i];
+            let (p, v) = (me.vehicle.pos, me.vehicle.vel);
+            write_token(&mut obs[..d], me, me.goal - p, v, 1.0);
+            obs[TokenLayout::RANGES..TokenLayout::RANGES + k].copy_from_slice(&self.ranges[i * k..(i + 1) * k]);
+            // The n nearest other drones within the radius, nearest first, ties by index.
+            self.nearest.clear();
+            for (j, other) in self.drones.iter().enumerate() {
+                if j == i || other.status == Status::Crashed {
+                    continue;
+                }
+                let dist2 = other.vehicle.pos.distance_squared(p);
+                if dist2 > r2 {
+                    continue;
+                }
+                let at = self.nearest.iter().position(|&(e, _)| dist2 < e).unwrap_or(self.nearest.len());
+                if at < n_nb {
+                    if self.nearest.len() == n_nb {
+                        self.nearest.pop();
+                    }
+                    self.nearest.insert(at, (dist2, j as u32));
+                }
+            }
+            for (slot, &(_, j)) in self.nearest.iter().enumerate() {
+                let o = &self.drones[j as usize];
+                let tok = &mut obs[(slot + 1) * d..(slot + 2) * d];
+                write_token(tok, o, o.vehicle.pos - p, o.vehicle.vel - v, 0.0);
+            }
+        }
+    }
+
+    /// Advances one policy step with `actions` (`[N][3]`, in [-1, 1]) and writes the results.
+    /// Ends and restarts the episode when every drone is done or the step limit is reached.
+    pub fn step(&mut self, actions: &[f32], out: StepOut<'_>) -> Result<bool, EnvError> {
+        let n = self.drones.len();
+        assert_eq!(actions.len(), n * 3, "actions: expected [{n}][3]");
+        let map = self.task.action_map();
+        for (d, a) in self.drones.iter_mut().zip(actions.chunks_exact(3)) {
+            match d.status {
+                Status::Flying => {
+                    let s = map.map([a[0], a[1], a[2]]);
+                    d.acc.repaired_actions += u32::from(s.repaired);
+                    d.last_action = s.action;
+                    // Finite by construction of the action map.
+                    let _ = d.vehicle.command(Command::Velocity(s.velocity));
+                }
+                Status::Arrived => {
+                    let _ = d.vehicle.command(Command::Position(d.goal));
+                }
+                Status::Crashed => {}
+            }
+        }
+        self.physics();
+        self.scan_all();
+        let k = self.task.sensor.rays();
+        let w = self.task.reward;
+        let max_range = self.task.sensor.max_range();
+        let crash = self.task.collision == CollisionMode::Crash;
+        for (i, d) in self.drones.iter_mut().enumerate() {
+            out.terminated[i] = 0;
+            out.truncated[i] = 0;
+            let new_obstacle = self.touched_obstacle[i] && !d.touching_obstacle;
+            let new_drone = self.touched_drone[i] && !d.touching_drone;
+            d.touching_obstacle = self.touched_obstacle[i];
+            d.touching_drone = self.touched_drone[i];
+            if d.status != Status::Flying {
+                out.active[i] = 0;
+                out.reward[i] = 0.0;
+                out.terms[i * 5..(i + 1) * 5].fill(0.0);
+                continue;
+            }
+            out.active[i] = 1;
+            d.acc.collisions_obstacle += u32::from(new_obstacle);
+            d.acc.collisions_drone += u32::from(new_drone);
+            let dist = d.vehicle.pos.distance(d.goal);
+            let reached = dist < self.task.goal_radius;
+            let min_range = self.ranges[i * k..(i + 1) * k].iter().copied().fold(max_range, f32::min);
+            let terms = RewardTerms::compute(
+                &w,
+                d.prev_dist - dist,
+                reached,
+                u32::from(new_obstacle) + u32::from(new_drone),
+                min_range / max_range,
+            );
+            d.prev_dist = dist;
+            d.acc.add(&terms);
+            d.last_reward = terms.total();
+            out.reward[i] = d.last_reward;
+            out.terms[i * 5..(i + 1) * 5].copy_from_slice(&terms.to_array());
+            if reached {
+                d.status = Status::Arrived;
+                out.terminated[i] = 1;
+            } else if crash && (self.touched_obstacle[i] || self.touched_drone[i]) {
+                d.status = Status::Crashed;
+                d.vehicle.vel = Vec3::ZERO;
+                out.terminated[i] = 1;
+            }
+        }
+        self.step_in_episode += 1;
+        let all_done = self.drones.iter().all(|d| d.status != Status::Flying);
+        let timed_out = self.step_in_episode >= self.task.max_steps;
+        if !(all_done || timed_out) {
+            self.write_obs(out.obs);
+            return Ok(false);
+        }
+        self.write_obs(out.final_obs);
+        let scene_id = (self.scene.kind, self.scene.density, self.scene.seed);
+        for (i, d) in self.drones.iter().enumerate() {
+            let outcome = match d.status {
+                Status::Arrived => Outcome::Reached,
+                Status::Crashed => Outcome::Crashed,
+                Status::Flying => {
+                    out.truncated[i] = 1;
+                    Outcome::TimedOut
+                }
+            };
+            let rec = d.acc.finish(self.index, self.episode, i as u32, scene_id, outcome, (d.start.distance(d.goal) - self.task.goal_radius).max(0.0), self.task.policy_dt);
+            self.finished.push(rec);
+        }
+        self.reset()?;
+        self.write_obs(out.obs);
+        Ok(true)
+    }
+
+    /// Integrates the substeps: vehicle dynamics, then contacts with obstacles, the arena
+    /// boundary and other drones, resolved by pushing apart and removing approach speed.
+    fn physics(&mut self) {
+        let dt = self.task.physics_dt();
+        let n = self.drones.len();
+        self.touched_obstacle.fill(false);
+        self.touched_drone.fill(false);
+        // Pairs that could touch within this policy step; the rest cannot close the gap.
+        self.pairs.clear();
+        let reach = 2.0 * 1.5 * self.task.dynamics.base.max_speed_h.max(self.task.max_speed_h) * self.task.policy_dt;
+        for i in 0..n {
+            if self.drones[i].status == Status::Crashed {
+                continue;
+            }
+            for j in i + 1..n {
+                if self.drones[j].status == Status::Crashed {
+                    continue;
+                }
+                let (a, b) = (&self.drones[i], &self.drones[j]);
+                let dist = a.vehicle.pos.distance(b.vehicle.pos);
+                let contact = a.vehicle.params.radius + b.vehicle.params.radius;
+                self.drones[i].acc.min_separation = self.drones[i].acc.min_separation.min(dist);
+                self.drones[j].acc.min_separation = self.drones[j].acc.min_separation.min(dist);
+                if dist < contact + reach {
+                    self.pairs.push((i as u32, j as u32));
+                }
+            }
+        }
+        let arena = *self.world.arena();
+        for _ in 0..self.task.substeps {
+            for (i, d) in self.drones.iter_mut().enumerate() {
+                if d.status == Status::Crashed {
+                    continue;
+                }
+                let before = d.vehicle.pos;
+                d.vehicle.step(dt, &mut self.rng);
+                let r = d.vehicle.params.radius;
+                if let Some((_, prox)) = self.world.obstacle_contact(d.vehicle.pos, r) {
+                    push_out(&mut d.vehicle, prox.normal, r - prox.distance);
+                    self.touched_obstacle[i] = true;
+                }
+                let (inside, normal) = arena.inner_distance(d.vehicle.pos);
+                if inside < r {
+                    push_out(&mut d.vehicle, normal, r - inside);
+                    self.touched_obstacle[i] = true;
+                }
+                if d.status == Status::Flying {
+                    d.acc.path_length += d.vehicle.pos.distance(before);
+                }
+            }
+            for &(i, j) in &self.pairs {
+                let (i, j) = (i as usize, j as usize);
+                let (lo, hi) = self.drones.split_at_mut(j);
+                let (a, b) = (&mut lo[i], &mut hi[0]);
+                let delta = b.vehicle.pos - a.vehicle.pos;
+                let dist = delta.length();
+                a.acc.min_separation = a.acc.min_separation.min(dist);
+                b.acc.min_separation = b.acc.min_separation.min(dist);
+                let contact = a.vehicle.params.radius + b.vehicle.params.radius;
+                if dist < contact {
+                    let normal = if dist > 1e-6 { delta / dist } else { Vec3::X };
+                    let depth = (contact - dist) / 2.0;
+                    push_out(&mut a.vehicle, -normal, depth);
+                    push_out(&mut b.vehicle, normal, depth);
+                    self.touched_drone[i] = true;
+                    self.touched_drone[j] = true;
+                }
+            }
+        }
+    }
+
+    /// Takes the records of drones whose episodes ended since the last call.
+    pub fn drain_episodes(&mut self, into: &mut Vec<DroneEpisode>) {
+        into.append(&mut self.finished);
+    }
+
+    /// The current scene.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// The current world.
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// Number of drones.
+    pub fn drones(&self) -> usize {
+        self.drones.len()
+    }
+
+    /// Position of drone `i` (world NED).
+    pub fn position(&self, i: usize) -> Vec3 {
+        self.drones[i].vehicle.pos
+    }
+
+    /// Velocity of drone `i` (world NED).
+    pub fn velocity(&self, i: usize) -> Vec3 {
+        self.drones[i].vehicle.vel
+    }
+
+    /// Goal of drone `i` (world NED).
+    pub fn goal(&self, i: usize) -> Vec3 {
+        self.drones[i].goal
+    }
+
+    /// Status of drone `i`.
+    pub fn status(&self, i: usize) -> Status {
+        self.drones[i].status
+    }
+
+    /// Episodes started so far (0 for the first).
+    pub fn episode(&self) -> u64 {
+        self.episode
+    }
+
+    /// Policy steps into the current episode.
+    pub fn step_in_episode(&self) -> u32 {
+        self.step_in_episode
+    }
+
+    /// The task configuration.
+    pub fn task(&self) -> &TaskConfig {
+        &self.task
+    }
+}
+
+#[inline]
+fn write_token(tok: &mut [f32], d: &Drone, rel: Vec3, vel: Vec3, is_ego: f32) {
+    tok[TokenLayout::VALID] = 1.0;
+    tok[TokenLayout::IS_EGO] = is_ego;
+    tok[TokenLayout::REL_POS..TokenLayout::REL_POS + 3].copy_from_slice(&rel.to_array());
+    tok[TokenLayout::VEL..TokenLayout::VEL + 3].copy_from_slice(&vel.to_array());
+    tok[TokenLayout::DIST] = rel.length();
+    tok[TokenLayout::LAST_ACTION..TokenLayout::LAST_ACTION + 3].copy_from_slice(&d.last_action);
+    tok[TokenLayout::LAST_REWARD] = d.last_reward;
+    tok[TokenLayout::ARRIVED] = f32::from(u8::from(d.status == Status::Arrived));
+    tok[TokenLayout::ALTITUDE] = -d.vehicle.pos.z;
+}
+
+/// Moves a vehicle `depth` along `normal` and removes its velocity into the surface.
+#[inline]
+fn push_out(v: &mut Vehicle, normal: Vec3, depth: f32) {
+    v.pos += normal * depth;
+    let into = v.vel.dot(normal);
+    if into < 0.0 {
+        v.vel -= normal * into;
+    }
+}
