@@ -128,6 +128,9 @@ pub struct SwarmEnv {
     touched_obstacle: Vec<bool>,
     touched_drone: Vec<bool>,
     nearest: Vec<(f32, u32)>,
+    /// Per drone, at the start of a policy step: where it was and how far it may move
+    /// before it could touch an obstacle (substeps skip the contact test until then).
+    step_start: Vec<(Vec3, f32)>,
     finished: Vec<DroneEpisode>,
 }
 
@@ -173,6 +176,7 @@ impl SwarmEnv {
             touched_obstacle: vec![false; drones],
             touched_drone: vec![false; drones],
             nearest: Vec::with_capacity(task.neighbours + 1),
+            step_start: vec![(Vec3::ZERO, 0.0); drones],
             finished: Vec::with_capacity(drones * 4),
             task,
         };
@@ -405,6 +409,13 @@ impl SwarmEnv {
             }
         }
         let arena = *self.world.arena();
+        // A drone cannot move farther than this in one policy step, so an obstacle-free
+        // ball of that size around it means no substep needs the contact test.
+        let max_move = 1.5 * self.task.dynamics.base.max_speed_h.max(self.task.max_speed_h) * self.task.policy_dt;
+        for (d, s) in self.drones.iter().zip(&mut self.step_start) {
+            let p = d.vehicle.pos;
+            *s = (p, self.world.clearance_fast(p, d.vehicle.params.radius + max_move) - d.vehicle.params.radius);
+        }
         for _ in 0..self.task.substeps {
             for (i, d) in self.drones.iter_mut().enumerate() {
                 if d.status == Status::Crashed {
@@ -413,7 +424,10 @@ impl SwarmEnv {
                 let before = d.vehicle.pos;
                 d.vehicle.step(dt, &mut self.rng);
                 let r = d.vehicle.params.radius;
-                if let Some((_, prox)) = self.world.obstacle_contact(d.vehicle.pos, r) {
+                let (origin, free) = self.step_start[i];
+                if d.vehicle.pos.distance_squared(origin) < free * free {
+                    // Still inside the obstacle-free ball: no contact possible.
+                } else if let Some((_, prox)) = self.world.obstacle_contact(d.vehicle.pos, r) {
                     push_out(&mut d.vehicle, prox.normal, r - prox.distance);
                     self.touched_obstacle[i] = true;
                 }

@@ -58,8 +58,9 @@ impl Grid {
 
     #[inline]
     fn cell_of(&self, x: f32, y: f32) -> (usize, usize) {
-        let ix = ((x / self.cell).floor().max(0.0) as usize).min(self.nx - 1);
-        let iy = ((y / self.cell).floor().max(0.0) as usize).min(self.ny - 1);
+        // `as` saturates negatives (and NaN) to 0, which is the clamp we want, so no floor.
+        let ix = ((x / self.cell) as usize).min(self.nx - 1);
+        let iy = ((y / self.cell) as usize).min(self.ny - 1);
         (ix, iy)
     }
 

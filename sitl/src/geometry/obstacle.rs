@@ -115,14 +115,23 @@ impl Obstacle {
     /// outward horizontal normal.
     #[inline]
     pub fn footprint_distance(&self, px: f32, py: f32) -> (f32, f32, f32) {
+        let (s, c) = match *self {
+            Obstacle::Box { yaw, .. } => yaw.sin_cos(),
+            Obstacle::Cylinder { .. } => (0.0, 1.0),
+        };
+        self.footprint_distance_cs(px, py, c, s)
+    }
+
+    /// [`Self::footprint_distance`] with the yaw's cosine and sine precomputed.
+    #[inline]
+    pub fn footprint_distance_cs(&self, px: f32, py: f32, c: f32, s: f32) -> (f32, f32, f32) {
         match *self {
             Obstacle::Cylinder { x, y, radius, .. } => {
                 let (dx, dy) = (px - x, py - y);
                 let r = (dx * dx + dy * dy).sqrt();
                 if r > 1e-9 { (r - radius, dx / r, dy / r) } else { (-radius, 1.0, 0.0) }
             }
-            Obstacle::Box { x, y, half_x, half_y, yaw, .. } => {
-                let (s, c) = yaw.sin_cos();
+            Obstacle::Box { x, y, half_x, half_y, .. } => {
                 let (wx, wy) = (px - x, py - y);
                 // World to box frame: rotate by -yaw.
                 let (lx, ly) = (c * wx + s * wy, -s * wx + c * wy);
@@ -145,7 +154,17 @@ impl Obstacle {
     /// Exact signed distance from a world point to the prism, with its outward normal.
     #[inline]
     pub fn proximity(&self, p: Vec3) -> Proximity {
-        let (d2, nx, ny) = self.footprint_distance(p.x, p.y);
+        let (s, c) = match *self {
+            Obstacle::Box { yaw, .. } => yaw.sin_cos(),
+            Obstacle::Cylinder { .. } => (0.0, 1.0),
+        };
+        self.proximity_cs(p, c, s)
+    }
+
+    /// [`Self::proximity`] with the yaw's cosine and sine precomputed.
+    #[inline]
+    pub fn proximity_cs(&self, p: Vec3, c: f32, s: f32) -> Proximity {
+        let (d2, nx, ny) = self.footprint_distance_cs(p.x, p.y, c, s);
         let above = -p.z - self.height();
         if above > 0.0 {
             if d2 > 0.0 {

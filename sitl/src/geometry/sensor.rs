@@ -14,6 +14,9 @@ pub struct RangeSensor {
     /// Whether the arena's walls return echoes (they are real walls in our scenes).
     walls: bool,
     dirs: Vec<(f32, f32)>,
+    /// The same directions as separate north and east arrays, for vectorised loops.
+    dx: Vec<f32>,
+    dy: Vec<f32>,
 }
 
 #[derive(Clone, Copy, Serialize, Deserialize)]
@@ -50,8 +53,10 @@ impl RangeSensor {
                 let a = k as f32 * std::f32::consts::TAU / rays as f32;
                 (a.cos(), a.sin())
             })
-            .collect();
-        Self { rays, max_range, walls, dirs }
+            .collect::<Vec<(f32, f32)>>();
+        let dx = dirs.iter().map(|d| d.0).collect();
+        let dy = dirs.iter().map(|d| d.1).collect();
+        Self { rays, max_range, walls, dirs, dx, dy }
     }
 
     /// Number of rays K.
@@ -73,6 +78,12 @@ impl RangeSensor {
     #[inline]
     pub fn dir(&self, k: usize) -> (f32, f32) {
         self.dirs[k]
+    }
+
+    /// Ray directions as `(north components, east components)`.
+    #[inline]
+    pub fn dirs_soa(&self) -> (&[f32], &[f32]) {
+        (&self.dx, &self.dy)
     }
 
     /// Angle between neighbouring rays (radians).

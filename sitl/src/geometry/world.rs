@@ -20,6 +20,9 @@ pub struct World {
     grid: Grid,
     bvh: Bvh,
     shapes: Vec<(SharedShape, Pose)>,
+    /// `(cos, sin)` of each obstacle's yaw (boxes; `(1, 0)` for cylinders), precomputed for
+    /// the scan's hot loop.
+    yaw: Vec<(f32, f32)>,
     max_height: f32,
 }
 
@@ -40,7 +43,17 @@ impl World {
         let aabbs: Vec<Aabb> = shapes.iter().map(|(s, p)| s.compute_aabb(p)).collect();
         let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &aabbs);
         let max_height = obstacles.iter().map(Obstacle::height).fold(0.0, f32::max);
-        Self { arena, obstacles, grid, bvh, shapes, max_height }
+        let yaw = obstacles
+            .iter()
+            .map(|o| match o {
+                Obstacle::Box { yaw, .. } => {
+                    let (s, c) = yaw.sin_cos();
+                    (c, s)
+                }
+                Obstacle::Cylinder { .. } => (1.0, 0.0),
+            })
+            .collect();
+        Self { arena, obstacles, grid, bvh, shapes, yaw, max_height }
     }
 
     /// The arena.
@@ -71,8 +84,8 @@ impl World {
         if alt > self.max_height {
             return;
         }
-        let spacing = sensor.spacing();
-        let inv_spacing = 1.0 / spacing;
+        let (dxs, dys) = sensor.dirs_soa();
+        let (dxs, dys) = (&dxs[..k_rays], &dys[..k_rays]);
         self.grid.for_each_near(x - r, y - r, x + r, y + r, |i| {
             let o = &self.obstacles[i];
             if alt > o.height() {
@@ -81,29 +94,40 @@ impl World {
             let (cx, cy) = o.centre();
             let (rx, ry) = (cx - x, cy - y);
             let br = o.bounding_radius();
-            let d = (rx * rx + ry * ry).sqrt();
-            if d - br > r {
+            let d2 = rx * rx + ry * ry;
+            if d2 > (r + br) * (r + br) {
                 return;
             }
-            let mut test = |k: usize| {
-                let (dx, dy) = sensor.dir(k);
-                if let Some(t) = o.horizontal_hit(x, y, alt, dx, dy, out[k]) {
-                    out[k] = out[k].min(t);
+            // Ray k meets the bounding circle iff b > 0 and b^2 >= |c|^2 - br^2, where b is
+            // the projection of the centre on the ray. For a cylinder that circle is the
+            // obstacle, so the hit distance follows directly; the loop is branch-free so it
+            // vectorises over rays.
+            let c0 = d2 - br * br;
+            match o {
+                Obstacle::Cylinder { .. } if c0 > 0.0 => {
+                    for ((o, &dx), &dy) in out.iter_mut().zip(dxs).zip(dys) {
+                        let b = rx * dx + ry * dy;
+                        let disc = b * b - c0;
+                        let t = b - disc.max(0.0).sqrt();
+                        let t = if b > 0.0 && disc >= 0.0 { t } else { f32::INFINITY };
+                        *o = o.min(t);
+                    }
                 }
-            };
-            if d <= br * 1.0001 + 1e-4 {
-                // Inside the bounding circle every ray may hit.
-                (0..k_rays).for_each(&mut test);
-                return;
-            }
-            // Only rays within the bounding circle's angular half-width can hit.
-            let centre = ry.atan2(rx);
-            let half = (br / d).asin();
-            let k0 = ((centre - half) * inv_spacing).ceil() as i64;
-            let k1 = ((centre + half) * inv_spacing).floor() as i64;
-            let n = k_rays as i64;
-            for k in k0..=k1 {
-                test(k.rem_euclid(n) as usize);
+                Obstacle::Cylinder { .. } => out.fill(0.0),
+                &Obstacle::Box { half_x, half_y, .. } => {
+                    // Slab test in the box frame for every ray, branch-free.
+                    let (c, s) = self.yaw[i];
+                    let (lx, ly) = (-(c * rx + s * ry), -(-s * rx + c * ry));
+                    for ((o, &dx), &dy) in out.iter_mut().zip(dxs).zip(dys) {
+                        let (ix, iy) = (1.0 / (c * dx + s * dy), 1.0 / (-s * dx + c * dy));
+                        let (ax, bx) = ((-half_x - lx) * ix, (half_x - lx) * ix);
+                        let (ay, by) = ((-half_y - ly) * iy, (half_y - ly) * iy);
+                        let near = ax.min(bx).max(ay.min(by));
+                        let far = ax.max(bx).min(ay.max(by));
+                        let t = if near <= far && far >= 0.0 { near.max(0.0) } else { f32::INFINITY };
+                        *o = o.min(t);
+                    }
+                }
             }
         });
     }
@@ -116,7 +140,14 @@ impl World {
             return None;
         }
         self.grid.for_each_near(p.x - radius, p.y - radius, p.x + radius, p.y + radius, |i| {
-            let prox = self.obstacles[i].proximity(p);
+            let o = &self.obstacles[i];
+            let (cx, cy) = o.centre();
+            let reach = o.bounding_radius() + radius;
+            if (cx - p.x).powi(2) + (cy - p.y).powi(2) >= reach * reach {
+                return;
+            }
+            let (c, s) = self.yaw[i];
+            let prox = o.proximity_cs(p, c, s);
             if prox.distance < radius && best.is_none_or(|(_, b)| prox.distance < b.distance) {
                 best = Some((i, prox));
             }
@@ -129,7 +160,8 @@ impl World {
     pub fn clearance_fast(&self, p: Vec3, max: f32) -> f32 {
         let mut best = max;
         self.grid.for_each_near(p.x - max, p.y - max, p.x + max, p.y + max, |i| {
-            best = best.min(self.obstacles[i].proximity(p).distance.max(0.0));
+            let (c, s) = self.yaw[i];
+            best = best.min(self.obstacles[i].proximity_cs(p, c, s).distance.max(0.0));
         });
         best
     }
