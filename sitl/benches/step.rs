@@ -24,18 +24,38 @@ use swarmpilot_sitl::vec_env::VecEnv;
 const ENVS: usize = 16;
 
 fn batch(drones: usize, rays: usize, parallel: bool) -> (VecEnv, Vec<Vec<f32>>) {
-    let task = TaskConfig { sensor: RangeSensor::new(rays, 10.0, true), ..TaskConfig::default() };
+    let task = TaskConfig {
+        sensor: RangeSensor::new(rays, 10.0, true),
+        ..TaskConfig::default()
+    };
     let sources = vec![SceneSource::generated(SceneKind::Urban, 0.5); ENVS];
     let v = VecEnv::new(task, drones, sources, 1, parallel).expect("bench scenes generate");
     let mut r = rng::stream(7, 0);
     // A few action sets cycled, so the swarm wanders and episodes end and reset as in use.
     let actions = (0..16)
-        .map(|_| (0..ENVS * drones * 3).map(|i| if i % 3 == 0 { r.random_range(0.2..1.0) } else { r.random_range(-1.0..1.0) }).collect())
+        .map(|_| {
+            (0..ENVS * drones * 3)
+                .map(|i| {
+                    if i % 3 == 0 {
+                        r.random_range(0.2..1.0)
+                    } else {
+                        r.random_range(-1.0..1.0)
+                    }
+                })
+                .collect()
+        })
         .collect();
     (v, actions)
 }
 
-fn run(c: &mut Criterion, group: &str, id: BenchmarkId, drones: usize, rays: usize, parallel: bool) {
+fn run(
+    c: &mut Criterion,
+    group: &str,
+    id: BenchmarkId,
+    drones: usize,
+    rays: usize,
+    parallel: bool,
+) {
     let (mut v, actions) = batch(drones, rays, parallel);
     let mut g = c.benchmark_group(group);
     g.throughput(Throughput::Elements((ENVS * drones) as u64));
@@ -52,12 +72,33 @@ fn run(c: &mut Criterion, group: &str, id: BenchmarkId, drones: usize, rays: usi
 
 fn sim(c: &mut Criterion) {
     for drones in [4, 8, 16, 64] {
-        run(c, "per_core/drones", BenchmarkId::from_parameter(drones), drones, 16, false);
+        run(
+            c,
+            "per_core/drones",
+            BenchmarkId::from_parameter(drones),
+            drones,
+            16,
+            false,
+        );
     }
     for rays in [8, 16, 32] {
-        run(c, "per_core/rays", BenchmarkId::from_parameter(rays), 8, rays, false);
+        run(
+            c,
+            "per_core/rays",
+            BenchmarkId::from_parameter(rays),
+            8,
+            rays,
+            false,
+        );
     }
-    run(c, "threads", BenchmarkId::from_parameter("all"), 8, 16, true);
+    run(
+        c,
+        "threads",
+        BenchmarkId::from_parameter("all"),
+        8,
+        16,
+        true,
+    );
 }
 
 fn scan(c: &mut Criterion) {
@@ -66,7 +107,13 @@ fn scan(c: &mut Criterion) {
     let sensor = RangeSensor::new(16, 10.0, false);
     let mut r = rng::stream(3, 0);
     let points: Vec<Vec3> = (0..256)
-        .map(|_| Vec3::new(r.random_range(5.0..95.0), r.random_range(5.0..95.0), -r.random_range(3.0..18.0)))
+        .map(|_| {
+            Vec3::new(
+                r.random_range(5.0..95.0),
+                r.random_range(5.0..95.0),
+                -r.random_range(3.0..18.0),
+            )
+        })
         .filter(|p| !world.sphere_intersects(*p, 0.3))
         .collect();
     let mut g = c.benchmark_group("scan");
@@ -85,7 +132,9 @@ fn scan(c: &mut Criterion) {
             for p in &points {
                 for (k, o) in out.iter_mut().enumerate() {
                     let (dx, dy) = sensor.dir(k);
-                    *o = world.cast_ray(*p, Vec3::new(dx, dy, 0.0), 10.0).map_or(10.0, |h| h.1);
+                    *o = world
+                        .cast_ray(*p, Vec3::new(dx, dy, 0.0), 10.0)
+                        .map_or(10.0, |h| h.1);
                 }
                 black_box(&out);
             }

@@ -61,7 +61,11 @@ impl PotentialField {
         if push.length_squared() > 0.0 {
             // Turn part of the push sideways, to whichever side the goal lies.
             let side = Vec3::new(-push.y, push.x, 0.0);
-            let side = if side.dot(goal_dir) >= 0.0 { side } else { -side };
+            let side = if side.dot(goal_dir) >= 0.0 {
+                side
+            } else {
+                -side
+            };
             v += push + side * self.tangential;
         }
         for slot in 1..task.tokens() {
@@ -71,11 +75,22 @@ impl PotentialField {
             }
             let nd = tok[TokenLayout::DIST].max(0.05);
             if nd < self.neighbour_influence {
-                let away = -Vec3::from_slice(&tok[TokenLayout::REL_POS..TokenLayout::REL_POS + 3]) / nd;
+                let away =
+                    -Vec3::from_slice(&tok[TokenLayout::REL_POS..TokenLayout::REL_POS + 3]) / nd;
                 v += away * self.neighbour_gain * (1.0 / nd - 1.0 / self.neighbour_influence);
             }
         }
-        let a = [v.x / task.max_speed_h, v.y / task.max_speed_h, v.z / task.max_speed_v];
-        a.map(|x| if x.is_finite() { x.clamp(-1.0, 1.0) } else { 0.0 })
+        let a = [
+            v.x / task.max_speed_h,
+            v.y / task.max_speed_h,
+            v.z / task.max_speed_v,
+        ];
+        a.map(|x| {
+            if x.is_finite() {
+                x.clamp(-1.0, 1.0)
+            } else {
+                0.0
+            }
+        })
     }
 }

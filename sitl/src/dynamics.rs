@@ -105,7 +105,13 @@ impl ParamRanges {
 
     /// Draws one vehicle's parameters.
     pub fn sample(&self, rng: &mut SimRng) -> VehicleParams {
-        let mut draw = |(lo, hi): (f32, f32)| if hi > lo { rng.random_range(lo..=hi) } else { lo };
+        let mut draw = |(lo, hi): (f32, f32)| {
+            if hi > lo {
+                rng.random_range(lo..=hi)
+            } else {
+                lo
+            }
+        };
         VehicleParams {
             tau: draw(self.tau),
             latency: draw(self.latency),
@@ -172,7 +178,11 @@ pub struct Vehicle {
 impl Vehicle {
     /// A vehicle at rest at `pos`. Airborne ones start holding there, grounded ones idle.
     pub fn new(params: VehicleParams, pos: Vec3) -> Self {
-        let active = if -pos.z > 0.05 { Active::Position(pos, Vec3::ZERO) } else { Active::Idle };
+        let active = if -pos.z > 0.05 {
+            Active::Position(pos, Vec3::ZERO)
+        } else {
+            Active::Idle
+        };
         Self {
             params,
             pos,
@@ -277,7 +287,11 @@ impl Vehicle {
         };
         a -= self.vel * (self.vel.length() * p.drag);
         if v_des.is_some() && p.noise_accel > 0.0 {
-            let n: [f32; 3] = [rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal)];
+            let n: [f32; 3] = [
+                rng.sample(StandardNormal),
+                rng.sample(StandardNormal),
+                rng.sample(StandardNormal),
+            ];
             a += Vec3::from_array(n) * p.noise_accel;
         }
         self.vel += a * dt;
@@ -316,7 +330,12 @@ mod tests {
     use crate::rng;
 
     fn quiet() -> VehicleParams {
-        VehicleParams { noise_accel: 0.0, drag: 0.0, latency: 0.0, ..VehicleParams::default() }
+        VehicleParams {
+            noise_accel: 0.0,
+            drag: 0.0,
+            latency: 0.0,
+            ..VehicleParams::default()
+        }
     }
 
     fn run(v: &mut Vehicle, seconds: f32) {
@@ -331,7 +350,8 @@ mod tests {
         let mut p = quiet();
         p.max_accel_h = 100.0;
         let mut v = Vehicle::new(p, Vec3::new(0.0, 0.0, -10.0));
-        v.command(Command::Velocity(Vec3::new(2.0, 0.0, 0.0))).unwrap();
+        v.command(Command::Velocity(Vec3::new(2.0, 0.0, 0.0)))
+            .unwrap();
         run(&mut v, p.tau);
         // After one time constant a first-order system covers 1 - 1/e of the step.
         let expect = 2.0 * (1.0 - (-1.0f32).exp());
@@ -344,7 +364,8 @@ mod tests {
     fn limits_speed_and_acceleration() {
         let p = quiet();
         let mut v = Vehicle::new(p, Vec3::new(0.0, 0.0, -10.0));
-        v.command(Command::Velocity(Vec3::new(30.0, 30.0, -30.0))).unwrap();
+        v.command(Command::Velocity(Vec3::new(30.0, 30.0, -30.0)))
+            .unwrap();
         let mut r = rng::stream(0, 0);
         for _ in 0..500 {
             v.step(0.01, &mut r);
@@ -358,9 +379,13 @@ mod tests {
 
     #[test]
     fn latency_delays_the_response() {
-        let p = VehicleParams { latency: 0.1, ..quiet() };
+        let p = VehicleParams {
+            latency: 0.1,
+            ..quiet()
+        };
         let mut v = Vehicle::new(p, Vec3::new(0.0, 0.0, -10.0));
-        v.command(Command::Velocity(Vec3::new(2.0, 0.0, 0.0))).unwrap();
+        v.command(Command::Velocity(Vec3::new(2.0, 0.0, 0.0)))
+            .unwrap();
         run(&mut v, 0.09);
         assert_eq!(v.vel.x, 0.0);
         run(&mut v, 0.05);
@@ -369,9 +394,13 @@ mod tests {
 
     #[test]
     fn drag_slows_below_the_setpoint() {
-        let p = VehicleParams { drag: 0.05, ..quiet() };
+        let p = VehicleParams {
+            drag: 0.05,
+            ..quiet()
+        };
         let mut v = Vehicle::new(p, Vec3::new(0.0, 0.0, -10.0));
-        v.command(Command::Velocity(Vec3::new(5.0, 0.0, 0.0))).unwrap();
+        v.command(Command::Velocity(Vec3::new(5.0, 0.0, 0.0)))
+            .unwrap();
         run(&mut v, 5.0);
         assert!(v.vel.x < 4.9 && v.vel.x > 4.0, "{}", v.vel.x);
     }
@@ -379,9 +408,14 @@ mod tests {
     #[test]
     fn position_mode_converges_and_hold_stays() {
         let mut v = Vehicle::new(quiet(), Vec3::new(0.0, 0.0, -5.0));
-        v.command(Command::Position(Vec3::new(10.0, -4.0, -8.0))).unwrap();
+        v.command(Command::Position(Vec3::new(10.0, -4.0, -8.0)))
+            .unwrap();
         run(&mut v, 15.0);
-        assert!((v.pos - Vec3::new(10.0, -4.0, -8.0)).length() < 0.05, "{:?}", v.pos);
+        assert!(
+            (v.pos - Vec3::new(10.0, -4.0, -8.0)).length() < 0.05,
+            "{:?}",
+            v.pos
+        );
         v.command(Command::Hold).unwrap();
         run(&mut v, 5.0);
         assert!((v.pos - Vec3::new(10.0, -4.0, -8.0)).length() < 0.05);
@@ -396,7 +430,10 @@ mod tests {
         v.command(Command::Takeoff(5.0)).unwrap();
         run(&mut v, 8.0);
         assert!((v.altitude() - 5.0).abs() < 0.1, "{}", v.altitude());
-        assert!(matches!(v.active(), Active::Position(..)), "takeoff ends in hold");
+        assert!(
+            matches!(v.active(), Active::Position(..)),
+            "takeoff ends in hold"
+        );
         v.command(Command::Land).unwrap();
         run(&mut v, 12.0);
         assert!(v.on_ground());
@@ -407,7 +444,10 @@ mod tests {
     #[test]
     fn nan_commands_are_refused() {
         let mut v = Vehicle::new(quiet(), Vec3::new(0.0, 0.0, -5.0));
-        assert_eq!(v.command(Command::Velocity(Vec3::new(f32::NAN, 0.0, 0.0))), Err(NonFinite));
+        assert_eq!(
+            v.command(Command::Velocity(Vec3::new(f32::NAN, 0.0, 0.0))),
+            Err(NonFinite)
+        );
         assert_eq!(v.command(Command::Takeoff(f32::INFINITY)), Err(NonFinite));
         run(&mut v, 1.0);
         assert!(v.pos.is_finite());
@@ -418,7 +458,8 @@ mod tests {
         let p = VehicleParams::default();
         let fly = |seed| {
             let mut v = Vehicle::new(p, Vec3::new(0.0, 0.0, -5.0));
-            v.command(Command::Velocity(Vec3::new(1.0, 1.0, 0.0))).unwrap();
+            v.command(Command::Velocity(Vec3::new(1.0, 1.0, 0.0)))
+                .unwrap();
             let mut r = rng::stream(seed, 3);
             for _ in 0..200 {
                 v.step(0.02, &mut r);

@@ -32,7 +32,12 @@ pub enum SceneSource {
 impl SceneSource {
     /// A generated source on the default arena, a new scene every episode.
     pub fn generated(kind: SceneKind, density: f32) -> Self {
-        SceneSource::Generated { kind, density, arena: Arena::default(), episodes_per_scene: 1 }
+        SceneSource::Generated {
+            kind,
+            density,
+            arena: Arena::default(),
+            episodes_per_scene: 1,
+        }
     }
 }
 
@@ -137,15 +142,26 @@ pub struct SwarmEnv {
 impl SwarmEnv {
     /// An environment of `drones` drones drawing scenes from `source`, seeded by `seed`.
     /// `index` identifies it in episode records. It starts reset.
-    pub fn new(task: Arc<TaskConfig>, drones: usize, source: SceneSource, seed: u64, index: u32) -> Result<Self, EnvError> {
-        task.validate().map_err(|(field, problem)| EnvError::Config { field, problem })?;
+    pub fn new(
+        task: Arc<TaskConfig>,
+        drones: usize,
+        source: SceneSource,
+        seed: u64,
+        index: u32,
+    ) -> Result<Self, EnvError> {
+        task.validate()
+            .map_err(|(field, problem)| EnvError::Config { field, problem })?;
         if drones == 0 {
             return Err(EnvError::NoDrones);
         }
         if let SceneSource::Fixed(s) = &source
             && s.drones() != drones
         {
-            return Err(EnvError::DroneCount { scene: s.name.clone(), placed: s.drones(), drones });
+            return Err(EnvError::DroneCount {
+                scene: s.name.clone(),
+                placed: s.drones(),
+                drones,
+            });
         }
         let k = task.sensor.rays();
         let layout = task.layout();
@@ -187,7 +203,9 @@ impl SwarmEnv {
     /// Seed of the scene for episode `episode` (generated sources).
     fn scene_seed(&self, episode: u64) -> u64 {
         let per = match self.source {
-            SceneSource::Generated { episodes_per_scene, .. } => u64::from(episodes_per_scene.max(1)),
+            SceneSource::Generated {
+                episodes_per_scene, ..
+            } => u64::from(episodes_per_scene.max(1)),
             SceneSource::Fixed(_) => 1,
         };
         splitmix64(self.seed ^ splitmix64(episode / per + 1))
@@ -195,10 +213,21 @@ impl SwarmEnv {
 
     fn load_episode(&mut self, n: usize) -> Result<(), EnvError> {
         match &self.source {
-            SceneSource::Generated { kind, density, arena, episodes_per_scene } => {
-                let fresh = self.episode % u64::from((*episodes_per_scene).max(1)) == 0 || self.scene.starts.is_empty();
+            SceneSource::Generated {
+                kind,
+                density,
+                arena,
+                episodes_per_scene,
+            } => {
+                let fresh = self
+                    .episode
+                    .is_multiple_of(u64::from((*episodes_per_scene).max(1)))
+                    || self.scene.starts.is_empty();
                 if fresh {
-                    let spec = SceneSpec { arena: *arena, ..SceneSpec::new(*kind, *density, n, self.scene_seed(self.episode)) };
+                    let spec = SceneSpec {
+                        arena: *arena,
+                        ..SceneSpec::new(*kind, *density, n, self.scene_seed(self.episode))
+                    };
                     let scene = Arc::new(generate(&spec)?);
                     self.world = Arc::new(scene.world());
                     self.scene = scene;
@@ -242,7 +271,11 @@ impl SwarmEnv {
     fn scan_all(&mut self) {
         let k = self.task.sensor.rays();
         for (i, d) in self.drones.iter().enumerate() {
-            self.world.scan(&self.task.sensor, d.vehicle.pos, &mut self.ranges[i * k..(i + 1) * k]);
+            self.world.scan(
+                &self.task.sensor,
+                d.vehicle.pos,
+                &mut self.ranges[i * k..(i + 1) * k],
+            );
         }
     }
 
@@ -260,7 +293,8 @@ impl SwarmEnv {
             let me = &self.drones[i];
             let (p, v) = (me.vehicle.pos, me.vehicle.vel);
             write_token(&mut obs[..d], me, me.goal - p, v, 1.0);
-            obs[TokenLayout::RANGES..TokenLayout::RANGES + k].copy_from_slice(&self.ranges[i * k..(i + 1) * k]);
+            obs[TokenLayout::RANGES..TokenLayout::RANGES + k]
+                .copy_from_slice(&self.ranges[i * k..(i + 1) * k]);
             // The n nearest other drones within the radius, nearest first, ties by index.
             self.nearest.clear();
             for (j, other) in self.drones.iter().enumerate() {
@@ -271,7 +305,11 @@ impl SwarmEnv {
                 if dist2 > r2 {
                     continue;
                 }
-                let at = self.nearest.iter().position(|&(e, _)| dist2 < e).unwrap_or(self.nearest.len());
+                let at = self
+                    .nearest
+                    .iter()
+                    .position(|&(e, _)| dist2 < e)
+                    .unwrap_or(self.nearest.len());
                 if at < n_nb {
                     if self.nearest.len() == n_nb {
                         self.nearest.pop();
@@ -332,7 +370,10 @@ impl SwarmEnv {
             d.acc.collisions_drone += u32::from(new_drone);
             let dist = d.vehicle.pos.distance(d.goal);
             let reached = dist < self.task.goal_radius;
-            let min_range = self.ranges[i * k..(i + 1) * k].iter().copied().fold(max_range, f32::min);
+            let min_range = self.ranges[i * k..(i + 1) * k]
+                .iter()
+                .copied()
+                .fold(max_range, f32::min);
             let terms = RewardTerms::compute(
                 &w,
                 d.prev_dist - dist,
@@ -372,7 +413,15 @@ impl SwarmEnv {
                     Outcome::TimedOut
                 }
             };
-            let rec = d.acc.finish(self.index, self.episode, i as u32, scene_id, outcome, (d.start.distance(d.goal) - self.task.goal_radius).max(0.0), self.task.policy_dt);
+            let rec = d.acc.finish(
+                self.index,
+                self.episode,
+                i as u32,
+                scene_id,
+                outcome,
+                (d.start.distance(d.goal) - self.task.goal_radius).max(0.0),
+                self.task.policy_dt,
+            );
             self.finished.push(rec);
         }
         self.reset()?;
@@ -389,7 +438,15 @@ impl SwarmEnv {
         self.touched_drone.fill(false);
         // Pairs that could touch within this policy step; the rest cannot close the gap.
         self.pairs.clear();
-        let reach = 2.0 * 1.5 * self.task.dynamics.base.max_speed_h.max(self.task.max_speed_h) * self.task.policy_dt;
+        let reach = 2.0
+            * 1.5
+            * self
+                .task
+                .dynamics
+                .base
+                .max_speed_h
+                .max(self.task.max_speed_h)
+            * self.task.policy_dt;
         for i in 0..n {
             if self.drones[i].status == Status::Crashed {
                 continue;
@@ -411,10 +468,22 @@ impl SwarmEnv {
         let arena = *self.world.arena();
         // A drone cannot move farther than this in one policy step, so an obstacle-free
         // ball of that size around it means no substep needs the contact test.
-        let max_move = 1.5 * self.task.dynamics.base.max_speed_h.max(self.task.max_speed_h) * self.task.policy_dt;
+        let max_move = 1.5
+            * self
+                .task
+                .dynamics
+                .base
+                .max_speed_h
+                .max(self.task.max_speed_h)
+            * self.task.policy_dt;
         for (d, s) in self.drones.iter().zip(&mut self.step_start) {
             let p = d.vehicle.pos;
-            *s = (p, self.world.clearance_fast(p, d.vehicle.params.radius + max_move) - d.vehicle.params.radius);
+            *s = (
+                p,
+                self.world
+                    .clearance_fast(p, d.vehicle.params.radius + max_move)
+                    - d.vehicle.params.radius,
+            );
         }
         for _ in 0..self.task.substeps {
             for (i, d) in self.drones.iter_mut().enumerate() {

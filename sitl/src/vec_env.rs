@@ -12,6 +12,30 @@ use crate::env::{EnvError, SceneSource, StepOut, SwarmEnv};
 use crate::rng::splitmix64;
 use crate::task::{DroneEpisode, RewardTerms, TaskConfig};
 
+/// One environment zipped with its actions and its slices of every output buffer.
+type EnvSlices<'a> = (
+    (
+        (
+            (
+                (
+                    (
+                        (
+                            ((&'a mut SwarmEnv, &'a [f32]), &'a mut [f32]),
+                            &'a mut [f32],
+                        ),
+                        &'a mut [f32],
+                    ),
+                    &'a mut [u8],
+                ),
+                &'a mut [u8],
+            ),
+            &'a mut [u8],
+        ),
+        &'a mut [f32],
+    ),
+    &'a mut u8,
+);
+
 /// A batch of environments and the buffers they write.
 pub struct VecEnv {
     envs: Vec<SwarmEnv>,
@@ -40,15 +64,35 @@ impl VecEnv {
     /// `sources.len()` environments of `drones` drones each, env `i` drawing from
     /// `sources[i]` and seeded from `seed` and `i`. To co-train on several scenes, repeat
     /// the sources in the mix you want. `parallel` steps environments on rayon's pool.
-    pub fn new(task: TaskConfig, drones: usize, sources: Vec<SceneSource>, seed: u64, parallel: bool) -> Result<Self, EnvError> {
+    pub fn new(
+        task: TaskConfig,
+        drones: usize,
+        sources: Vec<SceneSource>,
+        seed: u64,
+        parallel: bool,
+    ) -> Result<Self, EnvError> {
         let task = Arc::new(task);
         let build = |(i, s): (usize, SceneSource)| {
-            SwarmEnv::new(task.clone(), drones, s, splitmix64(seed ^ splitmix64(i as u64 + 1)), i as u32)
+            SwarmEnv::new(
+                task.clone(),
+                drones,
+                s,
+                splitmix64(seed ^ splitmix64(i as u64 + 1)),
+                i as u32,
+            )
         };
         let envs: Vec<SwarmEnv> = if parallel {
-            sources.into_par_iter().enumerate().map(build).collect::<Result<_, _>>()?
+            sources
+                .into_par_iter()
+                .enumerate()
+                .map(build)
+                .collect::<Result<_, _>>()?
         } else {
-            sources.into_iter().enumerate().map(build).collect::<Result<_, _>>()?
+            sources
+                .into_iter()
+                .enumerate()
+                .map(build)
+                .collect::<Result<_, _>>()?
         };
         let m = envs.len();
         let agents = m * drones;
@@ -90,14 +134,23 @@ impl VecEnv {
     /// Steps every environment with `actions` (`[M * N][3]`).
     pub fn step(&mut self, actions: &[f32]) -> Result<(), EnvError> {
         let n = self.drones;
-        assert_eq!(actions.len(), self.envs.len() * n * 3, "actions: expected [M * N][3]");
+        assert_eq!(
+            actions.len(),
+            self.envs.len() * n * 3,
+            "actions: expected [M * N][3]"
+        );
         let per = n * self.step_len;
         let t = RewardTerms::COUNT;
-        let work = |(((((((((e, a), o), r), tm), te), tr), ac), f), d): (
-            ((((((((&mut SwarmEnv, &[f32]), &mut [f32]), &mut [f32]), &mut [f32]), &mut [u8]), &mut [u8]), &mut [u8]), &mut [f32]),
-            &mut u8,
-        )| {
-            let out = StepOut { obs: o, reward: r, terms: tm, terminated: te, truncated: tr, active: ac, final_obs: f };
+        let work = |(((((((((e, a), o), r), tm), te), tr), ac), f), d): EnvSlices<'_>| {
+            let out = StepOut {
+                obs: o,
+                reward: r,
+                terms: tm,
+                terminated: te,
+                truncated: tr,
+                active: ac,
+                final_obs: f,
+            };
             e.step(a, out).map(|ended| *d = u8::from(ended))
         };
         if self.parallel {

@@ -1,5 +1,7 @@
 //! Environment behaviour: determinism, reward accounting, neighbours, goals, collisions, resets.
 
+#![allow(clippy::unwrap_used)]
+
 use std::sync::Arc;
 
 use rand::Rng;
@@ -10,7 +12,9 @@ use swarmpilot_sitl::env::{SceneSource, Status, StepOut, SwarmEnv};
 use swarmpilot_sitl::geometry::{Arena, Obstacle};
 use swarmpilot_sitl::rng;
 use swarmpilot_sitl::scene::{Scene, SceneKind};
-use swarmpilot_sitl::task::{CollisionMode, DroneEpisode, Outcome, RewardTerms, TaskConfig, TokenLayout};
+use swarmpilot_sitl::task::{
+    CollisionMode, DroneEpisode, Outcome, RewardTerms, TaskConfig, TokenLayout,
+};
 use swarmpilot_sitl::vec_env::VecEnv;
 
 fn fixed_scene(obstacles: Vec<Obstacle>, starts: Vec<Vec3>, goals: Vec<Vec3>) -> Arc<Scene> {
@@ -28,8 +32,15 @@ fn fixed_scene(obstacles: Vec<Obstacle>, starts: Vec<Vec3>, goals: Vec<Vec3>) ->
 }
 
 fn quiet_task() -> TaskConfig {
-    let p = VehicleParams { noise_accel: 0.0, latency: 0.0, ..VehicleParams::default() };
-    TaskConfig { dynamics: ParamRanges::fixed(p), ..TaskConfig::default() }
+    let p = VehicleParams {
+        noise_accel: 0.0,
+        latency: 0.0,
+        ..VehicleParams::default()
+    };
+    TaskConfig {
+        dynamics: ParamRanges::fixed(p),
+        ..TaskConfig::default()
+    }
 }
 
 struct Buffers {
@@ -87,7 +98,9 @@ fn trajectory_hash(parallel: bool, seed: u64) -> u64 {
         h = h.wrapping_mul(0x0100_0000_01b3);
     };
     for _ in 0..400 {
-        actions.iter_mut().for_each(|a| *a = r.random_range(-1.0..1.0));
+        actions
+            .iter_mut()
+            .for_each(|a| *a = r.random_range(-1.0..1.0));
         v.step(&actions).unwrap();
         v.obs.iter().chain(&v.reward).for_each(|x| eat(x.to_bits()));
         v.env_done.iter().for_each(|&x| eat(u32::from(x)));
@@ -99,13 +112,20 @@ fn trajectory_hash(parallel: bool, seed: u64) -> u64 {
 fn same_seed_same_trajectory_any_thread_count() {
     let a = trajectory_hash(true, 5);
     assert_eq!(a, trajectory_hash(true, 5));
-    assert_eq!(a, trajectory_hash(false, 5), "parallel and sequential stepping agree bit for bit");
+    assert_eq!(
+        a,
+        trajectory_hash(false, 5),
+        "parallel and sequential stepping agree bit for bit"
+    );
     assert_ne!(a, trajectory_hash(true, 6));
 }
 
 #[test]
 fn reward_terms_sum_and_episode_records_add_up() {
-    let task = TaskConfig { max_steps: 120, ..TaskConfig::default() };
+    let task = TaskConfig {
+        max_steps: 120,
+        ..TaskConfig::default()
+    };
     let mut v = VecEnv::new(task, 4, mixed_sources(6), 1, true).unwrap();
     let agents = 6 * 4;
     let mut returns = vec![0.0f64; agents];
@@ -115,7 +135,9 @@ fn reward_terms_sum_and_episode_records_add_up() {
     let mut r = rng::stream(3, 0);
     let mut actions = vec![0.0f32; agents * 3];
     for _ in 0..300 {
-        actions.iter_mut().for_each(|a| *a = r.random_range(-1.0..1.0));
+        actions
+            .iter_mut()
+            .for_each(|a| *a = r.random_range(-1.0..1.0));
         v.step(&actions).unwrap();
         for a in 0..agents {
             let terms = &v.terms[a * 5..(a + 1) * 5];
@@ -140,12 +162,20 @@ fn reward_terms_sum_and_episode_records_add_up() {
         }
         v.drain_episodes(&mut records);
     }
-    assert!(records.len() >= 6 * 4 * 2, "every env finished at least two episodes");
+    assert!(
+        records.len() >= 6 * 4 * 2,
+        "every env finished at least two episodes"
+    );
     // Records arrive per env in order; match them to our own sums.
     for (a, ret, pen) in expected {
         let (e, d) = (a / 4, a % 4);
-        let rec = records.iter().find(|x| x.env as usize == e && x.drone as usize == d && (f64::from(x.episode_return) - ret).abs() < 1e-2);
-        let rec = rec.unwrap_or_else(|| panic!("no record for env {e} drone {d} with return {ret}"));
+        let rec = records.iter().find(|x| {
+            x.env as usize == e
+                && x.drone as usize == d
+                && (f64::from(x.episode_return) - ret).abs() < 1e-2
+        });
+        let rec =
+            rec.unwrap_or_else(|| panic!("no record for env {e} drone {d} with return {ret}"));
         assert!((f64::from(rec.collision_penalty) - pen).abs() < 1e-3);
         let parts = rec.progress + rec.goal - rec.collision_penalty + rec.free_space + rec.time;
         assert!((parts - rec.episode_return).abs() < 1e-2);
@@ -155,7 +185,10 @@ fn reward_terms_sum_and_episode_records_add_up() {
 
 #[test]
 fn neighbours_are_nearest_first_padded_and_radius_limited() {
-    let task = TaskConfig { neighbour_radius: 20.0, ..quiet_task() };
+    let task = TaskConfig {
+        neighbour_radius: 20.0,
+        ..quiet_task()
+    };
     let starts = vec![
         Vec3::new(50.0, 50.0, -10.0),
         Vec3::new(50.0, 60.0, -10.0), // 10 m
@@ -163,9 +196,13 @@ fn neighbours_are_nearest_first_padded_and_radius_limited() {
         Vec3::new(56.0, 50.0, -10.0), // 6 m
         Vec3::new(50.0, 80.0, -10.0), // 30 m: beyond the radius
     ];
-    let goals = starts.iter().map(|s| *s + Vec3::new(1.0, 0.0, 0.0) * 30.0).collect();
+    let goals = starts
+        .iter()
+        .map(|s| *s + Vec3::new(1.0, 0.0, 0.0) * 30.0)
+        .collect();
     let scene = fixed_scene(vec![], starts.clone(), goals);
-    let mut env = SwarmEnv::new(Arc::new(task.clone()), 5, SceneSource::Fixed(scene), 0, 0).unwrap();
+    let mut env =
+        SwarmEnv::new(Arc::new(task.clone()), 5, SceneSource::Fixed(scene), 0, 0).unwrap();
     let d = task.layout().width();
     let mut obs = vec![0.0; 5 * task.step_obs_len()];
     env.write_obs(&mut obs);
@@ -176,9 +213,17 @@ fn neighbours_are_nearest_first_padded_and_radius_limited() {
     // Slot 4 is padding: all zeros, valid = 0.
     assert!(ego0[4 * d..5 * d].iter().all(|&x| x == 0.0));
     // Relative position points from the ego to the neighbour.
-    assert_eq!(&ego0[d + TokenLayout::REL_POS..d + TokenLayout::REL_POS + 3], &[0.0, -3.0, 0.0]);
+    assert_eq!(
+        &ego0[d + TokenLayout::REL_POS..d + TokenLayout::REL_POS + 3],
+        &[0.0, -3.0, 0.0]
+    );
     assert_eq!(ego0[d + TokenLayout::IS_EGO], 0.0);
-    assert!(ego0[d + TokenLayout::RANGES..2 * d].iter().all(|&x| x == 0.0), "no ranges for neighbours");
+    assert!(
+        ego0[d + TokenLayout::RANGES..2 * d]
+            .iter()
+            .all(|&x| x == 0.0),
+        "no ranges for neighbours"
+    );
     // The far drone sees nobody within 20 m but drone 1 (20 m away exactly is in range).
     let ego4 = &obs[4 * task.step_obs_len()..];
     assert_eq!(ego4[d + TokenLayout::VALID], 1.0);
@@ -195,7 +240,11 @@ fn run_policy(env: &mut SwarmEnv, steps: usize) -> Vec<DroneEpisode> {
     let mut out = Vec::new();
     for _ in 0..steps {
         for (i, a) in actions.chunks_exact_mut(3).enumerate() {
-            a.copy_from_slice(&pf.act(&task, &task.sensor, &b.obs[i * task.step_obs_len()..(i + 1) * task.step_obs_len()]));
+            a.copy_from_slice(&pf.act(
+                &task,
+                &task.sensor,
+                &b.obs[i * task.step_obs_len()..(i + 1) * task.step_obs_len()],
+            ));
         }
         if env.step(&actions, b.out()).unwrap() {
             break;
@@ -211,7 +260,12 @@ fn potential_field_reaches_goals_in_open_space_and_around_an_obstacle() {
     let starts = vec![Vec3::new(10.0, 30.0, -8.0), Vec3::new(10.0, 70.0, -8.0)];
     let goals = vec![Vec3::new(80.0, 30.0, -8.0), Vec3::new(80.0, 70.0, -12.0)];
     // One pillar squarely on drone 0's straight line.
-    let pillar = Obstacle::Cylinder { x: 45.0, y: 30.0, radius: 2.0, height: 30.0 };
+    let pillar = Obstacle::Cylinder {
+        x: 45.0,
+        y: 30.0,
+        radius: 2.0,
+        height: 30.0,
+    };
     let scene = fixed_scene(vec![pillar], starts, goals);
     let mut env = SwarmEnv::new(Arc::new(task), 2, SceneSource::Fixed(scene), 1, 0).unwrap();
     let recs = run_policy(&mut env, 600);
@@ -222,19 +276,49 @@ fn potential_field_reaches_goals_in_open_space_and_around_an_obstacle() {
         let t = r.time_to_goal.unwrap();
         // 70 m at 5 m/s is 14 s; allow for acceleration and the detour.
         assert!(t > 13.0 && t < 25.0, "{t}");
-        assert!(r.path_ratio() >= 1.0 && r.path_ratio() < 1.3, "{}", r.path_ratio());
+        assert!(
+            r.path_ratio() >= 1.0 && r.path_ratio() < 1.3,
+            "{}",
+            r.path_ratio()
+        );
         assert!(r.goal == 100.0);
-        assert!(r.episode_return > 200.0 && r.episode_return < 300.0, "{}", r.episode_return);
+        assert!(
+            r.episode_return > 200.0 && r.episode_return < 300.0,
+            "{}",
+            r.episode_return
+        );
     }
 }
 
 #[test]
 fn collisions_are_counted_once_per_contact_and_crash_mode_ends_the_drone() {
-    let wall = Obstacle::Box { x: 30.0, y: 50.0, half_x: 0.5, half_y: 20.0, yaw: 0.0, height: 30.0 };
-    let scene = fixed_scene(vec![wall], vec![Vec3::new(20.0, 50.0, -10.0)], vec![Vec3::new(40.0, 50.0, -10.0)]);
+    let wall = Obstacle::Box {
+        x: 30.0,
+        y: 50.0,
+        half_x: 0.5,
+        half_y: 20.0,
+        yaw: 0.0,
+        height: 30.0,
+    };
+    let scene = fixed_scene(
+        vec![wall],
+        vec![Vec3::new(20.0, 50.0, -10.0)],
+        vec![Vec3::new(40.0, 50.0, -10.0)],
+    );
     for mode in [CollisionMode::Bounce, CollisionMode::Crash] {
-        let task = TaskConfig { collision: mode, max_steps: 60, ..quiet_task() };
-        let mut env = SwarmEnv::new(Arc::new(task.clone()), 1, SceneSource::Fixed(scene.clone()), 0, 0).unwrap();
+        let task = TaskConfig {
+            collision: mode,
+            max_steps: 60,
+            ..quiet_task()
+        };
+        let mut env = SwarmEnv::new(
+            Arc::new(task.clone()),
+            1,
+            SceneSource::Fixed(scene.clone()),
+            0,
+            0,
+        )
+        .unwrap();
         let mut b = Buffers::new(&task, 1);
         let mut penalties = 0.0;
         let mut terminated = false;
@@ -252,7 +336,10 @@ fn collisions_are_counted_once_per_contact_and_crash_mode_ends_the_drone() {
         let mut recs = Vec::new();
         env.drain_episodes(&mut recs);
         let r = recs[0];
-        assert_eq!(r.collisions_obstacle, 1, "{mode:?}: one contact, however long it lasts");
+        assert_eq!(
+            r.collisions_obstacle, 1,
+            "{mode:?}: one contact, however long it lasts"
+        );
         assert!((penalties - 1.0).abs() < 1e-6);
         assert_eq!(r.collision_penalty, 1.0);
         match mode {
@@ -268,18 +355,25 @@ fn collisions_are_counted_once_per_contact_and_crash_mode_ends_the_drone() {
 
 #[test]
 fn drones_flying_head_on_collide_and_are_separated() {
-    let task = TaskConfig { max_steps: 80, ..quiet_task() };
+    let task = TaskConfig {
+        max_steps: 80,
+        ..quiet_task()
+    };
     let scene = fixed_scene(
         vec![],
         vec![Vec3::new(40.0, 50.0, -10.0), Vec3::new(60.0, 50.0, -10.0)],
         vec![Vec3::new(60.0, 50.0, -10.0), Vec3::new(40.0, 50.0, -10.0)],
     );
-    let mut env = SwarmEnv::new(Arc::new(task.clone()), 2, SceneSource::Fixed(scene), 0, 0).unwrap();
+    let mut env =
+        SwarmEnv::new(Arc::new(task.clone()), 2, SceneSource::Fixed(scene), 0, 0).unwrap();
     let mut b = Buffers::new(&task, 2);
     for _ in 0..40 {
         env.step(&[1.0, 0.0, 0.0, -1.0, 0.0, 0.0], b.out()).unwrap();
         let gap = env.position(0).distance(env.position(1));
-        assert!(gap >= 0.6 - 1e-3, "spheres never overlap after a step: {gap}");
+        assert!(
+            gap >= 0.6 - 1e-3,
+            "spheres never overlap after a step: {gap}"
+        );
     }
     env.step(&[0.0; 6], b.out()).unwrap();
     let mut env2 = env;
@@ -290,13 +384,20 @@ fn drones_flying_head_on_collide_and_are_separated() {
     }
     for r in &recs {
         assert_eq!(r.collisions_drone, 1, "{r:?}");
-        assert!(r.min_separation < 0.61 && r.min_separation > 0.3, "{}", r.min_separation);
+        assert!(
+            r.min_separation < 0.61 && r.min_separation > 0.3,
+            "{}",
+            r.min_separation
+        );
     }
 }
 
 #[test]
 fn nan_actions_are_repaired_counted_and_never_reach_the_state() {
-    let task = TaskConfig { max_steps: 30, ..TaskConfig::default() };
+    let task = TaskConfig {
+        max_steps: 30,
+        ..TaskConfig::default()
+    };
     let mut v = VecEnv::new(task, 3, mixed_sources(2), 4, false).unwrap();
     let mut actions = vec![f32::NAN; 2 * 3 * 3];
     actions[0] = f32::INFINITY;
@@ -313,32 +414,53 @@ fn nan_actions_are_repaired_counted_and_never_reach_the_state() {
 
 #[test]
 fn auto_reset_writes_final_obs_and_starts_a_new_episode() {
-    let task = TaskConfig { max_steps: 10, ..TaskConfig::default() };
+    let task = TaskConfig {
+        max_steps: 10,
+        ..TaskConfig::default()
+    };
     let mut v = VecEnv::new(task, 2, mixed_sources(3), 8, true).unwrap();
     let first_scene = v.envs()[0].scene().clone();
     for step in 1..=10 {
-        v.step(&vec![0.3; 3 * 2 * 3]).unwrap();
+        v.step(&[0.3; 3 * 2 * 3]).unwrap();
         if step < 10 {
             assert!(v.env_done.iter().all(|&d| d == 0));
         }
     }
     assert!(v.env_done.iter().all(|&d| d == 1));
     assert!(v.truncated.iter().all(|&t| t == 1));
-    assert!(v.envs().iter().all(|e| e.step_in_episode() == 0 && e.episode() == 1));
-    assert_ne!(v.envs()[0].scene(), &first_scene, "a new scene for the new episode");
+    assert!(
+        v.envs()
+            .iter()
+            .all(|e| e.step_in_episode() == 0 && e.episode() == 1)
+    );
+    assert_ne!(
+        v.envs()[0].scene(),
+        &first_scene,
+        "a new scene for the new episode"
+    );
     assert_ne!(v.final_obs, v.obs);
     // The new episode's first observation carries no previous action or reward.
     let s = v.step_obs_len();
     for a in 0..6 {
         let ego = &v.obs[a * s..];
-        assert_eq!(&ego[TokenLayout::LAST_ACTION..TokenLayout::LAST_REWARD + 1], &[0.0; 4]);
+        assert_eq!(
+            &ego[TokenLayout::LAST_ACTION..TokenLayout::LAST_REWARD + 1],
+            &[0.0; 4]
+        );
         let fin = &v.final_obs[a * s..];
         assert!((fin[TokenLayout::LAST_ACTION] - 0.3).abs() < 1e-6);
     }
-    assert!(v.envs().iter().all(|e| (0..2).all(|i| e.status(i) == Status::Flying)));
+    assert!(
+        v.envs()
+            .iter()
+            .all(|e| (0..2).all(|i| e.status(i) == Status::Flying))
+    );
     let mut recs = Vec::new();
     v.drain_episodes(&mut recs);
     assert_eq!(recs.len(), 6);
-    assert!(recs.iter().all(|r| r.outcome == Outcome::TimedOut && r.steps == 10));
+    assert!(
+        recs.iter()
+            .all(|r| r.outcome == Outcome::TimedOut && r.steps == 10)
+    );
     let _ = RewardTerms::NAMES;
 }

@@ -18,30 +18,54 @@ fn check(kind: SceneKind, density: f32) {
         assert_eq!(scene.goals.len(), 8);
         for group in [&scene.starts, &scene.goals] {
             for (i, p) in group.iter().enumerate() {
-                assert!(world.in_bounds(*p, spec.drone_radius), "seed {seed}: {p:?} out of bounds");
-                assert!(!world.sphere_intersects(*p, spec.drone_radius), "seed {seed}: {p:?} inside an obstacle (parry)");
+                assert!(
+                    world.in_bounds(*p, spec.drone_radius),
+                    "seed {seed}: {p:?} out of bounds"
+                );
+                assert!(
+                    !world.sphere_intersects(*p, spec.drone_radius),
+                    "seed {seed}: {p:?} inside an obstacle (parry)"
+                );
                 for q in &group[i + 1..] {
-                    assert!(p.distance(*q) >= spec.min_separation, "seed {seed}: {p:?} and {q:?} too close");
+                    assert!(
+                        p.distance(*q) >= spec.min_separation,
+                        "seed {seed}: {p:?} and {q:?} too close"
+                    );
                 }
             }
         }
         // Every pair is connected on the raster; one pair per scene (rotating) is also
         // flown along its raster path and checked against parry3d's exact geometry.
-        let free = FreeSpace::build(&world, spec.drone_radius + 0.5 * std::f32::consts::FRAC_1_SQRT_2 + 0.05, 0.5);
+        let free = FreeSpace::build(
+            &world,
+            spec.drone_radius + 0.5 * std::f32::consts::FRAC_1_SQRT_2 + 0.05,
+            0.5,
+        );
         for (i, (s, g)) in scene.starts.iter().zip(&scene.goals).enumerate() {
-            assert!(free.connected((s.x, s.y), (g.x, g.y)), "seed {seed} drone {i}");
+            assert!(
+                free.connected((s.x, s.y), (g.x, g.y)),
+                "seed {seed} drone {i}"
+            );
         }
         let i = (seed % 8) as usize;
         let (s, g) = (scene.starts[i], scene.goals[i]);
-        let path = free.path((s.x, s.y), (g.x, g.y)).expect("connected pairs have a path");
+        let path = free
+            .path((s.x, s.y), (g.x, g.y))
+            .expect("connected pairs have a path");
         let mut points = vec![(s.x, s.y)];
         points.extend(path);
         points.push((g.x, g.y));
         for w in points.windows(2) {
-            let steps = ((w[1].0 - w[0].0).hypot(w[1].1 - w[0].1) / 0.25).ceil().max(1.0) as usize;
+            let steps = ((w[1].0 - w[0].0).hypot(w[1].1 - w[0].1) / 0.25)
+                .ceil()
+                .max(1.0) as usize;
             for k in 0..=steps {
                 let t = k as f32 / steps as f32;
-                let p = Vec3::new(w[0].0 + (w[1].0 - w[0].0) * t, w[0].1 + (w[1].1 - w[0].1) * t, s.z);
+                let p = Vec3::new(
+                    w[0].0 + (w[1].0 - w[0].0) * t,
+                    w[0].1 + (w[1].1 - w[0].1) * t,
+                    s.z,
+                );
                 assert!(
                     !world.sphere_intersects(p, spec.drone_radius),
                     "{kind} {density} seed {seed} drone {i}: path point {p:?} collides"
@@ -95,10 +119,21 @@ fn arena_size_is_configurable() {
             spec.arena = swarmpilot_sitl::geometry::Arena::square(size);
             let s = generate(&spec).unwrap_or_else(|e| panic!("{kind} {size}: {e}"));
             let cells = ((size / 5.0) as usize).pow(2);
-            let occupied: std::collections::BTreeSet<(i32, i32)> =
-                s.obstacles.iter().map(|o| ((o.centre().0 / 5.0) as i32, (o.centre().1 / 5.0) as i32)).collect();
-            assert!((occupied.len() as f32 / cells as f32 - density).abs() < 0.02, "{kind} {size}");
-            assert!(s.starts.iter().chain(&s.goals).all(|p| p.x < size && p.y < size));
+            let occupied: std::collections::BTreeSet<(i32, i32)> = s
+                .obstacles
+                .iter()
+                .map(|o| ((o.centre().0 / 5.0) as i32, (o.centre().1 / 5.0) as i32))
+                .collect();
+            assert!(
+                (occupied.len() as f32 / cells as f32 - density).abs() < 0.02,
+                "{kind} {size}"
+            );
+            assert!(
+                s.starts
+                    .iter()
+                    .chain(&s.goals)
+                    .all(|p| p.x < size && p.y < size)
+            );
         }
     }
 }

@@ -21,14 +21,23 @@ pub struct Arena {
 
 impl Default for Arena {
     fn default() -> Self {
-        Self { size_x: 100.0, size_y: 100.0, floor: 2.0, ceiling: 20.0 }
+        Self {
+            size_x: 100.0,
+            size_y: 100.0,
+            floor: 2.0,
+            ceiling: 20.0,
+        }
     }
 }
 
 impl Arena {
     /// An arena of the given horizontal size with the default 2-20 m flight band.
     pub fn square(size: f32) -> Self {
-        Self { size_x: size, size_y: size, ..Self::default() }
+        Self {
+            size_x: size,
+            size_y: size,
+            ..Self::default()
+        }
     }
 
     /// Checks the numbers make a usable arena; the message names the offending field.
@@ -45,16 +54,22 @@ impl Arena {
             }
         }
         if self.size_x < 10.0 || self.size_y < 10.0 {
-            return Err(("size_x", "the arena must be at least 10 m on each side".into()));
+            return Err((
+                "size_x",
+                "the arena must be at least 10 m on each side".into(),
+            ));
         }
         if self.floor < 0.0 {
             return Err(("floor", format!("must be >= 0 m, got {}", self.floor)));
         }
         if self.ceiling < self.floor + 1.0 {
-            return Err(("ceiling", format!(
-                "must be at least 1 m above floor ({}), got {}",
-                self.floor, self.ceiling
-            )));
+            return Err((
+                "ceiling",
+                format!(
+                    "must be at least 1 m above floor ({}), got {}",
+                    self.floor, self.ceiling
+                ),
+            ));
         }
         Ok(())
     }
@@ -102,7 +117,11 @@ impl Arena {
 
     /// The centre of the flight volume.
     pub fn centre(&self) -> Vec3 {
-        Vec3::new(self.size_x / 2.0, self.size_y / 2.0, -(self.floor + self.ceiling) / 2.0)
+        Vec3::new(
+            self.size_x / 2.0,
+            self.size_y / 2.0,
+            -(self.floor + self.ceiling) / 2.0,
+        )
     }
 }
 
@@ -134,10 +153,15 @@ mod tests {
 
     #[test]
     fn validate_names_field() {
-        let mut a = Arena::default();
-        a.ceiling = 1.0;
+        let mut a = Arena {
+            ceiling: 1.0,
+            ..Arena::default()
+        };
         assert_eq!(a.validate().unwrap_err().0, "ceiling");
-        a = Arena { size_x: f32::NAN, ..Arena::default() };
+        a = Arena {
+            size_x: f32::NAN,
+            ..Arena::default()
+        };
         assert_eq!(a.validate().unwrap_err().0, "size_x");
     }
 }

@@ -21,7 +21,13 @@ impl Grid {
         let nx = ((size_x / cell).ceil() as usize).max(1);
         let ny = ((size_y / cell).ceil() as usize).max(1);
         let mut counts = vec![0u32; nx * ny + 1];
-        let mut grid = Self { cell, nx, ny, starts: Vec::new(), items: Vec::new() };
+        let mut grid = Self {
+            cell,
+            nx,
+            ny,
+            starts: Vec::new(),
+            items: Vec::new(),
+        };
         for o in obstacles {
             grid.for_cells_of(o, |c| counts[c] += 1);
         }
@@ -72,7 +78,10 @@ impl Grid {
         let (ix1, iy1) = self.cell_of(x1, y1);
         for ix in ix0..=ix1 {
             let row = ix * self.ny;
-            let (a, b) = (self.starts[row + iy0] as usize, self.starts[row + iy1 + 1] as usize);
+            let (a, b) = (
+                self.starts[row + iy0] as usize,
+                self.starts[row + iy1 + 1] as usize,
+            );
             for &i in &self.items[a..b] {
                 f(i as usize);
             }
@@ -92,10 +101,27 @@ mod tests {
     #[test]
     fn finds_obstacles_in_overlapping_cells_only() {
         let obs = [
-            Obstacle::Cylinder { x: 2.0, y: 2.0, radius: 1.0, height: 5.0 },
-            Obstacle::Cylinder { x: 52.0, y: 52.0, radius: 1.0, height: 5.0 },
+            Obstacle::Cylinder {
+                x: 2.0,
+                y: 2.0,
+                radius: 1.0,
+                height: 5.0,
+            },
+            Obstacle::Cylinder {
+                x: 52.0,
+                y: 52.0,
+                radius: 1.0,
+                height: 5.0,
+            },
             // A long wall spanning many cells.
-            Obstacle::Box { x: 50.0, y: 20.0, half_x: 40.0, half_y: 0.2, yaw: 0.0, height: 5.0 },
+            Obstacle::Box {
+                x: 50.0,
+                y: 20.0,
+                half_x: 40.0,
+                half_y: 0.2,
+                yaw: 0.0,
+                height: 5.0,
+            },
         ];
         let g = Grid::build(&obs, 100.0, 100.0, 5.0);
         let mut seen = Vec::new();
@@ -109,6 +135,9 @@ mod tests {
         assert!(seen.contains(&2), "the wall runs through this cell");
         seen.clear();
         g.for_each_near(85.0, 30.0, 86.0, 31.0, |i| seen.push(i));
-        assert!(seen.is_empty(), "the thin wall is not bucketed far from its line");
+        assert!(
+            seen.is_empty(),
+            "the thin wall is not bucketed far from its line"
+        );
     }
 }

@@ -79,7 +79,12 @@ impl Obstacle {
     pub fn half_extents(&self) -> (f32, f32) {
         match *self {
             Obstacle::Cylinder { radius, .. } => (radius, radius),
-            Obstacle::Box { half_x, half_y, yaw, .. } => {
+            Obstacle::Box {
+                half_x,
+                half_y,
+                yaw,
+                ..
+            } => {
                 let (s, c) = yaw.sin_cos();
                 let (s, c) = (s.abs(), c.abs());
                 (c * half_x + s * half_y, s * half_x + c * half_y)
@@ -90,11 +95,19 @@ impl Obstacle {
     /// Checks dimensions; the error names the field.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         let (x, y) = self.centre();
-        let mut checks: Vec<(&'static str, f32, bool)> =
-            vec![("x", x, false), ("y", y, false), ("height", self.height(), true)];
+        let mut checks: Vec<(&'static str, f32, bool)> = vec![
+            ("x", x, false),
+            ("y", y, false),
+            ("height", self.height(), true),
+        ];
         match *self {
             Obstacle::Cylinder { radius, .. } => checks.push(("radius", radius, true)),
-            Obstacle::Box { half_x, half_y, yaw, .. } => {
+            Obstacle::Box {
+                half_x,
+                half_y,
+                yaw,
+                ..
+            } => {
                 checks.push(("half_x", half_x, true));
                 checks.push(("half_y", half_y, true));
                 checks.push(("yaw", yaw, false));
@@ -129,9 +142,19 @@ impl Obstacle {
             Obstacle::Cylinder { x, y, radius, .. } => {
                 let (dx, dy) = (px - x, py - y);
                 let r = (dx * dx + dy * dy).sqrt();
-                if r > 1e-9 { (r - radius, dx / r, dy / r) } else { (-radius, 1.0, 0.0) }
+                if r > 1e-9 {
+                    (r - radius, dx / r, dy / r)
+                } else {
+                    (-radius, 1.0, 0.0)
+                }
             }
-            Obstacle::Box { x, y, half_x, half_y, .. } => {
+            Obstacle::Box {
+                x,
+                y,
+                half_x,
+                half_y,
+                ..
+            } => {
                 let (wx, wy) = (px - x, py - y);
                 // World to box frame: rotate by -yaw.
                 let (lx, ly) = (c * wx + s * wy, -s * wx + c * wy);
@@ -169,22 +192,42 @@ impl Obstacle {
         if above > 0.0 {
             if d2 > 0.0 {
                 let d = (d2 * d2 + above * above).sqrt();
-                Proximity { distance: d, normal: Vec3::new(nx * d2 / d, ny * d2 / d, -above / d) }
+                Proximity {
+                    distance: d,
+                    normal: Vec3::new(nx * d2 / d, ny * d2 / d, -above / d),
+                }
             } else {
-                Proximity { distance: above, normal: -Vec3::Z }
+                Proximity {
+                    distance: above,
+                    normal: -Vec3::Z,
+                }
             }
         } else if d2 <= 0.0 && -above < -d2 {
             // Inside, and nearer the top face than any side.
-            Proximity { distance: above, normal: -Vec3::Z }
+            Proximity {
+                distance: above,
+                normal: -Vec3::Z,
+            }
         } else {
-            Proximity { distance: d2, normal: Vec3::new(nx, ny, 0.0) }
+            Proximity {
+                distance: d2,
+                normal: Vec3::new(nx, ny, 0.0),
+            }
         }
     }
 
     /// Distance along the horizontal unit direction `(dx, dy)` from `(ox, oy)` at altitude `alt`
     /// to the obstacle, if it is hit within `max` metres. A ray starting inside hits at 0.
     #[inline]
-    pub fn horizontal_hit(&self, ox: f32, oy: f32, alt: f32, dx: f32, dy: f32, max: f32) -> Option<f32> {
+    pub fn horizontal_hit(
+        &self,
+        ox: f32,
+        oy: f32,
+        alt: f32,
+        dx: f32,
+        dy: f32,
+        max: f32,
+    ) -> Option<f32> {
         if alt > self.height() || alt < 0.0 {
             return None;
         }
@@ -206,7 +249,14 @@ impl Obstacle {
                 let t = b - disc.sqrt();
                 (t <= max).then_some(t)
             }
-            Obstacle::Box { x, y, half_x, half_y, yaw, .. } => {
+            Obstacle::Box {
+                x,
+                y,
+                half_x,
+                half_y,
+                yaw,
+                ..
+            } => {
                 let (s, c) = yaw.sin_cos();
                 let (wx, wy) = (ox - x, oy - y);
                 let (lx, ly) = (c * wx + s * wy, -s * wx + c * wy);
@@ -243,9 +293,19 @@ impl Obstacle {
             Obstacle::Cylinder { x, y, radius, .. } => {
                 // parry's cylinders stand along +Y; turn them to stand along Z.
                 let rot = Rot3::from_rotation_x(std::f32::consts::FRAC_PI_2);
-                (SharedShape::cylinder(h / 2.0, radius), Pose::from_parts(Vec3::new(x, y, -h / 2.0), rot))
+                (
+                    SharedShape::cylinder(h / 2.0, radius),
+                    Pose::from_parts(Vec3::new(x, y, -h / 2.0), rot),
+                )
             }
-            Obstacle::Box { x, y, half_x, half_y, yaw, .. } => {
+            Obstacle::Box {
+                x,
+                y,
+                half_x,
+                half_y,
+                yaw,
+                ..
+            } => {
                 let rot = Rot3::from_rotation_z(yaw);
                 (
                     SharedShape::cuboid(half_x, half_y, h / 2.0),
@@ -261,7 +321,12 @@ mod tests {
     use super::*;
 
     fn cyl() -> Obstacle {
-        Obstacle::Cylinder { x: 10.0, y: 10.0, radius: 1.0, height: 15.0 }
+        Obstacle::Cylinder {
+            x: 10.0,
+            y: 10.0,
+            radius: 1.0,
+            height: 15.0,
+        }
     }
 
     #[test]
@@ -279,7 +344,14 @@ mod tests {
 
     #[test]
     fn yawed_box_distance() {
-        let b = Obstacle::Box { x: 0.0, y: 0.0, half_x: 2.0, half_y: 1.0, yaw: std::f32::consts::FRAC_PI_2, height: 10.0 };
+        let b = Obstacle::Box {
+            x: 0.0,
+            y: 0.0,
+            half_x: 2.0,
+            half_y: 1.0,
+            yaw: std::f32::consts::FRAC_PI_2,
+            height: 10.0,
+        };
         // Rotated 90 degrees: its long side now runs east-west.
         let p = b.proximity(Vec3::new(3.0, 0.0, -5.0));
         assert!((p.distance - 2.0).abs() < 1e-5, "{p:?}");
@@ -292,19 +364,50 @@ mod tests {
     fn horizontal_rays() {
         let c = cyl();
         assert!((c.horizontal_hit(0.0, 10.0, 5.0, 1.0, 0.0, 20.0).unwrap() - 9.0).abs() < 1e-5);
-        assert_eq!(c.horizontal_hit(0.0, 10.0, 5.0, -1.0, 0.0, 20.0), None, "behind");
-        assert_eq!(c.horizontal_hit(0.0, 10.0, 5.0, 1.0, 0.0, 8.0), None, "out of range");
-        assert_eq!(c.horizontal_hit(0.0, 10.0, 16.0, 1.0, 0.0, 20.0), None, "over the top");
-        let b = Obstacle::Box { x: 10.0, y: 0.0, half_x: 1.0, half_y: 1.0, yaw: 0.0, height: 10.0 };
+        assert_eq!(
+            c.horizontal_hit(0.0, 10.0, 5.0, -1.0, 0.0, 20.0),
+            None,
+            "behind"
+        );
+        assert_eq!(
+            c.horizontal_hit(0.0, 10.0, 5.0, 1.0, 0.0, 8.0),
+            None,
+            "out of range"
+        );
+        assert_eq!(
+            c.horizontal_hit(0.0, 10.0, 16.0, 1.0, 0.0, 20.0),
+            None,
+            "over the top"
+        );
+        let b = Obstacle::Box {
+            x: 10.0,
+            y: 0.0,
+            half_x: 1.0,
+            half_y: 1.0,
+            yaw: 0.0,
+            height: 10.0,
+        };
         assert!((b.horizontal_hit(0.0, 0.0, 5.0, 1.0, 0.0, 20.0).unwrap() - 9.0).abs() < 1e-5);
         assert_eq!(b.horizontal_hit(0.0, 2.0, 5.0, 1.0, 0.0, 20.0), None);
     }
 
     #[test]
     fn validate_rejects_bad_numbers() {
-        let bad = Obstacle::Cylinder { x: 0.0, y: 0.0, radius: -1.0, height: 3.0 };
+        let bad = Obstacle::Cylinder {
+            x: 0.0,
+            y: 0.0,
+            radius: -1.0,
+            height: 3.0,
+        };
         assert_eq!(bad.validate().unwrap_err().0, "radius");
-        let bad = Obstacle::Box { x: f32::NAN, y: 0.0, half_x: 1.0, half_y: 1.0, yaw: 0.0, height: 3.0 };
+        let bad = Obstacle::Box {
+            x: f32::NAN,
+            y: 0.0,
+            half_x: 1.0,
+            half_y: 1.0,
+            yaw: 0.0,
+            height: 3.0,
+        };
         assert_eq!(bad.validate().unwrap_err().0, "x");
     }
 }

@@ -34,7 +34,11 @@ impl From<SensorSpec> for RangeSensor {
 
 impl From<RangeSensor> for SensorSpec {
     fn from(s: RangeSensor) -> Self {
-        SensorSpec { rays: s.rays, max_range: s.max_range, walls: s.walls }
+        SensorSpec {
+            rays: s.rays,
+            max_range: s.max_range,
+            walls: s.walls,
+        }
     }
 }
 
@@ -56,7 +60,14 @@ impl RangeSensor {
             .collect::<Vec<(f32, f32)>>();
         let dx = dirs.iter().map(|d| d.0).collect();
         let dy = dirs.iter().map(|d| d.1).collect();
-        Self { rays, max_range, walls, dirs, dx, dy }
+        Self {
+            rays,
+            max_range,
+            walls,
+            dirs,
+            dx,
+            dy,
+        }
     }
 
     /// Number of rays K.

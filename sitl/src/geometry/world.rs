@@ -39,7 +39,8 @@ impl World {
     /// Builds the grid and the BVH over `obstacles`.
     pub fn new(arena: Arena, obstacles: Vec<Obstacle>) -> Self {
         let grid = Grid::build(&obstacles, arena.size_x, arena.size_y, GRID_CELL);
-        let shapes: Vec<(SharedShape, Pose)> = obstacles.iter().map(Obstacle::parry_shape).collect();
+        let shapes: Vec<(SharedShape, Pose)> =
+            obstacles.iter().map(Obstacle::parry_shape).collect();
         let aabbs: Vec<Aabb> = shapes.iter().map(|(s, p)| s.compute_aabb(p)).collect();
         let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &aabbs);
         let max_height = obstacles.iter().map(Obstacle::height).fold(0.0, f32::max);
@@ -53,7 +54,15 @@ impl World {
                 Obstacle::Cylinder { .. } => (1.0, 0.0),
             })
             .collect();
-        Self { arena, obstacles, grid, bvh, shapes, yaw, max_height }
+        Self {
+            arena,
+            obstacles,
+            grid,
+            bvh,
+            shapes,
+            yaw,
+            max_height,
+        }
     }
 
     /// The arena.
@@ -109,7 +118,11 @@ impl World {
                         let b = rx * dx + ry * dy;
                         let disc = b * b - c0;
                         let t = b - disc.max(0.0).sqrt();
-                        let t = if b > 0.0 && disc >= 0.0 { t } else { f32::INFINITY };
+                        let t = if b > 0.0 && disc >= 0.0 {
+                            t
+                        } else {
+                            f32::INFINITY
+                        };
                         *o = o.min(t);
                     }
                 }
@@ -124,7 +137,11 @@ impl World {
                         let (ay, by) = ((-half_y - ly) * iy, (half_y - ly) * iy);
                         let near = ax.min(bx).max(ay.min(by));
                         let far = ax.max(bx).min(ay.max(by));
-                        let t = if near <= far && far >= 0.0 { near.max(0.0) } else { f32::INFINITY };
+                        let t = if near <= far && far >= 0.0 {
+                            near.max(0.0)
+                        } else {
+                            f32::INFINITY
+                        };
                         *o = o.min(t);
                     }
                 }
@@ -139,19 +156,25 @@ impl World {
         if -p.z - radius > self.max_height {
             return None;
         }
-        self.grid.for_each_near(p.x - radius, p.y - radius, p.x + radius, p.y + radius, |i| {
-            let o = &self.obstacles[i];
-            let (cx, cy) = o.centre();
-            let reach = o.bounding_radius() + radius;
-            if (cx - p.x).powi(2) + (cy - p.y).powi(2) >= reach * reach {
-                return;
-            }
-            let (c, s) = self.yaw[i];
-            let prox = o.proximity_cs(p, c, s);
-            if prox.distance < radius && best.is_none_or(|(_, b)| prox.distance < b.distance) {
-                best = Some((i, prox));
-            }
-        });
+        self.grid.for_each_near(
+            p.x - radius,
+            p.y - radius,
+            p.x + radius,
+            p.y + radius,
+            |i| {
+                let o = &self.obstacles[i];
+                let (cx, cy) = o.centre();
+                let reach = o.bounding_radius() + radius;
+                if (cx - p.x).powi(2) + (cy - p.y).powi(2) >= reach * reach {
+                    return;
+                }
+                let (c, s) = self.yaw[i];
+                let prox = o.proximity_cs(p, c, s);
+                if prox.distance < radius && best.is_none_or(|(_, b)| prox.distance < b.distance) {
+                    best = Some((i, prox));
+                }
+            },
+        );
         best
     }
 
@@ -159,10 +182,11 @@ impl World {
     /// out to `max` metres; returns `max` when nothing is nearer.
     pub fn clearance_fast(&self, p: Vec3, max: f32) -> f32 {
         let mut best = max;
-        self.grid.for_each_near(p.x - max, p.y - max, p.x + max, p.y + max, |i| {
-            let (c, s) = self.yaw[i];
-            best = best.min(self.obstacles[i].proximity_cs(p, c, s).distance.max(0.0));
-        });
+        self.grid
+            .for_each_near(p.x - max, p.y - max, p.x + max, p.y + max, |i| {
+                let (c, s) = self.yaw[i];
+                best = best.min(self.obstacles[i].proximity_cs(p, c, s).distance.max(0.0));
+            });
         best
     }
 
@@ -219,7 +243,12 @@ mod tests {
                 let (x, y) = (r.random_range(5.0..95.0), r.random_range(5.0..95.0));
                 let height = r.random_range(3.0..25.0);
                 if i % 2 == 0 {
-                    Obstacle::Cylinder { x, y, radius: r.random_range(0.3..2.0), height }
+                    Obstacle::Cylinder {
+                        x,
+                        y,
+                        radius: r.random_range(0.3..2.0),
+                        height,
+                    }
                 } else {
                     Obstacle::Box {
                         x,
@@ -247,7 +276,11 @@ mod tests {
             let w = random_world(seed);
             let mut r = rng::stream(seed, 1);
             for _ in 0..200 {
-                let p = Vec3::new(r.random_range(0.0..100.0), r.random_range(0.0..100.0), -r.random_range(2.0..20.0));
+                let p = Vec3::new(
+                    r.random_range(0.0..100.0),
+                    r.random_range(0.0..100.0),
+                    -r.random_range(2.0..20.0),
+                );
                 if w.sphere_intersects(p, 0.01) {
                     continue;
                 }
@@ -255,14 +288,26 @@ mod tests {
                 for (k, &got) in out.iter().enumerate() {
                     let (dx, dy) = sensor.dir(k);
                     // Brute force over every obstacle: checks the grid and the angular culling.
-                    let brute = w.obstacles().iter().filter_map(|o| o.horizontal_hit(p.x, p.y, -p.z, dx, dy, 12.0)).fold(12.0f32, f32::min);
-                    assert!((got - brute).abs() < 1e-5, "seed {seed} p {p:?} ray {k}: fast {got} brute {brute}");
-                    let want = w.cast_ray(p, Vec3::new(dx, dy, 0.0), 12.0).map_or(12.0, |h| h.1);
+                    let brute = w
+                        .obstacles()
+                        .iter()
+                        .filter_map(|o| o.horizontal_hit(p.x, p.y, -p.z, dx, dy, 12.0))
+                        .fold(12.0f32, f32::min);
+                    assert!(
+                        (got - brute).abs() < 1e-5,
+                        "seed {seed} p {p:?} ray {k}: fast {got} brute {brute}"
+                    );
+                    let want = w
+                        .cast_ray(p, Vec3::new(dx, dy, 0.0), 12.0)
+                        .map_or(12.0, |h| h.1);
                     // parry casts rays on cylinders by GJK, which stops a fraction of a
                     // millimetre off the surface: at grazing incidence that is millimetres
                     // along the ray. The closed form is exact, so allow that and count it.
                     let err = (got - want).abs();
-                    assert!(err < 5e-2, "seed {seed} p {p:?} ray {k}: fast {got} parry {want}");
+                    assert!(
+                        err < 5e-2,
+                        "seed {seed} p {p:?} ray {k}: fast {got} parry {want}"
+                    );
                     if err > 1e-3 {
                         loose += 1;
                     }
@@ -272,8 +317,13 @@ mod tests {
             }
         }
         assert!(checked > 50_000);
-        assert!(loose * 200 < checked, "{loose} of {checked} rays differ by over 1 mm");
-        eprintln!("largest fast-vs-parry range difference: {worst} m over {checked} rays, {loose} over 1 mm");
+        assert!(
+            loose * 200 < checked,
+            "{loose} of {checked} rays differ by over 1 mm"
+        );
+        eprintln!(
+            "largest fast-vs-parry range difference: {worst} m over {checked} rays, {loose} over 1 mm"
+        );
     }
 
     /// Fast contact and clearance agree with parry3d's intersection and projection.
@@ -283,7 +333,11 @@ mod tests {
             let w = random_world(seed);
             let mut r = rng::stream(seed, 2);
             for _ in 0..500 {
-                let p = Vec3::new(r.random_range(0.0..100.0), r.random_range(0.0..100.0), -r.random_range(0.5..28.0));
+                let p = Vec3::new(
+                    r.random_range(0.0..100.0),
+                    r.random_range(0.0..100.0),
+                    -r.random_range(0.5..28.0),
+                );
                 let rad = r.random_range(0.1..1.5);
                 let fast = w.obstacle_contact(p, rad).is_some();
                 let parry = w.sphere_intersects(p, rad);
@@ -293,7 +347,10 @@ mod tests {
                     assert_eq!(fast, parry, "seed {seed} p {p:?} r {rad} clearance {clear}");
                 }
                 let want = w.nearest_obstacle(p, 30.0).map_or(30.0, |h| h.1);
-                assert!((clear - want).abs() < 2e-3, "clearance fast {clear} parry {want}");
+                assert!(
+                    (clear - want).abs() < 2e-3,
+                    "clearance fast {clear} parry {want}"
+                );
             }
         }
     }

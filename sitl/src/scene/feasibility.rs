@@ -35,7 +35,9 @@ impl FreeSpace {
             let (cx, cy) = o.centre();
             let (hx, hy) = o.half_extents();
             let lo = |c: f32, h: f32| (((c - h - inflate) / res - 0.5).floor().max(0.0)) as usize;
-            let hi = |c: f32, h: f32, n: usize| ((((c + h + inflate) / res - 0.5).ceil().max(0.0)) as usize).min(n - 1);
+            let hi = |c: f32, h: f32, n: usize| {
+                ((((c + h + inflate) / res - 0.5).ceil().max(0.0)) as usize).min(n - 1)
+            };
             if cx + hx + inflate < 0.0 || cy + hy + inflate < 0.0 {
                 continue;
             }
@@ -79,7 +81,12 @@ impl FreeSpace {
                 }
             }
         }
-        Self { res, nx, ny, labels }
+        Self {
+            res,
+            nx,
+            ny,
+            labels,
+        }
     }
 
     /// The component holding the cell of `(x, y)`, or `None` if that cell is blocked.
@@ -141,7 +148,10 @@ impl FreeSpace {
         let mut out = Vec::new();
         let mut c = goal;
         loop {
-            out.push(((c / self.ny) as f32 * self.res + self.res / 2.0, (c % self.ny) as f32 * self.res + self.res / 2.0));
+            out.push((
+                (c / self.ny) as f32 * self.res + self.res / 2.0,
+                (c % self.ny) as f32 * self.res + self.res / 2.0,
+            ));
             if c == start {
                 break;
             }
@@ -166,7 +176,14 @@ mod tests {
     #[test]
     fn a_full_wall_disconnects_and_a_gap_reconnects() {
         let arena = Arena::square(40.0);
-        let wall = |half_y: f32, y: f32| Obstacle::Box { x: 20.0, y, half_x: 0.2, half_y, yaw: 0.0, height: 30.0 };
+        let wall = |half_y: f32, y: f32| Obstacle::Box {
+            x: 20.0,
+            y,
+            half_x: 0.2,
+            half_y,
+            yaw: 0.0,
+            height: 30.0,
+        };
         let blocked = World::new(arena, vec![wall(20.0, 20.0)]);
         let fs = FreeSpace::build(&blocked, 0.6, 0.5);
         assert!(!fs.connected((5.0, 20.0), (35.0, 20.0)));
@@ -180,7 +197,11 @@ mod tests {
         for w in path.windows(2) {
             for s in 0..=10 {
                 let t = s as f32 / 10.0;
-                let p = Vec3::new(w[0].0 + (w[1].0 - w[0].0) * t, w[0].1 + (w[1].1 - w[0].1) * t, -10.0);
+                let p = Vec3::new(
+                    w[0].0 + (w[1].0 - w[0].0) * t,
+                    w[0].1 + (w[1].1 - w[0].1) * t,
+                    -10.0,
+                );
                 assert!(!gapped.sphere_intersects(p, 0.3), "{p:?}");
             }
         }

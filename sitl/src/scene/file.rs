@@ -58,7 +58,7 @@ pub const FORMAT: u32 = 1;
 #[derive(Debug, thiserror::Error)]
 pub enum SceneFileError {
     /// The file could not be read or written.
-    #[error("{path}: {action}: {source}")]
+    #[error("{path}: {action}")]
     Io {
         /// File.
         path: PathBuf,
@@ -95,7 +95,9 @@ impl SceneFileError {
     /// The field at fault, if the error is about one.
     pub fn field(&self) -> Option<&str> {
         match self {
-            SceneFileError::Syntax { field, .. } | SceneFileError::Invalid { field, .. } => Some(field),
+            SceneFileError::Syntax { field, .. } | SceneFileError::Invalid { field, .. } => {
+                Some(field)
+            }
             SceneFileError::Io { .. } => None,
         }
     }
@@ -150,7 +152,12 @@ enum Shape {
 impl From<&Obstacle> for FileObstacle {
     fn from(o: &Obstacle) -> Self {
         match *o {
-            Obstacle::Cylinder { x, y, radius, height } => FileObstacle {
+            Obstacle::Cylinder {
+                x,
+                y,
+                radius,
+                height,
+            } => FileObstacle {
                 shape: Shape::Cylinder,
                 x,
                 y,
@@ -160,7 +167,14 @@ impl From<&Obstacle> for FileObstacle {
                 half_y: None,
                 yaw: None,
             },
-            Obstacle::Box { x, y, half_x, half_y, yaw, height } => FileObstacle {
+            Obstacle::Box {
+                x,
+                y,
+                half_x,
+                half_y,
+                yaw,
+                height,
+            } => FileObstacle {
                 shape: Shape::Box,
                 x,
                 y,
@@ -189,7 +203,12 @@ impl FileObstacle {
                 refuse(self.half_x, "half_x", "cylinder")?;
                 refuse(self.half_y, "half_y", "cylinder")?;
                 refuse(self.yaw, "yaw", "cylinder")?;
-                Obstacle::Cylinder { x: self.x, y: self.y, radius: need(self.radius, "radius", "cylinder")?, height: self.height }
+                Obstacle::Cylinder {
+                    x: self.x,
+                    y: self.y,
+                    radius: need(self.radius, "radius", "cylinder")?,
+                    height: self.height,
+                }
             }
             Shape::Box => {
                 refuse(self.radius, "radius", "box")?;
@@ -238,7 +257,10 @@ pub fn to_toml(scene: &Scene) -> String {
             .starts
             .iter()
             .zip(&scene.goals)
-            .map(|(s, g)| FileDrone { start: from_ned(*s), goal: from_ned(*g) })
+            .map(|(s, g)| FileDrone {
+                start: from_ned(*s),
+                goal: from_ned(*g),
+            })
             .collect(),
     };
     toml::to_string(&f).expect("a scene always serialises: it holds only numbers and strings")
@@ -246,21 +268,29 @@ pub fn to_toml(scene: &Scene) -> String {
 
 /// Writes `scene` to `path`.
 pub fn save(scene: &Scene, path: &Path) -> Result<(), SceneFileError> {
-    std::fs::write(path, to_toml(scene))
-        .map_err(|source| SceneFileError::Io { path: path.to_owned(), action: "cannot write", source })
+    std::fs::write(path, to_toml(scene)).map_err(|source| SceneFileError::Io {
+        path: path.to_owned(),
+        action: "cannot write",
+        source,
+    })
 }
 
 /// Reads and validates the scene file at `path`.
 pub fn load(path: &Path) -> Result<Scene, SceneFileError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| SceneFileError::Io { path: path.to_owned(), action: "cannot read", source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| SceneFileError::Io {
+        path: path.to_owned(),
+        action: "cannot read",
+        source,
+    })?;
     parse(&text, path)
 }
 
 /// Parses and validates scene-file text; `path` is only used in error messages.
 pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneFileError> {
     let line_of = |span: Option<std::ops::Range<usize>>| {
-        span.map_or(0, |s| text[..s.start.min(text.len())].matches('\n').count() + 1)
+        span.map_or(0, |s| {
+            text[..s.start.min(text.len())].matches('\n').count() + 1
+        })
     };
     let de = toml::Deserializer::parse(text).map_err(|e| SceneFileError::Syntax {
         path: path.to_owned(),
@@ -268,52 +298,93 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneFileError> {
         field: ".".into(),
         problem: e.message().to_owned(),
     })?;
-    let f: FileScene = serde_path_to_error::deserialize(de).map_err(|e| SceneFileError::Syntax {
+    let f: FileScene =
+        serde_path_to_error::deserialize(de).map_err(|e| SceneFileError::Syntax {
+            path: path.to_owned(),
+            line: line_of(e.inner().span()),
+            field: e.path().to_string(),
+            problem: e.inner().message().to_owned(),
+        })?;
+    let invalid = |field: String, problem: String| SceneFileError::Invalid {
         path: path.to_owned(),
-        line: line_of(e.inner().span()),
-        field: e.path().to_string(),
-        problem: e.inner().message().to_owned(),
-    })?;
-    let invalid = |field: String, problem: String| SceneFileError::Invalid { path: path.to_owned(), field, problem };
+        field,
+        problem,
+    };
     if f.format != FORMAT {
-        return Err(invalid("format".into(), format!("this build reads format {FORMAT}, the file is format {}", f.format)));
+        return Err(invalid(
+            "format".into(),
+            format!(
+                "this build reads format {FORMAT}, the file is format {}",
+                f.format
+            ),
+        ));
     }
-    f.arena.validate().map_err(|(field, problem)| invalid(format!("arena.{field}"), problem))?;
-    for (name, v) in [("origin.lat", f.origin.lat), ("origin.lon", f.origin.lon), ("origin.alt", f.origin.alt)] {
+    f.arena
+        .validate()
+        .map_err(|(field, problem)| invalid(format!("arena.{field}"), problem))?;
+    for (name, v) in [
+        ("origin.lat", f.origin.lat),
+        ("origin.lon", f.origin.lon),
+        ("origin.alt", f.origin.alt),
+    ] {
         if !v.is_finite() {
-            return Err(invalid(name.into(), format!("must be a finite number, got {v}")));
+            return Err(invalid(
+                name.into(),
+                format!("must be a finite number, got {v}"),
+            ));
         }
     }
     if f.origin.lat.abs() > 90.0 {
-        return Err(invalid("origin.lat".into(), format!("must be within [-90, 90] degrees, got {}", f.origin.lat)));
+        return Err(invalid(
+            "origin.lat".into(),
+            format!("must be within [-90, 90] degrees, got {}", f.origin.lat),
+        ));
     }
     if f.origin.lon.abs() > 180.0 {
-        return Err(invalid("origin.lon".into(), format!("must be within [-180, 180] degrees, got {}", f.origin.lon)));
+        return Err(invalid(
+            "origin.lon".into(),
+            format!("must be within [-180, 180] degrees, got {}", f.origin.lon),
+        ));
     }
     if let Some(d) = f.density
         && !(0.0..=1.0).contains(&d)
     {
-        return Err(invalid("density".into(), format!("must be a share in [0, 1], got {d}")));
+        return Err(invalid(
+            "density".into(),
+            format!("must be a share in [0, 1], got {d}"),
+        ));
     }
     let obstacles = f
         .obstacles
         .iter()
         .enumerate()
-        .map(|(i, o)| o.to_obstacle().map_err(|(field, problem)| invalid(format!("obstacles[{i}].{field}"), problem)))
+        .map(|(i, o)| {
+            o.to_obstacle()
+                .map_err(|(field, problem)| invalid(format!("obstacles[{i}].{field}"), problem))
+        })
         .collect::<Result<Vec<_>, _>>()?;
     let world = crate::geometry::World::new(f.arena, obstacles);
     for (i, d) in f.drones.iter().enumerate() {
         for (what, p) in [("start", d.start), ("goal", d.goal)] {
             let field = format!("drones[{i}].{what}");
             if p.iter().any(|v| !v.is_finite()) {
-                return Err(invalid(field, format!("must be three finite numbers, got {p:?}")));
+                return Err(invalid(
+                    field,
+                    format!("must be three finite numbers, got {p:?}"),
+                ));
             }
             let q = to_ned(p);
             if world.arena().inner_distance(q).0 < 0.0 {
-                return Err(invalid(field, format!("{p:?} lies outside the arena or its flight band")));
+                return Err(invalid(
+                    field,
+                    format!("{p:?} lies outside the arena or its flight band"),
+                ));
             }
             if let Some((o, _)) = world.obstacle_contact(q, 0.3) {
-                return Err(invalid(field, format!("{p:?} lies within 0.3 m of obstacles[{o}]")));
+                return Err(invalid(
+                    field,
+                    format!("{p:?} lies within 0.3 m of obstacles[{o}]"),
+                ));
             }
         }
     }
@@ -396,17 +467,37 @@ goal = [45.0, 45.0, 5.0]
     #[test]
     fn malformed_files_name_file_field_and_problem() {
         let cases: &[(&str, &str, &str)] = &[
-            (r#"radius = 1.0"#, r#"radius = "big""#, "obstacles[0].radius"),
+            (
+                r#"radius = 1.0"#,
+                r#"radius = "big""#,
+                "obstacles[0].radius",
+            ),
             (r#"radius = 1.0"#, r#"radius = -1.0"#, "obstacles[0].radius"),
             (r#"radius = 1.0"#, r#"radiuss = 1.0"#, "obstacles[0]"),
             (r#"radius = 1.0"#, r#"half_x = 1.0"#, "obstacles[0].half_x"),
-            (r#"shape = "box""#, r#"shape = "sphere""#, "obstacles[1].shape"),
+            (
+                r#"shape = "box""#,
+                r#"shape = "sphere""#,
+                "obstacles[1].shape",
+            ),
             (r#"half_y = 2.0"#, r#"yaw = 0.1"#, "obstacles[1].half_y"),
             (r#"ceiling = 20.0"#, r#"ceiling = 1.0"#, "arena.ceiling"),
             (r#"format = 1"#, r#"format = 2"#, "format"),
-            (r#"goal = [45.0, 45.0, 5.0]"#, r#"goal = [45.0, 45.0]"#, "drones[0].goal"),
-            (r#"goal = [45.0, 45.0, 5.0]"#, r#"goal = [10.0, 10.0, 5.0]"#, "drones[0].goal"),
-            (r#"start = [3.0, 3.0, 5.0]"#, r#"start = [3.0, 3.0, 50.0]"#, "drones[0].start"),
+            (
+                r#"goal = [45.0, 45.0, 5.0]"#,
+                r#"goal = [45.0, 45.0]"#,
+                "drones[0].goal",
+            ),
+            (
+                r#"goal = [45.0, 45.0, 5.0]"#,
+                r#"goal = [10.0, 10.0, 5.0]"#,
+                "drones[0].goal",
+            ),
+            (
+                r#"start = [3.0, 3.0, 5.0]"#,
+                r#"start = [3.0, 3.0, 50.0]"#,
+                "drones[0].start",
+            ),
             (r#"size_y = 50.0"#, r#""#, "arena"),
         ];
         for (from, to, field) in cases {
@@ -414,7 +505,10 @@ goal = [45.0, 45.0, 5.0]
             let e = err(&GOOD.replacen(from, to, 1));
             let msg = e.to_string();
             assert!(msg.starts_with("maps/bad.toml"), "{msg}");
-            assert!(e.field().is_some_and(|f| f.starts_with(field)), "wanted field {field}, got: {msg}");
+            assert!(
+                e.field().is_some_and(|f| f.starts_with(field)),
+                "wanted field {field}, got: {msg}"
+            );
         }
         let e = err("format = 1\nname = \"x\"\n[arena\n");
         assert!(e.to_string().contains("maps/bad.toml:3"), "{e}");
@@ -423,6 +517,10 @@ goal = [45.0, 45.0, 5.0]
     #[test]
     fn missing_file_names_the_path() {
         let e = load(Path::new("/nonexistent/scene.toml")).unwrap_err();
-        assert!(e.to_string().starts_with("/nonexistent/scene.toml: cannot read"), "{e}");
+        assert!(
+            e.to_string()
+                .starts_with("/nonexistent/scene.toml: cannot read"),
+            "{e}"
+        );
     }
 }

@@ -48,7 +48,15 @@ pub struct SceneSpec {
 impl SceneSpec {
     /// A spec with the default arena, 3 m separation and 0.3 m drones.
     pub fn new(kind: SceneKind, density: f32, drones: usize, seed: u64) -> Self {
-        Self { kind, density, arena: Arena::default(), drones, min_separation: 3.0, drone_radius: 0.3, seed }
+        Self {
+            kind,
+            density,
+            arena: Arena::default(),
+            drones,
+            min_separation: 3.0,
+            drone_radius: 0.3,
+            seed,
+        }
     }
 }
 
@@ -64,7 +72,9 @@ pub enum GenerateError {
         problem: String,
     },
     /// The density asks for more obstacle cells than the layout can hold.
-    #[error("density {density}: the {kind} layout of this arena holds at most {max} of {cells} cells ({share:.0}%)")]
+    #[error(
+        "density {density}: the {kind} layout of this arena holds at most {max} of {cells} cells ({share:.0}%)"
+    )]
     TooDense {
         /// Scene family.
         kind: SceneKind,
@@ -119,19 +129,25 @@ impl Layout {
     }
 
     fn is_spawn_row(&self, travel: Travel, ix: usize, iy: usize) -> bool {
-        let (i, n) = if travel.axis == 0 { (ix, self.nx) } else { (iy, self.ny) };
+        let (i, n) = if travel.axis == 0 {
+            (ix, self.nx)
+        } else {
+            (iy, self.ny)
+        };
         i == 0 || i + 1 == n
     }
 
     fn is_street(&self, ix: usize, iy: usize) -> bool {
-        let street = |i: usize, n: usize| i % 5 == 0 || i + 1 == n;
+        let street = |i: usize, n: usize| i.is_multiple_of(5) || i + 1 == n;
         street(ix, self.nx) || street(iy, self.ny)
     }
 }
 
 /// Generates the scene of `spec`: deterministic, feasible, or an error saying why not.
 pub fn generate(spec: &SceneSpec) -> Result<Scene, GenerateError> {
-    spec.arena.validate().map_err(|(field, problem)| GenerateError::Arena { field, problem })?;
+    spec.arena
+        .validate()
+        .map_err(|(field, problem)| GenerateError::Arena { field, problem })?;
     let layout = Layout {
         nx: ((spec.arena.size_x / CELL).floor() as usize).max(3),
         ny: ((spec.arena.size_y / CELL).floor() as usize).max(3),
@@ -140,12 +156,19 @@ pub fn generate(spec: &SceneSpec) -> Result<Scene, GenerateError> {
     let target = (spec.density.clamp(0.0, 1.0) * cells as f32).round() as usize;
     let kind_id = spec.kind as u64 + 1;
     for attempt in 0..ATTEMPTS {
-        let mut r = rng::stream(spec.seed, (kind_id << 32) ^ (u64::from(spec.density.to_bits()) << 8) ^ attempt);
-        let travel = Travel { axis: r.random_range(0..2), from_low: r.random() };
+        let mut r = rng::stream(
+            spec.seed,
+            (kind_id << 32) ^ (u64::from(spec.density.to_bits()) << 8) ^ attempt,
+        );
+        let travel = Travel {
+            axis: r.random_range(0..2),
+            from_low: r.random(),
+        };
         let available: Vec<(usize, usize)> = (0..layout.nx)
             .flat_map(|ix| (0..layout.ny).map(move |iy| (ix, iy)))
             .filter(|&(ix, iy)| {
-                !layout.is_spawn_row(travel, ix, iy) && (spec.kind != SceneKind::Urban || !layout.is_street(ix, iy))
+                !layout.is_spawn_row(travel, ix, iy)
+                    && (spec.kind != SceneKind::Urban || !layout.is_street(ix, iy))
             })
             .collect();
         if spec.kind != SceneKind::Empty && target > available.len() {
@@ -165,17 +188,36 @@ pub fn generate(spec: &SceneSpec) -> Result<Scene, GenerateError> {
             SceneKind::Cluttered => cluttered(&mut r, &layout, travel, available, target),
         };
         let world = World::new(spec.arena, obstacles);
-        let free = FreeSpace::build(&world, spec.drone_radius + RASTER * std::f32::consts::FRAC_1_SQRT_2 + 0.05, RASTER);
+        let free = FreeSpace::build(
+            &world,
+            spec.drone_radius + RASTER * std::f32::consts::FRAC_1_SQRT_2 + 0.05,
+            RASTER,
+        );
         let Some(starts) = spawn(&mut r, spec, &world, &free, travel, true) else {
-            return Err(GenerateError::TooManyDrones { drones: spec.drones, min_separation: spec.min_separation });
+            return Err(GenerateError::TooManyDrones {
+                drones: spec.drones,
+                min_separation: spec.min_separation,
+            });
         };
         let Some(mut goals) = spawn(&mut r, spec, &world, &free, travel, false) else {
-            return Err(GenerateError::TooManyDrones { drones: spec.drones, min_separation: spec.min_separation });
+            return Err(GenerateError::TooManyDrones {
+                drones: spec.drones,
+                min_separation: spec.min_separation,
+            });
         };
         goals.shuffle(&mut r);
-        if starts.iter().zip(&goals).all(|(s, g)| free.connected((s.x, s.y), (g.x, g.y))) {
+        if starts
+            .iter()
+            .zip(&goals)
+            .all(|(s, g)| free.connected((s.x, s.y), (g.x, g.y)))
+        {
             return Ok(Scene {
-                name: format!("{}-{:.0}-seed{}", spec.kind, spec.density * 100.0, spec.seed),
+                name: format!(
+                    "{}-{:.0}-seed{}",
+                    spec.kind,
+                    spec.density * 100.0,
+                    spec.seed
+                ),
                 kind: Some(spec.kind),
                 density: Some(spec.density),
                 seed: Some(spec.seed),
@@ -187,7 +229,12 @@ pub fn generate(spec: &SceneSpec) -> Result<Scene, GenerateError> {
             });
         }
     }
-    Err(GenerateError::Infeasible { kind: spec.kind, density: spec.density, seed: spec.seed, attempts: ATTEMPTS })
+    Err(GenerateError::Infeasible {
+        kind: spec.kind,
+        density: spec.density,
+        seed: spec.seed,
+        attempts: ATTEMPTS,
+    })
 }
 
 fn pick(r: &mut SimRng, mut cells: Vec<(usize, usize)>, n: usize) -> Vec<(usize, usize)> {
@@ -211,7 +258,10 @@ fn cylinder_in(r: &mut SimRng, (cx, cy): (f32, f32)) -> Obstacle {
 
 /// Scene-I: one tree per chosen cell, jittered inside it.
 fn forest(r: &mut SimRng, l: &Layout, available: Vec<(usize, usize)>, n: usize) -> Vec<Obstacle> {
-    pick(r, available, n).into_iter().map(|(ix, iy)| cylinder_in(r, l.centre(ix, iy))).collect()
+    pick(r, available, n)
+        .into_iter()
+        .map(|(ix, iy)| cylinder_in(r, l.centre(ix, iy)))
+        .collect()
 }
 
 /// Scene-II: a building per chosen block cell; every fifth row and column is a street.
@@ -237,25 +287,40 @@ fn urban(r: &mut SimRng, l: &Layout, available: Vec<(usize, usize)>, n: usize) -
 
 /// Scene-III: walls across the direction of travel, each with one narrow gap, built of
 /// one segment per cell; then a mix of trees and yawed boxes in other cells.
-fn cluttered(r: &mut SimRng, l: &Layout, travel: Travel, available: Vec<(usize, usize)>, n: usize) -> Vec<Obstacle> {
+fn cluttered(
+    r: &mut SimRng,
+    l: &Layout,
+    travel: Travel,
+    available: Vec<(usize, usize)>,
+    n: usize,
+) -> Vec<Obstacle> {
     let mut free: std::collections::BTreeSet<(usize, usize)> = available.into_iter().collect();
     let mut out = Vec::with_capacity(n);
     // Walls take about a third of the obstacle cells.
     let mut wall_budget = n / 3;
-    let (n_along, n_across) = if travel.axis == 0 { (l.nx, l.ny) } else { (l.ny, l.nx) };
+    let (n_along, n_across) = if travel.axis == 0 {
+        (l.nx, l.ny)
+    } else {
+        (l.ny, l.nx)
+    };
     let mut tries = 0;
     while wall_budget >= 3 && tries < 32 {
         tries += 1;
         let row = r.random_range(1..n_along - 1);
         let len = r.random_range(3..=10usize.min(n_across)).min(wall_budget);
         let start = r.random_range(0..=n_across - len);
-        let cells: Vec<(usize, usize)> =
-            (start..start + len).map(|j| if travel.axis == 0 { (row, j) } else { (j, row) }).collect();
+        let cells: Vec<(usize, usize)> = (start..start + len)
+            .map(|j| if travel.axis == 0 { (row, j) } else { (j, row) })
+            .collect();
         if !cells.iter().all(|c| free.contains(c)) {
             continue;
         }
         // The gap lies inside one interior segment (or the only one).
-        let gap_cell = if len > 2 { r.random_range(1..len - 1) } else { 0 };
+        let gap_cell = if len > 2 {
+            r.random_range(1..len - 1)
+        } else {
+            0
+        };
         let gap_width = r.random_range(2.2..3.0);
         let gap_centre = r.random_range(gap_width / 2.0..CELL - gap_width / 2.0);
         let height = r.random_range(20.0..30.0);
@@ -264,7 +329,10 @@ fn cluttered(r: &mut SimRng, l: &Layout, travel: Travel, available: Vec<(usize, 
             let (cx, cy) = l.centre(ix, iy);
             // Segment extent along the wall, in cell-local coordinates [0, CELL].
             let pieces: Vec<(f32, f32)> = if k == gap_cell {
-                vec![(0.0, gap_centre - gap_width / 2.0), (gap_centre + gap_width / 2.0, CELL)]
+                vec![
+                    (0.0, gap_centre - gap_width / 2.0),
+                    (gap_centre + gap_width / 2.0, CELL),
+                ]
             } else {
                 vec![(0.0, CELL)]
             };
@@ -278,7 +346,14 @@ fn cluttered(r: &mut SimRng, l: &Layout, travel: Travel, available: Vec<(usize, 
                 } else {
                     (cx + mid, cy, (b - a) / 2.0, 0.2)
                 };
-                out.push(Obstacle::Box { x, y, half_x, half_y, yaw: 0.0, height });
+                out.push(Obstacle::Box {
+                    x,
+                    y,
+                    half_x,
+                    half_y,
+                    yaw: 0.0,
+                    height,
+                });
             }
         }
         wall_budget -= len;
@@ -314,11 +389,26 @@ fn cluttered(r: &mut SimRng, l: &Layout, travel: Travel, available: Vec<(usize, 
 }
 
 /// Draws one position per drone in the start (or goal) strip, apart and clear of obstacles.
-fn spawn(r: &mut SimRng, spec: &SceneSpec, world: &World, free: &FreeSpace, travel: Travel, start: bool) -> Option<Vec<Vec3>> {
+fn spawn(
+    r: &mut SimRng,
+    spec: &SceneSpec,
+    world: &World,
+    free: &FreeSpace,
+    travel: Travel,
+    start: bool,
+) -> Option<Vec<Vec3>> {
     let a = spec.arena;
     let low = travel.from_low == start;
-    let (len_along, len_across) = if travel.axis == 0 { (a.size_x, a.size_y) } else { (a.size_y, a.size_x) };
-    let (d0, d1) = if low { (1.0, CELL - 1.0) } else { (len_along - CELL + 1.0, len_along - 1.0) };
+    let (len_along, len_across) = if travel.axis == 0 {
+        (a.size_x, a.size_y)
+    } else {
+        (a.size_y, a.size_x)
+    };
+    let (d0, d1) = if low {
+        (1.0, CELL - 1.0)
+    } else {
+        (len_along - CELL + 1.0, len_along - 1.0)
+    };
     let alt = (a.floor + 2.0).min(a.ceiling)..=(a.ceiling - 2.0).max(a.floor);
     let mut out: Vec<Vec3> = Vec::with_capacity(spec.drones);
     let mut tries = 0;
@@ -330,11 +420,17 @@ fn spawn(r: &mut SimRng, spec: &SceneSpec, world: &World, free: &FreeSpace, trav
         let along = r.random_range(d0..d1);
         let across = r.random_range(2.0..len_across - 2.0);
         let h = r.random_range(alt.clone());
-        let p = if travel.axis == 0 { Vec3::new(along, across, -h) } else { Vec3::new(across, along, -h) };
+        let p = if travel.axis == 0 {
+            Vec3::new(along, across, -h)
+        } else {
+            Vec3::new(across, along, -h)
+        };
         if out.iter().any(|q| q.distance(p) < spec.min_separation) {
             continue;
         }
-        if world.clearance_fast(p, SPAWN_CLEARANCE) < SPAWN_CLEARANCE || free.component(p.x, p.y).is_none() {
+        if world.clearance_fast(p, SPAWN_CLEARANCE) < SPAWN_CLEARANCE
+            || free.component(p.x, p.y).is_none()
+        {
             continue;
         }
         out.push(p);

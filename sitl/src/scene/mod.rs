@@ -92,7 +92,11 @@ pub struct GeoOrigin {
 impl Default for GeoOrigin {
     /// PX4 SITL's default home (Zurich), so ground stations show the swarm somewhere familiar.
     fn default() -> Self {
-        Self { lat: 47.397_742, lon: 8.545_594, alt: 488.0 }
+        Self {
+            lat: 47.397_742,
+            lon: 8.545_594,
+            alt: 488.0,
+        }
     }
 }
 

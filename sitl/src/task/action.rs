@@ -38,8 +38,16 @@ impl ActionMap {
                 0.0
             }
         });
-        let v = Vec3::new(action[0] * self.max_speed_h, action[1] * self.max_speed_h, action[2] * self.max_speed_v);
-        SanitisedAction { action, velocity: clamp_hv(v, self.max_speed_h, self.max_speed_v), repaired }
+        let v = Vec3::new(
+            action[0] * self.max_speed_h,
+            action[1] * self.max_speed_h,
+            action[2] * self.max_speed_v,
+        );
+        SanitisedAction {
+            action,
+            velocity: clamp_hv(v, self.max_speed_h, self.max_speed_v),
+            repaired,
+        }
     }
 }
 
@@ -49,7 +57,10 @@ mod tests {
 
     #[test]
     fn clips_scales_and_repairs() {
-        let m = ActionMap { max_speed_h: 5.0, max_speed_v: 2.0 };
+        let m = ActionMap {
+            max_speed_h: 5.0,
+            max_speed_v: 2.0,
+        };
         let s = m.map([0.5, 0.0, -1.0]);
         assert_eq!(s.velocity, Vec3::new(2.5, 0.0, -2.0));
         assert!(!s.repaired);

@@ -21,7 +21,14 @@ pub struct History {
 impl History {
     /// History of `len` steps for `agents` agents with `step_len` floats per step.
     pub fn new(len: usize, agents: usize, step_len: usize) -> Self {
-        Self { len, agents, step_len, buf: vec![0.0; len * agents * step_len], head: 0, filled: vec![0; agents] }
+        Self {
+            len,
+            agents,
+            step_len,
+            buf: vec![0.0; len * agents * step_len],
+            head: 0,
+            filled: vec![0; agents],
+        }
     }
 
     /// Appends one step for every agent (`obs` is `[agents][step_len]`).

@@ -65,16 +65,76 @@ impl TokenLayout {
     /// Every field in order: the machine-readable form of `docs/task.md`.
     pub fn fields(&self) -> Vec<Field> {
         vec![
-            Field { name: "valid", offset: Self::VALID, len: 1, unit: "flag", doc: "1 = a drone, 0 = padding" },
-            Field { name: "is_ego", offset: Self::IS_EGO, len: 1, unit: "flag", doc: "1 = the observing drone" },
-            Field { name: "rel_pos", offset: Self::REL_POS, len: 3, unit: "m", doc: "ego: goal - position; neighbour: its position - ego position (NED)" },
-            Field { name: "vel", offset: Self::VEL, len: 3, unit: "m/s", doc: "ego: velocity; neighbour: its velocity - ego velocity (NED)" },
-            Field { name: "dist", offset: Self::DIST, len: 1, unit: "m", doc: "norm of rel_pos" },
-            Field { name: "last_action", offset: Self::LAST_ACTION, len: 3, unit: "action", doc: "that drone's previous action, clipped to [-1, 1]" },
-            Field { name: "last_reward", offset: Self::LAST_REWARD, len: 1, unit: "reward", doc: "that drone's previous total reward" },
-            Field { name: "arrived", offset: Self::ARRIVED, len: 1, unit: "flag", doc: "1 once that drone reached its goal" },
-            Field { name: "altitude", offset: Self::ALTITUDE, len: 1, unit: "m", doc: "that drone's altitude above ground" },
-            Field { name: "ranges", offset: Self::RANGES, len: self.rays, unit: "m", doc: "ego only: range ray k at k*360/K deg clockwise from north, capped at max_range; 0 for neighbours" },
+            Field {
+                name: "valid",
+                offset: Self::VALID,
+                len: 1,
+                unit: "flag",
+                doc: "1 = a drone, 0 = padding",
+            },
+            Field {
+                name: "is_ego",
+                offset: Self::IS_EGO,
+                len: 1,
+                unit: "flag",
+                doc: "1 = the observing drone",
+            },
+            Field {
+                name: "rel_pos",
+                offset: Self::REL_POS,
+                len: 3,
+                unit: "m",
+                doc: "ego: goal - position; neighbour: its position - ego position (NED)",
+            },
+            Field {
+                name: "vel",
+                offset: Self::VEL,
+                len: 3,
+                unit: "m/s",
+                doc: "ego: velocity; neighbour: its velocity - ego velocity (NED)",
+            },
+            Field {
+                name: "dist",
+                offset: Self::DIST,
+                len: 1,
+                unit: "m",
+                doc: "norm of rel_pos",
+            },
+            Field {
+                name: "last_action",
+                offset: Self::LAST_ACTION,
+                len: 3,
+                unit: "action",
+                doc: "that drone's previous action, clipped to [-1, 1]",
+            },
+            Field {
+                name: "last_reward",
+                offset: Self::LAST_REWARD,
+                len: 1,
+                unit: "reward",
+                doc: "that drone's previous total reward",
+            },
+            Field {
+                name: "arrived",
+                offset: Self::ARRIVED,
+                len: 1,
+                unit: "flag",
+                doc: "1 once that drone reached its goal",
+            },
+            Field {
+                name: "altitude",
+                offset: Self::ALTITUDE,
+                len: 1,
+                unit: "m",
+                doc: "that drone's altitude above ground",
+            },
+            Field {
+                name: "ranges",
+                offset: Self::RANGES,
+                len: self.rays,
+                unit: "m",
+                doc: "ego only: range ray k at k*360/K deg clockwise from north, capped at max_range; 0 for neighbours",
+            },
         ]
     }
 }

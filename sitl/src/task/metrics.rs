@@ -73,7 +73,11 @@ pub struct DroneEpisode {
 impl DroneEpisode {
     /// Path length over the straight line (1 = straight; only meaningful when reached).
     pub fn path_ratio(&self) -> f32 {
-        if self.straight_line > 0.0 { self.path_length / self.straight_line } else { f32::NAN }
+        if self.straight_line > 0.0 {
+            self.path_length / self.straight_line
+        } else {
+            f32::NAN
+        }
     }
 
     /// Whether the drone touched anything.
@@ -104,7 +108,10 @@ pub struct EpisodeAccumulator {
 impl EpisodeAccumulator {
     /// A fresh accumulator.
     pub fn new() -> Self {
-        Self { min_separation: f32::INFINITY, ..Self::default() }
+        Self {
+            min_separation: f32::INFINITY,
+            ..Self::default()
+        }
     }
 
     /// Adds one step's reward terms.
@@ -147,7 +154,7 @@ impl EpisodeAccumulator {
             time: self.terms.time,
             collisions_obstacle: self.collisions_obstacle,
             collisions_drone: self.collisions_drone,
-            time_to_goal: (outcome == Outcome::Reached).then(|| self.steps as f32 * policy_dt),
+            time_to_goal: (outcome == Outcome::Reached).then_some(self.steps as f32 * policy_dt),
             path_length: self.path_length,
             straight_line,
             min_separation: self.min_separation,

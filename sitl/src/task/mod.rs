@@ -11,12 +11,14 @@ mod history;
 mod layout;
 mod metrics;
 mod reward;
+mod summary;
 
 pub use action::{ActionMap, SanitisedAction};
 pub use history::History;
 pub use layout::{Field, TokenLayout};
 pub use metrics::{DroneEpisode, EpisodeAccumulator, Outcome};
 pub use reward::{RewardTerms, RewardWeights};
+pub use summary::{Estimate, Summary};
 
 use serde::{Deserialize, Serialize};
 
@@ -112,7 +114,10 @@ impl TaskConfig {
 
     /// The action mapping.
     pub fn action_map(&self) -> ActionMap {
-        ActionMap { max_speed_h: self.max_speed_h, max_speed_v: self.max_speed_v }
+        ActionMap {
+            max_speed_h: self.max_speed_h,
+            max_speed_v: self.max_speed_v,
+        }
     }
 
     /// Checks the numbers; the error names the field.
@@ -134,10 +139,13 @@ impl TaskConfig {
             return Err(("history", "must be at least 1".into()));
         }
         if self.substeps == 0 || self.physics_dt() > 0.02 + 1e-6 {
-            return Err(("substeps", format!(
-                "the physics step policy_dt / substeps must be 20 ms or finer, got {} ms",
-                self.physics_dt() * 1000.0
-            )));
+            return Err((
+                "substeps",
+                format!(
+                    "the physics step policy_dt / substeps must be 20 ms or finer, got {} ms",
+                    self.physics_dt() * 1000.0
+                ),
+            ));
         }
         if self.max_steps == 0 {
             return Err(("max_steps", "must be at least 1".into()));

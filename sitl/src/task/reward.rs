@@ -21,7 +21,13 @@ pub struct RewardWeights {
 
 impl Default for RewardWeights {
     fn default() -> Self {
-        Self { progress: 2.0, goal: 100.0, collision: 1.0, free_space: 0.02, time: 0.05 }
+        Self {
+            progress: 2.0,
+            goal: 100.0,
+            collision: 1.0,
+            free_space: 0.02,
+            time: 0.05,
+        }
     }
 }
 
@@ -44,7 +50,8 @@ impl RewardTerms {
     /// Number of terms, the width of the per-term reward buffer.
     pub const COUNT: usize = 5;
     /// Term names in buffer order.
-    pub const NAMES: [&'static str; Self::COUNT] = ["progress", "goal", "collision", "free_space", "time"];
+    pub const NAMES: [&'static str; Self::COUNT] =
+        ["progress", "goal", "collision", "free_space", "time"];
 
     /// Computes the terms of one step.
     ///
@@ -52,7 +59,13 @@ impl RewardTerms {
     /// step; `contacts`: new contacts this step; `min_range_share`: smallest range reading
     /// over the sensor's maximum.
     #[inline]
-    pub fn compute(w: &RewardWeights, progress_m: f32, reached: bool, contacts: u32, min_range_share: f32) -> Self {
+    pub fn compute(
+        w: &RewardWeights,
+        progress_m: f32,
+        reached: bool,
+        contacts: u32,
+        min_range_share: f32,
+    ) -> Self {
         Self {
             progress: w.progress * progress_m,
             goal: if reached { w.goal } else { 0.0 },
@@ -71,7 +84,13 @@ impl RewardTerms {
     /// The terms in buffer order.
     #[inline]
     pub fn to_array(&self) -> [f32; Self::COUNT] {
-        [self.progress, self.goal, self.collision, self.free_space, self.time]
+        [
+            self.progress,
+            self.goal,
+            self.collision,
+            self.free_space,
+            self.time,
+        ]
     }
 }
 
@@ -88,7 +107,10 @@ mod tests {
         assert!((t.total() - (0.8 + 100.0 - 2.0 + 0.01 - 0.05)).abs() < 1e-4);
         assert!(t.collision < 0.0 && t.time < 0.0 && t.free_space > 0.0);
         let t = RewardTerms::compute(&w, -1.0, false, 0, 7.0);
-        assert_eq!(t.free_space, w.free_space, "free space share is capped at 1");
+        assert_eq!(
+            t.free_space, w.free_space,
+            "free space share is capped at 1"
+        );
         assert_eq!(t.goal, 0.0);
         assert!(t.progress < 0.0);
     }
