@@ -6,11 +6,18 @@ use std::path::PathBuf;
 use std::process::{Command, Output};
 
 fn swarmpilot(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_swarmpilot")).args(args).env_remove("RUST_BACKTRACE").output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
+        .args(args)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .unwrap()
 }
 
 fn text(o: &Output) -> (String, String) {
-    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -22,31 +29,83 @@ fn tmp(name: &str) -> PathBuf {
 #[test]
 fn sim_reports_metrics_and_json_and_is_deterministic() {
     let json = tmp("sim.json");
-    let args = ["sim", "--scene", "forest", "--density", "25", "--drones", "4", "--episodes", "2", "--seed", "3"];
+    let args = [
+        "sim",
+        "--scene",
+        "forest",
+        "--density",
+        "25",
+        "--drones",
+        "4",
+        "--episodes",
+        "2",
+        "--seed",
+        "3",
+    ];
     let a = swarmpilot(&[&args[..], &["--json", json.to_str().unwrap()]].concat());
     let (out, err) = text(&a);
     assert!(a.status.success(), "{err}");
-    assert!(out.contains("average transfer reward") && out.contains("success rate"), "{out}");
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(report["episodes"].as_array().unwrap().len(), 8, "2 episodes x 4 drones");
+    assert!(
+        out.contains("average transfer reward") && out.contains("success rate"),
+        "{out}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(
+        report["episodes"].as_array().unwrap().len(),
+        8,
+        "2 episodes x 4 drones"
+    );
     assert_eq!(report["task_version"], 1);
     let success = report["summary"]["success_rate"]["mean"].as_f64().unwrap();
-    assert!(success > 0.5, "the potential field crosses a sparse forest: {success}");
+    assert!(
+        success > 0.5,
+        "the potential field crosses a sparse forest: {success}"
+    );
     // Same flags, same numbers (wall-clock lines aside).
     let b = swarmpilot(&args);
-    let strip = |s: &str| s.lines().filter(|l| !l.contains("agent-steps/s")).collect::<Vec<_>>().join("\n");
+    let strip = |s: &str| {
+        s.lines()
+            .filter(|l| !l.contains("agent-steps/s"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
     assert_eq!(strip(&out), strip(&text(&b).0));
 }
 
 #[test]
 fn scene_generate_check_and_fly_from_a_file() {
     let path = tmp("urban.toml");
-    let o = swarmpilot(&["scene", "generate", "--scene", "scene-ii", "--density", "50%", "--drones", "3", "--seed", "9", "-o", path.to_str().unwrap()]);
+    let o = swarmpilot(&[
+        "scene",
+        "generate",
+        "--scene",
+        "scene-ii",
+        "--density",
+        "50%",
+        "--drones",
+        "3",
+        "--seed",
+        "9",
+        "-o",
+        path.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o).1);
     let o = swarmpilot(&["scene", "check", path.to_str().unwrap()]);
     let (out, _) = text(&o);
-    assert!(o.status.success() && out.contains("every drone has a collision-free path"), "{out}");
-    let o = swarmpilot(&["sim", "--scene-file", path.to_str().unwrap(), "--episodes", "1", "--policy", "zero"]);
+    assert!(
+        o.status.success() && out.contains("every drone has a collision-free path"),
+        "{out}"
+    );
+    let o = swarmpilot(&[
+        "sim",
+        "--scene-file",
+        path.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--policy",
+        "zero",
+    ]);
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     assert!(out.contains("3 drones"), "{out}");
@@ -59,7 +118,12 @@ fn bad_inputs_fail_with_a_clear_message() {
     let o = swarmpilot(&["scene", "check", path.to_str().unwrap()]);
     let (_, err) = text(&o);
     assert!(!o.status.success());
-    assert!(err.contains("bad.toml") && err.contains("obstacles[0].radius") && err.contains("must be > 0"), "{err}");
+    assert!(
+        err.contains("bad.toml")
+            && err.contains("obstacles[0].radius")
+            && err.contains("must be > 0"),
+        "{err}"
+    );
     let o = swarmpilot(&["sim", "--density", "70"]);
     assert!(!o.status.success());
     assert!(text(&o).1.contains("holds at most"), "{}", text(&o).1);
@@ -76,5 +140,8 @@ fn task_prints_the_contract() {
     assert_eq!(v["token_width"], 31);
     assert_eq!(v["tokens"], 5);
     assert_eq!(v["history"], 20);
-    assert_eq!(v["fields"].as_array().unwrap().last().unwrap()["name"], "ranges");
+    assert_eq!(
+        v["fields"].as_array().unwrap().last().unwrap()["name"],
+        "ranges"
+    );
 }
