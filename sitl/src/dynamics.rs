@@ -73,6 +73,8 @@ pub struct ParamRanges {
     pub latency: (f32, f32),
     /// Horizontal acceleration limit range (m/s^2).
     pub max_accel_h: (f32, f32),
+    /// Horizontal speed limit range of the controller (m/s).
+    pub max_speed_h: (f32, f32),
     /// Gust noise range (m/s^2).
     pub noise_accel: (f32, f32),
     /// Everything not randomised.
@@ -85,6 +87,7 @@ impl Default for ParamRanges {
             tau: (0.2, 0.45),
             latency: (0.0, 0.08),
             max_accel_h: (4.0, 8.0),
+            max_speed_h: (5.5, 7.0),
             noise_accel: (0.05, 0.4),
             base: VehicleParams::default(),
         }
@@ -98,6 +101,7 @@ impl ParamRanges {
             tau: (p.tau, p.tau),
             latency: (p.latency, p.latency),
             max_accel_h: (p.max_accel_h, p.max_accel_h),
+            max_speed_h: (p.max_speed_h, p.max_speed_h),
             noise_accel: (p.noise_accel, p.noise_accel),
             base: p,
         }
@@ -116,6 +120,7 @@ impl ParamRanges {
             tau: draw(self.tau),
             latency: draw(self.latency),
             max_accel_h: draw(self.max_accel_h),
+            max_speed_h: draw(self.max_speed_h),
             noise_accel: draw(self.noise_accel),
             ..self.base
         }
@@ -451,6 +456,32 @@ mod tests {
         assert_eq!(v.command(Command::Takeoff(f32::INFINITY)), Err(NonFinite));
         run(&mut v, 1.0);
         assert!(v.pos.is_finite());
+    }
+
+    #[test]
+    fn randomised_parameters_stay_in_their_ranges() {
+        let ranges = ParamRanges::default();
+        let mut r = rng::stream(4, 0);
+        let draws: Vec<VehicleParams> = (0..500).map(|_| ranges.sample(&mut r)).collect();
+        let within = |v: f32, (lo, hi): (f32, f32)| v >= lo && v <= hi;
+        for p in &draws {
+            assert!(within(p.tau, ranges.tau) && within(p.latency, ranges.latency));
+            assert!(
+                within(p.max_accel_h, ranges.max_accel_h)
+                    && within(p.max_speed_h, ranges.max_speed_h)
+            );
+            assert!(within(p.noise_accel, ranges.noise_accel));
+        }
+        let spread = |f: fn(&VehicleParams) -> f32| {
+            let v: Vec<f32> = draws.iter().map(f).collect();
+            v.iter().copied().fold(f32::MIN, f32::max) - v.iter().copied().fold(f32::MAX, f32::min)
+        };
+        assert!(
+            spread(|p| p.tau) > 0.2 && spread(|p| p.latency) > 0.07,
+            "draws cover the ranges"
+        );
+        let fixed = ParamRanges::fixed(VehicleParams::default());
+        assert_eq!(fixed.sample(&mut r), VehicleParams::default());
     }
 
     #[test]

@@ -438,15 +438,21 @@ impl SwarmEnv {
         self.touched_drone.fill(false);
         // Pairs that could touch within this policy step; the rest cannot close the gap.
         self.pairs.clear();
-        let reach = 2.0
-            * 1.5
+        // No drone moves farther than this in one policy step: its controller caps the
+        // speed, and 1.5x covers transients and gusts.
+        let max_move = 1.5
+            * self.task.policy_dt
             * self
-                .task
-                .dynamics
-                .base
-                .max_speed_h
-                .max(self.task.max_speed_h)
-            * self.task.policy_dt;
+                .drones
+                .iter()
+                .map(|d| {
+                    d.vehicle
+                        .params
+                        .max_speed_h
+                        .hypot(d.vehicle.params.max_speed_v)
+                })
+                .fold(self.task.max_speed_h.hypot(self.task.max_speed_v), f32::max);
+        let reach = 2.0 * max_move;
         for i in 0..n {
             if self.drones[i].status == Status::Crashed {
                 continue;
@@ -466,16 +472,9 @@ impl SwarmEnv {
             }
         }
         let arena = *self.world.arena();
-        // A drone cannot move farther than this in one policy step, so an obstacle-free
-        // ball of that size around it means no substep needs the contact test.
-        let max_move = 1.5
-            * self
-                .task
-                .dynamics
-                .base
-                .max_speed_h
-                .max(self.task.max_speed_h)
-            * self.task.policy_dt;
+        // An obstacle-free ball around each drone lets substeps skip the contact test until
+        // the drone leaves it (so the skip is exact whatever `max_move` is; it only sizes
+        // the clearance query).
         for (d, s) in self.drones.iter().zip(&mut self.step_start) {
             let p = d.vehicle.pos;
             *s = (
