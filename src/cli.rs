@@ -6,7 +6,7 @@ use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use swarmpilot_sitl::scene::SceneKind;
 
-use crate::{scenes, sim};
+use crate::{scenes, sim, sitl_cmd};
 
 /// Fly drone swarms with a learned navigation policy.
 #[derive(Debug, Parser)]
@@ -36,6 +36,8 @@ impl Cli {
 pub enum Command {
     /// Run swarm episodes headless on the built-in simulator and print their metrics.
     Sim(SimArgs),
+    /// Run the MAVLink SITL: every drone a PX4- or ArduPilot-like autopilot on its own port.
+    Sitl(sitl_cmd::SitlArgs),
     /// Generate, save and check scene files.
     #[command(subcommand)]
     Scene(SceneCommand),
@@ -160,6 +162,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Command::Sitl(args) => sitl_cmd::run(&args),
         Command::Scene(SceneCommand::Generate { scene, output }) => {
             scenes::generate_to_file(&scene, &output)
         }

@@ -7,3 +7,4 @@
 pub mod cli;
 pub mod scenes;
 pub mod sim;
+pub mod sitl_cmd;

@@ -256,6 +256,17 @@ impl Vehicle {
         };
     }
 
+    /// Moves the vehicle `depth` along `normal` (out of a surface it penetrates) and removes
+    /// its velocity into that surface.
+    #[inline]
+    pub fn push_out(&mut self, normal: Vec3, depth: f32) {
+        self.pos += normal * depth;
+        let into = self.vel.dot(normal);
+        if into < 0.0 {
+            self.vel -= normal * into;
+        }
+    }
+
     /// Advances the vehicle by `dt` seconds.
     pub fn step(&mut self, dt: f32, rng: &mut SimRng) {
         while self.queued > 0 && self.queue[0].0 <= self.time + 1e-9 {

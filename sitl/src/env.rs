@@ -496,12 +496,12 @@ impl SwarmEnv {
                 if d.vehicle.pos.distance_squared(origin) < free * free {
                     // Still inside the obstacle-free ball: no contact possible.
                 } else if let Some((_, prox)) = self.world.obstacle_contact(d.vehicle.pos, r) {
-                    push_out(&mut d.vehicle, prox.normal, r - prox.distance);
+                    d.vehicle.push_out(prox.normal, r - prox.distance);
                     self.touched_obstacle[i] = true;
                 }
                 let (inside, normal) = arena.inner_distance(d.vehicle.pos);
                 if inside < r {
-                    push_out(&mut d.vehicle, normal, r - inside);
+                    d.vehicle.push_out(normal, r - inside);
                     self.touched_obstacle[i] = true;
                 }
                 if d.status == Status::Flying {
@@ -520,8 +520,8 @@ impl SwarmEnv {
                 if dist < contact {
                     let normal = if dist > 1e-6 { delta / dist } else { Vec3::X };
                     let depth = (contact - dist) / 2.0;
-                    push_out(&mut a.vehicle, -normal, depth);
-                    push_out(&mut b.vehicle, normal, depth);
+                    a.vehicle.push_out(-normal, depth);
+                    b.vehicle.push_out(normal, depth);
                     self.touched_drone[i] = true;
                     self.touched_drone[j] = true;
                 }
@@ -596,14 +596,4 @@ fn write_token(tok: &mut [f32], d: &Drone, rel: Vec3, vel: Vec3, is_ego: f32) {
     tok[TokenLayout::LAST_REWARD] = d.last_reward;
     tok[TokenLayout::ARRIVED] = f32::from(u8::from(d.status == Status::Arrived));
     tok[TokenLayout::ALTITUDE] = -d.vehicle.pos.z;
-}
-
-/// Moves a vehicle `depth` along `normal` and removes its velocity into the surface.
-#[inline]
-fn push_out(v: &mut Vehicle, normal: Vec3, depth: f32) {
-    v.pos += normal * depth;
-    let into = v.vel.dot(normal);
-    if into < 0.0 {
-        v.vel -= normal * into;
-    }
 }

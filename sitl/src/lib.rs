@@ -16,6 +16,7 @@
 //! Frames: world NED with its origin on the ground at the arena's south-west corner
 //! (x north, y east, z down, so altitude is `-z`).
 
+pub mod autopilot;
 pub mod baseline;
 pub mod dynamics;
 pub mod env;

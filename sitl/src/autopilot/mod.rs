@@ -1,0 +1,18 @@
+//! The MAVLink SITL: every simulated drone is a PX4-like or ArduPilot-like autopilot.
+//!
+//! - [`flavour`]: mode encodings and what each mode does;
+//! - [`drone`]: one autopilot (commands, modes, arming, offboard/guided rules, failsafes,
+//!   telemetry) around a [`crate::dynamics::Vehicle`];
+//! - [`wire`]: framing, with every kind of bad input counted, and signing;
+//! - [`server`]: the real-time loop with one MAVLink endpoint per drone and the tlog;
+//! - [`geo`]: WGS84 conversions.
+
+pub mod drone;
+pub mod flavour;
+pub mod geo;
+pub mod server;
+pub mod wire;
+
+pub use drone::{AutopilotConfig, Drone, FailsafeAction};
+pub use flavour::{Behaviour, Flavour};
+pub use server::{Endpoint, Sitl, SitlConfig, SitlError, SitlHandle};

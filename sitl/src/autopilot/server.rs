@@ -1,0 +1,815 @@
+//! The real-time SITL loop: one MAVLink endpoint per drone (PX4: UDP, ArduPilot: TCP
+//! server), physics at 100 Hz on the simulator core, message streams per link, a tlog.
+//!
+//! One thread does everything with non-blocking sockets: a swarm of tens of drones at
+//! PX4's default rates is a few thousand messages a second, far below what one core
+//! handles, and a single thread keeps the simulation deterministic in its ordering.
+
+use std::io::{ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
+
+use mavlink::dialects::common::{MESSAGE_INTERVAL_DATA, MavCmd, MavMessage, MavResult};
+use mavlink::{MavHeader, SigningConfig, SigningData};
+use serde::Serialize;
+
+use super::drone::{AutopilotConfig, Drone, DroneCounters, Outbox, ack};
+use super::flavour::Flavour;
+use super::geo::LocalFrame;
+use super::wire::{LinkStats, Scanned, Scanner, encode, encode_unknown_ack};
+use crate::Vec3;
+use crate::dynamics::{ParamRanges, Vehicle};
+use crate::geometry::{RangeSensor, World};
+use crate::rng::{self, SimRng};
+use crate::scene::Scene;
+
+/// How a drone is reached.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Endpoint {
+    /// PX4 style: listen on `bind`, send to `remote` until a peer speaks, then to that peer.
+    Udp {
+        /// Local address.
+        bind: SocketAddr,
+        /// Where telemetry goes before anyone has spoken.
+        remote: SocketAddr,
+    },
+    /// ArduPilot style: a TCP server; every client is a link of its own.
+    TcpServer {
+        /// Local address.
+        bind: SocketAddr,
+    },
+}
+
+impl std::fmt::Display for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Endpoint::Udp { bind, remote } => write!(f, "udp {bind} -> {remote}"),
+            Endpoint::TcpServer { bind } => write!(f, "tcp server {bind}"),
+        }
+    }
+}
+
+/// Everything a SITL run needs.
+#[derive(Clone, Debug)]
+pub struct SitlConfig {
+    /// Autopilot flavour of every drone.
+    pub flavour: Flavour,
+    /// The scene: obstacles, and drone `i` starts on the ground below `starts[i]`.
+    pub scene: Scene,
+    /// One endpoint per drone (their count is the number of drones).
+    pub endpoints: Vec<Endpoint>,
+    /// Simulation seconds per wall-clock second.
+    pub speed: f64,
+    /// MAV_SYS_ID of drone 0 (drone i gets `sysid_base + i`).
+    pub sysid_base: u8,
+    /// With a key, every link requires and sends MAVLink 2 signed frames.
+    pub signing_key: Option<[u8; 32]>,
+    /// Record all traffic here in the tlog format.
+    pub tlog: Option<PathBuf>,
+    /// Autopilot parameters.
+    pub autopilot: AutopilotConfig,
+    /// Airframe randomisation.
+    pub dynamics: ParamRanges,
+    /// Seed for the airframes and gusts.
+    pub seed: u64,
+}
+
+impl SitlConfig {
+    /// The conventional endpoints for `n` drones of `flavour` on `host`: PX4 instance i
+    /// listens on `listen_base + i` and sends to `remote_base + i`
+    /// (14580 + i and 14540 + i by default); ArduPilot instance i serves TCP on
+    /// `remote_base + 10 i` (5760 + 10 i).
+    pub fn conventional_endpoints(
+        flavour: Flavour,
+        n: usize,
+        host: std::net::IpAddr,
+        remote_base: u16,
+        listen_base: u16,
+    ) -> Vec<Endpoint> {
+        (0..n as u16)
+            .map(|i| match flavour {
+                Flavour::Px4 => Endpoint::Udp {
+                    bind: SocketAddr::new(host, listen_base + i),
+                    remote: SocketAddr::new(host, remote_base + i),
+                },
+                Flavour::ArduPilot => Endpoint::TcpServer {
+                    bind: SocketAddr::new(host, remote_base + 10 * i),
+                },
+            })
+            .collect()
+    }
+}
+
+/// The SITL could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum SitlError {
+    /// An endpoint could not be bound.
+    #[error("drone {drone} (sysid {sysid}): cannot bind {addr}: {source}")]
+    Bind {
+        /// Drone index.
+        drone: usize,
+        /// Its sysid.
+        sysid: u8,
+        /// Address.
+        addr: SocketAddr,
+        /// Cause (e.g. address in use).
+        source: std::io::Error,
+    },
+    /// More drones than the scene places.
+    #[error("the scene `{scene}` places {placed} drones, {asked} endpoints were given")]
+    TooManyDrones {
+        /// Scene name.
+        scene: String,
+        /// Starts in the scene.
+        placed: usize,
+        /// Endpoints given.
+        asked: usize,
+    },
+    /// The tlog could not be created.
+    #[error("cannot create tlog {path}: {source}")]
+    Tlog {
+        /// Path.
+        path: PathBuf,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// A sysid would exceed 255.
+    #[error("sysid base {base} with {n} drones exceeds 255")]
+    Sysid {
+        /// Base.
+        base: u8,
+        /// Drones.
+        n: usize,
+    },
+}
+
+/// A drone's state as the SITL reports it.
+#[derive(Clone, Debug, Serialize)]
+pub struct DroneReport {
+    /// MAV_SYS_ID.
+    pub sysid: u8,
+    /// The endpoint actually bound.
+    pub endpoint: Endpoint,
+    /// Mode name.
+    pub mode: String,
+    /// Armed.
+    pub armed: bool,
+    /// Crashed.
+    pub crashed: bool,
+    /// World position (NED, m).
+    pub position: [f32; 3],
+    /// Framing counters summed over its links.
+    pub link: LinkStats,
+    /// Autopilot counters.
+    pub counters: DroneCounters,
+}
+
+struct Link {
+    scanner: Scanner,
+    io: LinkIo,
+    /// `(message id, interval s (infinite = off), next due)`.
+    streams: Vec<(u32, f64, f64)>,
+    closed: bool,
+}
+
+enum LinkIo {
+    Udp { partner: SocketAddr },
+    Tcp(TcpStream),
+}
+
+struct DroneIo {
+    endpoint: Endpoint,
+    udp: Option<UdpSocket>,
+    tcp: Option<TcpListener>,
+    links: Vec<Link>,
+    retired: LinkStats,
+    seq: u8,
+    tx_signing: Option<SigningData>,
+}
+
+/// Messages each drone streams by default and their rates (Hz), per flavour. PX4's are its
+/// onboard-link defaults; ArduPilot's are typical SRx stream rates.
+fn default_streams(f: Flavour) -> &'static [(u32, f64)] {
+    match f {
+        Flavour::Px4 => &[
+            (0, 1.0),
+            (1, 5.0),
+            (2, 1.0),
+            (30, 100.0),
+            (32, 30.0),
+            (33, 50.0),
+            (85, 10.0),
+            (242, 0.5),
+            (245, 5.0),
+            (330, 10.0),
+        ],
+        Flavour::ArduPilot => &[
+            (0, 1.0),
+            (1, 2.0),
+            (2, 1.0),
+            (30, 10.0),
+            (32, 10.0),
+            (33, 10.0),
+            (85, 4.0),
+            (242, 0.2),
+            (245, 2.0),
+            (330, 5.0),
+        ],
+    }
+}
+
+/// Messages that can be requested or streamed on request.
+const PRODUCIBLE: [u32; 11] = [0, 1, 2, 30, 32, 33, 85, 148, 242, 245, 330];
+
+/// The SITL, bound and ready to run.
+pub struct Sitl {
+    cfg: SitlConfig,
+    world: World,
+    frame: LocalFrame,
+    sensor: RangeSensor,
+    drones: Vec<Drone>,
+    io: Vec<DroneIo>,
+    touching: Vec<(bool, bool)>,
+    rng: SimRng,
+    tlog: Option<std::io::BufWriter<std::fs::File>>,
+    buf: Vec<u8>,
+    report: Arc<Mutex<Vec<DroneReport>>>,
+}
+
+/// A SITL running on its own thread.
+pub struct SitlHandle {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    report: Arc<Mutex<Vec<DroneReport>>>,
+    endpoints: Vec<Endpoint>,
+}
+
+impl SitlHandle {
+    /// The bound endpoints, drone by drone.
+    pub fn endpoints(&self) -> &[Endpoint] {
+        &self.endpoints
+    }
+
+    /// A snapshot of every drone (refreshed ten times a simulated second).
+    pub fn report(&self) -> Vec<DroneReport> {
+        self.report.lock().map(|r| r.clone()).unwrap_or_default()
+    }
+
+    /// Stops the loop and waits for it; returns the final report.
+    pub fn stop(mut self) -> Vec<DroneReport> {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        self.report()
+    }
+}
+
+impl Drop for SitlHandle {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Sitl {
+    /// Builds the drones and binds every endpoint.
+    pub fn bind(cfg: SitlConfig) -> Result<Self, SitlError> {
+        let n = cfg.endpoints.len();
+        if n > cfg.scene.starts.len() {
+            return Err(SitlError::TooManyDrones {
+                scene: cfg.scene.name.clone(),
+                placed: cfg.scene.starts.len(),
+                asked: n,
+            });
+        }
+        if usize::from(cfg.sysid_base) + n > 256 || cfg.sysid_base == 0 {
+            return Err(SitlError::Sysid {
+                base: cfg.sysid_base,
+                n,
+            });
+        }
+        let mut r = rng::stream(cfg.seed, 0x5171);
+        let mut drones = Vec::with_capacity(n);
+        let mut io = Vec::with_capacity(n);
+        for (i, ep) in cfg.endpoints.iter().enumerate() {
+            let sysid = cfg.sysid_base + i as u8;
+            let start = cfg.scene.starts[i];
+            let vehicle = Vehicle::new(
+                cfg.dynamics.sample(&mut r),
+                Vec3::new(start.x, start.y, 0.0),
+            );
+            drones.push(Drone::new(
+                i,
+                sysid,
+                cfg.flavour,
+                cfg.autopilot.clone(),
+                vehicle,
+            ));
+            let bind_err = |addr, source| SitlError::Bind {
+                drone: i,
+                sysid,
+                addr,
+                source,
+            };
+            let (endpoint, udp, tcp, links) = match *ep {
+                Endpoint::Udp { bind, remote } => {
+                    let s = UdpSocket::bind(bind).map_err(|e| bind_err(bind, e))?;
+                    s.set_nonblocking(true).map_err(|e| bind_err(bind, e))?;
+                    let local = s.local_addr().map_err(|e| bind_err(bind, e))?;
+                    let link = Link::new(
+                        cfg.flavour,
+                        cfg.signing_key,
+                        LinkIo::Udp { partner: remote },
+                    );
+                    (
+                        Endpoint::Udp {
+                            bind: local,
+                            remote,
+                        },
+                        Some(s),
+                        None,
+                        vec![link],
+                    )
+                }
+                Endpoint::TcpServer { bind } => {
+                    let l = TcpListener::bind(bind).map_err(|e| bind_err(bind, e))?;
+                    l.set_nonblocking(true).map_err(|e| bind_err(bind, e))?;
+                    let local = l.local_addr().map_err(|e| bind_err(bind, e))?;
+                    (
+                        Endpoint::TcpServer { bind: local },
+                        None,
+                        Some(l),
+                        Vec::new(),
+                    )
+                }
+            };
+            let tx_signing = cfg
+                .signing_key
+                .map(|k| SigningData::from_config(SigningConfig::new(k, 0, true, false)));
+            io.push(DroneIo {
+                endpoint,
+                udp,
+                tcp,
+                links,
+                retired: LinkStats::default(),
+                seq: 0,
+                tx_signing,
+            });
+        }
+        let tlog = match &cfg.tlog {
+            Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).map_err(
+                |source| SitlError::Tlog {
+                    path: p.clone(),
+                    source,
+                },
+            )?)),
+            None => None,
+        };
+        let s = Self {
+            world: cfg.scene.world(),
+            frame: LocalFrame::new(cfg.scene.origin),
+            sensor: RangeSensor::new(72, 20.0, false),
+            touching: vec![(false, false); n],
+            drones,
+            io,
+            rng: rng::stream(cfg.seed, 0x5172),
+            tlog,
+            buf: Vec::with_capacity(300),
+            report: Arc::new(Mutex::new(Vec::new())),
+            cfg,
+        };
+        s.publish();
+        Ok(s)
+    }
+
+    /// The bound endpoints, drone by drone (ports chosen by the OS are filled in).
+    pub fn endpoints(&self) -> Vec<Endpoint> {
+        self.io.iter().map(|d| d.endpoint).collect()
+    }
+
+    /// Runs on a new thread until the handle is stopped or dropped.
+    pub fn spawn(mut self) -> SitlHandle {
+        let stop = Arc::new(AtomicBool::new(false));
+        let report = self.report.clone();
+        let endpoints = self.endpoints();
+        let flag = stop.clone();
+        let thread = std::thread::Builder::new()
+            .name("sitl".into())
+            .spawn(move || self.run(&flag))
+            .ok();
+        SitlHandle {
+            stop,
+            thread,
+            report,
+            endpoints,
+        }
+    }
+
+    /// Runs until `stop` is set.
+    pub fn run(&mut self, stop: &AtomicBool) {
+        let dt = 0.01f64;
+        let t0 = Instant::now();
+        let mut sim = 0.0f64;
+        let mut next_report = 0.0;
+        while !stop.load(Ordering::Relaxed) {
+            self.poll(sim);
+            let target = t0.elapsed().as_secs_f64() * self.cfg.speed;
+            let mut steps = 0;
+            while sim + dt <= target && steps < 200 {
+                self.physics(dt as f32, sim);
+                sim += dt;
+                steps += 1;
+            }
+            self.streams(sim);
+            if sim >= next_report {
+                self.publish();
+                next_report = sim + 0.1;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        if let Some(t) = &mut self.tlog {
+            let _ = t.flush();
+        }
+        self.publish();
+    }
+
+    fn publish(&self) {
+        let reports = self
+            .drones
+            .iter()
+            .zip(&self.io)
+            .map(|(d, io)| {
+                let mut link = io.retired;
+                for l in &io.links {
+                    add_stats(&mut link, &l.scanner.stats);
+                }
+                DroneReport {
+                    sysid: d.sysid,
+                    endpoint: io.endpoint,
+                    mode: d.mode_name(),
+                    armed: d.armed(),
+                    crashed: d.crashed(),
+                    position: d.vehicle.pos.to_array(),
+                    link,
+                    counters: d.counters,
+                }
+            })
+            .collect();
+        if let Ok(mut r) = self.report.lock() {
+            *r = reports;
+        }
+    }
+
+    fn physics(&mut self, dt: f32, now: f64) {
+        for d in &mut self.drones {
+            d.vehicle.step(dt, &mut self.rng);
+        }
+        let n = self.drones.len();
+        let mut touched = vec![(false, false); n];
+        for (i, d) in self.drones.iter_mut().enumerate() {
+            let r = d.vehicle.params.radius;
+            if let Some((_, prox)) = self.world.obstacle_contact(d.vehicle.pos, r) {
+                d.vehicle.push_out(prox.normal, r - prox.distance);
+                touched[i].0 = true;
+            }
+        }
+        for i in 0..n {
+            for j in i + 1..n {
+                let (lo, hi) = self.drones.split_at_mut(j);
+                let (a, b) = (&mut lo[i].vehicle, &mut hi[0].vehicle);
+                let delta = b.pos - a.pos;
+                let dist = delta.length();
+                let contact = a.params.radius + b.params.radius;
+                // Drones resting on the ground side by side do not count.
+                if dist < contact && (a.altitude() > 0.05 || b.altitude() > 0.05) {
+                    let normal = if dist > 1e-6 { delta / dist } else { Vec3::X };
+                    a.push_out(-normal, (contact - dist) / 2.0);
+                    b.push_out(normal, (contact - dist) / 2.0);
+                    touched[i].1 = true;
+                    touched[j].1 = true;
+                }
+            }
+        }
+        for (i, now_touching) in touched.into_iter().enumerate() {
+            let mut out = Outbox::default();
+            let (was_o, was_d) = self.touching[i];
+            if now_touching.0 && !was_o {
+                self.drones[i].on_collision(false, &mut out);
+            }
+            if now_touching.1 && !was_d {
+                self.drones[i].on_collision(true, &mut out);
+            }
+            self.touching[i] = now_touching;
+            self.drones[i].tick(now, &mut out);
+            self.deliver(i, None, out);
+        }
+    }
+
+    /// Reads everything available on every endpoint and handles it.
+    fn poll(&mut self, now: f64) {
+        let mut datagram = [0u8; 2048];
+        for i in 0..self.drones.len() {
+            // Accept new TCP clients.
+            let mut accepted = Vec::new();
+            if let Some(l) = &self.io[i].tcp {
+                while let Ok((stream, _)) = l.accept() {
+                    let _ = stream.set_nonblocking(true);
+                    let _ = stream.set_nodelay(true);
+                    accepted.push(stream);
+                }
+            }
+            for stream in accepted {
+                let link = Link::new(self.cfg.flavour, self.cfg.signing_key, LinkIo::Tcp(stream));
+                self.io[i].links.push(link);
+            }
+            // UDP: one link; the partner follows whoever spoke last.
+            let mut datagrams = Vec::new();
+            if let Some(sock) = &self.io[i].udp {
+                loop {
+                    match sock.recv_from(&mut datagram) {
+                        Ok((len, from)) => datagrams.push((datagram[..len].to_vec(), from)),
+                        Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                        // ICMP port-unreachable from an absent client, and the like.
+                        Err(e) => {
+                            tracing::debug!(drone = i, "udp receive: {e}");
+                            break;
+                        }
+                    }
+                }
+            }
+            for (bytes, from) in datagrams {
+                let link = &mut self.io[i].links[0];
+                link.io = LinkIo::Udp { partner: from };
+                link.scanner.push(&bytes);
+                self.drain(i, 0, now);
+                self.io[i].links[0].scanner.end_datagram();
+            }
+            for l in 0..self.io[i].links.len() {
+                let mut chunks = Vec::new();
+                if let LinkIo::Tcp(stream) = &mut self.io[i].links[l].io {
+                    loop {
+                        match stream.read(&mut datagram) {
+                            Ok(0) => {
+                                self.io[i].links[l].closed = true;
+                                break;
+                            }
+                            Ok(len) => chunks.push(datagram[..len].to_vec()),
+                            Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                            Err(_) => {
+                                self.io[i].links[l].closed = true;
+                                break;
+                            }
+                        }
+                    }
+                }
+                for c in chunks {
+                    self.io[i].links[l].scanner.push(&c);
+                    self.drain(i, l, now);
+                }
+            }
+            let io = &mut self.io[i];
+            let retired = &mut io.retired;
+            io.links.retain(|l| {
+                if l.closed {
+                    add_stats(retired, &l.scanner.stats);
+                }
+                !l.closed
+            });
+        }
+    }
+
+    fn drain(&mut self, i: usize, l: usize, now: f64) {
+        while let Some(s) = self.io[i].links[l].scanner.next_frame() {
+            match s {
+                Scanned::Frame(f) => {
+                    self.log(&f.bytes);
+                    self.dispatch(i, l, f.header, &f.message, now);
+                }
+                Scanned::UnknownCommand(u) => {
+                    let d = &self.drones[i];
+                    if (u.target_system == 0 || u.target_system == d.sysid)
+                        && u.target_component <= 1
+                    {
+                        let header = self.next_header(i);
+                        let mut buf = std::mem::take(&mut self.buf);
+                        encode_unknown_ack(&mut buf, header, &u, self.io[i].tx_signing.as_ref());
+                        self.write(i, Some(l), &buf);
+                        self.buf = buf;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Link-level commands (stream intervals, message requests) are answered here; the
+    /// rest goes to the autopilot.
+    // GET_MESSAGE_INTERVAL and REQUEST_AUTOPILOT_CAPABILITIES are superseded but still sent
+    // by ground stations and older MAVSDK releases.
+    #[allow(deprecated)]
+    fn dispatch(&mut self, i: usize, l: usize, from: MavHeader, msg: &MavMessage, now: f64) {
+        let sysid = self.drones[i].sysid;
+        let mut out = Outbox::default();
+        if let MavMessage::COMMAND_LONG(c) = msg
+            && (c.target_system == sysid || c.target_system == 0)
+            && c.target_component <= 1
+        {
+            let handled = match c.command {
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                    Some(self.set_interval(i, l, c.param1, c.param2, now))
+                }
+                MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
+                    let id = c.param1 as u32;
+                    let interval = self.io[i].links[l]
+                        .streams
+                        .iter()
+                        .find(|s| s.0 == id)
+                        .map_or(0, |s| {
+                            if s.1.is_finite() {
+                                (s.1 * 1e6) as i32
+                            } else {
+                                -1
+                            }
+                        });
+                    out.reply
+                        .push(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+                            interval_us: interval,
+                            message_id: id as u16,
+                        }));
+                    Some(MavResult::MAV_RESULT_ACCEPTED)
+                }
+                MavCmd::MAV_CMD_REQUEST_MESSAGE
+                | MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                    let id = if c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE {
+                        c.param1 as u32
+                    } else {
+                        148
+                    };
+                    match self.drones[i].message(id, now, &self.frame, &self.world, &self.sensor) {
+                        Some(m) => {
+                            // PX4 answers with the message first, then the ack.
+                            out.reply.push(m);
+                            Some(MavResult::MAV_RESULT_ACCEPTED)
+                        }
+                        None => Some(MavResult::MAV_RESULT_UNSUPPORTED),
+                    }
+                }
+                _ => None,
+            };
+            if let Some(result) = handled {
+                out.reply.push(ack(from, c.command, result));
+                self.drones[i].counters.commands += 1;
+                self.deliver(i, Some(l), out);
+                return;
+            }
+        }
+        self.drones[i].handle(from, msg, now, &self.frame, &mut out);
+        self.deliver(i, Some(l), out);
+    }
+
+    fn set_interval(&mut self, i: usize, l: usize, id: f32, us: f32, now: f64) -> MavResult {
+        let id = id as u32;
+        if !PRODUCIBLE.contains(&id) || !us.is_finite() {
+            return MavResult::MAV_RESULT_UNSUPPORTED;
+        }
+        let default = default_streams(self.cfg.flavour)
+            .iter()
+            .find(|s| s.0 == id)
+            .map_or(f64::INFINITY, |s| 1.0 / s.1);
+        let interval = if us < 0.0 {
+            f64::INFINITY
+        } else if us == 0.0 {
+            default
+        } else {
+            f64::from(us) / 1e6
+        };
+        let streams = &mut self.io[i].links[l].streams;
+        match streams.iter_mut().find(|s| s.0 == id) {
+            Some(s) => {
+                s.1 = interval;
+                s.2 = now;
+            }
+            None => streams.push((id, interval, now)),
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    fn streams(&mut self, now: f64) {
+        for i in 0..self.drones.len() {
+            for l in 0..self.io[i].links.len() {
+                for k in 0..self.io[i].links[l].streams.len() {
+                    let (id, interval, due) = self.io[i].links[l].streams[k];
+                    if !interval.is_finite() || due > now {
+                        continue;
+                    }
+                    // Catch up at most one period; never burst.
+                    self.io[i].links[l].streams[k].2 = (due + interval).max(now);
+                    if let Some(m) =
+                        self.drones[i].message(id, now, &self.frame, &self.world, &self.sensor)
+                    {
+                        self.send(i, Some(l), &m);
+                    }
+                }
+            }
+        }
+    }
+
+    fn deliver(&mut self, i: usize, link: Option<usize>, out: Outbox) {
+        for m in &out.reply {
+            self.send(i, link, m);
+        }
+        for m in &out.broadcast {
+            self.send(i, None, m);
+        }
+    }
+
+    fn next_header(&mut self, i: usize) -> MavHeader {
+        let io = &mut self.io[i];
+        let h = MavHeader {
+            system_id: u32::from(self.drones[i].sysid),
+            component_id: 1,
+            sequence: io.seq,
+        };
+        io.seq = io.seq.wrapping_add(1);
+        h
+    }
+
+    fn send(&mut self, i: usize, link: Option<usize>, msg: &MavMessage) {
+        let header = self.next_header(i);
+        let mut buf = std::mem::take(&mut self.buf);
+        encode(&mut buf, header, msg, self.io[i].tx_signing.as_ref());
+        self.write(i, link, &buf);
+        self.buf = buf;
+    }
+
+    fn write(&mut self, i: usize, link: Option<usize>, bytes: &[u8]) {
+        self.log(bytes);
+        let io = &mut self.io[i];
+        let range = match link {
+            Some(l) => l..l + 1,
+            None => 0..io.links.len(),
+        };
+        for l in range {
+            let Some(lk) = io.links.get_mut(l) else {
+                continue;
+            };
+            let ok = match &mut lk.io {
+                LinkIo::Udp { partner } => io
+                    .udp
+                    .as_ref()
+                    .is_some_and(|s| s.send_to(bytes, *partner).is_ok()),
+                LinkIo::Tcp(stream) => stream.write_all(bytes).is_ok(),
+            };
+            if ok {
+                lk.scanner.stats.sent += 1;
+            } else {
+                lk.scanner.stats.send_failed += 1;
+            }
+        }
+    }
+
+    fn log(&mut self, bytes: &[u8]) {
+        if let Some(t) = &mut self.tlog {
+            let us = SystemTime::now()
+                .duration_since(SystemTime::UNIX_EPOCH)
+                .map_or(0, |d| d.as_micros() as u64);
+            let _ = t.write_all(&us.to_be_bytes());
+            let _ = t.write_all(bytes);
+        }
+    }
+}
+
+impl Link {
+    fn new(flavour: Flavour, key: Option<[u8; 32]>, io: LinkIo) -> Self {
+        let streams = default_streams(flavour)
+            .iter()
+            .map(|&(id, hz)| (id, 1.0 / hz, 0.0))
+            .collect();
+        Self {
+            scanner: Scanner::new(key),
+            io,
+            streams,
+            closed: false,
+        }
+    }
+}
+
+fn add_stats(into: &mut LinkStats, s: &LinkStats) {
+    into.frames += s.frames;
+    into.garbage_bytes += s.garbage_bytes;
+    into.truncated += s.truncated;
+    into.bad_crc += s.bad_crc;
+    into.unknown_id += s.unknown_id;
+    into.undecodable += s.undecodable;
+    into.bad_flags += s.bad_flags;
+    into.unsigned_rejected += s.unsigned_rejected;
+    into.bad_signature += s.bad_signature;
+    into.replayed += s.replayed;
+    into.sent += s.sent;
+    into.send_failed += s.send_failed;
+}

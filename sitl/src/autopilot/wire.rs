@@ -1,0 +1,499 @@
+//! MAVLink framing for the SITL: an incremental frame scanner that counts every kind of
+//! bad input, and an encoder with optional signing.
+//!
+//! We scan frames ourselves (rather than use the crate's reader) so that garbage, truncated
+//! frames, bad CRCs, unknown ids, bad signatures and replays are each counted, and so that a
+//! COMMAND_LONG/INT with a command id outside the dialect can still be answered UNSUPPORTED.
+
+use mavlink::dialects::common::MavMessage;
+use mavlink::{
+    MAVLinkV1MessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message, SigningData,
+};
+use serde::Serialize;
+
+const STX_V1: u8 = 0xFE;
+const STX_V2: u8 = 0xFD;
+const IFLAG_SIGNED: u8 = 0x01;
+
+/// Counters of what arrived on a link, good and bad.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct LinkStats {
+    /// Frames accepted and decoded.
+    pub frames: u64,
+    /// Bytes skipped while looking for a frame start.
+    pub garbage_bytes: u64,
+    /// Frames cut short (a datagram ended inside one).
+    pub truncated: u64,
+    /// Frames whose checksum did not match.
+    pub bad_crc: u64,
+    /// Frames with a message id outside the dialect.
+    pub unknown_id: u64,
+    /// Frames that passed the checksum but did not decode (bad enum value, ...).
+    pub undecodable: u64,
+    /// Frames with incompatibility flags we do not support.
+    pub bad_flags: u64,
+    /// Unsigned frames refused because signing is required.
+    pub unsigned_rejected: u64,
+    /// Signed frames whose signature is wrong.
+    pub bad_signature: u64,
+    /// Correctly signed frames refused for an old timestamp (replays).
+    pub replayed: u64,
+    /// Frames sent.
+    pub sent: u64,
+    /// Frames that could not be sent (socket full or closed).
+    pub send_failed: u64,
+}
+
+/// One decoded frame.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    /// Sender's header.
+    pub header: MavHeader,
+    /// The message.
+    pub message: MavMessage,
+    /// The raw bytes (for the tlog).
+    pub bytes: Vec<u8>,
+}
+
+/// A command whose id the dialect does not know: all a reply needs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UnknownCommand {
+    /// Sender.
+    pub header: MavHeader,
+    /// Raw MAV_CMD number.
+    pub command: u16,
+    /// Addressed system.
+    pub target_system: u8,
+    /// Addressed component.
+    pub target_component: u8,
+}
+
+/// What the scanner found.
+#[derive(Clone, Debug)]
+pub enum Scanned {
+    /// A good frame.
+    Frame(Box<Frame>),
+    /// A command with an unknown MAV_CMD (to be answered UNSUPPORTED).
+    UnknownCommand(UnknownCommand),
+}
+
+/// Incremental scanner: push bytes in, take frames out.
+pub struct Scanner {
+    buf: Vec<u8>,
+    signing: Option<(SigningData, [u8; 32])>,
+    /// What it has seen.
+    pub stats: LinkStats,
+}
+
+impl Scanner {
+    /// A scanner; with `key`, only correctly signed MAVLink 2 frames are accepted.
+    pub fn new(key: Option<[u8; 32]>) -> Self {
+        let signing = key.map(|k| {
+            (
+                SigningData::from_config(mavlink::SigningConfig::new(k, 0, true, false)),
+                k,
+            )
+        });
+        Self {
+            buf: Vec::with_capacity(4096),
+            signing,
+            stats: LinkStats::default(),
+        }
+    }
+
+    /// Appends received bytes.
+    pub fn push(&mut self, bytes: &[u8]) {
+        self.buf.extend_from_slice(bytes);
+    }
+
+    /// Ends a datagram: whatever is left is a truncated frame or garbage.
+    pub fn end_datagram(&mut self) {
+        if !self.buf.is_empty() {
+            if self.buf[0] == STX_V2 || self.buf[0] == STX_V1 {
+                self.stats.truncated += 1;
+            } else {
+                self.stats.garbage_bytes += self.buf.len() as u64;
+            }
+            self.buf.clear();
+        }
+    }
+
+    /// The next frame, or `None` when more bytes are needed.
+    pub fn next_frame(&mut self) -> Option<Scanned> {
+        loop {
+            let start = self.buf.iter().position(|&b| b == STX_V2 || b == STX_V1);
+            match start {
+                None => {
+                    self.stats.garbage_bytes += self.buf.len() as u64;
+                    self.buf.clear();
+                    return None;
+                }
+                Some(s) if s > 0 => {
+                    self.stats.garbage_bytes += s as u64;
+                    self.buf.drain(..s);
+                }
+                Some(_) => {}
+            }
+            if self.buf.len() < 3 {
+                return None;
+            }
+            let v2 = self.buf[0] == STX_V2;
+            let payload_len = usize::from(self.buf[1]);
+            let len = if v2 {
+                let flags = self.buf[2];
+                if flags & !IFLAG_SIGNED != 0 {
+                    self.stats.bad_flags += 1;
+                    self.buf.drain(..1);
+                    continue;
+                }
+                10 + payload_len + 2 + if flags & IFLAG_SIGNED != 0 { 13 } else { 0 }
+            } else {
+                6 + payload_len + 2
+            };
+            if self.buf.len() < len {
+                return None;
+            }
+            let outcome = if v2 {
+                self.decode_v2(len)
+            } else {
+                self.decode_v1(len)
+            };
+            match outcome {
+                Ok(s) => {
+                    self.buf.drain(..len);
+                    self.stats.frames += u64::from(matches!(s, Scanned::Frame(_)));
+                    return Some(s);
+                }
+                Err(Skip::Frame) => {
+                    self.buf.drain(..len);
+                }
+                Err(Skip::Byte) => {
+                    // A false start (or a corrupt frame): resynchronise one byte later.
+                    self.buf.drain(..1);
+                }
+            }
+        }
+    }
+
+    fn decode_v2(&mut self, len: usize) -> Result<Scanned, Skip> {
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.as_mut_slice()[..len].copy_from_slice(&self.buf[..len]);
+        let id = raw.message_id();
+        let known = MavMessage::default_message_from_id(id).is_some();
+        if !known {
+            // The checksum cannot be checked without the id's CRC extra.
+            self.stats.unknown_id += 1;
+            return Err(Skip::Frame);
+        }
+        if !raw.has_valid_crc::<MavMessage>() {
+            self.stats.bad_crc += 1;
+            return Err(Skip::Byte);
+        }
+        let signed = raw.incompatibility_flags() & IFLAG_SIGNED != 0;
+        if let Some((sd, key)) = &self.signing {
+            if !signed {
+                self.stats.unsigned_rejected += 1;
+                return Err(Skip::Frame);
+            }
+            let mut sig = [0u8; 6];
+            raw.calculate_signature(key, &mut sig);
+            if sig != raw.signature_value() {
+                self.stats.bad_signature += 1;
+                return Err(Skip::Frame);
+            }
+            if !sd.verify_signature(&raw) {
+                self.stats.replayed += 1;
+                return Err(Skip::Frame);
+            }
+        }
+        let header = MavHeader {
+            system_id: raw.system_id(),
+            component_id: raw.component_id(),
+            sequence: raw.sequence(),
+        };
+        let payload = raw.payload();
+        match MavMessage::parse(MavlinkVersion::V2, id, payload) {
+            Ok(message) => Ok(Scanned::Frame(Box::new(Frame {
+                header,
+                message,
+                bytes: self.buf[..len].to_vec(),
+            }))),
+            Err(_) => self.undecodable(header, id, payload),
+        }
+    }
+
+    fn decode_v1(&mut self, len: usize) -> Result<Scanned, Skip> {
+        let mut raw = MAVLinkV1MessageRaw::new();
+        raw.as_mut_slice()[..len].copy_from_slice(&self.buf[..len]);
+        let id = u32::from(raw.message_id());
+        if MavMessage::default_message_from_id(id).is_none() {
+            self.stats.unknown_id += 1;
+            return Err(Skip::Frame);
+        }
+        if !raw.has_valid_crc::<MavMessage>() {
+            self.stats.bad_crc += 1;
+            return Err(Skip::Byte);
+        }
+        if self.signing.is_some() {
+            // MAVLink 1 cannot be signed.
+            self.stats.unsigned_rejected += 1;
+            return Err(Skip::Frame);
+        }
+        let header = MavHeader {
+            system_id: u32::from(raw.system_id()),
+            component_id: raw.component_id(),
+            sequence: raw.sequence(),
+        };
+        let payload = raw.payload();
+        match MavMessage::parse(MavlinkVersion::V1, id, payload) {
+            Ok(message) => Ok(Scanned::Frame(Box::new(Frame {
+                header,
+                message,
+                bytes: self.buf[..len].to_vec(),
+            }))),
+            Err(_) => self.undecodable(header, id, payload),
+        }
+    }
+
+    /// A frame that passed its checksum but did not decode. Commands are decoded by hand so
+    /// an unknown MAV_CMD still gets its UNSUPPORTED.
+    fn undecodable(&mut self, header: MavHeader, id: u32, payload: &[u8]) -> Result<Scanned, Skip> {
+        // MAVLink 2 trims trailing zeros from payloads; pad back.
+        let mut p = [0u8; 64];
+        let n = payload.len().min(64);
+        p[..n].copy_from_slice(&payload[..n]);
+        let command = match id {
+            // COMMAND_LONG: 7 floats, then command (u16), target system, target component.
+            76 => Some((u16::from_le_bytes([p[28], p[29]]), p[30], p[31])),
+            // COMMAND_INT: 4 floats, 2 i32, 1 float, then command, target system, component.
+            75 => Some((u16::from_le_bytes([p[28], p[29]]), p[30], p[31])),
+            _ => None,
+        };
+        match command {
+            Some((command, target_system, target_component)) => {
+                self.stats.frames += 1;
+                Ok(Scanned::UnknownCommand(UnknownCommand {
+                    header,
+                    command,
+                    target_system,
+                    target_component,
+                }))
+            }
+            None => {
+                self.stats.undecodable += 1;
+                Err(Skip::Frame)
+            }
+        }
+    }
+
+    /// Whether this link requires signing.
+    pub fn signing(&self) -> Option<&SigningData> {
+        self.signing.as_ref().map(|(s, _)| s)
+    }
+}
+
+enum Skip {
+    Frame,
+    Byte,
+}
+
+/// Serialises `msg` as MAVLink 2 into `out` (cleared first), signed when `signing` is set.
+pub fn encode(
+    out: &mut Vec<u8>,
+    header: MavHeader,
+    msg: &MavMessage,
+    signing: Option<&SigningData>,
+) {
+    out.clear();
+    // Writing into a Vec cannot fail.
+    let _ = mavlink::write_v2_msg_signed(out, header, msg, signing);
+}
+
+/// A COMMAND_ACK for a command id outside the dialect: serialised with a placeholder
+/// command, then the command field and the checksum patched.
+pub fn encode_unknown_ack(
+    out: &mut Vec<u8>,
+    header: MavHeader,
+    cmd: &UnknownCommand,
+    signing: Option<&SigningData>,
+) {
+    use mavlink::dialects::common::{COMMAND_ACK_DATA, MavCmd, MavResult};
+    let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+        result: MavResult::MAV_RESULT_UNSUPPORTED,
+        progress: 0,
+        result_param2: 0,
+        target_system: cmd.header.system_id as u8,
+        target_component: cmd.header.component_id,
+    });
+    if signing.is_some() {
+        // Patching would break the signature; re-sign from a raw frame instead.
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.serialize_message_for_signing(header, &ack);
+        patch_ack(&mut raw, cmd.command);
+        if let Some(s) = signing {
+            s.sign_message(&mut raw);
+        }
+        let len = 10 + usize::from(raw.payload_length()) + 2 + 13;
+        out.clear();
+        out.extend_from_slice(&raw.as_slice()[..len]);
+        return;
+    }
+    let mut raw = MAVLinkV2MessageRaw::new();
+    raw.serialize_message(header, &ack);
+    patch_ack(&mut raw, cmd.command);
+    let len = 10 + usize::from(raw.payload_length()) + 2;
+    out.clear();
+    out.extend_from_slice(&raw.as_slice()[..len]);
+}
+
+fn patch_ack(raw: &mut MAVLinkV2MessageRaw, command: u16) {
+    let plen = usize::from(raw.payload_length());
+    // MAVLink 2 may have trimmed the payload; the command is its first two bytes, and the
+    // result byte (UNSUPPORTED = 3) guarantees at least three remain.
+    let buf = raw.as_mut_slice();
+    buf[10..12].copy_from_slice(&command.to_le_bytes());
+    let crc = mavlink::calculate_crc(&buf[1..10 + plen], MavMessage::extra_crc(77));
+    buf[10 + plen..12 + plen].copy_from_slice(&crc.to_le_bytes());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType};
+
+    fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 7,
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn header() -> MavHeader {
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 9,
+        }
+    }
+
+    #[test]
+    fn frames_survive_garbage_split_reads_and_bad_crcs() {
+        let mut good = Vec::new();
+        encode(&mut good, header(), &heartbeat(), None);
+        let mut corrupt = good.clone();
+        corrupt[12] ^= 0xff;
+        let mut stream = vec![1u8, 2, 3, 0xFD];
+        stream.extend_from_slice(&corrupt);
+        stream.extend_from_slice(&good);
+        stream.extend_from_slice(&[0xAA; 5]);
+        stream.extend_from_slice(&good);
+        let mut s = Scanner::new(None);
+        let mut frames = 0;
+        // Feed one byte at a time, as a TCP stream may deliver it.
+        for b in &stream {
+            s.push(std::slice::from_ref(b));
+            while let Some(f) = s.next_frame() {
+                assert!(
+                    matches!(f, Scanned::Frame(ref f) if f.message == heartbeat() && f.header.sequence == 9)
+                );
+                frames += 1;
+            }
+        }
+        assert_eq!(frames, 2);
+        assert!(s.stats.bad_crc >= 1, "{:?}", s.stats);
+        assert!(s.stats.garbage_bytes >= 8, "{:?}", s.stats);
+    }
+
+    #[test]
+    fn truncated_datagrams_and_unknown_ids_are_counted() {
+        let mut good = Vec::new();
+        encode(&mut good, header(), &heartbeat(), None);
+        let mut s = Scanner::new(None);
+        s.push(&good[..good.len() - 3]);
+        assert!(s.next_frame().is_none());
+        s.end_datagram();
+        assert_eq!(s.stats.truncated, 1);
+        let mut unknown = good.clone();
+        unknown[7] = 0x99;
+        unknown[8] = 0x99;
+        s.push(&unknown);
+        assert!(s.next_frame().is_none());
+        assert_eq!(s.stats.unknown_id, 1);
+    }
+
+    #[test]
+    fn signing_accepts_signed_and_rejects_unsigned_wrong_and_replayed() {
+        let key = [7u8; 32];
+        let signer = SigningData::from_config(mavlink::SigningConfig::new(key, 0, true, false));
+        let other =
+            SigningData::from_config(mavlink::SigningConfig::new([8u8; 32], 0, true, false));
+        let mut s = Scanner::new(Some(key));
+        let mut f = Vec::new();
+        encode(&mut f, header(), &heartbeat(), Some(&signer));
+        s.push(&f);
+        assert!(matches!(s.next_frame(), Some(Scanned::Frame(_))));
+        s.push(&f);
+        assert!(s.next_frame().is_none(), "the same frame again is a replay");
+        assert_eq!(s.stats.replayed, 1);
+        encode(&mut f, header(), &heartbeat(), None);
+        s.push(&f);
+        assert!(s.next_frame().is_none());
+        assert_eq!(s.stats.unsigned_rejected, 1);
+        encode(&mut f, header(), &heartbeat(), Some(&other));
+        s.push(&f);
+        assert!(s.next_frame().is_none());
+        assert_eq!(s.stats.bad_signature, 1);
+    }
+
+    #[test]
+    fn unknown_commands_are_recovered_and_answered() {
+        use mavlink::dialects::common::{COMMAND_LONG_DATA, MavCmd};
+        let mut raw_msg = Vec::new();
+        let cmd = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+            target_system: 3,
+            target_component: 1,
+            ..Default::default()
+        });
+        encode(&mut raw_msg, header(), &cmd, None);
+        // Rewrite the command id to 65000 and fix the checksum.
+        let plen = usize::from(raw_msg[1]);
+        let mut p = raw_msg[10..10 + plen].to_vec();
+        p.resize(33, 0);
+        p[28..30].copy_from_slice(&65000u16.to_le_bytes());
+        let mut frame = raw_msg[..10].to_vec();
+        frame[1] = 33;
+        frame.extend_from_slice(&p);
+        let crc = mavlink::calculate_crc(&frame[1..], MavMessage::extra_crc(76));
+        frame.extend_from_slice(&crc.to_le_bytes());
+        let mut s = Scanner::new(None);
+        s.push(&frame);
+        let Some(Scanned::UnknownCommand(u)) = s.next_frame() else {
+            panic!("{:?}", s.stats)
+        };
+        assert_eq!((u.command, u.target_system), (65000, 3));
+        let mut ack = Vec::new();
+        encode_unknown_ack(
+            &mut ack,
+            MavHeader {
+                system_id: 3,
+                component_id: 1,
+                sequence: 0,
+            },
+            &u,
+            None,
+        );
+        // The dialect cannot hold command 65000, so check the raw frame: valid checksum,
+        // patched command, UNSUPPORTED result.
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.as_mut_slice()[..ack.len()].copy_from_slice(&ack);
+        assert_eq!(raw.message_id(), 77);
+        assert!(raw.has_valid_crc::<MavMessage>());
+        assert_eq!(&raw.payload()[..3], &[0xE8, 0xFD, 3]);
+    }
+}

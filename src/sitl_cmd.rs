@@ -1,0 +1,225 @@
+//! `swarmpilot sitl`: the built-in MAVLink SITL, one PX4- or ArduPilot-like autopilot per drone.
+
+use std::net::IpAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use swarmpilot_sitl::autopilot::{AutopilotConfig, FailsafeAction, Flavour, Sitl, SitlConfig};
+use swarmpilot_sitl::dynamics::ParamRanges;
+use swarmpilot_sitl::geometry::Arena;
+use swarmpilot_sitl::scene::{GeoOrigin, SceneSpec, file, generate};
+
+use crate::cli::SceneArgs;
+
+/// `swarmpilot sitl` flags.
+#[derive(Debug, Args)]
+pub struct SitlArgs {
+    /// The scene (drones start on the ground below its start positions).
+    #[command(flatten)]
+    pub scene: SceneArgs,
+    /// Autopilot flavour: px4 (UDP) or ardupilot (TCP).
+    #[arg(long, default_value = "px4", value_parser = |s: &str| s.parse::<Flavour>())]
+    pub flavour: Flavour,
+    /// Simulation speed-up over real time.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Address to bind and to send to.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub host: IpAddr,
+    /// PX4: drone i sends to this port + i. ArduPilot: drone i serves TCP on this + 10 i.
+    /// Default 14540 (PX4) or 5760 (ArduPilot).
+    #[arg(long)]
+    pub base_port: Option<u16>,
+    /// PX4: drone i listens on this port + i (default 14580; 0 lets the OS choose).
+    #[arg(long, default_value_t = 14580)]
+    pub listen_port: u16,
+    /// MAV_SYS_ID of drone 0.
+    #[arg(long, default_value_t = 1)]
+    pub sysid: u8,
+    /// Geodetic origin of the scene as LAT,LON,ALT (overrides the scene's).
+    #[arg(long, value_parser = parse_origin)]
+    pub origin: Option<GeoOrigin>,
+    /// Record all MAVLink traffic to this tlog.
+    #[arg(long)]
+    pub tlog: Option<PathBuf>,
+    /// Require MAVLink 2 signing with this 32-byte key (64 hex digits).
+    #[arg(long, conflicts_with = "signing_passphrase")]
+    pub signing_key: Option<String>,
+    /// Require signing with the key SHA-256(passphrase), as MAVProxy's `signing setup` does.
+    #[arg(long)]
+    pub signing_passphrase: Option<String>,
+    /// Collisions are only counted; drones do not crash.
+    #[arg(long)]
+    pub no_crash: bool,
+    /// PX4 offboard-loss action: hold, land or return.
+    #[arg(long, default_value = "hold", value_parser = parse_action)]
+    pub offboard_loss_action: FailsafeAction,
+    /// PX4 offboard-loss timeout, s (COM_OF_LOSS_T).
+    #[arg(long, default_value_t = 1.0)]
+    pub offboard_loss_timeout: f32,
+    /// Stop after this many simulated seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    pub duration: Option<f64>,
+}
+
+fn parse_origin(s: &str) -> Result<GeoOrigin, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("origin `{s}`: {e}"))?;
+    match v[..] {
+        [lat, lon, alt] if lat.abs() <= 90.0 && lon.abs() <= 180.0 && alt.is_finite() => {
+            Ok(GeoOrigin { lat, lon, alt })
+        }
+        _ => Err(format!(
+            "origin `{s}`: expected LAT,LON,ALT with |lat| <= 90 and |lon| <= 180"
+        )),
+    }
+}
+
+fn parse_action(s: &str) -> Result<FailsafeAction, String> {
+    match s {
+        "hold" => Ok(FailsafeAction::Hold),
+        "land" => Ok(FailsafeAction::Land),
+        "return" | "rtl" => Ok(FailsafeAction::Return),
+        o => Err(format!(
+            "unknown failsafe action `{o}`: hold, land or return"
+        )),
+    }
+}
+
+/// Parses a 64-hex-digit key.
+pub fn parse_key(hex: &str) -> anyhow::Result<[u8; 32]> {
+    let hex = hex.trim();
+    if hex.len() != 64 {
+        bail!(
+            "--signing-key: expected 64 hex digits (32 bytes), got {} characters",
+            hex.len()
+        );
+    }
+    let mut key = [0u8; 32];
+    for (i, k) in key.iter_mut().enumerate() {
+        *k = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16)
+            .with_context(|| format!("--signing-key: `{}` is not hex", &hex[2 * i..2 * i + 2]))?;
+    }
+    Ok(key)
+}
+
+/// Validates the flags into a SITL configuration.
+pub fn config(a: &SitlArgs) -> anyhow::Result<SitlConfig> {
+    if !(a.speed.is_finite() && a.speed > 0.0) {
+        bail!("--speed must be a positive number, got {}", a.speed);
+    }
+    let mut scene = match &a.scene.scene_file {
+        Some(p) => file::load(p)?,
+        None => generate(&SceneSpec {
+            arena: Arena::square(a.scene.arena),
+            ..SceneSpec::new(a.scene.scene, a.scene.density, a.scene.drones, a.scene.seed)
+        })?,
+    };
+    if let Some(o) = a.origin {
+        scene.origin = o;
+    }
+    let n = if a.scene.scene_file.is_some() {
+        scene.drones()
+    } else {
+        a.scene.drones
+    };
+    if n == 0 {
+        bail!("no drones: the scene file places none (add [[drones]])");
+    }
+    let base = a.base_port.unwrap_or(match a.flavour {
+        Flavour::Px4 => 14540,
+        Flavour::ArduPilot => 5760,
+    });
+    let endpoints = SitlConfig::conventional_endpoints(a.flavour, n, a.host, base, a.listen_port);
+    let signing_key = match (&a.signing_key, &a.signing_passphrase) {
+        (Some(k), _) => Some(parse_key(k)?),
+        (None, Some(p)) => Some(sha256(p.as_bytes())),
+        (None, None) => None,
+    };
+    Ok(SitlConfig {
+        flavour: a.flavour,
+        scene,
+        endpoints,
+        speed: a.speed,
+        sysid_base: a.sysid,
+        signing_key,
+        tlog: a.tlog.clone(),
+        autopilot: AutopilotConfig {
+            crash_on_collision: !a.no_crash,
+            offboard_loss_action: a.offboard_loss_action,
+            offboard_loss_timeout: a.offboard_loss_timeout,
+            ..AutopilotConfig::default()
+        },
+        dynamics: ParamRanges::default(),
+        seed: a.scene.seed,
+    })
+}
+
+fn sha256(data: &[u8]) -> [u8; 32] {
+    use sha2::Digest;
+    sha2::Sha256::digest(data).into()
+}
+
+/// Runs the SITL until Ctrl-C (or `--duration`).
+pub fn run(a: &SitlArgs) -> anyhow::Result<()> {
+    let cfg = config(a)?;
+    let flavour = cfg.flavour;
+    let scene_name = cfg.scene.name.clone();
+    let sitl = Sitl::bind(cfg)?;
+    println!(
+        "swarmpilot sitl: scene `{scene_name}`, {flavour:?} flavour, speed x{}",
+        a.speed
+    );
+    println!("{:>5} {:>5}  endpoint", "drone", "sysid");
+    for (i, ep) in sitl.endpoints().iter().enumerate() {
+        println!("{i:>5} {:>5}  {ep}", usize::from(a.sysid) + i);
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .context("cannot install the Ctrl-C handler")?;
+    if let Some(d) = a.duration {
+        let flag = stop.clone();
+        let wall = d / a.speed;
+        std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_secs_f64(wall));
+            flag.store(true, Ordering::SeqCst);
+        });
+    }
+    let handle = sitl.spawn();
+    while !stop.load(Ordering::SeqCst) {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let report = handle.stop();
+    println!("stopped; per drone: mode, armed, frames in/out, dropped input");
+    for r in report {
+        let l = r.link;
+        let dropped = l.garbage_bytes.min(1)
+            + l.truncated
+            + l.bad_crc
+            + l.unknown_id
+            + l.undecodable
+            + l.bad_flags
+            + l.unsigned_rejected
+            + l.bad_signature
+            + l.replayed;
+        println!(
+            "  sysid {:>3}: {:<12} armed={} crashed={} in={} out={} dropped={} collisions={}",
+            r.sysid,
+            r.mode,
+            r.armed,
+            r.crashed,
+            l.frames,
+            l.sent,
+            dropped,
+            r.counters.obstacle_collisions + r.counters.drone_collisions
+        );
+    }
+    Ok(())
+}
