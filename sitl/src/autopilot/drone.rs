@@ -127,8 +127,6 @@ pub struct Drone {
     hold_point: Vec3,
     takeoff_target: f32,
     setpoint: Option<Setpoint>,
-    /// Arrival times of the last few setpoints (oldest first).
-    arrivals: [f64; 3],
     last_setpoint: f64,
     last_cmd: Option<Command>,
     airborne_once: bool,
@@ -139,8 +137,8 @@ pub struct Drone {
     pub counters: DroneCounters,
 }
 
-/// Heartbeat timeout beyond which a stale setpoint stream does not prove life.
-const STREAM_WINDOW: f64 = 1.0;
+/// Age beyond which the last setpoint no longer proves life (s).
+const STREAM_FRESH: f64 = 0.5;
 
 impl Drone {
     /// A disarmed drone on the ground at `home`.
@@ -166,7 +164,6 @@ impl Drone {
             hold_point: home,
             takeoff_target: 0.0,
             setpoint: None,
-            arrivals: [f64::NEG_INFINITY; 3],
             last_setpoint: f64::NEG_INFINITY,
             last_cmd: None,
             airborne_once: false,
@@ -207,9 +204,12 @@ impl Drone {
         self.setpoint
     }
 
-    /// Whether setpoints stream fast enough to prove life (> 2 Hz over the last second).
+    /// Whether setpoints prove life: one arrived within the last 0.5 s, i.e. the stream
+    /// runs at 2 Hz or more. This is PX4's actual check (its offboard control mode must be
+    /// fresher than 0.5 s), and MAVSDK relies on it: it sends one setpoint, starts its 20 Hz
+    /// stream and requests OFFBOARD at once.
     pub fn setpoints_streaming(&self, now: f64) -> bool {
-        now - self.arrivals[0] <= STREAM_WINDOW && now - self.arrivals[2] <= 0.5
+        now - self.last_setpoint <= STREAM_FRESH
     }
 
     fn on_ground(&self) -> bool {
@@ -276,6 +276,55 @@ impl Drone {
                     frame,
                     out,
                 );
+            }
+            MavMessage::PARAM_REQUEST_LIST(r)
+                if self.for_me(r.target_system, r.target_component) =>
+            {
+                for i in 0..super::params::count(self.flavour) {
+                    out.reply
+                        .extend(super::params::value(self.flavour, &self.cfg, self.sysid, i));
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(r)
+                if self.for_me(r.target_system, r.target_component) =>
+            {
+                let name = r
+                    .param_id
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string();
+                let i = if r.param_index >= 0 {
+                    Some(r.param_index as usize)
+                } else {
+                    super::params::index_of(self.flavour, &name)
+                };
+                out.reply.extend(
+                    i.and_then(|i| super::params::value(self.flavour, &self.cfg, self.sysid, i)),
+                );
+            }
+            MavMessage::PARAM_SET(r) if self.for_me(r.target_system, r.target_component) => {
+                let name = r
+                    .param_id
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string();
+                // The reply carries the value now in force, accepted or not.
+                if let Some(i) = super::params::set(
+                    self.flavour,
+                    &mut self.cfg,
+                    &name,
+                    r.param_value,
+                    r.param_type,
+                ) {
+                    out.broadcast.extend(super::params::value(
+                        self.flavour,
+                        &self.cfg,
+                        self.sysid,
+                        i,
+                    ));
+                }
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
                 if !self.for_me(s.target_system, s.target_component) {
@@ -574,7 +623,6 @@ impl Drone {
         if mask & 1024 == 0 && s.yaw.is_finite() {
             self.yaw = s.yaw;
         }
-        self.arrivals = [self.arrivals[1], self.arrivals[2], now];
         self.last_setpoint = now;
         self.counters.setpoints += 1;
         // ArduPilot acts on targets only in GUIDED; PX4 buffers them for OFFBOARD.

@@ -3,6 +3,7 @@
 //! - [`flavour`]: mode encodings and what each mode does;
 //! - [`drone`]: one autopilot (commands, modes, arming, offboard/guided rules, failsafes,
 //!   telemetry) around a [`crate::dynamics::Vehicle`];
+//! - [`params`]: the parameter protocol for the parameters we honour;
 //! - [`wire`]: framing, with every kind of bad input counted, and signing;
 //! - [`server`]: the real-time loop with one MAVLink endpoint per drone and the tlog;
 //! - [`geo`]: WGS84 conversions.
@@ -10,6 +11,7 @@
 pub mod drone;
 pub mod flavour;
 pub mod geo;
+pub mod params;
 pub mod server;
 pub mod wire;
 

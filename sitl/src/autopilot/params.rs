@@ -1,0 +1,265 @@
+//! The parameter protocol: the few parameters our autopilots honour, under their PX4 and
+//! ArduPilot names, so ground stations and MAVSDK can read and set them.
+
+use mavlink::dialects::common::{MavMessage, MavParamType, PARAM_VALUE_DATA};
+
+use super::drone::{AutopilotConfig, FailsafeAction};
+use super::flavour::Flavour;
+
+/// One parameter: name, wire type, and its value read from / written to the config.
+struct Param {
+    name: &'static str,
+    int: bool,
+    get: fn(&AutopilotConfig, u8) -> f32,
+    set: fn(&mut AutopilotConfig, f32) -> bool,
+}
+
+fn px4_action(a: FailsafeAction) -> f32 {
+    match a {
+        FailsafeAction::Hold => 5.0,
+        FailsafeAction::Land => 4.0,
+        FailsafeAction::Return => 3.0,
+    }
+}
+
+fn table(f: Flavour) -> &'static [Param] {
+    match f {
+        Flavour::Px4 => &[
+            Param {
+                name: "COM_DISARM_LAND",
+                int: false,
+                get: |c, _| c.disarm_after_land,
+                set: |c, v| {
+                    c.disarm_after_land = v;
+                    v >= 0.0
+                },
+            },
+            Param {
+                name: "COM_DISARM_PRFLT",
+                int: false,
+                get: |c, _| c.disarm_preflight,
+                set: |c, v| {
+                    c.disarm_preflight = v;
+                    v >= 0.0
+                },
+            },
+            Param {
+                name: "COM_OBL_RC_ACT",
+                int: true,
+                get: |c, _| px4_action(c.offboard_loss_action),
+                set: |c, v| {
+                    c.offboard_loss_action = match v as i32 {
+                        3 => FailsafeAction::Return,
+                        4 => FailsafeAction::Land,
+                        // Position, Altitude, Stabilized and Hold all hold without RC.
+                        0 | 1 | 2 | 5 => FailsafeAction::Hold,
+                        _ => return false,
+                    };
+                    true
+                },
+            },
+            Param {
+                name: "COM_OF_LOSS_T",
+                int: false,
+                get: |c, _| c.offboard_loss_timeout,
+                set: |c, v| {
+                    c.offboard_loss_timeout = v;
+                    v > 0.0
+                },
+            },
+            Param {
+                name: "MAV_SYS_ID",
+                int: true,
+                get: |_, id| f32::from(id),
+                set: |_, _| false,
+            },
+            Param {
+                name: "MIS_TAKEOFF_ALT",
+                int: false,
+                get: |c, _| c.takeoff_altitude,
+                set: |c, v| {
+                    c.takeoff_altitude = v;
+                    v > 0.0
+                },
+            },
+            Param {
+                name: "RTL_RETURN_ALT",
+                int: false,
+                get: |c, _| c.rtl_altitude,
+                set: |c, v| {
+                    c.rtl_altitude = v;
+                    v > 0.0
+                },
+            },
+        ],
+        Flavour::ArduPilot => &[
+            Param {
+                name: "DISARM_DELAY",
+                int: true,
+                get: |c, _| c.disarm_after_land,
+                set: |c, v| {
+                    c.disarm_after_land = v;
+                    v >= 0.0
+                },
+            },
+            Param {
+                name: "GUID_TIMEOUT",
+                int: false,
+                get: |c, _| c.guided_timeout,
+                set: |c, v| {
+                    c.guided_timeout = v;
+                    v > 0.0
+                },
+            },
+            Param {
+                name: "PILOT_TKOFF_ALT",
+                int: false,
+                get: |c, _| c.takeoff_altitude * 100.0,
+                set: |c, v| {
+                    c.takeoff_altitude = v / 100.0;
+                    v > 0.0
+                },
+            },
+            // ArduPilot keeps RTL_ALT in centimetres.
+            Param {
+                name: "RTL_ALT",
+                int: true,
+                get: |c, _| c.rtl_altitude * 100.0,
+                set: |c, v| {
+                    c.rtl_altitude = v / 100.0;
+                    v > 0.0
+                },
+            },
+            Param {
+                name: "SYSID_THISMAV",
+                int: true,
+                get: |_, id| f32::from(id),
+                set: |_, _| false,
+            },
+        ],
+    }
+}
+
+/// Number of parameters.
+pub fn count(f: Flavour) -> usize {
+    table(f).len()
+}
+
+/// Index of the parameter called `name`.
+pub fn index_of(f: Flavour, name: &str) -> Option<usize> {
+    table(f).iter().position(|p| p.name == name)
+}
+
+/// PARAM_VALUE for parameter `i`.
+pub fn value(f: Flavour, cfg: &AutopilotConfig, sysid: u8, i: usize) -> Option<MavMessage> {
+    let p = table(f).get(i)?;
+    let v = (p.get)(cfg, sysid);
+    let (param_type, param_value) = if p.int {
+        // PX4 sends integers bytewise in the float field; ArduPilot casts them.
+        let wire = if f == Flavour::Px4 {
+            f32::from_bits(v as i32 as u32)
+        } else {
+            v.round()
+        };
+        (MavParamType::MAV_PARAM_TYPE_INT32, wire)
+    } else {
+        (MavParamType::MAV_PARAM_TYPE_REAL32, v)
+    };
+    Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+        param_value,
+        param_count: count(f) as u16,
+        param_index: i as u16,
+        param_id: p.name.into(),
+        param_type,
+    }))
+}
+
+/// Sets parameter `name` from a PARAM_SET value; returns its index if it exists and the
+/// value was acceptable (on refusal the old value stays).
+pub fn set(
+    f: Flavour,
+    cfg: &mut AutopilotConfig,
+    name: &str,
+    wire: f32,
+    ty: MavParamType,
+) -> Option<usize> {
+    let i = index_of(f, name)?;
+    let p = &table(f)[i];
+    let v = if p.int && f == Flavour::Px4 && ty == MavParamType::MAV_PARAM_TYPE_INT32 {
+        wire.to_bits() as i32 as f32
+    } else {
+        wire
+    };
+    if !v.is_finite() {
+        return Some(i);
+    }
+    let mut next = cfg.clone();
+    if (p.set)(&mut next, v) {
+        *cfg = next;
+    }
+    Some(i)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn px4_integers_are_bytewise_and_reals_plain() {
+        let mut cfg = AutopilotConfig::default();
+        let i = index_of(Flavour::Px4, "COM_OBL_RC_ACT").unwrap();
+        let MavMessage::PARAM_VALUE(v) = value(Flavour::Px4, &cfg, 1, i).unwrap() else {
+            panic!()
+        };
+        assert_eq!(v.param_value.to_bits(), 5, "Hold, sent bytewise");
+        set(
+            Flavour::Px4,
+            &mut cfg,
+            "COM_OBL_RC_ACT",
+            f32::from_bits(4),
+            MavParamType::MAV_PARAM_TYPE_INT32,
+        )
+        .unwrap();
+        assert_eq!(cfg.offboard_loss_action, FailsafeAction::Land);
+        set(
+            Flavour::Px4,
+            &mut cfg,
+            "MIS_TAKEOFF_ALT",
+            7.5,
+            MavParamType::MAV_PARAM_TYPE_REAL32,
+        )
+        .unwrap();
+        assert_eq!(cfg.takeoff_altitude, 7.5);
+        set(
+            Flavour::Px4,
+            &mut cfg,
+            "MIS_TAKEOFF_ALT",
+            -1.0,
+            MavParamType::MAV_PARAM_TYPE_REAL32,
+        )
+        .unwrap();
+        assert_eq!(
+            cfg.takeoff_altitude, 7.5,
+            "refused values leave the old one"
+        );
+        assert!(
+            set(
+                Flavour::Px4,
+                &mut cfg,
+                "NOPE",
+                1.0,
+                MavParamType::MAV_PARAM_TYPE_REAL32
+            )
+            .is_none()
+        );
+        set(
+            Flavour::ArduPilot,
+            &mut cfg,
+            "RTL_ALT",
+            2500.0,
+            MavParamType::MAV_PARAM_TYPE_INT32,
+        )
+        .unwrap();
+        assert_eq!(cfg.rtl_altitude, 25.0);
+    }
+}

@@ -1,0 +1,62 @@
+"""Fixtures for the interoperability tests: a built-in SITL started on OS-chosen ports."""
+import os
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+BINARY = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "release" / "swarmpilot"
+
+
+def free_udp_port():
+    """A UDP port the OS picks (closed again, so the client can bind it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def sitl():
+    """Starts `swarmpilot sitl` with the given drones; yields the first client port."""
+    procs = []
+
+    def start(drones=2, speed=1.0, extra=()):
+        # Client ports base, base+1, ...: take a free one and check its neighbours are free.
+        for _ in range(50):
+            base = free_udp_port()
+            try:
+                socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(drones)]
+                for i, s in enumerate(socks):
+                    s.bind(("127.0.0.1", base + i))
+                for s in socks:
+                    s.close()
+                break
+            except OSError:
+                for s in socks:
+                    s.close()
+        args = [str(BINARY), "sitl", "--scene", "empty", "--drones", str(drones), "--seed", "2",
+                "--speed", str(speed), "--base-port", str(base), "--listen-port", "0", *extra]
+        p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        procs.append(p)
+        # The table of endpoints says it is up.
+        deadline = time.time() + 10
+        lines = []
+        while time.time() < deadline:
+            line = p.stdout.readline()
+            lines.append(line)
+            if line.strip().startswith(str(drones - 1)) and "udp" in line:
+                return base
+            if p.poll() is not None:
+                break
+        raise RuntimeError("sitl did not start:\n" + "".join(lines))
+
+    yield start
+    for p in procs:
+        p.terminate()
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            p.kill()

@@ -1,0 +1,57 @@
+"""MAVSDK (the `mavsdk` PyPI package, native binding >= 4) flies the built-in SITL as it
+flies PX4: connect, see it healthy and armable, arm, take off, offboard, land."""
+import asyncio
+
+import pytest
+
+mavsdk = pytest.importorskip("mavsdk.asyncio")
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync  # noqa: E402
+
+
+async def first(gen, cond, timeout):
+    async def go():
+        async for x in gen:
+            if cond(x):
+                return x
+    return await asyncio.wait_for(go(), timeout)
+
+
+async def fly(port):
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=15.0)
+        assert system is not None, "MAVSDK discovered the autopilot"
+        telemetry = TelemetryAsync(system)
+        action = ActionAsync(system)
+        offboard = OffboardAsync(system)
+        health = await first(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_global_position_ok and h.is_home_position_ok, 20)
+        assert health.is_local_position_ok
+        await action.set_takeoff_altitude(4.0)
+        await action.arm()
+        await first(telemetry.subscribe_armed(), bool, 5)
+        await action.takeoff()
+        pos = await first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 3.7, 30)
+        assert pos.relative_altitude_m < 4.5
+        await first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10)
+        # Offboard: MAVSDK requires a setpoint before start(), as PX4 does.
+        await offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
+        await offboard.start()
+        await first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 5)
+        start = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
+        await asyncio.sleep(2.0)
+        now = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
+        moved = now.position.north_m - start.position.north_m
+        assert moved > 1.5, f"flew north {moved} m under offboard"
+        await offboard.stop()
+        await action.land()
+        await first(telemetry.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 40)
+        await first(telemetry.subscribe_armed(), lambda a: not a, 10)
+
+
+def test_mavsdk_connects_arms_takes_off_flies_offboard_and_lands(sitl):
+    port = sitl(drones=1, speed=2.0)
+    asyncio.run(asyncio.wait_for(fly(port), 120))

@@ -1,0 +1,104 @@
+"""pymavlink (PyPI) as an independent client of the built-in SITL."""
+import threading
+import time
+
+from pymavlink import mavutil
+
+
+def drain(conn):
+    """Drops what queued up in the socket, so the next read is fresh."""
+    while conn.recv_match(blocking=False) is not None:
+        pass
+
+
+def wait(conn, kind, cond=lambda m: True, timeout=10.0, fresh=False):
+    if fresh:
+        drain(conn)
+    end = time.time() + timeout
+    while time.time() < end:
+        m = conn.recv_match(type=kind, blocking=True, timeout=0.5)
+        if m is not None and cond(m):
+            return m
+    raise AssertionError(f"no {kind} within {timeout}s")
+
+
+def command(conn, sysid, cmd, *params):
+    drain(conn)
+    p = list(params) + [0] * (7 - len(params))
+    conn.mav.command_long_send(sysid, 1, cmd, 0, *p)
+    ack = wait(conn, "COMMAND_ACK", lambda m: m.command == cmd, 5)
+    return ack.result
+
+
+def test_two_drones_arm_mode_takeoff_and_velocity(sitl):
+    base = sitl(drones=2, speed=2.0)
+    conns = []
+    for i in range(2):
+        c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{base + i}", source_system=255, source_component=190)
+        hb = c.wait_heartbeat(timeout=10)
+        assert hb is not None, f"drone {i} sends heartbeats to its client port"
+        assert c.target_system == i + 1
+        assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
+        assert hb.type == mavutil.mavlink.MAV_TYPE_QUADROTOR
+        conns.append(c)
+    c = conns[0]
+    # pymavlink's own PX4 mode table names the mode it decodes.
+    hb = wait(c, "HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+    assert mavutil.mode_string_v10(hb) == "POSCTL"
+    assert command(c, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+    c.motors_armed_wait()
+    home = wait(c, "GLOBAL_POSITION_INT", fresh=True)
+    takeoff_amsl = home.alt / 1000.0 + 4.0
+    assert command(c, 1, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"), takeoff_amsl) == 0
+    up = wait(c, "GLOBAL_POSITION_INT", lambda m: m.relative_alt > 3800, 15)
+    assert abs(up.relative_alt / 1000.0 - 4.0) < 0.4
+    # Velocity setpoints east at 1.5 m/s, streamed, then OFFBOARD.
+    start = wait(c, "LOCAL_POSITION_NED", fresh=True)
+    streaming = threading.Event()
+    streaming.set()
+
+    def stream():
+        while streaming.is_set():
+            c.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, 0, 1.5, 0, 0, 0, 0, 0, 0)
+            time.sleep(0.05)
+
+    streamer = threading.Thread(target=stream)
+    streamer.start()
+    try:
+        time.sleep(0.8)
+        assert command(c, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        time.sleep(2.5)
+        now = wait(c, "LOCAL_POSITION_NED", fresh=True)
+        hb = wait(c, "HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+        assert mavutil.mode_string_v10(hb) == "OFFBOARD"
+    finally:
+        streaming.clear()
+        streamer.join()
+    moved_east = now.y - start.y
+    # 2.5 s wall at 2x speed is 5 s of flight at up to 1.5 m/s.
+    assert 4.0 < moved_east < 8.5, moved_east
+    assert abs(now.x - start.x) < 1.0
+    assert abs(now.vy - 1.5) < 0.3
+    # The other drone is untouched.
+    other = wait(conns[1], "GLOBAL_POSITION_INT", fresh=True)
+    assert abs(other.relative_alt) < 100
+
+
+def test_tlog_is_readable_by_pymavlink(sitl, tmp_path):
+    tlog = tmp_path / "run.tlog"
+    base = sitl(drones=1, extra=["--tlog", str(tlog)])
+    c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{base}", source_system=255)
+    c.wait_heartbeat(timeout=10)
+    assert command(c, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    time.sleep(1.5)
+    log = mavutil.mavlink_connection(str(tlog))
+    kinds = {}
+    while True:
+        m = log.recv_match()
+        if m is None:
+            break
+        kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
+    assert kinds.get("HEARTBEAT", 0) >= 1
+    assert kinds.get("ATTITUDE", 0) > 50
+    assert kinds.get("COMMAND_LONG", 0) == 1, "the client's command is recorded too"
+    assert kinds.get("COMMAND_ACK", 0) == 1
