@@ -788,3 +788,254 @@ fn tlog_records_traffic_in_both_directions() {
     );
     std::fs::remove_file(&path).unwrap();
 }
+
+#[test]
+fn a_port_in_use_is_a_clear_error_naming_drone_and_port() {
+    let taken = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap();
+    let scene = generate(&SceneSpec::new(SceneKind::Empty, 0.0, 2, 3)).unwrap();
+    let lo: SocketAddr = "127.0.0.1:0".parse().unwrap();
+    let cfg = SitlConfig {
+        flavour: Flavour::Px4,
+        scene,
+        endpoints: vec![
+            Endpoint::Udp {
+                bind: lo,
+                remote: lo,
+            },
+            Endpoint::Udp {
+                bind: port,
+                remote: lo,
+            },
+        ],
+        speed: 1.0,
+        sysid_base: 1,
+        signing_key: None,
+        tlog: None,
+        autopilot: AutopilotConfig::default(),
+        dynamics: ParamRanges::default(),
+        seed: 1,
+    };
+    let e = Sitl::bind(cfg)
+        .err()
+        .expect("binding a taken port fails")
+        .to_string();
+    assert!(
+        e.contains("drone 1") && e.contains("sysid 2") && e.contains(&port.to_string()),
+        "{e}"
+    );
+}
+
+#[test]
+fn command_int_position_setpoints_and_geodetic_consistency() {
+    use swarmpilot_sitl::autopilot::geo::LocalFrame;
+    let s = sitl(Flavour::Px4, 1, 2.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    // GLOBAL_POSITION_INT is the start position in the scene's geodetic frame.
+    let scene = generate(&SceneSpec::new(SceneKind::Empty, 0.0, 2, 3)).unwrap();
+    let frame = LocalFrame::new(scene.origin);
+    let st = scene.starts[0];
+    let (lat, lon, alt) = frame.to_geodetic(swarmpilot_sitl::Vec3::new(st.x, st.y, 0.0));
+    let gp = g.global(1);
+    assert!(
+        (f64::from(gp.lat) / 1e7 - lat).abs() < 2e-7
+            && (f64::from(gp.lon) / 1e7 - lon).abs() < 2e-7,
+        "{gp:?} vs {lat} {lon}"
+    );
+    assert!((f64::from(gp.alt) / 1000.0 - alt).abs() < 0.05);
+    // Arm and take off through COMMAND_INT.
+    let send_int = |cmd: MavCmd, p: [f32; 4], z: f32| {
+        g.drain();
+        g.send(&MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            z,
+            command: cmd,
+            target_system: 1,
+            target_component: 1,
+            frame: MavFrame::MAV_FRAME_GLOBAL,
+            ..Default::default()
+        }));
+        g.wait(3.0, |_, m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == cmd => Some(a.result),
+            _ => None,
+        })
+    };
+    assert_eq!(
+        send_int(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0
+        ),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert_eq!(
+        send_int(
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, f32::NAN],
+            gp.alt as f32 / 1000.0 + 3.0
+        ),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert!((g.wait_altitude(1, 2.9, 10.0) - 3.0).abs() < 0.3);
+    // Offboard position setpoints (local frame of this drone's EKF origin): fly there.
+    let target = [6.0f32, -4.0, -5.0];
+    let conn = g.conn.clone();
+    let on = Arc::new(AtomicBool::new(true));
+    let flag = on.clone();
+    std::thread::spawn(move || {
+        let mut seq = 0u8;
+        while flag.load(Ordering::Relaxed) {
+            let sp =
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+                    x: target[0],
+                    y: target[1],
+                    z: target[2],
+                    type_mask: PositionTargetTypemask::from_bits_truncate(3576),
+                    target_system: 1,
+                    target_component: 1,
+                    coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                    ..Default::default()
+                });
+            let _ = conn.send(
+                &MavHeader {
+                    system_id: 255,
+                    component_id: 190,
+                    sequence: seq,
+                },
+                &sp,
+            );
+            seq = seq.wrapping_add(1);
+            std::thread::sleep(Duration::from_millis(40));
+        }
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(
+        g.set_mode(1, px4::OFFBOARD.into(), 0.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    let arrived = g.wait(20.0, |_, m| match m {
+        MavMessage::LOCAL_POSITION_NED(l)
+            if (l.x - target[0]).abs() < 0.3
+                && (l.y - target[1]).abs() < 0.3
+                && (l.z - target[2]).abs() < 0.3 =>
+        {
+            Some(())
+        }
+        _ => None,
+    });
+    on.store(false, Ordering::Relaxed);
+    assert!(
+        arrived.is_some(),
+        "reached the position setpoint: {:?}",
+        g.local(1)
+    );
+}
+
+#[test]
+fn obstacle_distance_sees_the_wall_in_the_right_bin() {
+    use swarmpilot_sitl::geometry::Obstacle;
+    let s = sitl(Flavour::Px4, 1, 2.0, None, |c| {
+        let st = c.scene.starts[0];
+        // A wall 6 m east of the drone (bin 18 of 72 at 5 degrees: 90 degrees, east).
+        c.scene.obstacles = vec![Obstacle::Box {
+            x: st.x,
+            y: st.y + 6.0,
+            half_x: 10.0,
+            half_y: 0.25,
+            yaw: 0.0,
+            height: 30.0,
+        }];
+    });
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+    let amsl = home_amsl(&g, 1);
+    g.command(
+        1,
+        MavCmd::MAV_CMD_NAV_TAKEOFF,
+        [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, amsl + 3.0],
+    );
+    g.wait_altitude(1, 2.9, 10.0);
+    g.drain();
+    let od = g
+        .wait(3.0, |_, m| match m {
+            MavMessage::OBSTACLE_DISTANCE(o) => Some(o.clone()),
+            _ => None,
+        })
+        .unwrap();
+    assert_eq!(od.increment, 5);
+    let east = f32::from(od.distances[18]) / 100.0;
+    assert!((east - 5.75).abs() < 0.1, "east bin {east} m");
+    let west = od.distances[54];
+    assert_eq!(west, od.max_distance + 1, "nothing to the west");
+}
+
+#[test]
+fn replayed_signed_frames_are_rejected() {
+    let key = [9u8; 32];
+    let s = sitl(Flavour::Px4, 1, 1.0, Some(key), |_| {});
+    let Endpoint::Udp { bind, .. } = s.endpoints()[0] else {
+        unreachable!()
+    };
+    let signer =
+        mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 0, true, false));
+    let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        param1: 1.0,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
+    let mut frame = Vec::new();
+    mavlink::write_v2_msg_signed(
+        &mut frame,
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 1,
+        },
+        &arm,
+        Some(&signer),
+    )
+    .unwrap();
+    let raw = UdpSocket::bind("127.0.0.1:0").unwrap();
+    raw.send_to(&frame, bind).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    raw.send_to(&frame, bind).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    let r = &s.report()[0];
+    assert!(r.armed, "the first copy armed");
+    assert_eq!(r.link.replayed, 1, "{:?}", r.link);
+}
+
+#[test]
+fn offboard_loss_can_land_instead_of_holding() {
+    use swarmpilot_sitl::autopilot::FailsafeAction;
+    let s = sitl(Flavour::Px4, 1, 2.0, None, |c| {
+        c.autopilot.offboard_loss_action = FailsafeAction::Land
+    });
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+    let amsl = home_amsl(&g, 1);
+    g.command(
+        1,
+        MavCmd::MAV_CMD_NAV_TAKEOFF,
+        [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, amsl + 3.0],
+    );
+    g.wait_altitude(1, 2.9, 10.0);
+    let on = stream(g.conn.clone(), 1, [0.0, 0.0, 0.0]);
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(
+        g.set_mode(1, px4::OFFBOARD.into(), 0.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    on.store(false, Ordering::Relaxed);
+    assert!(g.statustext(3.0, "landing").is_some());
+    assert_eq!(
+        g.heartbeat_of(1).custom_mode >> 24,
+        u32::from(px4::AUTO_LAND)
+    );
+    assert!(g.wait(15.0, |_, m| matches!(m, MavMessage::EXTENDED_SYS_STATE(e) if e.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND).then_some(())).is_some());
+}
