@@ -1,0 +1,51 @@
+"""Smoke tests of the trainer: it learns on an easy task, every variant runs, losses finite."""
+import csv
+import math
+
+import pytest
+
+from tools.trainer import train
+
+TINY = ["--width", "24", "--heads", "2", "--layers", "1", "--quiet"]
+
+
+def rows(run_dir):
+    with open(f"{run_dir}/progress.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_dtppo_learns_to_reach_the_goal_on_an_open_arena(tmp_path):
+    stats = train.main(["--scenes", "empty", "--densities", "0", "--drones", "1", "--num-envs", "8",
+                        "--arena", "20", "--total-steps", "20000", "--rollout", "32", "--seed", "1",
+                        "--run-dir", str(tmp_path), *TINY])
+    log = rows(stats["run_dir"])
+    for k in ["policy_loss", "value_loss", "predictor_loss", "entropy", "approx_kl"]:
+        assert all(math.isfinite(float(r[k])) for r in log), k
+    success = [float(r["success_rate"]) for r in log if r["success_rate"] != "nan"]
+    assert success, "episodes finished"
+    assert success[-1] >= 0.3 and success[-1] > success[0], success
+
+
+@pytest.mark.parametrize("variant", [
+    ["--algo", "mappo"],
+    ["--no-spatial"],
+    ["--temporal", "gru"],
+    ["--no-residual"],
+])
+def test_every_variant_trains_with_finite_losses(tmp_path, variant):
+    stats = train.main(["--scenes", "forest", "urban", "--densities", "25", "50", "--drones", "3", "--num-envs", "4",
+                        "--total-steps", "1536", "--rollout", "32", "--run-dir", str(tmp_path), *TINY, *variant])
+    log = rows(stats["run_dir"])
+    assert len(log) == 4
+    assert all(math.isfinite(float(r["value_loss"])) and math.isfinite(float(r["policy_loss"])) for r in log)
+
+
+def test_resume_continues_from_the_checkpoint(tmp_path):
+    common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
+              "--run-dir", str(tmp_path), "--checkpoint-every", "1", *TINY]
+    first = train.main([*common, "--total-steps", "128"])
+    ck = f"{first['run_dir']}/checkpoint.pt"
+    train.main([*common, "--total-steps", "256", "--resume", ck])
+    log = rows(first["run_dir"])
+    assert [int(r["iteration"]) for r in log] == [1, 2, 3, 4]
+    assert int(log[-1]["global_step"]) == 256

@@ -1,0 +1,367 @@
+"""Train DTPPO (or MAPPO, or an ablation) on the swarmpilot simulator.
+
+    python -m tools.trainer.train --scenes forest urban --densities 25 50 --total-steps 2000000
+
+Reads top to bottom like CleanRL's PPO: arguments, environment, network, rollout, GAE, PPO
+epochs, logging, checkpoints. Two things differ from a plain PPO, both for speed on CPUs:
+
+- Each step's spatial encoding is computed once and shared by the L = 20 temporal windows
+  that contain it: rollouts keep a ring of codes per agent, and PPO minibatches are sets of
+  whole agent trajectories, encoded once per minibatch and cut into windows by indexing.
+- Observation normalisation statistics are frozen within an iteration (updated after it),
+  so the policy that acted and the policy being updated see the same inputs.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import List, Optional
+
+import numpy as np
+import torch
+from torch import nn
+
+import swarmpilot_sitl as sim
+
+from .networks import DTPPO, MAPPO, PRED_SLICE, gaussian_entropy, gaussian_logprob
+
+
+@dataclass
+class Args:
+    """Training configuration; every field is a command-line flag (`--field-name`)."""
+
+    algo: str = "dtppo"
+    """dtppo or mappo"""
+    scenes: List[str] = field(default_factory=lambda: ["forest", "urban"])
+    """scene families co-trained in every batch"""
+    densities: List[float] = field(default_factory=lambda: [25.0, 50.0])
+    """obstacle densities (percent) co-trained in every batch"""
+    drones: int = 8
+    """drones per environment"""
+    num_envs: int = 16
+    """parallel environments (M)"""
+    arena: float = 100.0
+    """arena side (m)"""
+    task: str = ""
+    """TOML overrides of the task contract (e.g. 'max_steps = 300')"""
+    total_steps: int = 2_000_000
+    """agent-steps to train for"""
+    rollout: int = 64
+    """policy steps per environment per iteration"""
+    lr: float = 5e-4
+    """learning rate (paper)"""
+    gamma: float = 0.99
+    """discount (paper)"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    clip: float = 0.2
+    """PPO clip (paper)"""
+    epochs: int = 4
+    """PPO epochs per iteration"""
+    minibatches: int = 4
+    """minibatches per epoch (split by agent trajectories)"""
+    actor_coef: float = 1.0
+    """actor loss coefficient (paper)"""
+    critic_coef: float = 1.0
+    """critic loss coefficient (paper)"""
+    predictor_coef: float = 1e-2
+    """dynamic predictor loss coefficient (paper)"""
+    entropy_coef: float = 1e-2
+    """entropy coefficient (paper)"""
+    max_grad_norm: float = 0.5
+    """gradient clipping"""
+    width: int = 150
+    """embedding width (divisible by heads; the paper's 149 rounded up to 150)"""
+    heads: int = 6
+    """attention heads in each transformer (paper)"""
+    layers: int = 3
+    """layers in each transformer (paper)"""
+    no_spatial: bool = False
+    """ablation: an MLP over the step's tokens instead of the spatial transformer"""
+    temporal: str = "transformer"
+    """ablation: 'gru' instead of the temporal transformer"""
+    no_residual: bool = False
+    """ablation: no residual link of the raw ego token into the heads"""
+    seed: int = 1
+    """seed of the environments and the networks"""
+    threads: int = 0
+    """torch threads (0: all cores)"""
+    run_dir: str = "runs"
+    """where run folders go"""
+    resume: str = ""
+    """checkpoint to resume from"""
+    checkpoint_every: int = 20
+    """iterations between checkpoints"""
+    quiet: bool = False
+    """no progress bar"""
+
+    def run_name(self) -> str:
+        variant = self.algo
+        if self.algo == "dtppo":
+            variant += "" if not self.no_spatial else "-nospatial"
+            variant += "" if self.temporal == "transformer" else f"-{self.temporal}"
+            variant += "" if not self.no_residual else "-noresidual"
+            variant += f"-w{self.width}l{self.layers}"
+        scenes = "+".join(self.scenes)
+        dens = "+".join(f"{d:g}" for d in self.densities)
+        return f"{variant}_{scenes}_{dens}_n{self.drones}_s{self.seed}"
+
+
+def parse_args(argv=None) -> Args:
+    import argparse
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    for f in dataclasses.fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if f.type in ("bool", bool):
+            p.add_argument(flag, action="store_true", default=default)
+        elif str(f.type).startswith("List"):
+            inner = float if "float" in str(f.type) else str
+            p.add_argument(flag, nargs="+", type=inner, default=default)
+        else:
+            p.add_argument(flag, type=type(default), default=default)
+    return Args(**vars(p.parse_args(argv)))
+
+
+def windows(codes: torch.Tensor, length: int) -> torch.Tensor:
+    """Padded-time codes [L-1+T, B, E] -> windows [T, B, L, E] (window t ends at step t)."""
+    return codes.unfold(0, length, 1).permute(0, 1, 3, 2)
+
+
+def step_masks(age: torch.Tensor, length: int) -> torch.Tensor:
+    """Steps since episode start [T, B] -> window masks [T, B, L] (1 = step of this episode)."""
+    back = torch.arange(length - 1, -1, -1, device=age.device)
+    return (back.view(1, 1, -1) <= age.unsqueeze(-1)).float()
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+    run = Path(args.run_dir) / args.run_name()
+    run.mkdir(parents=True, exist_ok=True)
+    (run / "config.json").write_text(json.dumps({**dataclasses.asdict(args), "command": " ".join(sys.argv)}, indent=2))
+
+    # --- environment -------------------------------------------------------------------
+    env = sim.VecEnv(args.scenes, args.densities, num_envs=args.num_envs, drones=args.drones,
+                     seed=args.seed, task=args.task or None, arena=args.arena)
+    layout = env.layout()
+    assert layout["task_version"] == sim.TASK_VERSION, "bindings and contract disagree"
+    A, (TOK, D), L, T = env.num_agents, env.obs_shape, layout["history"], args.rollout
+
+    # --- network -----------------------------------------------------------------------
+    if args.algo == "dtppo":
+        net = DTPPO(D, TOK, L, args.width, args.heads, args.layers, spatial=not args.no_spatial,
+                    temporal=args.temporal, residual=not args.no_residual)
+    elif args.algo == "mappo":
+        net = MAPPO(D, TOK, args.drones)
+    else:
+        raise SystemExit(f"--algo: unknown algorithm {args.algo!r} (dtppo or mappo)")
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
+    start_iter, global_step = 0, 0
+    if args.resume:
+        ck = torch.load(args.resume, weights_only=False)
+        net.load_state_dict(ck["net"])
+        opt.load_state_dict(ck["opt"])
+        start_iter, global_step = ck["iteration"], ck["global_step"]
+
+    # --- storage (a prefix of L-1 steps carries the history across iterations) ----------
+    obs_buf = torch.zeros(L - 1 + T, A, TOK, D)
+    age_buf = torch.zeros(L - 1 + T, A, dtype=torch.long)
+    actions = torch.zeros(T, A, 3)
+    logprobs, rewards, values = torch.zeros(T, A), torch.zeros(T, A), torch.zeros(T, A)
+    ends, actives, truncs = torch.zeros(T, A), torch.zeros(T, A), torch.zeros(T, A)
+    obs = torch.from_numpy(env.reset().copy())
+    age = torch.zeros(A, dtype=torch.long)
+    obs_buf[L - 2] = obs  # so the prefix is well defined
+    age_buf[: L - 1] = -L  # prefix steps belong to no episode
+    code_ring: Optional[torch.Tensor] = None
+
+    writer = None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(run))
+    except ImportError:
+        pass
+    log = open(run / "progress.csv", "a", newline="")
+    csvw = csv.writer(log)
+    if log.tell() == 0:
+        csvw.writerow(["iteration", "global_step", "episodic_return", "success_rate", "collision_rate",
+                       "policy_loss", "value_loss", "predictor_loss", "entropy", "approx_kl", "sps", "update_sps"])
+    iterations = max(1, args.total_steps // (A * T))
+    bar = None
+    if not args.quiet:
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=iterations, initial=start_iter, desc=run.name, dynamic_ncols=True)
+        except ImportError:
+            pass
+    recent: list = []
+    stats = {}
+    t_start = time.time()
+
+    for it in range(start_iter, iterations):
+        t_iter = time.time()
+        # --- rollout -------------------------------------------------------------------
+        obs_buf[: L - 1] = obs_buf[T:].clone()
+        age_buf[: L - 1] = age_buf[T:].clone()
+        with torch.no_grad():
+            if args.algo == "dtppo":
+                if code_ring is None:
+                    # Codes of the L-1 prefix steps, behind one slot that the first push drops.
+                    prefix = torch.stack([net.encode_step(obs_buf[i]) for i in range(L - 1)], 1)
+                    code_ring = torch.cat([torch.zeros_like(prefix[:, :1]), prefix], 1)
+                for t in range(T):
+                    obs_buf[L - 1 + t], age_buf[L - 1 + t] = obs, age
+                    code_ring = torch.cat([code_ring[:, 1:], net.encode_step(obs).unsqueeze(1)], 1)
+                    mask = step_masks(age.unsqueeze(0), L)[0]
+                    mean, value, _ = net.heads(code_ring, mask, obs[:, 0])
+                    a = (mean + torch.randn_like(mean) * net.log_std.exp())
+                    actions[t], logprobs[t], values[t] = a, gaussian_logprob(mean, net.log_std, a), value
+                    obs, age = env_step(env, a, t, rewards, ends, actives, truncs, age)
+            else:
+                for t in range(T):
+                    obs_buf[L - 1 + t], age_buf[L - 1 + t] = obs, age
+                    mean = net.act_mean(obs)
+                    a = mean + torch.randn_like(mean) * net.log_std.exp()
+                    v = net.value(obs) * net.ret_var.sqrt() + net.ret_mean
+                    actions[t], logprobs[t], values[t] = a, gaussian_logprob(mean, net.log_std, a), v
+                    obs, age = env_step(env, a, t, rewards, ends, actives, truncs, age)
+        env_sps = A * T / (time.time() - t_iter)
+        global_step += A * T
+        for e in env.episodes():
+            recent.append(e)
+        recent = recent[-400:]
+
+        # --- GAE (truncated drones bootstrap from their own value: no final-step window) ----
+        with torch.no_grad():
+            if args.algo == "dtppo":
+                mask = step_masks(age.unsqueeze(0), L)[0]
+                codes_next = torch.cat([code_ring[:, 1:], net.encode_step(obs).unsqueeze(1)], 1)
+                next_value = net.heads(codes_next, mask, obs[:, 0])[1]
+            else:
+                next_value = net.value(obs) * net.ret_var.sqrt() + net.ret_mean
+            r = rewards + args.gamma * values * truncs
+            adv = torch.zeros(T, A)
+            last = torch.zeros(A)
+            for t in reversed(range(T)):
+                nv = next_value if t == T - 1 else values[t + 1]
+                nonterminal = 1.0 - ends[t]
+                delta = r[t] + args.gamma * nv * nonterminal - values[t]
+                last = delta + args.gamma * args.gae_lambda * nonterminal * last
+                adv[t] = last
+            returns = adv + values
+            if args.algo == "mappo":
+                act = actives > 0
+                if act.any():
+                    bm, bv = returns[act].mean(), returns[act].var()
+                    net.ret_mean.mul_(0.99).add_(0.01 * bm)
+                    net.ret_var.mul_(0.99).add_(0.01 * bv)
+
+        # --- PPO epochs over minibatches of agent trajectories ---------------------------
+        t_upd = time.time()
+        mb_agents = max(1, A // args.minibatches)
+        for _ in range(args.epochs):
+            perm = torch.randperm(A)
+            for s in range(0, A, mb_agents):
+                idx = perm[s: s + mb_agents]
+                act = actives[:, idx]
+                n_act = act.sum().clamp(min=1.0)
+                if args.algo == "dtppo":
+                    ob = obs_buf[:, idx]
+                    codes = net.encode_step(ob.reshape(-1, TOK, D)).reshape(L - 1 + T, len(idx), -1)
+                    win = windows(codes, L).reshape(T * len(idx), L, -1)
+                    mask = step_masks(age_buf[L - 1:, idx], L).reshape(T * len(idx), L)
+                    ego = ob[L - 1:, :, 0].reshape(T * len(idx), D)
+                    mean, value, hidden = net.heads(win, mask, ego)
+                    mean, value = mean.view(T, len(idx), 3), value.view(T, len(idx))
+                    # Dynamic predictor: next ego rel_pos/vel, within the same episode.
+                    pred = net.predict_next(hidden, actions[:, idx].reshape(-1, 3)).view(T, len(idx), -1)
+                    nxt = net.norm(torch.cat([ob[L:, :, 0], obs.unsqueeze(0)[:, idx, 0]], 0))[..., PRED_SLICE]
+                    same = act * (1.0 - ends[:, idx])
+                    pred_loss = (((pred - nxt) ** 2).mean(-1) * same).sum() / same.sum().clamp(min=1.0)
+                    v_loss_target = returns[:, idx]
+                else:
+                    ob = obs_buf[L - 1:, idx]
+                    mean = net.act_mean(ob.reshape(-1, TOK, D)).view(T, len(idx), 3)
+                    # The centralised critic needs whole environments: evaluate all, pick ours.
+                    value = net.value(obs_buf[L - 1:].reshape(-1, TOK, D)).view(T, A)[:, idx]
+                    v_loss_target = (returns[:, idx] - net.ret_mean) / net.ret_var.sqrt().clamp(min=1e-3)
+                    pred_loss = torch.zeros(())
+                newlogp = gaussian_logprob(mean, net.log_std, actions[:, idx])
+                ratio = (newlogp - logprobs[:, idx]).exp()
+                a_mb = adv[:, idx]
+                a_mb = (a_mb - a_mb[act > 0].mean()) / (a_mb[act > 0].std() + 1e-8) if (act > 0).sum() > 1 else a_mb
+                pg = torch.max(-a_mb * ratio, -a_mb * ratio.clamp(1 - args.clip, 1 + args.clip))
+                pg_loss = (pg * act).sum() / n_act
+                v_loss = (((value - v_loss_target) ** 2) * act).sum() / n_act * 0.5
+                ent = gaussian_entropy(net.log_std)
+                loss = args.actor_coef * pg_loss + args.critic_coef * v_loss + args.predictor_coef * pred_loss - args.entropy_coef * ent
+                opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
+                opt.step()
+                with torch.no_grad():
+                    approx_kl = (((ratio - 1) - (newlogp - logprobs[:, idx])) * act).sum() / n_act
+        update_sps = A * T * args.epochs / (time.time() - t_upd)
+        # Normalisation statistics move only between iterations.
+        valid = obs_buf[L - 1:].reshape(-1, D)
+        net.norm.update(valid[valid[:, 0] > 0.5])
+        code_ring = None  # re-encode the history with the new weights next iteration
+
+        # --- logging ---------------------------------------------------------------------
+        ret = float(np.mean([e["episode_return"] for e in recent])) if recent else float("nan")
+        succ = float(np.mean([e["outcome"] == "reached" for e in recent])) if recent else float("nan")
+        coll = float(np.mean([(e["collisions_obstacle"] + e["collisions_drone"]) > 0 for e in recent])) if recent else float("nan")
+        stats = {"charts/episodic_return": ret, "charts/success_rate": succ, "charts/collision_rate": coll,
+                 "losses/policy_loss": pg_loss.item(), "losses/value_loss": v_loss.item(),
+                 "losses/predictor_loss": float(pred_loss.detach()), "losses/entropy": ent.item(),
+                 "losses/approx_kl": approx_kl.item(), "charts/SPS": env_sps, "charts/update_SPS": update_sps}
+        if writer:
+            for k, v in stats.items():
+                writer.add_scalar(k, v, global_step)
+        csvw.writerow([it + 1, global_step, ret, succ, coll, pg_loss.item(), v_loss.item(), float(pred_loss.detach()),
+                       ent.item(), approx_kl.item(), env_sps, update_sps])
+        log.flush()
+        if bar:
+            bar.set_postfix(sps=f"{A * T / (time.time() - t_iter):.0f}", ret=f"{ret:.1f}", succ=f"{succ:.2f}")
+            bar.update(1)
+        if (it + 1) % args.checkpoint_every == 0 or it + 1 == iterations:
+            torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "iteration": it + 1,
+                        "global_step": global_step, "args": dataclasses.asdict(args)}, run / "checkpoint.pt")
+    if bar:
+        bar.close()
+    log.close()
+    if writer:
+        writer.close()
+    stats["wall_s"] = time.time() - t_start
+    stats["run_dir"] = str(run)
+    return stats
+
+
+def env_step(env, a, t, rewards, ends, actives, truncs, age):
+    """One environment step; fills the rollout rows for step `t`, returns (obs, age)."""
+    obs, rew, _, term, trunc, active, done = env.step(a.clamp(-1, 1).numpy().astype(np.float32))
+    drones = env.drones
+    env_end = np.repeat(done, drones)
+    rewards[t] = torch.from_numpy(rew.copy())
+    actives[t] = torch.from_numpy(active.astype(np.float32))
+    # The trajectory ends at a goal or crash, and wherever the environment reset.
+    ends[t] = torch.from_numpy((term | env_end).astype(np.float32))
+    truncs[t] = torch.from_numpy((trunc & ~term).astype(np.float32))
+    new_age = torch.where(torch.from_numpy(env_end), torch.zeros_like(age), age + 1)
+    return torch.from_numpy(obs.copy()), new_age
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(), indent=2))
