@@ -5,6 +5,7 @@
 //! safety layer build on the `swarmpilot-sitl` crate's task contract as they land.
 
 pub mod cli;
+pub mod policy;
 pub mod scenes;
 pub mod sim;
 pub mod sitl_cmd;

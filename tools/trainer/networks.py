@@ -84,7 +84,9 @@ class DTPPO(nn.Module):
         """One step's tokens [B, T, D] (raw) -> spatial code [B, width]."""
         x = self.norm(obs)
         if self.spatial_kind:
-            pad = obs[..., 0] < 0.5
+            # The ego slot is never masked: a padding step (all zeros) must still give a
+            # finite code, or the softmax over no keys is NaN and poisons the window.
+            pad = torch.cat([torch.zeros_like(obs[:, :1, 0], dtype=torch.bool), obs[:, 1:, 0] < 0.5], 1)
             return self.spatial(self.embed(x), src_key_padding_mask=pad)[:, 0]
         return self.flat(x.flatten(1))
 

@@ -49,3 +49,32 @@ def test_resume_continues_from_the_checkpoint(tmp_path):
     log = rows(first["run_dir"])
     assert [int(r["iteration"]) for r in log] == [1, 2, 3, 4]
     assert int(log[-1]["global_step"]) == 256
+
+
+def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path):
+    import json
+
+    import numpy as np
+    import onnxruntime as ort
+    import tomllib
+
+    from tools.trainer import export
+
+    stats = train.main(["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
+                        "--total-steps", "64", "--run-dir", str(tmp_path), *TINY])
+    out = tmp_path / "model"
+    export.main([f"{stats['run_dir']}/checkpoint.pt", str(out)])
+    f = json.loads((out / "fixture.json").read_text())
+    sess = ort.InferenceSession(str(out / "model.onnx"))
+    obs = np.array(f["obs"], np.float32).reshape(f["obs_shape"])
+    mask = np.array(f["step_mask"], np.float32).reshape(f["step_mask_shape"])
+    assert mask.min() == 0.0, "the fixture exercises short windows"
+    action, value = sess.run(None, {"obs": obs, "step_mask": mask})
+    assert np.abs(action - np.array(f["action"]).reshape(action.shape)).max() < 1e-4
+    assert np.abs(value - np.array(f["value"])).max() < 1e-4
+    # A different batch size through the dynamic axis.
+    a3, _ = sess.run(None, {"obs": obs[:3], "step_mask": mask[:3]})
+    assert np.abs(a3 - action[:3]).max() < 1e-5
+    card = tomllib.loads((out / "model.toml").read_text())
+    assert card["task_version"] == 1 and card["io"]["obs_shape"] == [-1, 20, 5, 31]
+    assert card["training"]["command"].startswith("python -m tools.trainer.train")
