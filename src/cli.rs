@@ -6,7 +6,7 @@ use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use swarmpilot_sitl::scene::SceneKind;
 
-use crate::{scenes, sim, sitl_cmd};
+use crate::{policy_bench, scenes, sim, sitl_cmd};
 
 /// Fly drone swarms with a learned navigation policy.
 #[derive(Debug, Parser)]
@@ -38,6 +38,8 @@ pub enum Command {
     Sim(SimArgs),
     /// Run the MAVLink SITL: every drone a PX4- or ArduPilot-like autopilot on its own port.
     Sitl(sitl_cmd::SitlArgs),
+    /// Time one control tick of a policy with tract (the swarm's batch at once).
+    BenchPolicy(policy_bench::BenchArgs),
     /// Generate, save and check scene files.
     #[command(subcommand)]
     Scene(SceneCommand),
@@ -163,6 +165,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Sitl(args) => sitl_cmd::run(&args),
+        Command::BenchPolicy(args) => policy_bench::run(&args),
         Command::Scene(SceneCommand::Generate { scene, output }) => {
             scenes::generate_to_file(&scene, &output)
         }

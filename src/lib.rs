@@ -6,6 +6,7 @@
 
 pub mod cli;
 pub mod policy;
+pub mod policy_bench;
 pub mod scenes;
 pub mod sim;
 pub mod sitl_cmd;
