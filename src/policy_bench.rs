@@ -30,7 +30,9 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
     let task = TaskConfig::default();
     let n = a.drones * task.history * task.step_obs_len();
     // Plausible magnitudes: the values do not change the work a dense network does.
-    let obs: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 100.0 - 5.0).collect();
+    let obs: Vec<f32> = (0..n)
+        .map(|i| ((i * 7919) % 1000) as f32 / 100.0 - 5.0)
+        .collect();
     let mask = vec![1.0f32; a.drones * task.history];
     for _ in 0..20 {
         policy.run(&obs, &mask)?;
