@@ -56,8 +56,6 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path):
 
     import numpy as np
     import onnxruntime as ort
-    import tomllib
-
     from tools.trainer import export
 
     stats = train.main(["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
@@ -75,6 +73,7 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path):
     # A different batch size through the dynamic axis.
     a3, _ = sess.run(None, {"obs": obs[:3], "step_mask": mask[:3]})
     assert np.abs(a3 - action[:3]).max() < 1e-5
-    card = tomllib.loads((out / "model.toml").read_text())
-    assert card["task_version"] == 1 and card["io"]["obs_shape"] == [-1, 20, 5, 31]
-    assert card["training"]["command"].startswith("python -m tools.trainer.train")
+    # The Rust side parses the card (tests/models.rs); here check what it will read.
+    card = (out / "model.toml").read_text()
+    assert "task_version = 1\n" in card and "obs_shape = [-1, 20, 5, 31]" in card
+    assert 'command = "python -m tools.trainer.train' in card
