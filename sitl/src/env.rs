@@ -262,10 +262,20 @@ impl SwarmEnv {
         Ok(())
     }
 
-    /// Ends the current episode without records and starts the next one.
+    /// Ends the current episode without records and starts the next one. A generated
+    /// scene that cannot be made feasible is skipped for the next episode's seed (a few
+    /// times) rather than leaving the environment stuck at its step limit.
     pub fn reset(&mut self) -> Result<(), EnvError> {
-        self.episode += 1;
-        self.load_episode(self.drones.len())
+        let mut last = None;
+        for _ in 0..8 {
+            self.episode += 1;
+            match self.load_episode(self.drones.len()) {
+                Ok(()) => return Ok(()),
+                Err(e @ EnvError::Scene(GenerateError::Infeasible { .. })) => last = Some(e),
+                Err(e) => return Err(e),
+            }
+        }
+        Err(last.unwrap_or(EnvError::NoDrones))
     }
 
     fn scan_all(&mut self) {
@@ -342,8 +352,15 @@ impl SwarmEnv {
                 }
                 Status::Arrived => {
                     let _ = d.vehicle.command(Command::Position(d.goal));
+                    // Done drones earn nothing and act no more: say so in their tokens
+                    // (the arrival step's reward was shown once).
+                    d.last_reward = 0.0;
+                    d.last_action = [0.0; 3];
                 }
-                Status::Crashed => {}
+                Status::Crashed => {
+                    d.last_reward = 0.0;
+                    d.last_action = [0.0; 3];
+                }
             }
         }
         self.physics();
@@ -493,7 +510,9 @@ impl SwarmEnv {
                 d.vehicle.step(dt, &mut self.rng);
                 let r = d.vehicle.params.radius;
                 let (origin, free) = self.step_start[i];
-                if d.vehicle.pos.distance_squared(origin) < free * free {
+                // A drone that started the step touching something (free <= 0) is always
+                // tested.
+                if free > 0.0 && d.vehicle.pos.distance_squared(origin) < free * free {
                     // Still inside the obstacle-free ball: no contact possible.
                 } else if let Some((_, prox)) = self.world.obstacle_contact(d.vehicle.pos, r) {
                     d.vehicle.push_out(prox.normal, r - prox.distance);

@@ -1039,3 +1039,93 @@ fn offboard_loss_can_land_instead_of_holding() {
     );
     assert!(g.wait(15.0, |_, m| matches!(m, MavMessage::EXTENDED_SYS_STATE(e) if e.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND).then_some(())).is_some());
 }
+
+#[test]
+fn a_signed_frame_replayed_on_a_new_connection_is_still_a_replay() {
+    use std::io::Write;
+    let key = [5u8; 32];
+    let s = sitl(Flavour::ArduPilot, 1, 1.0, Some(key), |_| {});
+    let Endpoint::TcpServer { bind } = s.endpoints()[0] else {
+        unreachable!()
+    };
+    let signer =
+        mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 0, true, false));
+    let mode = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        command: MavCmd::MAV_CMD_DO_SET_MODE,
+        param1: 1.0,
+        param2: 4.0,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
+    let mut frame = Vec::new();
+    mavlink::write_v2_msg_signed(
+        &mut frame,
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 1,
+        },
+        &mode,
+        Some(&signer),
+    )
+    .unwrap();
+    let mut first = std::net::TcpStream::connect(bind).unwrap();
+    first.write_all(&frame).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let mut second = std::net::TcpStream::connect(bind).unwrap();
+    second.write_all(&frame).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let r = &s.report()[0];
+    assert_eq!(r.mode, "GUIDED", "the first copy was accepted");
+    assert_eq!(r.link.replayed, 1, "{:?}", r.link);
+}
+
+#[test]
+fn garbage_from_a_stranger_does_not_steal_telemetry() {
+    let s = sitl(Flavour::Px4, 1, 1.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    g.heartbeat_of(1);
+    let Endpoint::Udp { bind, .. } = s.endpoints()[0] else {
+        unreachable!()
+    };
+    let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
+    for _ in 0..5 {
+        stranger
+            .send_to(
+                b"\xfd\x09\x00\x00\x00\x01\x01\x00\x00\x00 not mavlink",
+                bind,
+            )
+            .unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    g.heartbeat_of(1);
+    assert!(
+        g.wait(1.0, |_, m| matches!(m, MavMessage::ATTITUDE(_))
+            .then_some(()))
+            .is_some(),
+        "telemetry still comes to the client"
+    );
+}
+
+#[test]
+fn px4_takeoff_commanded_while_disarmed_keeps_its_altitude_when_armed() {
+    let s = sitl(Flavour::Px4, 1, 2.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    let amsl = home_amsl(&g, 1);
+    assert_eq!(
+        g.command(
+            1,
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, amsl + 4.0]
+        ),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert_eq!(
+        g.heartbeat_of(1).custom_mode >> 24,
+        u32::from(px4::AUTO_TAKEOFF)
+    );
+    assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+    let alt = g.wait_altitude(1, 3.9, 10.0);
+    assert!((alt - 4.0).abs() < 0.3, "{alt}");
+}

@@ -89,7 +89,7 @@ pub struct DroneCounters {
     pub absurd_setpoints: u64,
     /// Setpoints with a type mask or frame we do not support, ignored.
     pub unsupported_setpoints: u64,
-    /// Collisions with obstacles or the ground outside landing.
+    /// Collisions with obstacles.
     pub obstacle_collisions: u64,
     /// Collisions with other drones.
     pub drone_collisions: u64,
@@ -126,6 +126,10 @@ pub struct Drone {
     crashed: bool,
     hold_point: Vec3,
     takeoff_target: f32,
+    /// Altitude (m above ground) of the return, fixed when RTL starts.
+    return_alt: f32,
+    /// RTL has climbed and is flying home.
+    return_cruising: bool,
     setpoint: Option<Setpoint>,
     last_setpoint: f64,
     last_cmd: Option<Command>,
@@ -163,6 +167,8 @@ impl Drone {
             crashed: false,
             hold_point: home,
             takeoff_target: 0.0,
+            return_alt: 0.0,
+            return_cruising: false,
             setpoint: None,
             last_setpoint: f64::NEG_INFINITY,
             last_cmd: None,
@@ -226,9 +232,14 @@ impl Drone {
         self.behaviour = b;
         self.hold_point = self.vehicle.pos;
         if b == Behaviour::Takeoff {
-            self.takeoff_target = self
-                .takeoff_target
-                .max(self.home_alt_target(self.cfg.takeoff_altitude));
+            // The default; an explicit NAV_TAKEOFF sets its own right after.
+            self.takeoff_target = self.home_alt_target(self.cfg.takeoff_altitude);
+        }
+        if b == Behaviour::Return {
+            self.return_alt = self
+                .home_alt_target(self.cfg.rtl_altitude)
+                .max(self.vehicle.altitude());
+            self.return_cruising = false;
         }
         if b != Behaviour::External && self.flavour == Flavour::ArduPilot {
             self.setpoint = None;
@@ -361,7 +372,7 @@ impl Drone {
                 self.arm_disarm(p[0] > 0.5, p[1] == 21196.0, now, out)
             }
             MavCmd::MAV_CMD_DO_SET_MODE => self.set_mode(p, now, out),
-            MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(p[6], now, frame, out),
+            MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(p[6], int.map(|i| i.0), now, frame, out),
             MavCmd::MAV_CMD_NAV_LAND => {
                 if self.on_ground() && !self.armed {
                     MavResult::MAV_RESULT_DENIED
@@ -428,11 +439,6 @@ impl Drone {
             self.airborne_once = !self.on_ground();
             self.grounded_since = None;
             self.hold_point = self.vehicle.pos;
-            if self.behaviour == Behaviour::Takeoff {
-                self.takeoff_target = self
-                    .home_alt_target(self.cfg.takeoff_altitude)
-                    .max(self.takeoff_target);
-            }
             self.text(
                 out,
                 MavSeverity::MAV_SEVERITY_INFO,
@@ -509,23 +515,35 @@ impl Drone {
         }
     }
 
+    // The *_INT frames are deprecated synonyms that older senders still use.
+    #[allow(deprecated)]
     fn takeoff(
         &mut self,
         param7: f32,
+        int_frame: Option<MavFrame>,
         now: f64,
         frame: &LocalFrame,
         out: &mut Outbox,
     ) -> MavResult {
-        // PX4 reads param7 as AMSL (NaN: MIS_TAKEOFF_ALT above home); ArduPilot as metres
-        // above home. Both become metres above the world's ground here.
+        // PX4 reads param7 (COMMAND_LONG) as AMSL (NaN: MIS_TAKEOFF_ALT above home);
+        // ArduPilot as metres above home. A COMMAND_INT says which by its frame. Both become
+        // metres above the world's ground here.
+        use MavFrame::*;
+        let amsl = match int_frame {
+            Some(MAV_FRAME_GLOBAL_RELATIVE_ALT | MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) => false,
+            Some(MAV_FRAME_GLOBAL | MAV_FRAME_GLOBAL_INT) => true,
+            _ => self.flavour == Flavour::Px4,
+        };
+        let from_amsl = |alt: f32| {
+            let (lat, lon, _) = frame.to_geodetic(self.home);
+            -frame.to_ned(lat, lon, f64::from(alt)).z
+        };
         let target = match self.flavour {
             Flavour::Px4 if param7.is_nan() => self.home_alt_target(self.cfg.takeoff_altitude),
-            Flavour::Px4 => {
-                let (lat, lon, _) = frame.to_geodetic(self.home);
-                -frame.to_ned(lat, lon, f64::from(param7)).z
-            }
+            Flavour::Px4 if amsl => from_amsl(param7),
+            Flavour::Px4 => self.home_alt_target(param7),
             Flavour::ArduPilot => {
-                if self.behaviour != Behaviour::External {
+                if !matches!(self.behaviour, Behaviour::External | Behaviour::Takeoff) {
                     self.text(
                         out,
                         MavSeverity::MAV_SEVERITY_WARNING,
@@ -541,7 +559,11 @@ impl Drone {
                     );
                     return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
                 }
-                self.home_alt_target(param7)
+                if amsl {
+                    from_amsl(param7)
+                } else {
+                    self.home_alt_target(param7)
+                }
             }
         };
         if !target.is_finite() || target > 1000.0 {
@@ -739,19 +761,14 @@ impl Drone {
             }
             Behaviour::Land => Command::Land,
             Behaviour::Return => {
-                let alt = self
-                    .home_alt_target(self.cfg.rtl_altitude)
-                    .max(self.vehicle.altitude());
+                let alt = self.return_alt;
                 let far = (pos - self.home).truncate().length() > 1.0;
-                if far
-                    && self.vehicle.altitude() < self.home_alt_target(self.cfg.rtl_altitude) - 0.5
-                    && self.hold_point.z > -alt + 0.5
-                {
-                    // Climb first, where we are.
+                if far && !self.return_cruising && self.vehicle.altitude() < alt - 0.3 {
+                    // Climb first, where RTL started.
                     Command::Position(Vec3::new(self.hold_point.x, self.hold_point.y, -alt))
                 } else if far {
-                    self.hold_point = Vec3::new(self.home.x, self.home.y, -alt);
-                    Command::Position(self.hold_point)
+                    self.return_cruising = true;
+                    Command::Position(Vec3::new(self.home.x, self.home.y, -alt))
                 } else {
                     Command::Land
                 }

@@ -188,7 +188,11 @@ struct DroneIo {
     retired: LinkStats,
     seq: u8,
     tx_signing: Option<SigningData>,
+    /// Verification state shared by all of this drone's links (replays are per drone).
+    rx_signing: RxSigning,
 }
+
+type RxSigning = Option<Arc<(SigningData, [u8; 32])>>;
 
 /// Messages each drone streams by default and their rates (Hz), per flavour. PX4's are its
 /// onboard-link defaults; ArduPilot's are typical SRx stream rates.
@@ -311,6 +315,12 @@ impl Sitl {
                 cfg.autopilot.clone(),
                 vehicle,
             ));
+            let rx_signing: RxSigning = cfg.signing_key.map(|k| {
+                Arc::new((
+                    SigningData::from_config(SigningConfig::new(k, 0, true, false)),
+                    k,
+                ))
+            });
             let bind_err = |addr, source| SitlError::Bind {
                 drone: i,
                 sysid,
@@ -324,7 +334,7 @@ impl Sitl {
                     let local = s.local_addr().map_err(|e| bind_err(bind, e))?;
                     let link = Link::new(
                         cfg.flavour,
-                        cfg.signing_key,
+                        rx_signing.clone(),
                         LinkIo::Udp { partner: remote },
                     );
                     (
@@ -360,6 +370,7 @@ impl Sitl {
                 retired: LinkStats::default(),
                 seq: 0,
                 tx_signing,
+                rx_signing,
             });
         }
         let tlog = match &cfg.tlog {
@@ -525,7 +536,11 @@ impl Sitl {
                 }
             }
             for stream in accepted {
-                let link = Link::new(self.cfg.flavour, self.cfg.signing_key, LinkIo::Tcp(stream));
+                let link = Link::new(
+                    self.cfg.flavour,
+                    self.io[i].rx_signing.clone(),
+                    LinkIo::Tcp(stream),
+                );
                 self.io[i].links.push(link);
             }
             // UDP: one link; the partner follows whoever spoke last.
@@ -544,10 +559,11 @@ impl Sitl {
                 }
             }
             for (bytes, from) in datagrams {
-                let link = &mut self.io[i].links[0];
-                link.io = LinkIo::Udp { partner: from };
-                link.scanner.push(&bytes);
-                self.drain(i, 0, now);
+                // The partner follows a sender only once it has sent a valid (and, with
+                // signing, verified) frame: garbage or forgeries cannot steal telemetry.
+                let before = self.io[i].links[0].scanner.stats.frames;
+                self.io[i].links[0].scanner.push(&bytes);
+                self.drain_from(i, 0, now, Some(from), before);
                 self.io[i].links[0].scanner.end_datagram();
             }
             for l in 0..self.io[i].links.len() {
@@ -585,7 +601,24 @@ impl Sitl {
     }
 
     fn drain(&mut self, i: usize, l: usize, now: f64) {
+        self.drain_from(i, l, now, None, 0);
+    }
+
+    fn drain_from(
+        &mut self,
+        i: usize,
+        l: usize,
+        now: f64,
+        from: Option<SocketAddr>,
+        mut seen: u64,
+    ) {
         while let Some(s) = self.io[i].links[l].scanner.next_frame() {
+            if let Some(addr) = from
+                && self.io[i].links[l].scanner.stats.frames > seen
+            {
+                self.io[i].links[l].io = LinkIo::Udp { partner: addr };
+                seen = u64::MAX;
+            }
             match s {
                 Scanned::Frame(f) => {
                     self.log(&f.bytes);
@@ -615,16 +648,33 @@ impl Sitl {
     fn dispatch(&mut self, i: usize, l: usize, from: MavHeader, msg: &MavMessage, now: f64) {
         let sysid = self.drones[i].sysid;
         let mut out = Outbox::default();
-        if let MavMessage::COMMAND_LONG(c) = msg
-            && (c.target_system == sysid || c.target_system == 0)
-            && c.target_component <= 1
+        let link_cmd = match msg {
+            MavMessage::COMMAND_LONG(c) => Some((
+                c.command,
+                c.target_system,
+                c.target_component,
+                c.param1,
+                c.param2,
+            )),
+            MavMessage::COMMAND_INT(c) => Some((
+                c.command,
+                c.target_system,
+                c.target_component,
+                c.param1,
+                c.param2,
+            )),
+            _ => None,
+        };
+        if let Some((command, target_system, target_component, param1, param2)) = link_cmd
+            && (target_system == sysid || target_system == 0)
+            && target_component <= 1
         {
-            let handled = match c.command {
+            let handled = match command {
                 MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
-                    Some(self.set_interval(i, l, c.param1, c.param2, now))
+                    Some(self.set_interval(i, l, param1, param2, now))
                 }
                 MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
-                    let id = c.param1 as u32;
+                    let id = param1 as u32;
                     let interval = self.io[i].links[l]
                         .streams
                         .iter()
@@ -645,8 +695,8 @@ impl Sitl {
                 }
                 MavCmd::MAV_CMD_REQUEST_MESSAGE
                 | MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
-                    let id = if c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE {
-                        c.param1 as u32
+                    let id = if command == MavCmd::MAV_CMD_REQUEST_MESSAGE {
+                        param1 as u32
                     } else {
                         148
                     };
@@ -662,7 +712,7 @@ impl Sitl {
                 _ => None,
             };
             if let Some(result) = handled {
-                out.reply.push(ack(from, c.command, result));
+                out.reply.push(ack(from, command, result));
                 self.drones[i].counters.commands += 1;
                 self.deliver(i, Some(l), out);
                 return;
@@ -769,6 +819,11 @@ impl Sitl {
                 lk.scanner.stats.sent += 1;
             } else {
                 lk.scanner.stats.send_failed += 1;
+                // A failed (possibly partial) TCP write leaves a cut frame in the stream:
+                // drop the connection rather than feed the client garbage; it reconnects.
+                if matches!(lk.io, LinkIo::Tcp(_)) {
+                    lk.closed = true;
+                }
             }
         }
     }
@@ -785,13 +840,13 @@ impl Sitl {
 }
 
 impl Link {
-    fn new(flavour: Flavour, key: Option<[u8; 32]>, io: LinkIo) -> Self {
+    fn new(flavour: Flavour, signing: RxSigning, io: LinkIo) -> Self {
         let streams = default_streams(flavour)
             .iter()
             .map(|&(id, hz)| (id, 1.0 / hz, 0.0))
             .collect();
         Self {
-            scanner: Scanner::new(key),
+            scanner: Scanner::with_signing(signing),
             io,
             streams,
             closed: false,

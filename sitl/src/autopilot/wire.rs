@@ -80,7 +80,8 @@ pub enum Scanned {
 /// Incremental scanner: push bytes in, take frames out.
 pub struct Scanner {
     buf: Vec<u8>,
-    signing: Option<(SigningData, [u8; 32])>,
+    /// Shared by every link of a drone, so a replay on a new connection is still a replay.
+    signing: Option<std::sync::Arc<(SigningData, [u8; 32])>>,
     /// What it has seen.
     pub stats: LinkStats,
 }
@@ -89,11 +90,16 @@ impl Scanner {
     /// A scanner; with `key`, only correctly signed MAVLink 2 frames are accepted.
     pub fn new(key: Option<[u8; 32]>) -> Self {
         let signing = key.map(|k| {
-            (
+            std::sync::Arc::new((
                 SigningData::from_config(mavlink::SigningConfig::new(k, 0, true, false)),
                 k,
-            )
+            ))
         });
+        Self::with_signing(signing)
+    }
+
+    /// A scanner verifying against shared signing state (timestamps tracked across links).
+    pub fn with_signing(signing: Option<std::sync::Arc<(SigningData, [u8; 32])>>) -> Self {
         Self {
             buf: Vec::with_capacity(4096),
             signing,
@@ -181,16 +187,18 @@ impl Scanner {
         let id = raw.message_id();
         let known = MavMessage::default_message_from_id(id).is_some();
         if !known {
-            // The checksum cannot be checked without the id's CRC extra.
+            // The checksum cannot be checked without the id's CRC extra, so this may be a
+            // false start inside other data: resynchronise a byte on, not a frame on.
             self.stats.unknown_id += 1;
-            return Err(Skip::Frame);
+            return Err(Skip::Byte);
         }
         if !raw.has_valid_crc::<MavMessage>() {
             self.stats.bad_crc += 1;
             return Err(Skip::Byte);
         }
         let signed = raw.incompatibility_flags() & IFLAG_SIGNED != 0;
-        if let Some((sd, key)) = &self.signing {
+        if let Some(sk) = &self.signing {
+            let (sd, key) = (&sk.0, &sk.1);
             if !signed {
                 self.stats.unsigned_rejected += 1;
                 return Err(Skip::Frame);
@@ -228,7 +236,7 @@ impl Scanner {
         let id = u32::from(raw.message_id());
         if MavMessage::default_message_from_id(id).is_none() {
             self.stats.unknown_id += 1;
-            return Err(Skip::Frame);
+            return Err(Skip::Byte);
         }
         if !raw.has_valid_crc::<MavMessage>() {
             self.stats.bad_crc += 1;
@@ -288,7 +296,7 @@ impl Scanner {
 
     /// Whether this link requires signing.
     pub fn signing(&self) -> Option<&SigningData> {
-        self.signing.as_ref().map(|(s, _)| s)
+        self.signing.as_ref().map(|s| &s.0)
     }
 }
 
