@@ -197,11 +197,10 @@ pub fn run(a: &SitlArgs) -> anyhow::Result<()> {
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
     let report = handle.stop();
-    println!("stopped; per drone: mode, armed, frames in/out, dropped input");
+    println!("stopped; per drone: mode, armed, frames in/out, refused input");
     for r in report {
         let l = r.link;
-        let dropped = l.garbage_bytes.min(1)
-            + l.truncated
+        let dropped = l.truncated
             + l.bad_crc
             + l.unknown_id
             + l.undecodable
@@ -210,7 +209,7 @@ pub fn run(a: &SitlArgs) -> anyhow::Result<()> {
             + l.bad_signature
             + l.replayed;
         println!(
-            "  sysid {:>3}: {:<12} armed={} crashed={} in={} out={} dropped={} collisions={}",
+            "  sysid {:>3}: {:<12} armed={} crashed={} in={} out={} dropped_frames={} garbage_bytes={} collisions={}",
             r.sysid,
             r.mode,
             r.armed,
@@ -218,6 +217,7 @@ pub fn run(a: &SitlArgs) -> anyhow::Result<()> {
             l.frames,
             l.sent,
             dropped,
+            l.garbage_bytes,
             r.counters.obstacle_collisions + r.counters.drone_collisions
         );
     }
