@@ -1,0 +1,66 @@
+"""Evaluate a DTPPO checkpoint with deterministic actions on given scenes (a quick check
+until `swarmpilot eval` runs exported models through tract).
+
+    python -m tools.trainer.evaluate runs/<run>/checkpoint.pt --scenes forest --densities 25 --episodes 32
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+import swarmpilot_sitl as sim
+
+from .export import load
+from .train import step_masks
+
+
+def evaluate(checkpoint: str, scenes, densities, episodes: int, drones: int = 8, seed: int = 1000) -> dict:
+    net, ck = load(checkpoint)
+    envs = min(episodes, 8)
+    env = sim.VecEnv(scenes, densities, num_envs=envs, drones=drones, seed=seed)
+    L = env.layout()["history"]
+    obs = torch.from_numpy(env.reset().copy())
+    A = env.num_agents
+    age = torch.zeros(A, dtype=torch.long)
+    with torch.no_grad():
+        ring = torch.zeros(A, L, net.encode_step(obs).shape[-1])
+        records = []
+        while len(records) < episodes * drones:
+            ring = torch.cat([ring[:, 1:], net.encode_step(obs).unsqueeze(1)], 1)
+            mean, _, _ = net.heads(ring, step_masks(age.unsqueeze(0), L)[0], obs[:, 0])
+            o, _, _, _, _, _, done = env.step(mean.numpy().astype(np.float32))
+            obs = torch.from_numpy(o.copy())
+            reset = torch.from_numpy(np.repeat(done, drones))
+            age = torch.where(reset, torch.zeros_like(age), age + 1)
+            records += env.episodes()
+    records = records[: episodes * drones]
+    return {
+        "checkpoint": checkpoint,
+        "agent_steps_trained": ck["global_step"],
+        "scenes": scenes,
+        "densities": densities,
+        "drone_episodes": len(records),
+        "success_rate": float(np.mean([r["outcome"] == "reached" for r in records])),
+        "collision_rate": float(np.mean([(r["collisions_obstacle"] + r["collisions_drone"]) > 0 for r in records])),
+        "episode_return": float(np.mean([r["episode_return"] for r in records])),
+        "collision_penalty": float(np.mean([r["collision_penalty"] for r in records])),
+        "free_space": float(np.mean([r["free_space"] for r in records])),
+    }
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("checkpoint")
+    p.add_argument("--scenes", nargs="+", default=["forest"])
+    p.add_argument("--densities", nargs="+", type=float, default=[25.0])
+    p.add_argument("--episodes", type=int, default=32)
+    p.add_argument("--drones", type=int, default=8)
+    a = p.parse_args(argv)
+    print(json.dumps(evaluate(a.checkpoint, a.scenes, a.densities, a.episodes, a.drones), indent=2))
+
+
+if __name__ == "__main__":
+    main()
