@@ -34,6 +34,11 @@ impl FreeSpace {
         for o in world.obstacles() {
             let (cx, cy) = o.centre();
             let (hx, hy) = o.half_extents();
+            // One sin/cos per obstacle, not per raster cell.
+            let (sn, cs) = match *o {
+                crate::geometry::Obstacle::Box { yaw, .. } => yaw.sin_cos(),
+                crate::geometry::Obstacle::Cylinder { .. } => (0.0, 1.0),
+            };
             let lo = |c: f32, h: f32| (((c - h - inflate) / res - 0.5).floor().max(0.0)) as usize;
             let hi = |c: f32, h: f32, n: usize| {
                 ((((c + h + inflate) / res - 0.5).ceil().max(0.0)) as usize).min(n - 1)
@@ -43,7 +48,7 @@ impl FreeSpace {
             }
             for ix in lo(cx, hx)..=hi(cx, hx, nx) {
                 for iy in lo(cy, hy)..=hi(cy, hy, ny) {
-                    if o.footprint_distance(centre(ix), centre(iy)).0 < inflate {
+                    if o.footprint_distance_cs(centre(ix), centre(iy), cs, sn).0 < inflate {
                         free[ix * ny + iy] = false;
                     }
                 }
