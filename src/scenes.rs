@@ -31,11 +31,7 @@ pub fn generate_to_file(a: &SceneArgs, out: &Path) -> anyhow::Result<()> {
 pub fn check_file(path: &Path) -> anyhow::Result<()> {
     let scene = file::load(path)?;
     let world = scene.world();
-    let free = FreeSpace::build(
-        &world,
-        0.3 + 0.5 * std::f32::consts::FRAC_1_SQRT_2 + 0.05,
-        0.5,
-    );
+    let free = FreeSpace::for_drone(&world, 0.3);
     println!(
         "{}: scene `{}`, arena {} x {} m, band {}-{} m, {} obstacles, {} drones",
         path.display(),

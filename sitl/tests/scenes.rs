@@ -36,11 +36,7 @@ fn check(kind: SceneKind, density: f32) {
         }
         // Every pair is connected on the raster; one pair per scene (rotating) is also
         // flown along its raster path and checked against parry3d's exact geometry.
-        let free = FreeSpace::build(
-            &world,
-            spec.drone_radius + 0.5 * std::f32::consts::FRAC_1_SQRT_2 + 0.05,
-            0.5,
-        );
+        let free = FreeSpace::for_drone(&world, spec.drone_radius);
         for (i, (s, g)) in scene.starts.iter().zip(&scene.goals).enumerate() {
             assert!(
                 free.connected((s.x, s.y), (g.x, g.y)),

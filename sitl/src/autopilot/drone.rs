@@ -373,30 +373,8 @@ impl Drone {
             }
             MavCmd::MAV_CMD_DO_SET_MODE => self.set_mode(p, now, out),
             MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(p[6], int.map(|i| i.0), now, frame, out),
-            MavCmd::MAV_CMD_NAV_LAND => {
-                if self.on_ground() && !self.armed {
-                    MavResult::MAV_RESULT_DENIED
-                } else {
-                    self.set_behaviour(
-                        Behaviour::Land,
-                        self.flavour.mode_for(Behaviour::Land),
-                        now,
-                    );
-                    MavResult::MAV_RESULT_ACCEPTED
-                }
-            }
-            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => {
-                if self.on_ground() && !self.armed {
-                    MavResult::MAV_RESULT_DENIED
-                } else {
-                    self.set_behaviour(
-                        Behaviour::Return,
-                        self.flavour.mode_for(Behaviour::Return),
-                        now,
-                    );
-                    MavResult::MAV_RESULT_ACCEPTED
-                }
-            }
+            MavCmd::MAV_CMD_NAV_LAND => self.enter_auto(Behaviour::Land, now),
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.enter_auto(Behaviour::Return, now),
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         };
         out.reply.push(ack(from, cmd, result));
@@ -404,6 +382,15 @@ impl Drone {
         if result != MavResult::MAV_RESULT_ACCEPTED {
             self.counters.refused_commands += 1;
         }
+    }
+
+    /// NAV_LAND / NAV_RETURN_TO_LAUNCH: nothing to do for a disarmed drone on the ground.
+    fn enter_auto(&mut self, b: Behaviour, now: f64) -> MavResult {
+        if self.on_ground() && !self.armed {
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        self.set_behaviour(b, self.flavour.mode_for(b), now);
+        MavResult::MAV_RESULT_ACCEPTED
     }
 
     fn arm_disarm(&mut self, arm: bool, force: bool, now: f64, out: &mut Outbox) -> MavResult {

@@ -237,6 +237,7 @@ pub struct Sitl {
     drones: Vec<Drone>,
     io: Vec<DroneIo>,
     touching: Vec<(bool, bool)>,
+    touched_now: Vec<(bool, bool)>,
     rng: SimRng,
     tlog: Option<std::io::BufWriter<std::fs::File>>,
     buf: Vec<u8>,
@@ -387,6 +388,7 @@ impl Sitl {
             frame: LocalFrame::new(cfg.scene.origin),
             sensor: RangeSensor::new(72, 20.0, false),
             touching: vec![(false, false); n],
+            touched_now: Vec::with_capacity(n),
             drones,
             io,
             rng: rng::stream(cfg.seed, 0x5172),
@@ -482,7 +484,10 @@ impl Sitl {
             d.vehicle.step(dt, &mut self.rng);
         }
         let n = self.drones.len();
-        let mut touched = vec![(false, false); n];
+        // Reused scratch: this runs at 100 Hz.
+        let mut touched = std::mem::take(&mut self.touched_now);
+        touched.clear();
+        touched.resize(n, (false, false));
         for (i, d) in self.drones.iter_mut().enumerate() {
             let r = d.vehicle.params.radius;
             if let Some((_, prox)) = self.world.obstacle_contact(d.vehicle.pos, r) {
@@ -507,7 +512,7 @@ impl Sitl {
                 }
             }
         }
-        for (i, now_touching) in touched.into_iter().enumerate() {
+        for (i, &now_touching) in touched.iter().enumerate() {
             let mut out = Outbox::default();
             let (was_o, was_d) = self.touching[i];
             if now_touching.0 && !was_o {
@@ -520,6 +525,7 @@ impl Sitl {
             self.drones[i].tick(now, &mut out);
             self.deliver(i, None, out);
         }
+        self.touched_now = touched;
     }
 
     /// Reads everything available on every endpoint and handles it.

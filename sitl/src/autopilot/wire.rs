@@ -334,23 +334,17 @@ pub fn encode_unknown_ack(
         target_system: cmd.header.system_id as u8,
         target_component: cmd.header.component_id,
     });
-    if signing.is_some() {
-        // Patching would break the signature; re-sign from a raw frame instead.
-        let mut raw = MAVLinkV2MessageRaw::new();
-        raw.serialize_message_for_signing(header, &ack);
-        patch_ack(&mut raw, cmd.command);
-        if let Some(s) = signing {
-            s.sign_message(&mut raw);
-        }
-        let len = 10 + usize::from(raw.payload_length()) + 2 + 13;
-        out.clear();
-        out.extend_from_slice(&raw.as_slice()[..len]);
-        return;
-    }
+    // Patch before signing: the signature covers the patched command and checksum.
     let mut raw = MAVLinkV2MessageRaw::new();
-    raw.serialize_message(header, &ack);
+    match signing {
+        Some(_) => raw.serialize_message_for_signing(header, &ack),
+        None => raw.serialize_message(header, &ack),
+    }
     patch_ack(&mut raw, cmd.command);
-    let len = 10 + usize::from(raw.payload_length()) + 2;
+    if let Some(s) = signing {
+        s.sign_message(&mut raw);
+    }
+    let len = 10 + usize::from(raw.payload_length()) + 2 + if signing.is_some() { 13 } else { 0 };
     out.clear();
     out.extend_from_slice(&raw.as_slice()[..len]);
 }

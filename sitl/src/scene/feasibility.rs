@@ -14,7 +14,20 @@ pub struct FreeSpace {
     labels: Vec<u32>,
 }
 
+/// Raster resolution of the feasibility check (m).
+pub const RASTER: f32 = 0.5;
+
 impl FreeSpace {
+    /// The feasibility raster for drones of `drone_radius`: obstacles inflated by the radius,
+    /// half a cell diagonal (so straight moves between free centres clear them) and 5 cm.
+    pub fn for_drone(world: &World, drone_radius: f32) -> Self {
+        Self::build(
+            world,
+            drone_radius + RASTER * std::f32::consts::FRAC_1_SQRT_2 + 0.05,
+            RASTER,
+        )
+    }
+
     /// Rasterises `world` at `res` metres per cell. Use `inflate` = drone radius + half a
     /// cell diagonal + margin so that straight moves between free centres are collision-free.
     pub fn build(world: &World, inflate: f32, res: f32) -> Self {

@@ -18,8 +18,6 @@ use crate::rng::{self, SimRng};
 
 /// Side of a density cell (m), as the paper's density is defined on a 5 m grid.
 pub const CELL: f32 = 5.0;
-/// Raster resolution of the feasibility check (m).
-const RASTER: f32 = 0.5;
 /// Clearance of starts and goals from obstacles (m).
 const SPAWN_CLEARANCE: f32 = 1.0;
 /// Redraws allowed before a spec is declared infeasible.
@@ -188,11 +186,7 @@ pub fn generate(spec: &SceneSpec) -> Result<Scene, GenerateError> {
             SceneKind::Cluttered => cluttered(&mut r, &layout, travel, available, target),
         };
         let world = World::new(spec.arena, obstacles);
-        let free = FreeSpace::build(
-            &world,
-            spec.drone_radius + RASTER * std::f32::consts::FRAC_1_SQRT_2 + 0.05,
-            RASTER,
-        );
+        let free = FreeSpace::for_drone(&world, spec.drone_radius);
         let Some(starts) = spawn(&mut r, spec, &world, &free, travel, true) else {
             return Err(GenerateError::TooManyDrones {
                 drones: spec.drones,
