@@ -1,11 +1,15 @@
-"""Export a trained DTPPO checkpoint to a model folder: ONNX, model card, golden fixture.
+"""Export a trained checkpoint (DTPPO, an ablation, MAPPO, MADDPG or MARDPG) to a model
+folder: ONNX, model card, golden fixture.
 
-    python -m tools.trainer.export runs/<run>/checkpoint.pt models/dtppo
+    python -m tools.trainer.export runs/<run>/checkpoint.pt models/dtppo [--batch 8]
 
-The graph takes a window of raw observations and its step mask and returns the
-deterministic action (and the value, for diagnostics); observation normalisation is part of
-the graph. The fixture holds recorded inputs from the simulator and PyTorch's outputs, which
-the Rust tract test replays (tolerance 1e-4).
+Every algorithm exports to the same interface: a window of raw observations obs
+[B, L, 1+n, D] and its step mask [B, L] in, the deterministic action [B, 3] in [-1, 1] and
+a value [B] (for diagnostics) out; observation normalisation is part of the graph. The
+value is the critic's where one drone's window suffices (DTPPO, MARDPG: Q of the action);
+the centralised critics of MAPPO and MADDPG need the whole environment, so theirs is zeros.
+The fixture holds recorded inputs from the simulator and PyTorch's outputs, which the Rust
+tract test replays (tolerance 1e-4).
 """
 from __future__ import annotations
 
@@ -20,12 +24,12 @@ from torch import nn
 
 import swarmpilot_sitl as sim
 
-from .networks import DTPPO
+from .networks import DTPPO, MAPPO
 from .train import step_masks
 
 
 class Deployed(nn.Module):
-    """obs [B, L, 1+n, D] raw, step_mask [B, L] -> action [B, 3] in [-1, 1], value [B]."""
+    """DTPPO: obs [B, L, 1+n, D] raw, step_mask [B, L] -> action [B, 3] in [-1, 1], value [B]."""
 
     def __init__(self, net: DTPPO):
         super().__init__()
@@ -38,7 +42,38 @@ class Deployed(nn.Module):
         return mean, value
 
 
+class DeployedMAPPO(nn.Module):
+    """MAPPO: the actor's mean on the latest step; value zeros (the centralised critic needs
+    every drone of the environment, which one drone's window does not hold)."""
+
+    def __init__(self, net: MAPPO):
+        super().__init__()
+        self.net = net
+
+    def forward(self, obs: torch.Tensor, step_mask: torch.Tensor):
+        return self.net.act_mean(obs[:, -1]), step_mask[:, -1] * 0.0
+
+
+def deployed(checkpoint: str) -> tuple[nn.Module, dict]:
+    """The export graph of any algorithm's checkpoint, in eval mode, and the checkpoint."""
+    ck = torch.load(checkpoint, weights_only=False)
+    a = ck["args"]
+    if a["algo"] in ("maddpg", "mardpg"):
+        from . import offpolicy
+
+        net, ck = offpolicy.load_checkpoint(checkpoint)
+        return offpolicy.deployed(net).eval(), ck
+    if a["algo"] == "mappo":
+        layout = sim.task_layout(a["task"] or None)
+        net = MAPPO(layout["token_width"], layout["tokens"], a["drones"])
+        net.load_state_dict(ck["net"])
+        return DeployedMAPPO(net.eval()).eval(), ck
+    net, ck = load(checkpoint)
+    return Deployed(net).eval(), ck
+
+
 def load(checkpoint: str) -> tuple[DTPPO, dict]:
+    """A DTPPO (or ablation) checkpoint's network, in eval mode, and the checkpoint."""
     ck = torch.load(checkpoint, weights_only=False)
     a = ck["args"]
     layout = sim.task_layout(a["task"] or None)
@@ -66,29 +101,41 @@ def record_inputs(layout: dict, batch: int, seed: int) -> tuple[np.ndarray, np.n
 
 
 def main(argv=None) -> None:
-    argv = argv if argv is not None else sys.argv[1:]
-    checkpoint, out = argv[0], Path(argv[1])
+    import argparse
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("checkpoint")
+    p.add_argument("out")
+    p.add_argument("--batch", type=int, default=8, help="recorded windows in the fixture (even, >= 2)")
+    a = p.parse_args(argv if argv is not None else sys.argv[1:])
+    checkpoint, out = a.checkpoint, Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    net, ck = load(checkpoint)
+    model, ck = deployed(checkpoint)
     layout = sim.task_layout(ck["args"]["task"] or None)
-    model = Deployed(net).eval()
-    obs, mask = record_inputs(layout, 8, 11)
+    obs, mask = record_inputs(layout, a.batch, 11)
     with torch.no_grad():
         action, value = model(torch.from_numpy(obs), torch.from_numpy(mask))
     torch.onnx.export(model, (torch.from_numpy(obs), torch.from_numpy(mask)), str(out / "model.onnx"),
                       input_names=["obs", "step_mask"], output_names=["action", "value"], opset_version=17,
                       dynamic_axes={"obs": {0: "batch"}, "step_mask": {0: "batch"}, "action": {0: "batch"}, "value": {0: "batch"}},
                       dynamo=False)
-    fixture = {"obs": obs.ravel().tolist(), "obs_shape": list(obs.shape), "step_mask": mask.ravel().tolist(),
-               "step_mask_shape": list(mask.shape), "action": action.numpy().ravel().tolist(), "action_shape": list(action.shape),
-               "value": value.numpy().ravel().tolist(), "value_shape": list(value.shape)}
+    fixture = {"obs": _floats(obs), "obs_shape": list(obs.shape), "step_mask": _floats(mask),
+               "step_mask_shape": list(mask.shape), "action": _floats(action.numpy()), "action_shape": list(action.shape),
+               "value": _floats(value.numpy()), "value_shape": list(value.shape)}
     (out / "fixture.json").write_text(json.dumps(fixture))
     write_card(out, ck, layout, obs.shape)
     print(f"exported {checkpoint} -> {out}")
 
 
+def _floats(a: np.ndarray) -> list:
+    """float32 values as the shortest decimals that read back as the same float32 (the JSON
+    is a third of the size of full double digits)."""
+    return [float(np.format_float_positional(v, unique=True)) for v in np.asarray(a, np.float32).ravel()]
+
+
 def write_card(out: Path, ck: dict, layout: dict, obs_shape) -> None:
     a = ck["args"]
+    script = "offpolicy" if a["algo"] in ("maddpg", "mardpg") else "train"
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     run_dir = Path(ck.get("run_dir", "")) if ck.get("run_dir") else None
     lines = [
@@ -101,13 +148,7 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape) -> None:
         f"iterations = {ck['iteration']}",
         "",
         "[architecture]",
-        f"width = {a['width']}",
-        f"heads = {a['heads']}",
-        f"layers = {a['layers']}",
-        f"spatial_transformer = {str(not a['no_spatial']).lower()}",
-        f'temporal = "{a["temporal"]}"',
-        f"residual = {str(not a['no_residual']).lower()}",
-        f'embedding_note = "raw tokens are {layout["token_width"]} wide and are projected to width {a["width"]}, divisible by {a["heads"]} heads"',
+        *architecture(a, layout),
         "",
         "[io]",
         'inputs = ["obs", "step_mask"]',
@@ -117,15 +158,48 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape) -> None:
         "action_shape = [-1, 3]",
         "value_shape = [-1]",
         'note = "obs is raw (unnormalised) tokens, oldest step first; step_mask is 1 for steps of the current episode; action is in [-1, 1] (the task contract maps it to m/s)"',
+        *([f'value_note = "{VALUE_NOTES[a["algo"]]}"'] if a["algo"] in VALUE_NOTES else []),
         "",
         "[training]",
         f"scenes = {json.dumps(a['scenes'])}",
         f"densities = {json.dumps(a['densities'])}",
         f"drones = {a['drones']}",
         f"num_envs = {a['num_envs']}",
-        f"command = {json.dumps('python -m tools.trainer.train ' + ' '.join(_flags(a)))}",
+        f"command = {json.dumps(f'python -m tools.trainer.{script} ' + ' '.join(_flags(a)))}",
     ]
     (out / "model.toml").write_text("\n".join(lines) + "\n")
+
+
+VALUE_NOTES = {
+    "mappo": "value is zeros: the centralised critic needs every drone of the environment",
+    "maddpg": "value is zeros: the centralised critic needs every drone of the environment and their actions",
+    "mardpg": "value is the critic's Q(observation history, action) of the returned action",
+}
+
+
+def architecture(a: dict, layout: dict) -> list:
+    """The card's [architecture] lines for the checkpoint's algorithm."""
+    if a["algo"] == "mappo":
+        return ["width = 64", 'actor = "MLP over the latest step\'s tokens (shared by all drones)"',
+                'critic = "centralised: every drone\'s ego token + drone id (not exported)"']
+    if a["algo"] == "maddpg":
+        return [f"width = {a['width']}", f"critic_width = {a['critic_width']}",
+                'actor = "deterministic MLP over the latest step\'s tokens, parameters shared by all drones"',
+                'critic = "centralised Q over the drone\'s tokens and action and the other drones\' ego tokens and actions (not exported)"']
+    if a["algo"] == "mardpg":
+        return [f"width = {a['width']}", f"critic_width = {a['critic_width']}",
+                f"burn_in = {a['burn_in']}", f"seq_len = {a['seq_len']}",
+                'actor = "per-step encoder + GRU over the window\'s real steps (from a zero state) + MLP head, shared by all drones"',
+                'critic = "independent: per-step encoder + GRU over the own window + MLP on [state, action]"']
+    return [
+        f"width = {a['width']}",
+        f"heads = {a['heads']}",
+        f"layers = {a['layers']}",
+        f"spatial_transformer = {str(not a['no_spatial']).lower()}",
+        f'temporal = "{a["temporal"]}"',
+        f"residual = {str(not a['no_residual']).lower()}",
+        f'embedding_note = "raw tokens are {layout["token_width"]} wide and are projected to width {a["width"]}, divisible by {a["heads"]} heads"',
+    ]
 
 
 def _flags(a: dict) -> list:

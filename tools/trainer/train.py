@@ -113,11 +113,14 @@ class Args:
         return f"{variant}_{scenes}_{dens}_n{self.drones}_s{self.seed}"
 
 
-def parse_args(argv=None) -> Args:
+def parse_args(argv=None, cls=None, description: str = ""):
+    """Command line -> an `Args` (or another flag dataclass `cls`, e.g. offpolicy.Args):
+    every field is a `--field-name` flag, bools are switches, lists take several values."""
     import argparse
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for f in dataclasses.fields(Args):
+    cls = cls or Args
+    p = argparse.ArgumentParser(description=description or __doc__.split("\n")[0])
+    for f in dataclasses.fields(cls):
         flag = "--" + f.name.replace("_", "-")
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         if f.type in ("bool", bool):
@@ -127,7 +130,7 @@ def parse_args(argv=None) -> Args:
             p.add_argument(flag, nargs="+", type=inner, default=default)
         else:
             p.add_argument(flag, type=type(default), default=default)
-    return Args(**vars(p.parse_args(argv)))
+    return cls(**vars(p.parse_args(argv)))
 
 
 def windows(codes: torch.Tensor, length: int) -> torch.Tensor:
@@ -139,6 +142,17 @@ def step_masks(age: torch.Tensor, length: int) -> torch.Tensor:
     """Steps since episode start [T, B] -> window masks [T, B, L] (1 = step of this episode)."""
     back = torch.arange(length - 1, -1, -1, device=age.device)
     return (back.view(1, 1, -1) <= age.unsqueeze(-1)).float()
+
+
+def episode_stats(records: list) -> tuple:
+    """Drone-episode records (env.episodes()) -> (mean return, success rate, collision rate),
+    nan while there are none."""
+    if not records:
+        return float("nan"), float("nan"), float("nan")
+    ret = float(np.mean([e["episode_return"] for e in records]))
+    succ = float(np.mean([e["outcome"] == "reached" for e in records]))
+    coll = float(np.mean([(e["collisions_obstacle"] + e["collisions_drone"]) > 0 for e in records]))
+    return ret, succ, coll
 
 
 def main(argv=None) -> dict:
@@ -320,9 +334,7 @@ def main(argv=None) -> dict:
         code_ring = None  # re-encode the history with the new weights next iteration
 
         # --- logging ---------------------------------------------------------------------
-        ret = float(np.mean([e["episode_return"] for e in recent])) if recent else float("nan")
-        succ = float(np.mean([e["outcome"] == "reached" for e in recent])) if recent else float("nan")
-        coll = float(np.mean([(e["collisions_obstacle"] + e["collisions_drone"]) > 0 for e in recent])) if recent else float("nan")
+        ret, succ, coll = episode_stats(recent)
         stats = {"charts/episodic_return": ret, "charts/success_rate": succ, "charts/collision_rate": coll,
                  "losses/policy_loss": pg_loss.item(), "losses/value_loss": v_loss.item(),
                  "losses/predictor_loss": float(pred_loss.detach()), "losses/entropy": ent.item(),
