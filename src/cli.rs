@@ -6,7 +6,7 @@ use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use swarmpilot_sitl::scene::SceneKind;
 
-use crate::{policy_bench, scenes, sim, sitl_cmd};
+use crate::{policy_bench, run_cmd, scenes, sim, sitl_cmd};
 
 /// Fly drone swarms with a learned navigation policy.
 #[derive(Debug, Parser)]
@@ -34,6 +34,10 @@ impl Cli {
 /// The commands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Fly the built-in SITL's swarm with the shipped policy and write runs/demo.rrd.
+    Demo(run_cmd::DemoArgs),
+    /// Fly a MAVLink swarm (PX4, ArduPilot, or the built-in SITL) with a policy.
+    Run(run_cmd::RunArgs),
     /// Run swarm episodes headless on the built-in simulator and print their metrics.
     Sim(SimArgs),
     /// Run the MAVLink SITL: every drone a PX4- or ArduPilot-like autopilot on its own port.
@@ -165,6 +169,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Sitl(args) => sitl_cmd::run(&args),
+        Command::Run(args) => run_cmd::run(&args),
+        Command::Demo(args) => run_cmd::demo(&args),
         Command::BenchPolicy(args) => policy_bench::run(&args),
         Command::Scene(SceneCommand::Generate { scene, output }) => {
             scenes::generate_to_file(&scene, &output)

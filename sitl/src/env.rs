@@ -8,7 +8,8 @@ use crate::geometry::{Arena, World};
 use crate::rng::{self, SimRng, splitmix64};
 use crate::scene::{GenerateError, Scene, SceneKind, SceneSpec, generate};
 use crate::task::{
-    CollisionMode, DroneEpisode, EpisodeAccumulator, Outcome, RewardTerms, TaskConfig, TokenLayout,
+    CollisionMode, DroneEpisode, DroneView, Encoder, EpisodeAccumulator, Outcome, RewardTerms,
+    TaskConfig,
 };
 
 /// Where an environment's scenes come from.
@@ -118,7 +119,6 @@ pub struct StepOut<'a> {
 /// One swarm environment.
 pub struct SwarmEnv {
     task: Arc<TaskConfig>,
-    layout: TokenLayout,
     source: SceneSource,
     index: u32,
     seed: u64,
@@ -132,7 +132,8 @@ pub struct SwarmEnv {
     pairs: Vec<(u32, u32)>,
     touched_obstacle: Vec<bool>,
     touched_drone: Vec<bool>,
-    nearest: Vec<(f32, u32)>,
+    encoder: Encoder,
+    views: Vec<DroneView>,
     /// Per drone, at the start of a policy step: where it was and how far it may move
     /// before it could touch an obstacle (substeps skip the contact test until then).
     step_start: Vec<(Vec3, f32)>,
@@ -164,7 +165,6 @@ impl SwarmEnv {
             });
         }
         let k = task.sensor.rays();
-        let layout = task.layout();
         let placeholder = Arc::new(Scene {
             name: String::new(),
             kind: None,
@@ -177,7 +177,6 @@ impl SwarmEnv {
             goals: vec![],
         });
         let mut env = Self {
-            layout,
             source,
             index,
             seed,
@@ -191,7 +190,8 @@ impl SwarmEnv {
             pairs: Vec::with_capacity(drones * drones.saturating_sub(1) / 2),
             touched_obstacle: vec![false; drones],
             touched_drone: vec![false; drones],
-            nearest: Vec::with_capacity(task.neighbours + 1),
+            encoder: Encoder::new(&task),
+            views: vec![DroneView::default(); drones],
             step_start: vec![(Vec3::ZERO, 0.0); drones],
             finished: Vec::with_capacity(drones * 4),
             task,
@@ -291,48 +291,24 @@ impl SwarmEnv {
 
     /// Writes every drone's current observation (`[N][1 + n][D]`) into `out`.
     pub fn write_obs(&mut self, out: &mut [f32]) {
-        let d = self.layout.width();
-        let tokens = self.task.tokens();
-        let k = self.task.sensor.rays();
-        let n_nb = self.task.neighbours;
-        let r2 = self.task.neighbour_radius * self.task.neighbour_radius;
         let n = self.drones.len();
-        assert_eq!(out.len(), n * tokens * d, "observation buffer size");
-        for (i, obs) in out.chunks_exact_mut(tokens * d).enumerate() {
-            obs.fill(0.0);
-            let me = &self.drones[i];
-            let (p, v) = (me.vehicle.pos, me.vehicle.vel);
-            write_token(&mut obs[..d], me, me.goal - p, v, 1.0);
-            obs[TokenLayout::RANGES..TokenLayout::RANGES + k]
-                .copy_from_slice(&self.ranges[i * k..(i + 1) * k]);
-            // The n nearest other drones within the radius, nearest first, ties by index.
-            self.nearest.clear();
-            for (j, other) in self.drones.iter().enumerate() {
-                if j == i || other.status == Status::Crashed {
-                    continue;
-                }
-                let dist2 = other.vehicle.pos.distance_squared(p);
-                if dist2 > r2 {
-                    continue;
-                }
-                let at = self
-                    .nearest
-                    .iter()
-                    .position(|&(e, _)| dist2 < e)
-                    .unwrap_or(self.nearest.len());
-                if at < n_nb {
-                    if self.nearest.len() == n_nb {
-                        self.nearest.pop();
-                    }
-                    self.nearest.insert(at, (dist2, j as u32));
-                }
-            }
-            for (slot, &(_, j)) in self.nearest.iter().enumerate() {
-                let o = &self.drones[j as usize];
-                let tok = &mut obs[(slot + 1) * d..(slot + 2) * d];
-                write_token(tok, o, o.vehicle.pos - p, o.vehicle.vel - v, 0.0);
-            }
+        assert_eq!(
+            out.len(),
+            n * self.task.step_obs_len(),
+            "observation buffer size"
+        );
+        for (v, d) in self.views.iter_mut().zip(&self.drones) {
+            *v = DroneView {
+                pos: d.vehicle.pos,
+                vel: d.vehicle.vel,
+                goal: d.goal,
+                last_action: d.last_action,
+                last_reward: d.last_reward,
+                arrived: d.status == Status::Arrived,
+                visible: d.status != Status::Crashed,
+            };
         }
+        self.encoder.encode_all(&self.views, &self.ranges, out);
     }
 
     /// Advances one policy step with `actions` (`[N][3]`, in [-1, 1]) and writes the results.
@@ -602,17 +578,4 @@ impl SwarmEnv {
     pub fn task(&self) -> &TaskConfig {
         &self.task
     }
-}
-
-#[inline]
-fn write_token(tok: &mut [f32], d: &Drone, rel: Vec3, vel: Vec3, is_ego: f32) {
-    tok[TokenLayout::VALID] = 1.0;
-    tok[TokenLayout::IS_EGO] = is_ego;
-    tok[TokenLayout::REL_POS..TokenLayout::REL_POS + 3].copy_from_slice(&rel.to_array());
-    tok[TokenLayout::VEL..TokenLayout::VEL + 3].copy_from_slice(&vel.to_array());
-    tok[TokenLayout::DIST] = rel.length();
-    tok[TokenLayout::LAST_ACTION..TokenLayout::LAST_ACTION + 3].copy_from_slice(&d.last_action);
-    tok[TokenLayout::LAST_REWARD] = d.last_reward;
-    tok[TokenLayout::ARRIVED] = f32::from(u8::from(d.status == Status::Arrived));
-    tok[TokenLayout::ALTITUDE] = -d.vehicle.pos.z;
 }

@@ -10,7 +10,7 @@ use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{MESSAGE_INTERVAL_DATA, MavCmd, MavMessage, MavResult};
 use mavlink::{MavHeader, SigningConfig, SigningData};
@@ -19,7 +19,7 @@ use serde::Serialize;
 use super::drone::{AutopilotConfig, Drone, DroneCounters, Outbox, ack};
 use super::flavour::Flavour;
 use super::geo::LocalFrame;
-use super::wire::{LinkStats, Scanned, Scanner, encode, encode_unknown_ack};
+use super::wire::{self, LinkStats, Scanned, Scanner, encode, encode_unknown_ack};
 use crate::Vec3;
 use crate::dynamics::{ParamRanges, Vehicle};
 use crate::geometry::{RangeSensor, World};
@@ -242,11 +242,14 @@ pub struct Sitl {
     tlog: Option<std::io::BufWriter<std::fs::File>>,
     buf: Vec<u8>,
     report: Arc<Mutex<Vec<DroneReport>>>,
+    /// Per drone: its radio is down (traffic both ways is dropped), for link-loss tests.
+    silenced: Arc<Vec<AtomicBool>>,
 }
 
 /// A SITL running on its own thread.
 pub struct SitlHandle {
     stop: Arc<AtomicBool>,
+    silenced: Arc<Vec<AtomicBool>>,
     thread: Option<std::thread::JoinHandle<()>>,
     report: Arc<Mutex<Vec<DroneReport>>>,
     endpoints: Vec<Endpoint>,
@@ -261,6 +264,14 @@ impl SitlHandle {
     /// A snapshot of every drone (refreshed ten times a simulated second).
     pub fn report(&self) -> Vec<DroneReport> {
         self.report.lock().map(|r| r.clone()).unwrap_or_default()
+    }
+
+    /// Cuts (`true`) or restores drone `i`'s radio: while cut, everything it would send
+    /// and everything sent to it is dropped, as when a link fails in flight.
+    pub fn silence(&self, i: usize, cut: bool) {
+        if let Some(f) = self.silenced.get(i) {
+            f.store(cut, Ordering::SeqCst);
+        }
     }
 
     /// Stops the loop and waits for it; returns the final report.
@@ -395,6 +406,7 @@ impl Sitl {
             tlog,
             buf: Vec::with_capacity(300),
             report: Arc::new(Mutex::new(Vec::new())),
+            silenced: Arc::new((0..n).map(|_| AtomicBool::new(false)).collect()),
             cfg,
         };
         s.publish();
@@ -410,6 +422,7 @@ impl Sitl {
     pub fn spawn(mut self) -> SitlHandle {
         let stop = Arc::new(AtomicBool::new(false));
         let report = self.report.clone();
+        let silenced = self.silenced.clone();
         let endpoints = self.endpoints();
         let flag = stop.clone();
         let thread = std::thread::Builder::new()
@@ -418,6 +431,7 @@ impl Sitl {
             .ok();
         SitlHandle {
             stop,
+            silenced,
             thread,
             report,
             endpoints,
@@ -564,6 +578,9 @@ impl Sitl {
                     }
                 }
             }
+            if self.silenced[i].load(Ordering::Relaxed) {
+                datagrams.clear();
+            }
             for (bytes, from) in datagrams {
                 // The partner follows a sender only once it has sent a valid (and, with
                 // signing, verified) frame: garbage or forgeries cannot steal telemetry.
@@ -589,6 +606,9 @@ impl Sitl {
                             }
                         }
                     }
+                }
+                if self.silenced[i].load(Ordering::Relaxed) {
+                    chunks.clear();
                 }
                 for c in chunks {
                     self.io[i].links[l].scanner.push(&c);
@@ -804,6 +824,9 @@ impl Sitl {
     }
 
     fn write(&mut self, i: usize, link: Option<usize>, bytes: &[u8]) {
+        if self.silenced[i].load(Ordering::Relaxed) {
+            return;
+        }
         self.log(bytes);
         let io = &mut self.io[i];
         let range = match link {
@@ -836,11 +859,7 @@ impl Sitl {
 
     fn log(&mut self, bytes: &[u8]) {
         if let Some(t) = &mut self.tlog {
-            let us = SystemTime::now()
-                .duration_since(SystemTime::UNIX_EPOCH)
-                .map_or(0, |d| d.as_micros() as u64);
-            let _ = t.write_all(&us.to_be_bytes());
-            let _ = t.write_all(bytes);
+            let _ = wire::tlog_record(t, bytes);
         }
     }
 }

@@ -305,6 +305,16 @@ enum Skip {
     Byte,
 }
 
+/// Appends one frame to a tlog: the wall-clock time in microseconds since the Unix epoch
+/// (big-endian u64), then the frame's bytes (the format MAVProxy and pymavlink read).
+pub fn tlog_record(w: &mut impl std::io::Write, frame: &[u8]) -> std::io::Result<()> {
+    let us = std::time::SystemTime::now()
+        .duration_since(std::time::SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64);
+    w.write_all(&us.to_be_bytes())?;
+    w.write_all(frame)
+}
+
 /// Serialises `msg` as MAVLink 2 into `out` (cleared first), signed when `signing` is set.
 pub fn encode(
     out: &mut Vec<u8>,

@@ -10,6 +10,7 @@ mod action;
 mod history;
 mod layout;
 mod metrics;
+mod observe;
 mod reward;
 mod summary;
 
@@ -17,6 +18,7 @@ pub use action::{ActionMap, SanitisedAction};
 pub use history::History;
 pub use layout::{Field, TokenLayout};
 pub use metrics::{DroneEpisode, EpisodeAccumulator, Outcome};
+pub use observe::{DroneView, Encoder};
 pub use reward::{RewardTerms, RewardWeights};
 pub use summary::{Estimate, Summary};
 

@@ -1,0 +1,167 @@
+//! `swarmpilot demo`: the built-in MAVLink SITL in-process on loopback, and the daemon
+//! flying it over real UDP (or TCP for the ArduPilot flavour) with a shipped policy.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::Context;
+use swarmpilot_sitl::autopilot::{
+    AutopilotConfig, Endpoint as SitlEndpoint, Flavour, Sitl, SitlConfig, SitlHandle,
+};
+use swarmpilot_sitl::dynamics::ParamRanges;
+use swarmpilot_sitl::scene::{Scene, SceneKind, SceneSpec, file, generate};
+
+use super::config::{
+    Config, DaemonSection, FileConfig, GoalSpec, RerunMode, RerunSection, SafetyConfig,
+    VehicleSection,
+};
+use super::summary::RunSummary;
+use super::swarm::{Bound, Control};
+
+/// What the demo flies.
+#[derive(Clone, Debug)]
+pub struct DemoSpec {
+    /// Scene family.
+    pub scene: SceneKind,
+    /// Obstacle density (share).
+    pub density: f32,
+    /// Drones.
+    pub drones: usize,
+    /// Seed of the scene and the airframes.
+    pub seed: u64,
+    /// Autopilot flavour.
+    pub flavour: Flavour,
+    /// Model folder.
+    pub model: PathBuf,
+    /// Where the run's files go (`demo.rrd`, `demo.tlog`, `demo-scene.toml`, `demo-summary.json`).
+    pub out_dir: PathBuf,
+    /// Rerun sink (default: save `out_dir/demo.rrd`).
+    pub rerun: Option<RerunSection>,
+}
+
+/// A running SITL and the daemon configuration that flies it.
+pub struct Rig {
+    /// The SITL thread.
+    pub sitl: SitlHandle,
+    /// The scene it simulates.
+    pub scene: Scene,
+    /// The daemon's configuration file (before resolution).
+    pub file: FileConfig,
+    /// Where the scene file was written.
+    pub scene_path: PathBuf,
+}
+
+/// Generates the scene, starts the SITL on loopback with OS-chosen ports and writes the
+/// daemon configuration for it.
+pub fn rig(spec: &DemoSpec, autopilot: AutopilotConfig) -> anyhow::Result<Rig> {
+    let scene = generate(&SceneSpec::new(
+        spec.scene,
+        spec.density,
+        spec.drones,
+        spec.seed,
+    ))?;
+    std::fs::create_dir_all(&spec.out_dir)
+        .with_context(|| format!("cannot create {}", spec.out_dir.display()))?;
+    let scene_path = spec.out_dir.join("demo-scene.toml");
+    file::save(&scene, &scene_path)?;
+    let host: std::net::IpAddr = [127, 0, 0, 1].into();
+    // Telemetry goes to the discard port until the daemon speaks; then to the daemon.
+    let endpoints = (0..spec.drones)
+        .map(|_| match spec.flavour {
+            Flavour::Px4 => SitlEndpoint::Udp {
+                bind: SocketAddr::new(host, 0),
+                remote: SocketAddr::new(host, 9),
+            },
+            Flavour::ArduPilot => SitlEndpoint::TcpServer {
+                bind: SocketAddr::new(host, 0),
+            },
+        })
+        .collect();
+    let sitl = Sitl::bind(SitlConfig {
+        flavour: spec.flavour,
+        scene: scene.clone(),
+        endpoints,
+        speed: 1.0,
+        sysid_base: 1,
+        signing_key: None,
+        tlog: None,
+        autopilot,
+        dynamics: ParamRanges::default(),
+        seed: spec.seed,
+    })?;
+    let bound = sitl.endpoints();
+    let vehicles = bound
+        .iter()
+        .enumerate()
+        .map(|(i, ep)| VehicleSection {
+            name: Some(format!("uav{}", i + 1)),
+            endpoint: match ep {
+                SitlEndpoint::Udp { bind, .. } => format!("udpout:{bind}"),
+                SitlEndpoint::TcpServer { bind } => format!("tcpout:{bind}"),
+            },
+            sysid: (i + 1) as u8,
+            goal: GoalSpec::Ned {
+                ned: scene.goals[i].to_array(),
+            },
+            takeoff_alt: Some(-scene.starts[i].z),
+        })
+        .collect();
+    let file = FileConfig {
+        daemon: DaemonSection {
+            policy: spec.model.clone(),
+            map: Some(scene_path.clone()),
+            tlog: Some(spec.out_dir.join("demo.tlog")),
+            summary: Some(spec.out_dir.join("demo-summary.json")),
+            mission_timeout_s: 120.0,
+            ..DaemonSection::default()
+        },
+        safety: SafetyConfig::default(),
+        rerun: spec.rerun.clone().unwrap_or(RerunSection {
+            mode: RerunMode::Save,
+            url: None,
+            path: Some(spec.out_dir.join("demo.rrd")),
+        }),
+        vehicles,
+    };
+    Ok(Rig {
+        sitl: sitl.spawn(),
+        scene,
+        file,
+        scene_path,
+    })
+}
+
+/// Runs the demo to the end and returns the summary (also written as JSON).
+pub fn run(spec: &DemoSpec) -> anyhow::Result<RunSummary> {
+    let rig = rig(spec, AutopilotConfig::default())?;
+    let cfg = Config::resolve(rig.file.clone(), Path::new("<demo>"))?;
+    println!(
+        "swarmpilot demo: {} drones ({:?} flavour) in `{}`, policy {}",
+        spec.drones,
+        spec.flavour,
+        rig.scene.name,
+        spec.model.display()
+    );
+    let summary = super::run_blocking(
+        cfg.clone(),
+        Arc::new(Control::default()),
+        Arc::new(Bound::default()),
+    )?;
+    let report = rig.sitl.stop();
+    let crashed = report.iter().filter(|r| r.crashed).count();
+    if let Some(p) = &cfg.daemon.summary {
+        std::fs::write(p, serde_json::to_string_pretty(&summary)?)
+            .with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    println!("{}", summary.render());
+    println!("SITL: {crashed} of {} drones crashed", report.len());
+    if let Some(p) = &cfg.rerun.path {
+        println!(
+            "Rerun recording: {} (view with `rerun {}`; pip install rerun-sdk==0.36.*)",
+            p.display(),
+            p.display()
+        );
+    }
+    Ok(summary)
+}

@@ -1,0 +1,172 @@
+//! The run summary printed at exit: per drone, what it achieved and what the daemon did.
+
+use serde::Serialize;
+use swarmpilot_sitl::autopilot::wire::LinkStats;
+
+use super::safety::Interventions;
+use super::vehicle::command::CommandStats;
+
+/// One drone's run.
+#[derive(Clone, Debug, Serialize)]
+pub struct DroneSummary {
+    /// Name.
+    pub name: String,
+    /// System id.
+    pub sysid: u8,
+    /// Where its state machine ended.
+    pub final_phase: String,
+    /// Why, for quarantined and aborted vehicles.
+    pub reason: Option<String>,
+    /// It reached its goal.
+    pub reached_goal: bool,
+    /// From the start of policy flight to the goal (s).
+    pub time_to_goal_s: Option<f32>,
+    /// Distance flown under the policy (m).
+    pub path_length_m: f32,
+    /// Straight line from where the policy took over to the goal (m).
+    pub straight_line_m: Option<f32>,
+    /// Closest approach to another airborne drone, centre to centre (m).
+    pub min_separation_m: Option<f32>,
+    /// Closest approach to an obstacle surface (m).
+    pub min_clearance_m: Option<f32>,
+    /// Contacts with obstacles or drones (by the map and telemetry).
+    pub contacts: u32,
+    /// Safety-layer interventions.
+    pub interventions: Interventions,
+    /// Velocity setpoints sent under the policy.
+    pub policy_setpoints: u32,
+    /// Link recoveries.
+    pub recoveries: u32,
+    /// Commands.
+    pub commands: CommandStats,
+    /// The link's counters.
+    pub link: LinkStats,
+}
+
+/// Latency percentiles (ms).
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Latency {
+    /// Median.
+    pub p50_ms: f64,
+    /// 99th percentile.
+    pub p99_ms: f64,
+    /// Maximum.
+    pub max_ms: f64,
+}
+
+impl Latency {
+    /// Percentiles of `samples` (seconds).
+    pub fn of(samples: &[f64]) -> Self {
+        if samples.is_empty() {
+            return Self::default();
+        }
+        let mut s = samples.to_vec();
+        s.sort_by(f64::total_cmp);
+        // Nearest rank: the smallest sample with at least p of the samples at or below it.
+        let q = |p: f64| s[((s.len() as f64 * p).ceil() as usize).clamp(1, s.len()) - 1] * 1e3;
+        Self {
+            p50_ms: q(0.5),
+            p99_ms: q(0.99),
+            max_ms: q(1.0),
+        }
+    }
+}
+
+/// The whole run.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunSummary {
+    /// The model flown.
+    pub model: String,
+    /// Wall-clock duration (s).
+    pub duration_s: f32,
+    /// Control ticks.
+    pub ticks: u64,
+    /// Tick processing (telemetry snapshot to last setpoint out) without inference.
+    pub tick_latency_excl_inference: Latency,
+    /// The same including inference.
+    pub tick_latency_incl_inference: Latency,
+    /// Inference time per batch.
+    pub inference: Latency,
+    /// Per drone.
+    pub drones: Vec<DroneSummary>,
+}
+
+impl RunSummary {
+    /// Drones that reached their goal.
+    pub fn reached(&self) -> usize {
+        self.drones.iter().filter(|d| d.reached_goal).count()
+    }
+
+    /// A table for the terminal.
+    pub fn render(&self) -> String {
+        let mut s = format!(
+            "run summary: model {}, {:.1} s, {} ticks; tick p99 {:.2} ms excl. inference, {:.2} ms incl.; inference p50 {:.2} ms\n",
+            self.model,
+            self.duration_s,
+            self.ticks,
+            self.tick_latency_excl_inference.p99_ms,
+            self.tick_latency_incl_inference.p99_ms,
+            self.inference.p50_ms
+        );
+        s += &format!(
+            "{:<8} {:>5} {:<12} {:>5} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>6}\n",
+            "drone",
+            "sysid",
+            "ended",
+            "goal",
+            "time s",
+            "path m",
+            "line m",
+            "min sep",
+            "min clr",
+            "interv",
+            "bad rx"
+        );
+        let opt = |v: Option<f32>| v.map_or("-".to_string(), |x| format!("{x:.1}"));
+        for d in &self.drones {
+            let bad = d.link.bad_crc
+                + d.link.truncated
+                + d.link.undecodable
+                + d.link.unknown_id
+                + d.link.bad_flags;
+            s += &format!(
+                "{:<8} {:>5} {:<12} {:>5} {:>8} {:>8.1} {:>8} {:>8} {:>8} {:>8} {:>6}\n",
+                d.name,
+                d.sysid,
+                d.final_phase,
+                if d.reached_goal { "yes" } else { "no" },
+                opt(d.time_to_goal_s),
+                d.path_length_m,
+                opt(d.straight_line_m),
+                opt(d.min_separation_m),
+                opt(d.min_clearance_m),
+                d.interventions.total(),
+                bad
+            );
+            if let Some(r) = &d.reason {
+                s += &format!("         {}: {r}\n", d.name);
+            }
+        }
+        s += &format!(
+            "{} of {} drones reached their goal\n",
+            self.reached(),
+            self.drones.len()
+        );
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles() {
+        let v: Vec<f64> = (1..=100).map(|i| f64::from(i) * 1e-3).collect();
+        let l = Latency::of(&v);
+        assert!(
+            (l.p50_ms - 50.0).abs() <= 1.0 && (l.p99_ms - 99.0).abs() <= 1.0 && l.max_ms == 100.0
+        );
+        assert_eq!(Latency::of(&[]).p99_ms, 0.0);
+    }
+}

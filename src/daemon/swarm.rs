@@ -1,0 +1,830 @@
+//! The control loop: telemetry in, state machines, observations, the policy, the safety
+//! layer, setpoints out, every tick; and the orderly stop.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use mavlink::dialects::common::{
+    MavFrame, MavMessage, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+use swarmpilot_sitl::Vec3;
+use swarmpilot_sitl::geometry::World;
+use swarmpilot_sitl::task::{DroneView, Encoder, History, RewardTerms, TaskConfig};
+use tokio::sync::{mpsc, watch};
+use tokio::time::{Duration, Instant};
+
+use super::config::{Config, OnArrival};
+use super::link::{self, Inbound, LinkHandle, Tlog};
+use super::safety::{DRONE_RADIUS, Interventions, Neighbour, Shield};
+use super::summary::{DroneSummary, Latency, RunSummary};
+use super::vehicle::{Ctx, Intent, Phase, Vehicle};
+use super::viz::{Viz, VizDrone};
+use super::worker::Worker;
+use crate::policy::PolicyError;
+
+/// Velocity-only setpoint (ignore position, acceleration, yaw, yaw rate).
+const MASK_VELOCITY: u16 = 3527;
+/// Position-only setpoint.
+const MASK_POSITION: u16 = 3576;
+/// How long a stop waits for acknowledgements before exiting anyway.
+const STOP_GRACE: Duration = Duration::from_secs(5);
+/// How long a finished mission waits for vehicles to land.
+const LAND_GRACE: Duration = Duration::from_secs(60);
+
+/// Why the daemon could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    /// The model folder is unusable.
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+    /// An output file could not be created.
+    #[error("{path}: {source}")]
+    Output {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The visualisation sink failed to open.
+    #[error("{0}")]
+    Viz(String),
+    /// The model's step does not match the control rate.
+    #[error(
+        "daemon.rate_hz = {rate} Hz, but the policy was trained at {trained} Hz (task policy_dt)"
+    )]
+    Rate {
+        /// Configured.
+        rate: f32,
+        /// Trained.
+        trained: f32,
+    },
+}
+
+/// Knobs for the caller (tests, the demo): stop the run, stall the policy.
+#[derive(Debug, Default)]
+pub struct Control {
+    /// Set to stop as on Ctrl-C (hold, then land, then exit).
+    pub stop: AtomicBool,
+    /// Every later policy batch waits this long first (a hung policy, for tests).
+    pub stall_policy_ms: AtomicU64,
+}
+
+/// What the caller gets back besides the summary: link addresses once bound.
+#[derive(Debug, Default)]
+pub struct Bound {
+    /// Local address of each vehicle's link.
+    pub addrs: std::sync::Mutex<Vec<Option<SocketAddr>>>,
+}
+
+struct Track {
+    path: f32,
+    last: Option<Vec3>,
+    start: Option<Vec3>,
+    min_sep: Option<f32>,
+    min_clear: Option<f32>,
+    contacts: u32,
+    touching: bool,
+    interventions: Interventions,
+    policy_setpoints: u32,
+    trail: Vec<Vec3>,
+}
+
+/// Runs the swarm until every vehicle is done, or a stop.
+pub async fn run(
+    cfg: Config,
+    control: Arc<Control>,
+    bound: Arc<Bound>,
+) -> Result<RunSummary, DaemonError> {
+    let task = TaskConfig::default();
+    let trained_hz = 1.0 / task.policy_dt;
+    if (cfg.daemon.rate_hz - trained_hz).abs() > 0.01 {
+        return Err(DaemonError::Rate {
+            rate: cfg.daemon.rate_hz,
+            trained: trained_hz,
+        });
+    }
+    let n = cfg.vehicles.len();
+    let commanded: Vec<usize> = (0..n).filter(|&i| cfg.vehicles[i].commanded).collect();
+    let worker = Worker::start(&cfg.daemon.policy, commanded.len().max(1))?;
+    let viz = Viz::open(&cfg.rerun).map_err(DaemonError::Viz)?;
+    let tlog: Option<Tlog> = match &cfg.daemon.tlog {
+        Some(p) => Some(link::open_tlog(p).map_err(|source| DaemonError::Output {
+            path: p.clone(),
+            source,
+        })?),
+        None => None,
+    };
+    let world = cfg.map.world();
+    viz.map(
+        &cfg.map,
+        &cfg.vehicles
+            .iter()
+            .map(|v| (v.name.clone(), v.goal))
+            .collect::<Vec<_>>(),
+    );
+    let (in_tx, mut in_rx) = mpsc::channel::<Inbound>(8192);
+    let t0 = Instant::now();
+    let (health_tx, health_rx) = watch::channel(t0);
+    let links: Vec<LinkHandle> = cfg
+        .vehicles
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            link::spawn(
+                i,
+                v.endpoint.clone(),
+                cfg.daemon.sysid,
+                in_tx.clone(),
+                health_rx.clone(),
+                tlog.clone(),
+            )
+        })
+        .collect();
+    drop(in_tx);
+    tracing::info!(vehicles = n, model = %worker.model, "daemon up");
+    let mut s = Swarm {
+        period: Duration::from_secs_f32(1.0 / cfg.daemon.rate_hz),
+        vehicles: cfg
+            .vehicles
+            .iter()
+            .map(|v| Vehicle::new(v.clone(), t0))
+            .collect(),
+        shield: Shield::new(cfg.safety.clone(), &cfg.map.arena),
+        encoder: Encoder::new(&task),
+        history: History::new(task.history, n, task.step_obs_len()),
+        obs: vec![0.0; n * task.step_obs_len()],
+        ranges: vec![0.0; n * task.sensor.rays()],
+        last_action: vec![[0.0; 3]; n],
+        last_reward: vec![0.0; n],
+        prev_dist: vec![None; n],
+        was_flying: vec![false; n],
+        peers: vec![None; n],
+        tracks: (0..n)
+            .map(|_| Track {
+                path: 0.0,
+                last: None,
+                start: None,
+                min_sep: None,
+                min_clear: None,
+                contacts: 0,
+                touching: false,
+                interventions: Interventions::default(),
+                policy_setpoints: 0,
+                trail: Vec::new(),
+            })
+            .collect(),
+        bufs: Some((Vec::new(), Vec::new())),
+        lat_excl: Vec::new(),
+        lat_incl: Vec::new(),
+        infer: Vec::new(),
+        started: false,
+        stop_at: None,
+        mission_end: None,
+        ticks: 0,
+        commanded,
+        task,
+        world,
+        worker,
+        viz,
+        links,
+        cfg,
+        t0,
+    };
+    let mut tick = tokio::time::interval(s.period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    #[cfg(unix)]
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+    let ctrl_c = tokio::signal::ctrl_c();
+    tokio::pin!(ctrl_c);
+    loop {
+        #[cfg(unix)]
+        let term_fut = async {
+            match term.as_mut() {
+                Some(t) => {
+                    t.recv().await;
+                }
+                None => std::future::pending::<()>().await,
+            }
+        };
+        #[cfg(not(unix))]
+        let term_fut = std::future::pending::<()>();
+        tokio::select! {
+            f = in_rx.recv() => match f {
+                Some(f) => s.on_inbound(f),
+                None => break,
+            },
+            _ = tick.tick() => {
+                if let Ok(mut a) = bound.addrs.lock() {
+                    *a = s.links.iter().map(|l| *l.local.borrow()).collect();
+                }
+                if control.stop.load(Ordering::Relaxed) {
+                    s.begin_stop("stop requested");
+                }
+                s.worker.set_stall_ms(control.stall_policy_ms.load(Ordering::Relaxed));
+                health_tx.send_replace(Instant::now());
+                while let Ok(f) = in_rx.try_recv() {
+                    s.on_inbound(f);
+                }
+                s.tick().await;
+                if s.done() {
+                    break;
+                }
+            }
+            _ = &mut ctrl_c => s.begin_stop("Ctrl-C"),
+            _ = term_fut => s.begin_stop("SIGTERM"),
+        }
+    }
+    // Let the links write out what is queued (acks of the final commands).
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    if let Some(t) = &tlog {
+        link::flush_tlog(t);
+    }
+    s.viz.close();
+    Ok(s.summary())
+}
+
+struct Swarm {
+    cfg: Config,
+    task: TaskConfig,
+    world: World,
+    worker: Worker,
+    viz: Viz,
+    links: Vec<LinkHandle>,
+    vehicles: Vec<Vehicle>,
+    commanded: Vec<usize>,
+    shield: Shield,
+    encoder: Encoder,
+    history: History,
+    obs: Vec<f32>,
+    ranges: Vec<f32>,
+    last_action: Vec<[f32; 3]>,
+    last_reward: Vec<f32>,
+    prev_dist: Vec<Option<f32>>,
+    was_flying: Vec<bool>,
+    peers: Vec<Option<SocketAddr>>,
+    tracks: Vec<Track>,
+    bufs: Option<(Vec<f32>, Vec<f32>)>,
+    lat_excl: Vec<f64>,
+    lat_incl: Vec<f64>,
+    infer: Vec<f64>,
+    started: bool,
+    stop_at: Option<Instant>,
+    mission_end: Option<Instant>,
+    ticks: u64,
+    period: Duration,
+    t0: Instant,
+}
+
+impl Swarm {
+    fn t(&self) -> f64 {
+        self.t0.elapsed().as_secs_f64()
+    }
+
+    fn begin_stop(&mut self, why: &str) {
+        if self.stop_at.is_none() {
+            tracing::warn!("{why}: airborne vehicles hold, then land");
+            self.stop_at = Some(Instant::now());
+            self.viz
+                .event(self.t(), "swarm", &format!("{why}: stopping"));
+        }
+    }
+
+    fn on_inbound(&mut self, f: Inbound) {
+        let i = f.vehicle;
+        let sysid = f.header.system_id as u8;
+        let is_autopilot_beat = matches!(&f.msg, MavMessage::HEARTBEAT(h)
+            if h.autopilot != mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID);
+        if sysid != self.vehicles[i].cfg.sysid {
+            // Another configured vehicle's autopilot on this link: its sysid is claimed twice.
+            if is_autopilot_beat
+                && let Some(j) = self.vehicles.iter().position(|v| v.cfg.sysid == sysid)
+            {
+                let why = format!(
+                    "sysid {sysid} also heard on {}'s link ({}): two vehicles claim it",
+                    self.vehicles[i].cfg.name, self.vehicles[i].cfg.endpoint
+                );
+                self.vehicles[j].quarantine(f.at, why.clone());
+                self.viz
+                    .event(self.t(), &self.vehicles[j].cfg.name.clone(), &why);
+            }
+            return;
+        }
+        if f.header.component_id != 1 {
+            return;
+        }
+        if is_autopilot_beat && let Some(peer) = f.peer {
+            match self.peers[i] {
+                None => self.peers[i] = Some(peer),
+                Some(p) if p != peer => {
+                    let why = format!("sysid {sysid} claimed by two sources: {p} and {peer}");
+                    self.vehicles[i].quarantine(f.at, why.clone());
+                    self.viz
+                        .event(self.t(), &self.vehicles[i].cfg.name.clone(), &why);
+                    return;
+                }
+                Some(_) => {}
+            }
+        }
+        let was = matches!(self.vehicles[i].phase, Phase::Quarantined(_));
+        self.vehicles[i].on_message(&f.msg, f.at, &self.cfg.frame);
+        if !was && let Phase::Quarantined(why) = &self.vehicles[i].phase {
+            let why = why.clone();
+            self.viz
+                .event(self.t(), &self.vehicles[i].cfg.name.clone(), &why);
+        }
+    }
+
+    fn ctx(&self, now: Instant) -> Ctx {
+        let d = &self.cfg.daemon;
+        Ctx {
+            now,
+            go: self.started,
+            shutdown: self.stop_at.is_some() || self.mission_end.is_some(),
+            goal_radius: self.task.goal_radius,
+            on_arrival: d.on_arrival,
+            arrival_hold_s: d.arrival_hold_s,
+            telemetry_timeout_s: self.cfg.safety.telemetry_timeout_s,
+            link_timeout_s: self.cfg.safety.link_timeout_s,
+        }
+    }
+
+    async fn tick(&mut self) {
+        let start = Instant::now();
+        self.ticks += 1;
+        // Start once every commanded vehicle is ready, or at the start timeout without the
+        // ones that are not.
+        if !self.started {
+            let ready = self.commanded.iter().all(|&i| {
+                matches!(self.vehicles[i].phase, Phase::Ready) || self.vehicles[i].phase.is_final()
+            });
+            let timed_out = start.saturating_duration_since(self.t0).as_secs_f32()
+                > self.cfg.daemon.start_timeout_s;
+            if ready || timed_out {
+                self.started = true;
+                for &i in &self.commanded {
+                    let v = &mut self.vehicles[i];
+                    if !matches!(v.phase, Phase::Ready) && !v.phase.is_final() {
+                        let why = format!(
+                            "not ready within {} s ({})",
+                            self.cfg.daemon.start_timeout_s,
+                            v.phase.name()
+                        );
+                        v.quarantine(start, why);
+                    }
+                }
+                self.viz.event(self.t(), "swarm", "start");
+            }
+        }
+        if self.mission_end.is_none()
+            && let Some(first) = self.vehicles.iter().filter_map(|v| v.flight_start).min()
+            && start.saturating_duration_since(first).as_secs_f32()
+                > self.cfg.daemon.mission_timeout_s
+        {
+            tracing::warn!("mission timeout: everything lands");
+            self.mission_end = Some(start);
+        }
+        let ctx = self.ctx(start);
+        let mut intents = Vec::with_capacity(self.vehicles.len());
+        for v in &mut self.vehicles {
+            intents.push(v.tick(&ctx));
+        }
+        self.report_transitions();
+        self.observe(start);
+        // Policy: one batch for the commanded drones that fly.
+        let flying: Vec<bool> = intents.iter().map(|i| *i == Intent::Policy).collect();
+        let mut actions: Option<Vec<f32>> = None;
+        let mut infer_s = 0.0;
+        if self.commanded.iter().any(|&i| flying[i]) {
+            let (l, sl) = (self.task.history, self.task.step_obs_len());
+            let (mut obs, mut mask) = self.bufs.take().unwrap_or_default();
+            obs.resize(self.worker.batch * l * sl, 0.0);
+            mask.resize(self.worker.batch * l, 0.0);
+            for (r, &i) in self.commanded.iter().enumerate() {
+                self.history.window(
+                    i,
+                    &mut obs[r * l * sl..(r + 1) * l * sl],
+                    &mut mask[r * l..(r + 1) * l],
+                );
+            }
+            let deadline = Duration::from_secs_f32(self.cfg.safety.policy_timeout_s);
+            match self.worker.submit(obs, mask) {
+                Some(rx) => match tokio::time::timeout(deadline, rx).await {
+                    Ok(Ok(reply)) => {
+                        infer_s = reply.took.as_secs_f64();
+                        self.infer.push(infer_s);
+                        match reply.actions {
+                            Ok(a) => actions = Some(a),
+                            Err(e) => tracing::error!("policy failed: {e}"),
+                        }
+                        self.bufs = Some((reply.obs, reply.mask));
+                    }
+                    // Late: its answer is dropped when it comes; nothing stale is flown.
+                    _ => tracing::warn!(
+                        "policy missed its {:.0} ms deadline: no setpoints this tick",
+                        deadline.as_secs_f32() * 1e3
+                    ),
+                },
+                None => tracing::warn!(
+                    "policy still busy with an earlier batch: no setpoints this tick"
+                ),
+            }
+        }
+        let policy_done = Instant::now();
+        // Setpoints.
+        let amap = self.task.action_map();
+        let mut sent_vel: Vec<Option<Vec3>> = vec![None; self.vehicles.len()];
+        for (r, &i) in self.commanded.clone().iter().enumerate() {
+            match intents[i] {
+                Intent::Policy => {
+                    let Some(a) = actions
+                        .as_ref()
+                        .map(|a| [a[r * 3], a[r * 3 + 1], a[r * 3 + 2]])
+                    else {
+                        self.tracks[i].interventions.policy_stale += 1;
+                        continue;
+                    };
+                    let san = amap.map(a);
+                    if san.repaired {
+                        self.tracks[i].interventions.non_finite += 1;
+                    }
+                    self.last_action[i] = san.action;
+                    let Some(me) = self.vehicles[i]
+                        .tel
+                        .fresh(start, self.cfg.safety.telemetry_timeout_s)
+                    else {
+                        self.tracks[i].interventions.telemetry_stale += 1;
+                        continue;
+                    };
+                    let others = self.neighbours(i, start);
+                    let mut count = Interventions::default();
+                    let v =
+                        self.shield
+                            .filter(me.pos, san.velocity, &others, &self.world, &mut count);
+                    self.tracks[i].interventions.add(&count);
+                    if count.total() > 0 {
+                        let t = self.t();
+                        self.viz.event(
+                            t,
+                            &self.vehicles[i].cfg.name.clone(),
+                            &format!("safety: {count:?}"),
+                        );
+                    }
+                    if self.send_setpoint(i, None, Some(v)) {
+                        self.tracks[i].policy_setpoints += 1;
+                        sent_vel[i] = Some(v);
+                    }
+                }
+                Intent::Hold(p) => {
+                    if let Some(local) = self.vehicles[i].to_local(p) {
+                        self.send_setpoint(i, Some(local), None);
+                    }
+                }
+                Intent::None => {
+                    if self.vehicles[i].phase == Phase::Flying {
+                        self.tracks[i].interventions.telemetry_stale += 1;
+                    }
+                }
+            }
+        }
+        self.flush_outboxes();
+        let end = Instant::now();
+        let total = end.saturating_duration_since(start).as_secs_f64();
+        if actions.is_some() {
+            self.lat_incl.push(total);
+            let excl = total - policy_done.saturating_duration_since(start).as_secs_f64()
+                + (policy_done.saturating_duration_since(start).as_secs_f64() - infer_s).max(0.0);
+            self.lat_excl.push(excl);
+        }
+        self.draw(&sent_vel);
+    }
+
+    /// Telemetry to observations: views, ranges, rewards, the history push.
+    fn observe(&mut self, now: Instant) {
+        let n = self.vehicles.len();
+        let k = self.task.sensor.rays();
+        let tmo = self.cfg.safety.telemetry_timeout_s;
+        let mut views = vec![DroneView::default(); n];
+        for (i, v) in self.vehicles.iter().enumerate() {
+            let Some(s) = v.tel.global else { continue };
+            let fresh = v.tel.fresh(now, tmo).is_some();
+            let last_action = if v.cfg.commanded {
+                self.last_action[i]
+            } else {
+                // Observed drones: their action, estimated from their velocity.
+                let m = self.task.action_map();
+                [
+                    (s.vel.x / m.max_speed_h).clamp(-1.0, 1.0),
+                    (s.vel.y / m.max_speed_h).clamp(-1.0, 1.0),
+                    (s.vel.z / m.max_speed_v).clamp(-1.0, 1.0),
+                ]
+            };
+            views[i] = DroneView {
+                pos: s.pos,
+                vel: if fresh { s.vel } else { Vec3::ZERO },
+                goal: v.cfg.goal,
+                last_action,
+                last_reward: self.last_reward[i],
+                arrived: v.arrived_at.is_some(),
+                visible: v.tel.airborne(),
+            };
+        }
+        for (i, v) in self.vehicles.iter().enumerate() {
+            let r = &mut self.ranges[i * k..(i + 1) * k];
+            self.world.scan(&self.task.sensor, views[i].pos, r);
+            fuse_obstacle_distance(v, now, r, &self.task);
+        }
+        // Rewards of the step that just ended, for the drones the policy flies.
+        let w = self.task.reward;
+        let max_range = self.task.sensor.max_range();
+        for i in 0..n {
+            let flying = self.vehicles[i].phase == Phase::Flying;
+            if flying && !self.was_flying[i] {
+                // A new flight is a new episode for the policy.
+                self.history.reset_agent(i);
+                self.last_action[i] = [0.0; 3];
+                self.last_reward[i] = 0.0;
+                self.prev_dist[i] = None;
+                views[i].last_action = [0.0; 3];
+                views[i].last_reward = 0.0;
+                self.tracks[i].start = Some(views[i].pos);
+            }
+            self.was_flying[i] = flying;
+            if !flying {
+                continue;
+            }
+            let p = views[i].pos;
+            let dist = p.distance(views[i].goal);
+            let obstacle = self.world.obstacle_contact(p, DRONE_RADIUS).is_some()
+                || !self.world.in_bounds(p, DRONE_RADIUS);
+            let drone = views
+                .iter()
+                .enumerate()
+                .any(|(j, o)| j != i && o.visible && o.pos.distance(p) < 2.0 * DRONE_RADIUS);
+            let touching = obstacle || drone;
+            let new_contact = touching && !self.tracks[i].touching;
+            self.tracks[i].touching = touching;
+            self.tracks[i].contacts += u32::from(new_contact);
+            if let Some(prev) = self.prev_dist[i] {
+                let min_range = self.ranges[i * k..(i + 1) * k]
+                    .iter()
+                    .copied()
+                    .fold(max_range, f32::min);
+                let terms = RewardTerms::compute(
+                    &w,
+                    prev - dist,
+                    dist < self.task.goal_radius,
+                    u32::from(new_contact),
+                    min_range / max_range,
+                );
+                self.last_reward[i] = terms.total();
+                views[i].last_reward = self.last_reward[i];
+            }
+            self.prev_dist[i] = Some(dist);
+        }
+        self.encoder.encode_all(&views, &self.ranges, &mut self.obs);
+        self.history.push(&self.obs);
+        // Tracks: path, separation, clearance.
+        for i in 0..n {
+            let v = &self.vehicles[i];
+            if !v.tel.airborne() {
+                continue;
+            }
+            let Some(s) = v.tel.global else { continue };
+            let t = &mut self.tracks[i];
+            if v.phase == Phase::Flying
+                && let Some(last) = t.last
+            {
+                t.path += last.distance(s.pos);
+            }
+            t.last = Some(s.pos);
+            if self.ticks % 5 == 0 {
+                t.trail.push(s.pos);
+            }
+            let clear = self.world.clearance_fast(s.pos, 50.0);
+            t.min_clear = Some(t.min_clear.map_or(clear, |m| m.min(clear)));
+            for (j, o) in views.iter().enumerate() {
+                if j != i && o.visible && self.vehicles[j].tel.global.is_some() {
+                    let d = o.pos.distance(s.pos);
+                    t.min_sep = Some(t.min_sep.map_or(d, |m| m.min(d)));
+                }
+            }
+        }
+    }
+
+    /// Everyone else as the shield sees them: stale, lost or quarantined vehicles are static
+    /// balls of the stale radius.
+    fn neighbours(&self, i: usize, now: Instant) -> Vec<Neighbour> {
+        let tmo = self.cfg.safety.telemetry_timeout_s;
+        self.vehicles
+            .iter()
+            .enumerate()
+            .filter(|&(j, o)| j != i && o.tel.global.is_some() && o.tel.airborne())
+            .filter_map(|(_, o)| {
+                let s = o.tel.global?;
+                let trusted = !matches!(o.phase, Phase::Quarantined(_) | Phase::LinkLost);
+                Some(match o.tel.fresh(now, tmo) {
+                    Some(f) if trusted => Neighbour {
+                        pos: f.pos,
+                        vel: f.vel,
+                        keep_out: self.cfg.safety.min_separation,
+                        cooperative: o.phase == Phase::Flying && o.cfg.commanded,
+                    },
+                    _ => Neighbour {
+                        pos: s.pos,
+                        vel: Vec3::ZERO,
+                        keep_out: self.cfg.safety.stale_radius,
+                        cooperative: false,
+                    },
+                })
+            })
+            .collect()
+    }
+
+    /// Queues a setpoint to vehicle `i` in its local frame. Never sends a non-finite value.
+    fn send_setpoint(&mut self, i: usize, pos: Option<Vec3>, vel: Option<Vec3>) -> bool {
+        let (p, v) = (pos.unwrap_or(Vec3::ZERO), vel.unwrap_or(Vec3::ZERO));
+        if !(p.is_finite() && v.is_finite()) {
+            self.tracks[i].interventions.non_finite += 1;
+            return false;
+        }
+        let mask = if pos.is_some() {
+            MASK_POSITION
+        } else {
+            MASK_VELOCITY
+        };
+        let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: self.t0.elapsed().as_millis() as u32,
+            x: p.x,
+            y: p.y,
+            z: p.z,
+            vx: v.x,
+            vy: v.y,
+            vz: v.z,
+            type_mask: PositionTargetTypemask::from_bits_truncate(mask),
+            target_system: self.vehicles[i].cfg.sysid,
+            target_component: 1,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            ..Default::default()
+        });
+        self.vehicles[i].outbox.push(msg);
+        true
+    }
+
+    fn flush_outboxes(&mut self) {
+        for (v, l) in self.vehicles.iter_mut().zip(&self.links) {
+            for m in v.outbox.drain(..) {
+                if l.tx.try_send(m).is_err() {
+                    tracing::warn!(vehicle = %v.cfg.name, "link queue full: message dropped");
+                }
+            }
+        }
+    }
+
+    fn report_transitions(&mut self) {
+        let t = self.t();
+        for v in &mut self.vehicles {
+            for tr in v.transitions.drain(..) {
+                self.viz.event(
+                    t,
+                    &v.cfg.name,
+                    &format!("{} -> {}: {}", tr.from, tr.to, tr.why),
+                );
+            }
+        }
+    }
+
+    fn draw(&mut self, sent: &[Option<Vec3>]) {
+        let k = self.task.sensor.rays();
+        let t = self.t();
+        let drones: Vec<VizDrone<'_>> = self
+            .vehicles
+            .iter()
+            .enumerate()
+            .map(|(i, v)| VizDrone {
+                name: &v.cfg.name,
+                pos: v.tel.global.map(|s| s.pos),
+                setpoint: sent[i],
+                phase: v.phase.name(),
+                ranges: if v.phase == Phase::Flying {
+                    &self.ranges[i * k..(i + 1) * k]
+                } else {
+                    &[]
+                },
+                interventions: self.tracks[i].interventions.total(),
+                goal_distance: v.goal_distance(),
+            })
+            .collect();
+        self.viz.tick(t, &drones, &self.task.sensor);
+        if self.ticks % 5 == 0 {
+            for (v, tr) in self.vehicles.iter().zip(&self.tracks) {
+                if tr.trail.len() > 1 {
+                    self.viz.trail(&v.cfg.name, &tr.trail);
+                }
+            }
+            let flying = self
+                .vehicles
+                .iter()
+                .filter(|v| v.phase == Phase::Flying)
+                .count();
+            self.viz.metric(t, "flying", flying as f64);
+            let arrived = self
+                .vehicles
+                .iter()
+                .filter(|v| v.arrived_at.is_some())
+                .count();
+            self.viz.metric(t, "arrived", arrived as f64);
+        }
+    }
+
+    fn done(&self) -> bool {
+        let now = Instant::now();
+        let mine = || self.commanded.iter().map(|&i| &self.vehicles[i]);
+        if let Some(at) = self.stop_at {
+            // Stop: exit once every hold/land request is answered (or the grace is over).
+            let settled = mine().all(|v| {
+                !v.cmd.busy()
+                    && matches!(
+                        v.phase,
+                        Phase::Landing
+                            | Phase::Landed
+                            | Phase::Quarantined(_)
+                            | Phase::Aborted(_)
+                            | Phase::LinkLost
+                            | Phase::Connecting
+                    )
+            });
+            return settled || now.saturating_duration_since(at) > STOP_GRACE;
+        }
+        if let Some(at) = self.mission_end
+            && now.saturating_duration_since(at) > LAND_GRACE
+        {
+            return true;
+        }
+        if self.cfg.daemon.on_arrival == OnArrival::Hold {
+            return false;
+        }
+        !self.commanded.is_empty() && mine().all(|v| v.phase.is_final())
+    }
+
+    fn summary(&self) -> RunSummary {
+        let drones = self
+            .vehicles
+            .iter()
+            .zip(&self.tracks)
+            .zip(&self.links)
+            .map(|((v, t), l)| DroneSummary {
+                name: v.cfg.name.clone(),
+                sysid: v.cfg.sysid,
+                final_phase: v.phase.name().into(),
+                reason: match &v.phase {
+                    Phase::Quarantined(r) | Phase::Aborted(r) => Some(r.clone()),
+                    _ => None,
+                },
+                reached_goal: v.arrived_at.is_some(),
+                time_to_goal_s: v
+                    .arrived_at
+                    .zip(v.flight_start)
+                    .map(|(a, s)| a.saturating_duration_since(s).as_secs_f32()),
+                path_length_m: t.path,
+                straight_line_m: t.start.map(|s| s.distance(v.cfg.goal)),
+                min_separation_m: t.min_sep,
+                min_clearance_m: t.min_clear,
+                contacts: t.contacts,
+                interventions: t.interventions,
+                policy_setpoints: t.policy_setpoints,
+                recoveries: v.recoveries,
+                commands: v.cmd.stats,
+                link: l.stats.lock().map(|s| *s).unwrap_or_default(),
+            })
+            .collect();
+        RunSummary {
+            model: self.worker.model.clone(),
+            duration_s: self.t0.elapsed().as_secs_f32(),
+            ticks: self.ticks,
+            tick_latency_excl_inference: Latency::of(&self.lat_excl),
+            tick_latency_incl_inference: Latency::of(&self.lat_incl),
+            inference: Latency::of(&self.infer),
+            drones,
+        }
+    }
+}
+
+/// Folds a fresh OBSTACLE_DISTANCE into the map's range readings: each ray takes the nearer
+/// of the map and the sensor bin it falls in.
+fn fuse_obstacle_distance(v: &Vehicle, now: Instant, ranges: &mut [f32], task: &TaskConfig) {
+    let Some(o) = &v.tel.obstacles else { return };
+    if now.saturating_duration_since(o.at).as_secs_f32() > 0.5 || o.bins.is_empty() {
+        return;
+    }
+    let k = ranges.len();
+    let max = task.sensor.max_range();
+    for (ray, r) in ranges.iter_mut().enumerate() {
+        let bearing = ray as f32 * 360.0 / k as f32;
+        let rel = (bearing - o.offset_deg).rem_euclid(360.0);
+        let bin = (rel / o.increment_deg).floor() as usize;
+        if let Some(Some(d)) = o.bins.get(bin) {
+            *r = r.min(d.min(max));
+        }
+    }
+}

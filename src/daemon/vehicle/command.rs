@@ -1,0 +1,240 @@
+//! Commands with COMMAND_ACK handling: one in flight per vehicle, resent with
+//! `confirmation` + 1 when unanswered, IN_PROGRESS waited for, refusals reported.
+
+use mavlink::dialects::common::{
+    COMMAND_ACK_DATA, COMMAND_LONG_DATA, MavCmd, MavMessage, MavResult,
+};
+use tokio::time::{Duration, Instant};
+
+/// Wait this long for an ack before resending (MAVSDK's value).
+pub const RETRY_AFTER: Duration = Duration::from_millis(500);
+/// Sends in all before giving up.
+pub const TRIES: u8 = 3;
+/// After IN_PROGRESS, wait this long for the final ack.
+pub const IN_PROGRESS_WAIT: Duration = Duration::from_secs(5);
+
+/// How a command ended.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Outcome {
+    /// ACCEPTED.
+    Accepted(MavCmd),
+    /// Any other final result (TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED, CANCELLED).
+    Refused(MavCmd, MavResult),
+    /// No final answer after every try.
+    NoAnswer(MavCmd),
+}
+
+impl Outcome {
+    /// The command it answers.
+    pub fn command(&self) -> MavCmd {
+        match *self {
+            Self::Accepted(c) | Self::Refused(c, _) | Self::NoAnswer(c) => c,
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Pending {
+    msg: COMMAND_LONG_DATA,
+    deadline: Instant,
+    tries: u8,
+}
+
+/// Counters of the command traffic.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct CommandStats {
+    /// Commands issued (not counting resends).
+    pub issued: u32,
+    /// Resends after a missing ack.
+    pub resent: u32,
+    /// Commands refused.
+    pub refused: u32,
+    /// Commands never answered.
+    pub unanswered: u32,
+}
+
+/// The command channel of one vehicle.
+#[derive(Clone, Debug)]
+pub struct Commander {
+    target: u8,
+    pending: Option<Pending>,
+    done: Option<Outcome>,
+    /// Counters.
+    pub stats: CommandStats,
+}
+
+impl Commander {
+    /// Commands for system `target` (component 1, the autopilot).
+    pub fn new(target: u8) -> Self {
+        Self {
+            target,
+            pending: None,
+            done: None,
+            stats: CommandStats::default(),
+        }
+    }
+
+    /// Whether a command is waiting for its ack.
+    pub fn busy(&self) -> bool {
+        self.pending.is_some()
+    }
+
+    /// The command in flight, if any.
+    pub fn in_flight(&self) -> Option<MavCmd> {
+        self.pending.as_ref().map(|p| p.msg.command)
+    }
+
+    /// Sends `cmd` with `params`, replacing any command still in flight.
+    pub fn send(&mut self, cmd: MavCmd, params: [f32; 7], now: Instant, out: &mut Vec<MavMessage>) {
+        let msg = COMMAND_LONG_DATA {
+            param1: params[0],
+            param2: params[1],
+            param3: params[2],
+            param4: params[3],
+            param5: params[4],
+            param6: params[5],
+            param7: params[6],
+            command: cmd,
+            target_system: self.target,
+            target_component: 1,
+            confirmation: 0,
+        };
+        out.push(MavMessage::COMMAND_LONG(msg.clone()));
+        self.stats.issued += 1;
+        self.done = None;
+        self.pending = Some(Pending {
+            msg,
+            deadline: now + RETRY_AFTER,
+            tries: 1,
+        });
+    }
+
+    /// Takes an ack addressed to us. Acks for other commands are ignored.
+    pub fn on_ack(&mut self, ack: &COMMAND_ACK_DATA, now: Instant) {
+        let Some(p) = &mut self.pending else {
+            return;
+        };
+        if ack.command != p.msg.command {
+            return;
+        }
+        match ack.result {
+            MavResult::MAV_RESULT_IN_PROGRESS => p.deadline = now + IN_PROGRESS_WAIT,
+            MavResult::MAV_RESULT_ACCEPTED => {
+                self.done = Some(Outcome::Accepted(p.msg.command));
+                self.pending = None;
+            }
+            r => {
+                self.stats.refused += 1;
+                self.done = Some(Outcome::Refused(p.msg.command, r));
+                self.pending = None;
+            }
+        }
+    }
+
+    /// Resends or gives up on an unanswered command; returns a finished command's outcome
+    /// (once).
+    pub fn poll(&mut self, now: Instant, out: &mut Vec<MavMessage>) -> Option<Outcome> {
+        if let Some(p) = &mut self.pending
+            && now >= p.deadline
+        {
+            if p.tries < TRIES {
+                p.tries += 1;
+                p.msg.confirmation = p.msg.confirmation.wrapping_add(1);
+                p.deadline = now + RETRY_AFTER;
+                out.push(MavMessage::COMMAND_LONG(p.msg.clone()));
+                self.stats.resent += 1;
+            } else {
+                self.stats.unanswered += 1;
+                self.done = Some(Outcome::NoAnswer(p.msg.command));
+                self.pending = None;
+            }
+        }
+        self.done.take()
+    }
+
+    /// Forgets the command in flight (the link went away).
+    pub fn cancel(&mut self) {
+        self.pending = None;
+        self.done = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ack(cmd: MavCmd, result: MavResult) -> COMMAND_ACK_DATA {
+        COMMAND_ACK_DATA {
+            command: cmd,
+            result,
+            ..Default::default()
+        }
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn resends_with_rising_confirmation_then_gives_up() {
+        let mut c = Commander::new(3);
+        let mut out = Vec::new();
+        let t0 = Instant::now();
+        c.send(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            t0,
+            &mut out,
+        );
+        assert_eq!(c.poll(t0 + Duration::from_millis(100), &mut out), None);
+        tokio::time::advance(Duration::from_millis(500)).await;
+        assert_eq!(c.poll(Instant::now(), &mut out), None);
+        tokio::time::advance(Duration::from_millis(500)).await;
+        assert_eq!(c.poll(Instant::now(), &mut out), None);
+        tokio::time::advance(Duration::from_millis(500)).await;
+        let r = c.poll(Instant::now(), &mut out);
+        assert_eq!(
+            r,
+            Some(Outcome::NoAnswer(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM))
+        );
+        let confirmations: Vec<u8> = out
+            .iter()
+            .map(|m| match m {
+                MavMessage::COMMAND_LONG(c) => {
+                    assert_eq!((c.target_system, c.target_component), (3, 1));
+                    c.confirmation
+                }
+                _ => panic!("not a command"),
+            })
+            .collect();
+        assert_eq!(confirmations, [0, 1, 2]);
+        assert_eq!(c.stats.resent, 2);
+        assert_eq!(c.stats.unanswered, 1);
+        assert!(!c.busy());
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn in_progress_extends_the_wait_and_refusals_are_reported() {
+        let mut c = Commander::new(1);
+        let mut out = Vec::new();
+        let cmd = MavCmd::MAV_CMD_NAV_TAKEOFF;
+        c.send(cmd, [0.0; 7], Instant::now(), &mut out);
+        c.on_ack(
+            &ack(MavCmd::MAV_CMD_NAV_LAND, MavResult::MAV_RESULT_ACCEPTED),
+            Instant::now(),
+        );
+        assert!(c.busy(), "an ack for another command is not ours");
+        c.on_ack(&ack(cmd, MavResult::MAV_RESULT_IN_PROGRESS), Instant::now());
+        tokio::time::advance(Duration::from_secs(4)).await;
+        assert_eq!(c.poll(Instant::now(), &mut out), None);
+        assert_eq!(out.len(), 1, "no resend while in progress");
+        c.on_ack(&ack(cmd, MavResult::MAV_RESULT_ACCEPTED), Instant::now());
+        assert_eq!(
+            c.poll(Instant::now(), &mut out),
+            Some(Outcome::Accepted(cmd))
+        );
+        c.send(cmd, [0.0; 7], Instant::now(), &mut out);
+        c.on_ack(&ack(cmd, MavResult::MAV_RESULT_DENIED), Instant::now());
+        assert_eq!(
+            c.poll(Instant::now(), &mut out),
+            Some(Outcome::Refused(cmd, MavResult::MAV_RESULT_DENIED))
+        );
+        assert_eq!(c.stats.refused, 1);
+    }
+}

@@ -1,0 +1,662 @@
+//! One vehicle under the daemon: its telemetry, its command channel and the explicit state
+//! machine that takes it from connecting to landed.
+
+pub mod command;
+pub mod telemetry;
+
+use mavlink::dialects::common::{MavCmd, MavMessage};
+use swarmpilot_sitl::Vec3;
+use swarmpilot_sitl::autopilot::Flavour;
+use swarmpilot_sitl::autopilot::flavour::{ardupilot, px4};
+use tokio::time::{Duration, Instant};
+
+pub use command::{Commander, Outcome};
+pub use telemetry::{Sample, Telemetry};
+
+use super::config::{OnArrival, VehicleConfig};
+
+/// Streams asked for while configuring: (message id, rate in Hz).
+pub const STREAMS: [(u32, f32); 5] = [
+    (33, 20.0),  // GLOBAL_POSITION_INT: the shared-frame position
+    (32, 20.0),  // LOCAL_POSITION_NED: the vehicle's own frame, for position setpoints
+    (245, 5.0),  // EXTENDED_SYS_STATE: landed state
+    (242, 1.0),  // HOME_POSITION
+    (330, 10.0), // OBSTACLE_DISTANCE, where the vehicle has a sensor
+];
+/// Setpoints stream this long before OFFBOARD/GUIDED is requested (PX4 proof of life).
+pub const PRE_STREAM: Duration = Duration::from_millis(1200);
+/// A refused mode/arm/takeoff/land request is retried this often before the vehicle aborts.
+pub const ATTEMPTS: u32 = 5;
+/// Wait between refused attempts.
+pub const RETRY_WAIT: Duration = Duration::from_secs(1);
+/// Take-off is done within this much of the target altitude (m).
+pub const TAKEOFF_TOLERANCE: f32 = 0.5;
+
+/// Where a vehicle is in its flight.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Phase {
+    /// Waiting for the autopilot's heartbeat.
+    Connecting,
+    /// Asking for telemetry streams (index of the next).
+    ConfiguringStreams(usize),
+    /// Telemetry flows; waiting for the swarm to start.
+    Ready,
+    /// Streaming hold setpoints before asking for offboard control.
+    PreStreaming,
+    /// OFFBOARD (PX4) or GUIDED (ArduPilot) requested.
+    EnteringControl,
+    /// Arm requested.
+    Arming,
+    /// Climbing to the take-off altitude.
+    TakingOff,
+    /// Flying under the policy.
+    Flying,
+    /// At the goal, holding there.
+    Arrived,
+    /// Hold requested on the way out (shutdown or mission end).
+    Holding,
+    /// Landing.
+    Landing,
+    /// On the ground, disarmed. Final.
+    Landed,
+    /// No telemetry for the link timeout; the autopilot's failsafe is in charge.
+    LinkLost,
+    /// Its data cannot be trusted; never commanded again. Final.
+    Quarantined(String),
+    /// Stood down (refusals, a pilot took over, ...). Final.
+    Aborted(String),
+    /// Decentralised: another process commands it; we only watch.
+    Observed,
+}
+
+impl Phase {
+    /// Short name for logs and the viewer.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Phase::Connecting => "connecting",
+            Phase::ConfiguringStreams(_) => "configuring streams",
+            Phase::Ready => "ready",
+            Phase::PreStreaming => "pre-streaming",
+            Phase::EnteringControl => "entering control",
+            Phase::Arming => "arming",
+            Phase::TakingOff => "taking off",
+            Phase::Flying => "flying",
+            Phase::Arrived => "arrived",
+            Phase::Holding => "holding",
+            Phase::Landing => "landing",
+            Phase::Landed => "landed",
+            Phase::LinkLost => "link lost",
+            Phase::Quarantined(_) => "quarantined",
+            Phase::Aborted(_) => "aborted",
+            Phase::Observed => "observed",
+        }
+    }
+
+    /// No way out.
+    pub fn is_final(&self) -> bool {
+        matches!(
+            self,
+            Phase::Landed | Phase::Quarantined(_) | Phase::Aborted(_)
+        )
+    }
+}
+
+/// What the vehicle wants sent this tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Intent {
+    /// Nothing: not ours to command, stale, or the autopilot is flying itself.
+    None,
+    /// A position setpoint at this shared-frame point.
+    Hold(Vec3),
+    /// The policy's velocity setpoint (after the safety layer).
+    Policy,
+}
+
+/// What the swarm tells every vehicle each tick.
+#[derive(Clone, Copy, Debug)]
+pub struct Ctx {
+    /// Now.
+    pub now: Instant,
+    /// The swarm may start (every vehicle ready, or the start timeout passed).
+    pub go: bool,
+    /// Stop: hold, then land.
+    pub shutdown: bool,
+    /// Distance that counts as at the goal (m).
+    pub goal_radius: f32,
+    /// What to do at the goal.
+    pub on_arrival: OnArrival,
+    /// Seconds at the goal before landing.
+    pub arrival_hold_s: f32,
+    /// Position older than this: not commanded (s).
+    pub telemetry_timeout_s: f32,
+    /// No frame for this long: link lost (s).
+    pub link_timeout_s: f32,
+}
+
+/// A state change, for the log and the viewer.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Transition {
+    /// When.
+    pub at: Instant,
+    /// From.
+    pub from: &'static str,
+    /// To.
+    pub to: &'static str,
+    /// Why.
+    pub why: String,
+}
+
+/// One vehicle.
+#[derive(Debug)]
+pub struct Vehicle {
+    /// Its configuration.
+    pub cfg: VehicleConfig,
+    /// Where it is in its flight.
+    pub phase: Phase,
+    /// What it last said.
+    pub tel: Telemetry,
+    /// Its command channel.
+    pub cmd: Commander,
+    /// Messages to send to it.
+    pub outbox: Vec<MavMessage>,
+    /// State changes not yet reported.
+    pub transitions: Vec<Transition>,
+    since: Instant,
+    attempts: u32,
+    retry_at: Option<Instant>,
+    hold: Vec3,
+    ground_z: Option<f32>,
+    mode_confirmed: bool,
+    resume_airborne: bool,
+    /// Shared frame minus the vehicle's local frame (for position setpoints).
+    pub local_offset: Option<Vec3>,
+    /// When it started flying under the policy.
+    pub flight_start: Option<Instant>,
+    /// When it reached its goal.
+    pub arrived_at: Option<Instant>,
+    /// Times it came back after a lost link.
+    pub recoveries: u32,
+}
+
+impl Vehicle {
+    /// A vehicle, connecting.
+    pub fn new(cfg: VehicleConfig, now: Instant) -> Self {
+        Self {
+            cmd: Commander::new(cfg.sysid),
+            cfg,
+            phase: Phase::Connecting,
+            tel: Telemetry::default(),
+            outbox: Vec::new(),
+            transitions: Vec::new(),
+            since: now,
+            attempts: 0,
+            retry_at: None,
+            hold: Vec3::ZERO,
+            ground_z: None,
+            mode_confirmed: false,
+            resume_airborne: false,
+            local_offset: None,
+            flight_start: None,
+            arrived_at: None,
+            recoveries: 0,
+        }
+    }
+
+    fn go(&mut self, to: Phase, now: Instant, why: impl Into<String>) {
+        let why = why.into();
+        tracing::info!(vehicle = %self.cfg.name, from = self.phase.name(), to = to.name(), "{why}");
+        self.transitions.push(Transition {
+            at: now,
+            from: self.phase.name(),
+            to: to.name(),
+            why,
+        });
+        self.phase = to;
+        self.since = now;
+        self.retry_at = None;
+    }
+
+    /// Quarantines the vehicle: it is never commanded again.
+    pub fn quarantine(&mut self, now: Instant, reason: String) {
+        if !matches!(self.phase, Phase::Quarantined(_)) {
+            tracing::warn!(vehicle = %self.cfg.name, sysid = self.cfg.sysid, "quarantined: {reason}");
+            self.cmd.cancel();
+            self.outbox.clear();
+            self.go(Phase::Quarantined(reason.clone()), now, reason);
+        }
+    }
+
+    /// Its flavour, once a heartbeat said.
+    pub fn flavour(&self) -> Option<Flavour> {
+        self.tel.flavour
+    }
+
+    fn control_mode(&self) -> (f32, f32) {
+        match self.flavour() {
+            Some(Flavour::ArduPilot) => (ardupilot::GUIDED as f32, 0.0),
+            _ => (f32::from(px4::OFFBOARD), 0.0),
+        }
+    }
+
+    fn in_control_mode(&self) -> bool {
+        match self.flavour() {
+            Some(Flavour::ArduPilot) => self.tel.custom_mode == ardupilot::GUIDED,
+            _ => (self.tel.custom_mode >> 16) & 0xFF == u32::from(px4::OFFBOARD),
+        }
+    }
+
+    fn send_mode(&mut self, main: f32, sub: f32, now: Instant) {
+        let armed = if self.tel.armed { 128.0 } else { 0.0 };
+        self.cmd.send(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0 + armed, main, sub, 0.0, 0.0, 0.0, 0.0],
+            now,
+            &mut self.outbox,
+        );
+    }
+
+    fn send_hold_mode(&mut self, now: Instant) {
+        match self.flavour() {
+            Some(Flavour::ArduPilot) => self.send_mode(ardupilot::LOITER as f32, 0.0, now),
+            _ => self.send_mode(f32::from(px4::AUTO), f32::from(px4::AUTO_LOITER), now),
+        }
+    }
+
+    fn send_land(&mut self, now: Instant) {
+        self.cmd.send(
+            MavCmd::MAV_CMD_NAV_LAND,
+            [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, f32::NAN],
+            now,
+            &mut self.outbox,
+        );
+    }
+
+    /// Takes one message from the vehicle's autopilot.
+    pub fn on_message(&mut self, msg: &MavMessage, now: Instant, frame: &super::frame::GeoFrame) {
+        if matches!(self.phase, Phase::Quarantined(_)) {
+            return;
+        }
+        if let Err(e) = self.tel.update(msg, now, frame) {
+            self.quarantine(now, e.0);
+            return;
+        }
+        match msg {
+            MavMessage::COMMAND_ACK(a) => self.cmd.on_ack(a, now),
+            MavMessage::STATUSTEXT(_) => {
+                if let Some(t) = &self.tel.last_text {
+                    tracing::info!(vehicle = %self.cfg.name, "autopilot says: {t}");
+                }
+            }
+            MavMessage::LOCAL_POSITION_NED(_) | MavMessage::GLOBAL_POSITION_INT(_) => {
+                self.update_offset();
+            }
+            _ => {}
+        }
+    }
+
+    /// Re-estimates the local frame's offset from a pair of samples close in time. The EKF
+    /// origin does not move, so the offset is smoothed heavily once known.
+    fn update_offset(&mut self) {
+        let (Some(g), Some(l)) = (self.tel.global, self.tel.local) else {
+            return;
+        };
+        let dt =
+            g.at.max(l.at)
+                .saturating_duration_since(g.at.min(l.at))
+                .as_secs_f32();
+        if dt > 0.03 {
+            return;
+        }
+        // Project the older sample to the newer one's time with its velocity.
+        let (gp, lp) = if g.at >= l.at {
+            (g.pos, l.pos + l.vel * dt)
+        } else {
+            (g.pos + g.vel * dt, l.pos)
+        };
+        let off = gp - lp;
+        self.local_offset = Some(match self.local_offset {
+            Some(o) if (o - off).length() < 2.0 => o + (off - o) * 0.05,
+            _ => off,
+        });
+    }
+
+    /// A shared-frame point in the vehicle's own LOCAL_NED frame.
+    pub fn to_local(&self, p: Vec3) -> Option<Vec3> {
+        self.local_offset.map(|o| p - o)
+    }
+
+    /// Distance to its goal, if its position is known.
+    pub fn goal_distance(&self) -> Option<f32> {
+        self.tel.global.map(|s| s.pos.distance(self.cfg.goal))
+    }
+
+    /// Advances the state machine and says what to send this tick.
+    pub fn tick(&mut self, ctx: &Ctx) -> Intent {
+        let now = ctx.now;
+        let outcome = self.cmd.poll(now, &mut self.outbox);
+        if self.phase.is_final() {
+            return Intent::None;
+        }
+        if !self.cfg.commanded {
+            if self.phase != Phase::Observed {
+                self.go(Phase::Observed, now, "commanded by another process");
+            }
+            return Intent::None;
+        }
+        let link_ok = self
+            .tel
+            .last_frame
+            .is_some_and(|t| now.saturating_duration_since(t).as_secs_f32() <= ctx.link_timeout_s);
+        if !link_ok && !matches!(self.phase, Phase::Connecting | Phase::LinkLost) {
+            self.resume_airborne = self.tel.airborne();
+            self.cmd.cancel();
+            self.go(
+                Phase::LinkLost,
+                now,
+                "no telemetry: the autopilot's failsafe is in charge",
+            );
+            return Intent::None;
+        }
+        let fresh = self.tel.fresh(now, ctx.telemetry_timeout_s);
+        // A pilot or ground station that takes the vehicle out of our mode wins.
+        let controlled = matches!(
+            self.phase,
+            Phase::Arming | Phase::TakingOff | Phase::Flying | Phase::Arrived
+        );
+        if self.in_control_mode() {
+            self.mode_confirmed = true;
+        } else if controlled && self.mode_confirmed && !ctx.shutdown {
+            let why = format!(
+                "the autopilot left our mode (custom_mode {:#x}): standing down",
+                self.tel.custom_mode
+            );
+            self.go(Phase::Aborted(why.clone()), now, why);
+            return Intent::None;
+        }
+        if ctx.shutdown && self.shutdown_step(now) {
+            return self.intent_for_phase(fresh);
+        }
+        let retry_due = self.retry_at.is_none_or(|t| now >= t);
+        match self.phase.clone() {
+            Phase::Connecting => {
+                if self.tel.last_heartbeat.is_some() && self.flavour().is_some() {
+                    let fl = self.flavour().map_or("?", |f| match f {
+                        Flavour::Px4 => "PX4",
+                        Flavour::ArduPilot => "ArduPilot",
+                    });
+                    self.go(
+                        Phase::ConfiguringStreams(0),
+                        now,
+                        format!("heartbeat from a {fl} autopilot"),
+                    );
+                }
+            }
+            Phase::ConfiguringStreams(i) => {
+                if outcome.is_some() || !self.cmd.busy() {
+                    match outcome {
+                        Some(Outcome::Refused(_, r)) => {
+                            tracing::debug!(vehicle = %self.cfg.name, "stream {} not set: {r:?}", STREAMS[i.saturating_sub(1)].0);
+                        }
+                        Some(Outcome::NoAnswer(_)) => {
+                            tracing::debug!(vehicle = %self.cfg.name, "stream {} request unanswered", STREAMS[i.saturating_sub(1)].0);
+                        }
+                        _ => {}
+                    }
+                    if i < STREAMS.len() {
+                        let (id, hz) = STREAMS[i];
+                        self.cmd.send(
+                            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                            [id as f32, 1e6 / hz, 0.0, 0.0, 0.0, 0.0, 0.0],
+                            now,
+                            &mut self.outbox,
+                        );
+                        self.phase = Phase::ConfiguringStreams(i + 1);
+                    } else if fresh.is_some() && self.local_offset.is_some() {
+                        self.go(Phase::Ready, now, "telemetry flowing");
+                    }
+                }
+            }
+            Phase::Ready => {
+                if ctx.go
+                    && let Some(s) = fresh
+                {
+                    self.hold = s.pos;
+                    self.attempts = 0;
+                    if !self.tel.airborne() {
+                        self.ground_z = Some(s.pos.z);
+                    }
+                    self.go(
+                        Phase::PreStreaming,
+                        now,
+                        "streaming setpoints before taking control",
+                    );
+                }
+            }
+            Phase::PreStreaming => {
+                if now.saturating_duration_since(self.since) >= PRE_STREAM
+                    && retry_due
+                    && fresh.is_some()
+                {
+                    let (main, sub) = self.control_mode();
+                    self.send_mode(main, sub, now);
+                    self.go(Phase::EnteringControl, now, "requesting offboard control");
+                }
+            }
+            Phase::EnteringControl => match outcome {
+                Some(Outcome::Accepted(_)) => {
+                    if !self.tel.armed {
+                        self.cmd.send(
+                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                            now,
+                            &mut self.outbox,
+                        );
+                        self.go(Phase::Arming, now, "in control; arming");
+                    } else if self.tel.airborne() {
+                        self.go(Phase::Flying, now, "in control of an airborne vehicle");
+                        self.flight_start.get_or_insert(now);
+                    } else {
+                        self.start_takeoff(now, self.cfg.takeoff_alt);
+                    }
+                }
+                Some(o) => self.refused(o, Phase::PreStreaming, now),
+                None => {}
+            },
+            Phase::Arming => match outcome {
+                Some(Outcome::Accepted(_)) => {
+                    self.attempts = 0;
+                    self.start_takeoff(now, self.cfg.takeoff_alt);
+                }
+                Some(o) => self.refused(o, Phase::PreStreaming, now),
+                None => {}
+            },
+            Phase::TakingOff => {
+                if let Some(o @ (Outcome::Refused(..) | Outcome::NoAnswer(_))) = outcome {
+                    self.refused(o, Phase::TakingOff, now);
+                }
+                if self.phase == Phase::TakingOff {
+                    if self.flavour() == Some(Flavour::ArduPilot)
+                        && !self.cmd.busy()
+                        && self.retry_at.is_some_and(|t| now >= t)
+                    {
+                        self.retry_at = None;
+                        self.send_takeoff(self.cfg.takeoff_alt, now);
+                    }
+                    if let (Some(s), Some(g)) = (fresh, self.ground_z)
+                        && g - s.pos.z >= self.cfg.takeoff_alt - TAKEOFF_TOLERANCE
+                    {
+                        self.flight_start = Some(now);
+                        self.go(Phase::Flying, now, "at take-off altitude; the policy flies");
+                    }
+                }
+            }
+            Phase::Flying => {
+                if let Some(s) = fresh
+                    && s.pos.distance(self.cfg.goal) < ctx.goal_radius
+                {
+                    self.arrived_at.get_or_insert(now);
+                    self.go(Phase::Arrived, now, "at the goal");
+                }
+            }
+            Phase::Arrived => {
+                if ctx.on_arrival == OnArrival::Land
+                    && now.saturating_duration_since(self.since).as_secs_f32() >= ctx.arrival_hold_s
+                    && retry_due
+                {
+                    self.send_land(now);
+                    self.go(Phase::Landing, now, "landing at the goal");
+                }
+            }
+            Phase::Holding => match outcome {
+                Some(_) => {
+                    self.send_land(now);
+                    self.go(Phase::Landing, now, "holding; now landing");
+                }
+                None if !self.cmd.busy() => {
+                    self.send_land(now);
+                    self.go(Phase::Landing, now, "landing");
+                }
+                None => {}
+            },
+            Phase::Landing => {
+                if let Some(o @ (Outcome::Refused(..) | Outcome::NoAnswer(_))) = outcome {
+                    self.refused(o, Phase::Landing, now);
+                }
+                if self.phase == Phase::Landing {
+                    if self.retry_at.is_some_and(|t| now >= t) && !self.cmd.busy() {
+                        self.retry_at = None;
+                        self.send_land(now);
+                    }
+                    if !self.tel.armed && !self.tel.airborne() {
+                        self.go(Phase::Landed, now, "on the ground, disarmed");
+                    }
+                }
+            }
+            Phase::LinkLost => {
+                if link_ok && let Some(s) = fresh {
+                    if !self.tel.airborne() && !self.tel.armed {
+                        if self.resume_airborne || self.flight_start.is_some() {
+                            self.go(Phase::Landed, now, "link back; the failsafe landed it");
+                        } else {
+                            self.go(Phase::Ready, now, "link back, on the ground");
+                        }
+                    } else {
+                        self.recoveries += 1;
+                        self.hold = s.pos;
+                        self.attempts = 0;
+                        self.mode_confirmed = false;
+                        self.go(Phase::PreStreaming, now, "link back; taking control again");
+                    }
+                }
+            }
+            Phase::Observed | Phase::Landed | Phase::Quarantined(_) | Phase::Aborted(_) => {}
+        }
+        self.intent_for_phase(fresh)
+    }
+
+    fn intent_for_phase(&self, fresh: Option<Sample>) -> Intent {
+        // Stale telemetry: nothing is sent; the autopilot's own failsafe takes over.
+        if fresh.is_none() {
+            return Intent::None;
+        }
+        match self.phase {
+            Phase::PreStreaming | Phase::EnteringControl | Phase::Arming => Intent::Hold(self.hold),
+            Phase::TakingOff => match (self.flavour(), self.ground_z) {
+                (Some(Flavour::ArduPilot), _) | (_, None) => Intent::None,
+                (_, Some(_)) => Intent::Hold(self.hold),
+            },
+            Phase::Flying => Intent::Policy,
+            Phase::Arrived => Intent::Hold(self.cfg.goal),
+            _ => Intent::None,
+        }
+    }
+
+    fn start_takeoff(&mut self, now: Instant, alt: f32) {
+        let g = self.ground_z.unwrap_or(self.hold.z);
+        self.ground_z = Some(g);
+        // PX4 climbs on OFFBOARD position setpoints; ArduPilot needs NAV_TAKEOFF in GUIDED.
+        self.hold.z = g - alt;
+        if self.flavour() == Some(Flavour::ArduPilot) {
+            self.send_takeoff(alt, now);
+        }
+        self.go(Phase::TakingOff, now, "armed; taking off");
+    }
+
+    fn send_takeoff(&mut self, alt: f32, now: Instant) {
+        self.cmd.send(
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, alt],
+            now,
+            &mut self.outbox,
+        );
+    }
+
+    fn refused(&mut self, o: Outcome, back_to: Phase, now: Instant) {
+        self.attempts += 1;
+        let what = match o {
+            Outcome::Refused(c, r) => format!("{c:?} refused: {r:?}"),
+            Outcome::NoAnswer(c) => format!("{c:?} unanswered"),
+            Outcome::Accepted(c) => format!("{c:?} accepted"),
+        };
+        let text = self
+            .tel
+            .last_text
+            .clone()
+            .map(|t| format!(" (autopilot: {t})"))
+            .unwrap_or_default();
+        if self.attempts >= ATTEMPTS {
+            let why = format!("{what}{text}, {} times", self.attempts);
+            tracing::warn!(vehicle = %self.cfg.name, "aborting: {why}");
+            self.go(Phase::Aborted(why.clone()), now, why);
+        } else {
+            tracing::warn!(vehicle = %self.cfg.name, "{what}{text}; retrying");
+            if self.phase != back_to {
+                self.go(back_to, now, what);
+            }
+            self.retry_at = Some(now + RETRY_WAIT);
+        }
+    }
+
+    /// Shutdown: airborne vehicles hold, then land. Returns true when it took this tick.
+    fn shutdown_step(&mut self, now: Instant) -> bool {
+        match self.phase {
+            Phase::PreStreaming
+            | Phase::EnteringControl
+            | Phase::Arming
+            | Phase::Ready
+            | Phase::ConfiguringStreams(_)
+            | Phase::Connecting
+                if !self.tel.airborne() =>
+            {
+                if self.tel.armed && !self.cmd.busy() {
+                    self.cmd.send(
+                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                        [0.0; 7],
+                        now,
+                        &mut self.outbox,
+                    );
+                }
+                self.go(
+                    Phase::Aborted("shut down before take-off".into()),
+                    now,
+                    "shutdown",
+                );
+                true
+            }
+            Phase::PreStreaming
+            | Phase::EnteringControl
+            | Phase::Arming
+            | Phase::TakingOff
+            | Phase::Flying
+            | Phase::Arrived => {
+                self.send_hold_mode(now);
+                self.go(Phase::Holding, now, "shutdown: hold, then land");
+                true
+            }
+            _ => false,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

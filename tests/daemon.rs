@@ -1,0 +1,451 @@
+//! The daemon end to end against the built-in MAVLink SITL over real loopback sockets
+//! (OS-chosen ports): flights with the shipped policy, link loss, a killed daemon, a hung
+//! policy, a stop, and hostile input.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use mavlink::MavHeader;
+use mavlink::dialects::common::*;
+use swarmpilot::daemon::config::{RerunMode, RerunSection};
+use swarmpilot::daemon::demo::{DemoSpec, Rig, rig};
+use swarmpilot::daemon::{Bound, Config, Control, FileConfig, RunSummary, run_blocking};
+use swarmpilot_sitl::autopilot::wire;
+use swarmpilot_sitl::autopilot::{AutopilotConfig, Flavour, SitlHandle};
+use swarmpilot_sitl::scene::{GeoOrigin, SceneKind};
+
+fn model() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/dtppo")
+}
+
+fn out_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("swarmpilot-test-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn spec(
+    name: &str,
+    flavour: Flavour,
+    scene: SceneKind,
+    density: f32,
+    drones: usize,
+    seed: u64,
+) -> DemoSpec {
+    DemoSpec {
+        scene,
+        density,
+        drones,
+        seed,
+        flavour,
+        model: model(),
+        out_dir: out_dir(name),
+        rerun: Some(RerunSection {
+            mode: RerunMode::Off,
+            url: None,
+            path: None,
+        }),
+    }
+}
+
+struct Flight {
+    rig: Rig,
+    control: Arc<Control>,
+    bound: Arc<Bound>,
+    daemon: std::thread::JoinHandle<anyhow::Result<RunSummary>>,
+}
+
+fn fly(s: &DemoSpec, autopilot: AutopilotConfig, tweak: impl FnOnce(&mut FileConfig)) -> Flight {
+    let mut rig = rig(s, autopilot).unwrap();
+    tweak(&mut rig.file);
+    let cfg = Config::resolve(rig.file.clone(), Path::new("<test>")).unwrap();
+    let control = Arc::new(Control::default());
+    let bound = Arc::new(Bound::default());
+    let (c, b) = (control.clone(), bound.clone());
+    let daemon = std::thread::spawn(move || run_blocking(cfg, c, b));
+    Flight {
+        rig,
+        control,
+        bound,
+        daemon,
+    }
+}
+
+/// Polls `f` every 50 ms until it holds or `secs` pass.
+fn wait_for(secs: f64, mut f: impl FnMut() -> bool) -> bool {
+    let end = Instant::now() + Duration::from_secs_f64(secs);
+    while Instant::now() < end {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    false
+}
+
+fn altitude(sitl: &SitlHandle, i: usize) -> f32 {
+    -sitl.report()[i].position[2]
+}
+
+fn check_clean_flight(summary: &RunSummary, sitl: &SitlHandle) {
+    print!("{}", summary.render());
+    let report = sitl.report();
+    for (d, r) in summary.drones.iter().zip(&report) {
+        assert!(d.reached_goal, "{} did not reach its goal: {d:?}", d.name);
+        assert_eq!(d.final_phase, "landed", "{}: {d:?}", d.name);
+        assert_eq!(d.contacts, 0, "{} touched something", d.name);
+        assert!(
+            d.min_separation_m.unwrap() > 1.0,
+            "{}: separation {:?}",
+            d.name,
+            d.min_separation_m
+        );
+        assert!(
+            d.policy_setpoints > 20,
+            "{} was hardly flown by the policy",
+            d.name
+        );
+        assert!(!r.crashed && !r.armed, "SITL drone {}: {r:?}", r.sysid);
+        assert_eq!(
+            r.counters.obstacle_collisions + r.counters.drone_collisions,
+            0,
+            "SITL saw a collision: {r:?}"
+        );
+    }
+}
+
+#[test]
+fn px4_swarm_takes_off_flies_to_its_goals_and_lands() {
+    let s = spec("px4", Flavour::Px4, SceneKind::Forest, 0.1, 4, 3);
+    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let summary = f.daemon.join().unwrap().unwrap();
+    check_clean_flight(&summary, &f.rig.sitl);
+    // The tlog holds both directions: our setpoints and the autopilots' telemetry.
+    let tlog = std::fs::read(s.out_dir.join("demo.tlog")).unwrap();
+    assert!(tlog.len() > 10_000, "tlog of {} bytes", tlog.len());
+}
+
+#[test]
+fn ardupilot_swarm_over_tcp_takes_off_flies_and_lands() {
+    let s = spec(
+        "ardupilot",
+        Flavour::ArduPilot,
+        SceneKind::Forest,
+        0.1,
+        4,
+        4,
+    );
+    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let summary = f.daemon.join().unwrap().unwrap();
+    check_clean_flight(&summary, &f.rig.sitl);
+}
+
+#[test]
+fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
+    let s = spec("linkloss", Flavour::Px4, SceneKind::Empty, 0.0, 3, 5);
+    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let sitl = &f.rig.sitl;
+    assert!(
+        wait_for(40.0, || sitl.report()[0].mode == "OFFBOARD"
+            && altitude(sitl, 0) > 3.0),
+        "drone 0 never flew offboard"
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    sitl.silence(0, true);
+    let cut = Instant::now();
+    // Its offboard-loss failsafe (COM_OF_LOSS_T 1 s, hold) engages: nobody commands it.
+    assert!(
+        wait_for(3.0, || sitl.report()[0].mode != "OFFBOARD"),
+        "failsafe did not engage"
+    );
+    let failsafe_after = cut.elapsed();
+    let mode = sitl.report()[0].mode.clone();
+    assert!(
+        mode.contains("LOITER") || mode.contains("HOLD"),
+        "failsafe mode {mode}"
+    );
+    let others_before: Vec<f32> = (1..3).map(|i| sitl.report()[i].position[0]).collect();
+    std::thread::sleep(Duration::from_secs(2));
+    // The others carry on meanwhile.
+    let r = sitl.report();
+    assert!(
+        r[1].mode == "OFFBOARD" || r[1].mode.contains("LAND"),
+        "{}",
+        r[1].mode
+    );
+    let moved = (1..3).any(|i| (r[i].position[0] - others_before[i - 1]).abs() > 0.5);
+    assert!(moved, "the other drones stopped too");
+    sitl.silence(0, false);
+    let summary = f.daemon.join().unwrap().unwrap();
+    print!("{}", summary.render());
+    println!("failsafe after {failsafe_after:?}");
+    let d0 = &summary.drones[0];
+    assert!(d0.recoveries >= 1, "{d0:?}");
+    assert!(
+        d0.reached_goal && d0.final_phase == "landed",
+        "recovered drone did not finish: {d0:?}"
+    );
+    assert!(summary.drones.iter().all(|d| d.reached_goal));
+}
+
+#[test]
+fn a_killed_daemon_leaves_the_drones_to_their_offboard_failsafe() {
+    let s = spec("killed", Flavour::Px4, SceneKind::Empty, 0.0, 2, 6);
+    let rig = rig(&s, AutopilotConfig::default()).unwrap();
+    let mut file = rig.file.clone();
+    file.daemon.tlog = None;
+    let cfg_path = s.out_dir.join("swarm.toml");
+    std::fs::write(&cfg_path, toml::to_string(&file).unwrap()).unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
+        .args(["run", "--config"])
+        .arg(&cfg_path)
+        .spawn()
+        .unwrap();
+    let sitl = &rig.sitl;
+    assert!(
+        wait_for(40.0, || (0..2).all(
+            |i| sitl.report()[i].mode == "OFFBOARD" && altitude(sitl, i) > 3.0
+        )),
+        "the drones never flew"
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    child.kill().unwrap();
+    let _ = child.wait();
+    assert!(
+        wait_for(3.0, || sitl
+            .report()
+            .iter()
+            .all(|r| r.mode.contains("LOITER"))),
+        "failsafe did not engage: {:?}",
+        sitl.report()
+            .iter()
+            .map(|r| r.mode.clone())
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        sitl.report()
+            .iter()
+            .all(|r| r.armed && !r.crashed && -r.position[2] > 2.0)
+    );
+}
+
+#[test]
+fn a_hung_policy_sends_nothing_stale_and_a_stop_lands_everything() {
+    let s = spec("hung", Flavour::Px4, SceneKind::Empty, 0.0, 2, 7);
+    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let sitl = &f.rig.sitl;
+    assert!(
+        wait_for(40.0, || (0..2).all(
+            |i| sitl.report()[i].mode == "OFFBOARD" && altitude(sitl, i) > 3.0
+        )),
+        "the drones never flew"
+    );
+    let sp_before = sitl.report()[0].counters.setpoints;
+    f.control.stall_policy_ms.store(2000, Ordering::Relaxed);
+    // No fresh output, no setpoint: PX4's offboard-loss failsafe takes over.
+    assert!(
+        wait_for(4.0, || sitl
+            .report()
+            .iter()
+            .all(|r| r.mode.contains("LOITER"))),
+        "failsafe did not engage"
+    );
+    let sp_after = sitl.report()[0].counters.setpoints;
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(
+        sitl.report()[0].counters.setpoints,
+        sp_after,
+        "setpoints kept flowing from a hung policy"
+    );
+    assert!(sp_after > sp_before);
+    f.control.stall_policy_ms.store(0, Ordering::Relaxed);
+    f.control.stop.store(true, Ordering::Relaxed);
+    let summary = f.daemon.join().unwrap().unwrap();
+    print!("{}", summary.render());
+    assert!(
+        summary
+            .drones
+            .iter()
+            .all(|d| d.interventions.policy_stale > 0)
+    );
+    assert!(
+        wait_for(30.0, || sitl.report().iter().all(|r| !r.armed)),
+        "a stopped daemon's drones did not land"
+    );
+    let _ = f.bound;
+}
+
+/// A scripted impostor: our own UDP socket speaking MAVLink as a PX4 autopilot.
+struct FakeAutopilot {
+    sock: UdpSocket,
+    seq: u8,
+    sysid: u8,
+}
+
+impl FakeAutopilot {
+    fn new(sysid: u8) -> Self {
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        Self {
+            sock,
+            seq: 0,
+            sysid,
+        }
+    }
+
+    fn send(&mut self, to: std::net::SocketAddr, msg: &MavMessage) {
+        let mut buf = Vec::new();
+        let h = MavHeader {
+            system_id: self.sysid.into(),
+            component_id: 1,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        wire::encode(&mut buf, h, msg, None);
+        self.sock.send_to(&buf, to).unwrap();
+    }
+
+    fn heartbeat(&mut self, to: std::net::SocketAddr) {
+        self.send(
+            to,
+            &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+                mavtype: MavType::MAV_TYPE_QUADROTOR,
+                base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                ..Default::default()
+            }),
+        );
+    }
+}
+
+#[test]
+fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
+    let dir = out_dir("hostile");
+    let text = format!(
+        r#"
+        [daemon]
+        policy = "{}"
+        start_timeout_s = 6.0
+        [[vehicle]]
+        endpoint = "udpin:127.0.0.1:0"
+        sysid = 1
+        goal = {{ ned = [50.0, 50.0, -5.0] }}
+        [[vehicle]]
+        endpoint = "udpin:127.0.0.1:0"
+        sysid = 2
+        goal = {{ ned = [60.0, 50.0, -5.0] }}
+        "#,
+        model().display()
+    );
+    let cfg = Config::resolve(
+        FileConfig::parse(&text, &dir.join("h.toml")).unwrap(),
+        &dir.join("h.toml"),
+    )
+    .unwrap();
+    let control = Arc::new(Control::default());
+    let bound = Arc::new(Bound::default());
+    let (c, b) = (control.clone(), bound.clone());
+    let daemon = std::thread::spawn(move || run_blocking(cfg, c, b));
+    assert!(wait_for(5.0, || bound
+        .addrs
+        .lock()
+        .unwrap()
+        .iter()
+        .flatten()
+        .count()
+        == 2));
+    let addrs: Vec<_> = bound
+        .addrs
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|a| a.unwrap())
+        .collect();
+    let frame = swarmpilot::daemon::frame::GeoFrame::new(GeoOrigin::default());
+    // Vehicle 1: garbage, a corrupted frame, then NaN positions.
+    let mut a = FakeAutopilot::new(1);
+    a.sock
+        .send_to(b"\x00\x01garbage that is not mavlink\xfe\xfe", addrs[0])
+        .unwrap();
+    let mut bad = Vec::new();
+    wire::encode(
+        &mut bad,
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        },
+        &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+        None,
+    );
+    let last = bad.len() - 1;
+    bad[last] ^= 0xFF; // checksum broken
+    a.sock.send_to(&bad, addrs[0]).unwrap();
+    a.heartbeat(addrs[0]);
+    let (lat, lon, alt) = frame.to_geodetic(swarmpilot_sitl::Vec3::new(10.0, 10.0, 0.0));
+    a.send(
+        addrs[0],
+        &MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            lat: (lat * 1e7) as i32,
+            lon: (lon * 1e7) as i32,
+            alt: (alt * 1e3) as i32,
+            ..Default::default()
+        }),
+    );
+    a.send(
+        addrs[0],
+        &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            x: f32::NAN,
+            ..Default::default()
+        }),
+    );
+    // Vehicle 2: two sources claim sysid 2.
+    let mut b1 = FakeAutopilot::new(2);
+    let mut b2 = FakeAutopilot::new(2);
+    b1.heartbeat(addrs[1]);
+    std::thread::sleep(Duration::from_millis(100));
+    b2.heartbeat(addrs[1]);
+    let summary = daemon.join().unwrap().unwrap();
+    print!("{}", summary.render());
+    let (d1, d2) = (&summary.drones[0], &summary.drones[1]);
+    assert_eq!(d1.final_phase, "quarantined");
+    assert!(
+        d1.reason.as_deref().unwrap().contains("not finite"),
+        "{d1:?}"
+    );
+    assert!(d1.link.garbage_bytes > 10, "{:?}", d1.link);
+    assert_eq!(d1.link.bad_crc, 1, "{:?}", d1.link);
+    assert_eq!(d2.final_phase, "quarantined");
+    assert!(
+        d2.reason.as_deref().unwrap().contains("two sources"),
+        "{d2:?}"
+    );
+    // Nothing but heartbeats went to the quarantined impostors.
+    let mut buf = [0u8; 512];
+    a.sock
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let mut scanner = wire::Scanner::new(None);
+    while let Ok((n, _)) = a.sock.recv_from(&mut buf) {
+        scanner.push(&buf[..n]);
+        while let Some(wire::Scanned::Frame(f)) = scanner.next_frame() {
+            assert!(
+                matches!(
+                    f.message,
+                    MavMessage::HEARTBEAT(_)
+                        | MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                            ..
+                        })
+                ),
+                "sent {:?} to a quarantined vehicle",
+                f.message
+            );
+        }
+        scanner.end_datagram();
+    }
+}
