@@ -144,6 +144,9 @@ pub struct DemoArgs {
     /// Seed of the scene.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Arena side (m).
+    #[arg(long, default_value_t = 100.0)]
+    pub arena: f32,
     /// Autopilot flavour of the simulated drones: px4 (UDP) or ardupilot (TCP).
     #[arg(long, default_value = "px4", value_parser = |s: &str| s.parse::<Flavour>())]
     pub flavour: Flavour,
@@ -169,6 +172,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<()> {
         scene: a.scene,
         density: a.density,
         drones: a.drones,
+        arena: a.arena,
         seed: a.seed,
         flavour: a.flavour,
         model: a.model.clone(),

@@ -19,6 +19,16 @@ use swarmpilot_sitl::autopilot::wire;
 use swarmpilot_sitl::autopilot::{AutopilotConfig, Flavour, SitlHandle};
 use swarmpilot_sitl::scene::{GeoOrigin, SceneKind};
 
+/// Logs to the test output when RUST_LOG is set (`RUST_LOG=info cargo test ...`).
+fn logs() {
+    if std::env::var_os("RUST_LOG").is_some() {
+        let _ = tracing_subscriber::fmt()
+            .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+            .with_test_writer()
+            .try_init();
+    }
+}
+
 fn model() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("models/dtppo")
 }
@@ -37,7 +47,9 @@ fn spec(
     drones: usize,
     seed: u64,
 ) -> DemoSpec {
+    // A 50 m arena keeps flights short.
     DemoSpec {
+        arena: 50.0,
         scene,
         density,
         drones,
@@ -61,6 +73,7 @@ struct Flight {
 }
 
 fn fly(s: &DemoSpec, autopilot: AutopilotConfig, tweak: impl FnOnce(&mut FileConfig)) -> Flight {
+    logs();
     let mut rig = rig(s, autopilot).unwrap();
     tweak(&mut rig.file);
     let cfg = Config::resolve(rig.file.clone(), Path::new("<test>")).unwrap();
@@ -150,25 +163,41 @@ fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
     let s = spec("linkloss", Flavour::Px4, SceneKind::Empty, 0.0, 3, 5);
     let f = fly(&s, AutopilotConfig::default(), |_| {});
     let sitl = &f.rig.sitl;
+    let phase = |i: usize| {
+        f.bound
+            .phases
+            .lock()
+            .unwrap()
+            .get(i)
+            .cloned()
+            .unwrap_or_default()
+    };
     assert!(
-        wait_for(40.0, || sitl.report()[0].mode == "OFFBOARD"
-            && altitude(sitl, 0) > 3.0),
-        "drone 0 never flew offboard"
+        wait_for(40.0, || phase(0) == "flying"),
+        "drone 0 never flew under the policy"
     );
     std::thread::sleep(Duration::from_secs(1));
     sitl.silence(0, true);
     let cut = Instant::now();
-    // Its offboard-loss failsafe (COM_OF_LOSS_T 1 s, hold) engages: nobody commands it.
+    // The daemon stops commanding it within 1 s (telemetry older than 0.5 s)...
+    let commanding = |i: usize| f.bound.commanding.lock().unwrap()[i];
+    assert!(commanding(0), "it was not being commanded before the cut");
+    assert!(
+        wait_for(1.0, || !commanding(0)),
+        "still commanded 1 s after the cut"
+    );
+    let stopped_after = cut.elapsed();
+    // ...and calls the link lost a little later, while the others are still commanded.
+    assert!(wait_for(1.0, || phase(0) == "link lost"), "{}", phase(0));
+    assert!(commanding(1) || commanding(2));
+    // ...and its offboard-loss failsafe (COM_OF_LOSS_T 1 s, hold) engages.
     assert!(
         wait_for(3.0, || sitl.report()[0].mode != "OFFBOARD"),
         "failsafe did not engage"
     );
     let failsafe_after = cut.elapsed();
     let mode = sitl.report()[0].mode.clone();
-    assert!(
-        mode.contains("LOITER") || mode.contains("HOLD"),
-        "failsafe mode {mode}"
-    );
+    assert!(mode.contains("LOITER"), "failsafe mode {mode}");
     let others_before: Vec<f32> = (1..3).map(|i| sitl.report()[i].position[0]).collect();
     std::thread::sleep(Duration::from_secs(2));
     // The others carry on meanwhile.
@@ -181,16 +210,32 @@ fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
     let moved = (1..3).any(|i| (r[i].position[0] - others_before[i - 1]).abs() > 0.5);
     assert!(moved, "the other drones stopped too");
     sitl.silence(0, false);
+    // Recovered: the daemon takes control again and the policy flies it on.
+    assert!(
+        wait_for(5.0, || phase(0) == "flying"),
+        "not recovered: {}",
+        phase(0)
+    );
+    assert!(
+        wait_for(3.0, || sitl.report()[0].mode == "OFFBOARD"),
+        "not back in offboard: {}",
+        sitl.report()[0].mode
+    );
     let summary = f.daemon.join().unwrap().unwrap();
     print!("{}", summary.render());
-    println!("failsafe after {failsafe_after:?}");
-    let d0 = &summary.drones[0];
-    assert!(d0.recoveries >= 1, "{d0:?}");
-    assert!(
-        d0.reached_goal && d0.final_phase == "landed",
-        "recovered drone did not finish: {d0:?}"
+    println!(
+        "commands stopped {stopped_after:?} and the failsafe engaged {failsafe_after:?} after the cut"
     );
-    assert!(summary.drones.iter().all(|d| d.reached_goal));
+    let d0 = &summary.drones[0];
+    assert_eq!(d0.recoveries, 1, "{d0:?}");
+    assert!(
+        summary
+            .drones
+            .iter()
+            .all(|d| d.contacts == 0 && d.final_phase == "landed"),
+        "{}",
+        summary.render()
+    );
 }
 
 #[test]
@@ -235,16 +280,25 @@ fn a_killed_daemon_leaves_the_drones_to_their_offboard_failsafe() {
 }
 
 #[test]
-fn a_hung_policy_sends_nothing_stale_and_a_stop_lands_everything() {
-    let s = spec("hung", Flavour::Px4, SceneKind::Empty, 0.0, 2, 7);
+fn a_hung_policy_sends_nothing_stale() {
+    let mut s = spec("hung", Flavour::Px4, SceneKind::Empty, 0.0, 2, 7);
+    s.arena = 100.0; // long enough that nobody arrives before the stall
     let f = fly(&s, AutopilotConfig::default(), |_| {});
     let sitl = &f.rig.sitl;
+    let phase = |i: usize| {
+        f.bound
+            .phases
+            .lock()
+            .unwrap()
+            .get(i)
+            .cloned()
+            .unwrap_or_default()
+    };
     assert!(
-        wait_for(40.0, || (0..2).all(
-            |i| sitl.report()[i].mode == "OFFBOARD" && altitude(sitl, i) > 3.0
-        )),
-        "the drones never flew"
+        wait_for(40.0, || phase(0) == "flying" && phase(1) == "flying"),
+        "not flying under the policy"
     );
+    std::thread::sleep(Duration::from_secs(1));
     let sp_before = sitl.report()[0].counters.setpoints;
     f.control.stall_policy_ms.store(2000, Ordering::Relaxed);
     // No fresh output, no setpoint: PX4's offboard-loss failsafe takes over.
@@ -264,6 +318,12 @@ fn a_hung_policy_sends_nothing_stale_and_a_stop_lands_everything() {
     );
     assert!(sp_after > sp_before);
     f.control.stall_policy_ms.store(0, Ordering::Relaxed);
+    // The autopilots left OFFBOARD on their own: the daemon stands down and does not fight them.
+    assert!(
+        wait_for(3.0, || (0..2).all(|i| phase(i) == "aborted")),
+        "{:?}",
+        f.bound.phases.lock().unwrap()
+    );
     f.control.stop.store(true, Ordering::Relaxed);
     let summary = f.daemon.join().unwrap().unwrap();
     print!("{}", summary.render());
@@ -274,10 +334,54 @@ fn a_hung_policy_sends_nothing_stale_and_a_stop_lands_everything() {
             .all(|d| d.interventions.policy_stale > 0)
     );
     assert!(
-        wait_for(30.0, || sitl.report().iter().all(|r| !r.armed)),
-        "a stopped daemon's drones did not land"
+        sitl.report()
+            .iter()
+            .all(|r| r.armed && r.mode.contains("LOITER"))
     );
-    let _ = f.bound;
+}
+
+#[test]
+fn a_stop_holds_then_lands_every_airborne_vehicle() {
+    let mut s = spec("stop", Flavour::Px4, SceneKind::Empty, 0.0, 2, 8);
+    s.arena = 100.0;
+    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let sitl = &f.rig.sitl;
+    let phase = |i: usize| {
+        f.bound
+            .phases
+            .lock()
+            .unwrap()
+            .get(i)
+            .cloned()
+            .unwrap_or_default()
+    };
+    assert!(
+        wait_for(30.0, || phase(0) == "flying" && phase(1) == "flying"),
+        "not flying under the policy"
+    );
+    let t = Instant::now();
+    f.control.stop.store(true, Ordering::Relaxed);
+    let summary = f.daemon.join().unwrap().unwrap();
+    assert!(
+        t.elapsed() < Duration::from_secs(6),
+        "the daemon took {:?} to stop",
+        t.elapsed()
+    );
+    assert!(
+        summary.drones.iter().all(|d| d.final_phase == "landing"),
+        "{}",
+        summary.render()
+    );
+    assert!(
+        sitl.report().iter().all(|r| r.mode == "AUTO.LAND"),
+        "{:?}",
+        sitl.report()
+    );
+    assert!(
+        wait_for(30.0, || sitl.report().iter().all(|r| !r.armed)),
+        "the drones did not land"
+    );
+    assert!(sitl.report().iter().all(|r| !r.crashed));
 }
 
 /// A scripted impostor: our own UDP socket speaking MAVLink as a PX4 autopilot.

@@ -440,9 +440,11 @@ impl Config {
             if let Some(j) = file.vehicles[..i].iter().position(|o| o.sysid == v.sysid) {
                 p.push((key("sysid"), format!("{} is also vehicle[{j}]'s", v.sysid)));
             }
-            if let Some(j) = file.vehicles[..i]
-                .iter()
-                .position(|o| o.endpoint == v.endpoint)
+            // Port 0 lets the OS choose, so two of them never clash.
+            if !v.endpoint.ends_with(":0")
+                && let Some(j) = file.vehicles[..i]
+                    .iter()
+                    .position(|o| o.endpoint == v.endpoint)
             {
                 p.push((key("endpoint"), format!("also vehicle[{j}]'s endpoint")));
             }

@@ -10,6 +10,7 @@ use swarmpilot_sitl::autopilot::{
     AutopilotConfig, Endpoint as SitlEndpoint, Flavour, Sitl, SitlConfig, SitlHandle,
 };
 use swarmpilot_sitl::dynamics::ParamRanges;
+use swarmpilot_sitl::geometry::Arena;
 use swarmpilot_sitl::scene::{Scene, SceneKind, SceneSpec, file, generate};
 
 use super::config::{
@@ -28,6 +29,8 @@ pub struct DemoSpec {
     pub density: f32,
     /// Drones.
     pub drones: usize,
+    /// Arena side (m).
+    pub arena: f32,
     /// Seed of the scene and the airframes.
     pub seed: u64,
     /// Autopilot flavour.
@@ -55,12 +58,10 @@ pub struct Rig {
 /// Generates the scene, starts the SITL on loopback with OS-chosen ports and writes the
 /// daemon configuration for it.
 pub fn rig(spec: &DemoSpec, autopilot: AutopilotConfig) -> anyhow::Result<Rig> {
-    let scene = generate(&SceneSpec::new(
-        spec.scene,
-        spec.density,
-        spec.drones,
-        spec.seed,
-    ))?;
+    let scene = generate(&SceneSpec {
+        arena: Arena::square(spec.arena),
+        ..SceneSpec::new(spec.scene, spec.density, spec.drones, spec.seed)
+    })?;
     std::fs::create_dir_all(&spec.out_dir)
         .with_context(|| format!("cannot create {}", spec.out_dir.display()))?;
     let scene_path = spec.out_dir.join("demo-scene.toml");

@@ -70,11 +70,15 @@ pub struct Control {
     pub stall_policy_ms: AtomicU64,
 }
 
-/// What the caller gets back besides the summary: link addresses once bound.
+/// What the caller can watch while the daemon runs (updated every tick).
 #[derive(Debug, Default)]
 pub struct Bound {
     /// Local address of each vehicle's link.
     pub addrs: std::sync::Mutex<Vec<Option<SocketAddr>>>,
+    /// Each vehicle's state machine phase.
+    pub phases: std::sync::Mutex<Vec<String>>,
+    /// Whether each vehicle was sent a setpoint in the last tick.
+    pub commanding: std::sync::Mutex<Vec<bool>>,
 }
 
 struct Track {
@@ -182,6 +186,7 @@ pub async fn run(
         stop_at: None,
         mission_end: None,
         ticks: 0,
+        commanding: vec![false; n],
         commanded,
         task,
         world,
@@ -227,6 +232,12 @@ pub async fn run(
                     s.on_inbound(f);
                 }
                 s.tick().await;
+                if let Ok(mut p) = bound.phases.lock() {
+                    *p = s.vehicles.iter().map(|v| v.phase.name().to_string()).collect();
+                }
+                if let Ok(mut c) = bound.commanding.lock() {
+                    c.clone_from(&s.commanding);
+                }
                 if s.done() {
                     break;
                 }
@@ -274,6 +285,7 @@ struct Swarm {
     ticks: u64,
     period: Duration,
     t0: Instant,
+    commanding: Vec<bool>,
 }
 
 impl Swarm {
@@ -434,6 +446,7 @@ impl Swarm {
         // Setpoints.
         let amap = self.task.action_map();
         let mut sent_vel: Vec<Option<Vec3>> = vec![None; self.vehicles.len()];
+        self.commanding.fill(false);
         for (r, &i) in self.commanded.clone().iter().enumerate() {
             match intents[i] {
                 Intent::Policy => {
@@ -471,13 +484,14 @@ impl Swarm {
                         );
                     }
                     if self.send_setpoint(i, None, Some(v)) {
+                        self.commanding[i] = true;
                         self.tracks[i].policy_setpoints += 1;
                         sent_vel[i] = Some(v);
                     }
                 }
                 Intent::Hold(p) => {
                     if let Some(local) = self.vehicles[i].to_local(p) {
-                        self.send_setpoint(i, Some(local), None);
+                        self.commanding[i] = self.send_setpoint(i, Some(local), None);
                     }
                 }
                 Intent::None => {

@@ -167,6 +167,7 @@ pub struct Vehicle {
     hold: Vec3,
     ground_z: Option<f32>,
     mode_confirmed: bool,
+    mode_requested_at: Option<Instant>,
     resume_airborne: bool,
     /// Shared frame minus the vehicle's local frame (for position setpoints).
     pub local_offset: Option<Vec3>,
@@ -194,6 +195,7 @@ impl Vehicle {
             hold: Vec3::ZERO,
             ground_z: None,
             mode_confirmed: false,
+            mode_requested_at: None,
             resume_airborne: false,
             local_offset: None,
             flight_start: None,
@@ -246,6 +248,10 @@ impl Vehicle {
     }
 
     fn send_mode(&mut self, main: f32, sub: f32, now: Instant) {
+        // Only a heartbeat that follows the request may confirm it: the last one may still
+        // show our mode from before a link loss, or the mode being left.
+        self.mode_confirmed = false;
+        self.mode_requested_at = Some(now);
         let armed = if self.tel.armed { 128.0 } else { 0.0 };
         self.cmd.send(
             MavCmd::MAV_CMD_DO_SET_MODE,
@@ -363,7 +369,11 @@ impl Vehicle {
             self.phase,
             Phase::Arming | Phase::TakingOff | Phase::Flying | Phase::Arrived
         );
-        if self.in_control_mode() {
+        let beat_after_request = self
+            .tel
+            .last_heartbeat
+            .is_some_and(|h| self.mode_requested_at.is_none_or(|r| h > r));
+        if self.in_control_mode() && beat_after_request {
             self.mode_confirmed = true;
         } else if controlled && self.mode_confirmed && !ctx.shutdown {
             let why = format!(
