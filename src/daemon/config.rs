@@ -98,6 +98,8 @@ pub struct DaemonSection {
     pub takeoff_alt: f32,
     /// Control (policy) rate (Hz); must match the model's policy step.
     pub rate_hz: f32,
+    /// Rate asked of each vehicle's position streams (Hz).
+    pub position_hz: f32,
     /// What a vehicle does at its goal.
     pub on_arrival: OnArrival,
     /// Seconds held at the goal before landing.
@@ -123,6 +125,7 @@ impl Default for DaemonSection {
             origin: None,
             takeoff_alt: 5.0,
             rate_hz: 10.0,
+            position_hz: 20.0,
             on_arrival: OnArrival::Land,
             arrival_hold_s: 2.0,
             start_timeout_s: 30.0,
@@ -367,6 +370,12 @@ impl Config {
             }
         };
         pos("daemon.takeoff_alt", d.takeoff_alt, &mut p);
+        if !(1.0..=200.0).contains(&d.position_hz) {
+            p.push((
+                "daemon.position_hz".into(),
+                format!("{} Hz: must be in 1-200 Hz", d.position_hz),
+            ));
+        }
         pos("daemon.arrival_hold_s", d.arrival_hold_s + 1e-6, &mut p);
         pos("daemon.start_timeout_s", d.start_timeout_s, &mut p);
         pos("daemon.mission_timeout_s", d.mission_timeout_s, &mut p);

@@ -87,8 +87,18 @@ pub struct RunSummary {
     pub tick_latency_incl_inference: Latency,
     /// Inference time per batch.
     pub inference: Latency,
+    /// Peak resident memory of the process (MB; Linux VmHWM), if known.
+    pub peak_rss_mb: Option<f64>,
     /// Per drone.
     pub drones: Vec<DroneSummary>,
+}
+
+/// The process's peak resident set (VmHWM) in MB, on Linux.
+pub fn peak_rss_mb() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
 }
 
 impl RunSummary {

@@ -358,6 +358,7 @@ impl Swarm {
             arrival_hold_s: d.arrival_hold_s,
             telemetry_timeout_s: self.cfg.safety.telemetry_timeout_s,
             link_timeout_s: self.cfg.safety.link_timeout_s,
+            position_hz: d.position_hz,
         }
     }
 
@@ -819,6 +820,7 @@ impl Swarm {
             tick_latency_excl_inference: Latency::of(&self.lat_excl),
             tick_latency_incl_inference: Latency::of(&self.lat_incl),
             inference: Latency::of(&self.infer),
+            peak_rss_mb: super::summary::peak_rss_mb(),
             drones,
         }
     }

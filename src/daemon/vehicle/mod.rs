@@ -131,6 +131,8 @@ pub struct Ctx {
     pub telemetry_timeout_s: f32,
     /// No frame for this long: link lost (s).
     pub link_timeout_s: f32,
+    /// Rate asked for GLOBAL_POSITION_INT and LOCAL_POSITION_NED (Hz).
+    pub position_hz: f32,
 }
 
 /// A state change, for the log and the viewer.
@@ -414,6 +416,12 @@ impl Vehicle {
                     }
                     if i < STREAMS.len() {
                         let (id, hz) = STREAMS[i];
+                        // Position streams at the configured rate; the rest as listed.
+                        let hz = if id == 33 || id == 32 {
+                            ctx.position_hz
+                        } else {
+                            hz
+                        };
                         self.cmd.send(
                             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
                             [id as f32, 1e6 / hz, 0.0, 0.0, 0.0, 0.0, 0.0],

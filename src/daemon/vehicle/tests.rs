@@ -108,6 +108,7 @@ fn ctx(go: bool) -> Ctx {
         arrival_hold_s: 2.0,
         telemetry_timeout_s: 0.5,
         link_timeout_s: 1.0,
+        position_hz: 20.0,
     }
 }
 
