@@ -30,7 +30,7 @@ fn logs() {
 }
 
 fn model() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/dtppo")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/mappo")
 }
 
 fn out_dir(name: &str) -> PathBuf {
@@ -134,7 +134,7 @@ fn check_clean_flight(summary: &RunSummary, sitl: &SitlHandle) {
 
 #[test]
 fn px4_swarm_takes_off_flies_to_its_goals_and_lands() {
-    let s = spec("px4", Flavour::Px4, SceneKind::Forest, 0.1, 4, 3);
+    let s = spec("px4", Flavour::Px4, SceneKind::Forest, 0.1, 4, 4);
     let f = fly(&s, AutopilotConfig::default(), |_| {});
     let summary = f.daemon.join().unwrap().unwrap();
     check_clean_flight(&summary, &f.rig.sitl);
@@ -299,7 +299,12 @@ fn a_hung_policy_sends_nothing_stale() {
         "not flying under the policy"
     );
     std::thread::sleep(Duration::from_secs(1));
-    let sp_before = sitl.report()[0].counters.setpoints;
+    let sp0 = sitl.report()[0].counters.setpoints;
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        sitl.report()[0].counters.setpoints > sp0 + 2,
+        "setpoints were not flowing"
+    );
     f.control.stall_policy_ms.store(2000, Ordering::Relaxed);
     // No fresh output, no setpoint: PX4's offboard-loss failsafe takes over.
     assert!(
@@ -316,7 +321,6 @@ fn a_hung_policy_sends_nothing_stale() {
         sp_after,
         "setpoints kept flowing from a hung policy"
     );
-    assert!(sp_after > sp_before);
     f.control.stall_policy_ms.store(0, Ordering::Relaxed);
     // The autopilots left OFFBOARD on their own: the daemon stands down and does not fight them.
     assert!(

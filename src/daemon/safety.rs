@@ -170,6 +170,32 @@ pub struct Shield {
 }
 
 impl Shield {
+    /// Bends `v` so it does not close on the nearest obstacle surface (now, and at the
+    /// predicted point) faster than the horizon allows; true when it changed.
+    fn obstacles(&self, p: Vec3, v: &mut Vec3, world: &World) -> bool {
+        let h = self.cfg.horizon_s;
+        let keep = DRONE_RADIUS + self.cfg.obstacle_margin;
+        let reach = keep + v.length() * h;
+        let mut changed = false;
+        if let Some((_, prox)) = world.obstacle_contact(p, reach) {
+            let approach = -v.dot(prox.normal);
+            let allowed = (prox.distance - keep) / h;
+            if approach > allowed {
+                *v += prox.normal * (approach - allowed);
+                changed = true;
+            }
+        }
+        // A second surface may lie ahead that is not the nearest now (a corner, a gap).
+        let ahead = p + *v * h;
+        if let Some((_, prox)) = world.obstacle_contact(ahead, keep)
+            && prox.distance < keep
+        {
+            *v += prox.normal * ((keep - prox.distance) / h);
+            changed = true;
+        }
+        changed
+    }
+
     /// A shield with `cfg` in `arena`.
     pub fn new(cfg: SafetyConfig, arena: &Arena) -> Self {
         Self {
@@ -226,30 +252,21 @@ impl Shield {
             }
         }
         count.separation += u32::from(sep);
-        // Obstacles: the nearest surface now and at the predicted point.
-        let keep = DRONE_RADIUS + c.obstacle_margin;
-        let reach = keep + v.length() * h;
-        let mut obst = false;
-        if let Some((_, prox)) = world.obstacle_contact(p, reach) {
-            let approach = -v.dot(prox.normal);
-            let allowed = (prox.distance - keep) / h;
-            if approach > allowed {
-                v += prox.normal * (approach - allowed);
-                obst = true;
+        // The fence, then obstacles, alternated until neither bends the setpoint: a drone
+        // pinned between a wall and the fence gets a setpoint that respects both where
+        // possible, and the physical obstacles have the last word where not.
+        let (mut fenced, mut obst) = (false, false);
+        for _ in 0..3 {
+            let f = self.fence.limit(p, &mut v, h);
+            let o = self.obstacles(p, &mut v, world);
+            fenced |= f;
+            obst |= o;
+            if !o {
+                break;
             }
         }
-        // A second surface may lie ahead that is not the nearest now (a corner, a gap).
-        let ahead = p + v * h;
-        if let Some((_, prox)) = world.obstacle_contact(ahead, keep)
-            && prox.distance < keep
-        {
-            v += prox.normal * ((keep - prox.distance) / h);
-            obst = true;
-        }
+        count.geofence += u32::from(fenced);
         count.obstacle += u32::from(obst);
-        if self.fence.limit(p, &mut v, h) {
-            count.geofence += 1;
-        }
         // Corrections may add speed; the limits still hold.
         v = clamp_hv(v, c.max_speed_h, c.max_speed_v);
         if v.is_finite() { v } else { Vec3::ZERO }

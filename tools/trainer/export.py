@@ -107,6 +107,8 @@ def main(argv=None) -> None:
     p.add_argument("checkpoint")
     p.add_argument("out")
     p.add_argument("--batch", type=int, default=8, help="recorded windows in the fixture (even, >= 2)")
+    p.add_argument("--progress", default="", help="the run's progress.csv (default: beside the checkpoint)")
+    p.add_argument("--eval", dest="eval_json", default="", help="JSON of an evaluation to put in the card, with the command that made it")
     a = p.parse_args(argv if argv is not None else sys.argv[1:])
     checkpoint, out = a.checkpoint, Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -123,7 +125,9 @@ def main(argv=None) -> None:
                "step_mask_shape": list(mask.shape), "action": _floats(action.numpy()), "action_shape": list(action.shape),
                "value": _floats(value.numpy()), "value_shape": list(value.shape)}
     (out / "fixture.json").write_text(json.dumps(fixture))
-    write_card(out, ck, layout, obs.shape)
+    progress = Path(a.progress) if a.progress else Path(checkpoint).with_name("progress.csv")
+    write_card(out, ck, layout, obs.shape, progress if progress.exists() else None,
+               json.loads(Path(a.eval_json).read_text()) if a.eval_json else None)
     print(f"exported {checkpoint} -> {out}")
 
 
@@ -133,7 +137,37 @@ def _floats(a: np.ndarray) -> list:
     return [float(np.format_float_positional(v, unique=True)) for v in np.asarray(a, np.float32).ravel()]
 
 
-def write_card(out: Path, ck: dict, layout: dict, obs_shape) -> None:
+def curve_summary(progress: Path) -> list:
+    """The card's [curve] lines: where the training curve started, peaked and ended."""
+    import csv
+
+    import math
+
+    rows = [r for r in csv.DictReader(progress.open()) if not math.isnan(float(r["success_rate"]))]
+    if not rows:
+        return []
+    f = lambda r, k: float(r[k])
+    best = max(rows, key=lambda r: f(r, "success_rate"))
+    return [
+        "",
+        "[curve]",
+        f'source = "{progress.name} (stochastic actions, training scenes)"',
+        f"first = {{ agent_steps = {rows[0]['global_step']}, success_rate = {f(rows[0], 'success_rate'):.3f}, episodic_return = {f(rows[0], 'episodic_return'):.1f} }}",
+        f"best = {{ agent_steps = {best['global_step']}, success_rate = {f(best, 'success_rate'):.3f}, episodic_return = {f(best, 'episodic_return'):.1f} }}",
+        f"last = {{ agent_steps = {rows[-1]['global_step']}, success_rate = {f(rows[-1], 'success_rate'):.3f}, episodic_return = {f(rows[-1], 'episodic_return'):.1f} }}",
+    ]
+
+
+def evaluation_lines(ev: dict) -> list:
+    """The card's [evaluation] table from an evaluation JSON: `command` plus rows of metrics."""
+    lines = ["", "[evaluation]", f"command = {json.dumps(ev.get('command', ''))}"]
+    for row in ev.get("rows", []):
+        lines.append("[[evaluation.rows]]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in row.items()]
+    return lines
+
+
+def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | None = None, ev: dict | None = None) -> None:
     a = ck["args"]
     script = "offpolicy" if a["algo"] in ("maddpg", "mardpg") else "train"
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
@@ -166,6 +200,8 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape) -> None:
         f"drones = {a['drones']}",
         f"num_envs = {a['num_envs']}",
         f"command = {json.dumps(f'python -m tools.trainer.{script} ' + ' '.join(_flags(a)))}",
+        *(curve_summary(progress) if progress else []),
+        *(evaluation_lines(ev) if ev else []),
     ]
     (out / "model.toml").write_text("\n".join(lines) + "\n")
 
