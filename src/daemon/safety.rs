@@ -10,6 +10,10 @@ use super::config::SafetyConfig;
 
 /// Airframe radius assumed for the drones (m), as in the simulator.
 pub const DRONE_RADIUS: f32 = 0.3;
+/// How long a new setpoint takes to bite (s): the control tick, telemetry age, the
+/// autopilot's velocity response (about 0.3 s) and its latency. The shields judge from
+/// where the drone will be by then, at its current velocity, so momentum is accounted for.
+pub const LAG_S: f32 = 0.5;
 
 /// Counts of what the safety layer changed or withheld.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -204,12 +208,14 @@ impl Shield {
         }
     }
 
-    /// Makes the velocity setpoint `v` safe for a drone at `p`: bounded, inside the fence,
-    /// not closing on `others` or obstacles faster than the horizon allows. Never returns a
+    /// Makes the velocity setpoint `v` safe for a drone at `p` flying at `v_now`: bounded,
+    /// inside the fence, not closing on `others` or obstacles faster than the horizon allows,
+    /// judged from where the drone will be when the setpoint bites. Never returns a
     /// non-finite vector.
     pub fn filter(
         &self,
         p: Vec3,
+        v_now: Vec3,
         v: Vec3,
         others: &[Neighbour],
         world: &World,
@@ -228,10 +234,12 @@ impl Shield {
             count.speed_clamp += 1;
         }
         v = clamped;
+        let v_now = if v_now.is_finite() { v_now } else { Vec3::ZERO };
+        let p = p + v_now * LAG_S;
         // Drones: never close faster than the remaining gap over the horizon allows.
         let mut sep = false;
         for o in others {
-            let rel = o.pos - p;
+            let rel = (o.pos + o.vel * LAG_S) - p;
             let dist = rel.length();
             if dist < 1e-3 || dist > o.keep_out + (c.max_speed_h * 2.0) * h {
                 continue;
@@ -286,14 +294,54 @@ mod tests {
         World::new(Arena::square(100.0), Vec::new())
     }
 
+    /// A multirotor as the SITL flies one: the setpoint bites after one 0.1 s tick and
+    /// the velocity follows it with a 0.3 s time constant.
+    struct Lagged {
+        p: Vec3,
+        v: Vec3,
+        pending: Vec3,
+    }
+
+    impl Lagged {
+        fn new(p: Vec3) -> Self {
+            Self {
+                p,
+                v: Vec3::ZERO,
+                pending: Vec3::ZERO,
+            }
+        }
+
+        fn step(&mut self, cmd: Vec3) {
+            let target = std::mem::replace(&mut self.pending, cmd);
+            for _ in 0..10 {
+                self.v += (target - self.v) * (0.01 / 0.3);
+                self.p += self.v * 0.01;
+            }
+        }
+    }
+
     #[test]
     fn clamps_speed_and_repairs_nan() {
         let s = shield();
         let mut c = Interventions::default();
         let p = Vec3::new(50.0, 50.0, -10.0);
-        let v = s.filter(p, Vec3::new(30.0, 0.0, 9.0), &[], &empty(), &mut c);
+        let v = s.filter(
+            p,
+            Vec3::ZERO,
+            Vec3::new(30.0, 0.0, 9.0),
+            &[],
+            &empty(),
+            &mut c,
+        );
         assert!((v.x - 5.0).abs() < 1e-4 && (v.z - 2.0).abs() < 1e-4);
-        let v = s.filter(p, Vec3::new(f32::NAN, 0.0, 0.0), &[], &empty(), &mut c);
+        let v = s.filter(
+            p,
+            Vec3::ZERO,
+            Vec3::new(f32::NAN, 0.0, 0.0),
+            &[],
+            &empty(),
+            &mut c,
+        );
         assert_eq!(v, Vec3::ZERO);
         assert_eq!((c.speed_clamp, c.non_finite), (1, 1));
     }
@@ -303,73 +351,84 @@ mod tests {
         let s = shield();
         let w = empty();
         let mut c = Interventions::default();
-        let (mut a, mut b) = (Vec3::new(40.0, 50.0, -10.0), Vec3::new(60.0, 50.0, -10.0));
-        let (mut va, mut vb) = (Vec3::ZERO, Vec3::ZERO);
-        let dt = 0.1;
+        let mut a = Lagged::new(Vec3::new(40.0, 50.0, -10.0));
+        let mut b = Lagged::new(Vec3::new(60.0, 50.0, -10.0));
         let mut min = f32::MAX;
         for _ in 0..200 {
             let na = [Neighbour {
-                pos: b,
-                vel: vb,
+                pos: b.p,
+                vel: b.v,
                 keep_out: 1.5,
                 cooperative: true,
             }];
             let nb = [Neighbour {
-                pos: a,
-                vel: va,
+                pos: a.p,
+                vel: a.v,
                 keep_out: 1.5,
                 cooperative: true,
             }];
-            va = s.filter(a, Vec3::new(5.0, 0.0, 0.0), &na, &w, &mut c);
-            vb = s.filter(b, Vec3::new(-5.0, 0.0, 0.0), &nb, &w, &mut c);
-            a += va * dt;
-            b += vb * dt;
-            min = min.min(a.distance(b));
+            let va = s.filter(a.p, a.v, Vec3::new(5.0, 0.0, 0.0), &na, &w, &mut c);
+            let vb = s.filter(b.p, b.v, Vec3::new(-5.0, 0.0, 0.0), &nb, &w, &mut c);
+            a.step(va);
+            b.step(vb);
+            min = min.min(a.p.distance(b.p));
         }
-        assert!(min >= 1.5 - 0.05, "separation fell to {min}");
+        assert!(min >= 1.5 - 0.1, "separation fell to {min}");
         assert!(c.separation > 0);
     }
 
     #[test]
-    fn stops_short_of_an_obstacle_and_of_the_fence() {
+    fn stops_short_of_obstacles_and_the_fence_despite_momentum() {
         let s = shield();
         let w = World::new(
             Arena::square(100.0),
-            vec![Obstacle::Cylinder {
-                x: 60.0,
-                y: 50.0,
-                radius: 2.0,
-                height: 30.0,
-            }],
+            vec![
+                Obstacle::Cylinder {
+                    x: 60.0,
+                    y: 50.0,
+                    radius: 2.0,
+                    height: 30.0,
+                },
+                Obstacle::Box {
+                    x: 50.0,
+                    y: 80.0,
+                    half_x: 10.0,
+                    half_y: 3.0,
+                    yaw: 0.4,
+                    height: 30.0,
+                },
+            ],
         );
         let mut c = Interventions::default();
-        let mut p = Vec3::new(45.0, 50.0, -10.0);
-        for _ in 0..300 {
-            let v = s.filter(p, Vec3::new(5.0, 0.0, 0.0), &[], &w, &mut c);
-            p += v * 0.1;
-        }
-        let gap = 60.0 - 2.0 - p.x;
-        assert!(
-            gap >= DRONE_RADIUS + 0.5 && gap < 2.0,
-            "stopped {gap} m from the surface"
-        );
-        assert!(c.obstacle > 0);
-        let mut q = Vec3::new(95.0, 50.0, -10.0);
-        for _ in 0..300 {
-            let v = s.filter(
-                q,
-                Vec3::new(0.0, 0.0, 0.0) + Vec3::new(5.0, 0.0, 2.0),
-                &[],
-                &w,
-                &mut c,
+        // At full speed straight at a cylinder, and diagonally at a rotated box.
+        for (start, dir) in [
+            (Vec3::new(40.0, 50.0, -10.0), Vec3::new(5.0, 0.0, 0.0)),
+            (Vec3::new(35.0, 60.0, -10.0), Vec3::new(2.0, 4.5, 0.0)),
+        ] {
+            let mut d = Lagged::new(start);
+            let mut min_clear = f32::MAX;
+            for _ in 0..300 {
+                let v = s.filter(d.p, d.v, dir, &[], &w, &mut c);
+                d.step(v);
+                min_clear = min_clear.min(w.clearance_fast(d.p, 50.0));
+            }
+            assert!(
+                min_clear >= DRONE_RADIUS + 0.3,
+                "came within {min_clear} m of a surface"
             );
-            q += v * 0.1;
+        }
+        assert!(c.obstacle > 0);
+        let mut q = Lagged::new(Vec3::new(90.0, 50.0, -10.0));
+        for _ in 0..300 {
+            let v = s.filter(q.p, q.v, Vec3::new(5.0, 0.0, 2.0), &[], &w, &mut c);
+            q.step(v);
         }
         assert!(
-            q.x <= 100.0 - 1.0 + 1e-3 && -q.z >= s.fence.alt_min + 0.99,
-            "{q}"
+            q.p.x <= 100.0 - 0.9 && -q.p.z >= s.fence.alt_min + 0.9,
+            "{}",
+            q.p
         );
-        assert!(s.fence.contains(q));
+        assert!(s.fence.contains(q.p));
         assert!(c.geofence > 0);
     }
 }

@@ -472,9 +472,14 @@ impl Swarm {
                     };
                     let others = self.neighbours(i, start);
                     let mut count = Interventions::default();
-                    let v =
-                        self.shield
-                            .filter(me.pos, san.velocity, &others, &self.world, &mut count);
+                    let v = self.shield.filter(
+                        me.pos,
+                        me.vel,
+                        san.velocity,
+                        &others,
+                        &self.world,
+                        &mut count,
+                    );
                     self.tracks[i].interventions.add(&count);
                     if count.total() > 0 {
                         let t = self.t();
