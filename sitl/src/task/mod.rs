@@ -18,7 +18,7 @@ pub use history::History;
 pub use layout::{Field, TokenLayout};
 pub use metrics::{DroneEpisode, EpisodeAccumulator, Outcome};
 pub use reward::{RewardTerms, RewardWeights};
-pub use summary::{Estimate, Summary};
+pub use summary::{Estimate, Summary, t_975};
 
 use serde::{Deserialize, Serialize};
 
