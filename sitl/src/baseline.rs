@@ -2,8 +2,9 @@
 //!
 //! It reads exactly what a learned policy reads (one step of tokens), so it runs anywhere a
 //! policy runs: the simulator, the evaluation bench and, later, the daemon. Goal attraction,
-//! repulsion from short range readings and close neighbours, and a tangential term that
-//! slides along obstacles instead of stalling in front of them.
+//! repulsion from short range readings and close neighbours, a tangential term that slides
+//! along obstacles instead of stalling in front of them, and a braking cap on the speed
+//! towards each echo so the drone can stop before it touches.
 
 use crate::Vec3;
 use crate::geometry::RangeSensor;
@@ -24,17 +25,30 @@ pub struct PotentialField {
     pub tangential: f32,
     /// Distance (m) from the goal at which to start slowing down.
     pub slow_radius: f32,
+    /// Braking look-ahead (s): the commanded speed towards each echo is capped at
+    /// `(range - brake_margin) / brake_horizon`, so the drone can stop short of an obstacle
+    /// despite its autopilot's response lag. 0 turns braking off.
+    pub brake_horizon: f32,
+    /// Range (m) at which the braking cap reaches zero speed towards an echo.
+    pub brake_margin: f32,
 }
 
+/// Gains tuned with `swarmpilot eval` under the contract's randomised dynamics (response
+/// lag up to 0.45 s plus 80 ms latency, gusts): without braking the field reacts too late and
+/// brushed a lone 2 m pillar in over half of its flights; with it, none of 64, and the
+/// obstacle-contact rate over the six paper cells fell from about 72% to 13% at the same
+/// success rate (docs/eval.md).
 impl Default for PotentialField {
     fn default() -> Self {
         Self {
             obstacle_influence: 4.0,
-            obstacle_gain: 6.0,
+            obstacle_gain: 2.0,
             neighbour_influence: 3.0,
             neighbour_gain: 4.0,
-            tangential: 0.8,
+            tangential: 1.5,
             slow_radius: 4.0,
+            brake_horizon: 1.0,
+            brake_margin: 0.6,
         }
     }
 }
@@ -78,6 +92,18 @@ impl PotentialField {
                 let away =
                     -Vec3::from_slice(&tok[TokenLayout::REL_POS..TokenLayout::REL_POS + 3]) / nd;
                 v += away * self.neighbour_gain * (1.0 / nd - 1.0 / self.neighbour_influence);
+            }
+        }
+        if self.brake_horizon > 0.0 {
+            for k in 0..sensor.rays() {
+                let (dx, dy) = sensor.dir(k);
+                let toward = v.x * dx + v.y * dy;
+                let allowed = ((ego[TokenLayout::RANGES + k] - self.brake_margin)
+                    / self.brake_horizon)
+                    .max(0.0);
+                if toward > allowed {
+                    v -= Vec3::new(dx, dy, 0.0) * (toward - allowed);
+                }
             }
         }
         let a = [
