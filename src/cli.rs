@@ -6,7 +6,7 @@ use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use swarmpilot_sitl::scene::SceneKind;
 
-use crate::{policy_bench, scenes, sim, sitl_cmd};
+use crate::{eval, policy_bench, scenes, sim, sitl_cmd};
 
 /// Fly drone swarms with a learned navigation policy.
 #[derive(Debug, Parser)]
@@ -40,6 +40,8 @@ pub enum Command {
     Sitl(sitl_cmd::SitlArgs),
     /// Time one control tick of a policy with tract (the swarm's batch at once).
     BenchPolicy(policy_bench::BenchArgs),
+    /// Evaluate a policy (model folder or built-in) over scenes and densities: metrics with 95% CIs.
+    Eval(eval::EvalArgs),
     /// Generate, save and check scene files.
     #[command(subcommand)]
     Scene(SceneCommand),
@@ -127,7 +129,8 @@ pub enum SceneCommand {
     },
 }
 
-fn parse_kind(s: &str) -> Result<SceneKind, String> {
+/// Parses a scene family name (ours or the paper's).
+pub fn parse_kind(s: &str) -> Result<SceneKind, String> {
     s.parse()
 }
 
@@ -166,6 +169,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Sitl(args) => sitl_cmd::run(&args),
         Command::BenchPolicy(args) => policy_bench::run(&args),
+        Command::Eval(args) => eval::cmd::command(&args),
         Command::Scene(SceneCommand::Generate { scene, output }) => {
             scenes::generate_to_file(&scene, &output)
         }

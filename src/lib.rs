@@ -5,6 +5,7 @@
 //! safety layer build on the `swarmpilot-sitl` crate's task contract as they land.
 
 pub mod cli;
+pub mod eval;
 pub mod policy;
 pub mod policy_bench;
 pub mod scenes;

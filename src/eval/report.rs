@@ -1,0 +1,433 @@
+//! The evaluation's results: one summary per cell, and their JSON, CSV and markdown forms.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use swarmpilot_sitl::scene::SceneKind;
+use swarmpilot_sitl::task::{CollisionMode, DroneEpisode, Estimate, Summary, TASK_VERSION};
+
+use super::EvalError;
+use super::runner::EvalSettings;
+use crate::policy::ModelCard;
+
+/// Everything an evaluation produced.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    /// Task contract version the episodes were flown under.
+    pub task_version: u32,
+    /// The controller's label (model folder name or built-in name).
+    pub model: String,
+    /// The model card's name and algorithm, for a model.
+    pub card: Option<CardInfo>,
+    /// Drones per episode.
+    pub drones: usize,
+    /// Episodes per cell.
+    pub episodes_per_cell: usize,
+    /// Run seed.
+    pub seed: u64,
+    /// Contact handling.
+    pub collision: CollisionMode,
+    /// One entry per scene x density, in the order asked for.
+    pub cells: Vec<CellReport>,
+    /// Every cell's episodes together.
+    pub overall: Summary,
+    /// How fast it ran (the only part that is not a function of the settings).
+    pub throughput: Throughput,
+}
+
+/// What the report keeps of a model card.
+#[derive(Clone, Debug, Serialize)]
+pub struct CardInfo {
+    /// Model name.
+    pub name: String,
+    /// Algorithm.
+    pub algo: String,
+}
+
+/// One scene x density row.
+#[derive(Clone, Debug, Serialize)]
+pub struct CellReport {
+    /// Row label.
+    pub scene: String,
+    /// Scene family, if generated.
+    pub kind: Option<SceneKind>,
+    /// The family's label in the paper (`Scene-I`, ...).
+    pub paper_label: Option<&'static str>,
+    /// Density, if generated.
+    pub density: Option<f32>,
+    /// Episodes flown.
+    pub episodes: usize,
+    /// The metrics, with 95% intervals over episodes.
+    pub summary: Summary,
+    /// The smallest separation between any two drones in any episode (m).
+    pub closest_approach: f32,
+    /// Agent-steps flown (drones flying, summed over steps).
+    pub agent_steps: u64,
+    /// Every drone episode, by episode then drone (`env` is the cell index, `episode` the
+    /// episode within the cell). Written to `episodes.csv`, not to the JSON.
+    #[serde(skip)]
+    pub records: Vec<DroneEpisode>,
+}
+
+/// Throughput of the run.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct Throughput {
+    /// Wall-clock seconds of the episodes (model loading included).
+    pub seconds: f64,
+    /// Worker threads.
+    pub threads: usize,
+    /// Episodes flown.
+    pub episodes: usize,
+    /// Agent-steps flown.
+    pub agent_steps: u64,
+    /// Episodes per second.
+    pub episodes_per_s: f64,
+    /// Agent-steps per second.
+    pub agent_steps_per_s: f64,
+    /// Share of the workers' time spent computing actions (policy inference and history).
+    pub policy_share: f64,
+}
+
+impl Throughput {
+    /// Rates from the totals; `policy_seconds` is summed over workers.
+    pub fn new(
+        seconds: f64,
+        episodes: usize,
+        agent_steps: u64,
+        policy_seconds: f64,
+        threads: usize,
+    ) -> Self {
+        let s = seconds.max(1e-9);
+        Self {
+            seconds,
+            threads,
+            episodes,
+            agent_steps,
+            episodes_per_s: episodes as f64 / s,
+            agent_steps_per_s: agent_steps as f64 / s,
+            policy_share: policy_seconds / (s * threads as f64),
+        }
+    }
+}
+
+impl EvalReport {
+    /// Assembles the report from each cell's episodes (`per_cell[c][e]` holds episode `e`'s
+    /// drone records) and agent-step counts.
+    pub(crate) fn new(
+        s: &EvalSettings,
+        card: Option<&ModelCard>,
+        per_cell: &[Vec<Vec<DroneEpisode>>],
+        cell_steps: &[u64],
+        throughput: Throughput,
+    ) -> Self {
+        let cells = s
+            .cells
+            .iter()
+            .zip(per_cell)
+            .zip(cell_steps)
+            .map(|((cell, eps), &agent_steps)| {
+                let groups: Vec<&[DroneEpisode]> = eps.iter().map(Vec::as_slice).collect();
+                let records: Vec<DroneEpisode> = eps.iter().flatten().copied().collect();
+                CellReport {
+                    scene: cell.label.clone(),
+                    kind: cell.kind(),
+                    paper_label: cell.kind().map(SceneKind::paper_label),
+                    density: cell.density(),
+                    episodes: eps.len(),
+                    summary: Summary::of_episodes(&groups),
+                    closest_approach: records
+                        .iter()
+                        .map(|r| r.min_separation)
+                        .fold(f32::INFINITY, f32::min),
+                    agent_steps,
+                    records,
+                }
+            })
+            .collect();
+        let all: Vec<&[DroneEpisode]> = per_cell.iter().flatten().map(Vec::as_slice).collect();
+        Self {
+            task_version: TASK_VERSION,
+            model: s.controller.label(),
+            card: card.map(|c| CardInfo {
+                name: c.name.clone(),
+                algo: c.algo.clone(),
+            }),
+            drones: s.drones,
+            episodes_per_cell: s.episodes,
+            seed: s.seed,
+            collision: s.task.collision,
+            cells,
+            overall: Summary::of_episodes(&all),
+            throughput,
+        }
+    }
+
+    /// The report as JSON (summaries and throughput; the drone episodes go to CSV).
+    pub fn to_json(&self) -> Result<String, EvalError> {
+        serde_json::to_string_pretty(self).map_err(|e| EvalError::Settings(e.to_string()))
+    }
+
+    /// One CSV row per cell: each metric's mean, 95% half-width and sample count.
+    pub fn summary_csv(&self) -> String {
+        let mut o = String::from("scene,kind,density,episodes,drone_episodes");
+        for name in Summary::NAMES {
+            let _ = write!(o, ",{name}_mean,{name}_ci95,{name}_n");
+        }
+        o.push_str(",closest_approach,agent_steps\n");
+        for c in &self.cells {
+            let _ = write!(
+                o,
+                "{},{},{},{},{}",
+                csv_text(&c.scene),
+                c.kind.map_or("", SceneKind::name),
+                c.density.map_or(String::new(), |d| num(f64::from(d))),
+                c.episodes,
+                c.summary.drone_episodes
+            );
+            for e in c.summary.estimates() {
+                let _ = write!(o, ",{},{},{}", num(e.mean), num(e.ci95), e.n);
+            }
+            let _ = writeln!(
+                o,
+                ",{},{}",
+                num(f64::from(c.closest_approach)),
+                c.agent_steps
+            );
+        }
+        o
+    }
+
+    /// One CSV row per drone episode, every cell.
+    pub fn episodes_csv(&self) -> String {
+        let mut o = String::from(
+            "scene,episode,drone,scene_seed,outcome,steps,episode_return,progress,goal,\
+             collision_penalty,free_space,time,collisions_obstacle,collisions_drone,\
+             time_to_goal,path_length,straight_line,path_ratio,min_separation,repaired_actions\n",
+        );
+        for c in &self.cells {
+            for r in &c.records {
+                let f = |x: f32| num(f64::from(x));
+                let outcome = match r.outcome {
+                    swarmpilot_sitl::task::Outcome::Reached => "reached",
+                    swarmpilot_sitl::task::Outcome::Crashed => "crashed",
+                    swarmpilot_sitl::task::Outcome::TimedOut => "timed_out",
+                };
+                let _ = writeln!(
+                    o,
+                    "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                    csv_text(&c.scene),
+                    r.episode,
+                    r.drone,
+                    r.scene_seed.map_or(String::new(), |s| s.to_string()),
+                    outcome,
+                    r.steps,
+                    f(r.episode_return),
+                    f(r.progress),
+                    f(r.goal),
+                    f(r.collision_penalty),
+                    f(r.free_space),
+                    f(r.time),
+                    r.collisions_obstacle,
+                    r.collisions_drone,
+                    r.time_to_goal.map_or(String::new(), f),
+                    f(r.path_length),
+                    f(r.straight_line),
+                    f(r.path_ratio()),
+                    f(r.min_separation),
+                    r.repaired_actions
+                );
+            }
+        }
+        o
+    }
+
+    /// The results as markdown: the paper's metrics, ours, and the throughput.
+    pub fn markdown(&self) -> String {
+        let mut o = String::new();
+        let who = match &self.card {
+            Some(c) => format!("`{}` ({}, model `{}`)", self.model, c.algo, c.name),
+            None => format!("`{}`", self.model),
+        };
+        let _ = writeln!(o, "## Evaluation: {who}\n");
+        let _ = writeln!(
+            o,
+            "{} drones, {} episodes per cell, seed {}, task contract v{}, {} contacts, on the \
+             simulator core. Mean ± 95% confidence interval over episodes (definitions in \
+             docs/eval.md).\n",
+            self.drones,
+            self.episodes_per_cell,
+            self.seed,
+            self.task_version,
+            match self.collision {
+                CollisionMode::Bounce => "bounce",
+                CollisionMode::Crash => "crash",
+            }
+        );
+        let rows: Vec<(String, String, &Summary, f32)> = self
+            .cells
+            .iter()
+            .map(|c| {
+                let scene = match c.paper_label {
+                    Some(p) if c.kind != Some(SceneKind::Empty) => {
+                        format!("{p} {}", c.scene_name())
+                    }
+                    _ => c.scene_name(),
+                };
+                let density = c
+                    .density
+                    .map_or("-".into(), |d| format!("{:.0}%", d * 100.0));
+                (scene, density, &c.summary, c.closest_approach)
+            })
+            .chain((self.cells.len() > 1).then(|| {
+                let closest = self
+                    .cells
+                    .iter()
+                    .map(|c| c.closest_approach)
+                    .fold(f32::INFINITY, f32::min);
+                ("all".to_string(), "".to_string(), &self.overall, closest)
+            }))
+            .collect();
+        o.push_str(
+            "| scene | density | transfer reward | collision penalty | free-space reward |\n\
+             |---|---:|---:|---:|---:|\n",
+        );
+        for (scene, density, s, _) in &rows {
+            let _ = writeln!(
+                o,
+                "| {scene} | {density} | {} | {} | {} |",
+                est(&s.episode_return, 1.0, 2),
+                est(&s.collision_penalty, 1.0, 2),
+                est(&s.free_space, 1.0, 2)
+            );
+        }
+        o.push_str(
+            "\n| scene | density | success % | obstacle collision % | drone collision % | \
+             time to goal (s) | path ratio | min separation (m) | closest (m) |\n\
+             |---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+        );
+        for (scene, density, s, closest) in &rows {
+            let _ = writeln!(
+                o,
+                "| {scene} | {density} | {} | {} | {} | {} | {} | {} | {} |",
+                est(&s.success_rate, 100.0, 1),
+                est(&s.obstacle_collision_rate, 100.0, 1),
+                est(&s.drone_collision_rate, 100.0, 1),
+                est(&s.time_to_goal, 1.0, 1),
+                est(&s.path_ratio, 1.0, 3),
+                est(&s.min_separation, 1.0, 2),
+                if closest.is_finite() {
+                    format!("{closest:.2}")
+                } else {
+                    "-".into()
+                }
+            );
+        }
+        let t = &self.throughput;
+        let _ = writeln!(
+            o,
+            "\n{} episodes, {} agent-steps in {:.1} s on {} threads: {:.2} episodes/s, {:.0} \
+             agent-steps/s (computing actions: {:.0}% of worker time).",
+            t.episodes,
+            t.agent_steps,
+            t.seconds,
+            t.threads,
+            t.episodes_per_s,
+            t.agent_steps_per_s,
+            t.policy_share * 100.0
+        );
+        o
+    }
+
+    /// Writes `eval.json`, `summary.csv`, `episodes.csv` and `eval.md` into `dir` (created
+    /// if missing); returns the paths written.
+    pub fn write_to(&self, dir: &Path) -> Result<Vec<PathBuf>, EvalError> {
+        let write = |name: &str, text: &str| {
+            let path = dir.join(name);
+            std::fs::write(&path, text).map_err(|source| EvalError::Write {
+                path: path.clone(),
+                source,
+            })?;
+            Ok::<_, EvalError>(path)
+        };
+        std::fs::create_dir_all(dir).map_err(|source| EvalError::Write {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        Ok(vec![
+            write("eval.json", &self.to_json()?)?,
+            write("summary.csv", &self.summary_csv())?,
+            write("episodes.csv", &self.episodes_csv())?,
+            write("eval.md", &self.markdown())?,
+        ])
+    }
+}
+
+impl CellReport {
+    /// The scene's own name (the label without its density).
+    fn scene_name(&self) -> String {
+        match self.kind {
+            Some(k) if self.density.is_some() => k.name().to_string(),
+            _ => self.scene.clone(),
+        }
+    }
+}
+
+/// `mean ± ci` scaled and rounded; `-` when there is nothing to estimate.
+fn est(e: &Estimate, scale: f64, precision: usize) -> String {
+    if !e.mean.is_finite() {
+        return "-".into();
+    }
+    let m = e.mean * scale;
+    if e.ci95.is_finite() {
+        format!("{m:.precision$} ± {:.precision$}", e.ci95 * scale)
+    } else {
+        format!("{m:.precision$}")
+    }
+}
+
+/// A CSV number: empty when not finite, so spreadsheet and pandas readers see a gap.
+fn num(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x}")
+    } else {
+        String::new()
+    }
+}
+
+fn csv_text(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn estimates_and_csv_fields_format() {
+        let e = Estimate {
+            mean: 0.5,
+            ci95: 0.125,
+            n: 8,
+        };
+        assert_eq!(est(&e, 100.0, 1), "50.0 ± 12.5");
+        let one = Estimate {
+            ci95: f64::NAN,
+            ..e
+        };
+        assert_eq!(est(&one, 1.0, 2), "0.50");
+        let none = Estimate {
+            mean: f64::NAN,
+            ..e
+        };
+        assert_eq!(est(&none, 1.0, 2), "-");
+        assert_eq!(num(f64::INFINITY), "");
+        assert_eq!(num(0.25), "0.25");
+        assert_eq!(csv_text("a,b"), "\"a,b\"");
+        assert_eq!(csv_text("say \"hi\", ok"), "\"say \"\"hi\"\", ok\"");
+    }
+}

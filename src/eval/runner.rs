@@ -1,0 +1,238 @@
+//! The parallel episode runner: every (cell, episode) is one job with its own seeds, flown by
+//! whichever worker takes it, so the results depend on the settings alone.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use indicatif::ProgressBar;
+use swarmpilot_sitl::env::{SceneSource, StepOut, SwarmEnv};
+use swarmpilot_sitl::task::{DroneEpisode, RewardTerms, TaskConfig};
+
+use super::EvalError;
+use super::cell::Cell;
+use super::controller::{Actor, Controller};
+use super::report::{EvalReport, Throughput};
+use crate::policy::ModelCard;
+
+/// Validated settings of an evaluation.
+#[derive(Clone, Debug)]
+pub struct EvalSettings {
+    /// What flies.
+    pub controller: Controller,
+    /// The rows.
+    pub cells: Vec<Cell>,
+    /// Episodes per cell.
+    pub episodes: usize,
+    /// Drones per episode (the policy's batch).
+    pub drones: usize,
+    /// Run seed.
+    pub seed: u64,
+    /// Worker threads (each loads its own policy instance).
+    pub threads: usize,
+    /// The task contract's parameters (a model checks its shapes against them).
+    pub task: TaskConfig,
+}
+
+/// One finished episode.
+struct EpisodeRun {
+    records: Vec<DroneEpisode>,
+    agent_steps: u64,
+}
+
+/// What a worker hands back.
+struct WorkerOutput {
+    runs: Vec<(usize, EpisodeRun)>,
+    card: Option<ModelCard>,
+    policy_time: Duration,
+}
+
+/// Flies every episode of every cell and summarises them. `progress` advances once per
+/// finished episode (pass `ProgressBar::hidden()` for none).
+pub fn run(s: &EvalSettings, progress: &ProgressBar) -> Result<EvalReport, EvalError> {
+    if s.cells.is_empty() || s.episodes == 0 || s.drones == 0 || s.threads == 0 {
+        return Err(EvalError::Settings(
+            "an evaluation needs at least one cell, episode, drone and thread".into(),
+        ));
+    }
+    s.task
+        .validate()
+        .map_err(|(field, problem)| EvalError::Settings(format!("task.{field}: {problem}")))?;
+    let jobs: Vec<(usize, usize)> = (0..s.cells.len())
+        .flat_map(|c| (0..s.episodes).map(move |e| (c, e)))
+        .collect();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(s.threads)
+        .thread_name(|i| format!("eval-{i}"))
+        .build()
+        .map_err(|e| EvalError::Threads {
+            threads: s.threads,
+            problem: e.to_string(),
+        })?;
+    let task = Arc::new(s.task.clone());
+    let next = AtomicUsize::new(0);
+    let abort = AtomicBool::new(false);
+    progress.set_length(jobs.len() as u64);
+    let t0 = Instant::now();
+    // One long-lived worker per pool thread, each with its own policy instance, taking
+    // jobs from a shared counter until none are left.
+    let outputs = pool.broadcast(|_| {
+        let out = worker(s, &task, &jobs, &next, &abort, progress);
+        if out.is_err() {
+            abort.store(true, Ordering::Relaxed);
+        }
+        out
+    });
+    let seconds = t0.elapsed().as_secs_f64();
+    let mut slots: Vec<Option<EpisodeRun>> = jobs.iter().map(|_| None).collect();
+    let mut card = None;
+    let mut policy_time = Duration::ZERO;
+    for out in outputs {
+        let out = out?;
+        card = card.or(out.card);
+        policy_time += out.policy_time;
+        for (i, run) in out.runs {
+            slots[i] = Some(run);
+        }
+    }
+    let mut per_cell: Vec<Vec<Vec<DroneEpisode>>> = vec![Vec::new(); s.cells.len()];
+    let mut cell_steps = vec![0u64; s.cells.len()];
+    // Jobs are cell-major, episode-minor: each cell's episodes land in episode order.
+    for (&(c, _), run) in jobs.iter().zip(slots) {
+        let run = run.ok_or_else(|| EvalError::Settings("a job was left unflown".into()))?;
+        cell_steps[c] += run.agent_steps;
+        per_cell[c].push(run.records);
+    }
+    let agent_steps = cell_steps.iter().sum();
+    Ok(EvalReport::new(
+        s,
+        card.as_ref(),
+        &per_cell,
+        &cell_steps,
+        Throughput::new(
+            seconds,
+            jobs.len(),
+            agent_steps,
+            policy_time.as_secs_f64(),
+            s.threads,
+        ),
+    ))
+}
+
+fn worker(
+    s: &EvalSettings,
+    task: &Arc<TaskConfig>,
+    jobs: &[(usize, usize)],
+    next: &AtomicUsize,
+    abort: &AtomicBool,
+    progress: &ProgressBar,
+) -> Result<WorkerOutput, EvalError> {
+    let mut actor = Actor::new(&s.controller, task, s.drones)?;
+    let mut bufs = Buffers::new(task, s.drones);
+    let mut out = WorkerOutput {
+        runs: Vec::new(),
+        card: actor.card().cloned(),
+        policy_time: Duration::ZERO,
+    };
+    while !abort.load(Ordering::Relaxed) {
+        let i = next.fetch_add(1, Ordering::Relaxed);
+        let Some(&(c, e)) = jobs.get(i) else { break };
+        let run = fly_episode(s, task, c, e, &mut actor, &mut bufs, &mut out.policy_time)?;
+        out.runs.push((i, run));
+        progress.inc(1);
+    }
+    Ok(out)
+}
+
+/// Flies episode `e` of cell `c` on the simulator core.
+//
+// TODO(issue 6, --via-mavlink): the same episode flown end to end through the daemon (issue
+// 5) against `swarmpilot sitl` belongs here as a second backend: spawn the SITL on the
+// episode's scene (`cell.scene_for`) with `seeds.env`, point the daemon's links at it with
+// this controller's model, and collect the same `DroneEpisode` records from the SITL's
+// vehicles. The core backend below is the reference that one will be compared with.
+fn fly_episode(
+    s: &EvalSettings,
+    task: &Arc<TaskConfig>,
+    c: usize,
+    e: usize,
+    actor: &mut Actor,
+    b: &mut Buffers,
+    policy_time: &mut Duration,
+) -> Result<EpisodeRun, EvalError> {
+    let cell = &s.cells[c];
+    let seeds = cell.seeds(s.seed, e);
+    let scene = cell.scene_for(&seeds, s.drones)?;
+    // A fixed source: the environment's automatic reset after the episode reuses this
+    // scene instead of generating one nobody flies.
+    let mut env = SwarmEnv::new(
+        task.clone(),
+        s.drones,
+        SceneSource::Fixed(scene),
+        seeds.env,
+        c as u32,
+    )?;
+    actor.begin(seeds.policy);
+    env.write_obs(&mut b.obs);
+    let mut agent_steps = 0u64;
+    loop {
+        let t = Instant::now();
+        actor.act(task, &b.obs, &mut b.actions)?;
+        *policy_time += t.elapsed();
+        let ended = env.step(
+            &b.actions,
+            StepOut {
+                obs: &mut b.obs,
+                reward: &mut b.reward,
+                terms: &mut b.terms,
+                terminated: &mut b.terminated,
+                truncated: &mut b.truncated,
+                active: &mut b.active,
+                final_obs: &mut b.final_obs,
+            },
+        )?;
+        agent_steps += b.active.iter().map(|&x| u64::from(x)).sum::<u64>();
+        if ended {
+            break;
+        }
+    }
+    let mut records = Vec::with_capacity(s.drones);
+    env.drain_episodes(&mut records);
+    for r in &mut records {
+        // Records name their cell (`env`) and their episode within it.
+        r.env = c as u32;
+        r.episode = e as u64;
+    }
+    Ok(EpisodeRun {
+        records,
+        agent_steps,
+    })
+}
+
+/// One worker's step buffers, reused across its episodes.
+struct Buffers {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    reward: Vec<f32>,
+    terms: Vec<f32>,
+    terminated: Vec<u8>,
+    truncated: Vec<u8>,
+    active: Vec<u8>,
+    final_obs: Vec<f32>,
+}
+
+impl Buffers {
+    fn new(task: &TaskConfig, n: usize) -> Self {
+        let s = task.step_obs_len();
+        Self {
+            obs: vec![0.0; n * s],
+            actions: vec![0.0; n * 3],
+            reward: vec![0.0; n],
+            terms: vec![0.0; n * RewardTerms::COUNT],
+            terminated: vec![0; n],
+            truncated: vec![0; n],
+            active: vec![0; n],
+            final_obs: vec![0.0; n * s],
+        }
+    }
+}
