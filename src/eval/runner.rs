@@ -61,12 +61,14 @@ pub fn run(s: &EvalSettings, progress: &ProgressBar) -> Result<EvalReport, EvalE
     let jobs: Vec<(usize, usize)> = (0..s.cells.len())
         .flat_map(|c| (0..s.episodes).map(move |e| (c, e)))
         .collect();
+    // More workers than episodes would only load models nobody uses.
+    let threads = s.threads.min(jobs.len());
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(s.threads)
+        .num_threads(threads)
         .thread_name(|i| format!("eval-{i}"))
         .build()
         .map_err(|e| EvalError::Threads {
-            threads: s.threads,
+            threads,
             problem: e.to_string(),
         })?;
     let task = Arc::new(s.task.clone());
@@ -114,7 +116,7 @@ pub fn run(s: &EvalSettings, progress: &ProgressBar) -> Result<EvalReport, EvalE
             jobs.len(),
             agent_steps,
             policy_time.as_secs_f64(),
-            s.threads,
+            threads,
         ),
     ))
 }
