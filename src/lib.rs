@@ -7,6 +7,7 @@
 
 pub mod cli;
 pub mod daemon;
+pub mod eval;
 pub mod policy;
 pub mod policy_bench;
 pub mod run_cmd;
