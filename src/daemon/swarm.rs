@@ -618,7 +618,7 @@ impl Swarm {
                 t.path += last.distance(s.pos);
             }
             t.last = Some(s.pos);
-            if self.ticks % 5 == 0 {
+            if self.ticks.is_multiple_of(5) {
                 t.trail.push(s.pos);
             }
             let clear = self.world.clearance_fast(s.pos, 50.0);
@@ -736,7 +736,7 @@ impl Swarm {
             })
             .collect();
         self.viz.tick(t, &drones, &self.task.sensor);
-        if self.ticks % 5 == 0 {
+        if self.ticks.is_multiple_of(5) {
             for (v, tr) in self.vehicles.iter().zip(&self.tracks) {
                 if tr.trail.len() > 1 {
                     self.viz.trail(&v.cfg.name, &tr.trail);

@@ -27,6 +27,7 @@ pub struct VizDrone<'a> {
 }
 
 /// ENU for the viewer (x east, y north, z up), from NED.
+#[cfg(feature = "rerun")]
 fn enu(p: Vec3) -> [f32; 3] {
     [p.y, p.x, -p.z]
 }
