@@ -170,6 +170,7 @@ pub struct Vehicle {
     ground_z: Option<f32>,
     mode_confirmed: bool,
     mode_requested_at: Option<Instant>,
+    armed_seen: bool,
     resume_airborne: bool,
     /// Shared frame minus the vehicle's local frame (for position setpoints).
     pub local_offset: Option<Vec3>,
@@ -198,6 +199,7 @@ impl Vehicle {
             ground_z: None,
             mode_confirmed: false,
             mode_requested_at: None,
+            armed_seen: false,
             resume_airborne: false,
             local_offset: None,
             flight_start: None,
@@ -382,6 +384,26 @@ impl Vehicle {
                 "the autopilot left our mode (custom_mode {:#x}): standing down",
                 self.tel.custom_mode
             );
+            self.go(Phase::Aborted(why.clone()), now, why);
+            return Intent::None;
+        }
+        // Disarmed in the air (a crash, a kill switch, the autopilot's own decision): the
+        // vehicle is not ours to fly any more.
+        let airborne_phase = matches!(
+            self.phase,
+            Phase::TakingOff | Phase::Flying | Phase::Arrived
+        );
+        if airborne_phase && self.tel.armed {
+            self.armed_seen = true;
+        } else if airborne_phase && self.armed_seen && !self.tel.armed {
+            let text = self
+                .tel
+                .last_text
+                .clone()
+                .map(|t| format!(" (autopilot: {t})"))
+                .unwrap_or_default();
+            let why = format!("disarmed in flight{text}");
+            tracing::warn!(vehicle = %self.cfg.name, "{why}");
             self.go(Phase::Aborted(why.clone()), now, why);
             return Intent::None;
         }

@@ -386,3 +386,23 @@ async fn nan_telemetry_quarantines_for_good() {
     assert_eq!(step(&mut v, &f, true).await, Intent::None);
     assert!(v.outbox.is_empty());
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_crash_that_disarms_it_ends_the_flight_with_the_reason() {
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    to_flying(&mut v, &mut f).await;
+    step(&mut v, &f, true).await;
+    let text = swarmpilot_sitl::autopilot::drone::statustext(
+        mavlink::dialects::common::MavSeverity::MAV_SEVERITY_CRITICAL,
+        "Crash detected: motors off",
+    );
+    v.on_message(&text, Instant::now(), &f.frame);
+    f.armed = false;
+    assert_eq!(step(&mut v, &f, true).await, Intent::None);
+    assert!(
+        matches!(&v.phase, Phase::Aborted(w) if w.contains("disarmed in flight") && w.contains("Crash detected")),
+        "{:?}",
+        v.phase
+    );
+}
