@@ -388,6 +388,53 @@ fn a_stop_holds_then_lands_every_airborne_vehicle() {
     assert!(sitl.report().iter().all(|r| !r.crashed));
 }
 
+#[test]
+fn decentralised_one_process_per_drone_each_flies_its_own() {
+    // ArduPilot-style TCP: every client is a link of its own, so two daemons can both hear
+    // every vehicle (as onboard computers on a mesh would).
+    let s = spec("decentral", Flavour::ArduPilot, SceneKind::Empty, 0.0, 2, 9);
+    logs();
+    let rig = rig(&s, AutopilotConfig::default()).unwrap();
+    let daemons: Vec<_> = [1u8, 2]
+        .into_iter()
+        .map(|own| {
+            let mut file = rig.file.clone();
+            file.daemon.control = swarmpilot::daemon::config::ControlMode::Decentralised;
+            file.daemon.own = Some(own);
+            file.daemon.tlog = None;
+            let cfg = Config::resolve(file, Path::new("<test>")).unwrap();
+            std::thread::spawn(move || {
+                run_blocking(
+                    cfg,
+                    Arc::new(Control::default()),
+                    Arc::new(Bound::default()),
+                )
+            })
+        })
+        .collect();
+    for (k, d) in daemons.into_iter().enumerate() {
+        let summary = d.join().unwrap().unwrap();
+        print!("{}", summary.render());
+        let (mine, other) = (&summary.drones[k], &summary.drones[1 - k]);
+        assert!(
+            mine.reached_goal && mine.final_phase == "landed",
+            "{mine:?}"
+        );
+        assert!(mine.policy_setpoints > 20);
+        assert_eq!(other.final_phase, "observed");
+        assert_eq!(
+            other.policy_setpoints, 0,
+            "a decentralised daemon commanded another drone"
+        );
+        assert_eq!(other.commands.issued, 0);
+        assert!(
+            mine.min_separation_m.is_some(),
+            "the other drone was not observed"
+        );
+    }
+    assert!(rig.sitl.report().iter().all(|r| !r.armed && !r.crashed));
+}
+
 /// A scripted impostor: our own UDP socket speaking MAVLink as a PX4 autopilot.
 struct FakeAutopilot {
     sock: UdpSocket,
