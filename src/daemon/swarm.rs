@@ -621,7 +621,8 @@ impl Swarm {
             if self.ticks.is_multiple_of(5) {
                 t.trail.push(s.pos);
             }
-            let clear = self.world.clearance_fast(s.pos, 50.0);
+            // Clearances beyond 10 m are not interesting, and the search grows with the radius.
+            let clear = self.world.clearance_fast(s.pos, 10.0);
             t.min_clear = Some(t.min_clear.map_or(clear, |m| m.min(clear)));
             for (j, o) in views.iter().enumerate() {
                 if j != i && o.visible && self.vehicles[j].tel.global.is_some() {
