@@ -29,6 +29,8 @@ pub const PRE_STREAM: Duration = Duration::from_millis(1200);
 pub const ATTEMPTS: u32 = 5;
 /// Wait between refused attempts.
 pub const RETRY_WAIT: Duration = Duration::from_secs(1);
+/// A take-off that has not reached its altitude after this long is given up.
+pub const TAKEOFF_TIMEOUT: Duration = Duration::from_secs(45);
 /// Take-off is done within this much of the target altitude (m).
 pub const TAKEOFF_TOLERANCE: f32 = 0.5;
 
@@ -170,7 +172,7 @@ pub struct Vehicle {
     ground_z: Option<f32>,
     mode_confirmed: bool,
     mode_requested_at: Option<Instant>,
-    armed_seen: bool,
+    armed_at: Option<Instant>,
     resume_airborne: bool,
     /// Shared frame minus the vehicle's local frame (for position setpoints).
     pub local_offset: Option<Vec3>,
@@ -199,7 +201,7 @@ impl Vehicle {
             ground_z: None,
             mode_confirmed: false,
             mode_requested_at: None,
-            armed_seen: false,
+            armed_at: None,
             resume_airborne: false,
             local_offset: None,
             flight_start: None,
@@ -393,9 +395,12 @@ impl Vehicle {
             self.phase,
             Phase::TakingOff | Phase::Flying | Phase::Arrived
         );
-        if airborne_phase && self.tel.armed {
-            self.armed_seen = true;
-        } else if airborne_phase && self.armed_seen && !self.tel.armed {
+        // Judged only on heartbeats sent after the vehicle was armed: the arm ack comes
+        // before the first heartbeat that shows it armed.
+        let beat_since_armed = self
+            .armed_at
+            .is_some_and(|t| self.tel.last_heartbeat.is_some_and(|h| h > t));
+        if airborne_phase && beat_since_armed && !self.tel.armed {
             let text = self
                 .tel
                 .last_text
@@ -493,9 +498,11 @@ impl Vehicle {
                         );
                         self.go(Phase::Arming, now, "in control; arming");
                     } else if self.tel.airborne() {
+                        self.armed_at = Some(now);
                         self.go(Phase::Flying, now, "in control of an airborne vehicle");
                         self.flight_start.get_or_insert(now);
                     } else {
+                        self.armed_at = Some(now);
                         self.start_takeoff(now, self.cfg.takeoff_alt);
                     }
                 }
@@ -505,6 +512,7 @@ impl Vehicle {
             Phase::Arming => match outcome {
                 Some(Outcome::Accepted(_)) => {
                     self.attempts = 0;
+                    self.armed_at = Some(now);
                     self.start_takeoff(now, self.cfg.takeoff_alt);
                 }
                 Some(o) => self.refused(o, Phase::PreStreaming, now),
@@ -513,6 +521,12 @@ impl Vehicle {
             Phase::TakingOff => {
                 if let Some(o @ (Outcome::Refused(..) | Outcome::NoAnswer(_))) = outcome {
                     self.refused(o, Phase::TakingOff, now);
+                }
+                if self.phase == Phase::TakingOff
+                    && now.saturating_duration_since(self.since) > TAKEOFF_TIMEOUT
+                {
+                    let why = format!("take-off not done after {} s", TAKEOFF_TIMEOUT.as_secs());
+                    self.go(Phase::Aborted(why.clone()), now, why);
                 }
                 if self.phase == Phase::TakingOff {
                     if self.flavour() == Some(Flavour::ArduPilot)

@@ -406,3 +406,35 @@ async fn a_crash_that_disarms_it_ends_the_flight_with_the_reason() {
         v.phase
     );
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_crash_during_take_off_is_noticed() {
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    f.telemetry(&mut v);
+    v.tick(&ctx(false));
+    for _ in 0..STREAMS.len() + 1 {
+        step(&mut v, &f, false).await;
+        if let Some((c, _)) = sent_command(&mut v) {
+            ack(&mut v, c, MavResult::MAV_RESULT_ACCEPTED, &f.frame);
+        }
+    }
+    for _ in 0..40 {
+        step(&mut v, &f, true).await;
+        if let Some((c, _)) = sent_command(&mut v) {
+            ack(&mut v, c, MavResult::MAV_RESULT_ACCEPTED, &f.frame);
+            f.mode = px4::custom_mode(px4::OFFBOARD, 0);
+        }
+        if v.phase == Phase::TakingOff {
+            break;
+        }
+    }
+    assert_eq!(v.phase, Phase::TakingOff);
+    // The first heartbeat after the arm ack already says disarmed: it crashed at once.
+    assert_eq!(step(&mut v, &f, true).await, Intent::None);
+    assert!(
+        matches!(&v.phase, Phase::Aborted(w) if w.contains("disarmed in flight")),
+        "{:?}",
+        v.phase
+    );
+}
