@@ -280,6 +280,66 @@ fn a_killed_daemon_leaves_the_drones_to_their_offboard_failsafe() {
 }
 
 #[test]
+fn ctrl_c_and_sigterm_hold_then_land_and_exit() {
+    for (k, signal) in ["-INT", "-TERM"].into_iter().enumerate() {
+        let s = spec(
+            &format!("signal{k}"),
+            Flavour::Px4,
+            SceneKind::Empty,
+            0.0,
+            2,
+            10 + k as u64,
+        );
+        let rig = rig(&s, AutopilotConfig::default()).unwrap();
+        let mut file = rig.file.clone();
+        file.daemon.tlog = None;
+        let cfg_path = s.out_dir.join("swarm.toml");
+        std::fs::write(&cfg_path, toml::to_string(&file).unwrap()).unwrap();
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
+            .args(["run", "--config"])
+            .arg(&cfg_path)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let sitl = &rig.sitl;
+        assert!(
+            wait_for(40.0, || (0..2).all(
+                |i| sitl.report()[i].mode == "OFFBOARD" && altitude(sitl, i) > 3.0
+            )),
+            "the drones never flew"
+        );
+        let t = Instant::now();
+        let sent = std::process::Command::new("kill")
+            .arg(signal)
+            .arg(child.id().to_string())
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        let status = child.wait().unwrap();
+        assert!(status.success(), "{signal}: daemon exited with {status}");
+        assert!(
+            t.elapsed() < Duration::from_secs(8),
+            "{signal}: took {:?} to stop",
+            t.elapsed()
+        );
+        let mut out = String::new();
+        std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut out).unwrap();
+        assert!(
+            out.contains("run summary"),
+            "{signal}: no summary printed: {out}"
+        );
+        assert!(
+            sitl.report().iter().all(|r| r.mode == "AUTO.LAND"),
+            "{signal}: {:?}",
+            sitl.report()
+                .iter()
+                .map(|r| r.mode.clone())
+                .collect::<Vec<_>>()
+        );
+    }
+}
+
+#[test]
 fn a_hung_policy_sends_nothing_stale() {
     let mut s = spec("hung", Flavour::Px4, SceneKind::Empty, 0.0, 2, 7);
     s.arena = 100.0; // long enough that nobody arrives before the stall

@@ -202,6 +202,8 @@ pub async fn run(
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
     let ctrl_c = tokio::signal::ctrl_c();
     tokio::pin!(ctrl_c);
+    // A finished future must not be polled again: the branch is off after the first Ctrl-C.
+    let mut ctrl_c_seen = false;
     loop {
         #[cfg(unix)]
         let term_fut = async {
@@ -242,7 +244,10 @@ pub async fn run(
                     break;
                 }
             }
-            _ = &mut ctrl_c => s.begin_stop("Ctrl-C"),
+            _ = &mut ctrl_c, if !ctrl_c_seen => {
+                ctrl_c_seen = true;
+                s.begin_stop("Ctrl-C");
+            }
             _ = term_fut => s.begin_stop("SIGTERM"),
         }
     }
