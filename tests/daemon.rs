@@ -101,6 +101,31 @@ fn wait_for(secs: f64, mut f: impl FnMut() -> bool) -> bool {
     false
 }
 
+/// Vehicle `i`'s state machine phase as the running daemon last reported it.
+fn phase_of(bound: &Bound, i: usize) -> String {
+    bound
+        .phases
+        .lock()
+        .unwrap()
+        .get(i)
+        .cloned()
+        .unwrap_or_default()
+}
+
+/// Starts `swarmpilot run` as a child process on the rig's configuration (no tlog).
+fn spawn_daemon_process(s: &DemoSpec, rig: &Rig) -> std::process::Child {
+    let mut file = rig.file.clone();
+    file.daemon.tlog = None;
+    let cfg_path = s.out_dir.join("swarm.toml");
+    std::fs::write(&cfg_path, toml::to_string(&file).unwrap()).unwrap();
+    std::process::Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
+        .args(["run", "--config"])
+        .arg(&cfg_path)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 fn altitude(sitl: &SitlHandle, i: usize) -> f32 {
     -sitl.report()[i].position[2]
 }
@@ -163,15 +188,7 @@ fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
     let s = spec("linkloss", Flavour::Px4, SceneKind::Empty, 0.0, 3, 5);
     let f = fly(&s, AutopilotConfig::default(), |_| {});
     let sitl = &f.rig.sitl;
-    let phase = |i: usize| {
-        f.bound
-            .phases
-            .lock()
-            .unwrap()
-            .get(i)
-            .cloned()
-            .unwrap_or_default()
-    };
+    let phase = |i: usize| phase_of(&f.bound, i);
     assert!(
         wait_for(40.0, || phase(0) == "flying"),
         "drone 0 never flew under the policy"
@@ -242,15 +259,7 @@ fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
 fn a_killed_daemon_leaves_the_drones_to_their_offboard_failsafe() {
     let s = spec("killed", Flavour::Px4, SceneKind::Empty, 0.0, 2, 6);
     let rig = rig(&s, AutopilotConfig::default()).unwrap();
-    let mut file = rig.file.clone();
-    file.daemon.tlog = None;
-    let cfg_path = s.out_dir.join("swarm.toml");
-    std::fs::write(&cfg_path, toml::to_string(&file).unwrap()).unwrap();
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
-        .args(["run", "--config"])
-        .arg(&cfg_path)
-        .spawn()
-        .unwrap();
+    let mut child = spawn_daemon_process(&s, &rig);
     let sitl = &rig.sitl;
     assert!(
         wait_for(40.0, || (0..2).all(
@@ -291,16 +300,7 @@ fn ctrl_c_and_sigterm_hold_then_land_and_exit() {
             10 + k as u64,
         );
         let rig = rig(&s, AutopilotConfig::default()).unwrap();
-        let mut file = rig.file.clone();
-        file.daemon.tlog = None;
-        let cfg_path = s.out_dir.join("swarm.toml");
-        std::fs::write(&cfg_path, toml::to_string(&file).unwrap()).unwrap();
-        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
-            .args(["run", "--config"])
-            .arg(&cfg_path)
-            .stdout(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
+        let mut child = spawn_daemon_process(&s, &rig);
         let sitl = &rig.sitl;
         assert!(
             wait_for(40.0, || (0..2).all(
@@ -345,15 +345,7 @@ fn a_hung_policy_sends_nothing_stale() {
     s.arena = 100.0; // long enough that nobody arrives before the stall
     let f = fly(&s, AutopilotConfig::default(), |_| {});
     let sitl = &f.rig.sitl;
-    let phase = |i: usize| {
-        f.bound
-            .phases
-            .lock()
-            .unwrap()
-            .get(i)
-            .cloned()
-            .unwrap_or_default()
-    };
+    let phase = |i: usize| phase_of(&f.bound, i);
     assert!(
         wait_for(40.0, || phase(0) == "flying" && phase(1) == "flying"),
         "not flying under the policy"
@@ -410,15 +402,7 @@ fn a_stop_holds_then_lands_every_airborne_vehicle() {
     s.arena = 100.0;
     let f = fly(&s, AutopilotConfig::default(), |_| {});
     let sitl = &f.rig.sitl;
-    let phase = |i: usize| {
-        f.bound
-            .phases
-            .lock()
-            .unwrap()
-            .get(i)
-            .cloned()
-            .unwrap_or_default()
-    };
+    let phase = |i: usize| phase_of(&f.bound, i);
     assert!(
         wait_for(30.0, || phase(0) == "flying" && phase(1) == "flying"),
         "not flying under the policy"

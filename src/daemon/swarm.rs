@@ -448,7 +448,6 @@ impl Swarm {
                 ),
             }
         }
-        let policy_done = Instant::now();
         // Setpoints.
         let amap = self.task.action_map();
         let mut sent_vel: Vec<Option<Vec3>> = vec![None; self.vehicles.len()];
@@ -517,9 +516,7 @@ impl Swarm {
         let total = end.saturating_duration_since(start).as_secs_f64();
         if actions.is_some() {
             self.lat_incl.push(total);
-            let excl = total - policy_done.saturating_duration_since(start).as_secs_f64()
-                + (policy_done.saturating_duration_since(start).as_secs_f64() - infer_s).max(0.0);
-            self.lat_excl.push(excl);
+            self.lat_excl.push((total - infer_s).max(0.0));
         }
         self.draw(&sent_vel);
     }

@@ -133,6 +133,21 @@ async fn step(v: &mut Vehicle, f: &Fake, go: bool) -> Intent {
     v.tick(&ctx(go))
 }
 
+/// A PX4 vehicle whose stream requests were all accepted (it is then ready).
+async fn configured() -> (Vehicle, Fake) {
+    let mut v = vehicle();
+    let f = Fake::px4();
+    f.telemetry(&mut v);
+    v.tick(&ctx(false));
+    for _ in 0..STREAMS.len() + 1 {
+        step(&mut v, &f, false).await;
+        if let Some((c, _)) = sent_command(&mut v) {
+            ack(&mut v, c, MavResult::MAV_RESULT_ACCEPTED, &f.frame);
+        }
+    }
+    (v, f)
+}
+
 /// Drives a PX4 vehicle from connecting to flying.
 async fn to_flying(v: &mut Vehicle, f: &mut Fake) {
     f.telemetry(v);
@@ -246,16 +261,7 @@ async fn px4_from_connecting_to_landed() {
 
 #[tokio::test(start_paused = true)]
 async fn refused_arming_is_retried_then_aborts_with_the_reason() {
-    let mut v = vehicle();
-    let mut f = Fake::px4();
-    f.telemetry(&mut v);
-    v.tick(&ctx(false));
-    for _ in 0..STREAMS.len() + 1 {
-        step(&mut v, &f, false).await;
-        if let Some((c, _)) = sent_command(&mut v) {
-            ack(&mut v, c, MavResult::MAV_RESULT_ACCEPTED, &f.frame);
-        }
-    }
+    let (mut v, mut f) = configured().await;
     step(&mut v, &f, false).await;
     assert_eq!(v.phase, Phase::Ready);
     let mut refusals = 0;
@@ -409,16 +415,7 @@ async fn a_crash_that_disarms_it_ends_the_flight_with_the_reason() {
 
 #[tokio::test(start_paused = true)]
 async fn a_crash_during_take_off_is_noticed() {
-    let mut v = vehicle();
-    let mut f = Fake::px4();
-    f.telemetry(&mut v);
-    v.tick(&ctx(false));
-    for _ in 0..STREAMS.len() + 1 {
-        step(&mut v, &f, false).await;
-        if let Some((c, _)) = sent_command(&mut v) {
-            ack(&mut v, c, MavResult::MAV_RESULT_ACCEPTED, &f.frame);
-        }
-    }
+    let (mut v, mut f) = configured().await;
     for _ in 0..40 {
         step(&mut v, &f, true).await;
         if let Some((c, _)) = sent_command(&mut v) {
