@@ -28,8 +28,8 @@ fn check(kind: SceneKind, density: f32) {
                 );
                 for q in &group[i + 1..] {
                     assert!(
-                        p.distance(*q) >= spec.min_separation,
-                        "seed {seed}: {p:?} and {q:?} too close"
+                        p.truncate().distance(q.truncate()) >= spec.min_separation,
+                        "seed {seed}: {p:?} and {q:?} too close horizontally"
                     );
                 }
             }

@@ -148,8 +148,18 @@ pub struct SafetyConfig {
     pub min_separation: f32,
     /// Minimum distance from obstacle surfaces (m).
     pub obstacle_margin: f32,
-    /// How far ahead the shields predict (s).
+    /// How far ahead the drone-drone shield predicts (s); inside a margin, how fast the
+    /// shields push back out (margin depth / horizon).
     pub horizon_s: f32,
+    /// Deceleration the obstacle and fence shields count on (m/s^2); below the slowest
+    /// airframe's limit, so a drone can always brake as assumed.
+    pub brake_accel: f32,
+    /// Time from a setpoint being computed to the airframe braking (s): control tick,
+    /// telemetry age, link and autopilot latency, with room to spare.
+    pub reaction_s: f32,
+    /// The autopilot's velocity time constant (s): how long its velocity takes to follow
+    /// a setpoint (63%); the shields lead their setpoints by it.
+    pub response_s: f32,
     /// Position telemetry older than this makes a vehicle stale: it is not commanded (s).
     pub telemetry_timeout_s: f32,
     /// No frame for this long: the link is lost (s).
@@ -170,6 +180,9 @@ impl Default for SafetyConfig {
             min_separation: 1.5,
             obstacle_margin: 0.6,
             horizon_s: 1.0,
+            brake_accel: 3.0,
+            reaction_s: 0.4,
+            response_s: 0.45,
             telemetry_timeout_s: 0.5,
             link_timeout_s: 1.0,
             policy_timeout_s: 0.25,
@@ -395,6 +408,9 @@ impl Config {
             ("safety.min_separation", s.min_separation),
             ("safety.obstacle_margin", s.obstacle_margin),
             ("safety.horizon_s", s.horizon_s),
+            ("safety.brake_accel", s.brake_accel),
+            ("safety.reaction_s", s.reaction_s),
+            ("safety.response_s", s.response_s),
             ("safety.telemetry_timeout_s", s.telemetry_timeout_s),
             ("safety.link_timeout_s", s.link_timeout_s),
             ("safety.policy_timeout_s", s.policy_timeout_s),

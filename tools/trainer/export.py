@@ -39,7 +39,7 @@ class Deployed(nn.Module):
         b, l, t, d = obs.shape
         codes = self.net.encode_step(obs.reshape(b * l, t, d)).reshape(b, l, -1)
         mean, value, _ = self.net.heads(codes, step_mask, obs[:, -1, 0])
-        return mean, value
+        return mean, value * self.net.ret_var.sqrt() + self.net.ret_mean
 
 
 class DeployedMAPPO(nn.Module):
@@ -79,7 +79,9 @@ def load(checkpoint: str) -> tuple[DTPPO, dict]:
     layout = sim.task_layout(a["task"] or None)
     net = DTPPO(layout["token_width"], layout["tokens"], layout["history"], a["width"], a["heads"], a["layers"],
                 spatial=not a["no_spatial"], temporal=a["temporal"], residual=not a["no_residual"])
-    net.load_state_dict(ck["net"])
+    # Older checkpoints predate value normalisation: their critic is raw, i.e. (0, 1).
+    missing = net.load_state_dict(ck["net"], strict=False).missing_keys
+    assert set(missing) <= {"ret_mean", "ret_var"}, f"{checkpoint} lacks {missing}"
     net.eval()
     return net, ck
 

@@ -79,6 +79,11 @@ class DTPPO(nn.Module):
         self.log_std = nn.Parameter(torch.full((3,), -0.5))
         self.critic = mlp(head_in, width, 1)
         self.predictor = mlp(width + 3, width, PRED_SLICE.stop - PRED_SLICE.start)
+        # The critic predicts normalised returns (running statistics, as MAPPO does): raw
+        # returns run to hundreds, and their loss would swamp the policy gradient in the
+        # shared encoders.
+        self.register_buffer("ret_mean", torch.zeros(()))
+        self.register_buffer("ret_var", torch.ones(()))
 
     def encode_step(self, obs: torch.Tensor) -> torch.Tensor:
         """One step's tokens [B, T, D] (raw) -> spatial code [B, width]."""
@@ -92,7 +97,8 @@ class DTPPO(nn.Module):
 
     def heads(self, codes: torch.Tensor, step_mask: torch.Tensor, ego: torch.Tensor):
         """Window of codes [B, L, width] (oldest first, current last), step mask [B, L]
-        (1 = real step), current raw ego token [B, D] -> (mean action, value, hidden)."""
+        (1 = real step), current raw ego token [B, D] -> (mean action, normalised value,
+        hidden)."""
         if self.temporal_kind == "transformer":
             h = self.temporal(codes + self.pos, src_key_padding_mask=step_mask < 0.5)[:, -1]
         else:

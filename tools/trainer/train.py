@@ -183,7 +183,10 @@ def main(argv=None) -> dict:
     start_iter, global_step = 0, 0
     if args.resume:
         ck = torch.load(args.resume, weights_only=False)
-        net.load_state_dict(ck["net"])
+        # Checkpoints from before DTPPO normalised its values lack the return statistics;
+        # they start at (0, 1), which is what that critic was trained against.
+        missing = net.load_state_dict(ck["net"], strict=False).missing_keys
+        assert set(missing) <= {"ret_mean", "ret_var"}, f"checkpoint lacks {missing}"
         opt.load_state_dict(ck["opt"])
         start_iter, global_step = ck["iteration"], ck["global_step"]
 
@@ -240,6 +243,7 @@ def main(argv=None) -> dict:
                     code_ring = torch.cat([code_ring[:, 1:], net.encode_step(obs).unsqueeze(1)], 1)
                     mask = step_masks(age.unsqueeze(0), L)[0]
                     mean, value, _ = net.heads(code_ring, mask, obs[:, 0])
+                    value = value * net.ret_var.sqrt() + net.ret_mean
                     a = (mean + torch.randn_like(mean) * net.log_std.exp())
                     actions[t], logprobs[t], values[t] = a, gaussian_logprob(mean, net.log_std, a), value
                     obs, age = env_step(env, a, t, rewards, ends, actives, truncs, age)
@@ -262,7 +266,7 @@ def main(argv=None) -> dict:
             if args.algo == "dtppo":
                 mask = step_masks(age.unsqueeze(0), L)[0]
                 codes_next = torch.cat([code_ring[:, 1:], net.encode_step(obs).unsqueeze(1)], 1)
-                next_value = net.heads(codes_next, mask, obs[:, 0])[1]
+                next_value = net.heads(codes_next, mask, obs[:, 0])[1] * net.ret_var.sqrt() + net.ret_mean
             else:
                 next_value = net.value(obs) * net.ret_var.sqrt() + net.ret_mean
             r = rewards + args.gamma * values * truncs
@@ -275,12 +279,11 @@ def main(argv=None) -> dict:
                 last = delta + args.gamma * args.gae_lambda * nonterminal * last
                 adv[t] = last
             returns = adv + values
-            if args.algo == "mappo":
-                act = actives > 0
-                if act.any():
-                    bm, bv = returns[act].mean(), returns[act].var()
-                    net.ret_mean.mul_(0.99).add_(0.01 * bm)
-                    net.ret_var.mul_(0.99).add_(0.01 * bv)
+            act = actives > 0
+            if act.any():
+                bm, bv = returns[act].mean(), returns[act].var()
+                net.ret_mean.mul_(0.99).add_(0.01 * bm)
+                net.ret_var.mul_(0.99).add_(0.01 * bv)
 
         # --- PPO epochs over minibatches of agent trajectories ---------------------------
         t_upd = time.time()
@@ -304,7 +307,7 @@ def main(argv=None) -> dict:
                     nxt = net.norm(torch.cat([ob[L:, :, 0], obs.unsqueeze(0)[:, idx, 0]], 0))[..., PRED_SLICE]
                     same = act * (1.0 - ends[:, idx])
                     pred_loss = (((pred - nxt) ** 2).mean(-1) * same).sum() / same.sum().clamp(min=1.0)
-                    v_loss_target = returns[:, idx]
+                    v_loss_target = (returns[:, idx] - net.ret_mean) / net.ret_var.sqrt().clamp(min=1e-3)
                 else:
                     ob = obs_buf[L - 1:, idx]
                     mean = net.act_mean(ob.reshape(-1, TOK, D)).view(T, len(idx), 3)

@@ -153,8 +153,19 @@ impl World {
     /// one (`distance < radius`); `distance` is that of the centre to the surface.
     pub fn obstacle_contact(&self, p: Vec3, radius: f32) -> Option<(usize, Proximity)> {
         let mut best: Option<(usize, Proximity)> = None;
+        self.for_each_within(p, radius, |i, prox| {
+            if best.is_none_or(|(_, b)| prox.distance < b.distance) {
+                best = Some((i, prox));
+            }
+        });
+        best
+    }
+
+    /// Calls `f(index, proximity)` for every obstacle whose surface lies within `radius` of
+    /// `p` (`distance < radius`, negative inside), in no particular order.
+    pub fn for_each_within(&self, p: Vec3, radius: f32, mut f: impl FnMut(usize, Proximity)) {
         if -p.z - radius > self.max_height {
-            return None;
+            return;
         }
         self.grid.for_each_near(
             p.x - radius,
@@ -170,12 +181,11 @@ impl World {
                 }
                 let (c, s) = self.yaw[i];
                 let prox = o.proximity_cs(p, c, s);
-                if prox.distance < radius && best.is_none_or(|(_, b)| prox.distance < b.distance) {
-                    best = Some((i, prox));
+                if prox.distance < radius {
+                    f(i, prox);
                 }
             },
         );
-        best
     }
 
     /// Exact distance from `p` to the nearest obstacle surface (0 inside), searching the grid

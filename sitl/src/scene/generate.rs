@@ -35,7 +35,9 @@ pub struct SceneSpec {
     pub arena: Arena,
     /// Number of drones.
     pub drones: usize,
-    /// Minimum distance between any two starts and any two goals (m).
+    /// Minimum horizontal distance between any two starts and any two goals (m). Horizontal,
+    /// because a real or MAVLink-simulated drone takes off from the ground below its start and
+    /// lands below its goal: two starts apart in 3-D but stacked would collide on the ground.
     pub min_separation: f32,
     /// Drone collision radius (m); the feasibility check inflates obstacles by more.
     pub drone_radius: f32,
@@ -419,7 +421,10 @@ fn spawn(
         } else {
             Vec3::new(across, along, -h)
         };
-        if out.iter().any(|q| q.distance(p) < spec.min_separation) {
+        if out
+            .iter()
+            .any(|q| q.truncate().distance(p.truncate()) < spec.min_separation)
+        {
             continue;
         }
         if world.clearance_fast(p, SPAWN_CLEARANCE) < SPAWN_CLEARANCE

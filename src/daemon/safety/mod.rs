@@ -1,0 +1,256 @@
+//! The safety layer between the policy and the wire: speed clamps, a geofence, a separation
+//! shield between drones and against obstacles. Every intervention is counted.
+
+use serde::Serialize;
+use swarmpilot_sitl::Vec3;
+use swarmpilot_sitl::dynamics::clamp_hv;
+use swarmpilot_sitl::geometry::{Arena, World};
+
+use super::config::SafetyConfig;
+
+mod fence;
+pub use fence::Fence;
+
+/// Airframe radius assumed for the drones (m), as in the simulator.
+pub const DRONE_RADIUS: f32 = 0.3;
+/// How long a new setpoint takes to bite (s): the control tick, telemetry age, the
+/// autopilot's velocity response (about 0.3 s) and its latency. The drone-drone shield
+/// judges from where both drones will be by then, at their current velocities.
+pub const LAG_S: f32 = 0.5;
+
+/// The braking rule of the obstacle and fence shields, judged from where the drone is
+/// and how fast it already closes (not from a predicted point: a point predicted ahead can
+/// lie beyond a thin obstacle, whose nearest face then points the wrong way).
+///
+/// The safe approach speed toward a surface `gap` metres beyond the keep-out distance is
+/// the one from which the drone still stops in time, reacting for `reaction` seconds and
+/// then braking at `accel` (the rule PX4's collision prevention uses). The autopilot
+/// tracks a setpoint with a first-order lag of `response` seconds, so the setpoint must
+/// lead: it is the safe speed minus what the lag would otherwise carry past the curve (a
+/// control barrier on the first-order response).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Brake {
+    /// Deceleration (m/s^2).
+    pub accel: f32,
+    /// Reaction time (s).
+    pub reaction: f32,
+    /// The autopilot's velocity time constant (s).
+    pub response: f32,
+    /// Inside the margin, back out at `depth / horizon` (s).
+    pub horizon: f32,
+}
+
+impl Brake {
+    /// The largest speed toward a surface `gap` metres beyond the keep-out distance from
+    /// which the drone still stops in time; negative (move away) inside that distance.
+    pub fn safe_speed(&self, gap: f32) -> f32 {
+        if gap <= 0.0 {
+            return gap / self.horizon;
+        }
+        // Solve reaction * u + u^2 / (2 accel) = gap for u.
+        let at = self.accel * self.reaction;
+        -at + (at * at + 2.0 * self.accel * gap).sqrt()
+    }
+
+    /// The largest approach setpoint for a drone closing at `closing` m/s, `gap` metres
+    /// beyond the keep-out distance: with h = safe_speed(gap) - closing, the setpoint keeps
+    /// dh/dt >= -h / response under the first-order lag.
+    pub fn allowed(&self, gap: f32, closing: f32) -> f32 {
+        let safe = self.safe_speed(gap);
+        if gap <= 0.0 {
+            return safe;
+        }
+        // d(safe_speed)/d(gap), times the closing speed: how fast the curve falls.
+        let slope = self.accel / (safe + self.accel * self.reaction);
+        safe - self.response * slope * closing.max(0.0)
+    }
+
+    /// Removes from `v` whatever approach toward a surface with outward normal `n`, `gap`
+    /// metres beyond the keep-out distance, exceeds [`Self::allowed`] for a drone moving at
+    /// `v_now`; true when it did.
+    pub fn limit(&self, v: &mut Vec3, v_now: Vec3, n: Vec3, gap: f32) -> bool {
+        let approach = -v.dot(n);
+        let allowed = self.allowed(gap, -v_now.dot(n));
+        if approach > allowed {
+            *v += n * (approach - allowed);
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// Counts of what the safety layer changed or withheld.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Interventions {
+    /// The policy's output was NaN or infinite and was repaired to zero.
+    pub non_finite: u32,
+    /// A speed limit cut the setpoint.
+    pub speed_clamp: u32,
+    /// The geofence bent the setpoint.
+    pub geofence: u32,
+    /// Another drone (or a stale one's inflated ball) bent the setpoint.
+    pub separation: u32,
+    /// An obstacle bent the setpoint.
+    pub obstacle: u32,
+    /// No setpoint: the policy output was late or missing.
+    pub policy_stale: u32,
+    /// No setpoint: the vehicle's telemetry was stale.
+    pub telemetry_stale: u32,
+}
+
+impl Interventions {
+    /// Sum of every count.
+    pub fn total(&self) -> u32 {
+        self.non_finite
+            + self.speed_clamp
+            + self.geofence
+            + self.separation
+            + self.obstacle
+            + self.policy_stale
+            + self.telemetry_stale
+    }
+
+    /// Adds `o`.
+    pub fn add(&mut self, o: &Interventions) {
+        self.non_finite += o.non_finite;
+        self.speed_clamp += o.speed_clamp;
+        self.geofence += o.geofence;
+        self.separation += o.separation;
+        self.obstacle += o.obstacle;
+        self.policy_stale += o.policy_stale;
+        self.telemetry_stale += o.telemetry_stale;
+    }
+}
+
+/// Another drone as the shield sees it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Neighbour {
+    /// Position (shared frame).
+    pub pos: Vec3,
+    /// Velocity (zero for static ones).
+    pub vel: Vec3,
+    /// Keep this far from its centre (m).
+    pub keep_out: f32,
+    /// Whether it is also shielded (then each takes half of a correction).
+    pub cooperative: bool,
+}
+
+/// The shield for one swarm.
+#[derive(Clone, Debug)]
+pub struct Shield {
+    cfg: SafetyConfig,
+    /// The geofence.
+    pub fence: Fence,
+}
+
+impl Shield {
+    /// The braking rule from the configuration.
+    fn brake(&self) -> Brake {
+        Brake {
+            accel: self.cfg.brake_accel,
+            reaction: self.cfg.reaction_s,
+            response: self.cfg.response_s,
+            horizon: self.cfg.horizon_s,
+        }
+    }
+
+    /// Bends `v` so that it respects the braking rule toward every obstacle surface within
+    /// stopping range of `p` (not only the nearest: corners and gaps have several); true
+    /// when it changed.
+    fn obstacles(&self, p: Vec3, v_now: Vec3, v: &mut Vec3, world: &World, brake: &Brake) -> bool {
+        let keep = DRONE_RADIUS + self.cfg.obstacle_margin;
+        // Beyond this gap even full speed head-on needs no braking yet.
+        let u = self.cfg.max_speed_h.hypot(self.cfg.max_speed_v);
+        let reach = keep + u * brake.reaction + u * u / (2.0 * brake.accel) + 0.5;
+        let mut changed = false;
+        world.for_each_within(p, reach, |_, prox| {
+            changed |= brake.limit(v, v_now, prox.normal, prox.distance - keep);
+        });
+        changed
+    }
+
+    /// A shield with `cfg` in `arena`.
+    pub fn new(cfg: SafetyConfig, arena: &Arena) -> Self {
+        Self {
+            fence: Fence::new(&cfg, arena),
+            cfg,
+        }
+    }
+
+    /// Makes the velocity setpoint `v` safe for a drone at `p` flying at `v_now`: bounded,
+    /// inside the fence, not closing on `others` or obstacles faster than the horizon allows,
+    /// judged from where the drone will be when the setpoint bites. Never returns a
+    /// non-finite vector.
+    pub fn filter(
+        &self,
+        p: Vec3,
+        v_now: Vec3,
+        v: Vec3,
+        others: &[Neighbour],
+        world: &World,
+        count: &mut Interventions,
+    ) -> Vec3 {
+        let c = &self.cfg;
+        let h = c.horizon_s;
+        let mut v = if v.is_finite() {
+            v
+        } else {
+            count.non_finite += 1;
+            Vec3::ZERO
+        };
+        let clamped = clamp_hv(v, c.max_speed_h, c.max_speed_v);
+        if (clamped - v).length() > 1e-4 {
+            count.speed_clamp += 1;
+        }
+        v = clamped;
+        let v_now = if v_now.is_finite() { v_now } else { Vec3::ZERO };
+        let lead = p + v_now * LAG_S;
+        // Drones: never close faster than the remaining gap over the horizon allows.
+        let mut sep = false;
+        for o in others {
+            let rel = (o.pos + o.vel * LAG_S) - lead;
+            let dist = rel.length();
+            if dist < 1e-3 || dist > o.keep_out + (c.max_speed_h * 2.0) * h {
+                continue;
+            }
+            let n = rel / dist;
+            let allowed = (dist - o.keep_out) / h;
+            // A shielded neighbour limits its own approach the same way, so each takes half
+            // the allowance and neither relies on the other's (one tick old) velocity.
+            // Anyone else is assumed to keep its velocity.
+            let (closing, allowed) = if o.cooperative {
+                (v.dot(n), allowed * 0.5)
+            } else {
+                (v.dot(n) - o.vel.dot(n), allowed)
+            };
+            if closing > allowed {
+                v -= n * (closing - allowed);
+                sep = true;
+            }
+        }
+        count.separation += u32::from(sep);
+        // The fence, then obstacles, alternated until neither bends the setpoint: a drone
+        // pinned between a wall and the fence gets a setpoint that respects both where
+        // possible, and the physical obstacles have the last word where not.
+        let brake = self.brake();
+        let (mut fenced, mut obst) = (false, false);
+        for _ in 0..4 {
+            let f = self.fence.limit(p, v_now, &mut v, &brake);
+            let o = self.obstacles(p, v_now, &mut v, world, &brake);
+            fenced |= f;
+            obst |= o;
+            if !o {
+                break;
+            }
+        }
+        count.geofence += u32::from(fenced);
+        count.obstacle += u32::from(obst);
+        // Corrections may add speed; the limits still hold.
+        v = clamp_hv(v, c.max_speed_h, c.max_speed_v);
+        if v.is_finite() { v } else { Vec3::ZERO }
+    }
+}
+
+#[cfg(test)]
+mod tests;

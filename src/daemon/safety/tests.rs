@@ -1,0 +1,240 @@
+//! Shield tests: lagged multirotors and the simulator's own airframes under adversarial
+//! commands.
+use super::*;
+use swarmpilot_sitl::geometry::Obstacle;
+use swarmpilot_sitl::scene::SceneKind;
+
+fn shield() -> Shield {
+    Shield::new(SafetyConfig::default(), &Arena::square(100.0))
+}
+
+fn empty() -> World {
+    World::new(Arena::square(100.0), Vec::new())
+}
+
+/// A multirotor as the SITL flies one: the setpoint bites after one 0.1 s tick and
+/// the velocity follows it with a 0.3 s time constant.
+struct Lagged {
+    p: Vec3,
+    v: Vec3,
+    pending: Vec3,
+}
+
+impl Lagged {
+    fn new(p: Vec3) -> Self {
+        Self {
+            p,
+            v: Vec3::ZERO,
+            pending: Vec3::ZERO,
+        }
+    }
+
+    fn step(&mut self, cmd: Vec3) {
+        let target = std::mem::replace(&mut self.pending, cmd);
+        for _ in 0..10 {
+            self.v += (target - self.v) * (0.01 / 0.3);
+            self.p += self.v * 0.01;
+        }
+    }
+}
+
+#[test]
+fn clamps_speed_and_repairs_nan() {
+    let s = shield();
+    let mut c = Interventions::default();
+    let p = Vec3::new(50.0, 50.0, -10.0);
+    let v = s.filter(
+        p,
+        Vec3::ZERO,
+        Vec3::new(30.0, 0.0, 9.0),
+        &[],
+        &empty(),
+        &mut c,
+    );
+    assert!((v.x - 5.0).abs() < 1e-4 && (v.z - 2.0).abs() < 1e-4);
+    let v = s.filter(
+        p,
+        Vec3::ZERO,
+        Vec3::new(f32::NAN, 0.0, 0.0),
+        &[],
+        &empty(),
+        &mut c,
+    );
+    assert_eq!(v, Vec3::ZERO);
+    assert_eq!((c.speed_clamp, c.non_finite), (1, 1));
+}
+
+#[test]
+fn two_drones_head_on_never_lose_separation() {
+    let s = shield();
+    let w = empty();
+    let mut c = Interventions::default();
+    let mut a = Lagged::new(Vec3::new(40.0, 50.0, -10.0));
+    let mut b = Lagged::new(Vec3::new(60.0, 50.0, -10.0));
+    let mut min = f32::MAX;
+    for _ in 0..200 {
+        let na = [Neighbour {
+            pos: b.p,
+            vel: b.v,
+            keep_out: 1.5,
+            cooperative: true,
+        }];
+        let nb = [Neighbour {
+            pos: a.p,
+            vel: a.v,
+            keep_out: 1.5,
+            cooperative: true,
+        }];
+        let va = s.filter(a.p, a.v, Vec3::new(5.0, 0.0, 0.0), &na, &w, &mut c);
+        let vb = s.filter(b.p, b.v, Vec3::new(-5.0, 0.0, 0.0), &nb, &w, &mut c);
+        a.step(va);
+        b.step(vb);
+        min = min.min(a.p.distance(b.p));
+    }
+    assert!(min >= 1.5 - 0.1, "separation fell to {min}");
+    assert!(c.separation > 0);
+}
+
+#[test]
+fn stops_short_of_obstacles_and_the_fence_despite_momentum() {
+    let s = shield();
+    let w = World::new(
+        Arena::square(100.0),
+        vec![
+            Obstacle::Cylinder {
+                x: 60.0,
+                y: 50.0,
+                radius: 2.0,
+                height: 30.0,
+            },
+            Obstacle::Box {
+                x: 50.0,
+                y: 80.0,
+                half_x: 10.0,
+                half_y: 3.0,
+                yaw: 0.4,
+                height: 30.0,
+            },
+        ],
+    );
+    let mut c = Interventions::default();
+    // At full speed straight at a cylinder, and diagonally at a rotated box.
+    for (start, dir) in [
+        (Vec3::new(40.0, 50.0, -10.0), Vec3::new(5.0, 0.0, 0.0)),
+        (Vec3::new(35.0, 60.0, -10.0), Vec3::new(2.0, 4.5, 0.0)),
+    ] {
+        let mut d = Lagged::new(start);
+        let mut min_clear = f32::MAX;
+        for _ in 0..300 {
+            let v = s.filter(d.p, d.v, dir, &[], &w, &mut c);
+            d.step(v);
+            min_clear = min_clear.min(w.clearance_fast(d.p, 50.0));
+        }
+        assert!(
+            min_clear >= DRONE_RADIUS + 0.3,
+            "came within {min_clear} m of a surface"
+        );
+    }
+    assert!(c.obstacle > 0);
+    let mut q = Lagged::new(Vec3::new(90.0, 50.0, -10.0));
+    for _ in 0..300 {
+        let v = s.filter(q.p, q.v, Vec3::new(5.0, 0.0, 2.0), &[], &w, &mut c);
+        q.step(v);
+    }
+    assert!(
+        q.p.x <= 100.0 - 0.9 && -q.p.z >= s.fence.alt_min + 0.9,
+        "{}",
+        q.p
+    );
+    assert!(s.fence.contains(q.p));
+    assert!(c.geofence > 0);
+}
+
+/// The simulator's own airframes (every randomised parameter at its worst: slowest
+/// response, longest latency, weakest brakes, strongest gusts), commanded at 10 Hz through
+/// the shield from one-tick-old telemetry by a pilot that ignores obstacles.
+fn fly_adversarially(kind: SceneKind, density: f32, seed: u64, pilot: Pilot) -> (u32, f32) {
+    use rand::Rng;
+    use swarmpilot_sitl::dynamics::{Command, ParamRanges, Vehicle, VehicleParams};
+    use swarmpilot_sitl::rng::stream;
+    use swarmpilot_sitl::scene::{SceneSpec, generate};
+
+    let scene = generate(&SceneSpec::new(kind, density, 8, seed)).expect("scene");
+    let world = scene.world();
+    let s = Shield::new(SafetyConfig::default(), world.arena());
+    let r = ParamRanges::default();
+    let worst = VehicleParams {
+        tau: r.tau.1,
+        latency: r.latency.1,
+        max_accel_h: r.max_accel_h.0,
+        max_speed_h: r.max_speed_h.1,
+        noise_accel: r.noise_accel.1,
+        ..r.base
+    };
+    let mut rng = stream(seed, 7);
+    let mut count = Interventions::default();
+    let (mut contacts, mut min_clear) = (0, f32::MAX);
+    for (start, goal) in scene.starts.iter().zip(&scene.goals) {
+        let mut d = Vehicle::new(worst, *start);
+        let mut seen = (d.pos, d.vel);
+        let mut wish = Vec3::ZERO;
+        let mut touching = false;
+        for tick in 0..600 {
+            wish = match pilot {
+                // Straight at the goal, full speed, through whatever is in the way.
+                Pilot::Beeline => (*goal - seen.0).normalize_or_zero() * 6.0,
+                // A new random velocity every second, fence and floor included.
+                Pilot::Random if tick % 10 == 0 => Vec3::new(
+                    rng.random_range(-6.0..6.0),
+                    rng.random_range(-6.0..6.0),
+                    rng.random_range(-3.0..3.0),
+                ),
+                Pilot::Random => wish,
+            };
+            let v = s.filter(seen.0, seen.1, wish, &[], &world, &mut count);
+            assert!(v.is_finite());
+            d.command(Command::Velocity(v)).unwrap();
+            for sub in 0..5 {
+                // The shield's view is one tick old: telemetry sampled mid-tick.
+                if sub == 2 {
+                    seen = (d.pos, d.vel);
+                }
+                d.step(0.02, &mut rng);
+                let clear = world.clearance_fast(d.pos, 5.0);
+                min_clear = min_clear.min(clear);
+                let hit = clear < worst.radius || !world.in_bounds(d.pos, worst.radius);
+                contacts += u32::from(hit && !touching);
+                touching = hit;
+            }
+        }
+    }
+    assert!(count.obstacle > 0, "the shield never had to act");
+    (contacts, min_clear)
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Pilot {
+    Beeline,
+    Random,
+}
+
+#[test]
+fn adversarial_pilots_never_touch_an_obstacle_in_dense_scenes() {
+    let mut failures = Vec::new();
+    for kind in [SceneKind::Forest, SceneKind::Urban, SceneKind::Cluttered] {
+        for pilot in [Pilot::Beeline, Pilot::Random] {
+            for (density, seed) in [0.25, 0.5]
+                .into_iter()
+                .flat_map(|d| (1..=5).map(move |s| (d, s)))
+            {
+                let (contacts, min_clear) = fly_adversarially(kind, density, seed, pilot);
+                if contacts > 0 {
+                    failures.push(format!(
+                        "{kind:?} {density} seed {seed} {pilot:?}: {contacts} contacts, clearance {min_clear} m"
+                    ));
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
