@@ -554,7 +554,9 @@ impl Swarm {
         for (i, v) in self.vehicles.iter().enumerate() {
             let r = &mut self.ranges[i * k..(i + 1) * k];
             self.world.scan(&self.task.sensor, views[i].pos, r);
-            fuse_obstacle_distance(v, now, r, &self.task);
+            if let Some(o) = &v.tel.obstacles {
+                o.fuse(now, v.tel.heading_deg, r, self.task.sensor.max_range());
+            }
         }
         // Rewards of the step that just ended, for the drones the policy flies.
         let w = self.task.reward;
@@ -635,32 +637,13 @@ impl Swarm {
         }
     }
 
-    /// Everyone else as the shield sees them: stale, lost or quarantined vehicles are static
-    /// balls of the stale radius.
+    /// Everyone else as the shield sees them ([`Vehicle::as_neighbour`]).
     fn neighbours(&self, i: usize, now: Instant) -> Vec<Neighbour> {
-        let tmo = self.cfg.safety.telemetry_timeout_s;
         self.vehicles
             .iter()
             .enumerate()
-            .filter(|&(j, o)| j != i && o.tel.global.is_some() && o.tel.airborne())
-            .filter_map(|(_, o)| {
-                let s = o.tel.global?;
-                let trusted = !matches!(o.phase, Phase::Quarantined(_) | Phase::LinkLost);
-                Some(match o.tel.fresh(now, tmo) {
-                    Some(f) if trusted => Neighbour {
-                        pos: f.pos,
-                        vel: f.vel,
-                        keep_out: self.cfg.safety.min_separation,
-                        cooperative: o.phase == Phase::Flying && o.cfg.commanded,
-                    },
-                    _ => Neighbour {
-                        pos: s.pos,
-                        vel: Vec3::ZERO,
-                        keep_out: self.cfg.safety.stale_radius,
-                        cooperative: false,
-                    },
-                })
-            })
+            .filter(|&(j, _)| j != i)
+            .filter_map(|(_, o)| o.as_neighbour(now, &self.cfg.safety))
             .collect()
     }
 
@@ -830,25 +813,6 @@ impl Swarm {
             inference: Latency::of(&self.infer),
             peak_rss_mb: super::summary::peak_rss_mb(),
             drones,
-        }
-    }
-}
-
-/// Folds a fresh OBSTACLE_DISTANCE into the map's range readings: each ray takes the nearer
-/// of the map and the sensor bin it falls in.
-fn fuse_obstacle_distance(v: &Vehicle, now: Instant, ranges: &mut [f32], task: &TaskConfig) {
-    let Some(o) = &v.tel.obstacles else { return };
-    if now.saturating_duration_since(o.at).as_secs_f32() > 0.5 || o.bins.is_empty() {
-        return;
-    }
-    let k = ranges.len();
-    let max = task.sensor.max_range();
-    for (ray, r) in ranges.iter_mut().enumerate() {
-        let bearing = ray as f32 * 360.0 / k as f32;
-        let rel = (bearing - o.offset_deg).rem_euclid(360.0);
-        let bin = (rel / o.increment_deg).floor() as usize;
-        if let Some(Some(d)) = o.bins.get(bin) {
-            *r = r.min(d.min(max));
         }
     }
 }

@@ -238,3 +238,26 @@ fn adversarial_pilots_never_touch_an_obstacle_in_dense_scenes() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+#[test]
+fn a_stale_drone_is_given_its_inflated_berth() {
+    // A drone beelines at a silent one (a static ball of the default 3 m stale radius).
+    let s = shield();
+    let w = empty();
+    let mut c = Interventions::default();
+    let stale = Neighbour {
+        pos: Vec3::new(60.0, 50.0, -10.0),
+        vel: Vec3::ZERO,
+        keep_out: SafetyConfig::default().stale_radius,
+        cooperative: false,
+    };
+    let mut d = Lagged::new(Vec3::new(40.0, 50.2, -10.0));
+    let mut min = f32::MAX;
+    for _ in 0..300 {
+        let v = s.filter(d.p, d.v, Vec3::new(5.0, 0.0, 0.0), &[stale], &w, &mut c);
+        d.step(v);
+        min = min.min(d.p.distance(stale.pos));
+    }
+    assert!(min >= stale.keep_out - 0.2, "came within {min} m");
+    assert!(c.separation > 0);
+}

@@ -13,7 +13,8 @@ use tokio::time::{Duration, Instant};
 pub use command::{Commander, Outcome};
 pub use telemetry::{Sample, Telemetry};
 
-use super::config::{OnArrival, VehicleConfig};
+use super::config::{OnArrival, SafetyConfig, VehicleConfig};
+use super::safety::Neighbour;
 
 /// Streams asked for while configuring: (message id, rate in Hz).
 pub const STREAMS: [(u32, f32); 5] = [
@@ -232,6 +233,29 @@ impl Vehicle {
             self.outbox.clear();
             self.go(Phase::Quarantined(reason.clone()), now, reason);
         }
+    }
+
+    /// How the shields of the other drones treat this one: fresh, trusted telemetry makes
+    /// a moving neighbour (cooperative when it is flying under the policy too); stale,
+    /// lost or quarantined ones are a static ball of `stale_radius` at the last known
+    /// position, since nothing says where they are going. None on the ground or unseen.
+    pub fn as_neighbour(&self, now: Instant, safety: &SafetyConfig) -> Option<Neighbour> {
+        let last = self.tel.global.filter(|_| self.tel.airborne())?;
+        let trusted = !matches!(self.phase, Phase::Quarantined(_) | Phase::LinkLost);
+        Some(match self.tel.fresh(now, safety.telemetry_timeout_s) {
+            Some(f) if trusted => Neighbour {
+                pos: f.pos,
+                vel: f.vel,
+                keep_out: safety.min_separation,
+                cooperative: self.phase == Phase::Flying && self.cfg.commanded,
+            },
+            _ => Neighbour {
+                pos: last.pos,
+                vel: Vec3::ZERO,
+                keep_out: safety.stale_radius,
+                cooperative: false,
+            },
+        })
     }
 
     /// Its flavour, once a heartbeat said.

@@ -1,6 +1,6 @@
 //! What a vehicle's telemetry says, checked: NaN or absurd values are reported, never stored.
 
-use mavlink::dialects::common::{MavAutopilot, MavLandedState, MavMessage, MavModeFlag};
+use mavlink::dialects::common::{MavAutopilot, MavFrame, MavLandedState, MavMessage, MavModeFlag};
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::autopilot::Flavour;
 use tokio::time::Instant;
@@ -28,12 +28,47 @@ pub struct Sample {
 pub struct Obstacles {
     /// When it arrived.
     pub at: Instant,
-    /// Bearing of bin 0 (deg clockwise from north) and bin width (deg).
+    /// Bearing of bin 0 (deg clockwise from north, or from the nose when `body`).
     pub offset_deg: f32,
     /// Bin width (deg).
     pub increment_deg: f32,
+    /// The bins turn with the vehicle (MAV_FRAME_BODY_FRD): bearings are from its nose.
+    /// Otherwise (MAV_FRAME_GLOBAL, the default, or LOCAL_NED) they are from north.
+    pub body: bool,
     /// Distances (m); `None` = no reading, `Some(f32::INFINITY)` = clear to max range.
     pub bins: Vec<Option<f32>>,
+}
+
+/// Readings older than this are not fused (s).
+pub const OBSTACLES_MAX_AGE_S: f32 = 0.5;
+
+impl Obstacles {
+    /// Folds this reading into range rays cast on the map (`ranges[k]` points `k * 360 /
+    /// len` degrees clockwise from north): each ray takes the nearer of the map and the
+    /// sensor bin it falls in, capped at `max_range`. A reading older than
+    /// [`OBSTACLES_MAX_AGE_S`], or a body-frame one without a known heading, changes
+    /// nothing.
+    pub fn fuse(&self, now: Instant, heading_deg: Option<f32>, ranges: &mut [f32], max_range: f32) {
+        if now.saturating_duration_since(self.at).as_secs_f32() > OBSTACLES_MAX_AGE_S
+            || self.bins.is_empty()
+        {
+            return;
+        }
+        let turn = match (self.body, heading_deg) {
+            (false, _) => 0.0,
+            (true, Some(h)) => h,
+            (true, None) => return,
+        };
+        let k = ranges.len();
+        for (ray, r) in ranges.iter_mut().enumerate() {
+            let bearing = ray as f32 * 360.0 / k as f32;
+            let rel = (bearing - turn - self.offset_deg).rem_euclid(360.0);
+            let bin = (rel / self.increment_deg).floor() as usize;
+            if let Some(Some(d)) = self.bins.get(bin) {
+                *r = r.min(d.min(max_range));
+            }
+        }
+    }
 }
 
 /// The latest checked telemetry of one vehicle.
@@ -59,6 +94,8 @@ pub struct Telemetry {
     pub home: Option<Vec3>,
     /// Last OBSTACLE_DISTANCE.
     pub obstacles: Option<Obstacles>,
+    /// Heading from GLOBAL_POSITION_INT.hdg (deg clockwise from north), when it is known.
+    pub heading_deg: Option<f32>,
     /// Last STATUSTEXT.
     pub last_text: Option<String>,
 }
@@ -134,6 +171,7 @@ impl Telemetry {
                     }
                 }
                 self.global = Some(Sample { at: now, pos, vel });
+                self.heading_deg = (g.hdg != u16::MAX).then(|| f32::from(g.hdg) * 0.01);
             }
             MavMessage::LOCAL_POSITION_NED(l) => {
                 let pos = check(
@@ -176,10 +214,12 @@ impl Telemetry {
                         d => Some(f32::from(d) * 0.01),
                     })
                     .collect();
+                let body = matches!(o.frame, MavFrame::MAV_FRAME_BODY_FRD);
                 self.obstacles = Some(Obstacles {
                     at: now,
                     offset_deg: o.angle_offset,
                     increment_deg: inc,
+                    body,
                     bins,
                 });
             }
@@ -228,5 +268,82 @@ mod tests {
         );
         t.update(&gpi(1e-5), Instant::now(), &frame).unwrap();
         assert!((t.global.unwrap().pos.x - 1.11).abs() < 0.02);
+    }
+
+    fn obstacle_distance(frame: MavFrame, bins: &[(usize, u16)]) -> MavMessage {
+        use mavlink::dialects::common::OBSTACLE_DISTANCE_DATA;
+        // 72 bins of 5 deg from bin 0 at 0 deg; 1001 (max + 1) = nothing within range.
+        let mut distances = [1001u16; 72];
+        for &(i, cm) in bins {
+            distances[i] = cm;
+        }
+        distances[71] = u16::MAX; // no reading there
+        MavMessage::OBSTACLE_DISTANCE(OBSTACLE_DISTANCE_DATA {
+            distances,
+            min_distance: 10,
+            max_distance: 1000,
+            increment: 5,
+            increment_f: 5.0,
+            frame,
+            ..Default::default()
+        })
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn obstacle_distance_shortens_the_rays_it_covers() {
+        let frame = GeoFrame::new(GeoOrigin::default());
+        let mut t = Telemetry::default();
+        // An obstacle 3 m away at 90 deg (bin 18), one 0.05 m away (below min_distance:
+        // not a reading) at 180 deg, in a north-aligned frame.
+        let m = obstacle_distance(MavFrame::MAV_FRAME_LOCAL_NED, &[(18, 300), (36, 5)]);
+        t.update(&m, Instant::now(), &frame).unwrap();
+        let o = t.obstacles.clone().unwrap();
+        assert!(!o.body);
+        // 16 rays (22.5 deg): ray 4 points east, ray 8 south, ray 12 west.
+        let mut r = [10.0f32; 16];
+        r[12] = 4.0; // the map sees something west
+        o.fuse(Instant::now(), None, &mut r, 10.0);
+        assert_eq!(r[4], 3.0, "east ray takes the sensor's 3 m");
+        assert_eq!(r[8], 10.0, "a reading below min_distance is no reading");
+        assert_eq!(r[12], 4.0, "the map's nearer obstacle stays");
+        assert!(
+            r.iter()
+                .enumerate()
+                .all(|(i, &d)| [4, 12].contains(&i) || d == 10.0)
+        );
+
+        // Stale readings are ignored.
+        tokio::time::advance(std::time::Duration::from_millis(600)).await;
+        let mut r = [10.0f32; 16];
+        o.fuse(Instant::now(), None, &mut r, 10.0);
+        assert!(r.iter().all(|&d| d == 10.0));
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn body_frame_obstacle_distance_turns_with_the_heading() {
+        let frame = GeoFrame::new(GeoOrigin::default());
+        let mut t = Telemetry::default();
+        // 2 m dead ahead of the nose (bin 0), in the body frame.
+        let m = obstacle_distance(MavFrame::MAV_FRAME_BODY_FRD, &[(0, 200)]);
+        t.update(&m, Instant::now(), &frame).unwrap();
+        let o = t.obstacles.clone().unwrap();
+        assert!(o.body);
+        let mut r = [10.0f32; 16];
+        o.fuse(Instant::now(), None, &mut r, 10.0);
+        assert!(r.iter().all(|&d| d == 10.0), "no heading: no fusion");
+        // The nose points east (hdg 9000 cdeg, from GLOBAL_POSITION_INT).
+        let o0 = GeoOrigin::default();
+        let gpi = MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            lat: (o0.lat * 1e7) as i32,
+            lon: (o0.lon * 1e7) as i32,
+            alt: (o0.alt * 1e3) as i32,
+            hdg: 9000,
+            ..Default::default()
+        });
+        t.update(&gpi, Instant::now(), &frame).unwrap();
+        assert_eq!(t.heading_deg, Some(90.0));
+        o.fuse(Instant::now(), t.heading_deg, &mut r, 10.0);
+        assert_eq!(r[4], 2.0, "ahead of an east-facing nose is east");
+        assert_eq!(r[0], 10.0, "north stays clear");
     }
 }

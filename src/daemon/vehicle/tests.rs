@@ -435,3 +435,39 @@ async fn a_crash_during_take_off_is_noticed() {
         v.phase
     );
 }
+
+#[tokio::test(start_paused = true)]
+async fn stale_or_lost_vehicles_are_inflated_static_obstacles() {
+    use crate::daemon::config::SafetyConfig;
+    let safety = SafetyConfig::default();
+    let (mut v, mut f) = configured().await;
+    assert_eq!(v.phase, Phase::Ready);
+    assert_eq!(
+        v.as_neighbour(Instant::now(), &safety),
+        None,
+        "on the ground it is no obstacle"
+    );
+    // Airborne and fresh: a moving neighbour at min_separation, not cooperative (not flying
+    // under the policy).
+    f.armed = true;
+    f.landed = MavLandedState::MAV_LANDED_STATE_IN_AIR;
+    f.pos = Vec3::new(11.0, 10.0, -3.0);
+    f.telemetry(&mut v);
+    let n = v.as_neighbour(Instant::now(), &safety).unwrap();
+    assert_eq!(n.keep_out, safety.min_separation);
+    assert!(!n.cooperative);
+    assert!((n.pos - f.pos).length() < 0.05, "{}", n.pos);
+    // Silent past the telemetry timeout: a static ball of the stale radius where it was.
+    advance(Duration::from_secs_f32(safety.telemetry_timeout_s + 0.1)).await;
+    let n = v.as_neighbour(Instant::now(), &safety).unwrap();
+    assert_eq!(n.keep_out, safety.stale_radius);
+    assert_eq!(n.vel, Vec3::ZERO);
+    assert!((n.pos - f.pos).length() < 0.05);
+    // Fresh again but its link was declared lost: still not trusted.
+    v.phase = Phase::LinkLost;
+    f.telemetry(&mut v);
+    assert_eq!(
+        v.as_neighbour(Instant::now(), &safety).unwrap().keep_out,
+        safety.stale_radius
+    );
+}
