@@ -374,3 +374,74 @@ pub fn flush_tlog(t: &Tlog) {
         let _ = w.flush();
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use swarmpilot_sitl::autopilot::wire::Scanned;
+
+    /// Heartbeats (type 18, compid 191) counted on a real UDP socket for `dur`, while the
+    /// control loop's health stamp is refreshed every 100 ms or not at all.
+    async fn heartbeats(
+        sock: &UdpSocket,
+        health: &watch::Sender<Instant>,
+        ticking: bool,
+        dur: Duration,
+    ) -> usize {
+        let mut scanner = Scanner::new(None);
+        let mut buf = vec![0u8; 2048];
+        let (mut n, end) = (0, Instant::now() + dur);
+        let mut tick = tokio::time::interval(Duration::from_millis(100));
+        loop {
+            tokio::select! {
+                _ = tokio::time::sleep_until(end) => return n,
+                _ = tick.tick() => if ticking {
+                    health.send_replace(Instant::now());
+                },
+                r = sock.recv_from(&mut buf) => {
+                    let (len, _) = r.unwrap();
+                    scanner.push(&buf[..len]);
+                    while let Some(s) = scanner.next_frame() {
+                        if let Scanned::Frame(f) = s
+                            && let MavMessage::HEARTBEAT(h) = &f.message
+                        {
+                            assert_eq!(h.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER);
+                            assert_eq!((f.header.system_id, f.header.component_id), (245, COMPID));
+                            n += 1;
+                        }
+                    }
+                    scanner.end_datagram();
+                }
+            }
+        }
+    }
+
+    #[tokio::test]
+    async fn heartbeat_stops_while_the_loop_hangs_and_resumes_after() {
+        let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let (in_tx, _in_rx) = mpsc::channel(16);
+        let (health, health_rx) = watch::channel(Instant::now());
+        let link = spawn(
+            0,
+            Endpoint::UdpOut(sock.local_addr().unwrap()),
+            245,
+            in_tx,
+            health_rx,
+            None,
+        );
+        let s = Duration::from_secs;
+        let alive = heartbeats(&sock, &health, true, s(3)).await;
+        assert!(
+            (2..=4).contains(&alive),
+            "{alive} heartbeats in 3 s of ticking"
+        );
+        // The loop hangs: at most the beat already due inside HEALTH_TIMEOUT, then silence.
+        let hung = heartbeats(&sock, &health, false, s(3)).await;
+        assert!(hung <= 1, "{hung} heartbeats while the loop hung");
+        let silent = heartbeats(&sock, &health, false, s(2)).await;
+        assert_eq!(silent, 0, "heartbeats while the loop stayed hung");
+        let back = heartbeats(&sock, &health, true, s(3)).await;
+        assert!(back >= 2, "{back} heartbeats after the loop came back");
+        link.task.abort();
+    }
+}
