@@ -1,5 +1,11 @@
 //! The policy runtime: a model folder (ONNX + model card) loaded with tract, its card
 //! checked against this build's task contract, its batch fixed to the swarm size.
+//!
+//! A model whose card has a `[split]` section (DTPPO and its ablations) runs as its two
+//! halves: the per-step spatial encoder and the temporal transformer + heads. Each step's
+//! code is kept and reused while it stays in an agent's window, so a tick encodes one step
+//! per agent instead of L. Reuse is exact: a code is reused only for a window step whose
+//! raw tokens equal those it was computed from.
 
 use std::path::{Path, PathBuf};
 
@@ -51,6 +57,19 @@ pub struct ModelCard {
     pub task_version: u32,
     /// Inputs and outputs.
     pub io: CardIo,
+    /// The two halves, when the model has them.
+    pub split: Option<CardSplit>,
+}
+
+/// `[split]`: the model's per-step encoder and per-window heads as files of their own.
+#[derive(Debug, Clone, Deserialize)]
+pub struct CardSplit {
+    /// `step [B, 1 + n, D] -> code [B, code_width]`.
+    pub encoder: String,
+    /// `codes [B, L, code_width], step_mask [B, L], ego [B, D] -> action [B, 3], value [B]`.
+    pub heads: String,
+    /// Width of one step's code.
+    pub code_width: usize,
 }
 
 /// The model's interface as the card states it.
@@ -70,8 +89,28 @@ pub struct Policy {
     pub card: ModelCard,
     batch: usize,
     window: [usize; 3],
-    plan: std::sync::Arc<TypedSimplePlan>,
+    engine: Engine,
     path: PathBuf,
+}
+
+enum Engine {
+    /// One graph over the whole window.
+    Full(Arc<TypedSimplePlan>),
+    /// Encoder + heads with the codes kept between calls.
+    Split(Box<Split>),
+}
+
+struct Split {
+    encoder: Arc<TypedSimplePlan>,
+    heads: Arc<TypedSimplePlan>,
+    width: usize,
+    /// The previous call's windows `[B][L][T * D]`, whose codes `[B][L][W]` are kept.
+    last_obs: Vec<f32>,
+    codes: Vec<f32>,
+    /// Whether `codes` holds a real step's code at `[b][j]`.
+    known: Vec<bool>,
+    /// Steps encoded so far (for tests and benchmarks).
+    encoded: u64,
 }
 
 impl std::fmt::Debug for Policy {
@@ -79,13 +118,24 @@ impl std::fmt::Debug for Policy {
         f.debug_struct("Policy")
             .field("card", &self.card.name)
             .field("batch", &self.batch)
+            .field("split", &matches!(self.engine, Engine::Split(_)))
             .finish()
     }
 }
 
 impl Policy {
-    /// Loads `dir/model.toml` and `dir/model.onnx` for `batch` agents.
+    /// Loads `dir/model.toml` and the model for `batch` agents: its split halves when the
+    /// card has them, else `dir/model.onnx`.
     pub fn load(dir: &Path, batch: usize) -> Result<Self, PolicyError> {
+        Self::load_with(dir, batch, true)
+    }
+
+    /// As [`Policy::load`], always from the one-graph `model.onnx` (for comparisons).
+    pub fn load_full(dir: &Path, batch: usize) -> Result<Self, PolicyError> {
+        Self::load_with(dir, batch, false)
+    }
+
+    fn load_with(dir: &Path, batch: usize, split: bool) -> Result<Self, PolicyError> {
         let card_path = dir.join("model.toml");
         let text = std::fs::read_to_string(&card_path).map_err(|e| PolicyError::Card {
             path: card_path.clone(),
@@ -118,30 +168,42 @@ impl Policy {
             });
         }
         let window = [expect[0] as usize, expect[1] as usize, expect[2] as usize];
-        let path = dir.join("model.onnx");
-        let fail = |e: TractError| PolicyError::Model {
-            path: path.clone(),
-            problem: format!("{e:#}"),
+        let [l, t, d] = window;
+        let (engine, path) = match card.split.clone().filter(|_| split) {
+            Some(sp) => {
+                let enc_path = dir.join(&sp.encoder);
+                let encoder = plan(&enc_path, &[vec![batch, t, d]])?;
+                let heads_path = dir.join(&sp.heads);
+                let heads = plan(
+                    &heads_path,
+                    &[
+                        vec![batch, l, sp.code_width],
+                        vec![batch, l],
+                        vec![batch, d],
+                    ],
+                )?;
+                let engine = Engine::Split(Box::new(Split {
+                    encoder,
+                    heads,
+                    width: sp.code_width,
+                    last_obs: vec![0.0; batch * l * t * d],
+                    codes: vec![0.0; batch * l * sp.code_width],
+                    known: vec![false; batch * l],
+                    encoded: 0,
+                }));
+                (engine, heads_path)
+            }
+            None => {
+                let path = dir.join("model.onnx");
+                let full = plan(&path, &[vec![batch, l, t, d], vec![batch, l]])?;
+                (Engine::Full(full), path)
+            }
         };
-        let plan = tract_onnx::onnx()
-            .model_for_path(&path)
-            .map_err(fail)?
-            .with_input_fact(
-                0,
-                f32::fact([batch, window[0], window[1], window[2]]).into(),
-            )
-            .map_err(fail)?
-            .with_input_fact(1, f32::fact([batch, window[0]]).into())
-            .map_err(fail)?
-            .into_optimized()
-            .map_err(fail)?
-            .into_runnable()
-            .map_err(fail)?;
         Ok(Self {
             card,
             batch,
             window,
-            plan,
+            engine,
             path,
         })
     }
@@ -151,32 +213,144 @@ impl Policy {
         self.batch
     }
 
+    /// Whether the model runs as its two halves with codes kept between calls.
+    pub fn is_split(&self) -> bool {
+        matches!(self.engine, Engine::Split(_))
+    }
+
+    /// Steps the split encoder has encoded so far (0 for a one-graph model).
+    pub fn encoded_steps(&self) -> u64 {
+        match &self.engine {
+            Engine::Split(s) => s.encoded,
+            Engine::Full(_) => 0,
+        }
+    }
+
     /// Runs one batch: `obs` is `[B][L][1 + n][D]` raw tokens, `mask` `[B][L]`; returns
     /// `([B][3] actions in [-1, 1], [B] values)`.
-    pub fn run(&self, obs: &[f32], mask: &[f32]) -> Result<(Vec<f32>, Vec<f32>), PolicyError> {
+    pub fn run(&mut self, obs: &[f32], mask: &[f32]) -> Result<(Vec<f32>, Vec<f32>), PolicyError> {
         let [l, t, d] = self.window;
+        let b = self.batch;
+        let path = self.path.clone();
         let fail = |e: TractError| PolicyError::Model {
-            path: self.path.clone(),
+            path: path.clone(),
             problem: format!("{e:#}"),
         };
-        let obs = Tensor::from_shape(&[self.batch, l, t, d], obs).map_err(fail)?;
-        let mask = Tensor::from_shape(&[self.batch, l], mask).map_err(fail)?;
-        let out = self
-            .plan
-            .run(tvec!(obs.into(), mask.into()))
-            .map_err(fail)?;
-        let action = out[0]
-            .to_plain_array_view::<f32>()
-            .map_err(fail)?
-            .iter()
-            .copied()
-            .collect();
-        let value = out[1]
-            .to_plain_array_view::<f32>()
-            .map_err(fail)?
-            .iter()
-            .copied()
-            .collect();
-        Ok((action, value))
+        if obs.len() != b * l * t * d || mask.len() != b * l {
+            return Err(PolicyError::Model {
+                path,
+                problem: format!(
+                    "{} obs floats and {} mask floats for a batch of {b} windows of [{l}, {t}, {d}]",
+                    obs.len(),
+                    mask.len()
+                ),
+            });
+        }
+        let out = match &mut self.engine {
+            Engine::Full(plan) => {
+                let obs = Tensor::from_shape(&[b, l, t, d], obs).map_err(fail)?;
+                let mask = Tensor::from_shape(&[b, l], mask).map_err(fail)?;
+                plan.run(tvec!(obs.into(), mask.into())).map_err(fail)?
+            }
+            Engine::Split(sp) => {
+                sp.refresh(obs, mask, [b, l, t, d]).map_err(fail)?;
+                let codes = Tensor::from_shape(&[b, l, sp.width], &sp.codes).map_err(fail)?;
+                let mask = Tensor::from_shape(&[b, l], mask).map_err(fail)?;
+                let step = t * d;
+                let ego: Vec<f32> = (0..b)
+                    .flat_map(|i| {
+                        let at = (i * l + l - 1) * step;
+                        obs[at..at + d].iter().copied()
+                    })
+                    .collect();
+                let ego = Tensor::from_shape(&[b, d], &ego).map_err(fail)?;
+                sp.heads
+                    .run(tvec!(codes.into(), mask.into(), ego.into()))
+                    .map_err(fail)?
+            }
+        };
+        let flat = |i: usize| -> Result<Vec<f32>, PolicyError> {
+            Ok(out[i]
+                .to_plain_array_view::<f32>()
+                .map_err(fail)?
+                .iter()
+                .copied()
+                .collect())
+        };
+        Ok((flat(0)?, flat(1)?))
     }
+}
+
+impl Split {
+    /// Brings `codes` up to date for the windows `obs`: a real step whose raw tokens equal
+    /// the previous call's next-newer step takes that step's code; every other real step
+    /// is encoded, `B` at a time. Padding steps get zeros (the heads ignore them).
+    fn refresh(&mut self, obs: &[f32], mask: &[f32], [b, l, t, d]: [usize; 4]) -> TractResult<()> {
+        let (step, w) = (t * d, self.width);
+        let mut codes = vec![0.0f32; b * l * w];
+        let mut known = vec![false; b * l];
+        let mut missing = Vec::new();
+        for i in 0..b {
+            for j in 0..l {
+                let slot = i * l + j;
+                if mask[slot] < 0.5 {
+                    continue;
+                }
+                let raw = &obs[slot * step..(slot + 1) * step];
+                let prev = slot + 1;
+                if j + 1 < l
+                    && self.known[prev]
+                    && self.last_obs[prev * step..(prev + 1) * step] == *raw
+                {
+                    codes[slot * w..(slot + 1) * w]
+                        .copy_from_slice(&self.codes[prev * w..(prev + 1) * w]);
+                    known[slot] = true;
+                } else {
+                    missing.push(slot);
+                }
+            }
+        }
+        for chunk in missing.chunks(b) {
+            let mut input = vec![0.0f32; b * step];
+            for (r, &slot) in chunk.iter().enumerate() {
+                input[r * step..(r + 1) * step]
+                    .copy_from_slice(&obs[slot * step..(slot + 1) * step]);
+            }
+            let out = self
+                .encoder
+                .run(tvec!(Tensor::from_shape(&[b, t, d], &input)?.into()))?;
+            let got = out[0].to_plain_array_view::<f32>()?;
+            let got = got
+                .as_slice()
+                .ok_or_else(|| anyhow::anyhow!("encoder output is not contiguous"))?;
+            for (r, &slot) in chunk.iter().enumerate() {
+                codes[slot * w..(slot + 1) * w].copy_from_slice(&got[r * w..(r + 1) * w]);
+                known[slot] = true;
+            }
+            self.encoded += chunk.len() as u64;
+        }
+        self.codes = codes;
+        self.known = known;
+        self.last_obs.copy_from_slice(obs);
+        Ok(())
+    }
+}
+
+/// A tract plan for the ONNX file at `path` with its inputs fixed to `shapes`.
+fn plan(path: &Path, shapes: &[Vec<usize>]) -> Result<Arc<TypedSimplePlan>, PolicyError> {
+    let fail = |e: TractError| PolicyError::Model {
+        path: path.to_path_buf(),
+        problem: format!("{e:#}"),
+    };
+    let mut model = tract_onnx::onnx().model_for_path(path).map_err(fail)?;
+    for (i, shape) in shapes.iter().enumerate() {
+        model = model
+            .with_input_fact(i, f32::fact(shape.as_slice()).into())
+            .map_err(fail)?;
+    }
+    model
+        .into_optimized()
+        .map_err(fail)?
+        .into_runnable()
+        .map_err(fail)
 }

@@ -57,7 +57,7 @@ fn every_model_reproduces_its_pytorch_fixture_with_tract() {
     assert!(!dirs.is_empty(), "at least the golden fixture model exists");
     for dir in dirs {
         let f = fixture(&dir);
-        let p = Policy::load(&dir, f.batch).unwrap_or_else(|e| panic!("{e}"));
+        let mut p = Policy::load(&dir, f.batch).unwrap_or_else(|e| panic!("{e}"));
         let (action, value) = p.run(&f.obs, &f.mask).unwrap();
         let worst = action
             .iter()
@@ -127,4 +127,77 @@ fn a_card_for_another_contract_version_is_refused_clearly() {
             .contains("cannot read")
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Slides every window by one step: the oldest drops out, `new[i]` (one step of raw tokens)
+/// comes in as agent `i`'s current step.
+fn slide(obs: &mut [f32], mask: &mut [f32], new: &[Vec<f32>], l: usize) {
+    let step = new[0].len();
+    for (i, s) in new.iter().enumerate() {
+        let w = &mut obs[i * l * step..(i + 1) * l * step];
+        w.copy_within(step.., 0);
+        w[(l - 1) * step..].copy_from_slice(s);
+        let m = &mut mask[i * l..(i + 1) * l];
+        m.copy_within(1.., 0);
+        m[l - 1] = 1.0;
+    }
+}
+
+#[test]
+fn split_models_reuse_step_codes_and_match_the_one_graph_model() {
+    let mut checked = 0;
+    for dir in model_dirs() {
+        let f = fixture(&dir);
+        let b = f.batch;
+        let mut split = Policy::load(&dir, b).unwrap();
+        if !split.is_split() {
+            continue;
+        }
+        let mut full = Policy::load_full(&dir, b).unwrap();
+        assert!(!full.is_split());
+        let l = f.mask.len() / b;
+        let step = f.obs.len() / (b * l);
+        // New steps: the fixture's recorded current steps, rotated among the agents.
+        let recorded: Vec<Vec<f32>> = (0..b)
+            .map(|i| f.obs[((i * l) + l - 1) * step..(i * l + l) * step].to_vec())
+            .collect();
+        let (mut obs, mut mask) = (f.obs.clone(), f.mask.clone());
+        for tick in 0..2 * l {
+            let before = split.encoded_steps();
+            let (a1, v1) = split.run(&obs, &mask).unwrap();
+            let (a2, v2) = full.run(&obs, &mask).unwrap();
+            let worst = a1
+                .iter()
+                .zip(&a2)
+                .chain(v1.iter().zip(&v2))
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
+            assert!(
+                worst < 1e-4,
+                "{} tick {tick}: split and one-graph differ by {worst}",
+                dir.display()
+            );
+            let encoded = split.encoded_steps() - before;
+            if tick == 0 {
+                let real = mask.iter().filter(|&&m| m > 0.5).count() as u64;
+                assert_eq!(encoded, real, "the first call encodes every real step");
+            } else {
+                assert_eq!(encoded, b as u64, "tick {tick}: one new step per agent");
+            }
+            let new: Vec<Vec<f32>> = (0..b)
+                .map(|i| recorded[(i + tick + 1) % b].clone())
+                .collect();
+            slide(&mut obs, &mut mask, &new, l);
+            if tick == l {
+                // Agent 0 starts a new episode: only its current step is real.
+                obs[..(l - 1) * step].fill(0.0);
+                mask[..l - 1].fill(0.0);
+            }
+        }
+        checked += 1;
+    }
+    assert!(
+        checked >= 2,
+        "the shipped DTPPO and the tiny fixture are split models"
+    );
 }

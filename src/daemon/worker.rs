@@ -52,7 +52,7 @@ impl std::fmt::Debug for Worker {
 impl Worker {
     /// Loads the model (card checked) for `batch` drones and starts the thread.
     pub fn start(dir: &std::path::Path, batch: usize) -> Result<Self, PolicyError> {
-        let policy = Policy::load(dir, batch)?;
+        let mut policy = Policy::load(dir, batch)?;
         let model = policy.card.name.clone();
         // One request in the queue at most: a busy worker makes `submit` refuse, not queue.
         let (tx, rx) = sync_channel::<Request>(1);

@@ -42,6 +42,76 @@ class Deployed(nn.Module):
         return mean, value * self.net.ret_var.sqrt() + self.net.ret_mean
 
 
+def last_query(enc: nn.TransformerEncoder, x: torch.Tensor, pad: torch.Tensor, at: int) -> torch.Tensor:
+    """`enc(x)[:, at]` without computing the other positions' outputs in the last layer:
+    every layer but the last runs in full (later layers attend to all positions), the last
+    only for the query at `at`. The same numbers as the full encoder, a fraction of its
+    last layer's cost."""
+    layers = list(enc.layers)
+    for layer in layers[:-1]:
+        x = layer(x, src_key_padding_mask=pad)
+    last = layers[-1]
+    assert not last.norm_first and enc.norm is None, "post-norm layers without a final norm"
+    q = x[:, at: at + 1]
+    h = last.norm1(q + last.self_attn(q, x, x, key_padding_mask=pad, need_weights=False)[0])
+    h = last.norm2(h + last.linear2(last.activation(last.linear1(h))))
+    return h[:, 0]
+
+
+class Encoder(nn.Module):
+    """DTPPO's per-step half: one step's raw tokens [B, 1+n, D] -> spatial code [B, W].
+    A runtime that keeps each step's code needs only this once per step, not L times."""
+
+    def __init__(self, net: DTPPO):
+        super().__init__()
+        self.net = net
+
+    def forward(self, step: torch.Tensor):
+        net = self.net
+        if not net.spatial_kind:
+            return net.encode_step(step)
+        # As encode_step, reading only the ego slot's output.
+        pad = torch.cat([torch.zeros_like(step[:, :1, 0], dtype=torch.bool), step[:, 1:, 0] < 0.5], 1)
+        return last_query(net.spatial, net.embed(net.norm(step)), pad, 0)
+
+
+class Heads(nn.Module):
+    """DTPPO's per-window half: codes [B, L, W] (oldest first), step_mask [B, L], the
+    current raw ego token [B, D] -> action [B, 3], value [B]. Codes of masked steps are
+    ignored (any finite value gives the same output)."""
+
+    def __init__(self, net: DTPPO):
+        super().__init__()
+        self.net = net
+
+    def forward(self, codes: torch.Tensor, step_mask: torch.Tensor, ego: torch.Tensor):
+        net = self.net
+        if net.temporal_kind != "transformer":
+            mean, value, _ = net.heads(codes, step_mask, ego)
+        else:
+            # As net.heads, reading only the current step's output.
+            h = last_query(net.temporal, codes + net.pos, step_mask < 0.5, codes.shape[1] - 1)
+            z = torch.cat([h, net.norm(ego)], -1) if net.residual else h
+            mean, value = torch.tanh(net.actor(z)), net.critic(z).squeeze(-1)
+        return mean, value * net.ret_var.sqrt() + net.ret_mean
+
+
+def export_split(model: Deployed, obs: np.ndarray, mask: np.ndarray, out: Path) -> None:
+    """encoder.onnx + heads.onnx beside model.onnx (same weights, same outputs)."""
+    net = model.net
+    b, l, t, d = obs.shape
+    ob = torch.from_numpy(obs)
+    with torch.no_grad():
+        codes = net.encode_step(ob.reshape(b * l, t, d)).reshape(b, l, -1)
+    torch.onnx.export(Encoder(net).eval(), (ob[:, -1],), str(out / "encoder.onnx"), input_names=["step"],
+                      output_names=["code"], opset_version=17,
+                      dynamic_axes={"step": {0: "batch"}, "code": {0: "batch"}}, dynamo=False)
+    torch.onnx.export(Heads(net).eval(), (codes, torch.from_numpy(mask), ob[:, -1, 0]), str(out / "heads.onnx"),
+                      input_names=["codes", "step_mask", "ego"], output_names=["action", "value"], opset_version=17,
+                      dynamic_axes={k: {0: "batch"} for k in ("codes", "step_mask", "ego", "action", "value")},
+                      dynamo=False)
+
+
 class DeployedMAPPO(nn.Module):
     """MAPPO: the actor's mean on the latest step; value zeros (the centralised critic needs
     every drone of the environment, which one drone's window does not hold)."""
@@ -123,13 +193,20 @@ def main(argv=None) -> None:
                       input_names=["obs", "step_mask"], output_names=["action", "value"], opset_version=17,
                       dynamic_axes={"obs": {0: "batch"}, "step_mask": {0: "batch"}, "action": {0: "batch"}, "value": {0: "batch"}},
                       dynamo=False)
+    split = isinstance(model, Deployed)
+    if split:
+        export_split(model, obs, mask, out)
+    else:
+        for f in ("encoder.onnx", "heads.onnx"):
+            (out / f).unlink(missing_ok=True)
     fixture = {"obs": _floats(obs), "obs_shape": list(obs.shape), "step_mask": _floats(mask),
                "step_mask_shape": list(mask.shape), "action": _floats(action.numpy()), "action_shape": list(action.shape),
                "value": _floats(value.numpy()), "value_shape": list(value.shape)}
     (out / "fixture.json").write_text(json.dumps(fixture))
     progress = Path(a.progress) if a.progress else Path(checkpoint).with_name("progress.csv")
     write_card(out, ck, layout, obs.shape, progress if progress.exists() else None,
-               json.loads(Path(a.eval_json).read_text()) if a.eval_json else None)
+               json.loads(Path(a.eval_json).read_text()) if a.eval_json else None,
+               code_width=ck["args"]["width"] if split else None)
     print(f"exported {checkpoint} -> {out}")
 
 
@@ -169,7 +246,8 @@ def evaluation_lines(ev: dict) -> list:
     return lines
 
 
-def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | None = None, ev: dict | None = None) -> None:
+def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | None = None, ev: dict | None = None,
+               code_width: int | None = None) -> None:
     a = ck["args"]
     script = "offpolicy" if a["algo"] in ("maddpg", "mardpg") else "train"
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
@@ -195,6 +273,9 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         "value_shape = [-1]",
         'note = "obs is raw (unnormalised) tokens, oldest step first; step_mask is 1 for steps of the current episode; action is in [-1, 1] (the task contract maps it to m/s)"',
         *([f'value_note = "{VALUE_NOTES[a["algo"]]}"'] if a["algo"] in VALUE_NOTES else []),
+        *(["", "[split]", 'encoder = "encoder.onnx"', 'heads = "heads.onnx"', f"code_width = {code_width}",
+           'note = "the same network as model.onnx in two halves: encoder maps one step [B, 1+n, D] to a code [B, code_width]; heads maps codes [B, L, code_width], step_mask [B, L] and the current ego token [B, D] to action and value. A runtime that keeps each step\'s code encodes one step per tick instead of L."']
+          if code_width else []),
         "",
         "[training]",
         f"scenes = {json.dumps(a['scenes'])}",

@@ -77,3 +77,12 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path):
     card = (out / "model.toml").read_text()
     assert "task_version = 1\n" in card and "obs_shape = [-1, 20, 5, 31]" in card
     assert 'command = "python -m tools.trainer.train' in card
+    # The split halves give the same answer: encode every real step once, then the heads.
+    enc = ort.InferenceSession(str(out / "encoder.onnx"))
+    heads = ort.InferenceSession(str(out / "heads.onnx"))
+    b, l, t, d = obs.shape
+    codes = enc.run(None, {"step": obs.reshape(b * l, t, d)})[0].reshape(b, l, -1)
+    codes[mask < 0.5] = 123.0  # masked steps' codes must not matter
+    a2, v2 = heads.run(None, {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0]})
+    assert np.abs(a2 - action).max() < 1e-5 and np.abs(v2 - value).max() < 1e-4
+    assert '[split]' in card and f"code_width = {codes.shape[-1]}" in card
