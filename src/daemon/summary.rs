@@ -31,6 +31,15 @@ pub struct DroneSummary {
     pub min_clearance_m: Option<f32>,
     /// Contacts with obstacles or drones (by the map and telemetry).
     pub contacts: u32,
+    /// Of which with obstacles or the arena bounds.
+    pub contacts_obstacle: u32,
+    /// Of which with other drones.
+    pub contacts_drone: u32,
+    /// The task contract's reward terms summed over the policy flight, in buffer order
+    /// (progress, goal, collision, free_space, time), as the simulator would have paid them.
+    pub reward_terms: [f32; 5],
+    /// Their sum: the paper's episode return.
+    pub episode_return: f32,
     /// Safety-layer interventions.
     pub interventions: Interventions,
     /// Velocity setpoints sent under the policy.

@@ -87,8 +87,14 @@ struct Track {
     start: Option<Vec3>,
     min_sep: Option<f32>,
     min_clear: Option<f32>,
-    contacts: u32,
-    touching: bool,
+    /// New contacts with obstacles or the arena bounds, and with other drones (a contact
+    /// lasting several ticks counts once, as in the simulator).
+    contacts_obstacle: u32,
+    contacts_drone: u32,
+    touching_obstacle: bool,
+    touching_drone: bool,
+    /// Reward terms summed over the flight (the task contract's, from telemetry).
+    reward: [f32; RewardTerms::COUNT],
     interventions: Interventions,
     policy_setpoints: u32,
     trail: Vec<Vec3>,
@@ -171,8 +177,11 @@ pub async fn run(
                 start: None,
                 min_sep: None,
                 min_clear: None,
-                contacts: 0,
-                touching: false,
+                contacts_obstacle: 0,
+                contacts_drone: 0,
+                touching_obstacle: false,
+                touching_drone: false,
+                reward: [0.0; RewardTerms::COUNT],
                 interventions: Interventions::default(),
                 policy_setpoints: 0,
                 trail: Vec::new(),
@@ -585,10 +594,12 @@ impl Swarm {
                 .iter()
                 .enumerate()
                 .any(|(j, o)| j != i && o.visible && o.pos.distance(p) < 2.0 * DRONE_RADIUS);
-            let touching = obstacle || drone;
-            let new_contact = touching && !self.tracks[i].touching;
-            self.tracks[i].touching = touching;
-            self.tracks[i].contacts += u32::from(new_contact);
+            let t = &mut self.tracks[i];
+            let new_obstacle = obstacle && !t.touching_obstacle;
+            let new_drone = drone && !t.touching_drone;
+            (t.touching_obstacle, t.touching_drone) = (obstacle, drone);
+            t.contacts_obstacle += u32::from(new_obstacle);
+            t.contacts_drone += u32::from(new_drone);
             if let Some(prev) = self.prev_dist[i] {
                 let min_range = self.ranges[i * k..(i + 1) * k]
                     .iter()
@@ -598,9 +609,12 @@ impl Swarm {
                     &w,
                     prev - dist,
                     dist < self.task.goal_radius,
-                    u32::from(new_contact),
+                    u32::from(new_obstacle) + u32::from(new_drone),
                     min_range / max_range,
                 );
+                for (sum, x) in self.tracks[i].reward.iter_mut().zip(terms.to_array()) {
+                    *sum += x;
+                }
                 self.last_reward[i] = terms.total();
                 views[i].last_reward = self.last_reward[i];
             }
@@ -796,7 +810,11 @@ impl Swarm {
                 straight_line_m: t.start.map(|s| s.distance(v.cfg.goal)),
                 min_separation_m: t.min_sep,
                 min_clearance_m: t.min_clear,
-                contacts: t.contacts,
+                contacts: t.contacts_obstacle + t.contacts_drone,
+                contacts_obstacle: t.contacts_obstacle,
+                contacts_drone: t.contacts_drone,
+                reward_terms: t.reward,
+                episode_return: t.reward.iter().sum(),
                 interventions: t.interventions,
                 policy_setpoints: t.policy_setpoints,
                 recoveries: v.recoveries,
