@@ -426,7 +426,68 @@ fn the_command_writes_json_csv_and_markdown_and_refuses_bad_models() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("neither a model folder"), "{err}");
-    let out = swarmpilot(&["eval", "--model", "zero", "--via-mavlink"]);
+    let out = swarmpilot(&["eval", "--model", "zero", "--via-mavlink", "1"]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("needs the daemon"));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("built-in controllers run on the core only")
+    );
+}
+
+#[test]
+fn via_mavlink_flies_the_same_episode_through_the_sitl_and_the_daemon() {
+    // One episode of 2 drones in a small forest, on the core and end to end over loopback.
+    let dir = std::env::temp_dir().join(format!("swarmpilot-eval-mav-{}", std::process::id()));
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/mappo");
+    let out = swarmpilot(&[
+        "eval",
+        "--model",
+        model.to_str().unwrap(),
+        "--scenes",
+        "forest",
+        "--densities",
+        "25",
+        "--arena",
+        "40",
+        "--drones",
+        "2",
+        "--episodes",
+        "1",
+        "--via-mavlink",
+        "1",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = std::fs::read_to_string(dir.join("via-mavlink/comparison.md")).unwrap();
+    assert!(
+        table.contains("| core |") && table.contains("| MAVLink |"),
+        "{table}"
+    );
+    let core: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("eval.json")).unwrap()).unwrap();
+    let mav: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("via-mavlink/eval.json")).unwrap())
+            .unwrap();
+    assert_eq!(mav["episodes_per_cell"], 1);
+    let cell = &mav["cells"][0];
+    assert_eq!(cell["summary"]["drone_episodes"], 2);
+    assert!(
+        cell["agent_steps"].as_u64().unwrap() > 50,
+        "the drones flew under the policy"
+    );
+    // Both backends fly this easy episode to the goals, and the daemon's reward bookkeeping
+    // (the contract's terms, from telemetry) pays the goal bonus as the core does.
+    for r in [&core, &mav] {
+        let s = &r["cells"][0]["summary"];
+        assert_eq!(s["success_rate"]["mean"], 1.0, "{s}");
+        assert!(s["episode_return"]["mean"].as_f64().unwrap() > 100.0, "{s}");
+    }
+    let episodes = std::fs::read_to_string(dir.join("via-mavlink/episodes.csv")).unwrap();
+    assert_eq!(episodes.lines().count(), 1 + 2);
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -62,13 +62,19 @@ pub fn rig(spec: &DemoSpec, autopilot: AutopilotConfig) -> anyhow::Result<Rig> {
         arena: Arena::square(spec.arena),
         ..SceneSpec::new(spec.scene, spec.density, spec.drones, spec.seed)
     })?;
+    rig_for(scene, spec, autopilot)
+}
+
+/// As [`rig`], for a given scene (its drones; `spec`'s scene fields are not used).
+pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> anyhow::Result<Rig> {
+    let drones = scene.drones();
     std::fs::create_dir_all(&spec.out_dir)
         .with_context(|| format!("cannot create {}", spec.out_dir.display()))?;
     let scene_path = spec.out_dir.join("demo-scene.toml");
     file::save(&scene, &scene_path)?;
     let host: std::net::IpAddr = [127, 0, 0, 1].into();
     // Telemetry goes to the discard port until the daemon speaks; then to the daemon.
-    let endpoints = (0..spec.drones)
+    let endpoints = (0..drones)
         .map(|_| match spec.flavour {
             Flavour::Px4 => SitlEndpoint::Udp {
                 bind: SocketAddr::new(host, 0),

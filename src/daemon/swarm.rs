@@ -582,8 +582,11 @@ impl Swarm {
                 views[i].last_reward = 0.0;
                 self.tracks[i].start = Some(views[i].pos);
             }
+            // The step that reached the goal ends the flight; it is still paid (the bonus).
+            let just_arrived =
+                self.was_flying[i] && !flying && self.vehicles[i].arrived_at.is_some();
             self.was_flying[i] = flying;
-            if !flying {
+            if !flying && !just_arrived {
                 continue;
             }
             let p = views[i].pos;

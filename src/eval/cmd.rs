@@ -55,10 +55,11 @@ pub struct EvalArgs {
     /// (default: runs/eval/<model>/).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Fly through the MAVLink SITL and the daemon instead of the simulator core
-    /// (not available yet: it needs the daemon).
-    #[arg(long)]
-    pub via_mavlink: bool,
+    /// Also fly the first N episodes of every cell through the whole stack (the built-in
+    /// MAVLink SITL on loopback and the daemon, in real time) and set their metrics beside
+    /// the core's for the same episodes; written to OUT/via-mavlink/.
+    #[arg(long, value_name = "N")]
+    pub via_mavlink: Option<usize>,
 }
 
 fn parse_scenes(s: &str) -> Result<SceneList, String> {
@@ -84,11 +85,9 @@ fn parse_scenes(s: &str) -> Result<SceneList, String> {
 impl EvalSettings {
     /// Validates the `eval` flags.
     pub fn from_args(a: &EvalArgs) -> Result<Self, EvalError> {
-        if a.via_mavlink {
+        if a.via_mavlink == Some(0) {
             return Err(EvalError::Settings(
-                "--via-mavlink needs the daemon (issue 5), which has not landed; \
-                 without the flag the episodes fly on the simulator core"
-                    .into(),
+                "--via-mavlink N needs N >= 1 episodes per cell".into(),
             ));
         }
         if a.episodes == 0 || a.drones == 0 {
@@ -159,8 +158,24 @@ pub fn command(a: &EvalArgs) -> anyhow::Result<()> {
     ));
     let report = super::run(&s, &bar).context("evaluation failed")?;
     bar.finish_and_clear();
-    let written = report.write_to(&out)?;
+    let mut written = report.write_to(&out)?;
     print!("{}", report.markdown());
+    if let Some(n) = a.via_mavlink {
+        eprintln!(
+            "flying {n} episode(s) per cell through the MAVLink SITL and the daemon (real time)"
+        );
+        bar.reset();
+        let mav = super::mavlink::run(&s, n, &bar).context("evaluation via MAVLink failed")?;
+        bar.finish_and_clear();
+        let dir = out.join("via-mavlink");
+        written.extend(mav.write_to(&dir)?);
+        let table = super::mavlink::comparison(&report, &mav);
+        let path = dir.join("comparison.md");
+        std::fs::write(&path, &table)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        written.push(path);
+        print!("{table}");
+    }
     let names: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
     eprintln!("wrote {}", names.join(", "));
     Ok(())

@@ -18,6 +18,7 @@
 pub mod cell;
 pub mod cmd;
 pub mod controller;
+pub mod mavlink;
 pub mod report;
 pub mod runner;
 

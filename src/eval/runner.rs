@@ -148,11 +148,8 @@ fn worker(
 
 /// Flies episode `e` of cell `c` on the simulator core.
 //
-// TODO(issue 6, --via-mavlink): the same episode flown end to end through the daemon (issue
-// 5) against `swarmpilot sitl` belongs here as a second backend: spawn the SITL on the
-// episode's scene (`cell.scene_for`) with `seeds.env`, point the daemon's links at it with
-// this controller's model, and collect the same `DroneEpisode` records from the SITL's
-// vehicles. The core backend below is the reference that one will be compared with.
+// The same episodes flown end to end through the SITL and the daemon are in `mavlink.rs`;
+// this core backend is the reference they are compared with.
 fn fly_episode(
     s: &EvalSettings,
     task: &Arc<TaskConfig>,

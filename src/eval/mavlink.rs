@@ -1,0 +1,196 @@
+//! `eval --via-mavlink N`: episodes flown through the whole stack (the built-in MAVLink SITL
+//! on loopback and the daemon), summarised like the simulator-core episodes, and set beside
+//! the same episodes flown on the core.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use swarmpilot_sitl::autopilot::{AutopilotConfig, Flavour};
+use swarmpilot_sitl::scene::SceneKind;
+use swarmpilot_sitl::task::{DroneEpisode, Outcome};
+
+use super::report::{EvalReport, Throughput};
+use super::runner::EvalSettings;
+use super::{Controller, EvalError};
+use crate::daemon::config::{Config, RerunMode, RerunSection};
+use crate::daemon::demo::{DemoSpec, rig_for};
+use crate::daemon::summary::DroneSummary;
+use crate::daemon::{Bound, Control, run_blocking};
+use crate::policy::ModelCard;
+
+/// Flies the first `n` episodes of every cell (same scenes and airframe seeds as the core's)
+/// through the SITL and the daemon, one after another in real time, and reports them.
+pub fn run(
+    s: &EvalSettings,
+    n: usize,
+    progress: &indicatif::ProgressBar,
+) -> Result<EvalReport, EvalError> {
+    let Controller::Model(dir) = &s.controller else {
+        return Err(EvalError::Settings(
+            "--via-mavlink flies a model folder through the daemon; built-in controllers run on the core only".into(),
+        ));
+    };
+    let card: ModelCard = toml::from_str(
+        &std::fs::read_to_string(dir.join("model.toml"))
+            .map_err(|e| EvalError::Settings(format!("{}: {e}", dir.display())))?,
+    )
+    .map_err(|e| EvalError::Settings(format!("{}: {e}", dir.join("model.toml").display())))?;
+    let n = n.min(s.episodes);
+    progress.set_length((s.cells.len() * n) as u64);
+    let t0 = Instant::now();
+    let tmp = std::env::temp_dir().join(format!("swarmpilot-via-mavlink-{}", std::process::id()));
+    let mut per_cell = Vec::with_capacity(s.cells.len());
+    let mut cell_steps = Vec::with_capacity(s.cells.len());
+    for (c, cell) in s.cells.iter().enumerate() {
+        let mut episodes = Vec::with_capacity(n);
+        let mut steps = 0u64;
+        for e in 0..n {
+            let seeds = cell.seeds(s.seed, e);
+            let scene = cell.scene_for(&seeds, s.drones)?;
+            let spec = DemoSpec {
+                scene: cell.kind().unwrap_or(SceneKind::Empty),
+                density: cell.density().unwrap_or(0.0),
+                drones: s.drones,
+                arena: scene.arena.size_x,
+                seed: seeds.env,
+                flavour: Flavour::Px4,
+                model: dir.clone(),
+                out_dir: tmp.join(format!("c{c}-e{e}")),
+                rerun: Some(RerunSection {
+                    mode: RerunMode::Off,
+                    url: None,
+                    path: None,
+                }),
+            };
+            let fail = |e: anyhow::Error| {
+                EvalError::Settings(format!("via MAVLink, {} episode {e}", cell.label))
+            };
+            let rig = rig_for((*scene).clone(), &spec, AutopilotConfig::default()).map_err(fail)?;
+            let mut file = rig.file.clone();
+            file.daemon.tlog = None;
+            file.daemon.summary = None;
+            // The core's episode limit, plus the take-off the core does not fly.
+            file.daemon.mission_timeout_s = s.task.max_steps as f32 * s.task.policy_dt + 30.0;
+            let cfg = Config::resolve(file, std::path::Path::new("<eval --via-mavlink>"))
+                .map_err(|e| fail(e.into()))?;
+            let summary = run_blocking(
+                cfg,
+                Arc::new(Control::default()),
+                Arc::new(Bound::default()),
+            )
+            .map_err(fail)?;
+            rig.sitl.stop();
+            let records: Vec<DroneEpisode> = summary
+                .drones
+                .iter()
+                .enumerate()
+                .map(|(i, d)| record(d, c, e, i, cell.kind(), cell.density(), seeds.scene, s))
+                .collect();
+            steps += records.iter().map(|r| u64::from(r.steps)).sum::<u64>();
+            episodes.push(records);
+            progress.inc(1);
+        }
+        per_cell.push(episodes);
+        cell_steps.push(steps);
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+    let flown = EvalSettings {
+        episodes: n,
+        ..s.clone()
+    };
+    let seconds = t0.elapsed().as_secs_f64();
+    let agent_steps = cell_steps.iter().sum();
+    Ok(EvalReport::new(
+        &flown,
+        Some(&card),
+        &per_cell,
+        &cell_steps,
+        Throughput::new(seconds, s.cells.len() * n, agent_steps, 0.0, 1),
+    ))
+}
+
+/// A daemon's per-drone summary as the simulator's episode record. A drone that never
+/// flew under the policy counts as timed out with nothing flown.
+#[allow(clippy::too_many_arguments)]
+fn record(
+    d: &DroneSummary,
+    cell: usize,
+    episode: usize,
+    drone: usize,
+    kind: Option<SceneKind>,
+    density: Option<f32>,
+    scene_seed: u64,
+    s: &EvalSettings,
+) -> DroneEpisode {
+    let [progress, goal, collision, free_space, time] = d.reward_terms;
+    DroneEpisode {
+        env: cell as u32,
+        episode: episode as u64,
+        drone: drone as u32,
+        kind,
+        density,
+        scene_seed: Some(scene_seed),
+        outcome: if d.reached_goal {
+            Outcome::Reached
+        } else if d.final_phase == "aborted" {
+            Outcome::Crashed
+        } else {
+            Outcome::TimedOut
+        },
+        steps: d.policy_setpoints,
+        episode_return: d.episode_return,
+        progress,
+        goal,
+        collision_penalty: -collision,
+        free_space,
+        time,
+        collisions_obstacle: d.contacts_obstacle,
+        collisions_drone: d.contacts_drone,
+        time_to_goal: d.time_to_goal_s,
+        path_length: d.path_length_m,
+        // The core measures to the goal sphere, not its centre.
+        straight_line: d
+            .straight_line_m
+            .map_or(0.0, |l| (l - s.task.goal_radius).max(0.0)),
+        min_separation: d.min_separation_m.unwrap_or(f32::INFINITY),
+        repaired_actions: d.interventions.non_finite,
+    }
+}
+
+/// A markdown table of the same episodes flown on the core and through MAVLink, cell by
+/// cell: what the bench measures beside what the daemon flies.
+pub fn comparison(core: &EvalReport, mav: &EvalReport) -> String {
+    let mut out = String::from(
+        "\n### Simulator core vs. through MAVLink (same scenes and seeds)\n\n\
+         | scene | backend | episodes | success | obstacle coll. | drone coll. | time to goal s | path ratio | return |\n\
+         |---|---|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    let n = mav.episodes_per_cell;
+    for (c, m) in core.cells.iter().zip(&mav.cells) {
+        // The core's first n episodes: the ones flown again through MAVLink.
+        let mut eps: Vec<Vec<DroneEpisode>> = vec![Vec::new(); n];
+        for r in c.records.iter().filter(|r| (r.episode as usize) < n) {
+            eps[r.episode as usize].push(*r);
+        }
+        let groups: Vec<&[DroneEpisode]> = eps.iter().map(Vec::as_slice).collect();
+        let core_n = swarmpilot_sitl::task::Summary::of_episodes(&groups);
+        for (label, sm) in [("core", &core_n), ("MAVLink", &m.summary)] {
+            let f = |e: &swarmpilot_sitl::task::Estimate, p: usize| {
+                format!("{:.p$} ± {:.p$}", e.mean, e.ci95, p = p)
+            };
+            out += &format!(
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                c.scene,
+                label,
+                n,
+                f(&sm.success_rate, 2),
+                f(&sm.obstacle_collision_rate, 2),
+                f(&sm.drone_collision_rate, 2),
+                f(&sm.time_to_goal, 1),
+                f(&sm.path_ratio, 2),
+                f(&sm.episode_return, 1),
+            );
+        }
+    }
+    out
+}
