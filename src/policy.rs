@@ -94,8 +94,8 @@ pub struct Policy {
 }
 
 enum Engine {
-    /// One graph over the whole window.
-    Full(Arc<TypedSimplePlan>),
+    /// One graph over the whole window, and its input names in order.
+    Full(Arc<TypedSimplePlan>, Vec<String>),
     /// Encoder + heads with the codes kept between calls.
     Split(Box<Split>),
 }
@@ -103,6 +103,8 @@ enum Engine {
 struct Split {
     encoder: Arc<TypedSimplePlan>,
     heads: Arc<TypedSimplePlan>,
+    /// The heads' input names in order (`ego` is absent without the residual link).
+    heads_inputs: Vec<String>,
     width: usize,
     /// The previous call's windows `[B][L][T * D]`, whose codes `[B][L][W]` are kept.
     last_obs: Vec<f32>,
@@ -172,19 +174,20 @@ impl Policy {
         let (engine, path) = match card.split.clone().filter(|_| split) {
             Some(sp) => {
                 let enc_path = dir.join(&sp.encoder);
-                let encoder = plan(&enc_path, &[vec![batch, t, d]])?;
+                let (encoder, _) = plan(&enc_path, &[("step", vec![batch, t, d])])?;
                 let heads_path = dir.join(&sp.heads);
-                let heads = plan(
+                let (heads, heads_inputs) = plan(
                     &heads_path,
                     &[
-                        vec![batch, l, sp.code_width],
-                        vec![batch, l],
-                        vec![batch, d],
+                        ("codes", vec![batch, l, sp.code_width]),
+                        ("step_mask", vec![batch, l]),
+                        ("ego", vec![batch, d]),
                     ],
                 )?;
                 let engine = Engine::Split(Box::new(Split {
                     encoder,
                     heads,
+                    heads_inputs,
                     width: sp.code_width,
                     last_obs: vec![0.0; batch * l * t * d],
                     codes: vec![0.0; batch * l * sp.code_width],
@@ -195,8 +198,11 @@ impl Policy {
             }
             None => {
                 let path = dir.join("model.onnx");
-                let full = plan(&path, &[vec![batch, l, t, d], vec![batch, l]])?;
-                (Engine::Full(full), path)
+                let (full, names) = plan(
+                    &path,
+                    &[("obs", vec![batch, l, t, d]), ("step_mask", vec![batch, l])],
+                )?;
+                (Engine::Full(full, names), path)
             }
         };
         Ok(Self {
@@ -222,7 +228,7 @@ impl Policy {
     pub fn encoded_steps(&self) -> u64 {
         match &self.engine {
             Engine::Split(s) => s.encoded,
-            Engine::Full(_) => 0,
+            Engine::Full(..) => 0,
         }
     }
 
@@ -247,10 +253,11 @@ impl Policy {
             });
         }
         let out = match &mut self.engine {
-            Engine::Full(plan) => {
+            Engine::Full(plan, names) => {
                 let obs = Tensor::from_shape(&[b, l, t, d], obs).map_err(fail)?;
                 let mask = Tensor::from_shape(&[b, l], mask).map_err(fail)?;
-                plan.run(tvec!(obs.into(), mask.into())).map_err(fail)?
+                plan.run(feed(names, vec![("obs", obs), ("step_mask", mask)]))
+                    .map_err(fail)?
             }
             Engine::Split(sp) => {
                 sp.refresh(obs, mask, [b, l, t, d]).map_err(fail)?;
@@ -264,9 +271,8 @@ impl Policy {
                     })
                     .collect();
                 let ego = Tensor::from_shape(&[b, d], &ego).map_err(fail)?;
-                sp.heads
-                    .run(tvec!(codes.into(), mask.into(), ego.into()))
-                    .map_err(fail)?
+                let inputs = vec![("codes", codes), ("step_mask", mask), ("ego", ego)];
+                sp.heads.run(feed(&sp.heads_inputs, inputs)).map_err(fail)?
             }
         };
         let flat = |i: usize| -> Result<Vec<f32>, PolicyError> {
@@ -336,21 +342,55 @@ impl Split {
     }
 }
 
-/// A tract plan for the ONNX file at `path` with its inputs fixed to `shapes`.
-fn plan(path: &Path, shapes: &[Vec<usize>]) -> Result<Arc<TypedSimplePlan>, PolicyError> {
+/// A tract plan for the ONNX file at `path`, each input fixed to the shape `inputs` gives
+/// for its name, and the model's input names in its order. An exporter drops inputs a graph
+/// does not use (heads without the residual link never read `ego`), so inputs are matched
+/// by name; one the runtime does not know is refused.
+fn plan(
+    path: &Path,
+    inputs: &[(&str, Vec<usize>)],
+) -> Result<(Arc<TypedSimplePlan>, Vec<String>), PolicyError> {
     let fail = |e: TractError| PolicyError::Model {
         path: path.to_path_buf(),
         problem: format!("{e:#}"),
     };
     let mut model = tract_onnx::onnx().model_for_path(path).map_err(fail)?;
-    for (i, shape) in shapes.iter().enumerate() {
+    let names: Vec<String> = model
+        .input_outlets()
+        .map_err(fail)?
+        .iter()
+        .map(|o| model.node(o.node).name.clone())
+        .collect();
+    for (i, name) in names.iter().enumerate() {
+        let Some((_, shape)) = inputs.iter().find(|(n, _)| n == name) else {
+            return Err(PolicyError::Model {
+                path: path.to_path_buf(),
+                problem: format!(
+                    "input `{name}` is not one of {:?}",
+                    inputs.iter().map(|(n, _)| *n).collect::<Vec<_>>()
+                ),
+            });
+        };
         model = model
             .with_input_fact(i, f32::fact(shape.as_slice()).into())
             .map_err(fail)?;
     }
-    model
+    let plan = model
         .into_optimized()
         .map_err(fail)?
         .into_runnable()
-        .map_err(fail)
+        .map_err(fail)?;
+    Ok((plan, names))
+}
+
+/// The tensors in `by_name` that the model takes, in its input order.
+fn feed(names: &[String], by_name: Vec<(&str, Tensor)>) -> TVec<TValue> {
+    let mut by_name = by_name;
+    names
+        .iter()
+        .filter_map(|n| {
+            let i = by_name.iter().position(|(m, _)| m == n)?;
+            Some(by_name.swap_remove(i).1.into())
+        })
+        .collect()
 }

@@ -86,3 +86,41 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path):
     a2, v2 = heads.run(None, {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0]})
     assert np.abs(a2 - action).max() < 1e-5 and np.abs(v2 - value).max() < 1e-4
     assert '[split]' in card and f"code_width = {codes.shape[-1]}" in card
+
+
+@pytest.mark.parametrize("variant", [["--no-spatial"], ["--temporal", "gru"], ["--no-residual"]])
+def test_every_ablation_exports_split_halves_that_tract_runs(tmp_path, variant):
+    """Each ablation's halves agree with its one graph (onnxruntime), and the Rust runtime
+    loads and runs them: the heads of the no-residual variant have no `ego` input at all."""
+    import json
+    import os
+    import subprocess
+    from pathlib import Path
+
+    import numpy as np
+    import onnxruntime as ort
+    from tools.trainer import export
+
+    stats = train.main(["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
+                        "--total-steps", "64", "--run-dir", str(tmp_path), *TINY, *variant])
+    out = tmp_path / "model"
+    export.main([f"{stats['run_dir']}/checkpoint.pt", str(out)])
+    f = json.loads((out / "fixture.json").read_text())
+    obs = np.array(f["obs"], np.float32).reshape(f["obs_shape"])
+    mask = np.array(f["step_mask"], np.float32).reshape(f["step_mask_shape"])
+    action = np.array(f["action"], np.float32).reshape(f["action_shape"])
+    enc = ort.InferenceSession(str(out / "encoder.onnx"))
+    heads = ort.InferenceSession(str(out / "heads.onnx"))
+    b, l, t, d = obs.shape
+    codes = enc.run(None, {"step": obs.reshape(b * l, t, d)})[0].reshape(b, l, -1)
+    feeds = {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0]}
+    names = [i.name for i in heads.get_inputs()]
+    assert ("ego" in names) == (variant != ["--no-residual"]), names
+    a2, _ = heads.run(None, {k: v for k, v in feeds.items() if k in names})
+    assert np.abs(a2 - action).max() < 1e-5
+    binary = Path(os.environ.get("CARGO_TARGET_DIR", Path(__file__).resolve().parents[3] / "target")) / "release" / "swarmpilot"
+    res = subprocess.run([str(binary), "bench-policy", "--model", str(out), "--drones", str(b), "--ticks", "3"],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    report = json.loads(res.stdout)
+    assert report["split"] is True and report["ticks"] == 3, report
