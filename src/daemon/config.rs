@@ -168,6 +168,10 @@ pub struct SafetyConfig {
     pub policy_timeout_s: f32,
     /// Stale or quarantined vehicles count as static obstacles of this radius (m).
     pub stale_radius: f32,
+    /// The separation, obstacle and fence shields (speed clamps, NaN repair and staleness
+    /// rules always apply). Off only to measure what the policy alone flies, in
+    /// simulation (`eval --via-mavlink N --unshielded`); never on real vehicles.
+    pub shields: bool,
     /// The geofence.
     pub geofence: Geofence,
 }
@@ -187,6 +191,7 @@ impl Default for SafetyConfig {
             link_timeout_s: 1.0,
             policy_timeout_s: 0.25,
             stale_radius: 3.0,
+            shields: true,
             geofence: Geofence::default(),
         }
     }

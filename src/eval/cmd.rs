@@ -60,6 +60,11 @@ pub struct EvalArgs {
     /// the core's for the same episodes; written to OUT/via-mavlink/.
     #[arg(long, value_name = "N")]
     pub via_mavlink: Option<usize>,
+    /// With --via-mavlink: the daemon's separation, obstacle and fence shields off, so the
+    /// comparison measures the stack (SITL, links, daemon) without the safety layer's
+    /// braking. Simulation only.
+    #[arg(long, requires = "via_mavlink")]
+    pub unshielded: bool,
 }
 
 fn parse_scenes(s: &str) -> Result<SceneList, String> {
@@ -165,7 +170,8 @@ pub fn command(a: &EvalArgs) -> anyhow::Result<()> {
             "flying {n} episode(s) per cell through the MAVLink SITL and the daemon (real time)"
         );
         bar.reset();
-        let mav = super::mavlink::run(&s, n, &bar).context("evaluation via MAVLink failed")?;
+        let mav = super::mavlink::run(&s, n, a.unshielded, &bar)
+            .context("evaluation via MAVLink failed")?;
         bar.finish_and_clear();
         let dir = out.join("via-mavlink");
         written.extend(mav.write_to(&dir)?);

@@ -23,6 +23,7 @@ use crate::policy::ModelCard;
 pub fn run(
     s: &EvalSettings,
     n: usize,
+    unshielded: bool,
     progress: &indicatif::ProgressBar,
 ) -> Result<EvalReport, EvalError> {
     let Controller::Model(dir) = &s.controller else {
@@ -69,6 +70,7 @@ pub fn run(
             let mut file = rig.file.clone();
             file.daemon.tlog = None;
             file.daemon.summary = None;
+            file.safety.shields = !unshielded;
             // The core's episode limit, plus the take-off the core does not fly.
             file.daemon.mission_timeout_s = s.task.max_steps as f32 * s.task.policy_dt + 30.0;
             let cfg = Config::resolve(file, std::path::Path::new("<eval --via-mavlink>"))
@@ -123,6 +125,18 @@ fn record(
     s: &EvalSettings,
 ) -> DroneEpisode {
     let [progress, goal, collision, free_space, time] = d.reward_terms;
+    // The autopilot's crash detection ends a flight at the first contact, often before a
+    // telemetry sample shows the drone touching: a crash is a contact of the kind it names.
+    let crashed = d.final_phase == "aborted"
+        && d.reason
+            .as_deref()
+            .is_some_and(|r| r.contains("Crash detected"));
+    let by_drone = d
+        .reason
+        .as_deref()
+        .is_some_and(|r| r.contains("another drone"));
+    let collisions_obstacle = d.contacts_obstacle.max(u32::from(crashed && !by_drone));
+    let collisions_drone = d.contacts_drone.max(u32::from(crashed && by_drone));
     DroneEpisode {
         env: cell as u32,
         episode: episode as u64,
@@ -144,8 +158,8 @@ fn record(
         collision_penalty: -collision,
         free_space,
         time,
-        collisions_obstacle: d.contacts_obstacle,
-        collisions_drone: d.contacts_drone,
+        collisions_obstacle,
+        collisions_drone,
         time_to_goal: d.time_to_goal_s,
         path_length: d.path_length_m,
         // The core measures to the goal sphere, not its centre.

@@ -204,6 +204,9 @@ impl Shield {
             count.speed_clamp += 1;
         }
         v = clamped;
+        if !c.shields {
+            return v;
+        }
         let v_now = if v_now.is_finite() { v_now } else { Vec3::ZERO };
         let lead = p + v_now * LAG_S;
         // Drones: never close faster than the remaining gap over the horizon allows.

@@ -261,3 +261,37 @@ fn a_stale_drone_is_given_its_inflated_berth() {
     assert!(min >= stale.keep_out - 0.2, "came within {min} m");
     assert!(c.separation > 0);
 }
+
+#[test]
+fn with_the_shields_off_only_the_clamps_and_nan_repair_remain() {
+    let cfg = SafetyConfig {
+        shields: false,
+        ..SafetyConfig::default()
+    };
+    let s = Shield::new(cfg, &Arena::square(100.0));
+    let wall = World::new(
+        Arena::square(100.0),
+        vec![Obstacle::Cylinder {
+            x: 51.0,
+            y: 50.0,
+            radius: 0.5,
+            height: 30.0,
+        }],
+    );
+    let mut c = Interventions::default();
+    let p = Vec3::new(50.0, 50.0, -10.0);
+    // Straight at a pillar 0.2 m away: passed through, only clamped to 5 m/s.
+    let v = s.filter(p, Vec3::ZERO, Vec3::new(9.0, 0.0, 0.0), &[], &wall, &mut c);
+    assert_eq!(v, Vec3::new(5.0, 0.0, 0.0));
+    assert_eq!((c.obstacle, c.speed_clamp), (0, 1));
+    let v = s.filter(
+        p,
+        Vec3::ZERO,
+        Vec3::new(f32::NAN, 1.0, 0.0),
+        &[],
+        &wall,
+        &mut c,
+    );
+    assert_eq!(v, Vec3::ZERO);
+    assert_eq!(c.non_finite, 1);
+}
