@@ -61,6 +61,21 @@ pub struct ModelCard {
     pub split: Option<CardSplit>,
 }
 
+impl ModelCard {
+    /// Reads and parses `dir/model.toml` (no contract check: see [`Policy::load`]).
+    pub fn read(dir: &Path) -> Result<Self, PolicyError> {
+        let path = dir.join("model.toml");
+        let text = std::fs::read_to_string(&path).map_err(|e| PolicyError::Card {
+            path: path.clone(),
+            problem: format!("cannot read: {e}"),
+        })?;
+        toml::from_str(&text).map_err(|e| PolicyError::Card {
+            path,
+            problem: e.to_string(),
+        })
+    }
+}
+
 /// `[split]`: the model's per-step encoder and per-window heads as files of their own.
 #[derive(Debug, Clone, Deserialize)]
 pub struct CardSplit {
@@ -111,6 +126,9 @@ struct Split {
     codes: Vec<f32>,
     /// Whether `codes` holds a real step's code at `[b][j]`.
     known: Vec<bool>,
+    /// The previous buffers, reused for the next call (no allocation per tick).
+    spare_codes: Vec<f32>,
+    spare_known: Vec<bool>,
     /// Steps encoded so far (for tests and benchmarks).
     encoded: u64,
 }
@@ -138,15 +156,8 @@ impl Policy {
     }
 
     fn load_with(dir: &Path, batch: usize, split: bool) -> Result<Self, PolicyError> {
+        let card = ModelCard::read(dir)?;
         let card_path = dir.join("model.toml");
-        let text = std::fs::read_to_string(&card_path).map_err(|e| PolicyError::Card {
-            path: card_path.clone(),
-            problem: format!("cannot read: {e}"),
-        })?;
-        let card: ModelCard = toml::from_str(&text).map_err(|e| PolicyError::Card {
-            path: card_path.clone(),
-            problem: e.to_string(),
-        })?;
         if card.task_version != TASK_VERSION {
             return Err(PolicyError::Version {
                 path: card_path,
@@ -192,6 +203,8 @@ impl Policy {
                     last_obs: vec![0.0; batch * l * t * d],
                     codes: vec![0.0; batch * l * sp.code_width],
                     known: vec![false; batch * l],
+                    spare_codes: Vec::new(),
+                    spare_known: Vec::new(),
                     encoded: 0,
                 }));
                 (engine, heads_path)
@@ -293,8 +306,12 @@ impl Split {
     /// is encoded, `B` at a time. Padding steps get zeros (the heads ignore them).
     fn refresh(&mut self, obs: &[f32], mask: &[f32], [b, l, t, d]: [usize; 4]) -> TractResult<()> {
         let (step, w) = (t * d, self.width);
-        let mut codes = vec![0.0f32; b * l * w];
-        let mut known = vec![false; b * l];
+        let mut codes = std::mem::take(&mut self.spare_codes);
+        codes.clear();
+        codes.resize(b * l * w, 0.0);
+        let mut known = std::mem::take(&mut self.spare_known);
+        known.clear();
+        known.resize(b * l, false);
         let mut missing = Vec::new();
         for i in 0..b {
             for j in 0..l {
@@ -335,8 +352,8 @@ impl Split {
             }
             self.encoded += chunk.len() as u64;
         }
-        self.codes = codes;
-        self.known = known;
+        self.spare_codes = std::mem::replace(&mut self.codes, codes);
+        self.spare_known = std::mem::replace(&mut self.known, known);
         self.last_obs.copy_from_slice(obs);
         Ok(())
     }

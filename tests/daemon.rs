@@ -255,18 +255,23 @@ fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
     );
 }
 
-#[test]
-fn a_killed_daemon_leaves_the_drones_to_their_offboard_failsafe() {
-    let s = spec("killed", Flavour::Px4, SceneKind::Empty, 0.0, 2, 6);
-    let rig = rig(&s, AutopilotConfig::default()).unwrap();
-    let mut child = spawn_daemon_process(&s, &rig);
-    let sitl = &rig.sitl;
+/// Both SITL drones reach OFFBOARD and climb above 3 m within 40 s.
+fn assert_both_fly_offboard(sitl: &SitlHandle) {
     assert!(
         wait_for(40.0, || (0..2).all(
             |i| sitl.report()[i].mode == "OFFBOARD" && altitude(sitl, i) > 3.0
         )),
         "the drones never flew"
     );
+}
+
+#[test]
+fn a_killed_daemon_leaves_the_drones_to_their_offboard_failsafe() {
+    let s = spec("killed", Flavour::Px4, SceneKind::Empty, 0.0, 2, 6);
+    let rig = rig(&s, AutopilotConfig::default()).unwrap();
+    let mut child = spawn_daemon_process(&s, &rig);
+    let sitl = &rig.sitl;
+    assert_both_fly_offboard(sitl);
     std::thread::sleep(Duration::from_secs(1));
     child.kill().unwrap();
     let _ = child.wait();
@@ -302,12 +307,7 @@ fn ctrl_c_and_sigterm_hold_then_land_and_exit() {
         let rig = rig(&s, AutopilotConfig::default()).unwrap();
         let mut child = spawn_daemon_process(&s, &rig);
         let sitl = &rig.sitl;
-        assert!(
-            wait_for(40.0, || (0..2).all(
-                |i| sitl.report()[i].mode == "OFFBOARD" && altitude(sitl, i) > 3.0
-            )),
-            "the drones never flew"
-        );
+        assert_both_fly_offboard(sitl);
         let t = Instant::now();
         let sent = std::process::Command::new("kill")
             .arg(signal)

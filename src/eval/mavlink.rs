@@ -31,11 +31,7 @@ pub fn run(
             "--via-mavlink flies a model folder through the daemon; built-in controllers run on the core only".into(),
         ));
     };
-    let card: ModelCard = toml::from_str(
-        &std::fs::read_to_string(dir.join("model.toml"))
-            .map_err(|e| EvalError::Settings(format!("{}: {e}", dir.display())))?,
-    )
-    .map_err(|e| EvalError::Settings(format!("{}: {e}", dir.join("model.toml").display())))?;
+    let card = ModelCard::read(dir)?;
     let n = n.min(s.episodes);
     progress.set_length((s.cells.len() * n) as u64);
     let t0 = Instant::now();

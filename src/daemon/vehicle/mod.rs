@@ -258,6 +258,15 @@ impl Vehicle {
         })
     }
 
+    /// " (autopilot: <its last STATUSTEXT>)", or nothing: appended to reasons it gave.
+    fn autopilot_says(&self) -> String {
+        self.tel
+            .last_text
+            .as_ref()
+            .map(|t| format!(" (autopilot: {t})"))
+            .unwrap_or_default()
+    }
+
     /// Its flavour, once a heartbeat said.
     pub fn flavour(&self) -> Option<Flavour> {
         self.tel.flavour
@@ -425,12 +434,7 @@ impl Vehicle {
             .armed_at
             .is_some_and(|t| self.tel.last_heartbeat.is_some_and(|h| h > t));
         if airborne_phase && beat_since_armed && !self.tel.armed {
-            let text = self
-                .tel
-                .last_text
-                .clone()
-                .map(|t| format!(" (autopilot: {t})"))
-                .unwrap_or_default();
+            let text = self.autopilot_says();
             let why = format!("disarmed in flight{text}");
             tracing::warn!(vehicle = %self.cfg.name, "{why}");
             self.go(Phase::Aborted(why.clone()), now, why);
@@ -676,12 +680,7 @@ impl Vehicle {
             Outcome::NoAnswer(c) => format!("{c:?} unanswered"),
             Outcome::Accepted(c) => format!("{c:?} accepted"),
         };
-        let text = self
-            .tel
-            .last_text
-            .clone()
-            .map(|t| format!(" (autopilot: {t})"))
-            .unwrap_or_default();
+        let text = self.autopilot_says();
         if self.attempts >= ATTEMPTS {
             let why = format!("{what}{text}, {} times", self.attempts);
             tracing::warn!(vehicle = %self.cfg.name, "aborting: {why}");
