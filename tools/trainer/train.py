@@ -76,6 +76,9 @@ class Args:
     """entropy coefficient (paper)"""
     max_grad_norm: float = 0.5
     """gradient clipping"""
+    contact_penalty: float = 0.0
+    """extra cost per new contact, on top of the contract's (trainer-side shaping: the
+    environment, its reward tables and the observation's last_reward stay the contract's)"""
     width: int = 150
     """embedding width (divisible by heads; the paper's 149 rounded up to 150)"""
     heads: int = 6
@@ -108,6 +111,7 @@ class Args:
             variant += "" if self.temporal == "transformer" else f"-{self.temporal}"
             variant += "" if not self.no_residual else "-noresidual"
             variant += f"-w{self.width}l{self.layers}"
+        variant += f"-cp{self.contact_penalty:g}" if self.contact_penalty else ""
         scenes = "+".join(self.scenes)
         dens = "+".join(f"{d:g}" for d in self.densities)
         return f"{variant}_{scenes}_{dens}_n{self.drones}_s{self.seed}"
@@ -246,7 +250,7 @@ def main(argv=None) -> dict:
                     value = value * net.ret_var.sqrt() + net.ret_mean
                     a = (mean + torch.randn_like(mean) * net.log_std.exp())
                     actions[t], logprobs[t], values[t] = a, gaussian_logprob(mean, net.log_std, a), value
-                    obs, age = env_step(env, a, t, rewards, ends, actives, truncs, age)
+                    obs, age = env_step(env, a, t, rewards, ends, actives, truncs, age, args.contact_penalty)
             else:
                 for t in range(T):
                     obs_buf[L - 1 + t], age_buf[L - 1 + t] = obs, age
@@ -254,7 +258,7 @@ def main(argv=None) -> dict:
                     a = mean + torch.randn_like(mean) * net.log_std.exp()
                     v = net.value(obs) * net.ret_var.sqrt() + net.ret_mean
                     actions[t], logprobs[t], values[t] = a, gaussian_logprob(mean, net.log_std, a), v
-                    obs, age = env_step(env, a, t, rewards, ends, actives, truncs, age)
+                    obs, age = env_step(env, a, t, rewards, ends, actives, truncs, age, args.contact_penalty)
         env_sps = A * T / (time.time() - t_iter)
         global_step += A * T
         for e in env.episodes():
@@ -364,12 +368,21 @@ def main(argv=None) -> dict:
     return stats
 
 
-def env_step(env, a, t, rewards, ends, actives, truncs, age):
-    """One environment step; fills the rollout rows for step `t`, returns (obs, age)."""
-    obs, rew, _, term, trunc, active, done = env.step(a.clamp(-1, 1).numpy().astype(np.float32))
+COLLISION_TERM = sim.task_layout()["reward_terms"].index("collision")
+
+
+def env_step(env, a, t, rewards, ends, actives, truncs, age, contact_penalty=0.0):
+    """One environment step; fills the rollout rows for step `t`, returns (obs, age).
+
+    `contact_penalty` adds that much cost per new contact to the reward PPO optimises. The
+    contract's collision term is -1 per contact, a price a policy happily pays to save a
+    detour (its drones brush obstacles in almost every episode); this raises the price
+    without changing what the policy observes."""
+    obs, rew, terms, term, trunc, active, done = env.step(a.clamp(-1, 1).numpy().astype(np.float32))
     drones = env.drones
     env_end = np.repeat(done, drones)
-    rewards[t] = torch.from_numpy(rew.copy())
+    rew = rew + contact_penalty * terms[:, COLLISION_TERM] if contact_penalty else rew.copy()
+    rewards[t] = torch.from_numpy(rew)
     actives[t] = torch.from_numpy(active.astype(np.float32))
     # The trajectory ends at a goal or crash, and wherever the environment reset.
     ends[t] = torch.from_numpy((term | env_end).astype(np.float32))

@@ -40,6 +40,46 @@ def test_every_variant_trains_with_finite_losses(tmp_path, variant):
     assert all(math.isfinite(float(r["value_loss"])) and math.isfinite(float(r["policy_loss"])) for r in log)
 
 
+def test_contact_penalty_prices_each_new_contact_and_nothing_else():
+    """Two identical environments flown identically into a dense forest: the shaped reward
+    is the contract's minus the penalty times that step's new contacts (read from the
+    contract's own collision term), and nothing else in the rollout changes."""
+    import numpy as np
+    import torch
+
+    import swarmpilot_sitl as sim
+
+    class Recording:
+        """Delegates to a VecEnv and keeps the per-term rewards of each step."""
+
+        def __init__(self, env):
+            self.env, self.drones, self.terms = env, env.drones, []
+
+        def step(self, a):
+            out = self.env.step(a)
+            self.terms.append(out[2][:, train.COLLISION_TERM].copy())
+            return out
+
+    envs = [Recording(sim.VecEnv(["forest"], [50.0], num_envs=2, drones=4, seed=3)) for _ in range(2)]
+    for e in envs:
+        e.env.reset()
+    A, T = envs[0].env.num_agents, 80
+    bufs = [[torch.zeros(T, A) for _ in range(4)] for _ in envs]
+    age = torch.zeros(A, dtype=torch.long)
+    rng = np.random.default_rng(0)
+    for t in range(T):
+        a = torch.from_numpy(rng.uniform(-1, 1, (A, 3)).astype(np.float32))
+        a[:, :2] = torch.sign(a[:, :2])  # full speed: contacts are certain in 50% forest
+        train.env_step(envs[0], a, t, *bufs[0], age, contact_penalty=0.0)
+        train.env_step(envs[1], a, t, *bufs[1], age, contact_penalty=10.0)
+    new_contacts = -torch.from_numpy(np.stack(envs[0].terms))  # the contract pays -1 each
+    assert torch.equal(new_contacts, -torch.from_numpy(np.stack(envs[1].terms))), "same flights"
+    assert new_contacts.sum() >= 5, "the flight should touch something"
+    assert torch.allclose(bufs[0][0] - bufs[1][0], 10.0 * new_contacts, atol=1e-4)
+    for k in (1, 2, 3):  # ends, actives, truncations are untouched
+        assert torch.equal(bufs[0][k], bufs[1][k])
+
+
 def test_resume_continues_from_the_checkpoint(tmp_path):
     common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
               "--run-dir", str(tmp_path), "--checkpoint-every", "1", *TINY]

@@ -1,36 +1,32 @@
 //! The control loop: telemetry in, state machines, observations, the policy, the safety
 //! layer, setpoints out, every tick; and the orderly stop.
+//!
+//! The loop and its tick are here; what one tick does to telemetry is in [`observe`],
+//! what goes out in [`setpoints`], and what is shown and summarised in [`report`].
+
+mod observe;
+mod report;
+mod setpoints;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use mavlink::dialects::common::{
-    MavFrame, MavMessage, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
-};
+use mavlink::dialects::common::MavMessage;
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::geometry::World;
-use swarmpilot_sitl::task::{DroneView, Encoder, History, RewardTerms, TaskConfig};
+use swarmpilot_sitl::task::{Encoder, History, RewardTerms, TaskConfig};
 use tokio::sync::{mpsc, watch};
 use tokio::time::{Duration, Instant};
 
-use super::config::{Config, OnArrival};
+use super::config::Config;
 use super::link::{self, Inbound, LinkHandle, Tlog};
-use super::safety::{DRONE_RADIUS, Interventions, Neighbour, Shield};
-use super::summary::{DroneSummary, Latency, RunSummary};
+use super::safety::{Interventions, Shield};
+use super::summary::RunSummary;
 use super::vehicle::{Ctx, Intent, Phase, Vehicle};
-use super::viz::{Viz, VizDrone};
+use super::viz::Viz;
 use super::worker::Worker;
 use crate::policy::PolicyError;
-
-/// Velocity-only setpoint (ignore position, acceleration, yaw, yaw rate).
-const MASK_VELOCITY: u16 = 3527;
-/// Position-only setpoint.
-const MASK_POSITION: u16 = 3576;
-/// How long a stop waits for acknowledgements before exiting anyway.
-const STOP_GRACE: Duration = Duration::from_secs(5);
-/// How long a finished mission waits for vehicles to land.
-const LAND_GRACE: Duration = Duration::from_secs(60);
 
 /// Why the daemon could not run.
 #[derive(Debug, thiserror::Error)]
@@ -81,6 +77,8 @@ pub struct Bound {
     pub commanding: std::sync::Mutex<Vec<bool>>,
 }
 
+/// What the summary reports of one vehicle's flight, accumulated tick by tick.
+#[derive(Default)]
 struct Track {
     path: f32,
     last: Option<Vec3>,
@@ -170,23 +168,7 @@ pub async fn run(
         prev_dist: vec![None; n],
         was_flying: vec![false; n],
         peers: vec![None; n],
-        tracks: (0..n)
-            .map(|_| Track {
-                path: 0.0,
-                last: None,
-                start: None,
-                min_sep: None,
-                min_clear: None,
-                contacts_obstacle: 0,
-                contacts_drone: 0,
-                touching_obstacle: false,
-                touching_drone: false,
-                reward: [0.0; RewardTerms::COUNT],
-                interventions: Interventions::default(),
-                policy_setpoints: 0,
-                trail: Vec::new(),
-            })
-            .collect(),
+        tracks: (0..n).map(|_| Track::default()).collect(),
         bufs: Some((Vec::new(), Vec::new())),
         lat_excl: Vec::new(),
         lat_incl: Vec::new(),
@@ -528,312 +510,5 @@ impl Swarm {
             self.lat_excl.push((total - infer_s).max(0.0));
         }
         self.draw(&sent_vel);
-    }
-
-    /// Telemetry to observations: views, ranges, rewards, the history push.
-    fn observe(&mut self, now: Instant) {
-        let n = self.vehicles.len();
-        let k = self.task.sensor.rays();
-        let tmo = self.cfg.safety.telemetry_timeout_s;
-        let mut views = vec![DroneView::default(); n];
-        for (i, v) in self.vehicles.iter().enumerate() {
-            let Some(s) = v.tel.global else { continue };
-            let fresh = v.tel.fresh(now, tmo).is_some();
-            let last_action = if v.cfg.commanded {
-                self.last_action[i]
-            } else {
-                // Observed drones: their action, estimated from their velocity.
-                let m = self.task.action_map();
-                [
-                    (s.vel.x / m.max_speed_h).clamp(-1.0, 1.0),
-                    (s.vel.y / m.max_speed_h).clamp(-1.0, 1.0),
-                    (s.vel.z / m.max_speed_v).clamp(-1.0, 1.0),
-                ]
-            };
-            views[i] = DroneView {
-                pos: s.pos,
-                vel: if fresh { s.vel } else { Vec3::ZERO },
-                goal: v.cfg.goal,
-                last_action,
-                last_reward: self.last_reward[i],
-                arrived: v.arrived_at.is_some(),
-                visible: v.tel.airborne(),
-            };
-        }
-        for (i, v) in self.vehicles.iter().enumerate() {
-            let r = &mut self.ranges[i * k..(i + 1) * k];
-            self.world.scan(&self.task.sensor, views[i].pos, r);
-            if let Some(o) = &v.tel.obstacles {
-                o.fuse(now, v.tel.heading_deg, r, self.task.sensor.max_range());
-            }
-        }
-        // Rewards of the step that just ended, for the drones the policy flies.
-        let w = self.task.reward;
-        let max_range = self.task.sensor.max_range();
-        for i in 0..n {
-            let flying = self.vehicles[i].phase == Phase::Flying;
-            if flying && !self.was_flying[i] {
-                // A new flight is a new episode for the policy.
-                self.history.reset_agent(i);
-                self.last_action[i] = [0.0; 3];
-                self.last_reward[i] = 0.0;
-                self.prev_dist[i] = None;
-                views[i].last_action = [0.0; 3];
-                views[i].last_reward = 0.0;
-                self.tracks[i].start = Some(views[i].pos);
-            }
-            // The step that reached the goal ends the flight; it is still paid (the bonus).
-            let just_arrived =
-                self.was_flying[i] && !flying && self.vehicles[i].arrived_at.is_some();
-            self.was_flying[i] = flying;
-            if !flying && !just_arrived {
-                continue;
-            }
-            let p = views[i].pos;
-            let dist = p.distance(views[i].goal);
-            let obstacle = self.world.obstacle_contact(p, DRONE_RADIUS).is_some()
-                || !self.world.in_bounds(p, DRONE_RADIUS);
-            let drone = views
-                .iter()
-                .enumerate()
-                .any(|(j, o)| j != i && o.visible && o.pos.distance(p) < 2.0 * DRONE_RADIUS);
-            let t = &mut self.tracks[i];
-            let new_obstacle = obstacle && !t.touching_obstacle;
-            let new_drone = drone && !t.touching_drone;
-            (t.touching_obstacle, t.touching_drone) = (obstacle, drone);
-            t.contacts_obstacle += u32::from(new_obstacle);
-            t.contacts_drone += u32::from(new_drone);
-            if let Some(prev) = self.prev_dist[i] {
-                let min_range = self.ranges[i * k..(i + 1) * k]
-                    .iter()
-                    .copied()
-                    .fold(max_range, f32::min);
-                let terms = RewardTerms::compute(
-                    &w,
-                    prev - dist,
-                    dist < self.task.goal_radius,
-                    u32::from(new_obstacle) + u32::from(new_drone),
-                    min_range / max_range,
-                );
-                for (sum, x) in self.tracks[i].reward.iter_mut().zip(terms.to_array()) {
-                    *sum += x;
-                }
-                self.last_reward[i] = terms.total();
-                views[i].last_reward = self.last_reward[i];
-            }
-            self.prev_dist[i] = Some(dist);
-        }
-        self.encoder.encode_all(&views, &self.ranges, &mut self.obs);
-        self.history.push(&self.obs);
-        // Tracks: path, separation, clearance.
-        for i in 0..n {
-            let v = &self.vehicles[i];
-            if !v.tel.airborne() {
-                continue;
-            }
-            let Some(s) = v.tel.global else { continue };
-            let t = &mut self.tracks[i];
-            if v.phase == Phase::Flying
-                && let Some(last) = t.last
-            {
-                t.path += last.distance(s.pos);
-            }
-            t.last = Some(s.pos);
-            if self.ticks.is_multiple_of(5) {
-                t.trail.push(s.pos);
-            }
-            // Clearances beyond 10 m are not interesting, and the search grows with the radius.
-            let clear = self.world.clearance_fast(s.pos, 10.0);
-            t.min_clear = Some(t.min_clear.map_or(clear, |m| m.min(clear)));
-            for (j, o) in views.iter().enumerate() {
-                if j != i && o.visible && self.vehicles[j].tel.global.is_some() {
-                    let d = o.pos.distance(s.pos);
-                    t.min_sep = Some(t.min_sep.map_or(d, |m| m.min(d)));
-                }
-            }
-        }
-    }
-
-    /// Everyone else as the shield sees them ([`Vehicle::as_neighbour`]).
-    fn neighbours(&self, i: usize, now: Instant) -> Vec<Neighbour> {
-        self.vehicles
-            .iter()
-            .enumerate()
-            .filter(|&(j, _)| j != i)
-            .filter_map(|(_, o)| o.as_neighbour(now, &self.cfg.safety))
-            .collect()
-    }
-
-    /// Queues a setpoint to vehicle `i` in its local frame. Never sends a non-finite value.
-    fn send_setpoint(&mut self, i: usize, pos: Option<Vec3>, vel: Option<Vec3>) -> bool {
-        let (p, v) = (pos.unwrap_or(Vec3::ZERO), vel.unwrap_or(Vec3::ZERO));
-        if !(p.is_finite() && v.is_finite()) {
-            self.tracks[i].interventions.non_finite += 1;
-            return false;
-        }
-        let mask = if pos.is_some() {
-            MASK_POSITION
-        } else {
-            MASK_VELOCITY
-        };
-        let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
-            time_boot_ms: self.t0.elapsed().as_millis() as u32,
-            x: p.x,
-            y: p.y,
-            z: p.z,
-            vx: v.x,
-            vy: v.y,
-            vz: v.z,
-            type_mask: PositionTargetTypemask::from_bits_truncate(mask),
-            target_system: self.vehicles[i].cfg.sysid,
-            target_component: 1,
-            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-            ..Default::default()
-        });
-        self.vehicles[i].outbox.push(msg);
-        true
-    }
-
-    fn flush_outboxes(&mut self) {
-        for (v, l) in self.vehicles.iter_mut().zip(&self.links) {
-            for m in v.outbox.drain(..) {
-                if l.tx.try_send(m).is_err() {
-                    tracing::warn!(vehicle = %v.cfg.name, "link queue full: message dropped");
-                }
-            }
-        }
-    }
-
-    fn report_transitions(&mut self) {
-        let t = self.t();
-        for v in &mut self.vehicles {
-            for tr in v.transitions.drain(..) {
-                self.viz.event(
-                    t,
-                    &v.cfg.name,
-                    &format!("{} -> {}: {}", tr.from, tr.to, tr.why),
-                );
-            }
-        }
-    }
-
-    fn draw(&mut self, sent: &[Option<Vec3>]) {
-        let k = self.task.sensor.rays();
-        let t = self.t();
-        let drones: Vec<VizDrone<'_>> = self
-            .vehicles
-            .iter()
-            .enumerate()
-            .map(|(i, v)| VizDrone {
-                name: &v.cfg.name,
-                pos: v.tel.global.map(|s| s.pos),
-                setpoint: sent[i],
-                phase: v.phase.name(),
-                ranges: if v.phase == Phase::Flying {
-                    &self.ranges[i * k..(i + 1) * k]
-                } else {
-                    &[]
-                },
-                interventions: self.tracks[i].interventions.total(),
-                goal_distance: v.goal_distance(),
-            })
-            .collect();
-        self.viz.tick(t, &drones, &self.task.sensor);
-        if self.ticks.is_multiple_of(5) {
-            for (v, tr) in self.vehicles.iter().zip(&self.tracks) {
-                if tr.trail.len() > 1 {
-                    self.viz.trail(&v.cfg.name, &tr.trail);
-                }
-            }
-            let flying = self
-                .vehicles
-                .iter()
-                .filter(|v| v.phase == Phase::Flying)
-                .count();
-            self.viz.metric(t, "flying", flying as f64);
-            let arrived = self
-                .vehicles
-                .iter()
-                .filter(|v| v.arrived_at.is_some())
-                .count();
-            self.viz.metric(t, "arrived", arrived as f64);
-        }
-    }
-
-    fn done(&self) -> bool {
-        let now = Instant::now();
-        let mine = || self.commanded.iter().map(|&i| &self.vehicles[i]);
-        if let Some(at) = self.stop_at {
-            // Stop: exit once every hold/land request is answered (or the grace is over).
-            let settled = mine().all(|v| {
-                !v.cmd.busy()
-                    && matches!(
-                        v.phase,
-                        Phase::Landing
-                            | Phase::Landed
-                            | Phase::Quarantined(_)
-                            | Phase::Aborted(_)
-                            | Phase::LinkLost
-                            | Phase::Connecting
-                    )
-            });
-            return settled || now.saturating_duration_since(at) > STOP_GRACE;
-        }
-        if let Some(at) = self.mission_end
-            && now.saturating_duration_since(at) > LAND_GRACE
-        {
-            return true;
-        }
-        if self.cfg.daemon.on_arrival == OnArrival::Hold {
-            return false;
-        }
-        !self.commanded.is_empty() && mine().all(|v| v.phase.is_final())
-    }
-
-    fn summary(&self) -> RunSummary {
-        let drones = self
-            .vehicles
-            .iter()
-            .zip(&self.tracks)
-            .zip(&self.links)
-            .map(|((v, t), l)| DroneSummary {
-                name: v.cfg.name.clone(),
-                sysid: v.cfg.sysid,
-                final_phase: v.phase.name().into(),
-                reason: match &v.phase {
-                    Phase::Quarantined(r) | Phase::Aborted(r) => Some(r.clone()),
-                    _ => None,
-                },
-                reached_goal: v.arrived_at.is_some(),
-                time_to_goal_s: v
-                    .arrived_at
-                    .zip(v.flight_start)
-                    .map(|(a, s)| a.saturating_duration_since(s).as_secs_f32()),
-                path_length_m: t.path,
-                straight_line_m: t.start.map(|s| s.distance(v.cfg.goal)),
-                min_separation_m: t.min_sep,
-                min_clearance_m: t.min_clear,
-                contacts: t.contacts_obstacle + t.contacts_drone,
-                contacts_obstacle: t.contacts_obstacle,
-                contacts_drone: t.contacts_drone,
-                reward_terms: t.reward,
-                episode_return: t.reward.iter().sum(),
-                interventions: t.interventions,
-                policy_setpoints: t.policy_setpoints,
-                recoveries: v.recoveries,
-                commands: v.cmd.stats,
-                link: l.stats.lock().map(|s| *s).unwrap_or_default(),
-            })
-            .collect();
-        RunSummary {
-            model: self.worker.model.clone(),
-            duration_s: self.t0.elapsed().as_secs_f32(),
-            ticks: self.ticks,
-            tick_latency_excl_inference: Latency::of(&self.lat_excl),
-            tick_latency_incl_inference: Latency::of(&self.lat_incl),
-            inference: Latency::of(&self.infer),
-            peak_rss_mb: super::summary::peak_rss_mb(),
-            drones,
-        }
     }
 }

@@ -1,0 +1,280 @@
+//! The file's schema: each `swarm.toml` section as it is written, with its defaults, and
+//! parsing that names the key of a type error.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::ConfigError;
+
+/// Who commands which vehicle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ControlMode {
+    /// One process flies every vehicle.
+    #[default]
+    Centralised,
+    /// This process commands only `daemon.own` and observes the others' telemetry.
+    Decentralised,
+}
+
+/// What a vehicle does once at its goal.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnArrival {
+    /// Hold at the goal for `arrival_hold_s`, then land there.
+    #[default]
+    Land,
+    /// Hold at the goal until the daemon stops.
+    Hold,
+}
+
+/// Where Rerun data goes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RerunMode {
+    /// No visualisation.
+    #[default]
+    Off,
+    /// Start a viewer (`rerun` on the PATH) and stream to it.
+    Spawn,
+    /// Stream to a running viewer at `rerun.url`.
+    Connect,
+    /// Write a `.rrd` file at `rerun.path`.
+    Save,
+}
+
+/// `[daemon]`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DaemonSection {
+    /// Centralised or decentralised control.
+    pub control: ControlMode,
+    /// Decentralised: the sysid this process commands.
+    pub own: Option<u8>,
+    /// Our MAVLink system id (component is always 191, onboard computer).
+    pub sysid: u8,
+    /// Model folder.
+    pub policy: PathBuf,
+    /// Scene file (the `sitl` format): obstacles, arena, geodetic origin.
+    pub map: Option<PathBuf>,
+    /// Origin of the shared frame `[lat, lon, alt]`; defaults to the map's.
+    pub origin: Option<[f64; 3]>,
+    /// Take-off altitude above each vehicle's home (m).
+    pub takeoff_alt: f32,
+    /// Control (policy) rate (Hz); must match the model's policy step.
+    pub rate_hz: f32,
+    /// Rate asked of each vehicle's position streams (Hz).
+    pub position_hz: f32,
+    /// What a vehicle does at its goal.
+    pub on_arrival: OnArrival,
+    /// Seconds held at the goal before landing.
+    pub arrival_hold_s: f32,
+    /// Vehicles not ready after this many seconds are left out (s).
+    pub start_timeout_s: f32,
+    /// The run ends (holding, then landing everything) after this long in flight (s).
+    pub mission_timeout_s: f32,
+    /// Record every MAVLink frame in and out here.
+    pub tlog: Option<PathBuf>,
+    /// Write the run summary as JSON here.
+    pub summary: Option<PathBuf>,
+}
+
+impl Default for DaemonSection {
+    fn default() -> Self {
+        Self {
+            control: ControlMode::Centralised,
+            own: None,
+            sysid: 245,
+            policy: "models/dtppo".into(),
+            map: None,
+            origin: None,
+            takeoff_alt: 5.0,
+            rate_hz: 10.0,
+            position_hz: 20.0,
+            on_arrival: OnArrival::Land,
+            arrival_hold_s: 2.0,
+            start_timeout_s: 30.0,
+            mission_timeout_s: 300.0,
+            tlog: None,
+            summary: None,
+        }
+    }
+}
+
+/// `[safety]`: the layer between the policy and the wire.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Horizontal speed limit (m/s).
+    pub max_speed_h: f32,
+    /// Vertical speed limit (m/s).
+    pub max_speed_v: f32,
+    /// Minimum separation between drones, centre to centre (m).
+    pub min_separation: f32,
+    /// Minimum distance from obstacle surfaces (m).
+    pub obstacle_margin: f32,
+    /// How far ahead the drone-drone shield predicts (s); inside a margin, how fast the
+    /// shields push back out (margin depth / horizon).
+    pub horizon_s: f32,
+    /// Deceleration the obstacle and fence shields count on (m/s^2); below the slowest
+    /// airframe's limit, so a drone can always brake as assumed.
+    pub brake_accel: f32,
+    /// Time from a setpoint being computed to the airframe braking (s): control tick,
+    /// telemetry age, link and autopilot latency, with room to spare.
+    pub reaction_s: f32,
+    /// The autopilot's velocity time constant (s): how long its velocity takes to follow
+    /// a setpoint (63%); the shields lead their setpoints by it.
+    pub response_s: f32,
+    /// Position telemetry older than this makes a vehicle stale: it is not commanded (s).
+    pub telemetry_timeout_s: f32,
+    /// No frame for this long: the link is lost (s).
+    pub link_timeout_s: f32,
+    /// A policy output older than this is not sent (s).
+    pub policy_timeout_s: f32,
+    /// Stale or quarantined vehicles count as static obstacles of this radius (m).
+    pub stale_radius: f32,
+    /// The separation, obstacle and fence shields (speed clamps, NaN repair and staleness
+    /// rules always apply). Off only to measure what the policy alone flies, in
+    /// simulation (`eval --via-mavlink N --unshielded`); never on real vehicles.
+    pub shields: bool,
+    /// The geofence.
+    pub geofence: Geofence,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            max_speed_h: 5.0,
+            max_speed_v: 2.0,
+            min_separation: 1.5,
+            obstacle_margin: 0.6,
+            horizon_s: 1.0,
+            brake_accel: 3.0,
+            reaction_s: 0.4,
+            response_s: 0.45,
+            telemetry_timeout_s: 0.5,
+            link_timeout_s: 1.0,
+            policy_timeout_s: 0.25,
+            stale_radius: 3.0,
+            shields: true,
+            geofence: Geofence::default(),
+        }
+    }
+}
+
+/// `[safety.geofence]`: a horizontal region and an altitude band (shared frame).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Geofence {
+    /// Horizontal polygon `[[north, east], ...]` (m); empty = the map's arena box.
+    pub polygon: Vec<[f32; 2]>,
+    /// Lowest altitude above the frame origin (m); `None` = the arena floor.
+    pub alt_min: Option<f32>,
+    /// Highest altitude (m); `None` = the arena ceiling.
+    pub alt_max: Option<f32>,
+    /// Keep this far inside the fence (m).
+    pub margin: f32,
+}
+
+impl Default for Geofence {
+    fn default() -> Self {
+        Self {
+            polygon: Vec::new(),
+            alt_min: None,
+            alt_max: None,
+            margin: 1.0,
+        }
+    }
+}
+
+/// `[rerun]`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RerunSection {
+    /// Where data goes.
+    pub mode: RerunMode,
+    /// `connect`: the viewer's gRPC url (default `rerun+http://127.0.0.1:9876/proxy`).
+    pub url: Option<String>,
+    /// `save`: the `.rrd` file.
+    pub path: Option<PathBuf>,
+}
+
+/// A goal: shared-frame metres or geodetic.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum GoalSpec {
+    /// `{ ned = [north, east, down] }` in the shared frame (m).
+    Ned {
+        /// North, east, down (m).
+        ned: [f32; 3],
+    },
+    /// `{ lat = .., lon = .., alt = .. }` (deg, deg, m AMSL).
+    Geo {
+        /// Latitude (deg).
+        lat: f64,
+        /// Longitude (deg).
+        lon: f64,
+        /// Altitude AMSL (m).
+        alt: f64,
+    },
+}
+
+/// `[[vehicle]]`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleSection {
+    /// Display name (default `uav<sysid>`).
+    pub name: Option<String>,
+    /// Endpoint string.
+    pub endpoint: String,
+    /// The vehicle's MAVLink system id.
+    pub sysid: u8,
+    /// Where it flies.
+    pub goal: GoalSpec,
+    /// Its own take-off altitude (m above home), instead of `daemon.takeoff_alt`.
+    pub takeoff_alt: Option<f32>,
+}
+
+/// The file as written.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FileConfig {
+    /// `[daemon]`.
+    #[serde(default)]
+    pub daemon: DaemonSection,
+    /// `[safety]`.
+    #[serde(default)]
+    pub safety: SafetyConfig,
+    /// `[rerun]`.
+    #[serde(default)]
+    pub rerun: RerunSection,
+    /// `[[vehicle]]`.
+    #[serde(default, rename = "vehicle")]
+    pub vehicles: Vec<VehicleSection>,
+}
+
+impl FileConfig {
+    /// Reads and parses `path`; type errors name the key.
+    pub fn read(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.into(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses `text` (read from `path`).
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let de = toml::Deserializer::parse(text).map_err(|e| ConfigError::Parse {
+            path: path.into(),
+            key: String::new(),
+            message: e.message().to_string(),
+        })?;
+        serde_path_to_error::deserialize(de).map_err(|e| ConfigError::Parse {
+            path: path.into(),
+            key: e.path().to_string(),
+            message: e.inner().message().to_string(),
+        })
+    }
+}

@@ -1,0 +1,307 @@
+//! The daemon's configuration (`swarm.toml`): read, overridden by flags, validated whole
+//! before anything connects, every problem reported with its key. The sections as written
+//! are in [`file`]; this module resolves them into a [`Config`].
+
+use std::path::{Path, PathBuf};
+
+use swarmpilot_sitl::Vec3;
+use swarmpilot_sitl::scene::{GeoOrigin, Scene};
+
+mod file;
+
+pub use file::{
+    ControlMode, DaemonSection, FileConfig, Geofence, GoalSpec, OnArrival, RerunMode, RerunSection,
+    SafetyConfig, VehicleSection,
+};
+
+use super::endpoint::Endpoint;
+use super::frame::GeoFrame;
+
+/// Why a configuration cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file cannot be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or a value has the wrong type.
+    #[error("{path}: `{key}`: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// Dotted key of the offending value.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// Values are individually well formed but do not make a usable swarm.
+    #[error("{path}: {} problem(s):\n{}", .problems.len(), .problems.iter().map(|(k, m)| format!("  `{k}`: {m}")).collect::<Vec<_>>().join("\n"))]
+    Invalid {
+        /// The file (or `<flags>`).
+        path: PathBuf,
+        /// `(key, problem)` pairs, in file order.
+        problems: Vec<(String, String)>,
+    },
+}
+
+/// One vehicle, resolved.
+#[derive(Clone, Debug)]
+pub struct VehicleConfig {
+    /// Display name.
+    pub name: String,
+    /// Endpoint.
+    pub endpoint: Endpoint,
+    /// Expected sysid.
+    pub sysid: u8,
+    /// Goal in the shared frame (NED, m).
+    pub goal: Vec3,
+    /// This process commands it (false: observed only, decentralised).
+    pub commanded: bool,
+    /// Take-off altitude above home (m).
+    pub takeoff_alt: f32,
+}
+
+/// A validated configuration, ready to run.
+#[derive(Clone, Debug)]
+pub struct Config {
+    /// `[daemon]` as given.
+    pub daemon: DaemonSection,
+    /// `[safety]`.
+    pub safety: SafetyConfig,
+    /// `[rerun]`.
+    pub rerun: RerunSection,
+    /// The vehicles, in file order.
+    pub vehicles: Vec<VehicleConfig>,
+    /// The map (an empty arena when none is given).
+    pub map: Scene,
+    /// The shared frame.
+    pub frame: GeoFrame,
+}
+
+impl Config {
+    /// Validates `file` (read from `path`) and resolves goals, the map and the frame.
+    /// Every problem found is reported, with its key.
+    pub fn resolve(file: FileConfig, path: &Path) -> Result<Self, ConfigError> {
+        let mut p: Vec<(String, String)> = Vec::new();
+        let d = &file.daemon;
+        let map = match &d.map {
+            Some(m) => match swarmpilot_sitl::scene::file::load(m) {
+                Ok(s) => Some(s),
+                Err(e) => {
+                    p.push(("daemon.map".into(), e.to_string()));
+                    None
+                }
+            },
+            None => None,
+        };
+        let origin = match (d.origin, &map) {
+            (Some([lat, lon, alt]), _) => {
+                if !(lat.abs() <= 90.0 && lon.abs() <= 180.0 && alt.is_finite()) {
+                    p.push((
+                        "daemon.origin".into(),
+                        "expected [lat, lon, alt] in degrees and metres".into(),
+                    ));
+                }
+                GeoOrigin { lat, lon, alt }
+            }
+            (None, Some(m)) => m.origin,
+            (None, None) => GeoOrigin::default(),
+        };
+        if !d.policy.join("model.toml").is_file() {
+            p.push((
+                "daemon.policy".into(),
+                format!("{} has no model.toml", d.policy.display()),
+            ));
+        }
+        let pos = |k: &str, v: f32, p: &mut Vec<(String, String)>| {
+            if !(v.is_finite() && v > 0.0) {
+                p.push((k.into(), format!("must be a positive number, got {v}")));
+            }
+        };
+        pos("daemon.takeoff_alt", d.takeoff_alt, &mut p);
+        if !(1.0..=200.0).contains(&d.position_hz) {
+            p.push((
+                "daemon.position_hz".into(),
+                format!("{} Hz: must be in 1-200 Hz", d.position_hz),
+            ));
+        }
+        pos("daemon.arrival_hold_s", d.arrival_hold_s + 1e-6, &mut p);
+        pos("daemon.start_timeout_s", d.start_timeout_s, &mut p);
+        pos("daemon.mission_timeout_s", d.mission_timeout_s, &mut p);
+        if !(2.5..=50.0).contains(&d.rate_hz) {
+            p.push((
+                "daemon.rate_hz".into(),
+                format!(
+                    "{} Hz: must be in 2.5-50 Hz (PX4 needs setpoints above 2 Hz)",
+                    d.rate_hz
+                ),
+            ));
+        }
+        let s = &file.safety;
+        for (k, v) in [
+            ("safety.max_speed_h", s.max_speed_h),
+            ("safety.max_speed_v", s.max_speed_v),
+            ("safety.min_separation", s.min_separation),
+            ("safety.obstacle_margin", s.obstacle_margin),
+            ("safety.horizon_s", s.horizon_s),
+            ("safety.brake_accel", s.brake_accel),
+            ("safety.reaction_s", s.reaction_s),
+            ("safety.response_s", s.response_s),
+            ("safety.telemetry_timeout_s", s.telemetry_timeout_s),
+            ("safety.link_timeout_s", s.link_timeout_s),
+            ("safety.policy_timeout_s", s.policy_timeout_s),
+            ("safety.stale_radius", s.stale_radius),
+        ] {
+            pos(k, v, &mut p);
+        }
+        let g = &s.geofence;
+        if !g.polygon.is_empty() && g.polygon.len() < 3 {
+            p.push((
+                "safety.geofence.polygon".into(),
+                "needs at least 3 vertices".into(),
+            ));
+        }
+        if g.polygon.iter().flatten().any(|v| !v.is_finite()) {
+            p.push((
+                "safety.geofence.polygon".into(),
+                "vertices must be finite".into(),
+            ));
+        }
+        if let (Some(lo), Some(hi)) = (g.alt_min, g.alt_max)
+            && lo >= hi
+        {
+            p.push((
+                "safety.geofence.alt_min".into(),
+                format!("{lo} m is not below alt_max {hi} m"),
+            ));
+        }
+        match file.rerun.mode {
+            RerunMode::Save if file.rerun.path.is_none() => {
+                p.push(("rerun.path".into(), "mode = \"save\" needs a path".into()))
+            }
+            _ => {}
+        }
+        if file.vehicles.is_empty() {
+            p.push(("vehicle".into(), "no [[vehicle]] given".into()));
+        }
+        let frame = GeoFrame::new(origin);
+        let mut vehicles = Vec::new();
+        for (i, v) in file.vehicles.iter().enumerate() {
+            let key = |f: &str| format!("vehicle[{i}].{f}");
+            let endpoint = match v.endpoint.parse::<Endpoint>() {
+                Ok(e) => Some(e),
+                Err(e) => {
+                    p.push((key("endpoint"), e));
+                    None
+                }
+            };
+            if v.sysid == 0 {
+                p.push((key("sysid"), "0 is the broadcast id".into()));
+            }
+            if let Some(j) = file.vehicles[..i].iter().position(|o| o.sysid == v.sysid) {
+                p.push((key("sysid"), format!("{} is also vehicle[{j}]'s", v.sysid)));
+            }
+            // Port 0 lets the OS choose, so two of them never clash.
+            if !v.endpoint.ends_with(":0")
+                && let Some(j) = file.vehicles[..i]
+                    .iter()
+                    .position(|o| o.endpoint == v.endpoint)
+            {
+                p.push((key("endpoint"), format!("also vehicle[{j}]'s endpoint")));
+            }
+            let goal = match v.goal {
+                GoalSpec::Ned { ned } => Vec3::from_array(ned),
+                GoalSpec::Geo { lat, lon, alt } => frame.to_ned(lat, lon, alt),
+            };
+            if !goal.is_finite() || goal.length() > 10_000.0 {
+                p.push((
+                    key("goal"),
+                    "must be finite and within 10 km of the origin".into(),
+                ));
+            }
+            if let Some(m) = &map {
+                let a = m.arena;
+                let inside = goal.x >= 0.0
+                    && goal.y >= 0.0
+                    && goal.x <= a.size_x
+                    && goal.y <= a.size_y
+                    && -goal.z >= a.floor
+                    && -goal.z <= a.ceiling;
+                if !inside {
+                    p.push((
+                        key("goal"),
+                        format!(
+                            "({:.1}, {:.1}, {:.1}) lies outside the map's arena (0-{} m N, 0-{} m E, {}-{} m up)",
+                            goal.x, goal.y, goal.z, a.size_x, a.size_y, a.floor, a.ceiling
+                        ),
+                    ));
+                }
+            }
+            let takeoff_alt = v.takeoff_alt.unwrap_or(d.takeoff_alt);
+            if !(takeoff_alt.is_finite() && takeoff_alt > 0.5) {
+                p.push((
+                    key("takeoff_alt"),
+                    format!("{takeoff_alt} m: must be above 0.5 m"),
+                ));
+            }
+            let commanded = match d.control {
+                ControlMode::Centralised => true,
+                ControlMode::Decentralised => d.own == Some(v.sysid),
+            };
+            if let Some(endpoint) = endpoint {
+                vehicles.push(VehicleConfig {
+                    name: v.name.clone().unwrap_or_else(|| format!("uav{}", v.sysid)),
+                    endpoint,
+                    sysid: v.sysid,
+                    goal,
+                    commanded,
+                    takeoff_alt,
+                });
+            }
+        }
+        if d.control == ControlMode::Decentralised {
+            match d.own {
+                None => p.push((
+                    "daemon.own".into(),
+                    "decentralised control needs the sysid this process commands".into(),
+                )),
+                Some(o) if !file.vehicles.iter().any(|v| v.sysid == o) => {
+                    p.push(("daemon.own".into(), format!("no [[vehicle]] has sysid {o}")))
+                }
+                _ => {}
+            }
+        }
+        if !p.is_empty() {
+            return Err(ConfigError::Invalid {
+                path: path.into(),
+                problems: p,
+            });
+        }
+        let map = map.unwrap_or_else(|| Scene {
+            name: "no map".into(),
+            kind: None,
+            density: None,
+            seed: None,
+            arena: swarmpilot_sitl::geometry::Arena::square(100.0),
+            origin,
+            obstacles: Vec::new(),
+            starts: Vec::new(),
+            goals: Vec::new(),
+        });
+        Ok(Self {
+            daemon: file.daemon,
+            safety: file.safety,
+            rerun: file.rerun,
+            vehicles,
+            map,
+            frame,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,136 @@
+//! Telemetry to observations: each drone's view, range scan, contacts and reward terms,
+//! pushed into the policy's history; and the per-flight tracks the summary reports.
+
+use swarmpilot_sitl::Vec3;
+use swarmpilot_sitl::task::{DroneView, RewardTerms};
+use tokio::time::Instant;
+
+use super::Swarm;
+use crate::daemon::safety::DRONE_RADIUS;
+use crate::daemon::vehicle::Phase;
+
+impl Swarm {
+    /// Telemetry to observations: views, ranges, rewards, the history push.
+    pub(super) fn observe(&mut self, now: Instant) {
+        let n = self.vehicles.len();
+        let k = self.task.sensor.rays();
+        let tmo = self.cfg.safety.telemetry_timeout_s;
+        let mut views = vec![DroneView::default(); n];
+        for (i, v) in self.vehicles.iter().enumerate() {
+            let Some(s) = v.tel.global else { continue };
+            let fresh = v.tel.fresh(now, tmo).is_some();
+            let last_action = if v.cfg.commanded {
+                self.last_action[i]
+            } else {
+                // Observed drones: their action, estimated from their velocity.
+                let m = self.task.action_map();
+                [
+                    (s.vel.x / m.max_speed_h).clamp(-1.0, 1.0),
+                    (s.vel.y / m.max_speed_h).clamp(-1.0, 1.0),
+                    (s.vel.z / m.max_speed_v).clamp(-1.0, 1.0),
+                ]
+            };
+            views[i] = DroneView {
+                pos: s.pos,
+                vel: if fresh { s.vel } else { Vec3::ZERO },
+                goal: v.cfg.goal,
+                last_action,
+                last_reward: self.last_reward[i],
+                arrived: v.arrived_at.is_some(),
+                visible: v.tel.airborne(),
+            };
+        }
+        for (i, v) in self.vehicles.iter().enumerate() {
+            let r = &mut self.ranges[i * k..(i + 1) * k];
+            self.world.scan(&self.task.sensor, views[i].pos, r);
+            if let Some(o) = &v.tel.obstacles {
+                o.fuse(now, v.tel.heading_deg, r, self.task.sensor.max_range());
+            }
+        }
+        // Rewards of the step that just ended, for the drones the policy flies.
+        let w = self.task.reward;
+        let max_range = self.task.sensor.max_range();
+        for i in 0..n {
+            let flying = self.vehicles[i].phase == Phase::Flying;
+            if flying && !self.was_flying[i] {
+                // A new flight is a new episode for the policy.
+                self.history.reset_agent(i);
+                self.last_action[i] = [0.0; 3];
+                self.last_reward[i] = 0.0;
+                self.prev_dist[i] = None;
+                views[i].last_action = [0.0; 3];
+                views[i].last_reward = 0.0;
+                self.tracks[i].start = Some(views[i].pos);
+            }
+            // The step that reached the goal ends the flight; it is still paid (the bonus).
+            let just_arrived =
+                self.was_flying[i] && !flying && self.vehicles[i].arrived_at.is_some();
+            self.was_flying[i] = flying;
+            if !flying && !just_arrived {
+                continue;
+            }
+            let p = views[i].pos;
+            let dist = p.distance(views[i].goal);
+            let obstacle = self.world.obstacle_contact(p, DRONE_RADIUS).is_some()
+                || !self.world.in_bounds(p, DRONE_RADIUS);
+            let drone = views
+                .iter()
+                .enumerate()
+                .any(|(j, o)| j != i && o.visible && o.pos.distance(p) < 2.0 * DRONE_RADIUS);
+            let t = &mut self.tracks[i];
+            let new_obstacle = obstacle && !t.touching_obstacle;
+            let new_drone = drone && !t.touching_drone;
+            (t.touching_obstacle, t.touching_drone) = (obstacle, drone);
+            t.contacts_obstacle += u32::from(new_obstacle);
+            t.contacts_drone += u32::from(new_drone);
+            if let Some(prev) = self.prev_dist[i] {
+                let min_range = self.ranges[i * k..(i + 1) * k]
+                    .iter()
+                    .copied()
+                    .fold(max_range, f32::min);
+                let terms = RewardTerms::compute(
+                    &w,
+                    prev - dist,
+                    dist < self.task.goal_radius,
+                    u32::from(new_obstacle) + u32::from(new_drone),
+                    min_range / max_range,
+                );
+                for (sum, x) in self.tracks[i].reward.iter_mut().zip(terms.to_array()) {
+                    *sum += x;
+                }
+                self.last_reward[i] = terms.total();
+                views[i].last_reward = self.last_reward[i];
+            }
+            self.prev_dist[i] = Some(dist);
+        }
+        self.encoder.encode_all(&views, &self.ranges, &mut self.obs);
+        self.history.push(&self.obs);
+        // Tracks: path, separation, clearance.
+        for i in 0..n {
+            let v = &self.vehicles[i];
+            if !v.tel.airborne() {
+                continue;
+            }
+            let Some(s) = v.tel.global else { continue };
+            let t = &mut self.tracks[i];
+            if v.phase == Phase::Flying
+                && let Some(last) = t.last
+            {
+                t.path += last.distance(s.pos);
+            }
+            t.last = Some(s.pos);
+            if self.ticks.is_multiple_of(5) {
+                t.trail.push(s.pos);
+            }
+            // Clearances beyond 10 m are not interesting, and the search grows with the radius.
+            let clear = self.world.clearance_fast(s.pos, 10.0);
+            t.min_clear = Some(t.min_clear.map_or(clear, |m| m.min(clear)));
+            for (j, o) in views.iter().enumerate() {
+                if j != i && o.visible && self.vehicles[j].tel.global.is_some() {
+                    let d = o.pos.distance(s.pos);
+                    t.min_sep = Some(t.min_sep.map_or(d, |m| m.min(d)));
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,151 @@
+//! What is shown and summarised: state transitions and drones to Rerun, the stop rule, and
+//! the run summary.
+
+use swarmpilot_sitl::Vec3;
+use tokio::time::{Duration, Instant};
+
+use super::Swarm;
+use crate::daemon::config::OnArrival;
+use crate::daemon::summary::{DroneSummary, Latency, RunSummary};
+use crate::daemon::vehicle::Phase;
+use crate::daemon::viz::VizDrone;
+
+/// How long a stop waits for acknowledgements before exiting anyway.
+const STOP_GRACE: Duration = Duration::from_secs(5);
+/// How long a finished mission waits for vehicles to land.
+const LAND_GRACE: Duration = Duration::from_secs(60);
+
+impl Swarm {
+    pub(super) fn report_transitions(&mut self) {
+        let t = self.t();
+        for v in &mut self.vehicles {
+            for tr in v.transitions.drain(..) {
+                self.viz.event(
+                    t,
+                    &v.cfg.name,
+                    &format!("{} -> {}: {}", tr.from, tr.to, tr.why),
+                );
+            }
+        }
+    }
+
+    pub(super) fn draw(&mut self, sent: &[Option<Vec3>]) {
+        let k = self.task.sensor.rays();
+        let t = self.t();
+        let drones: Vec<VizDrone<'_>> = self
+            .vehicles
+            .iter()
+            .enumerate()
+            .map(|(i, v)| VizDrone {
+                name: &v.cfg.name,
+                pos: v.tel.global.map(|s| s.pos),
+                setpoint: sent[i],
+                phase: v.phase.name(),
+                ranges: if v.phase == Phase::Flying {
+                    &self.ranges[i * k..(i + 1) * k]
+                } else {
+                    &[]
+                },
+                interventions: self.tracks[i].interventions.total(),
+                goal_distance: v.goal_distance(),
+            })
+            .collect();
+        self.viz.tick(t, &drones, &self.task.sensor);
+        if self.ticks.is_multiple_of(5) {
+            for (v, tr) in self.vehicles.iter().zip(&self.tracks) {
+                if tr.trail.len() > 1 {
+                    self.viz.trail(&v.cfg.name, &tr.trail);
+                }
+            }
+            let flying = self
+                .vehicles
+                .iter()
+                .filter(|v| v.phase == Phase::Flying)
+                .count();
+            self.viz.metric(t, "flying", flying as f64);
+            let arrived = self
+                .vehicles
+                .iter()
+                .filter(|v| v.arrived_at.is_some())
+                .count();
+            self.viz.metric(t, "arrived", arrived as f64);
+        }
+    }
+
+    pub(super) fn done(&self) -> bool {
+        let now = Instant::now();
+        let mine = || self.commanded.iter().map(|&i| &self.vehicles[i]);
+        if let Some(at) = self.stop_at {
+            // Stop: exit once every hold/land request is answered (or the grace is over).
+            let settled = mine().all(|v| {
+                !v.cmd.busy()
+                    && matches!(
+                        v.phase,
+                        Phase::Landing
+                            | Phase::Landed
+                            | Phase::Quarantined(_)
+                            | Phase::Aborted(_)
+                            | Phase::LinkLost
+                            | Phase::Connecting
+                    )
+            });
+            return settled || now.saturating_duration_since(at) > STOP_GRACE;
+        }
+        if let Some(at) = self.mission_end
+            && now.saturating_duration_since(at) > LAND_GRACE
+        {
+            return true;
+        }
+        if self.cfg.daemon.on_arrival == OnArrival::Hold {
+            return false;
+        }
+        !self.commanded.is_empty() && mine().all(|v| v.phase.is_final())
+    }
+
+    pub(super) fn summary(&self) -> RunSummary {
+        let drones = self
+            .vehicles
+            .iter()
+            .zip(&self.tracks)
+            .zip(&self.links)
+            .map(|((v, t), l)| DroneSummary {
+                name: v.cfg.name.clone(),
+                sysid: v.cfg.sysid,
+                final_phase: v.phase.name().into(),
+                reason: match &v.phase {
+                    Phase::Quarantined(r) | Phase::Aborted(r) => Some(r.clone()),
+                    _ => None,
+                },
+                reached_goal: v.arrived_at.is_some(),
+                time_to_goal_s: v
+                    .arrived_at
+                    .zip(v.flight_start)
+                    .map(|(a, s)| a.saturating_duration_since(s).as_secs_f32()),
+                path_length_m: t.path,
+                straight_line_m: t.start.map(|s| s.distance(v.cfg.goal)),
+                min_separation_m: t.min_sep,
+                min_clearance_m: t.min_clear,
+                contacts: t.contacts_obstacle + t.contacts_drone,
+                contacts_obstacle: t.contacts_obstacle,
+                contacts_drone: t.contacts_drone,
+                reward_terms: t.reward,
+                episode_return: t.reward.iter().sum(),
+                interventions: t.interventions,
+                policy_setpoints: t.policy_setpoints,
+                recoveries: v.recoveries,
+                commands: v.cmd.stats,
+                link: l.stats.lock().map(|s| *s).unwrap_or_default(),
+            })
+            .collect();
+        RunSummary {
+            model: self.worker.model.clone(),
+            duration_s: self.t0.elapsed().as_secs_f32(),
+            ticks: self.ticks,
+            tick_latency_excl_inference: Latency::of(&self.lat_excl),
+            tick_latency_incl_inference: Latency::of(&self.lat_incl),
+            inference: Latency::of(&self.infer),
+            peak_rss_mb: crate::daemon::summary::peak_rss_mb(),
+            drones,
+        }
+    }
+}

@@ -1,0 +1,68 @@
+//! What goes out: setpoints in each vehicle's local frame (never a non-finite one), the
+//! outboxes to the links, and the neighbours the shield keeps clear of.
+
+use mavlink::dialects::common::{
+    MavFrame, MavMessage, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+use swarmpilot_sitl::Vec3;
+use tokio::time::Instant;
+
+use super::Swarm;
+use crate::daemon::safety::Neighbour;
+
+/// Velocity-only setpoint (ignore position, acceleration, yaw, yaw rate).
+const MASK_VELOCITY: u16 = 3527;
+/// Position-only setpoint.
+const MASK_POSITION: u16 = 3576;
+
+impl Swarm {
+    /// Everyone else as the shield sees them (`Vehicle::as_neighbour`).
+    pub(super) fn neighbours(&self, i: usize, now: Instant) -> Vec<Neighbour> {
+        self.vehicles
+            .iter()
+            .enumerate()
+            .filter(|&(j, _)| j != i)
+            .filter_map(|(_, o)| o.as_neighbour(now, &self.cfg.safety))
+            .collect()
+    }
+
+    /// Queues a setpoint to vehicle `i` in its local frame. Never sends a non-finite value.
+    pub(super) fn send_setpoint(&mut self, i: usize, pos: Option<Vec3>, vel: Option<Vec3>) -> bool {
+        let (p, v) = (pos.unwrap_or(Vec3::ZERO), vel.unwrap_or(Vec3::ZERO));
+        if !(p.is_finite() && v.is_finite()) {
+            self.tracks[i].interventions.non_finite += 1;
+            return false;
+        }
+        let mask = if pos.is_some() {
+            MASK_POSITION
+        } else {
+            MASK_VELOCITY
+        };
+        let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: self.t0.elapsed().as_millis() as u32,
+            x: p.x,
+            y: p.y,
+            z: p.z,
+            vx: v.x,
+            vy: v.y,
+            vz: v.z,
+            type_mask: PositionTargetTypemask::from_bits_truncate(mask),
+            target_system: self.vehicles[i].cfg.sysid,
+            target_component: 1,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            ..Default::default()
+        });
+        self.vehicles[i].outbox.push(msg);
+        true
+    }
+
+    pub(super) fn flush_outboxes(&mut self) {
+        for (v, l) in self.vehicles.iter_mut().zip(&self.links) {
+            for m in v.outbox.drain(..) {
+                if l.tx.try_send(m).is_err() {
+                    tracing::warn!(vehicle = %v.cfg.name, "link queue full: message dropped");
+                }
+            }
+        }
+    }
+}
