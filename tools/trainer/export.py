@@ -25,7 +25,7 @@ from torch import nn
 import swarmpilot_sitl as sim
 
 from .networks import DTPPO, MAPPO
-from .train import step_masks
+from .train import stages_of, step_masks
 
 
 class Deployed(nn.Module):
@@ -249,7 +249,7 @@ def evaluation_lines(ev: dict) -> list:
 def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | None = None, ev: dict | None = None,
                code_width: int | None = None) -> None:
     a = ck["args"]
-    script = "offpolicy" if a["algo"] in ("maddpg", "mardpg") else "train"
+    stages = stages_of(ck)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     run_dir = Path(ck.get("run_dir", "")) if ck.get("run_dir") else None
     lines = [
@@ -282,7 +282,8 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         f"densities = {json.dumps(a['densities'])}",
         f"drones = {a['drones']}",
         f"num_envs = {a['num_envs']}",
-        f"command = {json.dumps(f'python -m tools.trainer.{script} ' + ' '.join(_flags(a)))}",
+        f"command = {json.dumps(stages[-1]['command'])}",
+        *(stage_lines(stages) if len(stages) > 1 else []),
         *(curve_summary(progress) if progress else []),
         *(evaluation_lines(ev) if ev else []),
     ]
@@ -321,18 +322,13 @@ def architecture(a: dict, layout: dict) -> list:
     ]
 
 
-def _flags(a: dict) -> list:
+def stage_lines(stages: list) -> list:
+    """The card's [[training.stages]]: a model trained in several stages (a fine-tune with
+    other flags) lists each stage's command and agent-step span; `command` is the last."""
     out = []
-    for k, v in a.items():
-        if k in ("quiet", "resume", "run_dir") or v in ("", False, None):
-            continue
-        flag = "--" + k.replace("_", "-")
-        if v is True:
-            out.append(flag)
-        elif isinstance(v, list):
-            out += [flag, *[f"{x:g}" if isinstance(x, float) else str(x) for x in v]]
-        else:
-            out += [flag, str(v)]
+    for st in stages:
+        out += ["[[training.stages]]", f"command = {json.dumps(st['command'])}",
+                f"from_agent_steps = {st['from']}", f"to_agent_steps = {st['to']}"]
     return out
 
 

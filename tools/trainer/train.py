@@ -137,6 +137,44 @@ def parse_args(argv=None, cls=None, description: str = ""):
     return cls(**vars(p.parse_args(argv)))
 
 
+def command_of(a: dict, script: str = "train") -> str:
+    """The command line that reproduces a run's configuration (flags at their values; the
+    output folder, the progress bar and where it resumed from are left out)."""
+    out = []
+    for k, v in a.items():
+        if k in ("quiet", "resume", "run_dir") or v in ("", False, None):
+            continue
+        flag = "--" + k.replace("_", "-")
+        if v is True:
+            out.append(flag)
+        elif isinstance(v, list):
+            out += [flag, *[f"{x:g}" if isinstance(x, float) else str(x) for x in v]]
+        else:
+            out += [flag, str(v)]
+    return f"python -m tools.trainer.{script} " + " ".join(out)
+
+
+def stages_of(ck: dict) -> list:
+    """The training stages that made a checkpoint, oldest first: each one's command and the
+    agent-steps it ran from and to. A model fine-tuned with other flags than it started with
+    has several. Checkpoints from before stages were recorded rebuild them by following
+    their `--resume` chain while those files are still there."""
+    if "stages" in ck:
+        return ck["stages"]
+    a = ck["args"]
+    before = []
+    if a.get("resume") and Path(a["resume"]).is_file():
+        before = stages_of(torch.load(a["resume"], weights_only=False, map_location="cpu"))
+    script = "offpolicy" if a.get("algo") in ("maddpg", "mardpg") else "train"
+    start = before[-1]["to"] if before else 0
+    return [*before, {"command": command_of(a, script), "flags": stage_key(a), "from": start, "to": ck["global_step"]}]
+
+
+def stage_key(a: dict) -> str:
+    """What makes a stage: every flag but the total, which a resume may raise."""
+    return command_of({k: v for k, v in a.items() if k != "total_steps"})
+
+
 def windows(codes: torch.Tensor, length: int) -> torch.Tensor:
     """Padded-time codes [L-1+T, B, E] -> windows [T, B, L, E] (window t ends at step t)."""
     return codes.unfold(0, length, 1).permute(0, 1, 3, 2)
@@ -185,6 +223,7 @@ def main(argv=None) -> dict:
         raise SystemExit(f"--algo: unknown algorithm {args.algo!r} (dtppo or mappo)")
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
     start_iter, global_step = 0, 0
+    stages: list = []  # the stages before this run's (see stages_of)
     if args.resume:
         ck = torch.load(args.resume, weights_only=False)
         # Checkpoints from before DTPPO normalised its values lack the return statistics;
@@ -193,6 +232,8 @@ def main(argv=None) -> dict:
         assert set(missing) <= {"ret_mean", "ret_var"}, f"checkpoint lacks {missing}"
         opt.load_state_dict(ck["opt"])
         start_iter, global_step = ck["iteration"], ck["global_step"]
+        stages = stages_of(ck)
+    command, key, first_step = command_of(dataclasses.asdict(args)), stage_key(dataclasses.asdict(args)), global_step
 
     # --- storage (a prefix of L-1 steps carries the history across iterations) ----------
     obs_buf = torch.zeros(L - 1 + T, A, TOK, D)
@@ -356,8 +397,14 @@ def main(argv=None) -> dict:
             bar.set_postfix(sps=f"{A * T / (time.time() - t_iter):.0f}", ret=f"{ret:.1f}", succ=f"{succ:.2f}")
             bar.update(1)
         if (it + 1) % args.checkpoint_every == 0 or it + 1 == iterations:
+            # Resuming with the same flags continues the last stage; other flags start one.
+            if stages and stages[-1]["flags"] == key:
+                done = [*stages[:-1], {**stages[-1], "command": command, "to": global_step}]
+            else:
+                done = [*stages, {"command": command, "flags": key, "from": first_step, "to": global_step}]
             torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "iteration": it + 1,
-                        "global_step": global_step, "args": dataclasses.asdict(args)}, run / "checkpoint.pt")
+                        "global_step": global_step, "args": dataclasses.asdict(args), "stages": done},
+                       run / "checkpoint.pt")
     if bar:
         bar.close()
     log.close()

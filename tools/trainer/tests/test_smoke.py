@@ -91,6 +91,40 @@ def test_resume_continues_from_the_checkpoint(tmp_path):
     assert int(log[-1]["global_step"]) == 256
 
 
+def test_a_fine_tune_with_other_flags_is_a_second_stage_in_the_card(tmp_path):
+    import tomllib
+
+    import torch
+
+    from tools.trainer import export
+
+    common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
+              "--checkpoint-every", "1", *TINY]
+    first = train.main([*common, "--run-dir", str(tmp_path / "a"), "--total-steps", "128"])
+    ck = f"{first['run_dir']}/checkpoint.pt"
+    train.main([*common, "--run-dir", str(tmp_path / "a"), "--total-steps", "256", "--resume", ck])
+    stages = torch.load(ck, weights_only=False)["stages"]
+    assert [(s["from"], s["to"]) for s in stages] == [(0, 256)], "same flags: the same stage"
+    tuned = train.main([*common, "--run-dir", str(tmp_path / "b"), "--total-steps", "384", "--resume", ck,
+                        "--contact-penalty", "5"])
+    ck2 = torch.load(f"{tuned['run_dir']}/checkpoint.pt", weights_only=False)
+    assert [(s["from"], s["to"]) for s in ck2["stages"]] == [(0, 256), (256, 384)]
+    assert "--contact-penalty 5" in ck2["stages"][1]["command"]
+    assert "--contact-penalty" not in ck2["stages"][0]["command"]
+    out = tmp_path / "card"
+    out.mkdir()
+    export.write_card(out, ck2, sim_layout(), (1, 20, 5, 31))
+    card = tomllib.loads((out / "model.toml").read_text())
+    assert card["training"]["command"] == ck2["stages"][1]["command"]
+    assert [s["to_agent_steps"] for s in card["training"]["stages"]] == [256, 384]
+
+
+def sim_layout():
+    import swarmpilot_sitl as sim
+
+    return sim.task_layout()
+
+
 def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path):
     import json
 
