@@ -237,8 +237,30 @@ def curve_summary(progress: Path) -> list:
     ]
 
 
+def card_evaluation(report: dict) -> dict:
+    """A `swarmpilot eval` report (its eval.json) as the card's evaluation: the command that
+    reproduces it and one row of means per scene and density."""
+    cells = report["cells"]
+    kinds = list(dict.fromkeys(c["kind"] for c in cells))
+    dens = list(dict.fromkeys(f"{c['density'] * 100:g}" for c in cells))
+    command = (f"swarmpilot eval --model {report['model']} --scenes {','.join(kinds)} --densities {','.join(dens)} "
+               f"--episodes {report['episodes_per_cell']} --drones {report['drones']} --seed {report['seed']}"
+               + (" --crash" if report["collision"] == "crash" else ""))
+    mean = lambda c, k, nd: round(c["summary"][k]["mean"], nd) if c["summary"][k]["mean"] is not None else None
+    rows = [{"scene": c["scene"], "density": c["density"], "episodes": c["episodes"],
+             "success_rate": mean(c, "success_rate", 3),
+             "obstacle_collision_rate": mean(c, "obstacle_collision_rate", 3),
+             "drone_collision_rate": mean(c, "drone_collision_rate", 3),
+             "transfer_reward": mean(c, "episode_return", 2), "collision_penalty": mean(c, "collision_penalty", 2),
+             "free_space": mean(c, "free_space", 2)} for c in cells]
+    return {"command": command, "rows": [{k: v for k, v in r.items() if v is not None} for r in rows]}
+
+
 def evaluation_lines(ev: dict) -> list:
-    """The card's [evaluation] table from an evaluation JSON: `command` plus rows of metrics."""
+    """The card's [evaluation] table from an evaluation JSON: `command` plus rows of metrics
+    (a `swarmpilot eval` report is converted by card_evaluation)."""
+    if "cells" in ev:
+        ev = card_evaluation(ev)
     lines = ["", "[evaluation]", f"command = {json.dumps(ev.get('command', ''))}"]
     for row in ev.get("rows", []):
         lines.append("[[evaluation.rows]]")

@@ -34,3 +34,26 @@ def test_partial_refresh_keeps_the_other_rows(tmp_path):
     assert "eval --model zero" not in out and "eval --model random" in out
     page = (tmp_path / "docs" / "results.md").read_text()
     assert "| zero action |" in page and "| random action |" in page
+
+
+def test_a_cards_evaluation_command_reproduces_its_numbers(tmp_path):
+    """export --eval takes a `swarmpilot eval` report; the card's command, run again, gives
+    the same rows (the evaluation is seeded)."""
+    import shlex
+    import tomllib
+
+    from tools.trainer import export
+
+    binary = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "release" / "swarmpilot"
+
+    def card_of(args):
+        subprocess.run([str(binary), *args, "--out", str(tmp_path / "ev")], cwd=ROOT, check=True, capture_output=True)
+        lines = export.evaluation_lines(json.loads((tmp_path / "ev" / "eval.json").read_text()))
+        return tomllib.loads("\n".join(lines))["evaluation"]
+
+    first = card_of(["eval", "--model", "random", "--scenes", "forest", "--densities", "25", "--episodes", "2",
+                     "--drones", "3", "--seed", "5"])
+    assert [r["scene"] for r in first["rows"]] == ["forest 25%"]
+    assert first["rows"][0]["episodes"] == 2
+    again = card_of(shlex.split(first["command"])[1:])
+    assert again == first
