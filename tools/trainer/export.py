@@ -237,13 +237,14 @@ def curve_summary(progress: Path) -> list:
     ]
 
 
-def card_evaluation(report: dict) -> dict:
+def card_evaluation(report: dict, model_dir: str | None = None) -> dict:
     """A `swarmpilot eval` report (its eval.json) as the card's evaluation: the command that
-    reproduces it and one row of means per scene and density."""
+    reproduces it (for the model in `model_dir`, default the report's model) and one row of
+    means per scene and density."""
     cells = report["cells"]
     kinds = list(dict.fromkeys(c["kind"] for c in cells))
     dens = list(dict.fromkeys(f"{c['density'] * 100:g}" for c in cells))
-    command = (f"swarmpilot eval --model {report['model']} --scenes {','.join(kinds)} --densities {','.join(dens)} "
+    command = (f"swarmpilot eval --model {model_dir or report['model']} --scenes {','.join(kinds)} --densities {','.join(dens)} "
                f"--episodes {report['episodes_per_cell']} --drones {report['drones']} --seed {report['seed']}"
                + (" --crash" if report["collision"] == "crash" else ""))
     mean = lambda c, k, nd: round(c["summary"][k]["mean"], nd) if c["summary"][k]["mean"] is not None else None
@@ -256,11 +257,11 @@ def card_evaluation(report: dict) -> dict:
     return {"command": command, "rows": [{k: v for k, v in r.items() if v is not None} for r in rows]}
 
 
-def evaluation_lines(ev: dict) -> list:
+def evaluation_lines(ev: dict, model_dir: str | None = None) -> list:
     """The card's [evaluation] table from an evaluation JSON: `command` plus rows of metrics
     (a `swarmpilot eval` report is converted by card_evaluation)."""
     if "cells" in ev:
-        ev = card_evaluation(ev)
+        ev = card_evaluation(ev, model_dir)
     lines = ["", "[evaluation]", f"command = {json.dumps(ev.get('command', ''))}"]
     for row in ev.get("rows", []):
         lines.append("[[evaluation.rows]]")
@@ -307,7 +308,7 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         f"command = {json.dumps(stages[-1]['command'])}",
         *(stage_lines(stages) if len(stages) > 1 else []),
         *(curve_summary(progress) if progress else []),
-        *(evaluation_lines(ev) if ev else []),
+        *(evaluation_lines(ev, str(out)) if ev else []),
     ]
     (out / "model.toml").write_text("\n".join(lines) + "\n")
 
