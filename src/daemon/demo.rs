@@ -163,6 +163,18 @@ pub fn run(spec: &DemoSpec) -> anyhow::Result<RunSummary> {
     }
     println!("{}", summary.render());
     println!("SITL: {crashed} of {} drones crashed", report.len());
+    for r in report.iter().filter(|r| r.crashed) {
+        let c = &r.counters;
+        println!(
+            "  sysid {} crashed: {} obstacle and {} drone contacts, came down at N {:.1} E {:.1}, altitude {:.1} m",
+            r.sysid,
+            c.obstacle_collisions,
+            c.drone_collisions,
+            r.position[0],
+            r.position[1],
+            -r.position[2]
+        );
+    }
     if let Some(p) = &cfg.rerun.path {
         println!(
             "Rerun recording: {} (view with `rerun {}`; pip install rerun-sdk==0.36.*)",
