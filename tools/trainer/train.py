@@ -77,8 +77,9 @@ class Args:
     max_grad_norm: float = 0.5
     """gradient clipping"""
     contact_penalty: float = 0.0
-    """extra cost per new contact, on top of the contract's (trainer-side shaping: the
-    environment, its reward tables and the observation's last_reward stay the contract's)"""
+    """extra cost per unit of the contract's collision term (per new contact at its default
+    weight), on top of it: trainer-side shaping; the environment, its reward tables and the
+    observation's last_reward stay the contract's"""
     width: int = 150
     """embedding width (divisible by heads; the paper's 149 rounded up to 150)"""
     heads: int = 6
@@ -164,7 +165,11 @@ def stages_of(ck: dict) -> list:
     a = ck["args"]
     before = []
     if a.get("resume") and Path(a["resume"]).is_file():
-        before = stages_of(torch.load(a["resume"], weights_only=False, map_location="cpu"))
+        prev = torch.load(a["resume"], weights_only=False, map_location="cpu")
+        # Only an earlier checkpoint is a stage before this one: a run resumed in place
+        # names its own file, which by now holds this checkpoint.
+        if prev["global_step"] < ck["global_step"]:
+            before = stages_of(prev)
     script = "offpolicy" if a.get("algo") in ("maddpg", "mardpg") else "train"
     start = before[-1]["to"] if before else 0
     return [*before, {"command": command_of(a, script), "flags": stage_key(a), "from": start, "to": ck["global_step"]}]

@@ -198,3 +198,14 @@ def test_every_ablation_exports_split_halves_that_tract_runs(tmp_path, variant):
     assert res.returncode == 0, res.stderr
     report = json.loads(res.stdout)
     assert report["split"] is True and report["ticks"] == 3, report
+
+
+def test_a_checkpoint_resumed_in_place_is_one_stage(tmp_path):
+    """A pre-stages checkpoint whose --resume names its own file (a run resumed in place)
+    is one stage, not an endless chain."""
+    import torch
+
+    path = tmp_path / "checkpoint.pt"
+    ck = {"args": {"algo": "dtppo", "resume": str(path), "total_steps": 10}, "global_step": 100}
+    torch.save(ck, path)
+    assert [(s["from"], s["to"]) for s in train.stages_of(ck)] == [(0, 100)]
