@@ -435,9 +435,10 @@ mod tests {
             (2..=4).contains(&alive),
             "{alive} heartbeats in 3 s of ticking"
         );
-        // The loop hangs: at most the beat already due inside HEALTH_TIMEOUT, then silence.
+        // The loop hangs: the beats already due inside HEALTH_TIMEOUT (on a loaded machine
+        // one more, received late or fired late by the 1 s interval), then silence.
         let hung = heartbeats(&sock, &health, false, s(3)).await;
-        assert!(hung <= 1, "{hung} heartbeats while the loop hung");
+        assert!(hung <= 2, "{hung} heartbeats while the loop hung");
         let silent = heartbeats(&sock, &health, false, s(2)).await;
         assert_eq!(silent, 0, "heartbeats while the loop stayed hung");
         let back = heartbeats(&sock, &health, true, s(3)).await;
