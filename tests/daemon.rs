@@ -1,6 +1,6 @@
 //! The daemon end to end against the built-in MAVLink SITL over real loopback sockets
 //! (OS-chosen ports): flights with the shipped policy, link loss, a killed daemon, a hung
-//! policy, a stop, and hostile input.
+//! policy, a stop, a landing from a tight spot, and hostile input.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -13,11 +13,13 @@ use std::time::{Duration, Instant};
 use mavlink::MavHeader;
 use mavlink::dialects::common::*;
 use swarmpilot::daemon::config::{RerunMode, RerunSection};
-use swarmpilot::daemon::demo::{DemoSpec, Rig, rig};
+use swarmpilot::daemon::demo::{DemoSpec, Rig, rig, rig_for};
 use swarmpilot::daemon::{Bound, Config, Control, FileConfig, RunSummary, run_blocking};
+use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::autopilot::wire;
 use swarmpilot_sitl::autopilot::{AutopilotConfig, Flavour, SitlHandle};
-use swarmpilot_sitl::scene::{GeoOrigin, SceneKind};
+use swarmpilot_sitl::geometry::{Arena, Obstacle};
+use swarmpilot_sitl::scene::{GeoOrigin, Scene, SceneKind};
 
 /// Logs to the test output when RUST_LOG is set (`RUST_LOG=info cargo test ...`).
 fn logs() {
@@ -73,8 +75,11 @@ struct Flight {
 }
 
 fn fly(s: &DemoSpec, autopilot: AutopilotConfig, tweak: impl FnOnce(&mut FileConfig)) -> Flight {
+    fly_rig(rig(s, autopilot).unwrap(), tweak)
+}
+
+fn fly_rig(mut rig: Rig, tweak: impl FnOnce(&mut FileConfig)) -> Flight {
     logs();
-    let mut rig = rig(s, autopilot).unwrap();
     tweak(&mut rig.file);
     let cfg = Config::resolve(rig.file.clone(), Path::new("<test>")).unwrap();
     let control = Arc::new(Control::default());
@@ -430,6 +435,58 @@ fn a_stop_holds_then_lands_every_airborne_vehicle() {
         "the drones did not land"
     );
     assert!(sitl.report().iter().all(|r| !r.crashed));
+}
+
+#[test]
+fn a_drone_stopped_in_a_narrow_gap_clears_it_before_landing() {
+    // Two tall buildings 1.6 m apart (north-south gap from north 20 to 30), the drone
+    // taking off in the gap, 3 m from its south end; the mission ends 0.2 s after the
+    // policy takes over, while it is still in there. It must not come down in the gap
+    // (0.5 m each side) but fly out of the nearer (south) end and land with room.
+    let wall = |y: f32| Obstacle::Box {
+        x: 25.0,
+        y,
+        half_x: 5.0,
+        half_y: 3.0,
+        yaw: 0.0,
+        height: 30.0,
+    };
+    let scene = Scene {
+        name: "gap".into(),
+        kind: None,
+        density: None,
+        seed: None,
+        arena: Arena::square(50.0),
+        origin: GeoOrigin::default(),
+        obstacles: vec![wall(25.0 - 0.8 - 3.0), wall(25.0 + 0.8 + 3.0)],
+        starts: vec![Vec3::new(23.0, 25.0, -6.0)],
+        goals: vec![Vec3::new(23.0, 45.0, -6.0)],
+    };
+    let world = scene.world();
+    let s = spec("gap", Flavour::Px4, SceneKind::Empty, 0.0, 1, 3);
+    let f = fly_rig(
+        rig_for(scene, &s, AutopilotConfig::default()).unwrap(),
+        |c| {
+            c.daemon.mission_timeout_s = 0.2;
+        },
+    );
+    assert!(
+        wait_for(60.0, || phase_of(&f.bound, 0) == "clearing"),
+        "never cleared: {}",
+        phase_of(&f.bound, 0)
+    );
+    let summary = f.daemon.join().unwrap().unwrap();
+    print!("{}", summary.render());
+    let r = &f.rig.sitl.report()[0];
+    assert_eq!(summary.drones[0].final_phase, "landed", "{summary:?}");
+    assert!(!r.crashed && !r.armed, "{r:?}");
+    assert_eq!(r.counters.obstacle_collisions, 0, "{r:?}");
+    let [x, y, _] = r.position;
+    let room = world.clearance_fast(Vec3::new(x, y, -0.01), 5.0);
+    assert!(
+        x < 20.0 && room > 1.3,
+        "came down at ({x}, {y}) with {room} m of room"
+    );
 }
 
 #[test]

@@ -134,6 +134,14 @@ pub struct SafetyConfig {
     pub policy_timeout_s: f32,
     /// Stale or quarantined vehicles count as static obstacles of this radius (m).
     pub stale_radius: f32,
+    /// A stop or mission-end landing starts from a column with this much horizontal room
+    /// from every obstacle and the fence (m); a drone with less is first flown, shielded,
+    /// to the nearest such column (`safety::landing`).
+    pub landing_clearance: f32,
+    /// How far to look for that column (m); beyond it the drone lands where it is.
+    pub landing_search: f32,
+    /// Speed of that flight (m/s).
+    pub clearing_speed: f32,
     /// The separation, obstacle and fence shields (speed clamps, NaN repair and staleness
     /// rules always apply). Off only to measure what the policy alone flies, in
     /// simulation (`eval --via-mavlink N --unshielded`); never on real vehicles.
@@ -157,6 +165,9 @@ impl Default for SafetyConfig {
             link_timeout_s: 1.0,
             policy_timeout_s: 0.25,
             stale_radius: 3.0,
+            landing_clearance: 1.5,
+            landing_search: 20.0,
+            clearing_speed: 1.5,
             shields: true,
             geofence: Geofence::default(),
         }

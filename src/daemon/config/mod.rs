@@ -155,6 +155,9 @@ impl Config {
             ("safety.link_timeout_s", s.link_timeout_s),
             ("safety.policy_timeout_s", s.policy_timeout_s),
             ("safety.stale_radius", s.stale_radius),
+            ("safety.landing_clearance", s.landing_clearance),
+            ("safety.landing_search", s.landing_search),
+            ("safety.clearing_speed", s.clearing_speed),
         ] {
             pos(k, v, &mut p);
         }

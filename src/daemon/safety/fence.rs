@@ -73,6 +73,16 @@ impl Fence {
                 .all(|(a, n)| (Vec3::new(p.x, p.y, 0.0) - *a).dot(*n) >= 0.0)
     }
 
+    /// Horizontal distance from `p` to the nearest edge, inside positive (margins not
+    /// applied).
+    pub fn inset(&self, p: Vec3) -> f32 {
+        let flat = Vec3::new(p.x, p.y, 0.0);
+        self.edges
+            .iter()
+            .map(|(a, n)| (flat - *a).dot(*n))
+            .fold(f32::INFINITY, f32::min)
+    }
+
     /// Limits `v` so that a drone at `p` can always stop `margin` inside (see [`Brake`]);
     /// true when it changed.
     pub(super) fn limit(&self, p: Vec3, v_now: Vec3, v: &mut Vec3, brake: &Brake) -> bool {

@@ -9,6 +9,7 @@ use swarmpilot_sitl::geometry::{Arena, World};
 use super::config::SafetyConfig;
 
 mod fence;
+pub mod landing;
 pub use fence::Fence;
 
 /// Airframe radius assumed for the drones (m), as in the simulator.

@@ -394,6 +394,9 @@ impl Swarm {
             self.mission_end = Some(start);
         }
         let ctx = self.ctx(start);
+        if ctx.shutdown {
+            self.plan_landings(start);
+        }
         let mut intents = Vec::with_capacity(self.vehicles.len());
         for v in &mut self.vehicles {
             intents.push(v.tick(&ctx));
@@ -487,6 +490,12 @@ impl Swarm {
                     if self.send_setpoint(i, None, Some(v)) {
                         self.commanding[i] = true;
                         self.tracks[i].policy_setpoints += 1;
+                        sent_vel[i] = Some(v);
+                    }
+                }
+                Intent::Goto(target) => {
+                    if let Some(v) = self.clearing_velocity(i, target, start) {
+                        self.commanding[i] = self.send_setpoint(i, None, Some(v));
                         sent_vel[i] = Some(v);
                     }
                 }

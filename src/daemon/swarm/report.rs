@@ -7,7 +7,7 @@ use tokio::time::{Duration, Instant};
 use super::Swarm;
 use crate::daemon::config::OnArrival;
 use crate::daemon::summary::{DroneSummary, Latency, RunSummary};
-use crate::daemon::vehicle::Phase;
+use crate::daemon::vehicle::{CLEARING_TIMEOUT, Phase};
 use crate::daemon::viz::VizDrone;
 
 /// How long a stop waits for acknowledgements before exiting anyway.
@@ -89,7 +89,13 @@ impl Swarm {
                             | Phase::Connecting
                     )
             });
-            return settled || now.saturating_duration_since(at) > STOP_GRACE;
+            // A drone clearing to a landing spot is given its time: cut off there, it would
+            // come down (on the autopilot's offboard-loss failsafe) where it is too tight.
+            let clearing = mine().any(|v| v.phase == Phase::Clearing);
+            let waited = now.saturating_duration_since(at);
+            return settled
+                || (waited > STOP_GRACE && !clearing)
+                || waited > STOP_GRACE + CLEARING_TIMEOUT;
         }
         if let Some(at) = self.mission_end
             && now.saturating_duration_since(at) > LAND_GRACE

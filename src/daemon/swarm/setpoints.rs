@@ -8,7 +8,8 @@ use swarmpilot_sitl::Vec3;
 use tokio::time::Instant;
 
 use super::Swarm;
-use crate::daemon::safety::Neighbour;
+use crate::daemon::safety::landing::{self, Landing, LandingRule};
+use crate::daemon::safety::{Interventions, Neighbour};
 
 /// Velocity-only setpoint (ignore position, acceleration, yaw, yaw rate).
 const MASK_VELOCITY: u16 = 3527;
@@ -24,6 +25,72 @@ impl Swarm {
             .filter(|&(j, _)| j != i)
             .filter_map(|(_, o)| o.as_neighbour(now, &self.cfg.safety))
             .collect()
+    }
+
+    /// On the way out, plans where each drone still flying under the policy lands: where
+    /// it is, or after a shielded flight to the nearest column with room
+    /// (`safety::landing`). Once per vehicle, from its fresh position.
+    pub(super) fn plan_landings(&mut self, now: Instant) {
+        let s = &self.cfg.safety;
+        let rule = LandingRule {
+            clearance: s.landing_clearance,
+            search: s.landing_search,
+        };
+        for v in &mut self.vehicles {
+            if !(v.cfg.commanded && v.wants_landing_plan()) {
+                continue;
+            }
+            let Some(me) = v.tel.fresh(now, s.telemetry_timeout_s) else {
+                continue;
+            };
+            let route = match landing::plan(&self.world, &self.shield.fence, me.pos, &rule) {
+                Landing::Here => Vec::new(),
+                Landing::Route(r) => r,
+                Landing::Nowhere => {
+                    tracing::warn!(
+                        vehicle = %v.cfg.name,
+                        "no column with {} m of room within {} m: it lands where it is",
+                        rule.clearance,
+                        rule.search
+                    );
+                    Vec::new()
+                }
+            };
+            tracing::debug!(
+                vehicle = %v.cfg.name,
+                "landing plan from ({:.1}, {:.1}, alt {:.1}): {}",
+                me.pos.x,
+                me.pos.y,
+                -me.pos.z,
+                match route.last() {
+                    None => "land where it is".to_string(),
+                    Some(p) => format!("clear to ({:.1}, {:.1}) first", p.x, p.y),
+                }
+            );
+            v.set_landing_route(route);
+        }
+    }
+
+    /// The shielded velocity that takes vehicle `i` toward `target` at the clearing speed,
+    /// slowing over the last metre; None with stale telemetry.
+    pub(super) fn clearing_velocity(
+        &mut self,
+        i: usize,
+        target: Vec3,
+        now: Instant,
+    ) -> Option<Vec3> {
+        let me = self.vehicles[i]
+            .tel
+            .fresh(now, self.cfg.safety.telemetry_timeout_s)?;
+        let to = target - me.pos;
+        let want = to.normalize_or_zero() * self.cfg.safety.clearing_speed.min(to.length());
+        let others = self.neighbours(i, now);
+        let mut count = Interventions::default();
+        let v = self
+            .shield
+            .filter(me.pos, me.vel, want, &others, &self.world, &mut count);
+        self.tracks[i].interventions.add(&count);
+        Some(v)
     }
 
     /// Queues a setpoint to vehicle `i` in its local frame. Never sends a non-finite value.

@@ -2,6 +2,7 @@
 //! machine that takes it from connecting to landed.
 
 pub mod command;
+mod exit;
 pub mod telemetry;
 
 use mavlink::dialects::common::{MavCmd, MavMessage};
@@ -11,6 +12,7 @@ use swarmpilot_sitl::autopilot::flavour::{ardupilot, px4};
 use tokio::time::{Duration, Instant};
 
 pub use command::{Commander, Outcome};
+pub use exit::CLEARING_TIMEOUT;
 pub use telemetry::{Sample, Telemetry};
 
 use super::config::{OnArrival, SafetyConfig, VehicleConfig};
@@ -56,7 +58,9 @@ pub enum Phase {
     Flying,
     /// At the goal, holding there.
     Arrived,
-    /// Hold requested on the way out (shutdown or mission end).
+    /// On the way out, flying (shielded) to a spot with room to land (`safety::landing`).
+    Clearing,
+    /// Hold requested on the way out (shutdown or mission end), where it has room to land.
     Holding,
     /// Landing.
     Landing,
@@ -85,6 +89,7 @@ impl Phase {
             Phase::TakingOff => "taking off",
             Phase::Flying => "flying",
             Phase::Arrived => "arrived",
+            Phase::Clearing => "clearing",
             Phase::Holding => "holding",
             Phase::Landing => "landing",
             Phase::Landed => "landed",
@@ -111,6 +116,8 @@ pub enum Intent {
     None,
     /// A position setpoint at this shared-frame point.
     Hold(Vec3),
+    /// Fly (shielded, at the clearing speed) toward this shared-frame point.
+    Goto(Vec3),
     /// The policy's velocity setpoint (after the safety layer).
     Policy,
 }
@@ -183,6 +190,8 @@ pub struct Vehicle {
     pub arrived_at: Option<Instant>,
     /// Times it came back after a lost link.
     pub recoveries: u32,
+    /// The way to its landing spot on the way out, once planned (empty: land where it is).
+    landing_route: Option<Vec<Vec3>>,
 }
 
 impl Vehicle {
@@ -208,6 +217,7 @@ impl Vehicle {
             flight_start: None,
             arrived_at: None,
             recoveries: 0,
+            landing_route: None,
         }
     }
 
@@ -247,7 +257,8 @@ impl Vehicle {
                 pos: f.pos,
                 vel: f.vel,
                 keep_out: safety.min_separation,
-                cooperative: self.phase == Phase::Flying && self.cfg.commanded,
+                cooperative: matches!(self.phase, Phase::Flying | Phase::Clearing)
+                    && self.cfg.commanded,
             },
             _ => Neighbour {
                 pos: last.pos,
@@ -426,7 +437,7 @@ impl Vehicle {
         // vehicle is not ours to fly any more.
         let airborne_phase = matches!(
             self.phase,
-            Phase::TakingOff | Phase::Flying | Phase::Arrived
+            Phase::TakingOff | Phase::Flying | Phase::Arrived | Phase::Clearing
         );
         // Judged only on heartbeats sent after the vehicle was armed: the arm ack comes
         // before the first heartbeat that shows it armed.
@@ -589,6 +600,7 @@ impl Vehicle {
                     self.go(Phase::Landing, now, "landing at the goal");
                 }
             }
+            Phase::Clearing => self.clearing_step(fresh, now),
             Phase::Holding => match outcome {
                 Some(_) => {
                     self.send_land(now);
@@ -649,6 +661,7 @@ impl Vehicle {
             },
             Phase::Flying => Intent::Policy,
             Phase::Arrived => Intent::Hold(self.cfg.goal),
+            Phase::Clearing => self.clearing_intent(),
             _ => Intent::None,
         }
     }
@@ -691,46 +704,6 @@ impl Vehicle {
                 self.go(back_to, now, what);
             }
             self.retry_at = Some(now + RETRY_WAIT);
-        }
-    }
-
-    /// Shutdown: airborne vehicles hold, then land. Returns true when it took this tick.
-    fn shutdown_step(&mut self, now: Instant) -> bool {
-        match self.phase {
-            Phase::PreStreaming
-            | Phase::EnteringControl
-            | Phase::Arming
-            | Phase::Ready
-            | Phase::ConfiguringStreams(_)
-            | Phase::Connecting
-                if !self.tel.airborne() =>
-            {
-                if self.tel.armed && !self.cmd.busy() {
-                    self.cmd.send(
-                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                        [0.0; 7],
-                        now,
-                        &mut self.outbox,
-                    );
-                }
-                self.go(
-                    Phase::Aborted("shut down before take-off".into()),
-                    now,
-                    "shutdown",
-                );
-                true
-            }
-            Phase::PreStreaming
-            | Phase::EnteringControl
-            | Phase::Arming
-            | Phase::TakingOff
-            | Phase::Flying
-            | Phase::Arrived => {
-                self.send_hold_mode(now);
-                self.go(Phase::Holding, now, "shutdown: hold, then land");
-                true
-            }
-            _ => false,
         }
     }
 }

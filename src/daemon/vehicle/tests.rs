@@ -378,6 +378,105 @@ async fn shutdown_holds_then_lands() {
     assert_eq!(sent_command(&mut v).unwrap().0, MavCmd::MAV_CMD_NAV_LAND);
 }
 
+/// Steps 100 ms on the way out: telemetry, then a shutdown tick.
+async fn step_out(v: &mut Vehicle, f: &Fake) -> Intent {
+    advance(Duration::from_millis(100)).await;
+    f.telemetry(v);
+    let mut c = ctx(true);
+    c.shutdown = true;
+    v.tick(&c)
+}
+
+fn near(a: Intent, b: Vec3) -> bool {
+    matches!(a, Intent::Goto(p) if p.distance(b) < 1e-4)
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_tight_spot_is_cleared_under_our_control_before_the_autopilot_lands_it() {
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    to_flying(&mut v, &mut f).await;
+    assert!(v.wants_landing_plan());
+    let (a, b) = (
+        f.pos + Vec3::new(2.0, 0.0, 0.0),
+        f.pos + Vec3::new(2.0, 3.0, 0.0),
+    );
+    v.set_landing_route(vec![a, b]);
+    assert!(!v.wants_landing_plan(), "planned once");
+    assert!(near(step_out(&mut v, &f).await, a));
+    assert_eq!(v.phase, Phase::Clearing);
+    assert!(
+        sent_command(&mut v).is_none(),
+        "still ours: no mode change yet"
+    );
+    // Half way: still heading for the first waypoint.
+    f.pos += Vec3::new(1.0, 0.0, 0.0);
+    assert!(near(step_out(&mut v, &f).await, a));
+    f.pos = a;
+    assert!(
+        near(step_out(&mut v, &f).await, b),
+        "on to the next waypoint"
+    );
+    assert_eq!(v.landing_route().len(), 1);
+    f.pos = b + Vec3::new(0.1, 0.0, 0.0);
+    assert_eq!(step_out(&mut v, &f).await, Intent::None);
+    assert_eq!(v.phase, Phase::Holding);
+    let (cmd, p) = sent_command(&mut v).unwrap();
+    assert_eq!(
+        (cmd, p[2]),
+        (MavCmd::MAV_CMD_DO_SET_MODE, f32::from(px4::AUTO_LOITER))
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_clear_spot_holds_at_once_and_clearing_gives_up_in_time() {
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    to_flying(&mut v, &mut f).await;
+    v.set_landing_route(Vec::new());
+    step_out(&mut v, &f).await;
+    assert_eq!(v.phase, Phase::Holding, "room to land where it is");
+
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    to_flying(&mut v, &mut f).await;
+    v.set_landing_route(vec![f.pos + Vec3::new(8.0, 0.0, 0.0)]);
+    step_out(&mut v, &f).await;
+    assert_eq!(v.phase, Phase::Clearing);
+    // Stuck (the shield or a wall holds it): after the timeout it lands where it is.
+    let ticks = (CLEARING_TIMEOUT.as_millis() / 100) as usize;
+    for _ in 0..ticks - 2 {
+        step_out(&mut v, &f).await;
+    }
+    assert_eq!(v.phase, Phase::Clearing);
+    for _ in 0..4 {
+        step_out(&mut v, &f).await;
+    }
+    assert_eq!(v.phase, Phase::Holding);
+    assert!(
+        v.transitions
+            .iter()
+            .any(|t| t.from == "clearing" && t.why.contains("timed out"))
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_pilot_taking_over_while_clearing_wins() {
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    to_flying(&mut v, &mut f).await;
+    v.set_landing_route(vec![f.pos + Vec3::new(8.0, 0.0, 0.0)]);
+    step_out(&mut v, &f).await;
+    assert_eq!(v.phase, Phase::Clearing);
+    f.mode = px4::custom_mode(px4::POSCTL, 0);
+    assert_eq!(step_out(&mut v, &f).await, Intent::None);
+    assert!(matches!(&v.phase, Phase::Aborted(w) if w.contains("left our mode")));
+    assert!(
+        sent_command(&mut v).is_none(),
+        "no hold or land over the pilot"
+    );
+}
+
 #[tokio::test(start_paused = true)]
 async fn nan_telemetry_quarantines_for_good() {
     let mut v = vehicle();
