@@ -80,6 +80,13 @@ class Args:
     """extra cost per unit of the contract's collision term (per new contact at its default
     weight), on top of it: trainer-side shaping; the environment, its reward tables and the
     observation's last_reward stay the contract's"""
+    proximity_penalty: float = 0.0
+    """cost per step, rising linearly from 0 at --proximity-range to this at 0 m, of the
+    nearest range-ray reading after the step: a dense warning before the contact it prices
+    (trainer-side shaping like --contact-penalty; rays are horizontal, so it does not see
+    the ceiling)"""
+    proximity_range: float = 1.5
+    """range-ray reading (m) below which --proximity-penalty starts to cost"""
     width: int = 150
     """embedding width (divisible by heads; the paper's 149 rounded up to 150)"""
     heads: int = 6
@@ -113,6 +120,7 @@ class Args:
             variant += "" if not self.no_residual else "-noresidual"
             variant += f"-w{self.width}l{self.layers}"
         variant += f"-cp{self.contact_penalty:g}" if self.contact_penalty else ""
+        variant += f"-pp{self.proximity_penalty:g}" if self.proximity_penalty else ""
         scenes = "+".join(self.scenes)
         dens = "+".join(f"{d:g}" for d in self.densities)
         return f"{variant}_{scenes}_{dens}_n{self.drones}_s{self.seed}"
@@ -277,6 +285,7 @@ def main(argv=None) -> dict:
     stats = {}
     t_start = time.time()
 
+    shaping = (args.contact_penalty, args.proximity_penalty, args.proximity_range)
     for it in range(start_iter, iterations):
         t_iter = time.time()
         # --- rollout -------------------------------------------------------------------
@@ -296,7 +305,7 @@ def main(argv=None) -> dict:
                     value = value * net.ret_var.sqrt() + net.ret_mean
                     a = (mean + torch.randn_like(mean) * net.log_std.exp())
                     actions[t], logprobs[t], values[t] = a, gaussian_logprob(mean, net.log_std, a), value
-                    obs, age = env_step(env, a, t, rewards, ends, actives, truncs, age, args.contact_penalty)
+                    obs, age = env_step(env, a, t, rewards, ends, actives, truncs, age, *shaping)
             else:
                 for t in range(T):
                     obs_buf[L - 1 + t], age_buf[L - 1 + t] = obs, age
@@ -304,7 +313,7 @@ def main(argv=None) -> dict:
                     a = mean + torch.randn_like(mean) * net.log_std.exp()
                     v = net.value(obs) * net.ret_var.sqrt() + net.ret_mean
                     actions[t], logprobs[t], values[t] = a, gaussian_logprob(mean, net.log_std, a), v
-                    obs, age = env_step(env, a, t, rewards, ends, actives, truncs, age, args.contact_penalty)
+                    obs, age = env_step(env, a, t, rewards, ends, actives, truncs, age, *shaping)
         env_sps = A * T / (time.time() - t_iter)
         global_step += A * T
         for e in env.episodes():
@@ -420,20 +429,37 @@ def main(argv=None) -> dict:
     return stats
 
 
-COLLISION_TERM = sim.task_layout()["reward_terms"].index("collision")
+_LAYOUT = sim.task_layout()
+COLLISION_TERM = _LAYOUT["reward_terms"].index("collision")
+_RANGES = next(f for f in _LAYOUT["fields"] if f["name"] == "ranges")
+RANGES = slice(_RANGES["offset"], _RANGES["offset"] + _RANGES["len"])
 
 
-def env_step(env, a, t, rewards, ends, actives, truncs, age, contact_penalty=0.0):
+def proximity(obs, reach):
+    """Per agent, how far inside `reach` metres its nearest range ray reads, in [0, 1]:
+    0 at `reach` or beyond, 1 at 0 m (the ego token's rays; obs is [agents, tokens, D])."""
+    nearest = obs[:, 0, RANGES].min(axis=1)
+    return np.clip((reach - nearest) / reach, 0.0, 1.0)
+
+
+def env_step(env, a, t, rewards, ends, actives, truncs, age, contact_penalty=0.0, proximity_penalty=0.0,
+             proximity_range=1.5):
     """One environment step; fills the rollout rows for step `t`, returns (obs, age).
 
     `contact_penalty` adds that much cost per new contact to the reward PPO optimises. The
     contract's collision term is -1 per contact, a price a policy happily pays to save a
     detour (its drones brush obstacles in almost every episode); this raises the price
-    without changing what the policy observes."""
+    without changing what the policy observes. `proximity_penalty` charges each flying drone
+    for how close its nearest range ray reads after the step, so the warning comes while
+    there is still room to turn, not only at the contact."""
     obs, rew, terms, term, trunc, active, done = env.step(a.clamp(-1, 1).numpy().astype(np.float32))
     drones = env.drones
     env_end = np.repeat(done, drones)
     rew = rew + contact_penalty * terms[:, COLLISION_TERM] if contact_penalty else rew.copy()
+    if proximity_penalty:
+        # Where an episode ended, `obs` is already the next one's start: judge the last.
+        after = np.where(env_end[:, None, None], env.final_obs, obs) if env_end.any() else obs
+        rew -= proximity_penalty * proximity(after, proximity_range) * active
     rewards[t] = torch.from_numpy(rew)
     actives[t] = torch.from_numpy(active.astype(np.float32))
     # The trajectory ends at a goal or crash, and wherever the environment reset.

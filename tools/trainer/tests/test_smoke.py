@@ -80,6 +80,56 @@ def test_contact_penalty_prices_each_new_contact_and_nothing_else():
         assert torch.equal(bufs[0][k], bufs[1][k])
 
 
+def test_proximity_penalty_charges_flying_drones_by_their_nearest_ray():
+    """The same flight with and without `proximity_penalty`: each flying drone pays
+    penalty x (1.5 - nearest ray) / 1.5 for the reading after the step, nothing beyond
+    1.5 m, nothing once it stopped flying, and the rest of the rollout is unchanged."""
+    import numpy as np
+    import torch
+
+    import swarmpilot_sitl as sim
+
+    layout = sim.task_layout()
+    ranges = next(f for f in layout["fields"] if f["name"] == "ranges")
+    rays = slice(ranges["offset"], ranges["offset"] + ranges["len"])
+
+    class Recording:
+        """Delegates to a VecEnv and keeps what each step saw after it."""
+
+        def __init__(self, env):
+            self.env, self.drones, self.after = env, env.drones, []
+
+        def __getattr__(self, name):
+            return getattr(self.env, name)
+
+        def step(self, a):
+            out = self.env.step(a)
+            ended = np.repeat(out[6], self.drones)[:, None, None]
+            self.after.append((np.where(ended, self.env.final_obs, out[0]), out[5].copy()))
+            return out
+
+    envs = [Recording(sim.VecEnv(["forest"], [50.0], num_envs=2, drones=4, seed=5)) for _ in range(2)]
+    for e in envs:
+        e.env.reset()
+    A, T = envs[0].env.num_agents, 80
+    bufs = [[torch.zeros(T, A) for _ in range(4)] for _ in envs]
+    age = torch.zeros(A, dtype=torch.long)
+    rng = np.random.default_rng(1)
+    for t in range(T):
+        a = torch.from_numpy(rng.uniform(-1, 1, (A, 3)).astype(np.float32))
+        train.env_step(envs[0], a, t, *bufs[0], age)
+        train.env_step(envs[1], a, t, *bufs[1], age, 0.0, 0.5, 1.5)
+    nearest = torch.tensor(np.stack([o[:, 0, rays].min(axis=1) for o, _ in envs[0].after]))
+    flying = torch.tensor(np.stack([act for _, act in envs[0].after]))
+    expected = 0.5 * ((1.5 - nearest) / 1.5).clamp(0, 1) * flying
+    charged = bufs[0][0] - bufs[1][0]
+    assert (expected > 0.05).sum() >= 10, "the flight should pass close to trees"
+    assert torch.allclose(charged, expected, atol=1e-5)
+    assert torch.all(charged[nearest >= 1.5] == 0)
+    for k in (1, 2, 3):
+        assert torch.equal(bufs[0][k], bufs[1][k])
+
+
 def test_resume_continues_from_the_checkpoint(tmp_path):
     common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
               "--run-dir", str(tmp_path), "--checkpoint-every", "1", *TINY]
