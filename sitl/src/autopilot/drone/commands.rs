@@ -1,0 +1,404 @@
+//! The commands and setpoints a simulated autopilot accepts: arming, modes, take-off,
+//! land and offboard/guided targets, each answered as PX4 or ArduPilot would.
+
+use mavlink::MavHeader;
+use mavlink::dialects::common::*;
+
+use super::super::flavour::{Behaviour, Flavour, ModeRefusal};
+use super::super::geo::LocalFrame;
+use super::{Drone, Outbox, Setpoint, ack};
+use crate::Vec3;
+
+impl Drone {
+    /// Handles one message from `from`. Returns nothing; replies land in `out`.
+    pub fn handle(
+        &mut self,
+        from: MavHeader,
+        msg: &MavMessage,
+        now: f64,
+        frame: &LocalFrame,
+        out: &mut Outbox,
+    ) {
+        match msg {
+            MavMessage::COMMAND_LONG(c) => {
+                if !self.for_me(c.target_system, c.target_component) {
+                    return;
+                }
+                let p = [
+                    c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                ];
+                self.command(from, c.command, p, None, now, frame, out);
+            }
+            MavMessage::COMMAND_INT(c) => {
+                if !self.for_me(c.target_system, c.target_component) {
+                    return;
+                }
+                let p = [
+                    c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+                ];
+                self.command(
+                    from,
+                    c.command,
+                    p,
+                    Some((c.frame, c.x, c.y)),
+                    now,
+                    frame,
+                    out,
+                );
+            }
+            MavMessage::PARAM_REQUEST_LIST(r)
+                if self.for_me(r.target_system, r.target_component) =>
+            {
+                for i in 0..super::super::params::count(self.flavour) {
+                    out.reply.extend(super::super::params::value(
+                        self.flavour,
+                        &self.cfg,
+                        self.sysid,
+                        i,
+                    ));
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(r)
+                if self.for_me(r.target_system, r.target_component) =>
+            {
+                let name = r
+                    .param_id
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string();
+                let i = if r.param_index >= 0 {
+                    Some(r.param_index as usize)
+                } else {
+                    super::super::params::index_of(self.flavour, &name)
+                };
+                out.reply.extend(i.and_then(|i| {
+                    super::super::params::value(self.flavour, &self.cfg, self.sysid, i)
+                }));
+            }
+            MavMessage::PARAM_SET(r) if self.for_me(r.target_system, r.target_component) => {
+                let name = r
+                    .param_id
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string();
+                // The reply carries the value now in force, accepted or not.
+                if let Some(i) = super::super::params::set(
+                    self.flavour,
+                    &mut self.cfg,
+                    &name,
+                    r.param_value,
+                    r.param_type,
+                ) {
+                    out.broadcast.extend(super::super::params::value(
+                        self.flavour,
+                        &self.cfg,
+                        self.sysid,
+                        i,
+                    ));
+                }
+            }
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
+                if !self.for_me(s.target_system, s.target_component) {
+                    return;
+                }
+                self.position_target(s, now);
+            }
+            _ => {}
+        }
+    }
+
+    fn for_me(&mut self, system: u8, component: u8) -> bool {
+        let ok = (system == 0 || system == self.sysid) && (component == 0 || component == 1);
+        if !ok {
+            self.counters.foreign += 1;
+        }
+        ok
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn command(
+        &mut self,
+        from: MavHeader,
+        cmd: MavCmd,
+        p: [f32; 7],
+        int: Option<(MavFrame, i32, i32)>,
+        now: f64,
+        frame: &LocalFrame,
+        out: &mut Outbox,
+    ) {
+        let _ = int;
+        let result = match cmd {
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                self.arm_disarm(p[0] > 0.5, p[1] == 21196.0, now, out)
+            }
+            MavCmd::MAV_CMD_DO_SET_MODE => self.set_mode(p, now, out),
+            MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(p[6], int.map(|i| i.0), now, frame, out),
+            MavCmd::MAV_CMD_NAV_LAND => self.enter_auto(Behaviour::Land, now),
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.enter_auto(Behaviour::Return, now),
+            _ => MavResult::MAV_RESULT_UNSUPPORTED,
+        };
+        out.reply.push(ack(from, cmd, result));
+        self.counters.commands += 1;
+        if result != MavResult::MAV_RESULT_ACCEPTED {
+            self.counters.refused_commands += 1;
+        }
+    }
+
+    /// NAV_LAND / NAV_RETURN_TO_LAUNCH: nothing to do for a disarmed drone on the ground.
+    fn enter_auto(&mut self, b: Behaviour, now: f64) -> MavResult {
+        if self.on_ground() && !self.armed {
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        self.set_behaviour(b, self.flavour.mode_for(b), now);
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    fn arm_disarm(&mut self, arm: bool, force: bool, now: f64, out: &mut Outbox) -> MavResult {
+        if arm {
+            if self.armed {
+                return MavResult::MAV_RESULT_ACCEPTED;
+            }
+            if self.crashed {
+                self.text(
+                    out,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Arming denied: vehicle crashed",
+                );
+                return MavResult::MAV_RESULT_DENIED;
+            }
+            let refusal = match (self.flavour, self.behaviour) {
+                (Flavour::Px4, Behaviour::External) if !self.setpoints_streaming(now) => Some((
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    "Arming denied: offboard signal lost",
+                )),
+                (_, Behaviour::Land | Behaviour::Return) if self.on_ground() => Some((
+                    MavResult::MAV_RESULT_DENIED,
+                    "Arming denied: mode not armable",
+                )),
+                _ => None,
+            };
+            if let Some((r, why)) = refusal {
+                self.text(out, MavSeverity::MAV_SEVERITY_CRITICAL, why);
+                return r;
+            }
+            self.armed = true;
+            self.armed_at = now;
+            self.airborne_once = !self.on_ground();
+            self.grounded_since = None;
+            self.hold_point = self.vehicle.pos;
+            self.text(
+                out,
+                MavSeverity::MAV_SEVERITY_INFO,
+                "Armed by external command",
+            );
+            MavResult::MAV_RESULT_ACCEPTED
+        } else {
+            if !self.armed {
+                return MavResult::MAV_RESULT_ACCEPTED;
+            }
+            if !self.on_ground() && !force {
+                self.text(
+                    out,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Disarming denied: not landed",
+                );
+                return MavResult::MAV_RESULT_DENIED;
+            }
+            self.disarm(out, "Disarmed by external command");
+            MavResult::MAV_RESULT_ACCEPTED
+        }
+    }
+
+    pub(super) fn disarm(&mut self, out: &mut Outbox, why: &str) {
+        self.armed = false;
+        self.setpoint = None;
+        self.takeoff_target = 0.0;
+        // PX4 falls back to a mode that allows arming again.
+        if self.flavour == Flavour::Px4
+            && matches!(
+                self.behaviour,
+                Behaviour::Land | Behaviour::Return | Behaviour::Takeoff
+            )
+        {
+            self.custom_mode = self.flavour.mode_for(Behaviour::Hold);
+            self.behaviour = Behaviour::Hold;
+        }
+        self.text(out, MavSeverity::MAV_SEVERITY_INFO, why);
+    }
+
+    fn set_mode(&mut self, p: [f32; 7], now: f64, out: &mut Outbox) -> MavResult {
+        if (p[0] as u32) & 1 == 0 {
+            // Only custom modes mean anything to PX4 and ArduPilot.
+            return MavResult::MAV_RESULT_UNSUPPORTED;
+        }
+        match self.flavour.decode_set_mode(p[1], p[2]) {
+            Ok((custom, b)) => {
+                if self.flavour == Flavour::Px4
+                    && b == Behaviour::External
+                    && !self.on_ground()
+                    && !self.setpoints_streaming(now)
+                {
+                    self.text(
+                        out,
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Switching to Offboard denied: no setpoints",
+                    );
+                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                }
+                if custom != self.custom_mode {
+                    self.set_behaviour(b, custom, now);
+                }
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            Err(ModeRefusal::Unsupported(what)) => {
+                self.text(
+                    out,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("Mode refused: {what} not simulated"),
+                );
+                MavResult::MAV_RESULT_DENIED
+            }
+            Err(ModeRefusal::Unknown) => MavResult::MAV_RESULT_DENIED,
+        }
+    }
+
+    // The *_INT frames are deprecated synonyms that older senders still use.
+    #[allow(deprecated)]
+    fn takeoff(
+        &mut self,
+        param7: f32,
+        int_frame: Option<MavFrame>,
+        now: f64,
+        frame: &LocalFrame,
+        out: &mut Outbox,
+    ) -> MavResult {
+        // PX4 reads param7 (COMMAND_LONG) as AMSL (NaN: MIS_TAKEOFF_ALT above home);
+        // ArduPilot as metres above home. A COMMAND_INT says which by its frame. Both become
+        // metres above the world's ground here.
+        use MavFrame::*;
+        let amsl = match int_frame {
+            Some(MAV_FRAME_GLOBAL_RELATIVE_ALT | MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) => false,
+            Some(MAV_FRAME_GLOBAL | MAV_FRAME_GLOBAL_INT) => true,
+            _ => self.flavour == Flavour::Px4,
+        };
+        let from_amsl = |alt: f32| {
+            let (lat, lon, _) = frame.to_geodetic(self.home);
+            -frame.to_ned(lat, lon, f64::from(alt)).z
+        };
+        let target = match self.flavour {
+            Flavour::Px4 if param7.is_nan() => self.home_alt_target(self.cfg.takeoff_altitude),
+            Flavour::Px4 if amsl => from_amsl(param7),
+            Flavour::Px4 => self.home_alt_target(param7),
+            Flavour::ArduPilot => {
+                if !matches!(self.behaviour, Behaviour::External | Behaviour::Takeoff) {
+                    self.text(
+                        out,
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "Takeoff: not in GUIDED",
+                    );
+                    return MavResult::MAV_RESULT_DENIED;
+                }
+                if !self.armed {
+                    self.text(
+                        out,
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "Takeoff: motors not armed",
+                    );
+                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                }
+                if amsl {
+                    from_amsl(param7)
+                } else {
+                    self.home_alt_target(param7)
+                }
+            }
+        };
+        if !target.is_finite() || target > 1000.0 {
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        if self.crashed {
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        if target <= self.vehicle.altitude() + 0.1 && !self.on_ground() {
+            self.text(
+                out,
+                MavSeverity::MAV_SEVERITY_INFO,
+                "Already higher than takeoff altitude",
+            );
+        }
+        self.takeoff_target = target;
+        let custom = self.flavour.mode_for(Behaviour::Takeoff);
+        self.set_behaviour(Behaviour::Takeoff, custom, now);
+        self.takeoff_target = target;
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    // BODY_NED and BODY_OFFSET_NED are deprecated in the spec but are what PX4 and
+    // ArduPilot accept.
+    #[allow(deprecated)]
+    fn position_target(&mut self, s: &SET_POSITION_TARGET_LOCAL_NED_DATA, now: f64) {
+        let mask = s.type_mask.bits();
+        let pos_ignored = mask & 0b111 == 0b111;
+        let pos_used = mask & 0b111 == 0;
+        let vel_ignored = mask & 0b111000 == 0b111000;
+        let vel_used = mask & 0b111000 == 0;
+        let acc_ignored = mask & 0b1_1100_0000 == 0b1_1100_0000;
+        let shape_ok = acc_ignored
+            && (pos_used || pos_ignored)
+            && (vel_used || vel_ignored)
+            && (pos_used || vel_used);
+        use mavlink::dialects::common::MavFrame::*;
+        let frame_ok = match self.flavour {
+            Flavour::Px4 => matches!(s.coordinate_frame, MAV_FRAME_LOCAL_NED | MAV_FRAME_BODY_NED),
+            Flavour::ArduPilot => {
+                matches!(
+                    s.coordinate_frame,
+                    MAV_FRAME_LOCAL_NED
+                        | MAV_FRAME_LOCAL_OFFSET_NED
+                        | MAV_FRAME_BODY_NED
+                        | MAV_FRAME_BODY_OFFSET_NED
+                )
+            }
+        };
+        if !shape_ok || !frame_ok {
+            self.counters.unsupported_setpoints += 1;
+            tracing::warn!(sysid = self.sysid, mask, frame = ?s.coordinate_frame, "unsupported setpoint ignored");
+            return;
+        }
+        let p = Vec3::new(s.x, s.y, s.z);
+        let v = Vec3::new(s.vx, s.vy, s.vz);
+        if (pos_used && !p.is_finite())
+            || (vel_used && !v.is_finite())
+            || (vel_used && v.length() > self.cfg.max_setpoint_speed)
+            || (pos_used && p.length() > 10_000.0)
+        {
+            self.counters.absurd_setpoints += 1;
+            tracing::warn!(sysid = self.sysid, ?p, ?v, "absurd setpoint refused");
+            return;
+        }
+        // Into world NED. Body frames turn by the heading; offsets are from where we are.
+        let (sy, cy) = self.yaw.sin_cos();
+        let rot = |x: Vec3| Vec3::new(cy * x.x - sy * x.y, sy * x.x + cy * x.y, x.z);
+        let (pw, vw) = match s.coordinate_frame {
+            MAV_FRAME_LOCAL_NED => (p + self.home, v),
+            MAV_FRAME_LOCAL_OFFSET_NED => (p + self.vehicle.pos, v),
+            _ => (rot(p) + self.vehicle.pos, rot(v)),
+        };
+        let sp = match (pos_used, vel_used) {
+            (true, true) => Setpoint::PositionVelocity(pw, vw),
+            (true, false) => Setpoint::Position(pw),
+            _ => Setpoint::Velocity(vw),
+        };
+        if mask & 1024 == 0 && s.yaw.is_finite() {
+            self.yaw = s.yaw;
+        }
+        self.last_setpoint = now;
+        self.counters.setpoints += 1;
+        // ArduPilot acts on targets only in GUIDED; PX4 buffers them for OFFBOARD.
+        if self.flavour == Flavour::Px4 || self.behaviour == Behaviour::External {
+            self.setpoint = Some(sp);
+        }
+    }
+}

@@ -1,0 +1,265 @@
+//! The telemetry a simulated autopilot streams, built from its state.
+
+use mavlink::MavHeader;
+use mavlink::dialects::common::*;
+
+use super::super::flavour::{Behaviour, Flavour, px4};
+use super::super::geo::LocalFrame;
+use super::{Drone, Setpoint};
+use crate::Vec3;
+use crate::geometry::{RangeSensor, World};
+
+impl Drone {
+    /// Landed state as EXTENDED_SYS_STATE reports it.
+    pub fn landed_state(&self) -> MavLandedState {
+        if self.on_ground() && self.vehicle.vel.length() < 0.2 {
+            MavLandedState::MAV_LANDED_STATE_ON_GROUND
+        } else if self.armed && self.behaviour == Behaviour::Takeoff {
+            MavLandedState::MAV_LANDED_STATE_TAKEOFF
+        } else if self.armed
+            && (self.behaviour == Behaviour::Land
+                || (self.behaviour == Behaviour::Return
+                    && (self.vehicle.pos - self.home).truncate().length() <= 1.0))
+        {
+            MavLandedState::MAV_LANDED_STATE_LANDING
+        } else {
+            MavLandedState::MAV_LANDED_STATE_IN_AIR
+        }
+    }
+
+    /// The telemetry message `id`, if this autopilot produces it.
+    pub fn message(
+        &self,
+        id: u32,
+        now: f64,
+        frame: &LocalFrame,
+        world: &World,
+        sensor: &RangeSensor,
+    ) -> Option<MavMessage> {
+        let boot_ms = (now * 1000.0) as u32;
+        let v = &self.vehicle;
+        let local = v.pos - self.home;
+        Some(match id {
+            0 => MavMessage::HEARTBEAT(self.heartbeat()),
+            1 => MavMessage::SYS_STATUS(self.sys_status()),
+            2 => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+                time_unix_usec: std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_micros() as u64),
+                time_boot_ms: boot_ms,
+            }),
+            30 => {
+                // Tilt from the horizontal acceleration, heading from the yaw setpoint.
+                let g = 9.81;
+                let (sy, cy) = self.yaw.sin_cos();
+                let (ax, ay) = (
+                    cy * v.accel.x + sy * v.accel.y,
+                    -sy * v.accel.x + cy * v.accel.y,
+                );
+                MavMessage::ATTITUDE(ATTITUDE_DATA {
+                    time_boot_ms: boot_ms,
+                    roll: (ay / g).atan(),
+                    pitch: -(ax / g).atan(),
+                    yaw: self.yaw,
+                    ..Default::default()
+                })
+            }
+            32 => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: boot_ms,
+                x: local.x,
+                y: local.y,
+                z: local.z,
+                vx: v.vel.x,
+                vy: v.vel.y,
+                vz: v.vel.z,
+            }),
+            33 => {
+                let (lat, lon, alt) = frame.to_geodetic(v.pos);
+                let hdg = (self.yaw.to_degrees().rem_euclid(360.0) * 100.0) as u16;
+                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms: boot_ms,
+                    lat: (lat * 1e7).round() as i32,
+                    lon: (lon * 1e7).round() as i32,
+                    alt: (alt * 1000.0).round() as i32,
+                    relative_alt: ((v.pos.z - self.home.z) * -1000.0).round() as i32,
+                    vx: (v.vel.x * 100.0).round() as i16,
+                    vy: (v.vel.y * 100.0).round() as i16,
+                    vz: (v.vel.z * 100.0).round() as i16,
+                    hdg,
+                })
+            }
+            85 => {
+                let (mask, p, vel) = match (self.behaviour, self.setpoint) {
+                    (Behaviour::External, Some(Setpoint::Velocity(vv))) => {
+                        (3527u16, Vec3::ZERO, vv)
+                    }
+                    (Behaviour::External, Some(Setpoint::PositionVelocity(pp, vv))) => {
+                        (3520, pp - self.home, vv)
+                    }
+                    (Behaviour::External, Some(Setpoint::Position(pp))) => {
+                        (3576, pp - self.home, Vec3::ZERO)
+                    }
+                    _ => (3576, self.hold_point - self.home, Vec3::ZERO),
+                };
+                MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
+                    time_boot_ms: boot_ms,
+                    x: p.x,
+                    y: p.y,
+                    z: p.z,
+                    vx: vel.x,
+                    vy: vel.y,
+                    vz: vel.z,
+                    yaw: self.yaw,
+                    type_mask: PositionTargetTypemask::from_bits_truncate(mask),
+                    coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                    ..Default::default()
+                })
+            }
+            148 => MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+                capabilities: MavProtocolCapability::from_bits_truncate(
+                    // MISSION_FLOAT | PARAM_FLOAT | MISSION_INT | COMMAND_INT | SET_POSITION_TARGET_LOCAL_NED | MAVLINK2
+                    1 | 2 | 4 | 8 | 128 | 8192,
+                ),
+                uid: 0x5357_4152_4d00_0000 | u64::from(self.sysid),
+                flight_sw_version: match self.flavour {
+                    // 1.15.0 release, 4.5.0 release: major<<24 | minor<<16 | patch<<8 | type
+                    Flavour::Px4 => (1 << 24) | (15 << 16) | 255,
+                    Flavour::ArduPilot => (4 << 24) | (5 << 16) | 255,
+                },
+                vendor_id: 0x5350,
+                product_id: 1,
+                ..Default::default()
+            }),
+            242 => {
+                let (lat, lon, alt) = frame.to_geodetic(self.home);
+                MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+                    latitude: (lat * 1e7).round() as i32,
+                    longitude: (lon * 1e7).round() as i32,
+                    altitude: (alt * 1000.0).round() as i32,
+                    q: [1.0, 0.0, 0.0, 0.0],
+                    time_usec: (now * 1e6) as u64,
+                    ..Default::default()
+                })
+            }
+            245 => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state: self.landed_state(),
+            }),
+            330 => {
+                let mut ranges = [0.0f32; 72];
+                world.scan(sensor, v.pos, &mut ranges);
+                let max_cm = (sensor.max_range() * 100.0) as u16;
+                let mut distances = [0u16; 72];
+                for (d, r) in distances.iter_mut().zip(ranges) {
+                    // max_distance + 1 means "no obstacle within range".
+                    *d = if r >= sensor.max_range() {
+                        max_cm + 1
+                    } else {
+                        ((r * 100.0) as u16).max(1)
+                    };
+                }
+                MavMessage::OBSTACLE_DISTANCE(OBSTACLE_DISTANCE_DATA {
+                    time_usec: (now * 1e6) as u64,
+                    distances,
+                    min_distance: 10,
+                    max_distance: max_cm,
+                    sensor_type: MavDistanceSensor::MAV_DISTANCE_SENSOR_LASER,
+                    increment: 5,
+                    increment_f: 5.0,
+                    angle_offset: 0.0,
+                    frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                })
+            }
+            _ => return None,
+        })
+    }
+
+    fn heartbeat(&self) -> HEARTBEAT_DATA {
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+        if matches!(self.behaviour, Behaviour::External) {
+            base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
+        }
+        if matches!(
+            self.behaviour,
+            Behaviour::Takeoff | Behaviour::Land | Behaviour::Return
+        ) || (self.flavour == Flavour::Px4
+            && (self.custom_mode >> 16) & 0xff == u32::from(px4::AUTO))
+        {
+            base |=
+                MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED | MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
+        }
+        if self.armed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        HEARTBEAT_DATA {
+            custom_mode: self.custom_mode,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: self.flavour.autopilot(),
+            base_mode: base,
+            system_status: if self.crashed {
+                MavState::MAV_STATE_EMERGENCY
+            } else if self.armed {
+                MavState::MAV_STATE_ACTIVE
+            } else {
+                MavState::MAV_STATE_STANDBY
+            },
+            mavlink_version: 3,
+        }
+    }
+
+    fn sys_status(&self) -> SYS_STATUS_DATA {
+        // gyro, accel, mag, baro, GPS, rate/attitude/yaw/z/xy control, motors, AHRS, pre-arm.
+        let present: u32 = 1
+            | 2
+            | 4
+            | 8
+            | 32
+            | 1024
+            | 2048
+            | 4096
+            | 8192
+            | 16384
+            | 32768
+            | 2_097_152
+            | 268_435_456;
+        let mut health = present;
+        if self.crashed {
+            // A crashed vehicle fails its pre-arm checks and its motor outputs.
+            health &= !(268_435_456 | 32768);
+        }
+        SYS_STATUS_DATA {
+            onboard_control_sensors_present: MavSysStatusSensor::from_bits_truncate(present),
+            onboard_control_sensors_enabled: MavSysStatusSensor::from_bits_truncate(present),
+            onboard_control_sensors_health: MavSysStatusSensor::from_bits_truncate(health),
+            load: 250,
+            voltage_battery: 16_200,
+            current_battery: if self.armed { 1200 } else { 50 },
+            battery_remaining: 95,
+            ..Default::default()
+        }
+    }
+}
+
+/// A COMMAND_ACK to `from` for `cmd`.
+pub fn ack(from: MavHeader, cmd: MavCmd, result: MavResult) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command: cmd,
+        result,
+        progress: 0,
+        result_param2: 0,
+        target_system: from.system_id as u8,
+        target_component: from.component_id,
+    })
+}
+
+/// A STATUSTEXT (truncated to the 50 characters the message holds).
+pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
+    let t: String = text.chars().take(50).collect();
+    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity,
+        text: t.as_str().into(),
+        id: 0,
+        chunk_seq: 0,
+    })
+}
