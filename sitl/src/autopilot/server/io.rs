@@ -1,0 +1,337 @@
+//! The SITL's wire side: reading every endpoint, dispatching what arrives to its drone,
+//! the message streams, and writing replies, to the links and the tlog.
+
+use std::io::{ErrorKind, Read, Write};
+
+use mavlink::MavHeader;
+use mavlink::dialects::common::{MESSAGE_INTERVAL_DATA, MavCmd, MavMessage, MavResult};
+
+use super::super::drone::{Outbox, ack};
+use super::super::wire::{self, Scanned, encode, encode_unknown_ack};
+use std::net::SocketAddr;
+use std::sync::atomic::Ordering;
+
+use super::{Link, LinkIo, PRODUCIBLE, Sitl, add_stats, default_streams};
+
+impl Sitl {
+    /// Reads everything available on every endpoint and handles it.
+    pub(super) fn poll(&mut self, now: f64) {
+        let mut datagram = [0u8; 2048];
+        for i in 0..self.drones.len() {
+            // Accept new TCP clients.
+            let mut accepted = Vec::new();
+            if let Some(l) = &self.io[i].tcp {
+                while let Ok((stream, _)) = l.accept() {
+                    let _ = stream.set_nonblocking(true);
+                    let _ = stream.set_nodelay(true);
+                    accepted.push(stream);
+                }
+            }
+            for stream in accepted {
+                let link = Link::new(
+                    self.cfg.flavour,
+                    self.io[i].rx_signing.clone(),
+                    LinkIo::Tcp(stream),
+                );
+                self.io[i].links.push(link);
+            }
+            // UDP: one link; the partner follows whoever spoke last.
+            let mut datagrams = Vec::new();
+            if let Some(sock) = &self.io[i].udp {
+                loop {
+                    match sock.recv_from(&mut datagram) {
+                        Ok((len, from)) => datagrams.push((datagram[..len].to_vec(), from)),
+                        Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                        // ICMP port-unreachable from an absent client, and the like.
+                        Err(e) => {
+                            tracing::debug!(drone = i, "udp receive: {e}");
+                            break;
+                        }
+                    }
+                }
+            }
+            if self.silenced[i].load(Ordering::Relaxed) {
+                datagrams.clear();
+            }
+            for (bytes, from) in datagrams {
+                // The partner follows a sender only once it has sent a valid (and, with
+                // signing, verified) frame: garbage or forgeries cannot steal telemetry.
+                let before = self.io[i].links[0].scanner.stats.frames;
+                self.io[i].links[0].scanner.push(&bytes);
+                self.drain_from(i, 0, now, Some(from), before);
+                self.io[i].links[0].scanner.end_datagram();
+            }
+            for l in 0..self.io[i].links.len() {
+                let mut chunks = Vec::new();
+                if let LinkIo::Tcp(stream) = &mut self.io[i].links[l].io {
+                    loop {
+                        match stream.read(&mut datagram) {
+                            Ok(0) => {
+                                self.io[i].links[l].closed = true;
+                                break;
+                            }
+                            Ok(len) => chunks.push(datagram[..len].to_vec()),
+                            Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                            Err(_) => {
+                                self.io[i].links[l].closed = true;
+                                break;
+                            }
+                        }
+                    }
+                }
+                if self.silenced[i].load(Ordering::Relaxed) {
+                    chunks.clear();
+                }
+                for c in chunks {
+                    self.io[i].links[l].scanner.push(&c);
+                    self.drain(i, l, now);
+                }
+            }
+            let io = &mut self.io[i];
+            let retired = &mut io.retired;
+            io.links.retain(|l| {
+                if l.closed {
+                    add_stats(retired, &l.scanner.stats);
+                }
+                !l.closed
+            });
+        }
+    }
+
+    fn drain(&mut self, i: usize, l: usize, now: f64) {
+        self.drain_from(i, l, now, None, 0);
+    }
+
+    fn drain_from(
+        &mut self,
+        i: usize,
+        l: usize,
+        now: f64,
+        from: Option<SocketAddr>,
+        mut seen: u64,
+    ) {
+        while let Some(s) = self.io[i].links[l].scanner.next_frame() {
+            if let Some(addr) = from
+                && self.io[i].links[l].scanner.stats.frames > seen
+            {
+                self.io[i].links[l].io = LinkIo::Udp { partner: addr };
+                seen = u64::MAX;
+            }
+            match s {
+                Scanned::Frame(f) => {
+                    self.log(&f.bytes);
+                    self.dispatch(i, l, f.header, &f.message, now);
+                }
+                Scanned::UnknownCommand(u) => {
+                    let d = &self.drones[i];
+                    if (u.target_system == 0 || u.target_system == d.sysid)
+                        && u.target_component <= 1
+                    {
+                        let header = self.next_header(i);
+                        let mut buf = std::mem::take(&mut self.buf);
+                        encode_unknown_ack(&mut buf, header, &u, self.io[i].tx_signing.as_ref());
+                        self.write(i, Some(l), &buf);
+                        self.buf = buf;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Link-level commands (stream intervals, message requests) are answered here; the
+    /// rest goes to the autopilot.
+    // GET_MESSAGE_INTERVAL and REQUEST_AUTOPILOT_CAPABILITIES are superseded but still sent
+    // by ground stations and older MAVSDK releases.
+    #[allow(deprecated)]
+    fn dispatch(&mut self, i: usize, l: usize, from: MavHeader, msg: &MavMessage, now: f64) {
+        let sysid = self.drones[i].sysid;
+        let mut out = Outbox::default();
+        let link_cmd = match msg {
+            MavMessage::COMMAND_LONG(c) => Some((
+                c.command,
+                c.target_system,
+                c.target_component,
+                c.param1,
+                c.param2,
+            )),
+            MavMessage::COMMAND_INT(c) => Some((
+                c.command,
+                c.target_system,
+                c.target_component,
+                c.param1,
+                c.param2,
+            )),
+            _ => None,
+        };
+        if let Some((command, target_system, target_component, param1, param2)) = link_cmd
+            && (target_system == sysid || target_system == 0)
+            && target_component <= 1
+        {
+            let handled = match command {
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                    Some(self.set_interval(i, l, param1, param2, now))
+                }
+                MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
+                    let id = param1 as u32;
+                    let interval = self.io[i].links[l]
+                        .streams
+                        .iter()
+                        .find(|s| s.0 == id)
+                        .map_or(0, |s| {
+                            if s.1.is_finite() {
+                                (s.1 * 1e6) as i32
+                            } else {
+                                -1
+                            }
+                        });
+                    out.reply
+                        .push(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+                            interval_us: interval,
+                            message_id: id as u16,
+                        }));
+                    Some(MavResult::MAV_RESULT_ACCEPTED)
+                }
+                MavCmd::MAV_CMD_REQUEST_MESSAGE
+                | MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                    let id = if command == MavCmd::MAV_CMD_REQUEST_MESSAGE {
+                        param1 as u32
+                    } else {
+                        148
+                    };
+                    match self.drones[i].message(id, now, &self.frame, &self.world, &self.sensor) {
+                        Some(m) => {
+                            // PX4 answers with the message first, then the ack.
+                            out.reply.push(m);
+                            Some(MavResult::MAV_RESULT_ACCEPTED)
+                        }
+                        None => Some(MavResult::MAV_RESULT_UNSUPPORTED),
+                    }
+                }
+                _ => None,
+            };
+            if let Some(result) = handled {
+                out.reply.push(ack(from, command, result));
+                self.drones[i].counters.commands += 1;
+                self.deliver(i, Some(l), out);
+                return;
+            }
+        }
+        self.drones[i].handle(from, msg, now, &self.frame, &mut out);
+        self.deliver(i, Some(l), out);
+    }
+
+    fn set_interval(&mut self, i: usize, l: usize, id: f32, us: f32, now: f64) -> MavResult {
+        let id = id as u32;
+        if !PRODUCIBLE.contains(&id) || !us.is_finite() {
+            return MavResult::MAV_RESULT_UNSUPPORTED;
+        }
+        let default = default_streams(self.cfg.flavour)
+            .iter()
+            .find(|s| s.0 == id)
+            .map_or(f64::INFINITY, |s| 1.0 / s.1);
+        let interval = if us < 0.0 {
+            f64::INFINITY
+        } else if us == 0.0 {
+            default
+        } else {
+            f64::from(us) / 1e6
+        };
+        let streams = &mut self.io[i].links[l].streams;
+        match streams.iter_mut().find(|s| s.0 == id) {
+            Some(s) => {
+                s.1 = interval;
+                s.2 = now;
+            }
+            None => streams.push((id, interval, now)),
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    pub(super) fn streams(&mut self, now: f64) {
+        for i in 0..self.drones.len() {
+            for l in 0..self.io[i].links.len() {
+                for k in 0..self.io[i].links[l].streams.len() {
+                    let (id, interval, due) = self.io[i].links[l].streams[k];
+                    if !interval.is_finite() || due > now {
+                        continue;
+                    }
+                    // Catch up at most one period; never burst.
+                    self.io[i].links[l].streams[k].2 = (due + interval).max(now);
+                    if let Some(m) =
+                        self.drones[i].message(id, now, &self.frame, &self.world, &self.sensor)
+                    {
+                        self.send(i, Some(l), &m);
+                    }
+                }
+            }
+        }
+    }
+
+    pub(super) fn deliver(&mut self, i: usize, link: Option<usize>, out: Outbox) {
+        for m in &out.reply {
+            self.send(i, link, m);
+        }
+        for m in &out.broadcast {
+            self.send(i, None, m);
+        }
+    }
+
+    fn next_header(&mut self, i: usize) -> MavHeader {
+        let io = &mut self.io[i];
+        let h = MavHeader {
+            system_id: u32::from(self.drones[i].sysid),
+            component_id: 1,
+            sequence: io.seq,
+        };
+        io.seq = io.seq.wrapping_add(1);
+        h
+    }
+
+    fn send(&mut self, i: usize, link: Option<usize>, msg: &MavMessage) {
+        let header = self.next_header(i);
+        let mut buf = std::mem::take(&mut self.buf);
+        encode(&mut buf, header, msg, self.io[i].tx_signing.as_ref());
+        self.write(i, link, &buf);
+        self.buf = buf;
+    }
+
+    fn write(&mut self, i: usize, link: Option<usize>, bytes: &[u8]) {
+        if self.silenced[i].load(Ordering::Relaxed) {
+            return;
+        }
+        self.log(bytes);
+        let io = &mut self.io[i];
+        let range = match link {
+            Some(l) => l..l + 1,
+            None => 0..io.links.len(),
+        };
+        for l in range {
+            let Some(lk) = io.links.get_mut(l) else {
+                continue;
+            };
+            let ok = match &mut lk.io {
+                LinkIo::Udp { partner } => io
+                    .udp
+                    .as_ref()
+                    .is_some_and(|s| s.send_to(bytes, *partner).is_ok()),
+                LinkIo::Tcp(stream) => stream.write_all(bytes).is_ok(),
+            };
+            if ok {
+                lk.scanner.stats.sent += 1;
+            } else {
+                lk.scanner.stats.send_failed += 1;
+                // A failed (possibly partial) TCP write leaves a cut frame in the stream:
+                // drop the connection rather than feed the client garbage; it reconnects.
+                if matches!(lk.io, LinkIo::Tcp(_)) {
+                    lk.closed = true;
+                }
+            }
+        }
+    }
+
+    fn log(&mut self, bytes: &[u8]) {
+        if let Some(t) = &mut self.tlog {
+            let _ = wire::tlog_record(t, bytes);
+        }
+    }
+}
