@@ -1,0 +1,295 @@
+//! The MAVLink SITL over real sockets on 127.0.0.1 (OS-chosen ports), flown with the
+//! `mavlink` crate as the client: identity, streams, arming, takeoff, offboard, failsafes,
+//! landing, several drones, the ArduPilot flavour over TCP, signing, and bad input.
+
+#![allow(clippy::unwrap_used)]
+
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, mpsc};
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::*;
+use mavlink::{MavConnection, MavHeader};
+use swarmpilot_sitl::autopilot::flavour::px4;
+use swarmpilot_sitl::autopilot::{
+    AutopilotConfig, Endpoint, Flavour, Sitl, SitlConfig, SitlHandle,
+};
+use swarmpilot_sitl::dynamics::{ParamRanges, VehicleParams};
+use swarmpilot_sitl::scene::{SceneKind, SceneSpec, generate};
+
+type Conn = mavlink::Connection<MavMessage>;
+
+fn sitl(
+    flavour: Flavour,
+    drones: usize,
+    speed: f64,
+    key: Option<[u8; 32]>,
+    tweak: impl FnOnce(&mut SitlConfig),
+) -> SitlHandle {
+    let scene = generate(&SceneSpec::new(SceneKind::Empty, 0.0, drones.max(2), 3)).unwrap();
+    let lo: SocketAddr = "127.0.0.1:0".parse().unwrap();
+    // PX4 telemetry goes to a port nobody listens on until a client speaks (udpout).
+    let sink: SocketAddr = "127.0.0.1:9".parse().unwrap();
+    let endpoints = (0..drones)
+        .map(|_| match flavour {
+            Flavour::Px4 => Endpoint::Udp {
+                bind: lo,
+                remote: sink,
+            },
+            Flavour::ArduPilot => Endpoint::TcpServer { bind: lo },
+        })
+        .collect();
+    let quiet = VehicleParams {
+        noise_accel: 0.05,
+        ..VehicleParams::default()
+    };
+    let mut cfg = SitlConfig {
+        flavour,
+        scene,
+        endpoints,
+        speed,
+        sysid_base: 1,
+        signing_key: key,
+        tlog: None,
+        autopilot: AutopilotConfig::default(),
+        dynamics: ParamRanges::fixed(quiet),
+        seed: 1,
+    };
+    tweak(&mut cfg);
+    Sitl::bind(cfg).unwrap().spawn()
+}
+
+struct Gcs {
+    conn: Arc<Conn>,
+    rx: mpsc::Receiver<(MavHeader, MavMessage)>,
+    seq: std::cell::Cell<u8>,
+}
+
+impl Gcs {
+    fn connect(ep: &Endpoint, key: Option<[u8; 32]>) -> Self {
+        let addr = match ep {
+            Endpoint::Udp { bind, .. } => format!("udpout:{bind}"),
+            Endpoint::TcpServer { bind } => format!("tcpout:{bind}"),
+        };
+        let mut conn: Conn = mavlink::connect(&addr).unwrap();
+        conn.set_protocol_version(mavlink::MavlinkVersion::V2);
+        if let Some(k) = key {
+            conn.setup_signing(Some(mavlink::SigningConfig::new(k, 0, true, false)));
+        }
+        let conn = Arc::new(conn);
+        let (tx, rx) = mpsc::channel();
+        let c = conn.clone();
+        std::thread::spawn(move || {
+            loop {
+                match c.recv() {
+                    Ok(m) => {
+                        if tx.send(m).is_err() {
+                            return;
+                        }
+                    }
+                    Err(mavlink::error::MessageReadError::Io(e))
+                        if e.kind() != std::io::ErrorKind::WouldBlock
+                            && e.kind() != std::io::ErrorKind::TimedOut =>
+                    {
+                        return;
+                    }
+                    Err(_) => {}
+                }
+            }
+        });
+        let g = Self {
+            conn,
+            rx,
+            seq: 0.into(),
+        };
+        g.heartbeat();
+        g
+    }
+
+    fn header(&self) -> MavHeader {
+        let s = self.seq.get();
+        self.seq.set(s.wrapping_add(1));
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: s,
+        }
+    }
+
+    fn send(&self, m: &MavMessage) {
+        self.conn.send(&self.header(), m).unwrap();
+    }
+
+    fn heartbeat(&self) {
+        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        }));
+    }
+
+    fn wait<T>(
+        &self,
+        secs: f64,
+        mut f: impl FnMut(&MavHeader, &MavMessage) -> Option<T>,
+    ) -> Option<T> {
+        let end = Instant::now() + Duration::from_secs_f64(secs);
+        while let Some(left) = end.checked_duration_since(Instant::now()) {
+            if let Ok((h, m)) = self.rx.recv_timeout(left)
+                && let Some(t) = f(&h, &m)
+            {
+                return Some(t);
+            }
+        }
+        None
+    }
+
+    fn drain(&self) {
+        while self.rx.try_recv().is_ok() {}
+    }
+
+    fn command(&self, sysid: u8, cmd: MavCmd, p: [f32; 7]) -> Option<MavResult> {
+        self.drain();
+        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command: cmd,
+            target_system: sysid,
+            target_component: 1,
+            confirmation: 0,
+        }));
+        self.wait(3.0, |h, m| match m {
+            MavMessage::COMMAND_ACK(a) if h.system_id == u32::from(sysid) && a.command == cmd => {
+                Some(a.result)
+            }
+            _ => None,
+        })
+    }
+
+    fn heartbeat_of(&self, sysid: u8) -> HEARTBEAT_DATA {
+        // The freshest one: drop what queued up while the test slept.
+        self.drain();
+        self.wait(3.0, |h, m| match m {
+            MavMessage::HEARTBEAT(hb) if h.system_id == u32::from(sysid) => Some(hb.clone()),
+            _ => None,
+        })
+        .expect("heartbeat")
+    }
+
+    fn global(&self, sysid: u8) -> GLOBAL_POSITION_INT_DATA {
+        // The freshest one: drop what queued up while the test slept.
+        self.drain();
+        self.wait(3.0, |h, m| match m {
+            MavMessage::GLOBAL_POSITION_INT(g) if h.system_id == u32::from(sysid) => {
+                Some(g.clone())
+            }
+            _ => None,
+        })
+        .expect("position")
+    }
+
+    fn local(&self, sysid: u8) -> LOCAL_POSITION_NED_DATA {
+        // The freshest one: drop what queued up while the test slept.
+        self.drain();
+        self.wait(3.0, |h, m| match m {
+            MavMessage::LOCAL_POSITION_NED(g) if h.system_id == u32::from(sysid) => Some(g.clone()),
+            _ => None,
+        })
+        .expect("local position")
+    }
+
+    /// Waits until the drone's relative altitude passes `alt` metres (or times out).
+    fn wait_altitude(&self, sysid: u8, alt: f32, secs: f64) -> f32 {
+        self.wait(secs, |h, m| match m {
+            MavMessage::GLOBAL_POSITION_INT(g)
+                if h.system_id == u32::from(sysid) && g.relative_alt as f32 / 1000.0 >= alt =>
+            {
+                Some(g.relative_alt as f32 / 1000.0)
+            }
+            _ => None,
+        })
+        .unwrap_or_else(|| self.global(sysid).relative_alt as f32 / 1000.0)
+    }
+
+    fn set_mode(&self, sysid: u8, main: f32, sub: f32) -> Option<MavResult> {
+        self.command(
+            sysid,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, main, sub, 0.0, 0.0, 0.0, 0.0],
+        )
+    }
+
+    fn arm(&self, sysid: u8, arm: bool) -> Option<MavResult> {
+        self.command(
+            sysid,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [f32::from(u8::from(arm)), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
+    }
+
+    fn statustext(&self, secs: f64, needle: &str) -> Option<String> {
+        self.wait(secs, |_, m| match m {
+            MavMessage::STATUSTEXT(t) => {
+                let s = t
+                    .text
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string();
+                s.contains(needle).then_some(s)
+            }
+            _ => None,
+        })
+    }
+}
+
+fn velocity_setpoint(sysid: u8, v: [f32; 3]) -> MavMessage {
+    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        vx: v[0],
+        vy: v[1],
+        vz: v[2],
+        type_mask: PositionTargetTypemask::from_bits_truncate(3527),
+        target_system: sysid,
+        target_component: 1,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        ..Default::default()
+    })
+}
+
+/// Streams a velocity setpoint at 25 Hz (wall clock) until the flag drops.
+fn stream(conn: Arc<Conn>, sysid: u8, v: [f32; 3]) -> Arc<AtomicBool> {
+    let on = Arc::new(AtomicBool::new(true));
+    let flag = on.clone();
+    std::thread::spawn(move || {
+        let mut seq = 100u8;
+        while flag.load(Ordering::Relaxed) {
+            let _ = conn.send(
+                &MavHeader {
+                    system_id: 255,
+                    component_id: 190,
+                    sequence: seq,
+                },
+                &velocity_setpoint(sysid, v),
+            );
+            seq = seq.wrapping_add(1);
+            std::thread::sleep(Duration::from_millis(40));
+        }
+    });
+    on
+}
+
+fn home_amsl(g: &Gcs, sysid: u8) -> f32 {
+    g.global(sysid).alt as f32 / 1000.0
+}
+
+mod flight;
+mod wire;

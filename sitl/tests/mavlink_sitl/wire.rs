@@ -1,0 +1,273 @@
+//! The wire: signing and replays, malformed and hostile input, the tlog, and port errors.
+
+use super::*;
+
+#[test]
+fn signing_accepts_signed_and_rejects_unsigned_and_foreign_keys() {
+    let key = [42u8; 32];
+    let s = sitl(Flavour::Px4, 1, 1.0, Some(key), |_| {});
+    let signed = Gcs::connect(&s.endpoints()[0], Some(key));
+    assert_eq!(signed.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(signed.arm(1, false), Some(MavResult::MAV_RESULT_ACCEPTED));
+    let unsigned = Gcs::connect(&s.endpoints()[0], None);
+    assert_eq!(unsigned.arm(1, true), None, "unsigned commands are ignored");
+    let wrong = Gcs::connect(&s.endpoints()[0], Some([1u8; 32]));
+    assert_eq!(
+        wrong.arm(1, true),
+        None,
+        "commands signed with another key are ignored"
+    );
+    let r = s.report();
+    assert!(
+        r[0].link.unsigned_rejected >= 2 && r[0].link.bad_signature >= 2,
+        "{:?}",
+        r[0].link
+    );
+    assert!(!r[0].armed);
+}
+
+#[test]
+fn malformed_and_absurd_input_is_counted_and_survived() {
+    let s = sitl(Flavour::Px4, 1, 1.0, None, |_| {});
+    let Endpoint::Udp { bind, .. } = s.endpoints()[0] else {
+        unreachable!()
+    };
+    let raw = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut good = Vec::new();
+    let hdr = MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence: 0,
+    };
+    let cmd = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        param1: 1.0,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
+    mavlink::write_v2_msg(&mut good, hdr, &cmd).unwrap();
+    let mut bad_crc = good.clone();
+    let last = bad_crc.len() - 1;
+    bad_crc[last] ^= 0x55;
+    let mut unknown = good.clone();
+    unknown[7] = 0x77;
+    unknown[8] = 0x77;
+    for d in [
+        vec![0u8; 300],
+        b"garbage \xfd\xfd\xfe!".to_vec(),
+        good[..good.len() - 4].to_vec(),
+        bad_crc,
+        unknown,
+    ] {
+        raw.send_to(&d, bind).unwrap();
+    }
+    // NaN, huge, and unsupported setpoints over a proper client.
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    g.send(&velocity_setpoint(1, [f32::NAN, 0.0, 0.0]));
+    g.send(&velocity_setpoint(1, [900.0, 0.0, 0.0]));
+    let mut accel_only = velocity_setpoint(1, [0.0; 3]);
+    if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut accel_only {
+        d.type_mask = PositionTargetTypemask::from_bits_truncate(0b110_0011_1111);
+    }
+    g.send(&accel_only);
+    let mut bad_frame = velocity_setpoint(1, [1.0, 0.0, 0.0]);
+    if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut bad_frame {
+        d.coordinate_frame = MavFrame::MAV_FRAME_GLOBAL;
+    }
+    g.send(&bad_frame);
+    std::thread::sleep(Duration::from_millis(300));
+    // Still alive and answering.
+    assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+    let r = &s.report()[0];
+    assert!(r.link.bad_crc >= 1, "{:?}", r.link);
+    assert!(r.link.truncated >= 1, "{:?}", r.link);
+    assert!(r.link.unknown_id >= 1, "{:?}", r.link);
+    assert!(r.link.garbage_bytes >= 300, "{:?}", r.link);
+    assert_eq!(r.counters.absurd_setpoints, 2, "{:?}", r.counters);
+    assert_eq!(r.counters.unsupported_setpoints, 2, "{:?}", r.counters);
+    assert_eq!(r.counters.setpoints, 0, "nothing bad became a setpoint");
+    let p = r.position;
+    assert!(p.iter().all(|x| x.is_finite()));
+}
+
+#[test]
+fn tlog_records_traffic_in_both_directions() {
+    let path = std::env::temp_dir().join(format!("sitl-{}.tlog", std::process::id()));
+    let p2 = path.clone();
+    let s = sitl(Flavour::Px4, 1, 1.0, None, move |c| c.tlog = Some(p2));
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+    std::thread::sleep(Duration::from_millis(300));
+    drop(s);
+    let bytes = std::fs::read(&path).unwrap();
+    // tlog: [u64 big-endian microseconds][one MAVLink frame], repeated.
+    let mut at = 0;
+    let (mut frames, mut from_gcs) = (0, 0);
+    let mut last_ts = 0u64;
+    while at + 8 < bytes.len() {
+        let ts = u64::from_be_bytes(bytes[at..at + 8].try_into().unwrap());
+        assert!(
+            ts >= last_ts && ts > 1_600_000_000_000_000,
+            "timestamps are unix microseconds, in order"
+        );
+        last_ts = ts;
+        at += 8;
+        assert_eq!(bytes[at], 0xFD);
+        let len = 12 + usize::from(bytes[at + 1]);
+        if bytes[at + 5] == 255 {
+            from_gcs += 1;
+        }
+        at += len;
+        frames += 1;
+    }
+    assert_eq!(at, bytes.len());
+    assert!(
+        frames > 20 && from_gcs >= 2,
+        "{frames} frames, {from_gcs} from the GCS"
+    );
+    std::fs::remove_file(&path).unwrap();
+}
+
+#[test]
+fn a_port_in_use_is_a_clear_error_naming_drone_and_port() {
+    let taken = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap();
+    let scene = generate(&SceneSpec::new(SceneKind::Empty, 0.0, 2, 3)).unwrap();
+    let lo: SocketAddr = "127.0.0.1:0".parse().unwrap();
+    let cfg = SitlConfig {
+        flavour: Flavour::Px4,
+        scene,
+        endpoints: vec![
+            Endpoint::Udp {
+                bind: lo,
+                remote: lo,
+            },
+            Endpoint::Udp {
+                bind: port,
+                remote: lo,
+            },
+        ],
+        speed: 1.0,
+        sysid_base: 1,
+        signing_key: None,
+        tlog: None,
+        autopilot: AutopilotConfig::default(),
+        dynamics: ParamRanges::default(),
+        seed: 1,
+    };
+    let e = Sitl::bind(cfg)
+        .err()
+        .expect("binding a taken port fails")
+        .to_string();
+    assert!(
+        e.contains("drone 1") && e.contains("sysid 2") && e.contains(&port.to_string()),
+        "{e}"
+    );
+}
+
+#[test]
+fn replayed_signed_frames_are_rejected() {
+    let key = [9u8; 32];
+    let s = sitl(Flavour::Px4, 1, 1.0, Some(key), |_| {});
+    let Endpoint::Udp { bind, .. } = s.endpoints()[0] else {
+        unreachable!()
+    };
+    let signer =
+        mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 0, true, false));
+    let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        param1: 1.0,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
+    let mut frame = Vec::new();
+    mavlink::write_v2_msg_signed(
+        &mut frame,
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 1,
+        },
+        &arm,
+        Some(&signer),
+    )
+    .unwrap();
+    let raw = UdpSocket::bind("127.0.0.1:0").unwrap();
+    raw.send_to(&frame, bind).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    raw.send_to(&frame, bind).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    let r = &s.report()[0];
+    assert!(r.armed, "the first copy armed");
+    assert_eq!(r.link.replayed, 1, "{:?}", r.link);
+}
+
+#[test]
+fn a_signed_frame_replayed_on_a_new_connection_is_still_a_replay() {
+    use std::io::Write;
+    let key = [5u8; 32];
+    let s = sitl(Flavour::ArduPilot, 1, 1.0, Some(key), |_| {});
+    let Endpoint::TcpServer { bind } = s.endpoints()[0] else {
+        unreachable!()
+    };
+    let signer =
+        mavlink::SigningData::from_config(mavlink::SigningConfig::new(key, 0, true, false));
+    let mode = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        command: MavCmd::MAV_CMD_DO_SET_MODE,
+        param1: 1.0,
+        param2: 4.0,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
+    let mut frame = Vec::new();
+    mavlink::write_v2_msg_signed(
+        &mut frame,
+        MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 1,
+        },
+        &mode,
+        Some(&signer),
+    )
+    .unwrap();
+    let mut first = std::net::TcpStream::connect(bind).unwrap();
+    first.write_all(&frame).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let mut second = std::net::TcpStream::connect(bind).unwrap();
+    second.write_all(&frame).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let r = &s.report()[0];
+    assert_eq!(r.mode, "GUIDED", "the first copy was accepted");
+    assert_eq!(r.link.replayed, 1, "{:?}", r.link);
+}
+
+#[test]
+fn garbage_from_a_stranger_does_not_steal_telemetry() {
+    let s = sitl(Flavour::Px4, 1, 1.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    g.heartbeat_of(1);
+    let Endpoint::Udp { bind, .. } = s.endpoints()[0] else {
+        unreachable!()
+    };
+    let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
+    for _ in 0..5 {
+        stranger
+            .send_to(
+                b"\xfd\x09\x00\x00\x00\x01\x01\x00\x00\x00 not mavlink",
+                bind,
+            )
+            .unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    g.heartbeat_of(1);
+    assert!(
+        g.wait(1.0, |_, m| matches!(m, MavMessage::ATTITUDE(_))
+            .then_some(()))
+            .is_some(),
+        "telemetry still comes to the client"
+    );
+}
