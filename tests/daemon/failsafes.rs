@@ -1,0 +1,253 @@
+//! When things go wrong or stop: a lost link, a killed daemon, Ctrl-C and SIGTERM, a hung
+//! policy, and a stop.
+
+use super::*;
+
+#[test]
+fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
+    let s = spec("linkloss", Flavour::Px4, SceneKind::Empty, 0.0, 3, 5);
+    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let sitl = &f.rig.sitl;
+    let phase = |i: usize| phase_of(&f.bound, i);
+    assert!(
+        wait_for(40.0, || phase(0) == "flying"),
+        "drone 0 never flew under the policy"
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    sitl.silence(0, true);
+    let cut = Instant::now();
+    // The daemon stops commanding it within 1 s (telemetry older than 0.5 s)...
+    let commanding = |i: usize| f.bound.commanding.lock().unwrap()[i];
+    assert!(commanding(0), "it was not being commanded before the cut");
+    assert!(
+        wait_for(1.0, || !commanding(0)),
+        "still commanded 1 s after the cut"
+    );
+    let stopped_after = cut.elapsed();
+    // ...and calls the link lost a little later, while the others are still commanded.
+    assert!(wait_for(1.0, || phase(0) == "link lost"), "{}", phase(0));
+    assert!(commanding(1) || commanding(2));
+    // ...and its offboard-loss failsafe (COM_OF_LOSS_T 1 s, hold) engages.
+    assert!(
+        wait_for(3.0, || sitl.report()[0].mode != "OFFBOARD"),
+        "failsafe did not engage"
+    );
+    let failsafe_after = cut.elapsed();
+    let mode = sitl.report()[0].mode.clone();
+    assert!(mode.contains("LOITER"), "failsafe mode {mode}");
+    let others_before: Vec<f32> = (1..3).map(|i| sitl.report()[i].position[0]).collect();
+    std::thread::sleep(Duration::from_secs(2));
+    // The others carry on meanwhile.
+    let r = sitl.report();
+    assert!(
+        r[1].mode == "OFFBOARD" || r[1].mode.contains("LAND"),
+        "{}",
+        r[1].mode
+    );
+    let moved = (1..3).any(|i| (r[i].position[0] - others_before[i - 1]).abs() > 0.5);
+    assert!(moved, "the other drones stopped too");
+    sitl.silence(0, false);
+    // Recovered: the daemon takes control again and the policy flies it on.
+    assert!(
+        wait_for(5.0, || phase(0) == "flying"),
+        "not recovered: {}",
+        phase(0)
+    );
+    assert!(
+        wait_for(3.0, || sitl.report()[0].mode == "OFFBOARD"),
+        "not back in offboard: {}",
+        sitl.report()[0].mode
+    );
+    let summary = f.daemon.join().unwrap().unwrap();
+    print!("{}", summary.render());
+    println!(
+        "commands stopped {stopped_after:?} and the failsafe engaged {failsafe_after:?} after the cut"
+    );
+    let d0 = &summary.drones[0];
+    assert_eq!(d0.recoveries, 1, "{d0:?}");
+    assert!(
+        summary
+            .drones
+            .iter()
+            .all(|d| d.contacts == 0 && d.final_phase == "landed"),
+        "{}",
+        summary.render()
+    );
+}
+
+/// Both SITL drones reach OFFBOARD and climb above 3 m within 40 s.
+fn assert_both_fly_offboard(sitl: &SitlHandle) {
+    assert!(
+        wait_for(40.0, || (0..2).all(
+            |i| sitl.report()[i].mode == "OFFBOARD" && altitude(sitl, i) > 3.0
+        )),
+        "the drones never flew"
+    );
+}
+
+#[test]
+fn a_killed_daemon_leaves_the_drones_to_their_offboard_failsafe() {
+    let s = spec("killed", Flavour::Px4, SceneKind::Empty, 0.0, 2, 6);
+    let rig = rig(&s, AutopilotConfig::default()).unwrap();
+    let mut child = spawn_daemon_process(&s, &rig);
+    let sitl = &rig.sitl;
+    assert_both_fly_offboard(sitl);
+    std::thread::sleep(Duration::from_secs(1));
+    child.kill().unwrap();
+    let _ = child.wait();
+    assert!(
+        wait_for(3.0, || sitl
+            .report()
+            .iter()
+            .all(|r| r.mode.contains("LOITER"))),
+        "failsafe did not engage: {:?}",
+        sitl.report()
+            .iter()
+            .map(|r| r.mode.clone())
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        sitl.report()
+            .iter()
+            .all(|r| r.armed && !r.crashed && -r.position[2] > 2.0)
+    );
+}
+
+#[test]
+fn ctrl_c_and_sigterm_hold_then_land_and_exit() {
+    for (k, signal) in ["-INT", "-TERM"].into_iter().enumerate() {
+        let s = spec(
+            &format!("signal{k}"),
+            Flavour::Px4,
+            SceneKind::Empty,
+            0.0,
+            2,
+            10 + k as u64,
+        );
+        let rig = rig(&s, AutopilotConfig::default()).unwrap();
+        let mut child = spawn_daemon_process(&s, &rig);
+        let sitl = &rig.sitl;
+        assert_both_fly_offboard(sitl);
+        let t = Instant::now();
+        let sent = std::process::Command::new("kill")
+            .arg(signal)
+            .arg(child.id().to_string())
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        let status = child.wait().unwrap();
+        assert!(status.success(), "{signal}: daemon exited with {status}");
+        assert!(
+            t.elapsed() < Duration::from_secs(8),
+            "{signal}: took {:?} to stop",
+            t.elapsed()
+        );
+        let mut out = String::new();
+        std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut out).unwrap();
+        assert!(
+            out.contains("run summary"),
+            "{signal}: no summary printed: {out}"
+        );
+        assert!(
+            sitl.report().iter().all(|r| r.mode == "AUTO.LAND"),
+            "{signal}: {:?}",
+            sitl.report()
+                .iter()
+                .map(|r| r.mode.clone())
+                .collect::<Vec<_>>()
+        );
+    }
+}
+
+#[test]
+fn a_hung_policy_sends_nothing_stale() {
+    let mut s = spec("hung", Flavour::Px4, SceneKind::Empty, 0.0, 2, 7);
+    s.arena = 100.0; // long enough that nobody arrives before the stall
+    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let sitl = &f.rig.sitl;
+    let phase = |i: usize| phase_of(&f.bound, i);
+    assert!(
+        wait_for(40.0, || phase(0) == "flying" && phase(1) == "flying"),
+        "not flying under the policy"
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    let sp0 = sitl.report()[0].counters.setpoints;
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        sitl.report()[0].counters.setpoints > sp0 + 2,
+        "setpoints were not flowing"
+    );
+    f.control.stall_policy_ms.store(2000, Ordering::Relaxed);
+    // No fresh output, no setpoint: PX4's offboard-loss failsafe takes over.
+    assert!(
+        wait_for(4.0, || sitl
+            .report()
+            .iter()
+            .all(|r| r.mode.contains("LOITER"))),
+        "failsafe did not engage"
+    );
+    let sp_after = sitl.report()[0].counters.setpoints;
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(
+        sitl.report()[0].counters.setpoints,
+        sp_after,
+        "setpoints kept flowing from a hung policy"
+    );
+    f.control.stall_policy_ms.store(0, Ordering::Relaxed);
+    // The autopilots left OFFBOARD on their own: the daemon stands down and does not fight them.
+    assert!(
+        wait_for(3.0, || (0..2).all(|i| phase(i) == "aborted")),
+        "{:?}",
+        f.bound.phases.lock().unwrap()
+    );
+    f.control.stop.store(true, Ordering::Relaxed);
+    let summary = f.daemon.join().unwrap().unwrap();
+    print!("{}", summary.render());
+    assert!(
+        summary
+            .drones
+            .iter()
+            .all(|d| d.interventions.policy_stale > 0)
+    );
+    assert!(
+        sitl.report()
+            .iter()
+            .all(|r| r.armed && r.mode.contains("LOITER"))
+    );
+}
+
+#[test]
+fn a_stop_holds_then_lands_every_airborne_vehicle() {
+    let mut s = spec("stop", Flavour::Px4, SceneKind::Empty, 0.0, 2, 8);
+    s.arena = 100.0;
+    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let sitl = &f.rig.sitl;
+    let phase = |i: usize| phase_of(&f.bound, i);
+    assert!(
+        wait_for(30.0, || phase(0) == "flying" && phase(1) == "flying"),
+        "not flying under the policy"
+    );
+    let t = Instant::now();
+    f.control.stop.store(true, Ordering::Relaxed);
+    let summary = f.daemon.join().unwrap().unwrap();
+    assert!(
+        t.elapsed() < Duration::from_secs(6),
+        "the daemon took {:?} to stop",
+        t.elapsed()
+    );
+    assert!(
+        summary.drones.iter().all(|d| d.final_phase == "landing"),
+        "{}",
+        summary.render()
+    );
+    assert!(
+        sitl.report().iter().all(|r| r.mode == "AUTO.LAND"),
+        "{:?}",
+        sitl.report()
+    );
+    assert!(
+        wait_for(30.0, || sitl.report().iter().all(|r| !r.armed)),
+        "the drones did not land"
+    );
+    assert!(sitl.report().iter().all(|r| !r.crashed));
+}

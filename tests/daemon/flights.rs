@@ -1,0 +1,128 @@
+//! Whole flights: PX4 over UDP and ArduPilot over TCP to the goals and down, a landing
+//! from a tight spot, and decentralised control with one process per drone.
+
+use super::*;
+
+#[test]
+fn px4_swarm_takes_off_flies_to_its_goals_and_lands() {
+    let s = spec("px4", Flavour::Px4, SceneKind::Forest, 0.1, 4, 4);
+    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let summary = f.daemon.join().unwrap().unwrap();
+    check_clean_flight(&summary, &f.rig.sitl);
+    // The tlog holds both directions: our setpoints and the autopilots' telemetry.
+    let tlog = std::fs::read(s.out_dir.join("demo.tlog")).unwrap();
+    assert!(tlog.len() > 10_000, "tlog of {} bytes", tlog.len());
+}
+
+#[test]
+fn ardupilot_swarm_over_tcp_takes_off_flies_and_lands() {
+    let s = spec(
+        "ardupilot",
+        Flavour::ArduPilot,
+        SceneKind::Forest,
+        0.1,
+        4,
+        4,
+    );
+    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let summary = f.daemon.join().unwrap().unwrap();
+    check_clean_flight(&summary, &f.rig.sitl);
+}
+
+#[test]
+fn a_drone_stopped_in_a_narrow_gap_clears_it_before_landing() {
+    // Two tall buildings 1.6 m apart (north-south gap from north 20 to 30), the drone
+    // taking off in the gap, 3 m from its south end; the mission ends 0.2 s after the
+    // policy takes over, while it is still in there. It must not come down in the gap
+    // (0.5 m each side) but fly out of the nearer (south) end and land with room.
+    let wall = |y: f32| Obstacle::Box {
+        x: 25.0,
+        y,
+        half_x: 5.0,
+        half_y: 3.0,
+        yaw: 0.0,
+        height: 30.0,
+    };
+    let scene = Scene {
+        name: "gap".into(),
+        kind: None,
+        density: None,
+        seed: None,
+        arena: Arena::square(50.0),
+        origin: GeoOrigin::default(),
+        obstacles: vec![wall(25.0 - 0.8 - 3.0), wall(25.0 + 0.8 + 3.0)],
+        starts: vec![Vec3::new(23.0, 25.0, -6.0)],
+        goals: vec![Vec3::new(23.0, 45.0, -6.0)],
+    };
+    let world = scene.world();
+    let s = spec("gap", Flavour::Px4, SceneKind::Empty, 0.0, 1, 3);
+    let f = fly_rig(
+        rig_for(scene, &s, AutopilotConfig::default()).unwrap(),
+        |c| {
+            c.daemon.mission_timeout_s = 0.2;
+        },
+    );
+    assert!(
+        wait_for(60.0, || phase_of(&f.bound, 0) == "clearing"),
+        "never cleared: {}",
+        phase_of(&f.bound, 0)
+    );
+    let summary = f.daemon.join().unwrap().unwrap();
+    print!("{}", summary.render());
+    let r = &f.rig.sitl.report()[0];
+    assert_eq!(summary.drones[0].final_phase, "landed", "{summary:?}");
+    assert!(!r.crashed && !r.armed, "{r:?}");
+    assert_eq!(r.counters.obstacle_collisions, 0, "{r:?}");
+    let [x, y, _] = r.position;
+    let room = world.clearance_fast(Vec3::new(x, y, -0.01), 5.0);
+    assert!(
+        x < 20.0 && room > 1.3,
+        "came down at ({x}, {y}) with {room} m of room"
+    );
+}
+
+#[test]
+fn decentralised_one_process_per_drone_each_flies_its_own() {
+    // ArduPilot-style TCP: every client is a link of its own, so two daemons can both hear
+    // every vehicle (as onboard computers on a mesh would).
+    let s = spec("decentral", Flavour::ArduPilot, SceneKind::Empty, 0.0, 2, 9);
+    logs();
+    let rig = rig(&s, AutopilotConfig::default()).unwrap();
+    let daemons: Vec<_> = [1u8, 2]
+        .into_iter()
+        .map(|own| {
+            let mut file = rig.file.clone();
+            file.daemon.control = swarmpilot::daemon::config::ControlMode::Decentralised;
+            file.daemon.own = Some(own);
+            file.daemon.tlog = None;
+            let cfg = Config::resolve(file, Path::new("<test>")).unwrap();
+            std::thread::spawn(move || {
+                run_blocking(
+                    cfg,
+                    Arc::new(Control::default()),
+                    Arc::new(Bound::default()),
+                )
+            })
+        })
+        .collect();
+    for (k, d) in daemons.into_iter().enumerate() {
+        let summary = d.join().unwrap().unwrap();
+        print!("{}", summary.render());
+        let (mine, other) = (&summary.drones[k], &summary.drones[1 - k]);
+        // What is checked here is who commands whom; flight quality is the policy's (the
+        // two flights above check it).
+        assert_eq!(mine.final_phase, "landed", "{mine:?}");
+        assert!(mine.policy_setpoints > 20);
+        assert_eq!(other.final_phase, "observed");
+        assert_eq!(
+            other.policy_setpoints, 0,
+            "a decentralised daemon commanded another drone"
+        );
+        assert_eq!(other.commands.issued, 0);
+        assert!(
+            mine.min_separation_m.is_some(),
+            "the other drone was not observed"
+        );
+    }
+    assert!(rig.sitl.report().iter().all(|r| !r.armed && !r.crashed));
+}

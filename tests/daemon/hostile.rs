@@ -1,0 +1,173 @@
+//! Hostile input: a scripted impostor autopilot, malformed frames and NaN telemetry.
+
+use super::*;
+
+/// A scripted impostor: our own UDP socket speaking MAVLink as a PX4 autopilot.
+struct FakeAutopilot {
+    sock: UdpSocket,
+    seq: u8,
+    sysid: u8,
+}
+
+impl FakeAutopilot {
+    fn new(sysid: u8) -> Self {
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        Self {
+            sock,
+            seq: 0,
+            sysid,
+        }
+    }
+
+    fn send(&mut self, to: std::net::SocketAddr, msg: &MavMessage) {
+        let mut buf = Vec::new();
+        let h = MavHeader {
+            system_id: self.sysid.into(),
+            component_id: 1,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        wire::encode(&mut buf, h, msg, None);
+        self.sock.send_to(&buf, to).unwrap();
+    }
+
+    fn heartbeat(&mut self, to: std::net::SocketAddr) {
+        self.send(
+            to,
+            &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+                mavtype: MavType::MAV_TYPE_QUADROTOR,
+                base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                ..Default::default()
+            }),
+        );
+    }
+}
+
+#[test]
+fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
+    let dir = out_dir("hostile");
+    let text = format!(
+        r#"
+        [daemon]
+        policy = "{}"
+        start_timeout_s = 6.0
+        [[vehicle]]
+        endpoint = "udpin:127.0.0.1:0"
+        sysid = 1
+        goal = {{ ned = [50.0, 50.0, -5.0] }}
+        [[vehicle]]
+        endpoint = "udpin:127.0.0.1:0"
+        sysid = 2
+        goal = {{ ned = [60.0, 50.0, -5.0] }}
+        "#,
+        model().display()
+    );
+    let cfg = Config::resolve(
+        FileConfig::parse(&text, &dir.join("h.toml")).unwrap(),
+        &dir.join("h.toml"),
+    )
+    .unwrap();
+    let control = Arc::new(Control::default());
+    let bound = Arc::new(Bound::default());
+    let (c, b) = (control.clone(), bound.clone());
+    let daemon = std::thread::spawn(move || run_blocking(cfg, c, b));
+    assert!(wait_for(5.0, || bound
+        .addrs
+        .lock()
+        .unwrap()
+        .iter()
+        .flatten()
+        .count()
+        == 2));
+    let addrs: Vec<_> = bound
+        .addrs
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|a| a.unwrap())
+        .collect();
+    let frame = swarmpilot::daemon::frame::GeoFrame::new(GeoOrigin::default());
+    // Vehicle 1: garbage, a corrupted frame, then NaN positions.
+    let mut a = FakeAutopilot::new(1);
+    a.sock
+        .send_to(b"\x00\x01garbage that is not mavlink\xfe\xfe", addrs[0])
+        .unwrap();
+    let mut bad = Vec::new();
+    wire::encode(
+        &mut bad,
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        },
+        &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+        None,
+    );
+    let last = bad.len() - 1;
+    bad[last] ^= 0xFF; // checksum broken
+    a.sock.send_to(&bad, addrs[0]).unwrap();
+    a.heartbeat(addrs[0]);
+    let (lat, lon, alt) = frame.to_geodetic(swarmpilot_sitl::Vec3::new(10.0, 10.0, 0.0));
+    a.send(
+        addrs[0],
+        &MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            lat: (lat * 1e7) as i32,
+            lon: (lon * 1e7) as i32,
+            alt: (alt * 1e3) as i32,
+            ..Default::default()
+        }),
+    );
+    a.send(
+        addrs[0],
+        &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            x: f32::NAN,
+            ..Default::default()
+        }),
+    );
+    // Vehicle 2: two sources claim sysid 2.
+    let mut b1 = FakeAutopilot::new(2);
+    let mut b2 = FakeAutopilot::new(2);
+    b1.heartbeat(addrs[1]);
+    std::thread::sleep(Duration::from_millis(100));
+    b2.heartbeat(addrs[1]);
+    let summary = daemon.join().unwrap().unwrap();
+    print!("{}", summary.render());
+    let (d1, d2) = (&summary.drones[0], &summary.drones[1]);
+    assert_eq!(d1.final_phase, "quarantined");
+    assert!(
+        d1.reason.as_deref().unwrap().contains("not finite"),
+        "{d1:?}"
+    );
+    assert!(d1.link.garbage_bytes > 10, "{:?}", d1.link);
+    assert_eq!(d1.link.bad_crc, 1, "{:?}", d1.link);
+    assert_eq!(d2.final_phase, "quarantined");
+    assert!(
+        d2.reason.as_deref().unwrap().contains("two sources"),
+        "{d2:?}"
+    );
+    // Nothing but heartbeats went to the quarantined impostors.
+    let mut buf = [0u8; 512];
+    a.sock
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let mut scanner = wire::Scanner::new(None);
+    while let Ok((n, _)) = a.sock.recv_from(&mut buf) {
+        scanner.push(&buf[..n]);
+        while let Some(wire::Scanned::Frame(f)) = scanner.next_frame() {
+            assert!(
+                matches!(
+                    f.message,
+                    MavMessage::HEARTBEAT(_)
+                        | MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                            ..
+                        })
+                ),
+                "sent {:?} to a quarantined vehicle",
+                f.message
+            );
+        }
+        scanner.end_datagram();
+    }
+}
