@@ -29,12 +29,10 @@ fn ardupilot_swarm_over_tcp_takes_off_flies_and_lands() {
     check_clean_flight(&summary, &f.rig.sitl);
 }
 
-#[test]
-fn a_drone_stopped_in_a_narrow_gap_clears_it_before_landing() {
-    // Two tall buildings 1.6 m apart (north-south gap from north 20 to 30), the drone
-    // taking off in the gap, 3 m from its south end; the mission ends 0.2 s after the
-    // policy takes over, while it is still in there. It must not come down in the gap
-    // (0.5 m each side) but fly out of the nearer (south) end and land with room.
+/// Two tall buildings 1.6 m apart (a north-south gap from north 20 to 30, 0.5 m of room
+/// each side of a drone), and one drone taking off in the gap, 3 m from its south end,
+/// with its goal east behind a wall.
+fn gap_scene() -> Scene {
     let wall = |y: f32| Obstacle::Box {
         x: 25.0,
         y,
@@ -43,7 +41,7 @@ fn a_drone_stopped_in_a_narrow_gap_clears_it_before_landing() {
         yaw: 0.0,
         height: 30.0,
     };
-    let scene = Scene {
+    Scene {
         name: "gap".into(),
         kind: None,
         density: None,
@@ -53,7 +51,33 @@ fn a_drone_stopped_in_a_narrow_gap_clears_it_before_landing() {
         obstacles: vec![wall(25.0 - 0.8 - 3.0), wall(25.0 + 0.8 + 3.0)],
         starts: vec![Vec3::new(23.0, 25.0, -6.0)],
         goals: vec![Vec3::new(23.0, 45.0, -6.0)],
-    };
+    }
+}
+
+/// The drone cleared the gap, out of its nearer (south) end, and is down, disarmed and
+/// intact on a column with room.
+fn assert_came_down_clear(world: &World, sitl: &SitlHandle) {
+    assert!(
+        wait_for(40.0, || !sitl.report()[0].armed),
+        "not down: {:?}",
+        sitl.report()[0]
+    );
+    let r = &sitl.report()[0];
+    assert!(!r.crashed, "{r:?}");
+    assert_eq!(r.counters.obstacle_collisions, 0, "{r:?}");
+    let [x, y, _] = r.position;
+    let room = world.clearance_fast(Vec3::new(x, y, -0.01), 5.0);
+    assert!(
+        x < 20.0 && room > 1.3,
+        "came down at ({x}, {y}) with {room} m of room"
+    );
+}
+
+#[test]
+fn a_drone_stopped_in_a_narrow_gap_clears_it_before_landing() {
+    // The mission ends 0.2 s after the policy takes over, while the drone is still in the
+    // gap: it must not come down there but fly out and land with room.
+    let scene = gap_scene();
     let world = scene.world();
     let s = spec("gap", Flavour::Px4, SceneKind::Empty, 0.0, 1, 3);
     let f = fly_rig(
@@ -69,16 +93,40 @@ fn a_drone_stopped_in_a_narrow_gap_clears_it_before_landing() {
     );
     let summary = f.daemon.join().unwrap().unwrap();
     print!("{}", summary.render());
-    let r = &f.rig.sitl.report()[0];
     assert_eq!(summary.drones[0].final_phase, "landed", "{summary:?}");
-    assert!(!r.crashed && !r.armed, "{r:?}");
-    assert_eq!(r.counters.obstacle_collisions, 0, "{r:?}");
-    let [x, y, _] = r.position;
-    let room = world.clearance_fast(Vec3::new(x, y, -0.01), 5.0);
-    assert!(
-        x < 20.0 && room > 1.3,
-        "came down at ({x}, {y}) with {room} m of room"
+    assert_came_down_clear(&world, &f.rig.sitl);
+}
+
+#[test]
+fn a_stop_in_a_narrow_gap_clears_it_then_lands_before_the_daemon_exits() {
+    // A stop (as Ctrl-C) right as the policy takes over: clearing takes longer than the
+    // stop's usual 5 s grace, and the daemon must still see LAND accepted before exiting.
+    let scene = gap_scene();
+    let world = scene.world();
+    let s = spec("gap-stop", Flavour::Px4, SceneKind::Empty, 0.0, 1, 3);
+    let f = fly_rig(
+        rig_for(scene, &s, AutopilotConfig::default()).unwrap(),
+        |c| {
+            c.safety.clearing_speed = 0.6;
+        },
     );
+    assert!(
+        wait_for(60.0, || phase_of(&f.bound, 0) == "flying"),
+        "not flying: {}",
+        phase_of(&f.bound, 0)
+    );
+    f.control.stop.store(true, Ordering::Relaxed);
+    let t = Instant::now();
+    let summary = f.daemon.join().unwrap().unwrap();
+    print!("{}", summary.render());
+    assert!(
+        t.elapsed() > Duration::from_secs(5),
+        "it cleared in {:?}",
+        t.elapsed()
+    );
+    assert_eq!(summary.drones[0].final_phase, "landing", "{summary:?}");
+    assert_eq!(f.rig.sitl.report()[0].mode, "AUTO.LAND");
+    assert_came_down_clear(&world, &f.rig.sitl);
 }
 
 #[test]

@@ -18,7 +18,7 @@ use swarmpilot::daemon::{Bound, Config, Control, FileConfig, RunSummary, run_blo
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::autopilot::wire;
 use swarmpilot_sitl::autopilot::{AutopilotConfig, Flavour, SitlHandle};
-use swarmpilot_sitl::geometry::{Arena, Obstacle};
+use swarmpilot_sitl::geometry::{Arena, Obstacle, World};
 use swarmpilot_sitl::scene::{GeoOrigin, Scene, SceneKind};
 
 /// Logs to the test output when RUST_LOG is set (`RUST_LOG=info cargo test ...`).

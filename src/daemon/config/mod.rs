@@ -174,6 +174,56 @@ impl Config {
                 "vertices must be finite".into(),
             ));
         }
+        if g.polygon.len() >= 3 && g.polygon.iter().flatten().all(|v| v.is_finite()) {
+            let mut pts = g.polygon.clone();
+            pts.dedup();
+            if pts.len() > 1 && pts.first() == pts.last() {
+                pts.pop();
+            }
+            let turns: Vec<f32> = (0..pts.len())
+                .map(|i| {
+                    let (a, b, c) = (pts[i], pts[(i + 1) % pts.len()], pts[(i + 2) % pts.len()]);
+                    (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
+                })
+                .collect();
+            if pts.len() < 3 {
+                p.push((
+                    "safety.geofence.polygon".into(),
+                    "needs at least 3 distinct vertices".into(),
+                ));
+            } else if turns.iter().any(|&t| t > 1e-6) && turns.iter().any(|&t| t < -1e-6) {
+                // The fence shield keeps the drone inside every edge's line.
+                p.push((
+                    "safety.geofence.polygon".into(),
+                    "must be convex, its vertices in order around it".into(),
+                ));
+            }
+        }
+        // A clearing drone must be able to reach its landing spot: the shield holds it
+        // its standoff off obstacles and the fence margin inside the fence.
+        let need = crate::daemon::safety::DRONE_RADIUS
+            + s.obstacle_margin
+                .max(g.margin - crate::daemon::safety::DRONE_RADIUS)
+            + crate::daemon::vehicle::WAYPOINT_TOLERANCE;
+        if s.landing_clearance < need {
+            p.push((
+                "safety.landing_clearance".into(),
+                format!(
+                    "{} m is less than the shield keeps a drone away from obstacles and the fence, plus {} m: at least {need:.2} m",
+                    s.landing_clearance,
+                    crate::daemon::vehicle::WAYPOINT_TOLERANCE
+                ),
+            ));
+        }
+        if s.landing_search > 100.0 {
+            p.push((
+                "safety.landing_search".into(),
+                format!(
+                    "{} m is more than the 100 m it may search",
+                    s.landing_search
+                ),
+            ));
+        }
         if let (Some(lo), Some(hi)) = (g.alt_min, g.alt_max)
             && lo >= hi
         {

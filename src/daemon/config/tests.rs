@@ -103,3 +103,51 @@ fn every_problem_is_reported_with_its_key() {
         assert!(keys.contains(&k), "{k} missing from {keys:?}");
     }
 }
+
+/// The problems `Config::resolve` finds in a file that is `safety` sections away from a
+/// good one.
+fn safety_problems(safety: &str) -> Vec<(String, String)> {
+    let text = format!(
+        "[daemon]\npolicy = {:?}\n{safety}\n[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\ngoal = {{ ned = [10.0, 10.0, -5.0] }}\n",
+        policy_dir()
+    );
+    let f = FileConfig::parse(&text, Path::new("s.toml")).unwrap();
+    match Config::resolve(f, Path::new("s.toml")) {
+        Ok(_) => Vec::new(),
+        Err(ConfigError::Invalid { problems, .. }) => problems,
+        Err(e) => panic!("{e}"),
+    }
+}
+
+#[test]
+fn the_geofence_must_be_convex_and_a_closing_vertex_is_fine() {
+    let square =
+        "[safety.geofence]\npolygon = [[0.0, 0.0], [50.0, 0.0], [50.0, 50.0], [0.0, 50.0]]";
+    assert!(safety_problems(square).is_empty());
+    let closed = "[safety.geofence]\npolygon = [[0.0, 0.0], [50.0, 0.0], [50.0, 50.0], [0.0, 50.0], [0.0, 0.0]]";
+    assert!(
+        safety_problems(closed).is_empty(),
+        "{:?}",
+        safety_problems(closed)
+    );
+    let dart = "[safety.geofence]\npolygon = [[0.0, 0.0], [50.0, 0.0], [10.0, 10.0], [0.0, 50.0]]";
+    let p = safety_problems(dart);
+    assert!(
+        p.iter()
+            .any(|(k, m)| k == "safety.geofence.polygon" && m.contains("convex")),
+        "{p:?}"
+    );
+}
+
+#[test]
+fn a_landing_clearance_the_shield_would_not_let_a_drone_reach_is_refused() {
+    let p = safety_problems("[safety]\nlanding_clearance = 1.0");
+    assert!(
+        p.iter()
+            .any(|(k, m)| k == "safety.landing_clearance" && m.contains("1.40")),
+        "{p:?}"
+    );
+    let p = safety_problems("[safety]\nlanding_search = 5000.0");
+    assert!(p.iter().any(|(k, _)| k == "safety.landing_search"), "{p:?}");
+    assert!(safety_problems("[safety]\nlanding_clearance = 2.0").is_empty());
+}

@@ -41,7 +41,9 @@ impl Fence {
                 a[0] * b[1] - b[0] * a[1]
             })
             .sum();
+        // A repeated vertex (a polygon closed by repeating its first) is no edge.
         let edges = (0..poly.len())
+            .filter(|&i| poly[i] != poly[(i + 1) % poly.len()])
             .map(|i| {
                 let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
                 let d = Vec3::new(b[0] - a[0], b[1] - a[1], 0.0).normalize_or_zero();

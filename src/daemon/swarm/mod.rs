@@ -176,6 +176,7 @@ pub async fn run(
         started: false,
         stop_at: None,
         mission_end: None,
+        last_clearing: None,
         ticks: 0,
         commanding: vec![false; n],
         commanded,
@@ -278,6 +279,8 @@ struct Swarm {
     started: bool,
     stop_at: Option<Instant>,
     mission_end: Option<Instant>,
+    /// The last tick on which a vehicle was clearing to a landing spot (a stop waits).
+    last_clearing: Option<Instant>,
     ticks: u64,
     period: Duration,
     t0: Instant,
@@ -395,11 +398,14 @@ impl Swarm {
         }
         let ctx = self.ctx(start);
         if ctx.shutdown {
-            self.plan_landings(start);
+            self.guide_landings(start);
         }
         let mut intents = Vec::with_capacity(self.vehicles.len());
         for v in &mut self.vehicles {
             intents.push(v.tick(&ctx));
+        }
+        if self.vehicles.iter().any(|v| v.phase == Phase::Clearing) {
+            self.last_clearing = Some(start);
         }
         self.report_transitions();
         self.observe(start);

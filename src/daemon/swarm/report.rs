@@ -89,13 +89,13 @@ impl Swarm {
                             | Phase::Connecting
                     )
             });
-            // A drone clearing to a landing spot is given its time: cut off there, it would
-            // come down (on the autopilot's offboard-loss failsafe) where it is too tight.
-            let clearing = mine().any(|v| v.phase == Phase::Clearing);
-            let waited = now.saturating_duration_since(at);
+            // A drone clearing to a landing spot is given its time, and the grace for its
+            // hold and land requests starts when it is clear: cut off earlier, it would come
+            // down on the autopilot's own failsafe where it is too tight, or hover.
+            let since = self.last_clearing.map_or(at, |c| c.max(at));
             return settled
-                || (waited > STOP_GRACE && !clearing)
-                || waited > STOP_GRACE + CLEARING_TIMEOUT;
+                || now.saturating_duration_since(since) > STOP_GRACE
+                || now.saturating_duration_since(at) > STOP_GRACE * 2 + CLEARING_TIMEOUT;
         }
         if let Some(at) = self.mission_end
             && now.saturating_duration_since(at) > LAND_GRACE

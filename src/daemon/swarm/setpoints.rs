@@ -9,7 +9,8 @@ use tokio::time::Instant;
 
 use super::Swarm;
 use crate::daemon::safety::landing::{self, Landing, LandingRule};
-use crate::daemon::safety::{Interventions, Neighbour};
+use crate::daemon::safety::{DRONE_RADIUS, Interventions, Neighbour};
+use crate::daemon::vehicle::Phase;
 
 /// Velocity-only setpoint (ignore position, acceleration, yaw, yaw rate).
 const MASK_VELOCITY: u16 = 3527;
@@ -29,21 +30,41 @@ impl Swarm {
 
     /// On the way out, plans where each drone still flying under the policy lands: where
     /// it is, or after a shielded flight to the nearest column with room
-    /// (`safety::landing`). Once per vehicle, from its fresh position.
-    pub(super) fn plan_landings(&mut self, now: Instant) {
+    /// (`safety::landing`), never where another drone comes down. Once per vehicle, from
+    /// its fresh position, one after another. Drones already clearing pass a waypoint as
+    /// soon as the one after it is in plain sight.
+    pub(super) fn guide_landings(&mut self, now: Instant) {
         let s = &self.cfg.safety;
         let rule = LandingRule {
             clearance: s.landing_clearance,
             search: s.landing_search,
+            standoff: DRONE_RADIUS + s.obstacle_margin,
         };
-        for v in &mut self.vehicles {
-            if !(v.cfg.commanded && v.wants_landing_plan()) {
-                continue;
-            }
+        let mut spots: Vec<Option<Vec3>> = self.vehicles.iter().map(|v| v.landing_spot()).collect();
+        for i in 0..self.vehicles.len() {
+            let v = &self.vehicles[i];
             let Some(me) = v.tel.fresh(now, s.telemetry_timeout_s) else {
                 continue;
             };
-            let route = match landing::plan(&self.world, &self.shield.fence, me.pos, &rule) {
+            if v.phase == Phase::Clearing {
+                if let [_, after, ..] = v.landing_route()
+                    && landing::in_sight(&self.world, &self.shield.fence, me.pos, *after)
+                {
+                    self.vehicles[i].skip_waypoint();
+                }
+                continue;
+            }
+            if !(v.cfg.commanded && v.wants_landing_plan()) {
+                continue;
+            }
+            let taken: Vec<Vec3> = spots
+                .iter()
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .filter_map(|(_, p)| *p)
+                .collect();
+            let route = match landing::plan(&self.world, &self.shield.fence, me.pos, &rule, &taken)
+            {
                 Landing::Here => Vec::new(),
                 Landing::Route(r) => r,
                 Landing::Nowhere => {
@@ -67,12 +88,14 @@ impl Swarm {
                     Some(p) => format!("clear to ({:.1}, {:.1}) first", p.x, p.y),
                 }
             );
-            v.set_landing_route(route);
+            spots[i] = Some(route.last().copied().unwrap_or(me.pos));
+            self.vehicles[i].set_landing_route(route);
         }
     }
 
     /// The shielded velocity that takes vehicle `i` toward `target` at the clearing speed,
-    /// slowing over the last metre; None with stale telemetry.
+    /// slowing to a stop at it (speed at most its distance per second); None with stale
+    /// telemetry.
     pub(super) fn clearing_velocity(
         &mut self,
         i: usize,

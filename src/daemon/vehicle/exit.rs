@@ -32,9 +32,37 @@ impl Vehicle {
         self.landing_route.as_deref().unwrap_or_default()
     }
 
-    /// Shutdown: airborne vehicles hold, then land. Returns true when it took this tick.
-    pub(super) fn shutdown_step(&mut self, now: Instant) -> bool {
+    /// Passes the next waypoint of the clearing route (the swarm saw the one after it in
+    /// plain sight); the last one stays.
+    pub fn skip_waypoint(&mut self) {
+        if let Some(r) = self.landing_route.as_mut()
+            && r.len() > 1
+        {
+            r.remove(0);
+        }
+    }
+
+    /// Where this vehicle comes down, or is down, if that is known: its landing spot once
+    /// planned, or where it is when it is landing, holding to land, at its goal or on the
+    /// ground. The swarm keeps other drones' landing spots clear of these.
+    pub fn landing_spot(&self) -> Option<Vec3> {
+        let here = self.tel.global.map(|g| g.pos);
+        match (&self.landing_route, &self.phase) {
+            (Some(r), _) if !r.is_empty() => r.last().copied(),
+            (_, Phase::Flying | Phase::TakingOff) if self.landing_route.is_none() => None,
+            (_, Phase::Observed) if self.tel.airborne() => None,
+            _ => here,
+        }
+    }
+
+    /// Shutdown: airborne vehicles hold, then land, a vehicle in a tight spot after
+    /// clearing it. A flying vehicle waits for fresh telemetry to be planned for. Returns
+    /// true when it took this tick.
+    pub(super) fn shutdown_step(&mut self, now: Instant, fresh: bool) -> bool {
         match self.phase {
+            // No plan without a position: nothing is sent while stale, and the link-loss
+            // rule takes over if it stays so.
+            Phase::Flying if self.landing_route.is_none() && !fresh => true,
             Phase::PreStreaming
             | Phase::EnteringControl
             | Phase::Arming

@@ -13,7 +13,7 @@ use swarmpilot_sitl::autopilot::flavour::{ardupilot, px4};
 use tokio::time::{Duration, Instant};
 
 pub use command::{Commander, Outcome};
-pub use exit::CLEARING_TIMEOUT;
+pub use exit::{CLEARING_TIMEOUT, WAYPOINT_TOLERANCE};
 pub use phase::{Ctx, Intent, Phase, Transition};
 pub use telemetry::{Sample, Telemetry};
 
@@ -332,7 +332,7 @@ impl Vehicle {
             self.go(Phase::Aborted(why.clone()), now, why);
             return Intent::None;
         }
-        if ctx.shutdown && self.shutdown_step(now) {
+        if ctx.shutdown && self.shutdown_step(now, fresh.is_some()) {
             return self.intent_for_phase(fresh);
         }
         let retry_due = self.retry_at.is_none_or(|t| now >= t);
