@@ -54,6 +54,15 @@ fn gap_scene() -> Scene {
     }
 }
 
+/// Flies the gap scene (a one-drone PX4 rig named `name`) with the configuration tweaked.
+fn fly_gap(name: &str, tweak: impl FnOnce(&mut FileConfig)) -> Flight {
+    let s = spec(name, Flavour::Px4, SceneKind::Empty, 0.0, 1, 3);
+    fly_rig(
+        rig_for(gap_scene(), &s, AutopilotConfig::default()).unwrap(),
+        tweak,
+    )
+}
+
 /// The drone cleared the gap, out of its nearer (south) end, and is down, disarmed and
 /// intact on a column with room.
 fn assert_came_down_clear(world: &World, sitl: &SitlHandle) {
@@ -77,15 +86,7 @@ fn assert_came_down_clear(world: &World, sitl: &SitlHandle) {
 fn a_drone_stopped_in_a_narrow_gap_clears_it_before_landing() {
     // The mission ends 0.2 s after the policy takes over, while the drone is still in the
     // gap: it must not come down there but fly out and land with room.
-    let scene = gap_scene();
-    let world = scene.world();
-    let s = spec("gap", Flavour::Px4, SceneKind::Empty, 0.0, 1, 3);
-    let f = fly_rig(
-        rig_for(scene, &s, AutopilotConfig::default()).unwrap(),
-        |c| {
-            c.daemon.mission_timeout_s = 0.2;
-        },
-    );
+    let f = fly_gap("gap", |c| c.daemon.mission_timeout_s = 0.2);
     assert!(
         wait_for(60.0, || phase_of(&f.bound, 0) == "clearing"),
         "never cleared: {}",
@@ -94,22 +95,14 @@ fn a_drone_stopped_in_a_narrow_gap_clears_it_before_landing() {
     let summary = f.daemon.join().unwrap().unwrap();
     print!("{}", summary.render());
     assert_eq!(summary.drones[0].final_phase, "landed", "{summary:?}");
-    assert_came_down_clear(&world, &f.rig.sitl);
+    assert_came_down_clear(&f.rig.scene.world(), &f.rig.sitl);
 }
 
 #[test]
 fn a_stop_in_a_narrow_gap_clears_it_then_lands_before_the_daemon_exits() {
     // A stop (as Ctrl-C) right as the policy takes over: clearing takes longer than the
     // stop's usual 5 s grace, and the daemon must still see LAND accepted before exiting.
-    let scene = gap_scene();
-    let world = scene.world();
-    let s = spec("gap-stop", Flavour::Px4, SceneKind::Empty, 0.0, 1, 3);
-    let f = fly_rig(
-        rig_for(scene, &s, AutopilotConfig::default()).unwrap(),
-        |c| {
-            c.safety.clearing_speed = 0.6;
-        },
-    );
+    let f = fly_gap("gap-stop", |c| c.safety.clearing_speed = 0.6);
     assert!(
         wait_for(60.0, || phase_of(&f.bound, 0) == "flying"),
         "not flying: {}",
@@ -126,7 +119,7 @@ fn a_stop_in_a_narrow_gap_clears_it_then_lands_before_the_daemon_exits() {
     );
     assert_eq!(summary.drones[0].final_phase, "landing", "{summary:?}");
     assert_eq!(f.rig.sitl.report()[0].mode, "AUTO.LAND");
-    assert_came_down_clear(&world, &f.rig.sitl);
+    assert_came_down_clear(&f.rig.scene.world(), &f.rig.sitl);
 }
 
 #[test]

@@ -271,6 +271,18 @@ mod tests {
         (world, Fence::new(&SafetyConfig::default(), &arena))
     }
 
+    /// Every leg of `route` from `from` keeps `room` metres from the obstacles.
+    fn assert_legs_keep(world: &World, from: Vec3, route: &[Vec3], room: f32) {
+        let mut a = from;
+        for &b in route {
+            for k in 0..=40 {
+                let p = a + (b - a) * (k as f32 / 40.0);
+                assert!(world.clearance_fast(p, 5.0) >= room - 1e-3, "{p:?}");
+            }
+            a = b;
+        }
+    }
+
     fn column_room(world: &World, p: Vec3) -> f32 {
         world.clearance_fast(Vec3::new(p.x, p.y, -0.01), 10.0)
     }
@@ -303,18 +315,7 @@ mod tests {
         // Straightened: the gap is straight, so one or two legs, at the drone's altitude.
         assert!(route.len() <= 2, "{route:?}");
         assert!(route.iter().all(|p| p.z == from.z));
-        // Every leg stays clear of the walls.
-        let mut a = from;
-        for &b in &route {
-            for k in 0..=40 {
-                let p = a + (b - a) * (k as f32 / 40.0);
-                assert!(
-                    world.clearance_fast(p, 5.0) >= PASS_CLEARANCE - 1e-3,
-                    "{p:?}"
-                );
-            }
-            a = b;
-        }
+        assert_legs_keep(&world, from, &route, PASS_CLEARANCE);
     }
 
     #[test]
@@ -328,14 +329,7 @@ mod tests {
         };
         let end = *route.last().unwrap();
         assert!(column_room(&world, end) >= 1.5 && end.x > 55.0, "{route:?}");
-        let mut a = from;
-        for &b in &route {
-            for k in 0..=40 {
-                let p = a + (b - a) * (k as f32 / 40.0);
-                assert!(world.clearance_fast(p, 5.0) >= MIN_PASS - 1e-3, "{p:?}");
-            }
-            a = b;
-        }
+        assert_legs_keep(&world, from, &route, MIN_PASS);
     }
 
     #[test]

@@ -40,7 +40,12 @@ impl Swarm {
             search: s.landing_search,
             standoff: DRONE_RADIUS + s.obstacle_margin,
         };
-        let mut spots: Vec<Option<Vec3>> = self.vehicles.iter().map(|v| v.landing_spot()).collect();
+        // Where everyone comes down: only needed while someone still wants a plan.
+        let mut spots: Vec<Option<Vec3>> = if self.vehicles.iter().any(|v| v.wants_landing_plan()) {
+            self.vehicles.iter().map(|v| v.landing_spot()).collect()
+        } else {
+            Vec::new()
+        };
         for i in 0..self.vehicles.len() {
             let v = &self.vehicles[i];
             let Some(me) = v.tel.fresh(now, s.telemetry_timeout_s) else {

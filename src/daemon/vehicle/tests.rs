@@ -428,6 +428,17 @@ async fn a_tight_spot_is_cleared_under_our_control_before_the_autopilot_lands_it
     );
 }
 
+/// A flying vehicle, stopped, clearing to a spot 8 m north of it.
+async fn clearing_8_m() -> (Vehicle, Fake) {
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    to_flying(&mut v, &mut f).await;
+    v.set_landing_route(vec![f.pos + Vec3::new(8.0, 0.0, 0.0)]);
+    step_out(&mut v, &f).await;
+    assert_eq!(v.phase, Phase::Clearing);
+    (v, f)
+}
+
 #[tokio::test(start_paused = true)]
 async fn a_clear_spot_holds_at_once_and_clearing_gives_up_in_time() {
     let mut v = vehicle();
@@ -437,12 +448,7 @@ async fn a_clear_spot_holds_at_once_and_clearing_gives_up_in_time() {
     step_out(&mut v, &f).await;
     assert_eq!(v.phase, Phase::Holding, "room to land where it is");
 
-    let mut v = vehicle();
-    let mut f = Fake::px4();
-    to_flying(&mut v, &mut f).await;
-    v.set_landing_route(vec![f.pos + Vec3::new(8.0, 0.0, 0.0)]);
-    step_out(&mut v, &f).await;
-    assert_eq!(v.phase, Phase::Clearing);
+    let (mut v, f) = clearing_8_m().await;
     // Stuck (the shield or a wall holds it): after the timeout it lands where it is.
     let ticks = (CLEARING_TIMEOUT.as_millis() / 100) as usize;
     for _ in 0..ticks - 2 {
@@ -462,12 +468,7 @@ async fn a_clear_spot_holds_at_once_and_clearing_gives_up_in_time() {
 
 #[tokio::test(start_paused = true)]
 async fn a_pilot_taking_over_while_clearing_wins() {
-    let mut v = vehicle();
-    let mut f = Fake::px4();
-    to_flying(&mut v, &mut f).await;
-    v.set_landing_route(vec![f.pos + Vec3::new(8.0, 0.0, 0.0)]);
-    step_out(&mut v, &f).await;
-    assert_eq!(v.phase, Phase::Clearing);
+    let (mut v, mut f) = clearing_8_m().await;
     f.mode = px4::custom_mode(px4::POSCTL, 0);
     assert_eq!(step_out(&mut v, &f).await, Intent::None);
     assert!(matches!(&v.phase, Phase::Aborted(w) if w.contains("left our mode")));

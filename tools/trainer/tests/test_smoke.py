@@ -40,6 +40,51 @@ def test_every_variant_trains_with_finite_losses(tmp_path, variant):
     assert all(math.isfinite(float(r["value_loss"])) and math.isfinite(float(r["policy_loss"])) for r in log)
 
 
+class _Recording:
+    """Delegates to a VecEnv and keeps, per step, the contract's collision term and what the
+    step left behind (the last observation of an episode that ended, and who flew)."""
+
+    def __init__(self, env):
+        self.env, self.drones, self.terms, self.after = env, env.drones, [], []
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def step(self, a):
+        import numpy as np
+
+        out = self.env.step(a)
+        self.terms.append(out[2][:, train.COLLISION_TERM].copy())
+        ended = np.repeat(out[6], self.drones)[:, None, None]
+        self.after.append((np.where(ended, self.env.final_obs, out[0]), out[5].copy()))
+        return out
+
+
+def _fly_pair(seed, actions_seed, shaping, full_speed=False):
+    """Two identical 50% forests flown with the same random actions for 80 steps through
+    `train.env_step`, the first unshaped, the second with `shaping` (its keyword args);
+    returns the two recordings and their rollout rows (rewards, ends, actives, truncs)."""
+    import numpy as np
+    import torch
+
+    import swarmpilot_sitl as sim
+
+    envs = [_Recording(sim.VecEnv(["forest"], [50.0], num_envs=2, drones=4, seed=seed)) for _ in range(2)]
+    for e in envs:
+        e.env.reset()
+    A, T = envs[0].env.num_agents, 80
+    bufs = [[torch.zeros(T, A) for _ in range(4)] for _ in envs]
+    age = torch.zeros(A, dtype=torch.long)
+    rng = np.random.default_rng(actions_seed)
+    for t in range(T):
+        a = torch.from_numpy(rng.uniform(-1, 1, (A, 3)).astype(np.float32))
+        if full_speed:
+            a[:, :2] = torch.sign(a[:, :2])
+        train.env_step(envs[0], a, t, *bufs[0], age)
+        train.env_step(envs[1], a, t, *bufs[1], age, **shaping)
+    return envs, bufs
+
+
 def test_contact_penalty_prices_each_new_contact_and_nothing_else():
     """Two identical environments flown identically into a dense forest: the shaped reward
     is the contract's minus the penalty times that step's new contacts (read from the
@@ -47,31 +92,8 @@ def test_contact_penalty_prices_each_new_contact_and_nothing_else():
     import numpy as np
     import torch
 
-    import swarmpilot_sitl as sim
-
-    class Recording:
-        """Delegates to a VecEnv and keeps the per-term rewards of each step."""
-
-        def __init__(self, env):
-            self.env, self.drones, self.terms = env, env.drones, []
-
-        def step(self, a):
-            out = self.env.step(a)
-            self.terms.append(out[2][:, train.COLLISION_TERM].copy())
-            return out
-
-    envs = [Recording(sim.VecEnv(["forest"], [50.0], num_envs=2, drones=4, seed=3)) for _ in range(2)]
-    for e in envs:
-        e.env.reset()
-    A, T = envs[0].env.num_agents, 80
-    bufs = [[torch.zeros(T, A) for _ in range(4)] for _ in envs]
-    age = torch.zeros(A, dtype=torch.long)
-    rng = np.random.default_rng(0)
-    for t in range(T):
-        a = torch.from_numpy(rng.uniform(-1, 1, (A, 3)).astype(np.float32))
-        a[:, :2] = torch.sign(a[:, :2])  # full speed: contacts are certain in 50% forest
-        train.env_step(envs[0], a, t, *bufs[0], age, contact_penalty=0.0)
-        train.env_step(envs[1], a, t, *bufs[1], age, contact_penalty=10.0)
+    # Full speed: contacts are certain in 50% forest.
+    envs, bufs = _fly_pair(3, 0, {"contact_penalty": 10.0}, full_speed=True)
     new_contacts = -torch.from_numpy(np.stack(envs[0].terms))  # the contract pays -1 each
     assert torch.equal(new_contacts, -torch.from_numpy(np.stack(envs[1].terms))), "same flights"
     assert new_contacts.sum() >= 5, "the flight should touch something"
@@ -92,33 +114,7 @@ def test_proximity_penalty_charges_flying_drones_by_their_nearest_ray():
     layout = sim.task_layout()
     ranges = next(f for f in layout["fields"] if f["name"] == "ranges")
     rays = slice(ranges["offset"], ranges["offset"] + ranges["len"])
-
-    class Recording:
-        """Delegates to a VecEnv and keeps what each step saw after it."""
-
-        def __init__(self, env):
-            self.env, self.drones, self.after = env, env.drones, []
-
-        def __getattr__(self, name):
-            return getattr(self.env, name)
-
-        def step(self, a):
-            out = self.env.step(a)
-            ended = np.repeat(out[6], self.drones)[:, None, None]
-            self.after.append((np.where(ended, self.env.final_obs, out[0]), out[5].copy()))
-            return out
-
-    envs = [Recording(sim.VecEnv(["forest"], [50.0], num_envs=2, drones=4, seed=5)) for _ in range(2)]
-    for e in envs:
-        e.env.reset()
-    A, T = envs[0].env.num_agents, 80
-    bufs = [[torch.zeros(T, A) for _ in range(4)] for _ in envs]
-    age = torch.zeros(A, dtype=torch.long)
-    rng = np.random.default_rng(1)
-    for t in range(T):
-        a = torch.from_numpy(rng.uniform(-1, 1, (A, 3)).astype(np.float32))
-        train.env_step(envs[0], a, t, *bufs[0], age)
-        train.env_step(envs[1], a, t, *bufs[1], age, 0.0, 0.5, 1.5)
+    envs, bufs = _fly_pair(5, 1, {"proximity_penalty": 0.5, "proximity_range": 1.5})
     nearest = torch.tensor(np.stack([o[:, 0, rays].min(axis=1) for o, _ in envs[0].after]))
     flying = torch.tensor(np.stack([act for _, act in envs[0].after]))
     expected = 0.5 * ((1.5 - nearest) / 1.5).clamp(0, 1) * flying
