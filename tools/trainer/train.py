@@ -17,6 +17,7 @@ import csv
 import dataclasses
 import json
 import os
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -109,6 +110,9 @@ class Args:
     """checkpoint to resume from"""
     checkpoint_every: int = 20
     """iterations between checkpoints"""
+    keep_every: int = 0
+    """also keep every Nth checkpoint as ck-<agent-steps>.pt beside checkpoint.pt (0: none),
+    so checkpoints can be compared on held-out episodes after the run"""
     quiet: bool = False
     """no progress bar"""
 
@@ -184,8 +188,9 @@ def stages_of(ck: dict) -> list:
 
 
 def stage_key(a: dict) -> str:
-    """What makes a stage: every flag but the total, which a resume may raise."""
-    return command_of({k: v for k, v in a.items() if k != "total_steps"})
+    """What makes a stage: every flag but the total, which a resume may raise, and which
+    checkpoints are kept."""
+    return command_of({k: v for k, v in a.items() if k not in ("total_steps", "keep_every")})
 
 
 def windows(codes: torch.Tensor, length: int) -> torch.Tensor:
@@ -244,6 +249,10 @@ def main(argv=None) -> dict:
         missing = net.load_state_dict(ck["net"], strict=False).missing_keys
         assert set(missing) <= {"ret_mean", "ret_var"}, f"checkpoint lacks {missing}"
         opt.load_state_dict(ck["opt"])
+        # Adam's state carries the old run's learning rate; this run's --lr wins (a fine-tune
+        # usually wants a smaller one than the stage it resumes).
+        for group in opt.param_groups:
+            group["lr"] = args.lr
         start_iter, global_step = ck["iteration"], ck["global_step"]
         stages = stages_of(ck)
     command, key, first_step = command_of(dataclasses.asdict(args)), stage_key(dataclasses.asdict(args)), global_step
@@ -419,6 +428,8 @@ def main(argv=None) -> dict:
             torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "iteration": it + 1,
                         "global_step": global_step, "args": dataclasses.asdict(args), "stages": done},
                        run / "checkpoint.pt")
+            if args.keep_every and ((it + 1) // args.checkpoint_every) % args.keep_every == 0:
+                shutil.copyfile(run / "checkpoint.pt", run / f"ck-{global_step}.pt")
     if bar:
         bar.close()
     log.close()

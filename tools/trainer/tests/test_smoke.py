@@ -1,6 +1,7 @@
 """Smoke tests of the trainer: it learns on an easy task, every variant runs, losses finite."""
 import csv
 import math
+from pathlib import Path
 
 import pytest
 
@@ -129,12 +130,21 @@ def test_proximity_penalty_charges_flying_drones_by_their_nearest_ray():
 def test_resume_continues_from_the_checkpoint(tmp_path):
     common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
               "--run-dir", str(tmp_path), "--checkpoint-every", "1", *TINY]
+    import torch
+
     first = train.main([*common, "--total-steps", "128"])
     ck = f"{first['run_dir']}/checkpoint.pt"
-    train.main([*common, "--total-steps", "256", "--resume", ck])
+    assert torch.load(ck, weights_only=False)["opt"]["param_groups"][0]["lr"] == 5e-4
+    # A fine-tune's smaller --lr wins over the rate saved in Adam's state, and --keep-every
+    # keeps every 2nd checkpoint under its agent-step count.
+    train.main([*common, "--total-steps", "256", "--resume", ck, "--lr", "1e-4", "--keep-every", "2"])
     log = rows(first["run_dir"])
     assert [int(r["iteration"]) for r in log] == [1, 2, 3, 4]
     assert int(log[-1]["global_step"]) == 256
+    assert torch.load(ck, weights_only=False)["opt"]["param_groups"][0]["lr"] == 1e-4
+    kept = sorted(p.name for p in Path(first["run_dir"]).glob("ck-*.pt"))
+    assert kept == ["ck-256.pt"], "iteration 3 (192 steps) is not a 2nd checkpoint"
+    assert torch.load(Path(first["run_dir"]) / "ck-256.pt", weights_only=False)["global_step"] == 256
 
 
 def test_a_fine_tune_with_other_flags_is_a_second_stage_in_the_card(tmp_path):
