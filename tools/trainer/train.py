@@ -17,6 +17,7 @@ import csv
 import dataclasses
 import json
 import os
+import shlex
 import shutil
 import sys
 import time
@@ -163,7 +164,8 @@ def command_of(a: dict, script: str = "train") -> str:
         elif isinstance(v, list):
             out += [flag, *[f"{x:g}" if isinstance(x, float) else str(x) for x in v]]
         else:
-            out += [flag, str(v)]
+            # Quoted for a shell: a --task override holds spaces and quotes.
+            out += [flag, shlex.quote(str(v))]
     return f"python -m tools.trainer.{script} " + " ".join(out)
 
 
