@@ -1,5 +1,5 @@
-"""Evaluate a DTPPO checkpoint with deterministic actions on given scenes (a quick check
-until `swarmpilot eval` runs exported models through tract).
+"""Evaluate a DTPPO checkpoint in PyTorch with deterministic actions on given scenes: the
+cross-check of `swarmpilot eval`'s tract runner (docs/eval.md), which is what rates models.
 
     python -m tools.trainer.evaluate runs/<run>/checkpoint.pt --scenes forest --densities 25 --episodes 32
 """
