@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import os
 import shlex
 import shutil
@@ -109,6 +110,10 @@ class Args:
     """where run folders go"""
     resume: str = ""
     """checkpoint to resume from"""
+    reset_std: float = 0.0
+    """on resume, set the Gaussian policy's std (action units, per axis) to this: a fine-tune's
+    exploration noise, when the paper's entropy bonus has grown it far past what a policy
+    that is already flying needs (0: keep the checkpoint's)"""
     checkpoint_every: int = 20
     """iterations between checkpoints"""
     keep_every: int = 0
@@ -255,6 +260,9 @@ def main(argv=None) -> dict:
         # usually wants a smaller one than the stage it resumes).
         for group in opt.param_groups:
             group["lr"] = args.lr
+        if args.reset_std:
+            with torch.no_grad():
+                net.log_std.fill_(math.log(args.reset_std))
         start_iter, global_step = ck["iteration"], ck["global_step"]
         stages = stages_of(ck)
     command, key, first_step = command_of(dataclasses.asdict(args)), stage_key(dataclasses.asdict(args)), global_step

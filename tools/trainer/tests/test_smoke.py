@@ -135,13 +135,17 @@ def test_resume_continues_from_the_checkpoint(tmp_path):
     first = train.main([*common, "--total-steps", "128"])
     ck = f"{first['run_dir']}/checkpoint.pt"
     assert torch.load(ck, weights_only=False)["opt"]["param_groups"][0]["lr"] == 5e-4
-    # A fine-tune's smaller --lr wins over the rate saved in Adam's state, and --keep-every
-    # keeps every 2nd checkpoint under its agent-step count.
-    train.main([*common, "--total-steps", "256", "--resume", ck, "--lr", "1e-4", "--keep-every", "2"])
+    # A fine-tune's smaller --lr wins over the rate saved in Adam's state, --reset-std sets its
+    # exploration noise, and --keep-every keeps every 2nd checkpoint under its agent-step count.
+    train.main([*common, "--total-steps", "256", "--resume", ck, "--lr", "1e-4", "--keep-every", "2",
+                "--reset-std", "0.3"])
     log = rows(first["run_dir"])
     assert [int(r["iteration"]) for r in log] == [1, 2, 3, 4]
     assert int(log[-1]["global_step"]) == 256
-    assert torch.load(ck, weights_only=False)["opt"]["param_groups"][0]["lr"] == 1e-4
+    tuned = torch.load(ck, weights_only=False)
+    assert tuned["opt"]["param_groups"][0]["lr"] == 1e-4
+    # Two iterations of 1e-4 steps move it by at most 8 x 1e-4 from log(0.3) = -1.20.
+    assert torch.allclose(tuned["net"]["log_std"], torch.full((3,), math.log(0.3)), atol=2e-3)
     kept = sorted(p.name for p in Path(first["run_dir"]).glob("ck-*.pt"))
     assert kept == ["ck-256.pt"], "iteration 3 (192 steps) is not a 2nd checkpoint"
     assert torch.load(Path(first["run_dir"]) / "ck-256.pt", weights_only=False)["global_step"] == 256
