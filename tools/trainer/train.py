@@ -90,6 +90,13 @@ class Args:
     the ceiling)"""
     proximity_range: float = 1.5
     """range-ray reading (m) below which --proximity-penalty starts to cost"""
+    ttc_penalty: float = 0.0
+    """cost per step, rising linearly from 0 at --ttc-horizon to this at 0 s, of the drone's
+    shortest time to contact along its range rays (each ray's reading over the speed toward
+    it): it prices flying fast at a surface the rays see, not passing one slowly or
+    alongside (trainer-side shaping like --contact-penalty)"""
+    ttc_horizon: float = 1.0
+    """time to contact (s) below which --ttc-penalty starts to cost"""
     width: int = 150
     """embedding width (divisible by heads; the paper's 149 rounded up to 150)"""
     heads: int = 6
@@ -131,6 +138,7 @@ class Args:
             variant += f"-w{self.width}l{self.layers}"
         variant += f"-cp{self.contact_penalty:g}" if self.contact_penalty else ""
         variant += f"-pp{self.proximity_penalty:g}" if self.proximity_penalty else ""
+        variant += f"-ttc{self.ttc_penalty:g}" if self.ttc_penalty else ""
         scenes = "+".join(self.scenes)
         dens = "+".join(f"{d:g}" for d in self.densities)
         return f"{variant}_{scenes}_{dens}_n{self.drones}_s{self.seed}"
@@ -304,7 +312,7 @@ def main(argv=None) -> dict:
     stats = {}
     t_start = time.time()
 
-    shaping = (args.contact_penalty, args.proximity_penalty, args.proximity_range)
+    shaping = (args.contact_penalty, args.proximity_penalty, args.proximity_range, args.ttc_penalty, args.ttc_horizon)
     for it in range(start_iter, iterations):
         t_iter = time.time()
         # --- rollout -------------------------------------------------------------------
@@ -454,6 +462,10 @@ _LAYOUT = sim.task_layout()
 COLLISION_TERM = _LAYOUT["reward_terms"].index("collision")
 _RANGES = next(f for f in _LAYOUT["fields"] if f["name"] == "ranges")
 RANGES = slice(_RANGES["offset"], _RANGES["offset"] + _RANGES["len"])
+_VEL = next(f for f in _LAYOUT["fields"] if f["name"] == "vel")["offset"]
+# Ray k points k * 360 / K degrees clockwise from north: (north, east) components in NED.
+_RAY_DIRS = np.stack([np.cos(np.arange(_RANGES["len"]) * 2 * np.pi / _RANGES["len"]),
+                      np.sin(np.arange(_RANGES["len"]) * 2 * np.pi / _RANGES["len"])], 1)
 
 
 def proximity(obs, reach):
@@ -463,8 +475,17 @@ def proximity(obs, reach):
     return np.clip((reach - nearest) / reach, 0.0, 1.0)
 
 
+def time_to_contact(obs, horizon):
+    """Per agent, how far inside `horizon` seconds its shortest time to contact along a range
+    ray is, in [0, 1]: each ray's reading over the ego's horizontal speed toward it (rays
+    it moves away from or alongside never come due)."""
+    closing = obs[:, 0, _VEL:_VEL + 2] @ _RAY_DIRS.T  # [agents, rays], m/s toward each ray's end
+    ttc = np.where(closing > 1e-6, obs[:, 0, RANGES] / np.maximum(closing, 1e-6), np.inf)
+    return np.clip((horizon - ttc.min(axis=1)) / horizon, 0.0, 1.0)
+
+
 def env_step(env, a, t, rewards, ends, actives, truncs, age, contact_penalty=0.0, proximity_penalty=0.0,
-             proximity_range=1.5):
+             proximity_range=1.5, ttc_penalty=0.0, ttc_horizon=1.0):
     """One environment step; fills the rollout rows for step `t`, returns (obs, age).
 
     `contact_penalty` adds that much cost per new contact to the reward PPO optimises. The
@@ -472,15 +493,19 @@ def env_step(env, a, t, rewards, ends, actives, truncs, age, contact_penalty=0.0
     detour (its drones brush obstacles in almost every episode); this raises the price
     without changing what the policy observes. `proximity_penalty` charges each flying drone
     for how close its nearest range ray reads after the step, so the warning comes while
-    there is still room to turn, not only at the contact."""
+    there is still room to turn, not only at the contact; `ttc_penalty` charges it for how
+    soon, at its speed, it would reach a surface a ray sees."""
     obs, rew, terms, term, trunc, active, done = env.step(a.clamp(-1, 1).numpy().astype(np.float32))
     drones = env.drones
     env_end = np.repeat(done, drones)
     rew = rew + contact_penalty * terms[:, COLLISION_TERM] if contact_penalty else rew.copy()
-    if proximity_penalty:
+    if proximity_penalty or ttc_penalty:
         # Where an episode ended, `obs` is already the next one's start: judge the last.
         after = np.where(env_end[:, None, None], env.final_obs, obs) if env_end.any() else obs
-        rew -= proximity_penalty * proximity(after, proximity_range) * active
+        if proximity_penalty:
+            rew -= proximity_penalty * proximity(after, proximity_range) * active
+        if ttc_penalty:
+            rew -= ttc_penalty * time_to_contact(after, ttc_horizon) * active
     rewards[t] = torch.from_numpy(rew)
     actives[t] = torch.from_numpy(active.astype(np.float32))
     # The trajectory ends at a goal or crash, and wherever the environment reset.

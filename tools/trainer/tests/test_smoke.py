@@ -127,6 +127,49 @@ def test_proximity_penalty_charges_flying_drones_by_their_nearest_ray():
         assert torch.equal(bufs[0][k], bufs[1][k])
 
 
+def test_time_to_contact_counts_only_speed_toward_what_a_ray_sees():
+    import numpy as np
+
+    obs = np.zeros((4, 5, 31), np.float32)
+    obs[:, 0, 15:] = 10.0  # every ray reads its maximum: nothing in range
+    obs[0, 0, 5], obs[0, 0, 15] = 4.0, 2.0  # north at 4 m/s, 2 m ahead on ray 0: 0.5 s
+    obs[1, 0, 6], obs[1, 0, 15] = 4.0, 0.5  # east at 4 m/s past a tree 0.5 m to the north
+    obs[2, 0, 5], obs[2, 0, 15 + 8] = -3.0, 1.5  # south at 3 m/s, 1.5 m ahead on ray 8: 0.5 s
+    obs[3, 0, 5], obs[3, 0, 15 + 8] = 3.0, 0.3  # north at 3 m/s, away from a tree behind
+    assert np.allclose(train.time_to_contact(obs, 1.0), [0.5, 0.0, 0.5, 0.0])
+    # 45 degrees off (ray 2, north-east), 4 m/s north closes at 2.83 m/s: 1 m is 0.35 s away.
+    obs[3, 0, 15 + 2] = 1.0
+    obs[3, 0, 5] = 4.0
+    assert np.isclose(train.time_to_contact(obs, 1.0)[3], 1 - 1 / (4 * np.cos(np.pi / 4)), atol=1e-5)
+
+
+def test_ttc_penalty_charges_flying_drones_by_their_soonest_contact():
+    """The same flight with and without `ttc_penalty`: each flying drone pays penalty x
+    (1 - t / 1 s) for its shortest time to contact t over the rays after the step (computed
+    here ray by ray), and the rest of the rollout is unchanged."""
+    import math
+
+    import numpy as np
+    import torch
+
+    envs, bufs = _fly_pair(5, 2, {"ttc_penalty": 2.0, "ttc_horizon": 1.0}, full_speed=True)
+    expected = torch.zeros_like(bufs[0][0])
+    for t, (o, flying) in enumerate(envs[0].after):
+        for i in range(o.shape[0]):
+            soonest = math.inf
+            for k in range(16):
+                closing = o[i, 0, 5] * math.cos(k * math.pi / 8) + o[i, 0, 6] * math.sin(k * math.pi / 8)
+                if closing > 1e-6:
+                    soonest = min(soonest, o[i, 0, 15 + k] / closing)
+            expected[t, i] = float(2.0 * min(max(1.0 - soonest, 0.0), 1.0) * flying[i])
+    charged = bufs[0][0] - bufs[1][0]
+    assert (expected > 0.2).sum() >= 10, "full speed in a 50% forest should run at trees"
+    assert (expected == 0).sum() >= 10, "and not always"
+    assert torch.allclose(charged, expected, atol=1e-4)
+    for k in (1, 2, 3):
+        assert torch.equal(bufs[0][k], bufs[1][k])
+
+
 def test_resume_continues_from_the_checkpoint(tmp_path):
     common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
               "--run-dir", str(tmp_path), "--checkpoint-every", "1", *TINY]
