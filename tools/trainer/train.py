@@ -446,7 +446,7 @@ def main(argv=None) -> dict:
             torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "iteration": it + 1,
                         "global_step": global_step, "args": dataclasses.asdict(args), "stages": done},
                        run / "checkpoint.pt")
-            if args.keep_every and ((it + 1) // args.checkpoint_every) % args.keep_every == 0:
+            if args.keep_every and (it + 1) % (args.checkpoint_every * args.keep_every) == 0:
                 shutil.copyfile(run / "checkpoint.pt", run / f"ck-{global_step}.pt")
     if bar:
         bar.close()
@@ -464,8 +464,8 @@ _RANGES = next(f for f in _LAYOUT["fields"] if f["name"] == "ranges")
 RANGES = slice(_RANGES["offset"], _RANGES["offset"] + _RANGES["len"])
 _VEL = next(f for f in _LAYOUT["fields"] if f["name"] == "vel")["offset"]
 # Ray k points k * 360 / K degrees clockwise from north: (north, east) components in NED.
-_RAY_DIRS = np.stack([np.cos(np.arange(_RANGES["len"]) * 2 * np.pi / _RANGES["len"]),
-                      np.sin(np.arange(_RANGES["len"]) * 2 * np.pi / _RANGES["len"])], 1)
+_RAY_ANGLES = np.arange(_RANGES["len"]) * 2 * np.pi / _RANGES["len"]
+_RAY_DIRS = np.stack([np.cos(_RAY_ANGLES), np.sin(_RAY_ANGLES)], 1)
 
 
 def proximity(obs, reach):

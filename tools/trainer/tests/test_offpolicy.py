@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from tools.trainer import export, offpolicy, train
+from tools.trainer import export, offpolicy, replay, train
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[3]
@@ -49,7 +49,7 @@ def test_resume_continues_from_the_checkpoint(tmp_path):
     assert math.isfinite(float(log[-1]["critic_loss"])), "the refilled replay is trained on"
 
 
-def fill(rb: offpolicy.Replay, steps: int, lengths):
+def fill(rb: replay.Replay, steps: int, lengths):
     """Drive `rb` as the training loop does, with observations that name themselves:
     ego rel_pos = (step in episode, episode id, drone); env e's episodes last lengths[e]."""
     M, N = rb.envs, rb.drones
@@ -77,7 +77,7 @@ def fill(rb: offpolicy.Replay, steps: int, lengths):
 
 def test_replay_transitions_follow_their_own_episode():
     torch.manual_seed(0)
-    rb = offpolicy.Replay(2, 3, 16, 5, 31)
+    rb = replay.Replay(2, 3, 16, 5, 31)
     assert rb.sample(4, 2) is None, "nothing fits before the first step"
     fill(rb, 40, [5, 1000])  # env 0 resets every 5 steps; both rings have wrapped
     b = rb.sample(256, 2)
@@ -98,10 +98,10 @@ def test_replay_transitions_follow_their_own_episode():
 
 def test_replay_sequences_with_burn_in_never_mix_episodes():
     torch.manual_seed(0)
-    rb = offpolicy.Replay(2, 3, 32, 5, 31)
+    rb = replay.Replay(2, 3, 32, 5, 31)
     fill(rb, 100, [7, 1000])
     K = 4 + 6 + 1  # burn-in 4, 6 trained steps, 1 for the target
-    b = offpolicy.sequences(rb.sample(64, K))
+    b = replay.sequences(rb.sample(64, K))
     assert b["obs"].shape == (64 * 3, K, 5, 31) and b["action"].shape == (64 * 3, K, 3)
     assert b["start"].shape == b["valid"].shape == b["reward"].shape == (64 * 3, K)
     ego = b["obs"][:, :, 0]
