@@ -17,6 +17,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import torch
@@ -24,22 +25,28 @@ from torch import nn
 
 import swarmpilot_sitl as sim
 
+from .brake import Brake
 from .networks import DTPPO, MAPPO
 from .train import stages_of, step_masks
 
 
-class Deployed(nn.Module):
-    """DTPPO: obs [B, L, 1+n, D] raw, step_mask [B, L] -> action [B, 3] in [-1, 1], value [B]."""
+def unbraked(action: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
+    return action
 
-    def __init__(self, net: DTPPO):
+
+class Deployed(nn.Module):
+    """DTPPO: obs [B, L, 1+n, D] raw, step_mask [B, L] -> action [B, 3] in [-1, 1], value [B].
+    A policy trained with `--brake` ends in its braking layer."""
+
+    def __init__(self, net: DTPPO, brake: Optional[Brake] = None):
         super().__init__()
-        self.net = net
+        self.net, self.brake = net, brake or unbraked
 
     def forward(self, obs: torch.Tensor, step_mask: torch.Tensor):
         b, l, t, d = obs.shape
         codes = self.net.encode_step(obs.reshape(b * l, t, d)).reshape(b, l, -1)
         mean, value, _ = self.net.heads(codes, step_mask, obs[:, -1, 0])
-        return mean, value * self.net.ret_var.sqrt() + self.net.ret_mean
+        return self.brake(mean, obs[:, -1, 0]), value * self.net.ret_var.sqrt() + self.net.ret_mean
 
 
 def last_query(enc: nn.TransformerEncoder, x: torch.Tensor, pad: torch.Tensor, at: int) -> torch.Tensor:
@@ -80,9 +87,9 @@ class Heads(nn.Module):
     current raw ego token [B, D] -> action [B, 3], value [B]. Codes of masked steps are
     ignored (any finite value gives the same output)."""
 
-    def __init__(self, net: DTPPO):
+    def __init__(self, net: DTPPO, brake=unbraked):
         super().__init__()
-        self.net = net
+        self.net, self.brake = net, brake
 
     def forward(self, codes: torch.Tensor, step_mask: torch.Tensor, ego: torch.Tensor):
         net = self.net
@@ -93,7 +100,7 @@ class Heads(nn.Module):
             h = last_query(net.temporal, codes + net.pos, step_mask < 0.5, codes.shape[1] - 1)
             z = torch.cat([h, net.norm(ego)], -1) if net.residual else h
             mean, value = torch.tanh(net.actor(z)), net.critic(z).squeeze(-1)
-        return mean, value * net.ret_var.sqrt() + net.ret_mean
+        return self.brake(mean, ego), value * net.ret_var.sqrt() + net.ret_mean
 
 
 def export_split(model: Deployed, obs: np.ndarray, mask: np.ndarray, out: Path) -> None:
@@ -106,7 +113,7 @@ def export_split(model: Deployed, obs: np.ndarray, mask: np.ndarray, out: Path) 
     torch.onnx.export(Encoder(net).eval(), (ob[:, -1],), str(out / "encoder.onnx"), input_names=["step"],
                       output_names=["code"], opset_version=17,
                       dynamic_axes={"step": {0: "batch"}, "code": {0: "batch"}}, dynamo=False)
-    torch.onnx.export(Heads(net).eval(), (codes, torch.from_numpy(mask), ob[:, -1, 0]), str(out / "heads.onnx"),
+    torch.onnx.export(Heads(net, model.brake).eval(), (codes, torch.from_numpy(mask), ob[:, -1, 0]), str(out / "heads.onnx"),
                       input_names=["codes", "step_mask", "ego"], output_names=["action", "value"], opset_version=17,
                       dynamic_axes={k: {0: "batch"} for k in ("codes", "step_mask", "ego", "action", "value")},
                       dynamo=False)
@@ -116,12 +123,12 @@ class DeployedMAPPO(nn.Module):
     """MAPPO: the actor's mean on the latest step; value zeros (the centralised critic needs
     every drone of the environment, which one drone's window does not hold)."""
 
-    def __init__(self, net: MAPPO):
+    def __init__(self, net: MAPPO, brake: Optional[Brake] = None):
         super().__init__()
-        self.net = net
+        self.net, self.brake = net, brake or unbraked
 
     def forward(self, obs: torch.Tensor, step_mask: torch.Tensor):
-        return self.net.act_mean(obs[:, -1]), step_mask[:, -1] * 0.0
+        return self.brake(self.net.act_mean(obs[:, -1]), obs[:, -1, 0]), step_mask[:, -1] * 0.0
 
 
 def deployed(checkpoint: str) -> tuple[nn.Module, dict]:
@@ -137,9 +144,15 @@ def deployed(checkpoint: str) -> tuple[nn.Module, dict]:
         layout = sim.task_layout(a["task"] or None)
         net = MAPPO(layout["token_width"], layout["tokens"], a["drones"])
         net.load_state_dict(ck["net"])
-        return DeployedMAPPO(net.eval()).eval(), ck
+        return DeployedMAPPO(net.eval(), brake_of(ck)).eval(), ck
     net, ck = load(checkpoint)
-    return Deployed(net).eval(), ck
+    return Deployed(net, brake_of(ck)).eval(), ck
+
+
+def brake_of(ck: dict) -> Optional[Brake]:
+    """The braking layer a checkpoint was trained with, or None."""
+    a = ck["args"]
+    return Brake(sim.task_layout(a["task"] or None)) if a.get("brake") else None
 
 
 def load(checkpoint: str) -> tuple[DTPPO, dict]:
@@ -286,6 +299,7 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         "",
         "[architecture]",
         *architecture(a, layout),
+        *brake_lines(a),
         "",
         "[io]",
         'inputs = ["obs", "step_mask"]',
@@ -343,6 +357,18 @@ def architecture(a: dict, layout: dict) -> list:
         f"residual = {str(not a['no_residual']).lower()}",
         f'embedding_note = "raw tokens are {layout["token_width"]} wide and are projected to width {a["width"]}, divisible by {a["heads"]} heads"',
     ]
+
+
+def brake_lines(a: dict) -> list:
+    """The card's braking-layer lines: whether the graph ends in it, and its constants."""
+    if not a.get("brake"):
+        return ["brake = false"]
+    from . import brake
+
+    return ["brake = true",
+            f'brake_note = "the action passes the braking layer (tools/trainer/brake.py) inside the graph: along each range ray, '
+            f'the approach speed is capped at the daemon\'s braking rule (keep-out {brake.KEEP} m, {brake.ACCEL} m/s^2, '
+            f'reaction {brake.REACTION} s, response {brake.RESPONSE} s); the policy was trained through it"']
 
 
 def stage_lines(stages: list) -> list:

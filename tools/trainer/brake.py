@@ -1,0 +1,74 @@
+"""The policy's braking layer: the daemon's braking rule applied along the policy's own range
+rays, a fixed (not learned) last layer that a policy is trained and exported with.
+
+A Gaussian policy that steers well still flies into what its rays see 2-4 m ahead at full
+speed: contact penalties, crash mode, a time-to-contact cost and a lower discount all left
+about a quarter of drone-episodes touching something (models/dtppo/README.md). This layer
+makes the speed toward each echo one the airframe can still stop from, and the policy learns
+to steer on top of it (`train --brake`), so what it was trained with is what the ONNX file
+flies: the layer is part of the exported graph.
+
+The rule is the daemon's obstacle shield's (src/daemon/safety/mod.rs, `Brake`, with its
+default `SafetyConfig`): toward a surface `gap` metres beyond the keep-out distance the
+drone may close no faster than the speed from which it still stops, reacting for
+`reaction` s and braking at `accel`, minus the lead its autopilot's first-order lag
+(`response` s) needs; inside the keep-out it backs out at gap / `horizon`. The shield reads
+the surfaces from the map; this layer reads them from the rays (ray k points k * 360 / K
+degrees clockwise from north), so it needs no map and runs wherever the policy runs.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+# The daemon's defaults (SafetyConfig): airframe radius 0.3 m plus obstacle_margin 0.6 m,
+# brake_accel, reaction_s, response_s, horizon_s.
+KEEP, ACCEL, REACTION, RESPONSE, HORIZON = 0.9, 3.0, 0.4, 0.45, 1.0
+
+
+def field(layout: dict, name: str) -> slice:
+    f = next(f for f in layout["fields"] if f["name"] == name)
+    return slice(f["offset"], f["offset"] + f["len"])
+
+
+class Brake(nn.Module):
+    """(action [B, 3] in any range, raw ego token [B, D]) -> action [B, 3] in [-1, 1] whose
+    horizontal velocity respects the braking rule toward every ray's echo."""
+
+    def __init__(self, layout: dict, keep: float = KEEP, accel: float = ACCEL, reaction: float = REACTION,
+                 response: float = RESPONSE, horizon: float = HORIZON):
+        super().__init__()
+        k = layout["rays"]
+        angles = torch.arange(k, dtype=torch.float64) * 2 * math.pi / k
+        self.register_buffer("dirs", torch.stack([angles.cos(), angles.sin()], 1).float(), persistent=False)
+        self.ranges, self.vel = field(layout, "ranges"), field(layout, "vel")
+        self.vmax_h, self.vmax_v = float(layout["max_speed_h"]), float(layout["max_speed_v"])
+        self.keep, self.accel, self.reaction, self.response, self.horizon = keep, accel, reaction, response, horizon
+
+    def allowed(self, gap: torch.Tensor, closing: torch.Tensor) -> torch.Tensor:
+        """The largest approach setpoint (m/s) toward a surface `gap` m beyond the keep-out,
+        for a drone already closing at `closing` m/s (the daemon's `Brake::allowed`)."""
+        at = self.accel * self.reaction
+        safe = -at + torch.sqrt(at * at + 2.0 * self.accel * gap.clamp(min=0.0))
+        slope = self.accel / (safe + at)
+        outside = safe - self.response * slope * closing.clamp(min=0.0)
+        return torch.where(gap > 0.0, outside, gap / self.horizon)
+
+    def forward(self, action: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
+        a = action.clamp(-1.0, 1.0)
+        v = a[:, :2] * self.vmax_h
+        # The environment caps the horizontal norm (diagonals no faster than straight moves);
+        # cap it first, so what is braked is what would be flown.
+        norm = v.norm(dim=-1, keepdim=True)
+        v = v * torch.where(norm > self.vmax_h, self.vmax_h / norm.clamp(min=1e-6), torch.ones_like(norm))
+        v_now, ranges = ego[:, self.vel][:, :2], ego[:, self.ranges]
+        # One ray after another, like the shield's surfaces: each removes only the approach
+        # toward its own echo that exceeds what is allowed.
+        for k in range(self.dirs.shape[0]):
+            d = self.dirs[k]
+            allowed = self.allowed(ranges[:, k] - self.keep, v_now @ d)
+            excess = torch.relu(v @ d - allowed)
+            v = v - excess.unsqueeze(-1) * d
+        return torch.cat([(v / self.vmax_h).clamp(-1.0, 1.0), a[:, 2:]], -1)
