@@ -15,6 +15,12 @@ drone may close no faster than the speed from which it still stops, reacting for
 (`response` s) needs; inside the keep-out it backs out at gap / `horizon`. The shield reads
 the surfaces from the map; this layer reads them from the rays (ray k points k * 360 / K
 degrees clockwise from north), so it needs no map and runs wherever the policy runs.
+
+The rays are horizontal, so the same rule also holds the vertical speed off the floor and
+the ceiling of the altitude band the policy was trained in (the generated scenes' 2-20 m,
+the ego token's altitude): a third of a braked policy's contacts in forest were the ceiling.
+That band is an assumption the exported graph carries; the daemon's geofence should be no
+wider (docs/daemon.md).
 """
 from __future__ import annotations
 
@@ -26,6 +32,8 @@ from torch import nn
 # The daemon's defaults (SafetyConfig): airframe radius 0.3 m plus obstacle_margin 0.6 m,
 # brake_accel, reaction_s, response_s, horizon_s.
 KEEP, ACCEL, REACTION, RESPONSE, HORIZON = 0.9, 3.0, 0.4, 0.45, 1.0
+# The altitude band of every generated scene (sitl's Arena::default: floor, ceiling, m).
+FLOOR, CEILING = 2.0, 20.0
 
 
 def field(layout: dict, name: str) -> slice:
@@ -35,7 +43,7 @@ def field(layout: dict, name: str) -> slice:
 
 class Brake(nn.Module):
     """(action [B, 3] in any range, raw ego token [B, D]) -> action [B, 3] in [-1, 1] whose
-    horizontal velocity respects the braking rule toward every ray's echo."""
+    velocity respects the braking rule toward every ray's echo, the floor and the ceiling."""
 
     def __init__(self, layout: dict, keep: float = KEEP, accel: float = ACCEL, reaction: float = REACTION,
                  response: float = RESPONSE, horizon: float = HORIZON):
@@ -43,7 +51,7 @@ class Brake(nn.Module):
         k = layout["rays"]
         angles = torch.arange(k, dtype=torch.float64) * 2 * math.pi / k
         self.register_buffer("dirs", torch.stack([angles.cos(), angles.sin()], 1).float(), persistent=False)
-        self.ranges, self.vel = field(layout, "ranges"), field(layout, "vel")
+        self.ranges, self.vel, self.alt = field(layout, "ranges"), field(layout, "vel"), field(layout, "altitude")
         self.vmax_h, self.vmax_v = float(layout["max_speed_h"]), float(layout["max_speed_v"])
         self.keep, self.accel, self.reaction, self.response, self.horizon = keep, accel, reaction, response, horizon
 
@@ -71,4 +79,8 @@ class Brake(nn.Module):
             allowed = self.allowed(ranges[:, k] - self.keep, v_now @ d)
             excess = torch.relu(v @ d - allowed)
             v = v - excess.unsqueeze(-1) * d
-        return torch.cat([(v / self.vmax_h).clamp(-1.0, 1.0), a[:, 2:]], -1)
+        # NED: z is down. Toward the ceiling is -z, toward the floor +z.
+        vz, vz_now, alt = a[:, 2] * self.vmax_v, ego[:, self.vel][:, 2], ego[:, self.alt][:, 0]
+        vz = vz + torch.relu(-vz - self.allowed(CEILING - alt - self.keep, -vz_now))
+        vz = vz - torch.relu(vz - self.allowed(alt - FLOOR - self.keep, vz_now))
+        return torch.cat([(v / self.vmax_h).clamp(-1.0, 1.0), (vz / self.vmax_v).clamp(-1.0, 1.0).unsqueeze(-1)], -1)

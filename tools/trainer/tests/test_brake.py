@@ -14,10 +14,11 @@ RANGES, VEL = brake_mod.field(LAYOUT, "ranges"), brake_mod.field(LAYOUT, "vel")
 K, D, VMAX = LAYOUT["rays"], LAYOUT["token_width"], LAYOUT["max_speed_h"]
 
 
-def ego(ranges=None, vel=(0.0, 0.0)):
+def ego(ranges=None, vel=(0.0, 0.0, 0.0), alt=10.0):
     e = torch.zeros(1, D)
     e[0, RANGES] = 10.0 if ranges is None else torch.tensor(ranges, dtype=torch.float32)
-    e[0, VEL.start], e[0, VEL.start + 1] = vel
+    e[0, VEL] = torch.tensor(vel + (0.0,) * (3 - len(vel)))
+    e[0, brake_mod.field(LAYOUT, "altitude")] = alt
     return e
 
 
@@ -57,6 +58,38 @@ def test_it_changes_nothing_away_from_or_beyond_braking_range_of_every_echo():
     ranges[K // 2] = 1.2
     out = b(torch.tensor([[0.8, 0.0, 0.0]]), ego(ranges, vel=(4.0, 0.0)))
     assert out[0, 0].item() == pytest.approx(0.8, abs=1e-6)
+
+
+def test_near_the_ceiling_the_climb_is_cut_and_near_the_floor_the_descent():
+    b = Brake(LAYOUT)
+    # NED: -z is up. 2 m under the ceiling, climbing at 1.5 m/s, full climb commanded.
+    up = b(torch.tensor([[0.0, 0.0, -1.0]]), ego(vel=(0.0, 0.0, -1.5), alt=18.0))
+    assert -up[0, 2].item() * 2.0 == pytest.approx(daemon_allowed(20.0 - 18.0 - 0.9, 1.5), abs=1e-4)
+    down = b(torch.tensor([[0.0, 0.0, 1.0]]), ego(vel=(0.0, 0.0, 1.0), alt=3.5))
+    assert down[0, 2].item() * 2.0 == pytest.approx(daemon_allowed(3.5 - 2.0 - 0.9, 1.0), abs=1e-4)
+    mid = b(torch.tensor([[0.0, 0.0, -1.0]]), ego(vel=(0.0, 0.0, -2.0), alt=10.0))
+    assert mid[0, 2].item() == pytest.approx(-1.0), "mid-band, climbing is free"
+
+
+def climb_contacts(braked: bool, steps=150):
+    """New contacts of drones climbing at full speed in an open arena: the ceiling's."""
+    from tools.trainer.train import COLLISION_TERM
+
+    env = sim.VecEnv(["empty"], [0], num_envs=2, drones=4, seed=2, arena=30)
+    b = Brake(env.layout())
+    obs, touched = env.reset().copy(), 0
+    for _ in range(steps):
+        a = np.tile(np.array([[0.0, 0.0, -1.0]], np.float32), (len(obs), 1))
+        if braked:
+            a = b(torch.from_numpy(a), torch.from_numpy(obs[:, 0])).numpy()
+        out = env.step(a)
+        obs = out[0].copy()
+        touched += int((out[2][:, COLLISION_TERM] < 0).sum())
+    return touched
+
+
+def test_full_climb_meets_the_ceiling_only_without_the_brake():
+    assert climb_contacts(False) >= 8 and climb_contacts(True) == 0
 
 
 def beeline(obs):
