@@ -299,6 +299,7 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         "",
         "[architecture]",
         *architecture(a, layout),
+        f"brake = {str(bool(a.get('brake'))).lower()}",
         *brake_lines(a),
         "",
         "[io]",
@@ -360,15 +361,18 @@ def architecture(a: dict, layout: dict) -> list:
 
 
 def brake_lines(a: dict) -> list:
-    """The card's braking-layer lines: whether the graph ends in it, and its constants."""
+    """The card's [brake] table when the graph ends in the braking layer: its constants,
+    which tests/models.rs checks against the daemon's braking rule."""
     if not a.get("brake"):
-        return ["brake = false"]
+        return []
     from . import brake
 
-    return ["brake = true",
-            f'brake_note = "the action passes the braking layer (tools/trainer/brake.py) inside the graph: along each range ray, '
-            f'the approach speed is capped at the daemon\'s braking rule (keep-out {brake.KEEP} m, {brake.ACCEL} m/s^2, '
-            f'reaction {brake.REACTION} s, response {brake.RESPONSE} s); the policy was trained through it"']
+    return ["", "[brake]", f"keep = {brake.KEEP}", f"accel = {brake.ACCEL}", f"reaction = {brake.REACTION}",
+            f"response = {brake.RESPONSE}", f"horizon = {brake.HORIZON}", f"floor = {brake.FLOOR}",
+            f"ceiling = {brake.CEILING}",
+            'note = "the action passes the braking layer (tools/trainer/brake.py) inside the graph: toward each range ray\'s echo, '
+            'and the floor and ceiling of the altitude band, the approach speed is capped by the daemon\'s braking rule; '
+            'the policy was trained through it"']
 
 
 def stage_lines(stages: list) -> list:

@@ -150,4 +150,8 @@ def test_a_braked_policy_exports_its_brake_and_the_fixture_exercises_it(tmp_path
     codes = enc.run(None, {"step": obs.reshape(b * l, t, d)})[0].reshape(b, l, -1)
     a2, _ = heads.run(None, {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0]})
     assert np.abs(a2 - action).max() < 1e-5
-    assert "brake = true" in (out / "model.toml").read_text()
+    import tomllib
+
+    card = tomllib.loads((out / "model.toml").read_text())
+    assert card["architecture"]["brake"] is True
+    assert (card["brake"]["keep"], card["brake"]["ceiling"]) == (brake_mod.KEEP, brake_mod.CEILING)
