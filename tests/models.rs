@@ -201,3 +201,49 @@ fn split_models_reuse_step_codes_and_match_the_one_graph_model() {
         "the shipped DTPPO and the tiny fixture are split models"
     );
 }
+
+/// A model whose graph ends in the trainer's braking layer (tools/trainer/brake.py) states
+/// the layer's constants in its card's `[brake]` table. The layer is the daemon's braking
+/// rule along the range rays, so they must be the daemon's defaults, and its altitude band
+/// the generated scenes'. models/dtppo ships braked.
+#[test]
+fn a_braked_models_constants_are_the_daemons_braking_rule() {
+    use swarmpilot::daemon::config::SafetyConfig;
+    use swarmpilot::daemon::safety::DRONE_RADIUS;
+    use swarmpilot_sitl::geometry::Arena;
+
+    let s = SafetyConfig::default();
+    let arena = Arena::default();
+    let mut braked = Vec::new();
+    for dir in model_dirs() {
+        let card: toml::Value =
+            toml::from_str(&std::fs::read_to_string(dir.join("model.toml")).unwrap()).unwrap();
+        let Some(b) = card.get("brake") else {
+            continue;
+        };
+        let get = |k: &str| {
+            b.get(k)
+                .and_then(toml::Value::as_float)
+                .unwrap_or_else(|| panic!("{}: [brake] lacks {k}", dir.display())) as f32
+        };
+        let want = [
+            ("keep", DRONE_RADIUS + s.obstacle_margin),
+            ("accel", s.brake_accel),
+            ("reaction", s.reaction_s),
+            ("response", s.response_s),
+            ("horizon", s.horizon_s),
+            ("floor", arena.floor),
+            ("ceiling", arena.ceiling),
+        ];
+        for (k, v) in want {
+            assert!(
+                (get(k) - v).abs() < 1e-6,
+                "{}: [brake] {k} = {} but the daemon's is {v}",
+                dir.display(),
+                get(k)
+            );
+        }
+        braked.push(dir.file_name().unwrap().to_string_lossy().into_owned());
+    }
+    assert!(braked.contains(&"dtppo".to_string()), "braked: {braked:?}");
+}
