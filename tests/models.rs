@@ -224,7 +224,8 @@ fn a_braked_models_constants_are_the_daemons_braking_rule() {
         let get = |k: &str| {
             b.get(k)
                 .and_then(toml::Value::as_float)
-                .unwrap_or_else(|| panic!("{}: [brake] lacks {k}", dir.display())) as f32
+                .unwrap_or_else(|| panic!("{}: [brake] lacks {k}", dir.display()))
+                as f32
         };
         let want = [
             ("keep", DRONE_RADIUS + s.obstacle_margin),
