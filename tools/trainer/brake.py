@@ -72,13 +72,14 @@ class Brake(nn.Module):
         norm = v.norm(dim=-1, keepdim=True)
         v = v * torch.where(norm > self.vmax_h, self.vmax_h / norm.clamp(min=1e-6), torch.ones_like(norm))
         v_now, ranges = ego[:, self.vel][:, :2], ego[:, self.ranges]
-        # One ray after another, like the shield's surfaces: each removes only the approach
-        # toward its own echo that exceeds what is allowed.
+        # What each ray allows depends only on its reading and the current velocity: all at
+        # once (a few graph nodes instead of a dozen per ray, which tract runs per tick).
+        allowed = self.allowed(ranges - self.keep, v_now @ self.dirs.T)
+        # Then one ray after another, like the shield's surfaces: each removes only the
+        # approach toward its own echo that exceeds what it allows.
         for k in range(self.dirs.shape[0]):
             d = self.dirs[k]
-            allowed = self.allowed(ranges[:, k] - self.keep, v_now @ d)
-            excess = torch.relu(v @ d - allowed)
-            v = v - excess.unsqueeze(-1) * d
+            v = v - torch.relu(v @ d - allowed[:, k]).unsqueeze(-1) * d
         # NED: z is down. Toward the ceiling is -z, toward the floor +z.
         vz, vz_now, alt = a[:, 2] * self.vmax_v, ego[:, self.vel][:, 2], ego[:, self.alt][:, 0]
         vz = vz + torch.relu(-vz - self.allowed(CEILING - alt - self.keep, -vz_now))
