@@ -31,6 +31,7 @@ from .train import stages_of, step_masks
 
 
 def unbraked(action: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
+    """The identity, for policies trained without the braking layer."""
     return action
 
 
