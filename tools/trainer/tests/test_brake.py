@@ -71,21 +71,28 @@ def test_near_the_ceiling_the_climb_is_cut_and_near_the_floor_the_descent():
     assert mid[0, 2].item() == pytest.approx(-1.0), "mid-band, climbing is free"
 
 
-def climb_contacts(braked: bool, steps=150):
-    """New contacts of drones climbing at full speed in an open arena: the ceiling's."""
+def new_contacts(env, pilot, braked: bool, steps: int) -> int:
+    """New contacts (the contract's collision term) of `env`'s drones flown by `pilot`
+    (obs -> actions), through the brake or not."""
     from tools.trainer.train import COLLISION_TERM
 
-    env = sim.VecEnv(["empty"], [0], num_envs=2, drones=4, seed=2, arena=30)
     b = Brake(env.layout())
     obs, touched = env.reset().copy(), 0
     for _ in range(steps):
-        a = np.tile(np.array([[0.0, 0.0, -1.0]], np.float32), (len(obs), 1))
+        a = pilot(obs)
         if braked:
             a = b(torch.from_numpy(a), torch.from_numpy(obs[:, 0])).numpy()
         out = env.step(a)
         obs = out[0].copy()
         touched += int((out[2][:, COLLISION_TERM] < 0).sum())
     return touched
+
+
+def climb_contacts(braked: bool) -> int:
+    """Drones climbing at full speed in an open arena: the ceiling's contacts."""
+    env = sim.VecEnv(["empty"], [0], num_envs=2, drones=4, seed=2, arena=30)
+    climb = lambda obs: np.tile(np.array([[0.0, 0.0, -1.0]], np.float32), (len(obs), 1))
+    return new_contacts(env, climb, braked, 150)
 
 
 def test_full_climb_meets_the_ceiling_only_without_the_brake():
@@ -99,21 +106,10 @@ def beeline(obs):
                            np.zeros((len(obs), 1))], 1).astype(np.float32)
 
 
-def contacts(braked: bool, steps=200):
-    """New contacts (the contract's collision term) of beelining drones in dense forest."""
-    from tools.trainer.train import COLLISION_TERM
-
+def contacts(braked: bool) -> int:
+    """Drones beelining through dense forest."""
     env = sim.VecEnv(["forest"], [50], num_envs=2, drones=8, seed=5)
-    b = Brake(env.layout())
-    obs, touched = env.reset().copy(), 0
-    for _ in range(steps):
-        a = beeline(obs)
-        if braked:
-            a = b(torch.from_numpy(a), torch.from_numpy(obs[:, 0])).numpy()
-        out = env.step(a)
-        obs = out[0].copy()
-        touched += int((out[2][:, COLLISION_TERM] < 0).sum())
-    return touched
+    return new_contacts(env, beeline, braked, 200)
 
 
 def test_a_beeline_through_dense_forest_touches_far_less_through_the_brake():
