@@ -81,7 +81,8 @@ impl ModelCard {
 pub struct CardSplit {
     /// `step [B, 1 + n, D] -> code [B, code_width]`.
     pub encoder: String,
-    /// `codes [B, L, code_width], step_mask [B, L], ego [B, D] -> action [B, 3], value [B]`.
+    /// `codes [B, L, code_width], step_mask [B, L], ego [B, D], neighbours [B, n, D] ->
+    /// action [B, 3], value [B]` (`neighbours` only where the braking layer reads them).
     pub heads: String,
     /// Width of one step's code.
     pub code_width: usize,
@@ -118,7 +119,8 @@ enum Engine {
 struct Split {
     encoder: Arc<TypedSimplePlan>,
     heads: Arc<TypedSimplePlan>,
-    /// The heads' input names in order (`ego` is absent without the residual link).
+    /// The heads' input names in order (`ego` is absent without the residual link or a
+    /// braking layer, `neighbours` without a braking layer that keeps drones apart).
     heads_inputs: Vec<String>,
     width: usize,
     /// The previous call's windows `[B][L][T * D]`, whose codes `[B][L][W]` are kept.
@@ -193,6 +195,7 @@ impl Policy {
                         ("codes", vec![batch, l, sp.code_width]),
                         ("step_mask", vec![batch, l]),
                         ("ego", vec![batch, d]),
+                        ("neighbours", vec![batch, t - 1, d]),
                     ],
                 )?;
                 let engine = Engine::Split(Box::new(Split {
@@ -276,15 +279,22 @@ impl Policy {
                 sp.refresh(obs, mask, [b, l, t, d]).map_err(fail)?;
                 let codes = Tensor::from_shape(&[b, l, sp.width], &sp.codes).map_err(fail)?;
                 let mask = Tensor::from_shape(&[b, l], mask).map_err(fail)?;
+                // The current step's tokens of window i: the ego's, then the neighbours'.
                 let step = t * d;
-                let ego: Vec<f32> = (0..b)
-                    .flat_map(|i| {
-                        let at = (i * l + l - 1) * step;
-                        obs[at..at + d].iter().copied()
-                    })
-                    .collect();
+                let current = |i: usize, tokens: std::ops::Range<usize>| {
+                    let at = (i * l + l - 1) * step;
+                    obs[at + tokens.start * d..at + tokens.end * d]
+                        .iter()
+                        .copied()
+                };
+                let ego: Vec<f32> = (0..b).flat_map(|i| current(i, 0..1)).collect();
                 let ego = Tensor::from_shape(&[b, d], &ego).map_err(fail)?;
-                let inputs = vec![("codes", codes), ("step_mask", mask), ("ego", ego)];
+                let mut inputs = vec![("codes", codes), ("step_mask", mask), ("ego", ego)];
+                if sp.heads_inputs.iter().any(|n| n == "neighbours") {
+                    let others: Vec<f32> = (0..b).flat_map(|i| current(i, 1..t)).collect();
+                    let others = Tensor::from_shape(&[b, t - 1, d], &others).map_err(fail)?;
+                    inputs.push(("neighbours", others));
+                }
                 sp.heads.run(feed(&sp.heads_inputs, inputs)).map_err(fail)?
             }
         };

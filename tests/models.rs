@@ -205,16 +205,18 @@ fn split_models_reuse_step_codes_and_match_the_one_graph_model() {
 /// A model whose graph ends in the trainer's braking layer (tools/trainer/brake.py) states
 /// the layer's constants in its card's `[brake]` table. The layer is the daemon's braking
 /// rule along the range rays, so they must be the daemon's defaults, and its altitude band
-/// the generated scenes'. models/dtppo ships braked.
+/// the generated scenes'. Its separation rule toward neighbour tokens, where the card has
+/// one, is the shield's for other drones. models/dtppo ships braked; the tiny-dtppo-brake
+/// fixture keeps drones apart too, so the split heads' `neighbours` input is replayed.
 #[test]
 fn a_braked_models_constants_are_the_daemons_braking_rule() {
     use swarmpilot::daemon::config::SafetyConfig;
-    use swarmpilot::daemon::safety::DRONE_RADIUS;
+    use swarmpilot::daemon::safety::{DRONE_RADIUS, LAG_S};
     use swarmpilot_sitl::geometry::Arena;
 
     let s = SafetyConfig::default();
     let arena = Arena::default();
-    let mut braked = Vec::new();
+    let (mut braked, mut apart) = (Vec::new(), Vec::new());
     for dir in model_dirs() {
         let card: toml::Value =
             toml::from_str(&std::fs::read_to_string(dir.join("model.toml")).unwrap()).unwrap();
@@ -244,7 +246,23 @@ fn a_braked_models_constants_are_the_daemons_braking_rule() {
                 get(k)
             );
         }
-        braked.push(dir.file_name().unwrap().to_string_lossy().into_owned());
+        let name = dir.file_name().unwrap().to_string_lossy().into_owned();
+        if b.get("separation").is_some() {
+            for (k, v) in [("separation", s.min_separation), ("lead", LAG_S)] {
+                assert!(
+                    (get(k) - v).abs() < 1e-6,
+                    "{}: [brake] {k} = {} but the shield's is {v}",
+                    dir.display(),
+                    get(k)
+                );
+            }
+            apart.push(name.clone());
+        }
+        braked.push(name);
     }
     assert!(braked.contains(&"dtppo".to_string()), "braked: {braked:?}");
+    assert!(
+        apart.contains(&"tiny-dtppo-brake".to_string()),
+        "with separation: {apart:?}"
+    );
 }

@@ -21,10 +21,17 @@ the ceiling of the altitude band the policy was trained in (the generated scenes
 the ego token's altitude): a third of a braked policy's contacts in forest were the ceiling.
 That band is an assumption the exported graph carries; the daemon's geofence should be no
 wider (docs/daemon.md).
+
+With `separation` (`train --brake-drones`) it also applies the shield's rule for other
+drones first, read from the step's neighbour tokens: judged from where both will be one
+autopilot lag (`lead` s) ahead, neither closes on the other faster than half the gap beyond
+`separation` per `horizon` (every drone runs the same layer, so each takes half). The rays
+do not see drones, and drone contacts were what the ray brake left (models/dtppo/README.md).
 """
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import torch
 from torch import nn
@@ -34,6 +41,9 @@ from torch import nn
 KEEP, ACCEL, REACTION, RESPONSE, HORIZON = 0.9, 3.0, 0.4, 0.45, 1.0
 # The altitude band of every generated scene (sitl's Arena::default: floor, ceiling, m).
 FLOOR, CEILING = 2.0, 20.0
+# The daemon's drone keep-out (SafetyConfig::min_separation, centre to centre, m) and the
+# lead it judges separation from (safety::LAG_S, s).
+SEPARATION, LEAD = 1.5, 0.5
 
 
 def field(layout: dict, name: str) -> slice:
@@ -42,12 +52,16 @@ def field(layout: dict, name: str) -> slice:
 
 
 class Brake(nn.Module):
-    """(action [B, 3] in any range, raw ego token [B, D]) -> action [B, 3] in [-1, 1] whose
-    velocity respects the braking rule toward every ray's echo, the floor and the ceiling."""
+    """(action [B, 3] in any range, the step's raw tokens [B, 1+n, D]) -> action [B, 3] in
+    [-1, 1] whose velocity respects the braking rule toward every ray's echo, the floor and
+    the ceiling, and with `separation` the shield's rule toward every neighbour token."""
 
     def __init__(self, layout: dict, keep: float = KEEP, accel: float = ACCEL, reaction: float = REACTION,
-                 response: float = RESPONSE, horizon: float = HORIZON):
+                 response: float = RESPONSE, horizon: float = HORIZON, separation: Optional[float] = None,
+                 lead: float = LEAD):
         super().__init__()
+        self.valid, self.rel_pos = field(layout, "valid"), field(layout, "rel_pos")
+        self.separation, self.lead = separation, lead
         k = layout["rays"]
         angles = torch.arange(k, dtype=torch.float64) * 2 * math.pi / k
         self.register_buffer("dirs", torch.stack([angles.cos(), angles.sin()], 1).float(), persistent=False)
@@ -64,13 +78,35 @@ class Brake(nn.Module):
         outside = safe - self.response * slope * closing.clamp(min=0.0)
         return torch.where(gap > 0.0, outside, gap / self.horizon)
 
-    def forward(self, action: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
-        a = action.clamp(-1.0, 1.0)
-        v = a[:, :2] * self.vmax_h
-        # The environment caps the horizontal norm (diagonals no faster than straight moves);
-        # cap it first, so what is braked is what would be flown.
+    def cap(self, v: torch.Tensor) -> torch.Tensor:
+        """The environment caps the horizontal norm (diagonals no faster than straight moves)."""
         norm = v.norm(dim=-1, keepdim=True)
-        v = v * torch.where(norm > self.vmax_h, self.vmax_h / norm.clamp(min=1e-6), torch.ones_like(norm))
+        return v * torch.where(norm > self.vmax_h, self.vmax_h / norm.clamp(min=1e-6), torch.ones_like(norm))
+
+    def apart(self, v: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
+        """The shield's cooperative separation rule (src/daemon/safety/mod.rs, `filter`) on
+        the velocity setpoint v [B, 3] toward each neighbour token [B, n, D]."""
+        h = self.horizon
+        rel = neighbours[..., self.rel_pos] + neighbours[..., self.vel] * self.lead
+        dist = rel.norm(dim=-1)
+        near = (neighbours[..., self.valid][..., 0] > 0.5) & (dist > 1e-3) \
+            & (dist <= self.separation + 2.0 * self.vmax_h * h)
+        n = rel / dist.clamp(min=1e-3).unsqueeze(-1)
+        allowed = 0.5 * (dist - self.separation) / h
+        for j in range(neighbours.shape[1]):
+            excess = torch.where(near[:, j], torch.relu((v * n[:, j]).sum(-1) - allowed[:, j]), torch.zeros_like(dist[:, j]))
+            v = v - excess.unsqueeze(-1) * n[:, j]
+        return v
+
+    def forward(self, action: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        a, ego = action.clamp(-1.0, 1.0), step[:, 0]
+        # Cap first, so what is braked is what would be flown.
+        v = self.cap(a[:, :2] * self.vmax_h)
+        vz = a[:, 2] * self.vmax_v
+        if self.separation is not None:
+            # Drones first, like the shield; its corrections may add speed, the limits hold.
+            v3 = self.apart(torch.cat([v, vz.unsqueeze(-1)], -1), step[:, 1:])
+            v, vz = self.cap(v3[:, :2]), v3[:, 2].clamp(-self.vmax_v, self.vmax_v)
         v_now, ranges = ego[:, self.vel][:, :2], ego[:, self.ranges]
         # What each ray allows depends only on its reading and the current velocity: all at
         # once (a few graph nodes instead of a dozen per ray, which tract runs per tick).
@@ -81,7 +117,7 @@ class Brake(nn.Module):
             d = self.dirs[k]
             v = v - torch.relu(v @ d - allowed[:, k]).unsqueeze(-1) * d
         # NED: z is down. Toward the ceiling is -z, toward the floor +z.
-        vz, vz_now, alt = a[:, 2] * self.vmax_v, ego[:, self.vel][:, 2], ego[:, self.alt][:, 0]
+        vz_now, alt = ego[:, self.vel][:, 2], ego[:, self.alt][:, 0]
         vz = vz + torch.relu(-vz - self.allowed(CEILING - alt - self.keep, -vz_now))
         vz = vz - torch.relu(vz - self.allowed(alt - FLOOR - self.keep, vz_now))
         return torch.cat([(v / self.vmax_h).clamp(-1.0, 1.0), (vz / self.vmax_v).clamp(-1.0, 1.0).unsqueeze(-1)], -1)

@@ -19,7 +19,7 @@ from .train import step_masks
 
 def evaluate(checkpoint: str, scenes, densities, episodes: int, drones: int = 8, seed: int = 1000) -> dict:
     net, ck = load(checkpoint)
-    brake = brake_of(ck) or (lambda a, ego: a)
+    brake = brake_of(ck) or (lambda a, step: a)
     envs = min(episodes, 8)
     env = sim.VecEnv(scenes, densities, num_envs=envs, drones=drones, seed=seed)
     L = env.layout()["history"]
@@ -32,7 +32,7 @@ def evaluate(checkpoint: str, scenes, densities, episodes: int, drones: int = 8,
         while len(records) < episodes * drones:
             ring = torch.cat([ring[:, 1:], net.encode_step(obs).unsqueeze(1)], 1)
             mean, _, _ = net.heads(ring, step_masks(age.unsqueeze(0), L)[0], obs[:, 0])
-            o, _, _, _, _, _, done = env.step(brake(mean, obs[:, 0]).numpy().astype(np.float32))
+            o, _, _, _, _, _, done = env.step(brake(mean, obs).numpy().astype(np.float32))
             obs = torch.from_numpy(o.copy())
             reset = torch.from_numpy(np.repeat(done, drones))
             age = torch.where(reset, torch.zeros_like(age), age + 1)

@@ -25,12 +25,12 @@ from torch import nn
 
 import swarmpilot_sitl as sim
 
-from .brake import Brake
+from .brake import SEPARATION, Brake
 from .networks import DTPPO, MAPPO
 from .train import stages_of, step_masks
 
 
-def unbraked(action: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
+def unbraked(action: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
     """The identity, for policies trained without the braking layer."""
     return action
 
@@ -47,7 +47,7 @@ class Deployed(nn.Module):
         b, l, t, d = obs.shape
         codes = self.net.encode_step(obs.reshape(b * l, t, d)).reshape(b, l, -1)
         mean, value, _ = self.net.heads(codes, step_mask, obs[:, -1, 0])
-        return self.brake(mean, obs[:, -1, 0]), value * self.net.ret_var.sqrt() + self.net.ret_mean
+        return self.brake(mean, obs[:, -1]), value * self.net.ret_var.sqrt() + self.net.ret_mean
 
 
 def last_query(enc: nn.TransformerEncoder, x: torch.Tensor, pad: torch.Tensor, at: int) -> torch.Tensor:
@@ -85,14 +85,15 @@ class Encoder(nn.Module):
 
 class Heads(nn.Module):
     """DTPPO's per-window half: codes [B, L, W] (oldest first), step_mask [B, L], the
-    current raw ego token [B, D] -> action [B, 3], value [B]. Codes of masked steps are
-    ignored (any finite value gives the same output)."""
+    current raw ego token [B, D] and neighbour tokens [B, n, D] -> action [B, 3], value [B].
+    Codes of masked steps are ignored (any finite value gives the same output); only the
+    braking layer reads the neighbours (the exporter drops the input when it does not)."""
 
     def __init__(self, net: DTPPO, brake=unbraked):
         super().__init__()
         self.net, self.brake = net, brake
 
-    def forward(self, codes: torch.Tensor, step_mask: torch.Tensor, ego: torch.Tensor):
+    def forward(self, codes: torch.Tensor, step_mask: torch.Tensor, ego: torch.Tensor, neighbours: torch.Tensor):
         net = self.net
         if net.temporal_kind != "transformer":
             mean, value, _ = net.heads(codes, step_mask, ego)
@@ -101,7 +102,10 @@ class Heads(nn.Module):
             h = last_query(net.temporal, codes + net.pos, step_mask < 0.5, codes.shape[1] - 1)
             z = torch.cat([h, net.norm(ego)], -1) if net.residual else h
             mean, value = torch.tanh(net.actor(z)), net.critic(z).squeeze(-1)
-        return self.brake(mean, ego), value * net.ret_var.sqrt() + net.ret_mean
+        # Only a layer that keeps drones apart gets the neighbours (the graph reads only them).
+        apart = getattr(self.brake, "separation", None) is not None
+        step = torch.cat([ego.unsqueeze(1), neighbours], 1) if apart else ego.unsqueeze(1)
+        return self.brake(mean, step), value * net.ret_var.sqrt() + net.ret_mean
 
 
 def export_split(model: Deployed, obs: np.ndarray, mask: np.ndarray, out: Path) -> None:
@@ -114,9 +118,10 @@ def export_split(model: Deployed, obs: np.ndarray, mask: np.ndarray, out: Path) 
     torch.onnx.export(Encoder(net).eval(), (ob[:, -1],), str(out / "encoder.onnx"), input_names=["step"],
                       output_names=["code"], opset_version=17,
                       dynamic_axes={"step": {0: "batch"}, "code": {0: "batch"}}, dynamo=False)
-    torch.onnx.export(Heads(net, model.brake).eval(), (codes, torch.from_numpy(mask), ob[:, -1, 0]), str(out / "heads.onnx"),
-                      input_names=["codes", "step_mask", "ego"], output_names=["action", "value"], opset_version=17,
-                      dynamic_axes={k: {0: "batch"} for k in ("codes", "step_mask", "ego", "action", "value")},
+    torch.onnx.export(Heads(net, model.brake).eval(), (codes, torch.from_numpy(mask), ob[:, -1, 0], ob[:, -1, 1:]),
+                      str(out / "heads.onnx"), input_names=["codes", "step_mask", "ego", "neighbours"],
+                      output_names=["action", "value"], opset_version=17,
+                      dynamic_axes={k: {0: "batch"} for k in ("codes", "step_mask", "ego", "neighbours", "action", "value")},
                       dynamo=False)
 
 
@@ -129,7 +134,7 @@ class DeployedMAPPO(nn.Module):
         self.net, self.brake = net, brake or unbraked
 
     def forward(self, obs: torch.Tensor, step_mask: torch.Tensor):
-        return self.brake(self.net.act_mean(obs[:, -1]), obs[:, -1, 0]), step_mask[:, -1] * 0.0
+        return self.brake(self.net.act_mean(obs[:, -1]), obs[:, -1]), step_mask[:, -1] * 0.0
 
 
 def deployed(checkpoint: str) -> tuple[nn.Module, dict]:
@@ -153,7 +158,9 @@ def deployed(checkpoint: str) -> tuple[nn.Module, dict]:
 def brake_of(ck: dict) -> Optional[Brake]:
     """The braking layer a checkpoint was trained with, or None."""
     a = ck["args"]
-    return Brake(sim.task_layout(a["task"] or None)) if a.get("brake") else None
+    if not a.get("brake"):
+        return None
+    return Brake(sim.task_layout(a["task"] or None), separation=SEPARATION if a.get("brake_drones") else None)
 
 
 def load(checkpoint: str) -> tuple[DTPPO, dict]:
@@ -172,12 +179,18 @@ def load(checkpoint: str) -> tuple[DTPPO, dict]:
 
 def record_inputs(layout: dict, batch: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Real windows from the simulator: `batch` agents after a random walk, some windows
-    still short of L steps (their masks exercise the padding)."""
+    still short of L steps (their masks exercise the padding). The walk is drawn toward
+    each drone's nearest neighbour, so the windows end with drones close enough for a
+    braking layer's separation rule to act."""
     env = sim.VecEnv(["forest", "cluttered"], [25, 50], num_envs=2, drones=batch // 2, seed=seed)
     rng = np.random.default_rng(seed)
+    rel = next(f for f in layout["fields"] if f["name"] == "rel_pos")["offset"]
     hist = [env.reset().copy()]
     for _ in range(layout["history"] + 5):
-        hist.append(env.step(rng.uniform(-1, 1, (env.num_agents, 3)).astype(np.float32))[0].copy())
+        toward = hist[-1][:, 1, rel: rel + 3]
+        toward = toward / np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-6)
+        act = np.clip(0.6 * toward + rng.uniform(-0.6, 0.6, (env.num_agents, 3)), -1, 1)
+        hist.append(env.step(act.astype(np.float32))[0].copy())
     L = layout["history"]
     obs = np.stack(hist[-L:], 1)  # [B, L, T, D]
     age = torch.tensor([L + 4] * (batch // 2) + [7] * (batch - batch // 2))
@@ -313,7 +326,7 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         'note = "obs is raw (unnormalised) tokens, oldest step first; step_mask is 1 for steps of the current episode; action is in [-1, 1] (the task contract maps it to m/s)"',
         *([f'value_note = "{VALUE_NOTES[a["algo"]]}"'] if a["algo"] in VALUE_NOTES else []),
         *(["", "[split]", 'encoder = "encoder.onnx"', 'heads = "heads.onnx"', f"code_width = {code_width}",
-           'note = "the same network as model.onnx in two halves: encoder maps one step [B, 1+n, D] to a code [B, code_width]; heads maps codes [B, L, code_width], step_mask [B, L] and the current ego token [B, D] to action and value. A runtime that keeps each step\'s code encodes one step per tick instead of L."']
+           'note = "the same network as model.onnx in two halves: encoder maps one step [B, 1+n, D] to a code [B, code_width]; heads maps codes [B, L, code_width], step_mask [B, L], the current ego token [B, D] and, where the braking layer keeps drones apart, the current neighbour tokens [B, n, D] (input `neighbours`) to action and value. A runtime that keeps each step\'s code encodes one step per tick instead of L."']
           if code_width else []),
         "",
         "[training]",
@@ -371,9 +384,11 @@ def brake_lines(a: dict) -> list:
     return ["", "[brake]", f"keep = {brake.KEEP}", f"accel = {brake.ACCEL}", f"reaction = {brake.REACTION}",
             f"response = {brake.RESPONSE}", f"horizon = {brake.HORIZON}", f"floor = {brake.FLOOR}",
             f"ceiling = {brake.CEILING}",
+            *([f"separation = {brake.SEPARATION}", f"lead = {brake.LEAD}"] if a.get("brake_drones") else []),
             'note = "the action passes the braking layer (tools/trainer/brake.py) inside the graph: toward each range ray\'s echo, '
-            'and the floor and ceiling of the altitude band, the approach speed is capped by the daemon\'s braking rule; '
-            'the policy was trained through it"']
+            'and the floor and ceiling of the altitude band, the approach speed is capped by the daemon\'s braking rule'
+            + ('; toward each neighbour token, by its separation rule' if a.get("brake_drones") else '')
+            + '; the policy was trained through it"']
 
 
 def stage_lines(stages: list) -> list:

@@ -32,7 +32,7 @@ from torch import nn
 
 import swarmpilot_sitl as sim
 
-from .brake import Brake
+from .brake import SEPARATION, Brake
 from .networks import DTPPO, MAPPO, PRED_SLICE, gaussian_entropy, gaussian_logprob
 
 
@@ -102,6 +102,9 @@ class Args:
     """fly every action through the braking layer (tools/trainer/brake.py: the daemon's
     braking rule along the range rays), in training and in the exported graph, so the policy
     learns to steer with the brake it is deployed with"""
+    brake_drones: bool = False
+    """with --brake: the layer also applies the daemon's separation rule toward the
+    neighbour tokens (each drone takes half the allowance), which the rays do not see"""
     width: int = 150
     """embedding width (divisible by heads; the paper's 149 rounded up to 150)"""
     heads: int = 6
@@ -145,6 +148,7 @@ class Args:
         variant += f"-pp{self.proximity_penalty:g}" if self.proximity_penalty else ""
         variant += f"-ttc{self.ttc_penalty:g}" if self.ttc_penalty else ""
         variant += "-brake" if self.brake else ""
+        variant += "-drones" if self.brake and self.brake_drones else ""
         scenes = "+".join(self.scenes)
         dens = "+".join(f"{d:g}" for d in self.densities)
         return f"{variant}_{scenes}_{dens}_n{self.drones}_s{self.seed}"
@@ -254,7 +258,9 @@ def main(argv=None) -> dict:
     # The environment flies the braked action; PPO's ratios are of the policy's own sample
     # (the layer is a fixed function of it and the observation, part of the environment as
     # far as the gradient is concerned).
-    brake = Brake(layout) if args.brake else (lambda a, ego: a)
+    if args.brake_drones and not args.brake:
+        raise SystemExit("--brake-drones: only with --brake")
+    brake = Brake(layout, separation=SEPARATION if args.brake_drones else None) if args.brake else (lambda a, step: a)
 
     # --- network -----------------------------------------------------------------------
     if args.algo == "dtppo":
@@ -342,7 +348,7 @@ def main(argv=None) -> dict:
                     value = value * net.ret_var.sqrt() + net.ret_mean
                     a = (mean + torch.randn_like(mean) * net.log_std.exp())
                     actions[t], logprobs[t], values[t] = a, gaussian_logprob(mean, net.log_std, a), value
-                    obs, age = env_step(env, brake(a, obs[:, 0]), t, rewards, ends, actives, truncs, age, *shaping)
+                    obs, age = env_step(env, brake(a, obs), t, rewards, ends, actives, truncs, age, *shaping)
             else:
                 for t in range(T):
                     obs_buf[L - 1 + t], age_buf[L - 1 + t] = obs, age
@@ -350,7 +356,7 @@ def main(argv=None) -> dict:
                     a = mean + torch.randn_like(mean) * net.log_std.exp()
                     v = net.value(obs) * net.ret_var.sqrt() + net.ret_mean
                     actions[t], logprobs[t], values[t] = a, gaussian_logprob(mean, net.log_std, a), v
-                    obs, age = env_step(env, brake(a, obs[:, 0]), t, rewards, ends, actives, truncs, age, *shaping)
+                    obs, age = env_step(env, brake(a, obs), t, rewards, ends, actives, truncs, age, *shaping)
         env_sps = A * T / (time.time() - t_iter)
         global_step += A * T
         for e in env.episodes():

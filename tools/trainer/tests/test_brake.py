@@ -15,11 +15,12 @@ K, D, VMAX = LAYOUT["rays"], LAYOUT["token_width"], LAYOUT["max_speed_h"]
 
 
 def ego(ranges=None, vel=(0.0, 0.0, 0.0), alt=10.0):
+    """A step of one drone alone: tokens [1, 1, D]."""
     e = torch.zeros(1, D)
     e[0, RANGES] = 10.0 if ranges is None else torch.tensor(ranges, dtype=torch.float32)
     e[0, VEL] = torch.tensor(vel + (0.0,) * (3 - len(vel)))
     e[0, brake_mod.field(LAYOUT, "altitude")] = alt
-    return e
+    return e.unsqueeze(1)
 
 
 def daemon_allowed(gap, closing, accel=3.0, reaction=0.4, response=0.45, horizon=1.0):
@@ -51,7 +52,7 @@ def test_it_changes_nothing_away_from_or_beyond_braking_range_of_every_echo():
     b = Brake(LAYOUT)
     rng = np.random.default_rng(3)
     a = torch.from_numpy(rng.uniform(-0.7, 0.7, (64, 3)).astype(np.float32))
-    clear = b(a, ego().expand(64, D))
+    clear = b(a, ego().expand(64, 1, D))
     assert torch.allclose(clear, a, atol=1e-6), "nothing within range: the action passes"
     # An echo right behind a drone flying north does not slow it.
     ranges = [10.0] * K
@@ -71,17 +72,46 @@ def test_near_the_ceiling_the_climb_is_cut_and_near_the_floor_the_descent():
     assert mid[0, 2].item() == pytest.approx(-1.0), "mid-band, climbing is free"
 
 
-def new_contacts(env, pilot, braked: bool, steps: int) -> int:
+def with_neighbour(step, rel_pos, rel_vel=(0.0, 0.0, 0.0), valid=1.0):
+    """`step` [1, 1, D] with one neighbour token appended."""
+    n = torch.zeros(1, 1, D)
+    n[0, 0, brake_mod.field(LAYOUT, "valid")] = valid
+    n[0, 0, brake_mod.field(LAYOUT, "rel_pos")] = torch.tensor(rel_pos)
+    n[0, 0, VEL] = torch.tensor(rel_vel)
+    return torch.cat([step, n], 1)
+
+
+def test_toward_a_neighbour_it_takes_half_the_daemons_separation_allowance():
+    b = Brake(LAYOUT, separation=brake_mod.SEPARATION)
+    # A drone 3 m north, both hovering: the shield allows half of (3 - 1.5) / 1 s.
+    out = b(torch.tensor([[1.0, 0.0, 0.0]]), with_neighbour(ego(), (3.0, 0.0, 0.0)))
+    assert out[0, 0].item() * VMAX == pytest.approx(0.5 * (3.0 - 1.5), abs=1e-5)
+    # Judged from one lag ahead: the neighbour closing at 2 m/s is 1 m nearer by then.
+    out = b(torch.tensor([[1.0, 0.0, 0.0]]), with_neighbour(ego(), (3.0, 0.0, 0.0), (-2.0, 0.0, 0.0)))
+    assert out[0, 0].item() * VMAX == pytest.approx(0.5 * (3.0 - 2.0 * 0.5 - 1.5), abs=1e-5)
+    # Too close: it backs away; sideways motion is left alone.
+    out = b(torch.tensor([[0.0, 0.5, 0.0]]), with_neighbour(ego(), (1.0, 0.0, 0.0)))
+    assert out[0, 0].item() * VMAX == pytest.approx(0.5 * (1.0 - 1.5), abs=1e-5)
+    assert out[0, 1].item() == pytest.approx(0.5, abs=1e-6)
+    # Padding tokens, neighbours behind or far away, and the layer without separation: no change.
+    a = torch.tensor([[1.0, 0.0, 0.0]])
+    for step in (with_neighbour(ego(), (3.0, 0.0, 0.0), valid=0.0), with_neighbour(ego(), (-1.6, 0.0, 0.0)),
+                 with_neighbour(ego(), (20.0, 0.0, 0.0))):
+        assert torch.allclose(b(a, step), a)
+    assert torch.allclose(Brake(LAYOUT)(a, with_neighbour(ego(), (3.0, 0.0, 0.0))), a)
+
+
+def new_contacts(env, pilot, braked: bool, steps: int, separation=None) -> int:
     """New contacts (the contract's collision term) of `env`'s drones flown by `pilot`
     (obs -> actions), through the brake or not."""
     from tools.trainer.train import COLLISION_TERM
 
-    b = Brake(env.layout())
+    b = Brake(env.layout(), separation=separation)
     obs, touched = env.reset().copy(), 0
     for _ in range(steps):
         a = pilot(obs)
         if braked:
-            a = b(torch.from_numpy(a), torch.from_numpy(obs[:, 0])).numpy()
+            a = b(torch.from_numpy(a), torch.from_numpy(obs)).numpy()
         out = env.step(a)
         obs = out[0].copy()
         touched += int((out[2][:, COLLISION_TERM] < 0).sum())
@@ -97,6 +127,22 @@ def climb_contacts(braked: bool) -> int:
 
 def test_full_climb_meets_the_ceiling_only_without_the_brake():
     assert climb_contacts(False) >= 8 and climb_contacts(True) == 0
+
+
+def chase(obs):
+    """Full speed at the nearest neighbour."""
+    rel = obs[:, 1, brake_mod.field(LAYOUT, "rel_pos")]
+    return (rel / np.maximum(np.linalg.norm(rel, axis=1, keepdims=True), 1e-6)).astype(np.float32)
+
+
+def test_drones_chasing_each_other_touch_only_without_the_separation_rule():
+    def touches(separation):
+        env = sim.VecEnv(["empty"], [0], num_envs=2, drones=8, seed=3, arena=30)
+        return new_contacts(env, chase, True, 150, separation=separation)
+
+    raw = touches(None)
+    assert raw >= 16, f"the rays do not see drones: the chase touches ({raw})"
+    assert touches(brake_mod.SEPARATION) == 0
 
 
 def beeline(obs):
@@ -118,16 +164,18 @@ def test_a_beeline_through_dense_forest_touches_far_less_through_the_brake():
     assert braked <= raw // 10, (raw, braked)
 
 
-def test_a_braked_policy_exports_its_brake_and_the_fixture_exercises_it(tmp_path):
+@pytest.mark.parametrize("drones", [False, True])
+def test_a_braked_policy_exports_its_brake_and_the_fixture_exercises_it(tmp_path, drones):
     import json
 
     import onnxruntime as ort
     from tools.trainer import export, train
 
-    stats = train.main(["--scenes", "forest", "--densities", "50", "--drones", "2", "--num-envs", "2",
-                        "--rollout", "16", "--total-steps", "64", "--run-dir", str(tmp_path), "--brake",
+    stats = train.main(["--scenes", "forest", "--densities", "50", "--drones", "4", "--num-envs", "2",
+                        "--rollout", "16", "--total-steps", "128", "--run-dir", str(tmp_path), "--brake",
+                        *(["--brake-drones"] if drones else []),
                         "--width", "24", "--heads", "2", "--layers", "1", "--quiet"])
-    assert stats["run_dir"].endswith("_s1") and "-brake_" in stats["run_dir"]
+    assert stats["run_dir"].endswith("_s1") and ("-brake-drones_" if drones else "-brake_") in stats["run_dir"]
     out = tmp_path / "model"
     export.main([f"{stats['run_dir']}/checkpoint.pt", str(out), "--batch", "16"])
     f = json.loads((out / "fixture.json").read_text())
@@ -140,14 +188,22 @@ def test_a_braked_policy_exports_its_brake_and_the_fixture_exercises_it(tmp_path
     with torch.no_grad():
         raw, _ = export.Deployed(net)(torch.from_numpy(obs), torch.from_numpy(mask))
     assert np.abs(raw.numpy() - action).max() > 1e-3, "the fixture's windows meet the brake"
+    if drones:
+        with torch.no_grad():
+            rays, _ = export.Deployed(net, Brake(LAYOUT))(torch.from_numpy(obs), torch.from_numpy(mask))
+        assert np.abs(rays.numpy() - action).max() > 1e-3, "the fixture's windows meet the separation rule"
     # The split halves end in the same layer.
     enc, heads = (ort.InferenceSession(str(out / n)) for n in ("encoder.onnx", "heads.onnx"))
     b, l, t, d = obs.shape
     codes = enc.run(None, {"step": obs.reshape(b * l, t, d)})[0].reshape(b, l, -1)
-    a2, _ = heads.run(None, {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0]})
+    names = [i.name for i in heads.get_inputs()]
+    assert ("neighbours" in names) == drones, "only the separation rule reads the neighbour tokens"
+    feed = {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0], "neighbours": obs[:, -1, 1:]}
+    a2, _ = heads.run(None, {k: v for k, v in feed.items() if k in names})
     assert np.abs(a2 - action).max() < 1e-5
     import tomllib
 
     card = tomllib.loads((out / "model.toml").read_text())
     assert card["architecture"]["brake"] is True
     assert (card["brake"]["keep"], card["brake"]["ceiling"]) == (brake_mod.KEEP, brake_mod.CEILING)
+    assert card["brake"].get("separation") == (brake_mod.SEPARATION if drones else None)
