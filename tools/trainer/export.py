@@ -80,7 +80,7 @@ class Encoder(nn.Module):
             return net.encode_step(step)
         # As encode_step, reading only the ego slot's output.
         pad = torch.cat([torch.zeros_like(step[:, :1, 0], dtype=torch.bool), step[:, 1:, 0] < 0.5], 1)
-        return last_query(net.spatial, net.embed(net.norm(step)), pad, 0)
+        return last_query(net.spatial, net.embed(net.features(step)), pad, 0)
 
 
 class Heads(nn.Module):
@@ -100,7 +100,7 @@ class Heads(nn.Module):
         else:
             # As net.heads, reading only the current step's output.
             h = last_query(net.temporal, codes + net.pos, step_mask < 0.5, codes.shape[1] - 1)
-            z = torch.cat([h, net.norm(ego)], -1) if net.residual else h
+            z = torch.cat([h, net.features(ego)], -1) if net.residual else h
             mean, value = torch.tanh(net.actor(z)), net.critic(z).squeeze(-1)
         # Only a layer that keeps drones apart gets the neighbours (the graph reads only them).
         apart = getattr(self.brake, "separation", None) is not None
@@ -169,7 +169,8 @@ def load(checkpoint: str) -> tuple[DTPPO, dict]:
     a = ck["args"]
     layout = sim.task_layout(a["task"] or None)
     net = DTPPO(layout["token_width"], layout["tokens"], layout["history"], a["width"], a["heads"], a["layers"],
-                spatial=not a["no_spatial"], temporal=a["temporal"], residual=not a["no_residual"])
+                spatial=not a["no_spatial"], temporal=a["temporal"], residual=not a["no_residual"],
+                goal=bool(a.get("goal_features")))
     # Older checkpoints predate value normalisation: their critic is raw, i.e. (0, 1).
     missing = net.load_state_dict(ck["net"], strict=False).missing_keys
     assert set(missing) <= {"ret_mean", "ret_var"}, f"{checkpoint} lacks {missing}"
@@ -370,7 +371,10 @@ def architecture(a: dict, layout: dict) -> list:
         f"spatial_transformer = {str(not a['no_spatial']).lower()}",
         f'temporal = "{a["temporal"]}"',
         f"residual = {str(not a['no_residual']).lower()}",
-        f'embedding_note = "raw tokens are {layout["token_width"]} wide and are projected to width {a["width"]}, divisible by {a["heads"]} heads"',
+        f"goal_features = {str(bool(a.get('goal_features'))).lower()}",
+        f'embedding_note = "raw tokens are {layout["token_width"]} wide'
+        + (" (+ 4 goal features: the unit direction and log length of rel_pos)" if a.get("goal_features") else "")
+        + f' and are projected to width {a["width"]}, divisible by {a["heads"]} heads"',
     ]
 
 

@@ -10,6 +10,19 @@ from torch import nn
 
 # Fields of the ego token the dynamic predictor forecasts: rel_pos (2..5) and vel (5..8).
 PRED_SLICE = slice(2, 8)
+# rel_pos and dist of a token (the task contract's layout, checked by test_networks).
+REL_POS, DIST = slice(2, 5), 8
+# Features a network with goal features appends to each normalised token.
+GOAL_FEATURES = 4
+
+
+def goal_features(x: torch.Tensor) -> torch.Tensor:
+    """Raw tokens [..., D] -> [..., 4]: the direction of rel_pos (its unit vector, shrinking
+    inside 1 m) and the log of its length. Normalised by statistics over the whole arena
+    (std ~20 m), a goal 2 m away is ~0.1 from one 1 m away; these keep the last metres as
+    legible as the first (docs/task.md, "Arriving")."""
+    rel, dist = x[..., REL_POS], x[..., DIST: DIST + 1]
+    return torch.cat([rel / dist.clamp(min=1.0), (torch.log1p(dist.clamp(min=0.0)) - 2.5) / 1.5], -1)
 
 
 class Normaliser(nn.Module):
@@ -60,21 +73,24 @@ class DTPPO(nn.Module):
     width."""
 
     def __init__(self, token_width: int, tokens: int, history: int, width: int = 150, heads: int = 6,
-                 layers: int = 3, spatial: bool = True, temporal: str = "transformer", residual: bool = True):
+                 layers: int = 3, spatial: bool = True, temporal: str = "transformer", residual: bool = True,
+                 goal: bool = False):
         super().__init__()
         self.history, self.residual, self.temporal_kind, self.spatial_kind = history, residual, temporal, spatial
+        self.goal = goal
         self.norm = Normaliser(token_width)
+        feat = token_width + (GOAL_FEATURES if goal else 0)
         if spatial:
-            self.embed = nn.Linear(token_width, width)
+            self.embed = nn.Linear(feat, width)
             self.spatial = encoder(width, heads, layers)
         else:
-            self.flat = mlp(tokens * token_width, width, width)
+            self.flat = mlp(tokens * feat, width, width)
         if temporal == "transformer":
             self.pos = nn.Parameter(torch.randn(history, width) * 0.02)
             self.temporal = encoder(width, heads, layers)
         else:
             self.gru = nn.GRU(width, width, batch_first=True)
-        head_in = width + (token_width if residual else 0)
+        head_in = width + (feat if residual else 0)
         self.actor = mlp(head_in, width, 3)
         self.log_std = nn.Parameter(torch.full((3,), -0.5))
         self.critic = mlp(head_in, width, 1)
@@ -85,9 +101,14 @@ class DTPPO(nn.Module):
         self.register_buffer("ret_mean", torch.zeros(()))
         self.register_buffer("ret_var", torch.ones(()))
 
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """Raw tokens [..., D] -> what the network reads of each: normalised, and with goal
+        features appended where it has them."""
+        return torch.cat([self.norm(x), goal_features(x)], -1) if self.goal else self.norm(x)
+
     def encode_step(self, obs: torch.Tensor) -> torch.Tensor:
         """One step's tokens [B, T, D] (raw) -> spatial code [B, width]."""
-        x = self.norm(obs)
+        x = self.features(obs)
         if self.spatial_kind:
             # The ego slot is never masked: a padding step (all zeros) must still give a
             # finite code, or the softmax over no keys is NaN and poisons the window.
@@ -104,8 +125,29 @@ class DTPPO(nn.Module):
         else:
             _, h = self.gru(codes * step_mask.unsqueeze(-1))
             h = h[0]
-        z = torch.cat([h, self.norm(ego)], -1) if self.residual else h
+        z = torch.cat([h, self.features(ego)], -1) if self.residual else h
         return torch.tanh(self.actor(z)), self.critic(z).squeeze(-1), h
+
+    @torch.no_grad()
+    def widen_for_goal(self, state: dict) -> dict:
+        """A state dict of this network without goal features, with zero weights for them
+        appended: the widened network computes exactly what the old one did, and learns to
+        read the new inputs from there (a fine-tune that adds them)."""
+        state = dict(state)
+        firsts = ["embed.weight" if self.spatial_kind else "flat.0.weight"]
+        firsts += ["actor.0.weight", "critic.0.weight"] if self.residual else []
+        for k in firsts:
+            w, want = state[k], self.state_dict()[k]
+            if k == "flat.0.weight":
+                # Flattened tokens: each token's block of columns gains its own.
+                t = want.shape[1] // (self.norm.mean.shape[0] + GOAL_FEATURES)
+                w3 = w.reshape(w.shape[0], t, -1)
+                state[k] = torch.cat([w3, torch.zeros(w.shape[0], t, GOAL_FEATURES)], 2).reshape(want.shape)
+            else:
+                # The goal features come last: after the normalised token, and after the
+                # hidden state and the ego's features in the heads.
+                state[k] = torch.cat([w, torch.zeros(w.shape[0], want.shape[1] - w.shape[1])], 1)
+        return state
 
     def predict_next(self, hidden: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Forecast of the next normalised ego rel_pos and velocity."""

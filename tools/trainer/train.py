@@ -117,6 +117,10 @@ class Args:
     """ablation: 'gru' instead of the temporal transformer"""
     no_residual: bool = False
     """ablation: no residual link of the raw ego token into the heads"""
+    goal_features: bool = False
+    """DTPPO: append to each normalised token the direction and log-length of its rel_pos
+    (networks.goal_features), so the last metres to the goal stay legible; resuming a
+    checkpoint without them widens it with zero weights (same outputs at the start)"""
     seed: int = 1
     """seed of the environments and the networks"""
     threads: int = 0
@@ -143,6 +147,7 @@ class Args:
             variant += "" if not self.no_spatial else "-nospatial"
             variant += "" if self.temporal == "transformer" else f"-{self.temporal}"
             variant += "" if not self.no_residual else "-noresidual"
+            variant += "-goal" if self.goal_features else ""
             variant += f"-w{self.width}l{self.layers}"
         variant += f"-cp{self.contact_penalty:g}" if self.contact_penalty else ""
         variant += f"-pp{self.proximity_penalty:g}" if self.proximity_penalty else ""
@@ -265,7 +270,7 @@ def main(argv=None) -> dict:
     # --- network -----------------------------------------------------------------------
     if args.algo == "dtppo":
         net = DTPPO(D, TOK, L, args.width, args.heads, args.layers, spatial=not args.no_spatial,
-                    temporal=args.temporal, residual=not args.no_residual)
+                    temporal=args.temporal, residual=not args.no_residual, goal=args.goal_features)
     elif args.algo == "mappo":
         net = MAPPO(D, TOK, args.drones)
     else:
@@ -277,9 +282,13 @@ def main(argv=None) -> dict:
         ck = torch.load(args.resume, weights_only=False)
         # Checkpoints from before DTPPO normalised its values lack the return statistics;
         # they start at (0, 1), which is what that critic was trained against.
-        missing = net.load_state_dict(ck["net"], strict=False).missing_keys
+        widen = args.goal_features and not ck["args"].get("goal_features")
+        state = net.widen_for_goal(ck["net"]) if widen else ck["net"]
+        missing = net.load_state_dict(state, strict=False).missing_keys
         assert set(missing) <= {"ret_mean", "ret_var"}, f"checkpoint lacks {missing}"
-        opt.load_state_dict(ck["opt"])
+        # Adam's moments are per parameter shape: a widened network starts them afresh.
+        if not widen:
+            opt.load_state_dict(ck["opt"])
         # Adam's state carries the old run's learning rate; this run's --lr wins (a fine-tune
         # usually wants a smaller one than the stage it resumes).
         for group in opt.param_groups:
