@@ -86,8 +86,9 @@ class Encoder(nn.Module):
 class Heads(nn.Module):
     """DTPPO's per-window half: codes [B, L, W] (oldest first), step_mask [B, L], the
     current raw ego token [B, D] and neighbour tokens [B, n, D] -> action [B, 3], value [B].
-    Codes of masked steps are ignored (any finite value gives the same output); only the
-    braking layer reads the neighbours (the exporter drops the input when it does not)."""
+    Codes of masked steps are ignored (any finite value gives the same output); only a
+    braking layer with separation reads the neighbours (otherwise the file has no such
+    input)."""
 
     def __init__(self, net: DTPPO, brake=unbraked):
         super().__init__()

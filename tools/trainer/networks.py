@@ -10,7 +10,7 @@ from torch import nn
 
 # Fields of the ego token the dynamic predictor forecasts: rel_pos (2..5) and vel (5..8).
 PRED_SLICE = slice(2, 8)
-# rel_pos and dist of a token (the task contract's layout, checked by test_networks).
+# rel_pos and dist of a token (the task contract's layout, checked by test_goal_features).
 REL_POS, DIST = slice(2, 5), 8
 # Features a network with goal features appends to each normalised token.
 GOAL_FEATURES = 4
@@ -19,7 +19,7 @@ GOAL_FEATURES = 4
 def goal_features(x: torch.Tensor) -> torch.Tensor:
     """Raw tokens [..., D] -> [..., 4]: the direction of rel_pos (its unit vector, shrinking
     inside 1 m) and the log of its length. Normalised by statistics over the whole arena
-    (std ~20 m), a goal 2 m away is ~0.1 from one 1 m away; these keep the last metres as
+    (std ~21 m), a goal 2 m away is ~0.05 from one 1 m away; these keep the last metres as
     legible as the first (docs/task.md, "Arriving")."""
     rel, dist = x[..., REL_POS], x[..., DIST: DIST + 1]
     return torch.cat([rel / dist.clamp(min=1.0), (torch.log1p(dist.clamp(min=0.0)) - 2.5) / 1.5], -1)

@@ -265,6 +265,8 @@ def main(argv=None) -> dict:
     # far as the gradient is concerned).
     if args.brake_drones and not args.brake:
         raise SystemExit("--brake-drones: only with --brake")
+    if args.goal_features and args.algo != "dtppo":
+        raise SystemExit("--goal-features: only with --algo dtppo")
     brake = Brake(layout, separation=SEPARATION if args.brake_drones else None) if args.brake else (lambda a, step: a)
 
     # --- network -----------------------------------------------------------------------
@@ -282,6 +284,8 @@ def main(argv=None) -> dict:
         ck = torch.load(args.resume, weights_only=False)
         # Checkpoints from before DTPPO normalised its values lack the return statistics;
         # they start at (0, 1), which is what that critic was trained against.
+        if ck["args"].get("goal_features") and not args.goal_features:
+            raise SystemExit(f"--resume {args.resume}: trained with --goal-features; pass it again")
         widen = args.goal_features and not ck["args"].get("goal_features")
         state = net.widen_for_goal(ck["net"]) if widen else ck["net"]
         missing = net.load_state_dict(state, strict=False).missing_keys

@@ -64,6 +64,8 @@ def test_a_run_resumed_with_goal_features_trains_and_exports_them(tmp_path):
     first = train.main([*tiny, "--total-steps", "64"])
     second = train.main([*tiny, "--total-steps", "128", "--goal-features", "--resume", f"{first['run_dir']}/checkpoint.pt"])
     assert "dtppo-goal-" in second["run_dir"] and np.isfinite(second["losses/policy_loss"]), second
+    with pytest.raises(SystemExit, match="pass it again"):
+        train.main([*tiny, "--total-steps", "192", "--resume", f"{second['run_dir']}/checkpoint.pt"])
     out = tmp_path / "model"
     export.main([f"{second['run_dir']}/checkpoint.pt", str(out)])
     f = json.loads((out / "fixture.json").read_text())
