@@ -46,6 +46,18 @@ FLOOR, CEILING = 2.0, 20.0
 SEPARATION, LEAD = 1.5, 0.5
 
 
+def unbraked(action: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """The identity, for policies trained without the braking layer."""
+    return action
+
+
+def of_args(layout: dict, a: dict) -> Optional["Brake"]:
+    """The layer a run's arguments (`train.Args` as a dict) fly through, or None."""
+    if not a.get("brake"):
+        return None
+    return Brake(layout, separation=SEPARATION if a.get("brake_drones") else None)
+
+
 def field(layout: dict, name: str) -> slice:
     f = next(f for f in layout["fields"] if f["name"] == name)
     return slice(f["offset"], f["offset"] + f["len"])
@@ -94,7 +106,7 @@ class Brake(nn.Module):
         n = rel / dist.clamp(min=1e-3).unsqueeze(-1)
         allowed = 0.5 * (dist - self.separation) / h
         for j in range(neighbours.shape[1]):
-            excess = torch.where(near[:, j], torch.relu((v * n[:, j]).sum(-1) - allowed[:, j]), torch.zeros_like(dist[:, j]))
+            excess = torch.relu((v * n[:, j]).sum(-1) - allowed[:, j]) * near[:, j]
             v = v - excess.unsqueeze(-1) * n[:, j]
         return v
 

@@ -13,13 +13,14 @@ import torch
 
 import swarmpilot_sitl as sim
 
+from .brake import unbraked
 from .export import brake_of, load
 from .train import step_masks
 
 
 def evaluate(checkpoint: str, scenes, densities, episodes: int, drones: int = 8, seed: int = 1000) -> dict:
     net, ck = load(checkpoint)
-    brake = brake_of(ck) or (lambda a, step: a)
+    brake = brake_of(ck) or unbraked
     envs = min(episodes, 8)
     env = sim.VecEnv(scenes, densities, num_envs=envs, drones=drones, seed=seed)
     L = env.layout()["history"]

@@ -25,14 +25,10 @@ from torch import nn
 
 import swarmpilot_sitl as sim
 
-from .brake import SEPARATION, Brake
+from . import brake as braking
+from .brake import Brake, unbraked
 from .networks import DTPPO, MAPPO
 from .train import stages_of, step_masks
-
-
-def unbraked(action: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
-    """The identity, for policies trained without the braking layer."""
-    return action
 
 
 class Deployed(nn.Module):
@@ -159,9 +155,7 @@ def deployed(checkpoint: str) -> tuple[nn.Module, dict]:
 def brake_of(ck: dict) -> Optional[Brake]:
     """The braking layer a checkpoint was trained with, or None."""
     a = ck["args"]
-    if not a.get("brake"):
-        return None
-    return Brake(sim.task_layout(a["task"] or None), separation=SEPARATION if a.get("brake_drones") else None)
+    return braking.of_args(sim.task_layout(a["task"] or None), a)
 
 
 def load(checkpoint: str) -> tuple[DTPPO, dict]:
@@ -186,10 +180,10 @@ def record_inputs(layout: dict, batch: int, seed: int) -> tuple[np.ndarray, np.n
     braking layer's separation rule to act."""
     env = sim.VecEnv(["forest", "cluttered"], [25, 50], num_envs=2, drones=batch // 2, seed=seed)
     rng = np.random.default_rng(seed)
-    rel = next(f for f in layout["fields"] if f["name"] == "rel_pos")["offset"]
+    rel = braking.field(layout, "rel_pos")
     hist = [env.reset().copy()]
     for _ in range(layout["history"] + 5):
-        toward = hist[-1][:, 1, rel: rel + 3]
+        toward = hist[-1][:, 1, rel]
         toward = toward / np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-6)
         act = np.clip(0.6 * toward + rng.uniform(-0.6, 0.6, (env.num_agents, 3)), -1, 1)
         hist.append(env.step(act.astype(np.float32))[0].copy())
@@ -384,12 +378,10 @@ def brake_lines(a: dict) -> list:
     which tests/models.rs checks against the daemon's braking rule."""
     if not a.get("brake"):
         return []
-    from . import brake
-
-    return ["", "[brake]", f"keep = {brake.KEEP}", f"accel = {brake.ACCEL}", f"reaction = {brake.REACTION}",
-            f"response = {brake.RESPONSE}", f"horizon = {brake.HORIZON}", f"floor = {brake.FLOOR}",
-            f"ceiling = {brake.CEILING}",
-            *([f"separation = {brake.SEPARATION}", f"lead = {brake.LEAD}"] if a.get("brake_drones") else []),
+    return ["", "[brake]", f"keep = {braking.KEEP}", f"accel = {braking.ACCEL}", f"reaction = {braking.REACTION}",
+            f"response = {braking.RESPONSE}", f"horizon = {braking.HORIZON}", f"floor = {braking.FLOOR}",
+            f"ceiling = {braking.CEILING}",
+            *([f"separation = {braking.SEPARATION}", f"lead = {braking.LEAD}"] if a.get("brake_drones") else []),
             'note = "the action passes the braking layer (tools/trainer/brake.py) inside the graph: toward each range ray\'s echo, '
             'and the floor and ceiling of the altitude band, the approach speed is capped by the daemon\'s braking rule'
             + ('; toward each neighbour token, by its separation rule' if a.get("brake_drones") else '')

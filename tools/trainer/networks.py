@@ -136,8 +136,9 @@ class DTPPO(nn.Module):
         state = dict(state)
         firsts = ["embed.weight" if self.spatial_kind else "flat.0.weight"]
         firsts += ["actor.0.weight", "critic.0.weight"] if self.residual else []
+        mine = self.state_dict()
         for k in firsts:
-            w, want = state[k], self.state_dict()[k]
+            w, want = state[k], mine[k]
             if k == "flat.0.weight":
                 # Flattened tokens: each token's block of columns gains its own.
                 t = want.shape[1] // (self.norm.mean.shape[0] + GOAL_FEATURES)

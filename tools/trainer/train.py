@@ -32,7 +32,7 @@ from torch import nn
 
 import swarmpilot_sitl as sim
 
-from .brake import SEPARATION, Brake
+from . import brake as braking
 from .networks import DTPPO, MAPPO, PRED_SLICE, gaussian_entropy, gaussian_logprob
 
 
@@ -267,7 +267,7 @@ def main(argv=None) -> dict:
         raise SystemExit("--brake-drones: only with --brake")
     if args.goal_features and args.algo != "dtppo":
         raise SystemExit("--goal-features: only with --algo dtppo")
-    brake = Brake(layout, separation=SEPARATION if args.brake_drones else None) if args.brake else (lambda a, step: a)
+    brake = braking.of_args(layout, dataclasses.asdict(args)) or braking.unbraked
 
     # --- network -----------------------------------------------------------------------
     if args.algo == "dtppo":
