@@ -104,11 +104,15 @@ class Brake(nn.Module):
         near = (neighbours[..., self.valid][..., 0] > 0.5) & (dist > 1e-3) \
             & (dist <= self.separation + 2.0 * self.vmax_h * h)
         n = rel / dist.clamp(min=1e-3).unsqueeze(-1)
-        allowed = 0.5 * (dist - self.separation) / h
-        for j in range(neighbours.shape[1]):
-            excess = torch.relu((v * n[:, j]).sum(-1) - allowed[:, j]) * near[:, j]
-            v = v - excess.unsqueeze(-1) * n[:, j]
-        return v
+        # A neighbour out of reach allows any speed toward it: the same as masking its
+        # correction, one node fewer per neighbour in the exported graph.
+        allowed = torch.where(near, 0.5 * (dist - self.separation) / h, torch.full_like(dist, 1e9))
+        # One neighbour after another (each correction sees the last), on slices cut once
+        # (a graph node per slice costs a runtime as much as the arithmetic here).
+        v = v.unsqueeze(1)
+        for nj, tj, aj in zip(n.split(1, 1), n.transpose(1, 2).split(1, 2), allowed.unsqueeze(1).split(1, 2)):
+            v = v - torch.relu(v @ tj - aj) * nj
+        return v[:, 0]
 
     def forward(self, action: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
         a, ego = action.clamp(-1.0, 1.0), step[:, 0]
@@ -124,10 +128,11 @@ class Brake(nn.Module):
         # once (a few graph nodes instead of a dozen per ray, which tract runs per tick).
         allowed = self.allowed(ranges - self.keep, v_now @ self.dirs.T)
         # Then one ray after another, like the shield's surfaces: each removes only the
-        # approach toward its own echo that exceeds what it allows.
-        for k in range(self.dirs.shape[0]):
+        # approach toward its own echo that exceeds what it allows (columns cut once: a ray
+        # is five graph nodes).
+        for k, ak in enumerate(allowed.split(1, 1)):
             d = self.dirs[k]
-            v = v - torch.relu(v @ d - allowed[:, k]).unsqueeze(-1) * d
+            v = v - torch.relu(v @ d.unsqueeze(1) - ak) * d
         # NED: z is down. Toward the ceiling is -z, toward the floor +z.
         vz_now, alt = ego[:, self.vel][:, 2], ego[:, self.alt][:, 0]
         vz = vz + torch.relu(-vz - self.allowed(CEILING - alt - self.keep, -vz_now))

@@ -14,6 +14,7 @@ tract test replays (tolerance 1e-4).
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -46,20 +47,40 @@ class Deployed(nn.Module):
         return self.brake(mean, obs[:, -1]), value * self.net.ret_var.sqrt() + self.net.ret_mean
 
 
+def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+    """`mha(q, x, x, key_padding_mask=pad)[0]` written out with the sequence lengths as
+    constants: PyTorch's own export of multi-head attention computes every reshape from
+    traced shapes, which adds hundreds of small nodes that a runtime pays for each tick.
+    q [B, Sq, E], x [B, S, E], pad [B, S] (True = ignored) -> [B, Sq, E]; same numbers."""
+    e, h = mha.embed_dim, mha.num_heads
+    # Constants in the trace: the lengths are the model's (1 + n tokens, L steps, one query).
+    hd, sq, s = e // h, int(q.shape[1]), int(x.shape[1])
+    w, b = mha.in_proj_weight, mha.in_proj_bias
+    qh = nn.functional.linear(q, w[:e], b[:e]).reshape(-1, sq, h, hd).transpose(1, 2)
+    kh = nn.functional.linear(x, w[e: 2 * e], b[e: 2 * e]).reshape(-1, s, h, hd).permute(0, 2, 3, 1)
+    vh = nn.functional.linear(x, w[2 * e:], b[2 * e:]).reshape(-1, s, h, hd).transpose(1, 2)
+    scores = torch.matmul(qh * (1.0 / math.sqrt(hd)), kh)
+    scores = scores.masked_fill(pad.reshape(-1, 1, 1, s), float("-inf"))
+    out = torch.matmul(torch.softmax(scores, -1), vh).transpose(1, 2).reshape(-1, sq, e)
+    return mha.out_proj(out)
+
+
+def encoder_layer(layer: nn.TransformerEncoderLayer, q: torch.Tensor, x: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+    """One post-norm encoder layer's output at the queries q, attending over x."""
+    h = layer.norm1(q + attend(layer.self_attn, q, x, pad))
+    return layer.norm2(h + layer.linear2(layer.activation(layer.linear1(h))))
+
+
 def last_query(enc: nn.TransformerEncoder, x: torch.Tensor, pad: torch.Tensor, at: int) -> torch.Tensor:
     """`enc(x)[:, at]` without computing the other positions' outputs in the last layer:
     every layer but the last runs in full (later layers attend to all positions), the last
     only for the query at `at`. The same numbers as the full encoder, a fraction of its
-    last layer's cost."""
+    last layer's cost, and written with `attend` so the exported graph stays small."""
     layers = list(enc.layers)
+    assert all(not layer.norm_first for layer in layers) and enc.norm is None, "post-norm layers without a final norm"
     for layer in layers[:-1]:
-        x = layer(x, src_key_padding_mask=pad)
-    last = layers[-1]
-    assert not last.norm_first and enc.norm is None, "post-norm layers without a final norm"
-    q = x[:, at: at + 1]
-    h = last.norm1(q + last.self_attn(q, x, x, key_padding_mask=pad, need_weights=False)[0])
-    h = last.norm2(h + last.linear2(last.activation(last.linear1(h))))
-    return h[:, 0]
+        x = encoder_layer(layer, x, x, pad)
+    return encoder_layer(layers[-1], x[:, at: at + 1], x, pad)[:, 0]
 
 
 class Encoder(nn.Module):
