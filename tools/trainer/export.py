@@ -17,6 +17,7 @@ import json
 import math
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 from typing import Optional
 
@@ -53,8 +54,11 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
     traced shapes, which adds hundreds of small nodes that a runtime pays for each tick.
     q [B, Sq, E], x [B, S, E], pad [B, S] (True = ignored) -> [B, Sq, E]; same numbers."""
     e, h = mha.embed_dim, mha.num_heads
-    # Constants in the trace: the lengths are the model's (1 + n tokens, L steps, one query).
-    hd, sq, s = e // h, int(q.shape[1]), int(x.shape[1])
+    # Constants in the trace, on purpose: the lengths are the model's (1 + n tokens, L
+    # steps, one query), so the tracer's warning about it says nothing here.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        hd, sq, s = e // h, int(q.shape[1]), int(x.shape[1])
     w, b = mha.in_proj_weight, mha.in_proj_bias
     qh = nn.functional.linear(q, w[:e], b[:e]).reshape(-1, sq, h, hd).transpose(1, 2)
     kh = nn.functional.linear(x, w[e: 2 * e], b[e: 2 * e]).reshape(-1, s, h, hd).permute(0, 2, 3, 1)
