@@ -54,6 +54,7 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
     traced shapes, which adds hundreds of small nodes that a runtime pays for each tick.
     q [B, Sq, E], x [B, S, E], pad [B, S] (True = ignored) -> [B, Sq, E]; same numbers."""
     e, h = mha.embed_dim, mha.num_heads
+    assert mha.batch_first and mha._qkv_same_embed_dim and mha.in_proj_bias is not None, "networks.encoder's attention"
     # Constants in the trace, on purpose: the lengths are the model's (1 + n tokens, L
     # steps, one query), so the tracer's warning about it says nothing here.
     with warnings.catch_warnings():
