@@ -10,7 +10,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
-use swarmpilot_sitl::task::{TASK_VERSION, TaskConfig};
+use swarmpilot_sitl::task::{RUNS_VERSIONS, TASK_VERSION, TaskConfig};
 use tract_onnx::prelude::*;
 
 /// Why a model folder cannot be used.
@@ -160,12 +160,19 @@ impl Policy {
     fn load_with(dir: &Path, batch: usize, split: bool) -> Result<Self, PolicyError> {
         let card = ModelCard::read(dir)?;
         let card_path = dir.join("model.toml");
-        if card.task_version != TASK_VERSION {
+        if !RUNS_VERSIONS.contains(&card.task_version) {
             return Err(PolicyError::Version {
                 path: card_path,
                 card: card.task_version,
                 code: TASK_VERSION,
             });
+        }
+        if card.task_version != TASK_VERSION {
+            tracing::warn!(
+                "{}: trained on task contract v{}, run on v{TASK_VERSION} (same layout; see docs/task.md)",
+                card_path.display(),
+                card.task_version
+            );
         }
         let task = TaskConfig::default();
         let expect = [

@@ -56,7 +56,7 @@ fn sim_reports_metrics_and_json_and_is_deterministic() {
         8,
         "2 episodes x 4 drones"
     );
-    assert_eq!(report["task_version"], 1);
+    assert_eq!(report["task_version"], 2);
     let success = report["summary"]["success_rate"]["mean"].as_f64().unwrap();
     assert!(
         success > 0.5,
@@ -136,7 +136,7 @@ fn bad_inputs_fail_with_a_clear_message() {
 fn task_prints_the_contract() {
     let o = swarmpilot(&["task", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(v["task_version"], 1);
+    assert_eq!(v["task_version"], 2);
     assert_eq!(v["token_width"], 31);
     assert_eq!(v["tokens"], 5);
     assert_eq!(v["history"], 20);

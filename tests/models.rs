@@ -101,7 +101,7 @@ fn a_card_for_another_contract_version_is_refused_clearly() {
             e,
             PolicyError::Version {
                 card: 999,
-                code: 1,
+                code: 2,
                 ..
             }
         ),
@@ -109,9 +109,20 @@ fn a_card_for_another_contract_version_is_refused_clearly() {
     );
     assert!(
         e.to_string()
-            .contains("trained on task contract v999, this build speaks v1"),
+            .contains("trained on task contract v999, this build speaks v2"),
         "{e}"
     );
+    // v1 has v2's layout: its models run (the fixture's card says v1), v0 never existed.
+    assert!(card.contains("task_version = 1\n"));
+    std::fs::write(
+        dir.join("model.toml"),
+        card.replace("task_version = 1", "task_version = 0"),
+    )
+    .unwrap();
+    assert!(matches!(
+        Policy::load(&dir, 8).unwrap_err(),
+        PolicyError::Version { card: 0, .. }
+    ));
     std::fs::write(
         dir.join("model.toml"),
         card.replace("obs_shape = [-1, 20, 5, 31]", "obs_shape = [-1, 10, 5, 31]"),

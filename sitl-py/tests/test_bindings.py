@@ -13,7 +13,7 @@ def make(**kw):
 
 def test_contract_version_and_layout():
     lay = sim.task_layout()
-    assert lay["task_version"] == sim.TASK_VERSION == 1
+    assert lay["task_version"] == sim.TASK_VERSION == 2
     assert (lay["tokens"], lay["token_width"], lay["history"]) == (5, 31, 20)
     end = 0
     for f in lay["fields"]:

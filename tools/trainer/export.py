@@ -30,7 +30,7 @@ import swarmpilot_sitl as sim
 from . import brake as braking
 from .brake import Brake, unbraked
 from .networks import DTPPO, MAPPO
-from .train import stages_of, step_masks
+from .train import stage_version, stages_of, step_masks
 
 
 class Deployed(nn.Module):
@@ -303,7 +303,8 @@ def card_evaluation(report: dict, model_dir: str | None = None) -> dict:
              "drone_collision_rate": mean(c, "drone_collision_rate", 3),
              "transfer_reward": mean(c, "episode_return", 2), "collision_penalty": mean(c, "collision_penalty", 2),
              "free_space": mean(c, "free_space", 2)} for c in cells]
-    return {"command": command, "rows": [{k: v for k, v in r.items() if v is not None} for r in rows]}
+    return {"command": command, "task_version": report["task_version"],
+            "rows": [{k: v for k, v in r.items() if v is not None} for r in rows]}
 
 
 def evaluation_lines(ev: dict, model_dir: str | None = None) -> list:
@@ -312,6 +313,9 @@ def evaluation_lines(ev: dict, model_dir: str | None = None) -> list:
     if "cells" in ev:
         ev = card_evaluation(ev, model_dir)
     lines = ["", "[evaluation]", f"command = {json.dumps(ev.get('command', ''))}"]
+    if "task_version" in ev:
+        # The contract it was evaluated on, which may be newer than the one it was trained on.
+        lines.append(f"task_version = {ev['task_version']}")
     for row in ev.get("rows", []):
         lines.append("[[evaluation.rows]]")
         lines += [f"{k} = {json.dumps(v)}" for k, v in row.items()]
@@ -328,7 +332,8 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         "# Model card: written by tools/trainer/export.py",
         f'name = "{out.name}"',
         f'algo = "{a["algo"]}"',
-        f"task_version = {layout['task_version']}",
+        # The contract it was last trained on (a v1 model runs on v2: policy.rs RUNS_VERSIONS).
+        f"task_version = {stage_version(stages[-1])}",
         f'commit = "{commit}"',
         f"trained_agent_steps = {ck['global_step']}",
         f"iterations = {ck['iteration']}",
@@ -420,7 +425,8 @@ def stage_lines(stages: list) -> list:
     out = []
     for st in stages:
         out += ["[[training.stages]]", f"command = {json.dumps(st['command'])}",
-                f"from_agent_steps = {st['from']}", f"to_agent_steps = {st['to']}"]
+                f"from_agent_steps = {st['from']}", f"to_agent_steps = {st['to']}",
+                f"task_version = {stage_version(st)}"]
     return out
 
 

@@ -508,7 +508,7 @@ def main(argv=None) -> dict:
         if (it + 1) % args.checkpoint_every == 0 or it + 1 == iterations:
             torch.save({"net": net.state_dict(), "actor_opt": actor_opt.state_dict(), "critic_opt": critic_opt.state_dict(),
                         "iteration": it + 1, "global_step": global_step, "updates": updates,
-                        "args": dataclasses.asdict(args)}, run / "checkpoint.pt")
+                        "args": dataclasses.asdict(args), "task_version": sim.TASK_VERSION}, run / "checkpoint.pt")
     if bar:
         bar.close()
     log.close()

@@ -214,7 +214,13 @@ def stages_of(ck: dict) -> list:
             before = stages_of(prev)
     script = "offpolicy" if a.get("algo") in ("maddpg", "mardpg") else "train"
     start = before[-1]["to"] if before else 0
-    return [*before, {"command": command_of(a, script), "flags": stage_key(a), "from": start, "to": ck["global_step"]}]
+    return [*before, {"command": command_of(a, script), "flags": stage_key(a), "from": start, "to": ck["global_step"],
+                      "task_version": ck.get("task_version", 1)}]
+
+
+def stage_version(stage: dict) -> int:
+    """The task contract a stage trained on (stages recorded before v2 did not say: v1)."""
+    return stage.get("task_version", 1)
 
 
 def stage_key(a: dict) -> str:
@@ -467,11 +473,13 @@ def main(argv=None) -> dict:
             bar.set_postfix(sps=f"{A * T / (time.time() - t_iter):.0f}", ret=f"{ret:.1f}", succ=f"{succ:.2f}")
             bar.update(1)
         if (it + 1) % args.checkpoint_every == 0 or it + 1 == iterations:
-            # Resuming with the same flags continues the last stage; other flags start one.
-            if stages and stages[-1]["flags"] == key:
+            # Resuming with the same flags on the same task contract continues the last stage;
+            # other flags, or a newer contract, start one.
+            if stages and stages[-1]["flags"] == key and stage_version(stages[-1]) == sim.TASK_VERSION:
                 done = [*stages[:-1], {**stages[-1], "command": command, "to": global_step}]
             else:
-                done = [*stages, {"command": command, "flags": key, "from": first_step, "to": global_step}]
+                done = [*stages, {"command": command, "flags": key, "from": first_step, "to": global_step,
+                                  "task_version": sim.TASK_VERSION}]
             torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "iteration": it + 1,
                         "global_step": global_step, "args": dataclasses.asdict(args), "stages": done},
                        run / "checkpoint.pt")

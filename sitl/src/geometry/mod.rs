@@ -15,5 +15,5 @@ mod world;
 pub use arena::Arena;
 pub use grid::Grid;
 pub use obstacle::{Obstacle, Proximity};
-pub use sensor::RangeSensor;
+pub use sensor::{DEFAULT_BAND, RangeSensor};
 pub use world::World;

@@ -1,4 +1,5 @@
-//! The horizontal range sensor: K rays over 360 degrees at the drone's altitude.
+//! The horizontal range sensor: K rays over 360 degrees at the drone's altitude, echoing
+//! whatever the airframe would meet flying level.
 
 use serde::{Deserialize, Serialize};
 
@@ -6,6 +7,11 @@ use serde::{Deserialize, Serialize};
 ///
 /// Ray `k` points `k * 360 / K` degrees clockwise from north (towards east), in the world frame:
 /// the observation is heading-free, so the ring does not turn with the drone's yaw.
+///
+/// A ray echoes every obstacle whose top rises above `band` metres below the drone (task
+/// contract v2). A ray drawn at the drone's centre alone (v1) missed a tree top a few
+/// decimetres below, which the airframe still hits flying level: most of a braked policy's
+/// contacts in forest were such tops (models/dtppo/README.md).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(from = "SensorSpec", into = "SensorSpec")]
 pub struct RangeSensor {
@@ -13,6 +19,8 @@ pub struct RangeSensor {
     max_range: f32,
     /// Whether the arena's walls return echoes (they are real walls in our scenes).
     walls: bool,
+    /// How far below the drone's centre an obstacle's top still echoes (m).
+    band: f32,
     dirs: Vec<(f32, f32)>,
     /// The same directions as separate north and east arrays, for vectorised loops.
     dx: Vec<f32>,
@@ -24,11 +32,21 @@ struct SensorSpec {
     rays: usize,
     max_range: f32,
     walls: bool,
+    #[serde(default = "default_band")]
+    band: f32,
+}
+
+/// The airframe's radius (0.3 m) and the obstacle margin (0.6 m) of the braking rule: a
+/// top is kept as far below as a side is kept away.
+pub const DEFAULT_BAND: f32 = 0.9;
+
+fn default_band() -> f32 {
+    DEFAULT_BAND
 }
 
 impl From<SensorSpec> for RangeSensor {
     fn from(s: SensorSpec) -> Self {
-        Self::new(s.rays, s.max_range, s.walls)
+        Self::new(s.rays, s.max_range, s.walls).with_band(s.band)
     }
 }
 
@@ -38,6 +56,7 @@ impl From<RangeSensor> for SensorSpec {
             rays: s.rays,
             max_range: s.max_range,
             walls: s.walls,
+            band: s.band,
         }
     }
 }
@@ -49,7 +68,7 @@ impl Default for RangeSensor {
 }
 
 impl RangeSensor {
-    /// `rays` evenly spaced rays reaching `max_range` metres.
+    /// `rays` evenly spaced rays reaching `max_range` metres, with the default band.
     pub fn new(rays: usize, max_range: f32, walls: bool) -> Self {
         let rays = rays.max(1);
         let dirs = (0..rays)
@@ -64,10 +83,22 @@ impl RangeSensor {
             rays,
             max_range,
             walls,
+            band: DEFAULT_BAND,
             dirs,
             dx,
             dy,
         }
+    }
+
+    /// The same sensor with tops echoing down to `band` metres below the drone.
+    pub fn with_band(mut self, band: f32) -> Self {
+        self.band = band;
+        self
+    }
+
+    /// How far below the drone an obstacle's top still echoes (m).
+    pub fn band(&self) -> f32 {
+        self.band
     }
 
     /// Number of rays K.

@@ -90,6 +90,8 @@ impl World {
         } else {
             out.fill(r);
         }
+        // The lowest top that still echoes: anything rising above it is in the airframe's way.
+        let alt = alt - sensor.band();
         if alt > self.max_height {
             return;
         }
@@ -291,7 +293,9 @@ mod tests {
                     r.random_range(0.0..100.0),
                     -r.random_range(2.0..20.0),
                 );
-                if w.sphere_intersects(p, 0.01) {
+                // The rays see what a ray `band` lower would: the obstacles are prisms.
+                let low = p + Vec3::new(0.0, 0.0, sensor.band());
+                if w.sphere_intersects(p, 0.01) || w.sphere_intersects(low, 0.01) {
                     continue;
                 }
                 w.scan(&sensor, p, &mut out);
@@ -301,14 +305,14 @@ mod tests {
                     let brute = w
                         .obstacles()
                         .iter()
-                        .filter_map(|o| o.horizontal_hit(p.x, p.y, -p.z, dx, dy, 12.0))
+                        .filter_map(|o| o.horizontal_hit(low.x, low.y, -low.z, dx, dy, 12.0))
                         .fold(12.0f32, f32::min);
                     assert!(
                         (got - brute).abs() < 1e-5,
                         "seed {seed} p {p:?} ray {k}: fast {got} brute {brute}"
                     );
                     let want = w
-                        .cast_ray(p, Vec3::new(dx, dy, 0.0), 12.0)
+                        .cast_ray(low, Vec3::new(dx, dy, 0.0), 12.0)
                         .map_or(12.0, |h| h.1);
                     // parry casts rays on cylinders by GJK, which stops a fraction of a
                     // millimetre off the surface: at grazing incidence that is millimetres
@@ -362,6 +366,38 @@ mod tests {
                     "clearance fast {clear} parry {want}"
                 );
             }
+        }
+    }
+
+    /// A top within the band below the drone echoes like a trunk; one deeper does not, and
+    /// neither does anything with a band of zero (contract v1's rays).
+    #[test]
+    fn tops_within_the_band_below_echo() {
+        let tree = |height| Obstacle::Cylinder {
+            x: 55.0,
+            y: 50.0,
+            radius: 1.0,
+            height,
+        };
+        let s = RangeSensor::new(4, 10.0, false);
+        assert_eq!(s.band(), super::super::DEFAULT_BAND);
+        let at = Vec3::new(50.0, 50.0, -10.0);
+        let mut out = [0.0; 4];
+        for (height, band, echo) in [
+            (10.5, 0.9, true),
+            (9.5, 0.9, true),
+            (9.0, 0.9, false),
+            (9.5, 0.0, false),
+            (10.1, 0.0, true),
+        ] {
+            let w = World::new(Arena::default(), vec![tree(height)]);
+            w.scan(&s.clone().with_band(band), at, &mut out);
+            // Ray 0 points north, 4 m to the trunk's face.
+            let want = if echo { 4.0 } else { 10.0 };
+            assert!(
+                (out[0] - want).abs() < 1e-4,
+                "top {height} m, band {band}: {out:?}"
+            );
         }
     }
 

@@ -133,7 +133,7 @@ impl TokenLayout {
                 offset: Self::RANGES,
                 len: self.rays,
                 unit: "m",
-                doc: "ego only: range ray k at k*360/K deg clockwise from north, capped at max_range; 0 for neighbours",
+                doc: "ego only: range ray k at k*360/K deg clockwise from north to anything whose top rises above sensor.band below the drone, capped at max_range; 0 for neighbours",
             },
         ]
     }

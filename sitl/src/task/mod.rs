@@ -27,9 +27,16 @@ use serde::{Deserialize, Serialize};
 use crate::dynamics::ParamRanges;
 use crate::geometry::RangeSensor;
 
-/// Version of the task contract. Bump on any change to the observation layout, the action
-/// mapping, the reward or the step timing.
-pub const TASK_VERSION: u32 = 1;
+/// Version of the task contract. Bump on any change to the observation layout or what it
+/// reads, the action mapping, the reward or the step timing.
+///
+/// v2: the range rays echo obstacle tops down to the sensor's band below the drone.
+pub const TASK_VERSION: u32 = 2;
+
+/// Contract versions whose models this build runs. v2 changed what the rays see, not the
+/// layout: a v1 model reads v2 observations (it is shown tops it was blind to, as it is
+/// shown trunks), so its card is accepted, with a warning that it was not trained on them.
+pub const RUNS_VERSIONS: [u32; 2] = [1, 2];
 
 /// What happens when a drone touches an obstacle, the arena boundary or another drone.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -136,6 +143,10 @@ impl TaskConfig {
             if !(v.is_finite() && v > 0.0) {
                 return Err((name, format!("must be a positive number, got {v}")));
             }
+        }
+        let band = self.sensor.band();
+        if !(band.is_finite() && band >= 0.0) {
+            return Err(("sensor.band", format!("must be a number >= 0, got {band}")));
         }
         if self.history == 0 {
             return Err(("history", "must be at least 1".into()));

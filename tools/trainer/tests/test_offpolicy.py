@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import swarmpilot_sitl as sim
 
 from tools.trainer import export, offpolicy, replay, train
 
@@ -154,7 +155,7 @@ def test_soft_update_moves_targets_exactly_tau_toward_online():
                 assert torch.equal(p, p1), "the online network does not move"
 
 
-def check_model_folder(out: Path, algo: str, script: str):
+def check_model_folder(out: Path, algo: str, script: str, version: int = sim.TASK_VERSION):
     import onnxruntime as ort
 
     f = json.loads((out / "fixture.json").read_text())
@@ -173,7 +174,7 @@ def check_model_folder(out: Path, algo: str, script: str):
     noisy = obs + np.random.default_rng(0).normal(size=obs.shape).astype(np.float32) * (mask[..., None, None] < 0.5)
     assert np.abs(sess.run(None, {"obs": noisy, "step_mask": mask})[0] - action).max() < 1e-5
     card = (out / "model.toml").read_text()
-    assert f'algo = "{algo}"' in card and "task_version = 1\n" in card
+    assert f'algo = "{algo}"' in card and f"task_version = {version}\n" in card
     assert "obs_shape = [-1, 20, 5, 31]" in card and 'outputs = ["action", "value"]' in card
     assert f'command = "python -m tools.trainer.{script}' in card
     return value
@@ -196,5 +197,6 @@ def test_export_round_trip_matches_onnxruntime(tmp_path, algo):
 @pytest.mark.parametrize("name", ["tiny-maddpg", "tiny-mardpg"])
 def test_committed_fixture_models_replay_in_onnxruntime(name):
     out = ROOT / "tests" / "fixtures" / "models" / name
-    check_model_folder(out, name.split("-")[1], "offpolicy")
+    # Trained before contract v2 (the rays' band), whose builds still run v1 models.
+    check_model_folder(out, name.split("-")[1], "offpolicy", version=1)
     assert sum(p.stat().st_size for p in out.iterdir()) < 200_000

@@ -222,6 +222,40 @@ def test_a_fine_tune_with_other_flags_is_a_second_stage_in_the_card(tmp_path):
     assert [s["to_agent_steps"] for s in card["training"]["stages"]] == [256, 384]
 
 
+def test_a_resume_on_a_newer_task_contract_is_a_stage_of_its_own(tmp_path):
+    """The same flags on another contract (v1's rays were blind to tops below the drone) are
+    not the same training: the resumed run starts a stage, and the card's `task_version` is
+    the contract the model was last trained on."""
+    import tomllib
+
+    import swarmpilot_sitl as sim
+    import torch
+
+    from tools.trainer import export
+
+    common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
+              "--checkpoint-every", "1", *TINY]
+    first = train.main([*common, "--run-dir", str(tmp_path / "a"), "--total-steps", "128"])
+    ck_path = Path(first["run_dir"]) / "checkpoint.pt"
+    ck = torch.load(ck_path, weights_only=False)
+    assert [s["task_version"] for s in ck["stages"]] == [sim.TASK_VERSION]
+    # As a checkpoint trained before v2 recorded it: no version is v1.
+    del ck["stages"][0]["task_version"]
+    torch.save(ck, ck_path)
+    for stages, version in ((ck, 1), (None, sim.TASK_VERSION)):
+        if stages is None:
+            tuned = train.main([*common, "--run-dir", str(tmp_path / "b"), "--total-steps", "256",
+                                "--resume", str(ck_path)])
+            stages = torch.load(f"{tuned['run_dir']}/checkpoint.pt", weights_only=False)
+            assert [(s["from"], s["to"]) for s in stages["stages"]] == [(0, 128), (128, 256)]
+            assert stages["stages"][0]["flags"] == stages["stages"][1]["flags"], "the same flags"
+        out = tmp_path / f"card{version}"
+        out.mkdir()
+        export.write_card(out, stages, sim_layout(), (1, 20, 5, 31))
+        card = tomllib.loads((out / "model.toml").read_text())
+        assert card["task_version"] == version
+
+
 def sim_layout():
     import swarmpilot_sitl as sim
 
@@ -252,7 +286,7 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path):
     assert np.abs(a3 - action[:3]).max() < 1e-5
     # The Rust side parses the card (tests/models.rs); here check what it will read.
     card = (out / "model.toml").read_text()
-    assert "task_version = 1\n" in card and "obs_shape = [-1, 20, 5, 31]" in card
+    assert "task_version = 2\n" in card and "obs_shape = [-1, 20, 5, 31]" in card
     assert 'command = "python -m tools.trainer.train' in card
     # The split halves give the same answer: encode every real step once, then the heads.
     enc = ort.InferenceSession(str(out / "encoder.onnx"))
