@@ -380,7 +380,7 @@ mod tests {
             height,
         };
         let s = RangeSensor::new(4, 10.0, false);
-        assert_eq!(s.band(), super::super::DEFAULT_BAND);
+        assert_eq!(s.band(), crate::geometry::DEFAULT_BAND);
         let at = Vec3::new(50.0, 50.0, -10.0);
         let mut out = [0.0; 4];
         for (height, band, echo) in [

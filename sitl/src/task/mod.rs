@@ -37,6 +37,8 @@ pub const TASK_VERSION: u32 = 2;
 /// layout: a v1 model reads v2 observations (it is shown tops it was blind to, as it is
 /// shown trunks), so its card is accepted, with a warning that it was not trained on them.
 pub const RUNS_VERSIONS: [u32; 2] = [1, 2];
+// The newest version it runs is the one it speaks: bumping one without the other fails here.
+const _: () = assert!(RUNS_VERSIONS[RUNS_VERSIONS.len() - 1] == TASK_VERSION);
 
 /// What happens when a drone touches an obstacle, the arena boundary or another drone.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

@@ -242,18 +242,19 @@ def test_a_resume_on_a_newer_task_contract_is_a_stage_of_its_own(tmp_path):
     # As a checkpoint trained before v2 recorded it: no version is v1.
     del ck["stages"][0]["task_version"]
     torch.save(ck, ck_path)
-    for stages, version in ((ck, 1), (None, sim.TASK_VERSION)):
-        if stages is None:
-            tuned = train.main([*common, "--run-dir", str(tmp_path / "b"), "--total-steps", "256",
-                                "--resume", str(ck_path)])
-            stages = torch.load(f"{tuned['run_dir']}/checkpoint.pt", weights_only=False)
-            assert [(s["from"], s["to"]) for s in stages["stages"]] == [(0, 128), (128, 256)]
-            assert stages["stages"][0]["flags"] == stages["stages"][1]["flags"], "the same flags"
-        out = tmp_path / f"card{version}"
+    tuned = train.main([*common, "--run-dir", str(tmp_path / "b"), "--total-steps", "256", "--resume", str(ck_path)])
+    ck2 = torch.load(f"{tuned['run_dir']}/checkpoint.pt", weights_only=False)
+    assert [(s["from"], s["to"]) for s in ck2["stages"]] == [(0, 128), (128, 256)]
+    assert ck2["stages"][0]["flags"] == ck2["stages"][1]["flags"], "the same flags"
+
+    def card_version(c: dict, name: str) -> int:
+        out = tmp_path / name
         out.mkdir()
-        export.write_card(out, stages, sim_layout(), (1, 20, 5, 31))
-        card = tomllib.loads((out / "model.toml").read_text())
-        assert card["task_version"] == version
+        export.write_card(out, c, sim_layout(), (1, 20, 5, 31))
+        return tomllib.loads((out / "model.toml").read_text())["task_version"]
+
+    assert card_version(ck, "v1") == 1
+    assert card_version(ck2, "v2") == sim.TASK_VERSION
 
 
 def sim_layout():
