@@ -11,26 +11,42 @@ use crate::policy::Policy;
 /// `swarmpilot bench-policy` flags.
 #[derive(Debug, Args)]
 pub struct BenchArgs {
-    /// Model folder (model.toml + model.onnx).
-    #[arg(long)]
-    pub model: PathBuf,
+    /// Model folder (model.toml + model.onnx); several are timed tick by tick in turn, so
+    /// that a noisy machine slows them alike and their ratios hold.
+    #[arg(long, required = true)]
+    pub model: Vec<PathBuf>,
     /// Drones per tick (the batch).
     #[arg(long, default_value_t = 8)]
     pub drones: usize,
     /// Timed ticks.
     #[arg(long, default_value_t = 300)]
     pub ticks: usize,
+    /// Time only the runtime's own way of running each model, not also the one-graph
+    /// `model.onnx` (its `full_*` fields are then absent).
+    #[arg(long)]
+    pub no_full: bool,
 }
 
-/// Times `ticks` control ticks after a warm-up; prints JSON (milliseconds). Each tick the
-/// windows slide by one step with a new synthetic step, as in flight, so a split model
-/// encodes one step per drone; `full_*` times the one-graph `model.onnx` on the same
-/// windows for comparison.
+/// Times `ticks` control ticks after a warm-up; prints one JSON line per model
+/// (milliseconds). Each tick the windows slide by one step with a new synthetic step, as in
+/// flight, so a split model encodes one step per drone; `full_*` times the one-graph
+/// `model.onnx` on the same windows for comparison. The models take turns on every tick.
 pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
-    let t0 = Instant::now();
-    let mut policy = Policy::load(&a.model, a.drones)?;
-    let load_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let mut full = Policy::load_full(&a.model, a.drones)?;
+    let mut policies = Vec::new();
+    let mut load_ms = Vec::new();
+    for m in &a.model {
+        let t0 = Instant::now();
+        policies.push(Policy::load(m, a.drones)?);
+        load_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let mut fulls = if a.no_full {
+        Vec::new()
+    } else {
+        a.model
+            .iter()
+            .map(|m| Policy::load_full(m, a.drones))
+            .collect::<Result<Vec<_>, _>>()?
+    };
     let task = TaskConfig::default();
     let (l, step) = (task.history, task.step_obs_len());
     // Plausible magnitudes: the values do not change the work a dense network does.
@@ -39,7 +55,6 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
             .map(|i| (((i + k * 131) * 7919) % 1000) as f32 / 100.0 - 5.0)
             .collect()
     };
-    let mut steps: Vec<Vec<f32>> = (0..l).map(synth).collect();
     let window = |steps: &[Vec<f32>]| -> Vec<f32> {
         let mut w = vec![0.0f32; a.drones * l * step];
         for (j, s) in steps.iter().enumerate() {
@@ -51,46 +66,59 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
         w
     };
     let mask = vec![1.0f32; a.drones * l];
-    let mut k = l;
-    let mut tick = |p: &mut Policy, slide: bool| -> anyhow::Result<f64> {
-        if slide {
-            steps.remove(0);
-            steps.push(synth(k));
-            k += 1;
+    // Every model's sorted tick times, and the ticks it ran. The models take turns in blocks of BLOCK ticks, the
+    // first WARM of each untimed: turns per tick would time every tick with the other
+    // models' weights in the cache, which no flight sees.
+    const BLOCK: usize = 25;
+    const WARM: usize = 5;
+    let time = |ps: &mut [Policy]| -> anyhow::Result<(Vec<Vec<f64>>, Vec<usize>)> {
+        let mut steps: Vec<Vec<Vec<f32>>> =
+            ps.iter().map(|_| (0..l).map(synth).collect()).collect();
+        let mut next = vec![l; ps.len()];
+        let mut times = vec![Vec::with_capacity(a.ticks); ps.len()];
+        while times.iter().any(|t| t.len() < a.ticks) {
+            for (i, p) in ps.iter_mut().enumerate() {
+                for k in 0..BLOCK {
+                    steps[i].remove(0);
+                    steps[i].push(synth(next[i]));
+                    next[i] += 1;
+                    let obs = window(&steps[i]);
+                    let start = Instant::now();
+                    p.run(&obs, &mask)?;
+                    if k >= WARM && times[i].len() < a.ticks {
+                        times[i].push(start.elapsed().as_secs_f64() * 1e3);
+                    }
+                }
+            }
         }
-        let obs = window(&steps);
-        let t = Instant::now();
-        p.run(&obs, &mask)?;
-        Ok(t.elapsed().as_secs_f64() * 1e3)
-    };
-    let mut time = |p: &mut Policy| -> anyhow::Result<Vec<f64>> {
-        for _ in 0..20 {
-            tick(p, true)?;
+        for t in &mut times {
+            t.sort_by(f64::total_cmp);
         }
-        let mut times = (0..a.ticks)
-            .map(|_| tick(p, true))
-            .collect::<anyhow::Result<Vec<f64>>>()?;
-        times.sort_by(f64::total_cmp);
-        Ok(times)
+        let ran = next.iter().map(|n| n - l).collect();
+        Ok((times, ran))
     };
-    let times = time(&mut policy)?;
-    let encoded_per_tick = policy.encoded_steps() as f64 / (a.ticks + 20) as f64;
-    let full_times = time(&mut full)?;
+    let (times, ran) = time(&mut policies)?;
+    let (full_times, _) = time(&mut fulls)?;
     let pct = |t: &[f64], p: f64| t[((t.len() - 1) as f64 * p).round() as usize];
-    let out = serde_json::json!({
-        "runtime": "tract",
-        "model": a.model.display().to_string(),
-        "split": policy.is_split(),
-        "drones": a.drones,
-        "ticks": a.ticks,
-        "load_ms": load_ms,
-        "median_ms": pct(&times, 0.5),
-        "p95_ms": pct(&times, 0.95),
-        "mean_ms": times.iter().sum::<f64>() / times.len() as f64,
-        "encoded_steps_per_tick": encoded_per_tick,
-        "full_median_ms": pct(&full_times, 0.5),
-        "full_p95_ms": pct(&full_times, 0.95),
-    });
-    println!("{out}");
+    for (i, m) in a.model.iter().enumerate() {
+        let t = &times[i];
+        let mut out = serde_json::json!({
+            "runtime": "tract",
+            "model": m.display().to_string(),
+            "split": policies[i].is_split(),
+            "drones": a.drones,
+            "ticks": a.ticks,
+            "load_ms": load_ms[i],
+            "median_ms": pct(t, 0.5),
+            "p95_ms": pct(t, 0.95),
+            "mean_ms": t.iter().sum::<f64>() / t.len() as f64,
+            "encoded_steps_per_tick": policies[i].encoded_steps() as f64 / ran[i] as f64,
+        });
+        if let Some(f) = full_times.get(i) {
+            out["full_median_ms"] = pct(f, 0.5).into();
+            out["full_p95_ms"] = pct(f, 0.95).into();
+        }
+        println!("{out}");
+    }
     Ok(())
 }

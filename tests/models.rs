@@ -90,11 +90,15 @@ fn a_card_for_another_contract_version_is_refused_clearly() {
     let dir = std::env::temp_dir().join(format!("swarmpilot-model-{}", std::process::id()));
     copy_dir(&src, &dir);
     let card = std::fs::read_to_string(dir.join("model.toml")).unwrap();
-    std::fs::write(
-        dir.join("model.toml"),
-        card.replace("task_version = 1", "task_version = 999"),
-    )
-    .unwrap();
+    // The card's own contract version (its first `task_version` line) set to `v`.
+    let with_version = |v: u32| -> String {
+        let line = card
+            .lines()
+            .find(|l| l.starts_with("task_version = "))
+            .expect("a card states its task_version");
+        card.replacen(line, &format!("task_version = {v}"), 1)
+    };
+    std::fs::write(dir.join("model.toml"), with_version(999)).unwrap();
     let e = Policy::load(&dir, 8).unwrap_err();
     assert!(
         matches!(
@@ -112,13 +116,10 @@ fn a_card_for_another_contract_version_is_refused_clearly() {
             .contains("trained on task contract v999, this build speaks v2"),
         "{e}"
     );
-    // v1 has v2's layout: its models run (the fixture's card says v1), v0 never existed.
-    assert!(card.contains("task_version = 1\n"));
-    std::fs::write(
-        dir.join("model.toml"),
-        card.replace("task_version = 1", "task_version = 0"),
-    )
-    .unwrap();
+    // v1 has v2's layout: its models run, v0 never existed.
+    std::fs::write(dir.join("model.toml"), with_version(1)).unwrap();
+    assert_eq!(Policy::load(&dir, 8).unwrap().card.task_version, 1);
+    std::fs::write(dir.join("model.toml"), with_version(0)).unwrap();
     assert!(matches!(
         Policy::load(&dir, 8).unwrap_err(),
         PolicyError::Version { card: 0, .. }
@@ -137,6 +138,42 @@ fn a_card_for_another_contract_version_is_refused_clearly() {
             .to_string()
             .contains("cannot read")
     );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_split_card_that_leaves_the_brake_to_the_runtime_must_state_it() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/tiny-dtppo-brake");
+    let dir = std::env::temp_dir().join(format!("swarmpilot-brake-{}", std::process::id()));
+    copy_dir(&src, &dir);
+    let card = std::fs::read_to_string(dir.join("model.toml")).unwrap();
+    assert!(
+        card.contains("brake = \"runtime\""),
+        "the fixture's heads end before the layer"
+    );
+    let start = card.find("\n[brake]").unwrap();
+    let end = start + 1 + card[start + 1..].find("\n[").unwrap();
+    std::fs::write(
+        dir.join("model.toml"),
+        format!("{}{}", &card[..start], &card[end..]),
+    )
+    .unwrap();
+    let e = Policy::load(&dir, 16).unwrap_err().to_string();
+    assert!(e.contains("model.toml") && e.contains("no [brake]"), "{e}");
+    std::fs::write(
+        dir.join("model.toml"),
+        card.replace("max_speed_v = 2.0\n", ""),
+    )
+    .unwrap();
+    let e = Policy::load(&dir, 16).unwrap_err().to_string();
+    assert!(e.contains("[brake] lacks max_speed_v"), "{e}");
+    std::fs::write(
+        dir.join("model.toml"),
+        card.replace("brake = \"runtime\"", "brake = \"graph\""),
+    )
+    .unwrap();
+    let e = Policy::load(&dir, 16).unwrap_err().to_string();
+    assert!(e.contains("only \"runtime\" is known"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -218,7 +255,7 @@ fn split_models_reuse_step_codes_and_match_the_one_graph_model() {
 /// rule along the range rays, so they must be the daemon's defaults, and its altitude band
 /// the generated scenes'. Its separation rule toward neighbour tokens, where the card has
 /// one, is the shield's for other drones. models/dtppo ships braked; the tiny-dtppo-brake
-/// fixture keeps drones apart too, so the split heads' `neighbours` input is replayed.
+/// fixture keeps drones apart too, so the runtime's separation rule is replayed.
 #[test]
 fn a_braked_models_constants_are_the_daemons_braking_rule() {
     use swarmpilot::daemon::config::SafetyConfig;

@@ -5,8 +5,10 @@ A Gaussian policy that steers well still flies into what its rays see 2-4 m ahea
 speed: contact penalties, crash mode, a time-to-contact cost and a lower discount all left
 about a quarter of drone-episodes touching something (models/dtppo/README.md). This layer
 makes the speed toward each echo one the airframe can still stop from, and the policy learns
-to steer on top of it (`train --brake`), so what it was trained with is what the ONNX file
-flies: the layer is part of the exported graph.
+to steer on top of it (`train --brake`), so what it was trained with is what flies: the
+layer is part of model.onnx, and a split model's runtime applies its twin in Rust after the
+heads (src/policy/brake.rs: as ~300 graph nodes run one after another it cost tract more than
+the transformer), which the golden fixture checks against this file.
 
 The rule is the daemon's obstacle shield's (src/daemon/safety/mod.rs, `Brake`, with its
 default `SafetyConfig`): toward a surface `gap` metres beyond the keep-out distance the
@@ -108,11 +110,12 @@ class Brake(nn.Module):
         # correction, one node fewer per neighbour in the exported graph.
         allowed = torch.where(near, 0.5 * (dist - self.separation) / h, torch.full_like(dist, 1e9))
         # One neighbour after another (each correction sees the last), on slices cut once
-        # (a graph node per slice costs a runtime as much as the arithmetic here).
-        v = v.unsqueeze(1)
-        for nj, tj, aj in zip(n.split(1, 1), n.transpose(1, 2).split(1, 2), allowed.unsqueeze(1).split(1, 2)):
-            v = v - torch.relu(v @ tj - aj) * nj
-        return v[:, 0]
+        # (a graph node per slice costs a runtime as much as the arithmetic here), dot
+        # products as a product and a sum: a batched [1, 3] x [3, 1] matmul per drone is what
+        # a runtime does worst at these sizes.
+        for nj, aj in zip(n.unbind(1), allowed.split(1, 1)):
+            v = v - torch.relu((v * nj).sum(-1, keepdim=True) - aj) * nj
+        return v
 
     def forward(self, action: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
         a, ego = action.clamp(-1.0, 1.0), step[:, 0]
@@ -123,18 +126,20 @@ class Brake(nn.Module):
             # Drones first, like the shield; its corrections may add speed, the limits hold.
             v3 = self.apart(torch.cat([v, vz.unsqueeze(-1)], -1), step[:, 1:])
             v, vz = self.cap(v3[:, :2]), v3[:, 2].clamp(-self.vmax_v, self.vmax_v)
-        v_now, ranges = ego[:, self.vel][:, :2], ego[:, self.ranges]
-        # What each ray allows depends only on its reading and the current velocity: all at
-        # once (a few graph nodes instead of a dozen per ray, which tract runs per tick).
-        allowed = self.allowed(ranges - self.keep, v_now @ self.dirs.T)
+        vel, ranges, alt = ego[:, self.vel], ego[:, self.ranges], ego[:, self.alt]
+        # NED: z is down. Toward the ceiling is -z, toward the floor +z.
+        gaps = torch.cat([ranges, CEILING - alt, alt - FLOOR], 1) - self.keep
+        closing = torch.cat([vel[:, :2] @ self.dirs.T, -vel[:, 2:], vel[:, 2:]], 1)
+        # What each surface allows depends only on its gap and the current velocity: every
+        # ray's, the ceiling's and the floor's at once (a few graph nodes instead of a dozen
+        # per surface, which a runtime pays for each tick).
+        allowed = self.allowed(gaps, closing)
         # Then one ray after another, like the shield's surfaces: each removes only the
         # approach toward its own echo that exceeds what it allows (columns cut once: a ray
         # is five graph nodes).
-        for k, ak in enumerate(allowed.split(1, 1)):
+        for k, ak in enumerate(allowed[:, :-2].split(1, 1)):
             d = self.dirs[k]
             v = v - torch.relu(v @ d.unsqueeze(1) - ak) * d
-        # NED: z is down. Toward the ceiling is -z, toward the floor +z.
-        vz_now, alt = ego[:, self.vel][:, 2], ego[:, self.alt][:, 0]
-        vz = vz + torch.relu(-vz - self.allowed(CEILING - alt - self.keep, -vz_now))
-        vz = vz - torch.relu(vz - self.allowed(alt - FLOOR - self.keep, vz_now))
+        # vz + relu(-vz - up) is max(vz, -up), and vz - relu(vz - down) is min(vz, down).
+        vz = torch.minimum(torch.maximum(vz, -allowed[:, -2]), allowed[:, -1])
         return torch.cat([(v / self.vmax_h).clamp(-1.0, 1.0), (vz / self.vmax_v).clamp(-1.0, 1.0).unsqueeze(-1)], -1)

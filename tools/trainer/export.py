@@ -48,11 +48,28 @@ class Deployed(nn.Module):
         return self.brake(mean, obs[:, -1]), value * self.net.ret_var.sqrt() + self.net.ret_mean
 
 
+# Attention scores are clamped to this before exp (see `attend`): exact while every score lies
+# within it; the largest seen on simulator windows is far inside (docs/benchmarks.md).
+SCORE_BOUND = 60.0
+
+
 def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
-    """`mha(q, x, x, key_padding_mask=pad)[0]` written out with the sequence lengths as
-    constants: PyTorch's own export of multi-head attention computes every reshape from
-    traced shapes, which adds hundreds of small nodes that a runtime pays for each tick.
-    q [B, Sq, E], x [B, S, E], pad [B, S] (True = ignored) -> [B, Sq, E]; same numbers."""
+    """`mha(q, x, x, key_padding_mask=pad)[0]` written for a runtime's per-node costs, with
+    the same numbers. q [B, Sq, E], x [B, S, E], pad [B, S] (True = ignored, at least one key
+    of each row kept) -> [B, Sq, E].
+
+    - The sequence lengths are constants: PyTorch's own export computes every reshape from
+      traced shapes, hundreds of small nodes a runtime pays for each tick.
+    - No Softmax and no masked fill. Tract runs a softmax row by row (a few hundred ns per
+      row of 5 or 20 keys, ~1000 rows a tick) and the fill as a broadcast select; here the
+      weights are exp(score), a padded key's value row and its entry in an extra ones
+      column are zeroed, and one matmul gives each head's weighted sum and its normaliser.
+      Softmax is shift-invariant, so this is softmax as long as exp neither overflows nor
+      underflows: scores are clamped to +-SCORE_BOUND, which changes nothing while they lie
+      inside it (models/dtppo's stay below 30 on simulator windows).
+    - The 1/sqrt(head width) scale is folded into the query weights, and a self-attention
+      (q is x) projects q, k and v with one matmul.
+    The formulation was chosen by timing it in tract (docs/benchmarks.md, policy section)."""
     e, h = mha.embed_dim, mha.num_heads
     assert mha.batch_first and mha._qkv_same_embed_dim and mha.in_proj_bias is not None, "networks.encoder's attention"
     # Constants in the trace, on purpose: the lengths are the model's (1 + n tokens, L
@@ -61,19 +78,44 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         hd, sq, s = e // h, int(q.shape[1]), int(x.shape[1])
     w, b = mha.in_proj_weight, mha.in_proj_bias
-    qh = nn.functional.linear(q, w[:e], b[:e]).reshape(-1, sq, h, hd).transpose(1, 2)
-    kh = nn.functional.linear(x, w[e: 2 * e], b[e: 2 * e]).reshape(-1, s, h, hd).permute(0, 2, 3, 1)
-    vh = nn.functional.linear(x, w[2 * e:], b[2 * e:]).reshape(-1, s, h, hd).transpose(1, 2)
-    scores = torch.matmul(qh * (1.0 / math.sqrt(hd)), kh)
-    scores = scores.masked_fill(pad.reshape(-1, 1, 1, s), float("-inf"))
-    out = torch.matmul(torch.softmax(scores, -1), vh).transpose(1, 2).reshape(-1, sq, e)
-    return mha.out_proj(out)
+    scale = 1.0 / math.sqrt(hd)
+    wq, bq = w[:e] * scale, b[:e] * scale
+    if q is x:
+        qp, kp, vp = nn.functional.linear(x, torch.cat([wq, w[e:]]), torch.cat([bq, b[e:]])).split(e, -1)
+    else:
+        qp = nn.functional.linear(q, wq, bq)
+        kp, vp = nn.functional.linear(x, w[e:], b[e:]).split(e, -1)
+    keep = (~pad).to(x.dtype).unsqueeze(-1)  # [B, S, 1]
+    if sq == 1:
+        # One query (the last layer's): products and two matmuls with a constant [E, H]
+        # head indicator beat per-head matmuls of one row (a batched matmul costs a runtime
+        # per batch entry, and here there are B * H of them).
+        heads = (torch.arange(e).unsqueeze(1) // hd == torch.arange(h).unsqueeze(0)).to(x.dtype)
+        scores = (qp * kp) @ heads  # [B, S, H]
+        weights = torch.exp(scores.clamp(-SCORE_BOUND, SCORE_BOUND)) * keep
+        out = ((weights @ heads.T) * vp).sum(1, keepdim=True) / (weights.sum(1, keepdim=True) @ heads.T)
+        return mha.out_proj(out)
+    qh = qp.reshape(-1, sq, h, hd).transpose(1, 2)
+    kh = kp.reshape(-1, s, h, hd).permute(0, 2, 3, 1)
+    # [B, H, S, hd + 1]: each head's kept value rows, then 1 for a kept key (0 for a padded).
+    vk = torch.cat([(vp * keep).reshape(-1, s, h, hd), keep.unsqueeze(2).expand(-1, s, h, 1)], -1).transpose(1, 2)
+    weighted = torch.exp((qh @ kh).clamp(-SCORE_BOUND, SCORE_BOUND)) @ vk
+    out = weighted[..., :hd] / weighted[..., hd:]
+    return mha.out_proj(out.transpose(1, 2).reshape(-1, sq, e))
+
+
+def layer_norm(norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
+    """`norm(x)`, its scale and shift applied as a matmul with a diagonal (one node with its
+    bias: tract runs the broadcast multiply and add of a LayerNorm's affine as two slow
+    nodes). The same numbers."""
+    y = nn.functional.layer_norm(x, norm.normalized_shape, eps=norm.eps)
+    return nn.functional.linear(y, torch.eye(norm.weight.shape[0]) * norm.weight, norm.bias)
 
 
 def encoder_layer(layer: nn.TransformerEncoderLayer, q: torch.Tensor, x: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
     """One post-norm encoder layer's output at the queries q, attending over x."""
-    h = layer.norm1(q + attend(layer.self_attn, q, x, pad))
-    return layer.norm2(h + layer.linear2(layer.activation(layer.linear1(h))))
+    h = layer_norm(layer.norm1, q + attend(layer.self_attn, q, x, pad))
+    return layer_norm(layer.norm2, h + layer.linear2(layer.activation(layer.linear1(h))))
 
 
 def last_query(enc: nn.TransformerEncoder, x: torch.Tensor, pad: torch.Tensor, at: int) -> torch.Tensor:
@@ -106,17 +148,18 @@ class Encoder(nn.Module):
 
 
 class Heads(nn.Module):
-    """DTPPO's per-window half: codes [B, L, W] (oldest first), step_mask [B, L], the
-    current raw ego token [B, D] and neighbour tokens [B, n, D] -> action [B, 3], value [B].
-    Codes of masked steps are ignored (any finite value gives the same output); only a
-    braking layer with separation reads the neighbours (otherwise the file has no such
-    input)."""
+    """DTPPO's per-window half: codes [B, L, W] (oldest first), step_mask [B, L] and the
+    current raw ego token [B, D] -> action [B, 3], value [B]. Codes of masked steps are
+    ignored (any finite value gives the same output). A braked policy's heads end before its
+    braking layer: the runtime applies it (the card's `[split] brake = "runtime"`,
+    src/policy/brake.rs), because as graph nodes it costs a runtime more than the
+    transformer does."""
 
-    def __init__(self, net: DTPPO, brake=unbraked):
+    def __init__(self, net: DTPPO):
         super().__init__()
-        self.net, self.brake = net, brake
+        self.net = net
 
-    def forward(self, codes: torch.Tensor, step_mask: torch.Tensor, ego: torch.Tensor, neighbours: torch.Tensor):
+    def forward(self, codes: torch.Tensor, step_mask: torch.Tensor, ego: torch.Tensor):
         net = self.net
         if net.temporal_kind != "transformer":
             mean, value, _ = net.heads(codes, step_mask, ego)
@@ -125,14 +168,12 @@ class Heads(nn.Module):
             h = last_query(net.temporal, codes + net.pos, step_mask < 0.5, codes.shape[1] - 1)
             z = torch.cat([h, net.features(ego)], -1) if net.residual else h
             mean, value = torch.tanh(net.actor(z)), net.critic(z).squeeze(-1)
-        # Only a layer that keeps drones apart gets the neighbours (the graph reads only them).
-        apart = getattr(self.brake, "separation", None) is not None
-        step = torch.cat([ego.unsqueeze(1), neighbours], 1) if apart else ego.unsqueeze(1)
-        return self.brake(mean, step), value * net.ret_var.sqrt() + net.ret_mean
+        return mean, value * net.ret_var.sqrt() + net.ret_mean
 
 
 def export_split(model: Deployed, obs: np.ndarray, mask: np.ndarray, out: Path) -> None:
-    """encoder.onnx + heads.onnx beside model.onnx (same weights, same outputs)."""
+    """encoder.onnx + heads.onnx beside model.onnx (same weights; the heads' action is
+    model.onnx's before the braking layer, where the policy has one)."""
     net = model.net
     b, l, t, d = obs.shape
     ob = torch.from_numpy(obs)
@@ -141,10 +182,10 @@ def export_split(model: Deployed, obs: np.ndarray, mask: np.ndarray, out: Path) 
     torch.onnx.export(Encoder(net).eval(), (ob[:, -1],), str(out / "encoder.onnx"), input_names=["step"],
                       output_names=["code"], opset_version=17,
                       dynamic_axes={"step": {0: "batch"}, "code": {0: "batch"}}, dynamo=False)
-    torch.onnx.export(Heads(net, model.brake).eval(), (codes, torch.from_numpy(mask), ob[:, -1, 0], ob[:, -1, 1:]),
-                      str(out / "heads.onnx"), input_names=["codes", "step_mask", "ego", "neighbours"],
+    torch.onnx.export(Heads(net).eval(), (codes, torch.from_numpy(mask), ob[:, -1, 0]),
+                      str(out / "heads.onnx"), input_names=["codes", "step_mask", "ego"],
                       output_names=["action", "value"], opset_version=17,
-                      dynamic_axes={k: {0: "batch"} for k in ("codes", "step_mask", "ego", "neighbours", "action", "value")},
+                      dynamic_axes={k: {0: "batch"} for k in ("codes", "step_mask", "ego", "action", "value")},
                       dynamo=False)
 
 
@@ -332,7 +373,7 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         "# Model card: written by tools/trainer/export.py",
         f'name = "{out.name}"',
         f'algo = "{a["algo"]}"',
-        # The contract it was last trained on (a v1 model runs on v2: policy.rs RUNS_VERSIONS).
+        # The contract it was last trained on (a v1 model runs on v2: src/policy RUNS_VERSIONS).
         f"task_version = {stage_version(stages[-1])}",
         f'commit = "{commit}"',
         f"trained_agent_steps = {ck['global_step']}",
@@ -353,7 +394,9 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         'note = "obs is raw (unnormalised) tokens, oldest step first; step_mask is 1 for steps of the current episode; action is in [-1, 1] (the task contract maps it to m/s)"',
         *([f'value_note = "{VALUE_NOTES[a["algo"]]}"'] if a["algo"] in VALUE_NOTES else []),
         *(["", "[split]", 'encoder = "encoder.onnx"', 'heads = "heads.onnx"', f"code_width = {code_width}",
-           'note = "the same network as model.onnx in two halves: encoder maps one step [B, 1+n, D] to a code [B, code_width]; heads maps codes [B, L, code_width], step_mask [B, L], the current ego token [B, D] and, where the braking layer keeps drones apart, the current neighbour tokens [B, n, D] (input `neighbours`) to action and value. A runtime that keeps each step\'s code encodes one step per tick instead of L."']
+           *(['brake = "runtime"'] if a.get("brake") else []),
+           'note = "the same network as model.onnx in two halves: encoder maps one step [B, 1+n, D] to a code [B, code_width]; heads maps codes [B, L, code_width], step_mask [B, L] and the current ego token [B, D] to action and value. A runtime that keeps each step\'s code encodes one step per tick instead of L.'
+           + (' The heads end before the braking layer: with brake = \\"runtime\\" the runtime applies [brake] to their action and the current step\'s tokens (src/policy/brake.rs; model.onnx holds the layer)."' if a.get("brake") else '"')]
           if code_width else []),
         "",
         "[training]",
@@ -409,11 +452,13 @@ def brake_lines(a: dict) -> list:
     which tests/models.rs checks against the daemon's braking rule."""
     if not a.get("brake"):
         return []
+    layout = sim.task_layout(a["task"] or None)
     return ["", "[brake]", f"keep = {braking.KEEP}", f"accel = {braking.ACCEL}", f"reaction = {braking.REACTION}",
             f"response = {braking.RESPONSE}", f"horizon = {braking.HORIZON}", f"floor = {braking.FLOOR}",
-            f"ceiling = {braking.CEILING}",
+            f"ceiling = {braking.CEILING}", f"max_speed_h = {float(layout['max_speed_h'])}",
+            f"max_speed_v = {float(layout['max_speed_v'])}",
             *([f"separation = {braking.SEPARATION}", f"lead = {braking.LEAD}"] if a.get("brake_drones") else []),
-            'note = "the action passes the braking layer (tools/trainer/brake.py) inside the graph: toward each range ray\'s echo, '
+            'note = "the action passes the braking layer (tools/trainer/brake.py; model.onnx holds it, a split model\'s runtime applies it after the heads): toward each range ray\'s echo, '
             'and the floor and ceiling of the altitude band, the approach speed is capped by the daemon\'s braking rule'
             + ('; toward each neighbour token, by its separation rule' if a.get("brake_drones") else '')
             + '; the policy was trained through it"']

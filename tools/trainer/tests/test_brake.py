@@ -192,18 +192,23 @@ def test_a_braked_policy_exports_its_brake_and_the_fixture_exercises_it(tmp_path
         with torch.no_grad():
             rays, _ = export.Deployed(net, Brake(LAYOUT))(torch.from_numpy(obs), torch.from_numpy(mask))
         assert np.abs(rays.numpy() - action).max() > 1e-3, "the fixture's windows meet the separation rule"
-    # The split halves end in the same layer.
+    # The split heads end before the layer, which the runtime applies (src/policy/brake.rs;
+    # tests/models.rs replays tiny-dtppo-brake through it): brake.py on their action and
+    # the current step gives the fixture's.
     enc, heads = (ort.InferenceSession(str(out / n)) for n in ("encoder.onnx", "heads.onnx"))
     b, l, t, d = obs.shape
     codes = enc.run(None, {"step": obs.reshape(b * l, t, d)})[0].reshape(b, l, -1)
-    names = [i.name for i in heads.get_inputs()]
-    assert ("neighbours" in names) == drones, "only the separation rule reads the neighbour tokens"
-    feed = {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0], "neighbours": obs[:, -1, 1:]}
-    a2, _ = heads.run(None, {k: v for k, v in feed.items() if k in names})
-    assert np.abs(a2 - action).max() < 1e-5
+    assert [i.name for i in heads.get_inputs()] == ["codes", "step_mask", "ego"]
+    a2, _ = heads.run(None, {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0]})
+    assert np.abs(a2 - raw.numpy()).max() < 1e-5
+    layer = Brake(LAYOUT, separation=brake_mod.SEPARATION if drones else None)
+    with torch.no_grad():
+        assert np.abs(layer(torch.from_numpy(a2), torch.from_numpy(obs[:, -1])).numpy() - action).max() < 1e-5
     import tomllib
 
     card = tomllib.loads((out / "model.toml").read_text())
     assert card["architecture"]["brake"] is True
     assert (card["brake"]["keep"], card["brake"]["ceiling"]) == (brake_mod.KEEP, brake_mod.CEILING)
     assert card["brake"].get("separation") == (brake_mod.SEPARATION if drones else None)
+    assert (card["brake"]["max_speed_h"], card["brake"]["max_speed_v"]) == (LAYOUT["max_speed_h"], LAYOUT["max_speed_v"])
+    assert card["split"]["brake"] == "runtime"

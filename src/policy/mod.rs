@@ -9,6 +9,9 @@
 
 use std::path::{Path, PathBuf};
 
+mod brake;
+pub use brake::PolicyBrake;
+
 use serde::Deserialize;
 use swarmpilot_sitl::task::{RUNS_VERSIONS, TASK_VERSION, TaskConfig};
 use tract_onnx::prelude::*;
@@ -59,6 +62,37 @@ pub struct ModelCard {
     pub io: CardIo,
     /// The two halves, when the model has them.
     pub split: Option<CardSplit>,
+    /// The braking layer's constants, when the policy was trained through it.
+    pub brake: Option<CardBrake>,
+}
+
+/// `[brake]`: the constants of the braking layer (tools/trainer/brake.py) the policy was
+/// trained through; tests/models.rs checks them against the daemon's braking rule.
+#[derive(Debug, Clone, Deserialize)]
+pub struct CardBrake {
+    /// Keep-out distance from a surface (m).
+    pub keep: f32,
+    /// Deceleration (m/s^2).
+    pub accel: f32,
+    /// Reaction time (s).
+    pub reaction: f32,
+    /// The autopilot's velocity time constant (s).
+    pub response: f32,
+    /// Back out of the keep-out at depth / horizon (s).
+    pub horizon: f32,
+    /// Floor and ceiling of the altitude band (m).
+    pub floor: f32,
+    /// See `floor`.
+    pub ceiling: f32,
+    /// Drone keep-out, centre to centre (m), when the layer keeps drones apart.
+    pub separation: Option<f32>,
+    /// The lead the separation is judged from (s).
+    pub lead: Option<f32>,
+    /// The task's speed limits the action maps to (m/s); needed where the runtime applies
+    /// the layer.
+    pub max_speed_h: Option<f32>,
+    /// See `max_speed_h`.
+    pub max_speed_v: Option<f32>,
 }
 
 impl ModelCard {
@@ -86,6 +120,10 @@ pub struct CardSplit {
     pub heads: String,
     /// Width of one step's code.
     pub code_width: usize,
+    /// `"runtime"` where the heads end before the braking layer and the runtime applies
+    /// `[brake]` to their action ([`PolicyBrake`]); absent where the heads hold the layer
+    /// (or the policy has none).
+    pub brake: Option<String>,
 }
 
 /// The model's interface as the card states it.
@@ -111,14 +149,16 @@ pub struct Policy {
 
 enum Engine {
     /// One graph over the whole window, and its input names in order.
-    Full(Arc<TypedSimplePlan>, Vec<String>),
+    Full(Box<TypedSimpleState>, Vec<String>),
     /// Encoder + heads with the codes kept between calls.
     Split(Box<Split>),
 }
 
+/// A plan's run state is kept between calls: a fresh one per call (`plan.run`) costs a
+/// quarter to a third of a tick for graphs this small.
 struct Split {
-    encoder: Arc<TypedSimplePlan>,
-    heads: Arc<TypedSimplePlan>,
+    encoder: TypedSimpleState,
+    heads: TypedSimpleState,
     /// The heads' input names in order (`ego` is absent without the residual link or a
     /// braking layer, `neighbours` without a braking layer that keeps drones apart).
     heads_inputs: Vec<String>,
@@ -133,6 +173,8 @@ struct Split {
     spare_known: Vec<bool>,
     /// Steps encoded so far (for tests and benchmarks).
     encoded: u64,
+    /// The braking layer the runtime applies to the heads' action.
+    brake: Option<PolicyBrake>,
 }
 
 impl std::fmt::Debug for Policy {
@@ -193,6 +235,31 @@ impl Policy {
         let [l, t, d] = window;
         let (engine, path) = match card.split.clone().filter(|_| split) {
             Some(sp) => {
+                let brake = match sp.brake.as_deref() {
+                    None => None,
+                    Some("runtime") => {
+                        let layer = card
+                            .brake
+                            .as_ref()
+                            .ok_or_else(|| {
+                                "[split] brake = \"runtime\" but the card has no [brake]"
+                                    .to_string()
+                            })
+                            .and_then(|b| PolicyBrake::new(b, task.layout().rays()));
+                        Some(layer.map_err(|problem| PolicyError::Card {
+                            path: card_path.clone(),
+                            problem,
+                        })?)
+                    }
+                    Some(other) => {
+                        return Err(PolicyError::Card {
+                            path: card_path,
+                            problem: format!(
+                                "[split] brake = {other:?}: only \"runtime\" is known"
+                            ),
+                        });
+                    }
+                };
                 let enc_path = dir.join(&sp.encoder);
                 let (encoder, _) = plan(&enc_path, &[("step", vec![batch, t, d])])?;
                 let heads_path = dir.join(&sp.heads);
@@ -216,6 +283,7 @@ impl Policy {
                     spare_codes: Vec::new(),
                     spare_known: Vec::new(),
                     encoded: 0,
+                    brake,
                 }));
                 (engine, heads_path)
             }
@@ -225,7 +293,7 @@ impl Policy {
                     &path,
                     &[("obs", vec![batch, l, t, d]), ("step_mask", vec![batch, l])],
                 )?;
-                (Engine::Full(full, names), path)
+                (Engine::Full(Box::new(full), names), path)
             }
         };
         Ok(Self {
@@ -313,7 +381,18 @@ impl Policy {
                 .copied()
                 .collect())
         };
-        Ok((flat(0)?, flat(1)?))
+        let mut action = flat(0)?;
+        if let Engine::Split(sp) = &self.engine
+            && let Some(brake) = &sp.brake
+        {
+            let step = t * d;
+            for (i, a) in action.chunks_exact_mut(3).enumerate() {
+                let at = (i * l + l - 1) * step;
+                let braked = brake.apply([a[0], a[1], a[2]], &obs[at..at + step], d);
+                a.copy_from_slice(&braked);
+            }
+        }
+        Ok((action, flat(1)?))
     }
 }
 
@@ -376,14 +455,14 @@ impl Split {
     }
 }
 
-/// A tract plan for the ONNX file at `path`, each input fixed to the shape `inputs` gives
-/// for its name, and the model's input names in its order. An exporter drops inputs a graph
+/// A run state of the tract plan for the ONNX file at `path`, each input fixed to the shape
+/// `inputs` gives for its name, and the model's input names in its order. An exporter drops inputs a graph
 /// does not use (heads without the residual link never read `ego`), so inputs are matched
 /// by name; one the runtime does not know is refused.
 fn plan(
     path: &Path,
     inputs: &[(&str, Vec<usize>)],
-) -> Result<(Arc<TypedSimplePlan>, Vec<String>), PolicyError> {
+) -> Result<(TypedSimpleState, Vec<String>), PolicyError> {
     let fail = |e: TractError| PolicyError::Model {
         path: path.to_path_buf(),
         problem: format!("{e:#}"),
@@ -414,7 +493,7 @@ fn plan(
         .map_err(fail)?
         .into_runnable()
         .map_err(fail)?;
-    Ok((plan, names))
+    Ok((TypedSimpleState::new(&plan).map_err(fail)?, names))
 }
 
 /// The tensors in `by_name` that the model takes, in its input order.

@@ -1,0 +1,242 @@
+//! The policy's braking layer (tools/trainer/brake.py), applied by the runtime after a split
+//! model's heads.
+//!
+//! The layer is a fixed function of the action and the current step's tokens, so the
+//! exported heads may end before it and leave it to the runtime: as graph nodes it is ~300
+//! of them, run one after another (16 rays, then each neighbour, each correction seeing the
+//! last), and a graph runtime pays for each node; here it is a few hundred flops.
+//! `model.onnx` keeps the layer inside (it stays self-contained), and the golden fixture's
+//! actions are PyTorch's through brake.py, so the parity test checks this file against it.
+//! The rule itself is the daemon's ([`Brake::allowed`]), as in brake.py.
+
+use swarmpilot_sitl::task::TokenLayout;
+
+use crate::daemon::safety::Brake;
+
+use super::CardBrake;
+
+/// The braking layer of a card's `[brake]` table, for a contract with `rays` range rays.
+#[derive(Clone, Debug)]
+pub struct PolicyBrake {
+    rule: Brake,
+    keep: f32,
+    floor: f32,
+    ceiling: f32,
+    /// Drone keep-out (centre to centre, m) and the lead it is judged from (s), when the
+    /// layer keeps drones apart.
+    apart: Option<(f32, f32)>,
+    vmax_h: f32,
+    vmax_v: f32,
+    /// Ray k's horizontal unit vector (ray k points k * 360 / K degrees from north).
+    dirs: Vec<[f32; 2]>,
+}
+
+impl PolicyBrake {
+    /// The layer `b` states; an error names the missing key.
+    pub fn new(b: &CardBrake, rays: usize) -> Result<Self, String> {
+        let need = |v: Option<f32>, k: &str| v.ok_or_else(|| format!("[brake] lacks {k}"));
+        let apart = match (b.separation, b.lead) {
+            (Some(s), Some(l)) => Some((s, l)),
+            (None, None) => None,
+            _ => return Err("[brake] has one of separation and lead without the other".into()),
+        };
+        // As brake.py: the angles in f64, the unit vectors rounded to f32.
+        let dirs = (0..rays)
+            .map(|k| {
+                let a = k as f64 * 2.0 * std::f64::consts::PI / rays as f64;
+                [a.cos() as f32, a.sin() as f32]
+            })
+            .collect();
+        Ok(Self {
+            rule: Brake {
+                accel: b.accel,
+                reaction: b.reaction,
+                response: b.response,
+                horizon: b.horizon,
+            },
+            keep: b.keep,
+            floor: b.floor,
+            ceiling: b.ceiling,
+            apart,
+            vmax_h: need(b.max_speed_h, "max_speed_h")?,
+            vmax_v: need(b.max_speed_v, "max_speed_v")?,
+            dirs,
+        })
+    }
+
+    /// brake.py's `Brake.forward` for one drone: `action` (any range) and the step's raw
+    /// tokens (`[1 + n][d]`, ego first) -> the braked action in [-1, 1].
+    pub fn apply(&self, action: [f32; 3], step: &[f32], d: usize) -> [f32; 3] {
+        let a = action.map(|x| x.clamp(-1.0, 1.0));
+        let ego = &step[..d];
+        // Cap first, so what is braked is what would be flown.
+        let mut v = self.cap([a[0] * self.vmax_h, a[1] * self.vmax_h]);
+        let mut vz = a[2] * self.vmax_v;
+        if let Some((separation, lead)) = self.apart {
+            let v3 = self.keep_apart([v[0], v[1], vz], &step[d..], d, separation, lead);
+            v = self.cap([v3[0], v3[1]]);
+            vz = v3[2].clamp(-self.vmax_v, self.vmax_v);
+        }
+        let vel = &ego[TokenLayout::VEL..TokenLayout::VEL + 3];
+        let ranges = &ego[TokenLayout::RANGES..TokenLayout::RANGES + self.dirs.len()];
+        let alt = ego[TokenLayout::ALTITUDE];
+        // One ray after another, like the shield's surfaces: each removes only the approach
+        // toward its own echo that exceeds what it allows.
+        for (dir, &range) in self.dirs.iter().zip(ranges) {
+            let closing = vel[0] * dir[0] + vel[1] * dir[1];
+            let allowed = self.rule.allowed(range - self.keep, closing);
+            let excess = (v[0] * dir[0] + v[1] * dir[1] - allowed).max(0.0);
+            v = [v[0] - excess * dir[0], v[1] - excess * dir[1]];
+        }
+        // NED: z is down. Toward the ceiling is -z, toward the floor +z.
+        let up = self.rule.allowed(self.ceiling - alt - self.keep, -vel[2]);
+        let down = self.rule.allowed(alt - self.floor - self.keep, vel[2]);
+        vz = vz.max(-up).min(down);
+        [
+            (v[0] / self.vmax_h).clamp(-1.0, 1.0),
+            (v[1] / self.vmax_h).clamp(-1.0, 1.0),
+            (vz / self.vmax_v).clamp(-1.0, 1.0),
+        ]
+    }
+
+    /// The environment caps the horizontal norm (diagonals no faster than straight moves).
+    fn cap(&self, v: [f32; 2]) -> [f32; 2] {
+        let norm = (v[0] * v[0] + v[1] * v[1]).sqrt();
+        if norm > self.vmax_h {
+            let s = self.vmax_h / norm.max(1e-6);
+            [v[0] * s, v[1] * s]
+        } else {
+            v
+        }
+    }
+
+    /// brake.py's `apart`: the shield's cooperative separation rule on the setpoint `v`
+    /// toward each neighbour token of `neighbours` (`[n][d]`), one after another.
+    fn keep_apart(
+        &self,
+        mut v: [f32; 3],
+        neighbours: &[f32],
+        d: usize,
+        sep: f32,
+        lead: f32,
+    ) -> [f32; 3] {
+        let h = self.rule.horizon;
+        for tok in neighbours.chunks_exact(d) {
+            let p = &tok[TokenLayout::REL_POS..TokenLayout::REL_POS + 3];
+            let u = &tok[TokenLayout::VEL..TokenLayout::VEL + 3];
+            let rel = [p[0] + u[0] * lead, p[1] + u[1] * lead, p[2] + u[2] * lead];
+            let dist = (rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]).sqrt();
+            let near =
+                tok[TokenLayout::VALID] > 0.5 && dist > 1e-3 && dist <= sep + 2.0 * self.vmax_h * h;
+            if !near {
+                continue;
+            }
+            let n = rel.map(|x| x / dist.max(1e-3));
+            let allowed = 0.5 * (dist - sep) / h;
+            let excess = (v[0] * n[0] + v[1] * n[1] + v[2] * n[2] - allowed).max(0.0);
+            v = [
+                v[0] - excess * n[0],
+                v[1] - excess * n[1],
+                v[2] - excess * n[2],
+            ];
+        }
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const D: usize = 31;
+    const RAYS: usize = 16;
+
+    fn card(apart: bool) -> CardBrake {
+        CardBrake {
+            keep: 0.9,
+            accel: 3.0,
+            reaction: 0.4,
+            response: 0.45,
+            horizon: 1.0,
+            floor: 2.0,
+            ceiling: 20.0,
+            separation: apart.then_some(1.5),
+            lead: apart.then_some(0.5),
+            max_speed_h: Some(5.0),
+            max_speed_v: Some(2.0),
+        }
+    }
+
+    /// An ego token at `alt` m, still, every ray clear but ray 0 (north) reading `north`.
+    fn ego(alt: f32, north: f32) -> Vec<f32> {
+        let mut t = vec![0.0; D];
+        t[TokenLayout::VALID] = 1.0;
+        t[TokenLayout::IS_EGO] = 1.0;
+        t[TokenLayout::ALTITUDE] = alt;
+        t[TokenLayout::RANGES..TokenLayout::RANGES + RAYS].fill(30.0);
+        t[TokenLayout::RANGES] = north;
+        t
+    }
+
+    #[test]
+    fn an_echo_ahead_slows_the_approach_and_nothing_else_changes() {
+        let b = PolicyBrake::new(&card(false), RAYS).unwrap();
+        let free = b.apply([0.3, -0.4, 0.1], &ego(10.0, 30.0), D);
+        assert!(
+            (free[0] - 0.3).abs() < 1e-6
+                && (free[1] + 0.4).abs() < 1e-6
+                && (free[2] - 0.1).abs() < 1e-6
+        );
+        // Full speed north with a wall 2 m ahead: at most what the rule allows 1.1 m beyond the keep-out.
+        let near = b.apply([1.0, 0.0, 0.0], &ego(10.0, 2.0), D);
+        let allowed = b.rule.allowed(2.0 - 0.9, 0.0) / 5.0;
+        assert!(
+            (near[0] - allowed).abs() < 1e-6 && allowed < 0.5,
+            "{near:?} vs {allowed}"
+        );
+        // Inside the keep-out it backs out; flying away from the wall is left alone.
+        assert!(b.apply([0.0, 0.0, 0.0], &ego(10.0, 0.5), D)[0] < 0.0);
+        assert!((b.apply([-1.0, 0.0, 0.0], &ego(10.0, 2.0), D)[0] + 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_ceiling_and_floor_of_the_band_hold_the_vertical_speed() {
+        let b = PolicyBrake::new(&card(false), RAYS).unwrap();
+        // NED: -z climbs. Just under the ceiling a full climb is cut, a descent is not.
+        assert!(b.apply([0.0, 0.0, -1.0], &ego(19.0, 30.0), D)[2] > -0.5);
+        assert!((b.apply([0.0, 0.0, 1.0], &ego(19.0, 30.0), D)[2] - 1.0).abs() < 1e-6);
+        assert!(b.apply([0.0, 0.0, 1.0], &ego(3.0, 30.0), D)[2] < 0.5);
+    }
+
+    #[test]
+    fn a_near_neighbour_ahead_is_kept_apart_and_an_invalid_token_is_not_one() {
+        let b = PolicyBrake::new(&card(true), RAYS).unwrap();
+        let mut step = ego(10.0, 30.0);
+        let mut other = vec![0.0; D];
+        other[TokenLayout::VALID] = 1.0;
+        other[TokenLayout::REL_POS] = 2.0; // 2 m north, still
+        step.extend_from_slice(&other);
+        let cut = b.apply([1.0, 0.0, 0.0], &step, D);
+        // Half the gap beyond 1.5 m per horizon: 0.25 m/s of the 5 m/s limit.
+        assert!((cut[0] - 0.25 / 5.0).abs() < 1e-6, "{cut:?}");
+        step[D + TokenLayout::VALID] = 0.0;
+        assert!((b.apply([1.0, 0.0, 0.0], &step, D)[0] - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_card_without_the_speed_limits_is_refused_by_name() {
+        let mut c = card(false);
+        c.max_speed_v = None;
+        assert_eq!(
+            PolicyBrake::new(&c, RAYS).unwrap_err(),
+            "[brake] lacks max_speed_v"
+        );
+        c = card(true);
+        c.lead = None;
+        assert!(
+            PolicyBrake::new(&c, RAYS)
+                .unwrap_err()
+                .contains("separation and lead")
+        );
+    }
+}
