@@ -91,9 +91,12 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
         # head indicator beat per-head matmuls of one row (a batched matmul costs a runtime
         # per batch entry, and here there are B * H of them).
         heads = (torch.arange(e).unsqueeze(1) // hd == torch.arange(h).unsqueeze(0)).to(x.dtype)
-        scores = (qp * kp) @ heads  # [B, S, H]
+        # Broadcasts as copies (expand), sums over keys as matmuls with ones: tract runs
+        # same-shape products and matmuls far faster than broadcasts and axis reductions.
+        ones = torch.ones(1, s)
+        scores = (torch.cat([qp] * s, 1) * kp) @ heads  # [B, S, H]
         weights = torch.exp(scores.clamp(-SCORE_BOUND, SCORE_BOUND)) * keep
-        out = ((weights @ heads.T) * vp).sum(1, keepdim=True) / (weights.sum(1, keepdim=True) @ heads.T)
+        out = (ones @ ((weights @ heads.T) * vp)) / ((ones @ weights) @ heads.T)
         return mha.out_proj(out)
     qh = qp.reshape(-1, sq, h, hd).transpose(1, 2)
     kh = kp.reshape(-1, s, h, hd).permute(0, 2, 3, 1)
@@ -165,7 +168,8 @@ class Heads(nn.Module):
             mean, value, _ = net.heads(codes, step_mask, ego)
         else:
             # As net.heads, reading only the current step's output.
-            h = last_query(net.temporal, codes + net.pos, step_mask < 0.5, codes.shape[1] - 1)
+            # The positions as a full-shape copy: a broadcast add costs tract several times more.
+            h = last_query(net.temporal, codes + net.pos.expand_as(codes), step_mask < 0.5, codes.shape[1] - 1)
             z = torch.cat([h, net.features(ego)], -1) if net.residual else h
             mean, value = torch.tanh(net.actor(z)), net.critic(z).squeeze(-1)
         return mean, value * net.ret_var.sqrt() + net.ret_mean
