@@ -5,7 +5,8 @@
 //! halves: the per-step spatial encoder and the temporal transformer + heads. Each step's
 //! code is kept and reused while it stays in an agent's window, so a tick encodes one step
 //! per agent instead of L. Reuse is exact: a code is reused only for a window step whose
-//! raw tokens equal those it was computed from.
+//! raw tokens equal those it was computed from. Where the card says `[split] brake =
+//! "runtime"`, the heads' action then passes the braking layer here ([`PolicyBrake`]).
 
 use std::path::{Path, PathBuf};
 
@@ -115,8 +116,9 @@ impl ModelCard {
 pub struct CardSplit {
     /// `step [B, 1 + n, D] -> code [B, code_width]`.
     pub encoder: String,
-    /// `codes [B, L, code_width], step_mask [B, L], ego [B, D], neighbours [B, n, D] ->
-    /// action [B, 3], value [B]` (`neighbours` only where the braking layer reads them).
+    /// `codes [B, L, code_width], step_mask [B, L], ego [B, D] -> action [B, 3], value [B]`
+    /// (heads exported while they held a braking layer with separation also take
+    /// `neighbours [B, n, D]`).
     pub heads: String,
     /// Width of one step's code.
     pub code_width: usize,
