@@ -91,12 +91,22 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
         # head indicator beat per-head matmuls of one row (a batched matmul costs a runtime
         # per batch entry, and here there are B * H of them).
         heads = (torch.arange(e).unsqueeze(1) // hd == torch.arange(h).unsqueeze(0)).to(x.dtype)
-        # Broadcasts as copies (expand), sums over keys as matmuls with ones: tract runs
-        # same-shape products and matmuls far faster than broadcasts and axis reductions.
+        # The broadcast as a copy (concatenation), sums over keys as matmuls with ones: tract
+        # runs same-shape products and matmuls far faster than broadcasts and reductions.
         ones = torch.ones(1, s)
         scores = (torch.cat([qp] * s, 1) * kp) @ heads  # [B, S, H]
         weights = torch.exp(scores.clamp(-SCORE_BOUND, SCORE_BOUND)) * keep
         out = (ones @ ((weights @ heads.T) * vp)) / ((ones @ weights) @ heads.T)
+        return mha.out_proj(out)
+    if sq * s <= 64:
+        # Few queries and keys (the spatial layer's 5 x 5): every (query, key) pair's products
+        # at once, replicated by concatenation (same-shape products, no broadcasts), the
+        # heads' sums by the indicator matmul; cheaper than B * H matmuls of 5 x 8 x 5.
+        heads = (torch.arange(e).unsqueeze(1) // hd == torch.arange(h).unsqueeze(0)).to(x.dtype)
+        pairs = torch.cat([qp.unsqueeze(2)] * s, 2) * torch.cat([kp.unsqueeze(1)] * sq, 1)  # [B, Sq, S, E]
+        weights = torch.exp((pairs @ heads).clamp(-SCORE_BOUND, SCORE_BOUND)) * torch.cat([keep.unsqueeze(1)] * sq, 1)
+        values = torch.cat([(vp * keep).unsqueeze(1)] * sq, 1)
+        out = ((weights @ heads.T) * values).sum(2) / (weights.sum(2) @ heads.T)
         return mha.out_proj(out)
     qh = qp.reshape(-1, sq, h, hd).transpose(1, 2)
     kh = kp.reshape(-1, s, h, hd).permute(0, 2, 3, 1)

@@ -300,24 +300,24 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path):
     assert '[split]' in card and f"code_width = {codes.shape[-1]}" in card
 
 
-@pytest.mark.parametrize("width,heads,layers", [(24, 2, 1), (48, 6, 2), (30, 3, 3)])
-def test_exported_attention_computes_what_pytorch_encoder_does(width, heads, layers):
-    """export.last_query (written out with constant lengths so the graph stays small) gives
-    the PyTorch encoder's output at one position, with padded keys, for any query position,
-    head count and depth."""
+@pytest.mark.parametrize("width,heads,layers,length", [(24, 2, 1, 20), (48, 6, 2, 20), (30, 3, 3, 20), (48, 6, 2, 5)])
+def test_exported_attention_computes_what_pytorch_encoder_does(width, heads, layers, length):
+    """export.last_query (written out for tract's costs: see export.attend) gives the
+    PyTorch encoder's output at one position, with padded keys, for any query position,
+    head count and depth, over a window (20 steps) or a step's tokens (5)."""
     import torch
     from tools.trainer import export
     from tools.trainer.networks import encoder
 
     torch.manual_seed(width + layers)
     enc = encoder(width, heads, layers).eval()
-    x = torch.randn(7, 20, width) * 2.0
-    pad = torch.rand(7, 20) < 0.4
-    pad[:, 19] = False  # the current step is always real
+    x = torch.randn(7, length, width) * 2.0
+    pad = torch.rand(7, length) < 0.4
+    pad[:, length - 1] = False  # the current step (a step's ego token) is always real
     pad[0] = False  # and one window is full
     with torch.no_grad():
         full = enc(x, src_key_padding_mask=pad)
-        for at in (0, 7, 19):
+        for at in (0, length // 3, length - 1):
             got = export.last_query(enc, x, pad, at)
             assert torch.allclose(got, full[:, at], atol=1e-5), (got - full[:, at]).abs().max()
 
