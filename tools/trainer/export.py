@@ -49,7 +49,8 @@ class Deployed(nn.Module):
 
 
 # Attention scores are clamped to this before exp (see `attend`): exact while every score lies
-# within it; the largest seen on simulator windows is far inside (docs/benchmarks.md).
+# within it. models/dtppo's largest was 25.9, over 300 policy-flown simulator steps of 32
+# drones in each of forest 25%, urban 50%, cluttered 50% and forest 50% (session 11).
 SCORE_BOUND = 60.0
 
 
@@ -66,7 +67,7 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
       column are zeroed, and one matmul gives each head's weighted sum and its normaliser.
       Softmax is shift-invariant, so this is softmax as long as exp neither overflows nor
       underflows: scores are clamped to +-SCORE_BOUND, which changes nothing while they lie
-      inside it (models/dtppo's stay below 30 on simulator windows).
+      inside it (models/dtppo's stay below 26 on simulator windows: SCORE_BOUND).
     - The 1/sqrt(head width) scale is folded into the query weights, and a self-attention
       (q is x) projects q, k and v with one matmul.
     The formulation was chosen by timing it in tract (docs/benchmarks.md, policy section)."""
