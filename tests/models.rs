@@ -151,28 +151,18 @@ fn a_split_card_that_leaves_the_brake_to_the_runtime_must_state_it() {
         card.contains("brake = \"runtime\""),
         "the fixture's heads end before the layer"
     );
+    // Why the folder with this card text does not load.
+    let refusal = |text: String| -> String {
+        std::fs::write(dir.join("model.toml"), text).unwrap();
+        Policy::load(&dir, 16).unwrap_err().to_string()
+    };
     let start = card.find("\n[brake]").unwrap();
     let end = start + 1 + card[start + 1..].find("\n[").unwrap();
-    std::fs::write(
-        dir.join("model.toml"),
-        format!("{}{}", &card[..start], &card[end..]),
-    )
-    .unwrap();
-    let e = Policy::load(&dir, 16).unwrap_err().to_string();
+    let e = refusal(format!("{}{}", &card[..start], &card[end..]));
     assert!(e.contains("model.toml") && e.contains("no [brake]"), "{e}");
-    std::fs::write(
-        dir.join("model.toml"),
-        card.replace("max_speed_v = 2.0\n", ""),
-    )
-    .unwrap();
-    let e = Policy::load(&dir, 16).unwrap_err().to_string();
+    let e = refusal(card.replace("max_speed_v = 2.0\n", ""));
     assert!(e.contains("[brake] lacks max_speed_v"), "{e}");
-    std::fs::write(
-        dir.join("model.toml"),
-        card.replace("brake = \"runtime\"", "brake = \"graph\""),
-    )
-    .unwrap();
-    let e = Policy::load(&dir, 16).unwrap_err().to_string();
+    let e = refusal(card.replace("brake = \"runtime\"", "brake = \"graph\""));
     assert!(e.contains("only \"runtime\" is known"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

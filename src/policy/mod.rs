@@ -149,6 +149,8 @@ pub struct Policy {
     path: PathBuf,
 }
 
+/// Each plan's run state is kept between calls: a fresh one per call (`plan.run`) costs a
+/// quarter to a third of a tick for graphs this small.
 enum Engine {
     /// One graph over the whole window, and its input names in order.
     Full(Box<TypedSimpleState>, Vec<String>),
@@ -156,13 +158,11 @@ enum Engine {
     Split(Box<Split>),
 }
 
-/// A plan's run state is kept between calls: a fresh one per call (`plan.run`) costs a
-/// quarter to a third of a tick for graphs this small.
 struct Split {
     encoder: TypedSimpleState,
     heads: TypedSimpleState,
-    /// The heads' input names in order (`ego` is absent without the residual link or a
-    /// braking layer, `neighbours` without a braking layer that keeps drones apart).
+    /// The heads' input names in order (`ego` is absent without the residual link; heads
+    /// exported while they held a braking layer with separation also take `neighbours`).
     heads_inputs: Vec<String>,
     width: usize,
     /// The previous call's windows `[B][L][T * D]`, whose codes `[B][L][W]` are kept.

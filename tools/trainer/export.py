@@ -87,13 +87,14 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
         qp = nn.functional.linear(q, wq, bq)
         kp, vp = nn.functional.linear(x, w[e:], b[e:]).split(e, -1)
     keep = (~pad).to(x.dtype).unsqueeze(-1)  # [B, S, 1]
+    # [E, H]: 1 where embedding dimension d belongs to head h (the few-query paths' head sums).
+    heads = (torch.arange(e).unsqueeze(1) // hd == torch.arange(h).unsqueeze(0)).to(x.dtype)
     if sq == 1:
-        # One query (the last layer's): products and two matmuls with a constant [E, H]
-        # head indicator beat per-head matmuls of one row (a batched matmul costs a runtime
-        # per batch entry, and here there are B * H of them).
-        heads = (torch.arange(e).unsqueeze(1) // hd == torch.arange(h).unsqueeze(0)).to(x.dtype)
-        # The broadcast as a copy (concatenation), sums over keys as matmuls with ones: tract
-        # runs same-shape products and matmuls far faster than broadcasts and reductions.
+        # One query (the last layer's): products and matmuls with the head indicator beat
+        # per-head matmuls of one row (a batched matmul costs a runtime per batch entry, and
+        # here there are B * H of them). The broadcast as a copy (concatenation), sums over
+        # keys as matmuls with ones: tract runs same-shape products and matmuls far faster
+        # than broadcasts and reductions.
         ones = torch.ones(1, s)
         scores = (torch.cat([qp] * s, 1) * kp) @ heads  # [B, S, H]
         weights = torch.exp(scores.clamp(-SCORE_BOUND, SCORE_BOUND)) * keep
@@ -103,7 +104,6 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
         # Few queries and keys (the spatial layer's 5 x 5): every (query, key) pair's products
         # at once, replicated by concatenation (same-shape products, no broadcasts), the
         # heads' sums by the indicator matmul; cheaper than B * H matmuls of 5 x 8 x 5.
-        heads = (torch.arange(e).unsqueeze(1) // hd == torch.arange(h).unsqueeze(0)).to(x.dtype)
         pairs = torch.cat([qp.unsqueeze(2)] * s, 2) * torch.cat([kp.unsqueeze(1)] * sq, 1)  # [B, Sq, S, E]
         weights = torch.exp((pairs @ heads).clamp(-SCORE_BOUND, SCORE_BOUND)) * torch.cat([keep.unsqueeze(1)] * sq, 1)
         values = torch.cat([(vp * keep).unsqueeze(1)] * sq, 1)
