@@ -1,11 +1,11 @@
 //! Where one tract plan spends its time, node by node: the tool the exported graphs were
 //! tuned with (docs/benchmarks.md, policy section).
 //!
-//!     cargo run --release --example profile_plan -- FILE.onnx SHAPE... [--by op|node|scope]
+//!     cargo run --release --example profile_plan -- FILE.onnx SHAPE... [--by op|node|scope] [--top N]
 //!
 //! Each SHAPE (`8,20,48`) fixes the ONNX file's inputs in order. Prints the plan's node
 //! count, its median run time with the run state kept (as `Policy` runs it) and with a new
-//! state per call, then the 30 costliest ops, nodes or name scopes (`/temporal/...`). The
+//! state per call, then the 30 (or N) costliest ops, nodes or name scopes (`/temporal/...`). The
 //! per-node timer adds its own overhead, so the column sums exceed the plain run.
 
 use std::collections::HashMap;
@@ -39,8 +39,16 @@ fn main() -> anyhow::Result<()> {
         }
         None => "op".to_string(),
     };
+    let top = match args.iter().position(|a| a == "--top") {
+        Some(i) => {
+            let v = args.get(i + 1).context("--top needs a count")?.parse()?;
+            args.drain(i..i + 2);
+            v
+        }
+        None => 30,
+    };
     let Some((path, shapes)) = args.split_first() else {
-        bail!("usage: profile_plan FILE.onnx SHAPE... [--by op|node|scope]");
+        bail!("usage: profile_plan FILE.onnx SHAPE... [--by op|node|scope] [--top N]");
     };
     let mut model = tract_onnx::onnx().model_for_path(path)?;
     let mut inputs: TVec<TValue> = tvec![];
@@ -87,7 +95,7 @@ fn main() -> anyhow::Result<()> {
     }
     let mut rows: Vec<_> = cost.into_iter().collect();
     rows.sort_by(|a, b| b.1.0.total_cmp(&a.1.0));
-    for (k, (us, n)) in rows.iter().take(30) {
+    for (k, (us, n)) in rows.iter().take(top) {
         println!("  {k:60} {:8.1} us  {} nodes", us / runs as f64, n / runs);
     }
     Ok(())

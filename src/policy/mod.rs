@@ -114,13 +114,14 @@ impl ModelCard {
 /// `[split]`: the model's per-step encoder and per-window heads as files of their own.
 #[derive(Debug, Clone, Deserialize)]
 pub struct CardSplit {
-    /// `step [B, 1 + n, D] -> code [B, code_width]`.
+    /// `step [B, 1 + n, D] -> code [B, code_width]`: the spatial code, then the heads'
+    /// terms that depend on that step alone (the card's `code_parts`).
     pub encoder: String,
-    /// `codes [B, L, code_width], step_mask [B, L], ego [B, D] -> action [B, 3], value [B]`
-    /// (heads exported while they held a braking layer with separation also take
-    /// `neighbours [B, n, D]`).
+    /// `codes [B, L, code_width], step_mask [B, L] -> action [B, 3], value [B]` (heads
+    /// exported before the ego's terms moved into the encoder also take `ego [B, D]`; those
+    /// exported while they held a braking layer with separation, `neighbours [B, n, D]`).
     pub heads: String,
-    /// Width of one step's code.
+    /// Width of one step's encoder output, which the runtime keeps per step.
     pub code_width: usize,
     /// `"runtime"` where the heads end before the braking layer and the runtime applies
     /// `[brake]` to their action ([`PolicyBrake`]); absent where the heads hold the layer
@@ -161,17 +162,19 @@ enum Engine {
 struct Split {
     encoder: TypedSimpleState,
     heads: TypedSimpleState,
-    /// The heads' input names in order (`ego` is absent without the residual link; heads
-    /// exported while they held a braking layer with separation also take `neighbours`).
+    /// The heads' input names in order (older exports also take `ego`, or `neighbours`:
+    /// [`CardSplit::heads`]).
     heads_inputs: Vec<String>,
     width: usize,
-    /// The previous call's windows `[B][L][T * D]`, whose codes `[B][L][W]` are kept.
+    /// The previous call's windows `[B][L][T * D]`, whose codes `[B, L, W]` are kept: the
+    /// heads' input as it was fed (shared, not copied).
     last_obs: Vec<f32>,
-    codes: Vec<f32>,
+    codes: TValue,
     /// Whether `codes` holds a real step's code at `[b][j]`.
     known: Vec<bool>,
-    /// The previous buffers, reused for the next call (no allocation per tick).
-    spare_codes: Vec<f32>,
+    /// The call before last's buffers, reused for the next call (no allocation per tick);
+    /// `None` while tract still holds that tensor.
+    spare_codes: Option<Tensor>,
     spare_known: Vec<bool>,
     /// Steps encoded so far (for tests and benchmarks).
     encoded: u64,
@@ -280,9 +283,14 @@ impl Policy {
                     heads_inputs,
                     width: sp.code_width,
                     last_obs: vec![0.0; batch * l * t * d],
-                    codes: vec![0.0; batch * l * sp.code_width],
+                    codes: Tensor::zero::<f32>(&[batch, l, sp.code_width])
+                        .map_err(|e| PolicyError::Model {
+                            path: heads_path.clone(),
+                            problem: format!("{e:#}"),
+                        })?
+                        .into_tvalue(),
                     known: vec![false; batch * l],
-                    spare_codes: Vec::new(),
+                    spare_codes: None,
                     spare_known: Vec::new(),
                     encoded: 0,
                     brake,
@@ -349,12 +357,15 @@ impl Policy {
             Engine::Full(plan, names) => {
                 let obs = Tensor::from_shape(&[b, l, t, d], obs).map_err(fail)?;
                 let mask = Tensor::from_shape(&[b, l], mask).map_err(fail)?;
-                plan.run(feed(names, vec![("obs", obs), ("step_mask", mask)]))
-                    .map_err(fail)?
+                plan.run(feed(
+                    names,
+                    vec![("obs", obs.into()), ("step_mask", mask.into())],
+                ))
+                .map_err(fail)?
             }
             Engine::Split(sp) => {
                 sp.refresh(obs, mask, [b, l, t, d]).map_err(fail)?;
-                let codes = Tensor::from_shape(&[b, l, sp.width], &sp.codes).map_err(fail)?;
+                let codes = sp.codes.clone();
                 let mask = Tensor::from_shape(&[b, l], mask).map_err(fail)?;
                 // The current step's tokens of window i: the ego's, then the neighbours'.
                 let step = t * d;
@@ -364,13 +375,17 @@ impl Policy {
                         .iter()
                         .copied()
                 };
-                let ego: Vec<f32> = (0..b).flat_map(|i| current(i, 0..1)).collect();
-                let ego = Tensor::from_shape(&[b, d], &ego).map_err(fail)?;
-                let mut inputs = vec![("codes", codes), ("step_mask", mask), ("ego", ego)];
+                let mut inputs = vec![("codes", codes), ("step_mask", mask.into())];
+                // Heads exported before the ego's terms moved into the encoder read `ego`.
+                if sp.heads_inputs.iter().any(|n| n == "ego") {
+                    let ego: Vec<f32> = (0..b).flat_map(|i| current(i, 0..1)).collect();
+                    let ego = Tensor::from_shape(&[b, d], &ego).map_err(fail)?;
+                    inputs.push(("ego", ego.into()));
+                }
                 if sp.heads_inputs.iter().any(|n| n == "neighbours") {
                     let others: Vec<f32> = (0..b).flat_map(|i| current(i, 1..t)).collect();
                     let others = Tensor::from_shape(&[b, t - 1, d], &others).map_err(fail)?;
-                    inputs.push(("neighbours", others));
+                    inputs.push(("neighbours", others.into()));
                 }
                 sp.heads.run(feed(&sp.heads_inputs, inputs)).map_err(fail)?
             }
@@ -404,53 +419,59 @@ impl Split {
     /// is encoded, `B` at a time. Padding steps get zeros (the heads ignore them).
     fn refresh(&mut self, obs: &[f32], mask: &[f32], [b, l, t, d]: [usize; 4]) -> TractResult<()> {
         let (step, w) = (t * d, self.width);
-        let mut codes = std::mem::take(&mut self.spare_codes);
-        codes.clear();
-        codes.resize(b * l * w, 0.0);
+        let mut codes = match self.spare_codes.take() {
+            Some(c) => c,
+            None => Tensor::zero::<f32>(&[b, l, w])?,
+        };
         let mut known = std::mem::take(&mut self.spare_known);
         known.clear();
         known.resize(b * l, false);
         let mut missing = Vec::new();
-        for i in 0..b {
-            for j in 0..l {
-                let slot = i * l + j;
-                if mask[slot] < 0.5 {
-                    continue;
+        {
+            let prev = self.codes.try_as_plain_ram()?.as_slice::<f32>()?;
+            let mut view = codes.try_as_plain_ram_mut()?;
+            let out = view.as_slice_mut::<f32>()?;
+            for i in 0..b {
+                for j in 0..l {
+                    let slot = i * l + j;
+                    let row = slot * w..(slot + 1) * w;
+                    if mask[slot] < 0.5 {
+                        out[row].fill(0.0);
+                        continue;
+                    }
+                    let raw = &obs[slot * step..(slot + 1) * step];
+                    let prev_slot = slot + 1;
+                    if j + 1 < l
+                        && self.known[prev_slot]
+                        && self.last_obs[prev_slot * step..(prev_slot + 1) * step] == *raw
+                    {
+                        out[row].copy_from_slice(&prev[prev_slot * w..(prev_slot + 1) * w]);
+                        known[slot] = true;
+                    } else {
+                        missing.push(slot);
+                    }
                 }
-                let raw = &obs[slot * step..(slot + 1) * step];
-                let prev = slot + 1;
-                if j + 1 < l
-                    && self.known[prev]
-                    && self.last_obs[prev * step..(prev + 1) * step] == *raw
-                {
-                    codes[slot * w..(slot + 1) * w]
-                        .copy_from_slice(&self.codes[prev * w..(prev + 1) * w]);
+            }
+            for chunk in missing.chunks(b) {
+                let mut input = vec![0.0f32; b * step];
+                for (r, &slot) in chunk.iter().enumerate() {
+                    input[r * step..(r + 1) * step]
+                        .copy_from_slice(&obs[slot * step..(slot + 1) * step]);
+                }
+                let got = self
+                    .encoder
+                    .run(tvec!(Tensor::from_shape(&[b, t, d], &input)?.into()))?;
+                let got = got[0].try_as_plain_ram()?.as_slice::<f32>()?;
+                for (r, &slot) in chunk.iter().enumerate() {
+                    out[slot * w..(slot + 1) * w].copy_from_slice(&got[r * w..(r + 1) * w]);
                     known[slot] = true;
-                } else {
-                    missing.push(slot);
                 }
+                self.encoded += chunk.len() as u64;
             }
         }
-        for chunk in missing.chunks(b) {
-            let mut input = vec![0.0f32; b * step];
-            for (r, &slot) in chunk.iter().enumerate() {
-                input[r * step..(r + 1) * step]
-                    .copy_from_slice(&obs[slot * step..(slot + 1) * step]);
-            }
-            let out = self
-                .encoder
-                .run(tvec!(Tensor::from_shape(&[b, t, d], &input)?.into()))?;
-            let got = out[0].to_plain_array_view::<f32>()?;
-            let got = got
-                .as_slice()
-                .ok_or_else(|| anyhow::anyhow!("encoder output is not contiguous"))?;
-            for (r, &slot) in chunk.iter().enumerate() {
-                codes[slot * w..(slot + 1) * w].copy_from_slice(&got[r * w..(r + 1) * w]);
-                known[slot] = true;
-            }
-            self.encoded += chunk.len() as u64;
-        }
-        self.spare_codes = std::mem::replace(&mut self.codes, codes);
+        let old = std::mem::replace(&mut self.codes, codes.into_tvalue());
+        // Free again once the heads have dropped it (they did, by the end of their run).
+        self.spare_codes = Arc::try_unwrap(old.into_arc_tensor()).ok();
         self.spare_known = std::mem::replace(&mut self.known, known);
         self.last_obs.copy_from_slice(obs);
         Ok(())
@@ -499,13 +520,13 @@ fn plan(
 }
 
 /// The tensors in `by_name` that the model takes, in its input order.
-fn feed(names: &[String], by_name: Vec<(&str, Tensor)>) -> TVec<TValue> {
+fn feed(names: &[String], by_name: Vec<(&str, TValue)>) -> TVec<TValue> {
     let mut by_name = by_name;
     names
         .iter()
         .filter_map(|n| {
             let i = by_name.iter().position(|(m, _)| m == n)?;
-            Some(by_name.swap_remove(i).1.into())
+            Some(by_name.swap_remove(i).1)
         })
         .collect()
 }

@@ -29,7 +29,7 @@ import swarmpilot_sitl as sim
 
 from . import brake as braking
 from .brake import Brake, unbraked
-from .networks import DTPPO, MAPPO
+from .networks import DTPPO, FLAGS, MAPPO, goal_features
 from .train import stage_version, stages_of, step_masks
 
 
@@ -54,7 +54,8 @@ class Deployed(nn.Module):
 SCORE_BOUND = 60.0
 
 
-def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: torch.Tensor,
+           qkv: Optional[tuple] = None) -> torch.Tensor:
     """`mha(q, x, x, key_padding_mask=pad)[0]` written for a runtime's per-node costs, with
     the same numbers. q [B, Sq, E], x [B, S, E], pad [B, S] (True = ignored, at least one key
     of each row kept) -> [B, Sq, E].
@@ -69,7 +70,8 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
       underflows: scores are clamped to +-SCORE_BOUND, which changes nothing while they lie
       inside it (models/dtppo's stay below 26 on simulator windows: SCORE_BOUND).
     - The 1/sqrt(head width) scale is folded into the query weights, and a self-attention
-      (q is x) projects q, k and v with one matmul.
+      (q is x) projects q, k and v with one matmul; `qkv`, where given, holds them ready
+      (q [B, Sq, E] scaled, k and v [B, S, E]).
     The formulation was chosen by timing it in tract (docs/benchmarks.md, policy section)."""
     e, h = mha.embed_dim, mha.num_heads
     assert mha.batch_first and mha._qkv_same_embed_dim and mha.in_proj_bias is not None, "networks.encoder's attention"
@@ -78,13 +80,13 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         hd, sq, s = e // h, int(q.shape[1]), int(x.shape[1])
-    w, b = mha.in_proj_weight, mha.in_proj_bias
-    scale = 1.0 / math.sqrt(hd)
-    wq, bq = w[:e] * scale, b[:e] * scale
-    if q is x:
-        qp, kp, vp = nn.functional.linear(x, torch.cat([wq, w[e:]]), torch.cat([bq, b[e:]])).split(e, -1)
+    w, b = _in_proj_of(mha)
+    if qkv is not None:
+        qp, kp, vp = qkv
+    elif q is x:
+        qp, kp, vp = nn.functional.linear(x, w, b).split(e, -1)
     else:
-        qp = nn.functional.linear(q, wq, bq)
+        qp = nn.functional.linear(q, w[:e], b[:e])
         kp, vp = nn.functional.linear(x, w[e:], b[e:]).split(e, -1)
     keep = (~pad).to(x.dtype).unsqueeze(-1)  # [B, S, 1]
     # [E, H]: 1 where embedding dimension d belongs to head h (the few-query paths' head sums).
@@ -126,27 +128,83 @@ def layer_norm(norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
     return nn.functional.linear(y, torch.eye(norm.weight.shape[0]) * norm.weight, norm.bias)
 
 
-def encoder_layer(layer: nn.TransformerEncoderLayer, q: torch.Tensor, x: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
-    """One post-norm encoder layer's output at the queries q, attending over x."""
-    h = layer_norm(layer.norm1, q + attend(layer.self_attn, q, x, pad))
+def encoder_layer(layer: nn.TransformerEncoderLayer, q: torch.Tensor, x: torch.Tensor, pad: torch.Tensor,
+                  qkv: Optional[tuple] = None) -> torch.Tensor:
+    """One post-norm encoder layer's output at the queries q, attending over x; `qkv`, where
+    given, holds the self-attention's projections of q and x (see `attend`)."""
+    h = layer_norm(layer.norm1, q + attend(layer.self_attn, q, x, pad, qkv))
     return layer_norm(layer.norm2, h + layer.linear2(layer.activation(layer.linear1(h))))
 
 
-def last_query(enc: nn.TransformerEncoder, x: torch.Tensor, pad: torch.Tensor, at: int) -> torch.Tensor:
+def last_query(enc: nn.TransformerEncoder, x: torch.Tensor, pad: torch.Tensor, at: int,
+               first_qkv: Optional[torch.Tensor] = None) -> torch.Tensor:
     """`enc(x)[:, at]` without computing the other positions' outputs in the last layer:
     every layer but the last runs in full (later layers attend to all positions), the last
     only for the query at `at`. The same numbers as the full encoder, a fraction of its
-    last layer's cost, and written with `attend` so the exported graph stays small."""
+    last layer's cost, and written with `attend` so the exported graph stays small.
+    `first_qkv`, where given, is the first layer's q/k/v projection of x (the heads compute
+    most of it per step: `step_terms`)."""
     layers = list(enc.layers)
     assert all(not layer.norm_first for layer in layers) and enc.norm is None, "post-norm layers without a final norm"
+    qkv = None
+    if first_qkv is not None:
+        q, k, v = first_qkv.split(layers[0].self_attn.embed_dim, -1)
+        qkv = (q if len(layers) > 1 else q[:, at: at + 1], k, v)
     for layer in layers[:-1]:
-        x = encoder_layer(layer, x, x, pad)
-    return encoder_layer(layers[-1], x[:, at: at + 1], x, pad)[:, 0]
+        x, qkv = encoder_layer(layer, x, x, pad, qkv), None
+    return encoder_layer(layers[-1], x[:, at: at + 1], x, pad, qkv)[:, 0]
+
+
+def normalise(norm, x: torch.Tensor) -> torch.Tensor:
+    """`norm(x)` (networks.Normaliser) as one matmul with a diagonal and a clamp: the shift
+    and scale folded into the diagonal and bias, the flags given scale 1 and shift 0 (0 or 1,
+    the clamp keeps them). Tract runs the original's broadcast subtract, divide and select
+    as three slow nodes. The same numbers to float rounding."""
+    inv = 1.0 / torch.sqrt(norm.var + 1e-6)
+    scale, shift = inv.clone(), -norm.mean * inv
+    scale[list(FLAGS)], shift[list(FLAGS)] = 1.0, 0.0
+    return nn.functional.linear(x, torch.eye(scale.shape[0]) * scale, shift).clamp(-10.0, 10.0)
+
+
+def features(net: DTPPO, x: torch.Tensor) -> torch.Tensor:
+    """`net.features(x)` with `normalise`."""
+    f = normalise(net.norm, x)
+    return torch.cat([f, goal_features(x)], -1) if net.goal else f
+
+
+def step_terms(net: DTPPO) -> list:
+    """What the encoder adds to each step's code, in order, as (name, width): the temporal
+    transformer's first-layer query/key/value projections of the code (q scaled; the
+    positions' part and the bias are added by the heads), and the residual link's share of
+    the actor's and critic's first layers (the ego token is the step's own). Each is a
+    linear function of one step, so computing it once per step and keeping it with the
+    code is exact; the heads would otherwise recompute it for all L steps every tick."""
+    w = _code_width(net)
+    terms = [("code", w)]
+    if net.temporal_kind == "transformer":
+        terms.append(("qkv", 3 * w))
+    if net.residual:
+        terms += [("actor", net.actor[0].out_features), ("critic", net.critic[0].out_features)]
+    return terms
+
+
+def _code_width(net: DTPPO) -> int:
+    """The spatial code's width (the temporal half's too)."""
+    return net.embed.out_features if net.spatial_kind else net.flat[-1].out_features
+
+
+def _in_proj_of(mha: nn.MultiheadAttention) -> tuple[torch.Tensor, torch.Tensor]:
+    """An attention's q/k/v in-projection (weight, bias) with the 1/sqrt(head width) scale
+    folded into q."""
+    e, w, b = mha.embed_dim, mha.in_proj_weight, mha.in_proj_bias
+    scale = 1.0 / math.sqrt(e // mha.num_heads)
+    return torch.cat([w[:e] * scale, w[e:]]), torch.cat([b[:e] * scale, b[e:]])
 
 
 class Encoder(nn.Module):
-    """DTPPO's per-step half: one step's raw tokens [B, 1+n, D] -> spatial code [B, W].
-    A runtime that keeps each step's code needs only this once per step, not L times."""
+    """DTPPO's per-step half: one step's raw tokens [B, 1+n, D] -> [B, code_width]: the
+    spatial code, then the per-step terms of `step_terms`. A runtime that keeps each step's
+    output needs this once per step, not L times."""
 
     def __init__(self, net: DTPPO):
         super().__init__()
@@ -154,35 +212,59 @@ class Encoder(nn.Module):
 
     def forward(self, step: torch.Tensor):
         net = self.net
-        if not net.spatial_kind:
-            return net.encode_step(step)
-        # As encode_step, reading only the ego slot's output.
-        pad = torch.cat([torch.zeros_like(step[:, :1, 0], dtype=torch.bool), step[:, 1:, 0] < 0.5], 1)
-        return last_query(net.spatial, net.embed(net.features(step)), pad, 0)
+        f = features(net, step)
+        if net.spatial_kind:
+            # As encode_step, reading only the ego slot's output.
+            pad = torch.cat([torch.zeros_like(step[:, :1, 0], dtype=torch.bool), step[:, 1:, 0] < 0.5], 1)
+            code = last_query(net.spatial, net.embed(f), pad, 0)
+        else:
+            code = net.flat(f.flatten(1))
+        parts = [code]
+        if net.temporal_kind == "transformer":
+            parts.append(nn.functional.linear(code, _in_proj_of(net.temporal.layers[0].self_attn)[0]))
+        if net.residual:
+            w = code.shape[-1]
+            parts += [nn.functional.linear(f[:, 0], net.actor[0].weight[:, w:]),
+                      nn.functional.linear(f[:, 0], net.critic[0].weight[:, w:])]
+        return torch.cat(parts, -1)
 
 
 class Heads(nn.Module):
-    """DTPPO's per-window half: codes [B, L, W] (oldest first), step_mask [B, L] and the
-    current raw ego token [B, D] -> action [B, 3], value [B]. Codes of masked steps are
-    ignored (any finite value gives the same output). A braked policy's heads end before its
-    braking layer: the runtime applies it (the card's `[split] brake = "runtime"`,
-    src/policy/brake.rs), because as graph nodes it costs a runtime more than the
-    transformer does."""
+    """DTPPO's per-window half: the encoder's outputs [B, L, code_width] (oldest first) and
+    step_mask [B, L] -> action [B, 3], value [B]. Masked steps' rows are ignored (any finite
+    value gives the same output). A braked policy's heads end before its braking layer: the
+    runtime applies it (the card's `[split] brake = "runtime"`, src/policy/brake.rs),
+    because as graph nodes it costs a runtime more than the transformer does."""
 
     def __init__(self, net: DTPPO):
         super().__init__()
         self.net = net
 
-    def forward(self, codes: torch.Tensor, step_mask: torch.Tensor, ego: torch.Tensor):
+    def forward(self, rows: torch.Tensor, step_mask: torch.Tensor):
         net = self.net
-        if net.temporal_kind != "transformer":
-            mean, value, _ = net.heads(codes, step_mask, ego)
+        at, part = 0, {}
+        for name, width in step_terms(net):
+            part[name], at = rows[..., at: at + width], at + width
+        codes = part["code"]
+        if net.temporal_kind == "transformer":
+            # As net.heads, reading only the current step's output. The positions' share of
+            # the first layer's projections is a constant; positions and it are added as
+            # full-shape copies: a broadcast add costs tract several times more.
+            w, b = _in_proj_of(net.temporal.layers[0].self_attn)
+            x = codes + net.pos.expand_as(codes)
+            qkv = part["qkv"] + nn.functional.linear(net.pos, w, b).expand_as(part["qkv"])
+            h = last_query(net.temporal, x, step_mask < 0.5, codes.shape[1] - 1, first_qkv=qkv)
         else:
-            # As net.heads, reading only the current step's output.
-            # The positions as a full-shape copy: a broadcast add costs tract several times more.
-            h = last_query(net.temporal, codes + net.pos.expand_as(codes), step_mask < 0.5, codes.shape[1] - 1)
-            z = torch.cat([h, net.features(ego)], -1) if net.residual else h
-            mean, value = torch.tanh(net.actor(z)), net.critic(z).squeeze(-1)
+            _, h = net.gru(codes * step_mask.unsqueeze(-1))
+            h = h[0]
+
+        def mlp(m: nn.Sequential, res: str) -> torch.Tensor:
+            if not net.residual:
+                return m(h)
+            first = nn.functional.linear(h, m[0].weight[:, : h.shape[-1]], m[0].bias) + part[res][:, -1]
+            return m[1:](first)
+
+        mean, value = torch.tanh(mlp(net.actor, "actor")), mlp(net.critic, "critic").squeeze(-1)
         return mean, value * net.ret_var.sqrt() + net.ret_mean
 
 
@@ -193,14 +275,14 @@ def export_split(model: Deployed, obs: np.ndarray, mask: np.ndarray, out: Path) 
     b, l, t, d = obs.shape
     ob = torch.from_numpy(obs)
     with torch.no_grad():
-        codes = net.encode_step(ob.reshape(b * l, t, d)).reshape(b, l, -1)
+        rows = Encoder(net)(ob.reshape(b * l, t, d)).reshape(b, l, -1)
     torch.onnx.export(Encoder(net).eval(), (ob[:, -1],), str(out / "encoder.onnx"), input_names=["step"],
                       output_names=["code"], opset_version=17,
                       dynamic_axes={"step": {0: "batch"}, "code": {0: "batch"}}, dynamo=False)
-    torch.onnx.export(Heads(net).eval(), (codes, torch.from_numpy(mask), ob[:, -1, 0]),
-                      str(out / "heads.onnx"), input_names=["codes", "step_mask", "ego"],
+    torch.onnx.export(Heads(net).eval(), (rows, torch.from_numpy(mask)),
+                      str(out / "heads.onnx"), input_names=["codes", "step_mask"],
                       output_names=["action", "value"], opset_version=17,
-                      dynamic_axes={k: {0: "batch"} for k in ("codes", "step_mask", "ego", "action", "value")},
+                      dynamic_axes={k: {0: "batch"} for k in ("codes", "step_mask", "action", "value")},
                       dynamo=False)
 
 
@@ -311,7 +393,7 @@ def main(argv=None) -> None:
     progress = Path(a.progress) if a.progress else Path(checkpoint).with_name("progress.csv")
     write_card(out, ck, layout, obs.shape, progress if progress.exists() else None,
                json.loads(Path(a.eval_json).read_text()) if a.eval_json else None,
-               code_width=ck["args"]["width"] if split else None)
+               code_parts=step_terms(model.net) if split else None)
     print(f"exported {checkpoint} -> {out}")
 
 
@@ -379,7 +461,7 @@ def evaluation_lines(ev: dict, model_dir: str | None = None) -> list:
 
 
 def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | None = None, ev: dict | None = None,
-               code_width: int | None = None) -> None:
+               code_parts: list | None = None) -> None:
     a = ck["args"]
     stages = stages_of(ck)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
@@ -408,11 +490,7 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         "value_shape = [-1]",
         'note = "obs is raw (unnormalised) tokens, oldest step first; step_mask is 1 for steps of the current episode; action is in [-1, 1] (the task contract maps it to m/s)"',
         *([f'value_note = "{VALUE_NOTES[a["algo"]]}"'] if a["algo"] in VALUE_NOTES else []),
-        *(["", "[split]", 'encoder = "encoder.onnx"', 'heads = "heads.onnx"', f"code_width = {code_width}",
-           *(['brake = "runtime"'] if a.get("brake") else []),
-           'note = "the same network as model.onnx in two halves: encoder maps one step [B, 1+n, D] to a code [B, code_width]; heads maps codes [B, L, code_width], step_mask [B, L] and the current ego token [B, D] to action and value. A runtime that keeps each step\'s code encodes one step per tick instead of L.'
-           + (' The heads end before the braking layer: with brake = \\"runtime\\" the runtime applies [brake] to their action and the current step\'s tokens (src/policy/brake.rs; model.onnx holds the layer)."' if a.get("brake") else '"')]
-          if code_width else []),
+        *(split_lines(code_parts, bool(a.get("brake"))) if code_parts else []),
         "",
         "[training]",
         f"scenes = {json.dumps(a['scenes'])}",
@@ -432,6 +510,23 @@ VALUE_NOTES = {
     "maddpg": "value is zeros: the centralised critic needs every drone of the environment and their actions",
     "mardpg": "value is the critic's Q(observation history, action) of the returned action",
 }
+
+
+def split_lines(parts: list, brake: bool) -> list:
+    """The card's [split] section; `parts` are `step_terms`'."""
+    width = sum(w for _, w in parts)
+    layout = ", ".join(f"{name} {w}" for name, w in parts)
+    return ["", "[split]", 'encoder = "encoder.onnx"', 'heads = "heads.onnx"', f"code_width = {width}",
+            f"code_parts = {json.dumps([name for name, _ in parts])}",
+            *(['brake = "runtime"'] if brake else []),
+            'note = "the same network as model.onnx in two halves: encoder maps one step [B, 1+n, D] to a row '
+            f'[B, code_width] ({layout}: the spatial code, then terms of the heads that depend on one step only, '
+            'computed once per step: tools/trainer/export.py step_terms); heads maps the rows [B, L, code_width] '
+            'and step_mask [B, L] to action and value. A runtime that keeps each step\'s row encodes one step per '
+            'tick instead of L.'
+            + (' The heads end before the braking layer: with brake = \\"runtime\\" the runtime applies [brake] to '
+               'their action and the current step\'s tokens (src/policy/brake.rs; model.onnx holds the layer)."'
+               if brake else '"')]
 
 
 def architecture(a: dict, layout: dict) -> list:

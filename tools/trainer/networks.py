@@ -12,6 +12,8 @@ from torch import nn
 PRED_SLICE = slice(2, 8)
 # rel_pos and dist of a token (the task contract's layout, checked by test_goal_features).
 REL_POS, DIST = slice(2, 5), 8
+# Token features that are flags (valid, is_ego, arrived): the normaliser passes them unscaled.
+FLAGS = (0, 1, 13)
 # Features a network with goal features appends to each normalised token.
 GOAL_FEATURES = 4
 
@@ -50,7 +52,7 @@ class Normaliser(nn.Module):
         # Flags (valid, is_ego, arrived) pass through unscaled: their statistics are degenerate.
         y = ((x - self.mean) / torch.sqrt(self.var + 1e-6)).clamp(-10.0, 10.0)
         keep = torch.zeros_like(self.mean, dtype=torch.bool)
-        keep[[0, 1, 13]] = True
+        keep[list(FLAGS)] = True
         return torch.where(keep, x, y)
 
 

@@ -198,8 +198,8 @@ def test_a_braked_policy_exports_its_brake_and_the_fixture_exercises_it(tmp_path
     enc, heads = (ort.InferenceSession(str(out / n)) for n in ("encoder.onnx", "heads.onnx"))
     b, l, t, d = obs.shape
     codes = enc.run(None, {"step": obs.reshape(b * l, t, d)})[0].reshape(b, l, -1)
-    assert [i.name for i in heads.get_inputs()] == ["codes", "step_mask", "ego"]
-    a2, _ = heads.run(None, {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0]})
+    assert [i.name for i in heads.get_inputs()] == ["codes", "step_mask"]
+    a2, _ = heads.run(None, {"codes": codes, "step_mask": mask})
     assert np.abs(a2 - raw.numpy()).max() < 1e-5
     layer = Brake(LAYOUT, separation=brake_mod.SEPARATION if drones else None)
     with torch.no_grad():

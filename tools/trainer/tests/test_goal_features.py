@@ -76,7 +76,7 @@ def test_a_run_resumed_with_goal_features_trains_and_exports_them(tmp_path):
     enc, heads = (ort.InferenceSession(str(out / n)) for n in ("encoder.onnx", "heads.onnx"))
     b, l, t, d = obs.shape
     codes = enc.run(None, {"step": obs.reshape(b * l, t, d)})[0].reshape(b, l, -1)
-    split, _ = heads.run(None, {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0]})
+    split, _ = heads.run(None, {"codes": codes, "step_mask": mask})
     assert np.abs(split - got).max() < 1e-5, "the split halves read the goal features too"
     card = tomllib.loads((out / "model.toml").read_text())
     assert card["architecture"]["goal_features"] is True

@@ -295,9 +295,11 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path):
     b, l, t, d = obs.shape
     codes = enc.run(None, {"step": obs.reshape(b * l, t, d)})[0].reshape(b, l, -1)
     codes[mask < 0.5] = 123.0  # masked steps' codes must not matter
-    a2, v2 = heads.run(None, {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0]})
+    a2, v2 = heads.run(None, {"codes": codes, "step_mask": mask})
     assert np.abs(a2 - action).max() < 1e-5 and np.abs(v2 - value).max() < 1e-4
     assert '[split]' in card and f"code_width = {codes.shape[-1]}" in card
+    # A row is the code, then the per-step terms of the heads (export.step_terms).
+    assert 'code_parts = ["code", "qkv", "actor", "critic"]' in card
 
 
 @pytest.mark.parametrize("width,heads,layers,length", [(24, 2, 1, 20), (48, 6, 2, 20), (30, 3, 3, 20), (48, 6, 2, 5)])
@@ -320,12 +322,35 @@ def test_exported_attention_computes_what_pytorch_encoder_does(width, heads, lay
         for at in (0, length // 3, length - 1):
             got = export.last_query(enc, x, pad, at)
             assert torch.allclose(got, full[:, at], atol=1e-5), (got - full[:, at]).abs().max()
+            # The first layer's projections given ready, as the heads get them.
+            qkv = torch.nn.functional.linear(x, *export._in_proj_of(enc.layers[0].self_attn))
+            got = export.last_query(enc, x, pad, at, first_qkv=qkv)
+            assert torch.allclose(got, full[:, at], atol=1e-5), (got - full[:, at]).abs().max()
+
+
+def test_exported_normaliser_computes_what_the_network_does():
+    """export.normalise (one matmul and a clamp) is networks.Normaliser: scaled and shifted
+    features, clamped to +-10, flags passed through."""
+    import torch
+    from tools.trainer import export
+    from tools.trainer.networks import FLAGS, Normaliser
+
+    torch.manual_seed(3)
+    norm = Normaliser(31)
+    norm.update(torch.randn(500, 31) * 4.0 + 2.0)
+    x = torch.randn(64, 5, 31) * 30.0  # far outside the statistics: the clamp acts
+    x[..., list(FLAGS)] = (torch.rand(64, 5, len(FLAGS)) < 0.5).float()
+    with torch.no_grad():
+        want, got = norm(x), export.normalise(norm, x)
+    assert (want.abs() == 10.0).any() and torch.equal(got[..., list(FLAGS)], x[..., list(FLAGS)])
+    assert torch.allclose(got, want, atol=1e-5), (got - want).abs().max()
 
 
 @pytest.mark.parametrize("variant", [["--no-spatial"], ["--temporal", "gru"], ["--no-residual"]])
 def test_every_ablation_exports_split_halves_that_tract_runs(tmp_path, variant):
     """Each ablation's halves agree with its one graph (onnxruntime), and the Rust runtime
-    loads and runs them: the heads of the no-residual variant have no `ego` input at all."""
+    loads and runs them. No variant's heads read the ego token: the residual link's share of
+    the heads is one of the per-step terms the encoder computes."""
     import json
     import os
     import subprocess
@@ -347,10 +372,9 @@ def test_every_ablation_exports_split_halves_that_tract_runs(tmp_path, variant):
     heads = ort.InferenceSession(str(out / "heads.onnx"))
     b, l, t, d = obs.shape
     codes = enc.run(None, {"step": obs.reshape(b * l, t, d)})[0].reshape(b, l, -1)
-    feeds = {"codes": codes, "step_mask": mask, "ego": obs[:, -1, 0]}
-    names = [i.name for i in heads.get_inputs()]
-    assert ("ego" in names) == (variant != ["--no-residual"]), names
-    a2, _ = heads.run(None, {k: v for k, v in feeds.items() if k in names})
+    # The heads read each step's row only: the residual link's ego term is a per-step term.
+    assert [i.name for i in heads.get_inputs()] == ["codes", "step_mask"]
+    a2, _ = heads.run(None, {"codes": codes, "step_mask": mask})
     assert np.abs(a2 - action).max() < 1e-5
     binary = Path(os.environ.get("CARGO_TARGET_DIR", Path(__file__).resolve().parents[3] / "target")) / "release" / "swarmpilot"
     res = subprocess.run([str(binary), "bench-policy", "--model", str(out), "--drones", str(b), "--ticks", "3"],
