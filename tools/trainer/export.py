@@ -49,9 +49,19 @@ class Deployed(nn.Module):
 
 
 # Attention scores are clamped to this before exp (see `attend`): exact while every score lies
-# within it. models/dtppo's largest was 25.9, over 300 policy-flown simulator steps of 32
-# drones in each of forest 25%, urban 50%, cluttered 50% and forest 50% (session 11).
+# within it, and exp of it stays far from float32's overflow. The export measures the largest
+# score its graphs compute on recorded simulator windows (`largest_score`), writes it in the
+# card and refuses past half the bound.
 SCORE_BOUND = 60.0
+# While `largest_score` measures: the largest |score| of each attention `attend` computed.
+_seen: Optional[list] = None
+
+
+def _bounded(scores: torch.Tensor) -> torch.Tensor:
+    """`scores` clamped to +-SCORE_BOUND, noting their largest magnitude while measured."""
+    if _seen is not None:
+        _seen.append(float(scores.detach().abs().max()))
+    return scores.clamp(-SCORE_BOUND, SCORE_BOUND)
 
 
 def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: torch.Tensor,
@@ -68,7 +78,7 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
       column are zeroed, and one matmul gives each head's weighted sum and its normaliser.
       Softmax is shift-invariant, so this is softmax as long as exp neither overflows nor
       underflows: scores are clamped to +-SCORE_BOUND, which changes nothing while they lie
-      inside it (models/dtppo's stay below 26 on simulator windows: SCORE_BOUND).
+      inside it (the export checks that they do: `largest_score`).
     - The 1/sqrt(head width) scale is folded into the query weights, and a self-attention
       (q is x) projects q, k and v with one matmul; `qkv`, where given, holds them ready
       (q [B, Sq, E] scaled, k and v [B, S, E]).
@@ -99,7 +109,7 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
         # than broadcasts and reductions.
         ones = torch.ones(1, s)
         scores = (torch.cat([qp] * s, 1) * kp) @ heads  # [B, S, H]
-        weights = torch.exp(scores.clamp(-SCORE_BOUND, SCORE_BOUND)) * keep
+        weights = torch.exp(_bounded(scores)) * keep
         out = (ones @ ((weights @ heads.T) * vp)) / ((ones @ weights) @ heads.T)
         return mha.out_proj(out)
     if sq * s <= 64:
@@ -107,7 +117,7 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
         # at once, replicated by concatenation (same-shape products, no broadcasts), the
         # heads' sums by the indicator matmul; cheaper than B * H matmuls of 5 x 8 x 5.
         pairs = torch.cat([qp.unsqueeze(2)] * s, 2) * torch.cat([kp.unsqueeze(1)] * sq, 1)  # [B, Sq, S, E]
-        weights = torch.exp((pairs @ heads).clamp(-SCORE_BOUND, SCORE_BOUND)) * torch.cat([keep.unsqueeze(1)] * sq, 1)
+        weights = torch.exp(_bounded(pairs @ heads)) * torch.cat([keep.unsqueeze(1)] * sq, 1)
         values = torch.cat([(vp * keep).unsqueeze(1)] * sq, 1)
         out = ((weights @ heads.T) * values).sum(2) / (weights.sum(2) @ heads.T)
         return mha.out_proj(out)
@@ -115,7 +125,7 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
     kh = kp.reshape(-1, s, h, hd).permute(0, 2, 3, 1)
     # [B, H, S, hd + 1]: each head's kept value rows, then 1 for a kept key (0 for a padded).
     vk = torch.cat([(vp * keep).reshape(-1, s, h, hd), keep.unsqueeze(2).expand(-1, s, h, 1)], -1).transpose(1, 2)
-    weighted = torch.exp((qh @ kh).clamp(-SCORE_BOUND, SCORE_BOUND)) @ vk
+    weighted = torch.exp(_bounded(qh @ kh)) @ vk
     out = weighted[..., :hd] / weighted[..., hd:]
     return mha.out_proj(out.transpose(1, 2).reshape(-1, sq, e))
 
@@ -268,6 +278,21 @@ class Heads(nn.Module):
         return mean, value * net.ret_var.sqrt() + net.ret_mean
 
 
+def largest_score(net: DTPPO, obs: np.ndarray, mask: np.ndarray) -> float:
+    """The largest |attention score| the split graphs compute on windows obs [B, L, T, D]
+    with their step mask (every attention of both transformers, padded keys included)."""
+    global _seen
+    _seen = []
+    try:
+        b, l, t, d = obs.shape
+        with torch.no_grad():
+            rows = Encoder(net)(torch.from_numpy(obs).reshape(b * l, t, d)).reshape(b, l, -1)
+            Heads(net)(rows, torch.from_numpy(mask))
+        return max(_seen)
+    finally:
+        _seen = None
+
+
 def export_split(model: Deployed, obs: np.ndarray, mask: np.ndarray, out: Path) -> None:
     """encoder.onnx + heads.onnx beside model.onnx (same weights; the heads' action is
     model.onnx's before the braking layer, where the policy has one)."""
@@ -370,17 +395,28 @@ def main(argv=None) -> None:
     p.add_argument("--eval", dest="eval_json", default="", help="JSON of an evaluation to put in the card, with the command that made it")
     a = p.parse_args(argv if argv is not None else sys.argv[1:])
     checkpoint, out = a.checkpoint, Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
     model, ck = deployed(checkpoint)
     layout = sim.task_layout(ck["args"]["task"] or None)
     obs, mask = record_inputs(layout, a.batch, 11)
     with torch.no_grad():
         action, value = model(torch.from_numpy(obs), torch.from_numpy(mask))
+    split = isinstance(model, Deployed)
+    score = None
+    if split:
+        # The clamp in the split graphs is exact only while scores stay inside it: measure
+        # on the fixture's windows and more of the simulator's, and keep a factor 2 margin.
+        more, more_mask = record_inputs(layout, 64, 12)
+        score = max(largest_score(model.net, obs, mask), largest_score(model.net, more, more_mask))
+        if score > SCORE_BOUND / 2:
+            raise SystemExit(f"{checkpoint}: an attention score reached {score:.1f} on simulator windows, past half "
+                             f"the split graphs' clamp (+-{SCORE_BOUND:g}, tools/trainer/export.py SCORE_BOUND); "
+                             "they could differ from the network, so nothing was written. Raise the bound (exp "
+                             "of it must stay finite in float32, below 88) and export again.")
+    out.mkdir(parents=True, exist_ok=True)
     torch.onnx.export(model, (torch.from_numpy(obs), torch.from_numpy(mask)), str(out / "model.onnx"),
                       input_names=["obs", "step_mask"], output_names=["action", "value"], opset_version=17,
                       dynamic_axes={"obs": {0: "batch"}, "step_mask": {0: "batch"}, "action": {0: "batch"}, "value": {0: "batch"}},
                       dynamo=False)
-    split = isinstance(model, Deployed)
     if split:
         export_split(model, obs, mask, out)
     else:
@@ -393,7 +429,7 @@ def main(argv=None) -> None:
     progress = Path(a.progress) if a.progress else Path(checkpoint).with_name("progress.csv")
     write_card(out, ck, layout, obs.shape, progress if progress.exists() else None,
                json.loads(Path(a.eval_json).read_text()) if a.eval_json else None,
-               code_parts=step_terms(model.net) if split else None)
+               code_parts=step_terms(model.net) if split else None, largest_score=score)
     print(f"exported {checkpoint} -> {out}")
 
 
@@ -461,7 +497,7 @@ def evaluation_lines(ev: dict, model_dir: str | None = None) -> list:
 
 
 def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | None = None, ev: dict | None = None,
-               code_parts: list | None = None) -> None:
+               code_parts: list | None = None, largest_score: float | None = None) -> None:
     a = ck["args"]
     stages = stages_of(ck)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
@@ -490,7 +526,7 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         "value_shape = [-1]",
         'note = "obs is raw (unnormalised) tokens, oldest step first; step_mask is 1 for steps of the current episode; action is in [-1, 1] (the task contract maps it to m/s)"',
         *([f'value_note = "{VALUE_NOTES[a["algo"]]}"'] if a["algo"] in VALUE_NOTES else []),
-        *(split_lines(code_parts, bool(a.get("brake"))) if code_parts else []),
+        *(split_lines(code_parts, bool(a.get("brake")), largest_score) if code_parts else []),
         "",
         "[training]",
         f"scenes = {json.dumps(a['scenes'])}",
@@ -512,12 +548,17 @@ VALUE_NOTES = {
 }
 
 
-def split_lines(parts: list, brake: bool) -> list:
-    """The card's [split] section; `parts` are `step_terms`'."""
+def split_lines(parts: list, brake: bool, score: float) -> list:
+    """The card's [split] section; `parts` are `step_terms`', `score` is `largest_score`'s."""
     width = sum(w for _, w in parts)
     layout = ", ".join(f"{name} {w}" for name, w in parts)
     return ["", "[split]", 'encoder = "encoder.onnx"', 'heads = "heads.onnx"', f"code_width = {width}",
             f"code_parts = {json.dumps([name for name, _ in parts])}",
+            f"score_bound = {SCORE_BOUND:g}",
+            f"largest_score = {score:.2f}",
+            'score_note = "the graphs clamp attention scores to +-score_bound before exp (exact inside it); '
+            'largest_score is the largest the export measured on simulator windows, which must stay below half '
+            'the bound"',
             *(['brake = "runtime"'] if brake else []),
             'note = "the same network as model.onnx in two halves: encoder maps one step [B, 1+n, D] to a row '
             f'[B, code_width] ({layout}: the spatial code, then terms of the heads that depend on one step only, '

@@ -263,8 +263,9 @@ def sim_layout():
     return sim.task_layout()
 
 
-def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path):
+def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path, monkeypatch):
     import json
+    import tomllib
 
     import numpy as np
     import onnxruntime as ort
@@ -300,6 +301,13 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path):
     assert '[split]' in card and f"code_width = {codes.shape[-1]}" in card
     # A row is the code, then the per-step terms of the heads (export.step_terms).
     assert 'code_parts = ["code", "qkv", "actor", "critic"]' in card
+    # The attention clamp's margin is measured and stated; past half the bound, no export.
+    split = tomllib.loads(card)["split"]
+    assert 0.0 < split["largest_score"] <= split["score_bound"] / 2 == export.SCORE_BOUND / 2, split
+    monkeypatch.setattr(export, "SCORE_BOUND", split["largest_score"])
+    with pytest.raises(SystemExit, match="past half"):
+        export.main([f"{stats['run_dir']}/checkpoint.pt", str(tmp_path / "refused")])
+    assert not (tmp_path / "refused").exists(), "a refused export writes nothing"
 
 
 @pytest.mark.parametrize("width,heads,layers,length", [(24, 2, 1, 20), (48, 6, 2, 20), (30, 3, 3, 20), (48, 6, 2, 5)])
