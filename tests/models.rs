@@ -57,8 +57,20 @@ fn every_model_reproduces_its_pytorch_fixture_with_tract() {
     assert!(!dirs.is_empty(), "at least the golden fixture model exists");
     for dir in dirs {
         let f = fixture(&dir);
-        let mut p = Policy::load(&dir, f.batch).unwrap_or_else(|e| panic!("{e}"));
+        let mut p = Policy::load_with_values(&dir, f.batch, true).unwrap_or_else(|e| panic!("{e}"));
         let (action, value) = p.run(&f.obs, &f.mask).unwrap();
+        let value = value.expect("loaded with values");
+        // As flight loads it: the same actions, no value head.
+        let (flown, none) = Policy::load(&dir, f.batch)
+            .unwrap()
+            .run(&f.obs, &f.mask)
+            .unwrap();
+        let apart = flown
+            .iter()
+            .zip(&action)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(none.is_none() && apart < 1e-6, "{}: {apart}", dir.display());
         let worst = action
             .iter()
             .zip(&f.action)
@@ -187,11 +199,11 @@ fn split_models_reuse_step_codes_and_match_the_one_graph_model() {
     for dir in model_dirs() {
         let f = fixture(&dir);
         let b = f.batch;
-        let mut split = Policy::load(&dir, b).unwrap();
+        let mut split = Policy::load_with_values(&dir, b, true).unwrap();
         if !split.is_split() {
             continue;
         }
-        let mut full = Policy::load_full(&dir, b).unwrap();
+        let mut full = Policy::load_with_values(&dir, b, false).unwrap();
         assert!(!full.is_split());
         let l = f.mask.len() / b;
         let step = f.obs.len() / (b * l);
@@ -204,6 +216,7 @@ fn split_models_reuse_step_codes_and_match_the_one_graph_model() {
             let before = split.encoded_steps();
             let (a1, v1) = split.run(&obs, &mask).unwrap();
             let (a2, v2) = full.run(&obs, &mask).unwrap();
+            let (v1, v2) = (v1.unwrap(), v2.unwrap());
             let worst = a1
                 .iter()
                 .zip(&a2)

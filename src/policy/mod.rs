@@ -193,18 +193,25 @@ impl std::fmt::Debug for Policy {
 }
 
 impl Policy {
-    /// Loads `dir/model.toml` and the model for `batch` agents: its split halves when the
-    /// card has them, else `dir/model.onnx`.
+    /// Loads `dir/model.toml` and the model for `batch` agents, as flight runs it: its split
+    /// halves when the card has them, else `dir/model.onnx`; actions only (the plans drop
+    /// the value head, which only diagnostics read).
     pub fn load(dir: &Path, batch: usize) -> Result<Self, PolicyError> {
-        Self::load_with(dir, batch, true)
+        Self::load_with(dir, batch, true, false)
     }
 
     /// As [`Policy::load`], always from the one-graph `model.onnx` (for comparisons).
     pub fn load_full(dir: &Path, batch: usize) -> Result<Self, PolicyError> {
-        Self::load_with(dir, batch, false)
+        Self::load_with(dir, batch, false, false)
     }
 
-    fn load_with(dir: &Path, batch: usize, split: bool) -> Result<Self, PolicyError> {
+    /// As [`Policy::load`] (`split`) or [`Policy::load_full`], with the value output too:
+    /// [`Policy::run`] then returns the values.
+    pub fn load_with_values(dir: &Path, batch: usize, split: bool) -> Result<Self, PolicyError> {
+        Self::load_with(dir, batch, split, true)
+    }
+
+    fn load_with(dir: &Path, batch: usize, split: bool, values: bool) -> Result<Self, PolicyError> {
         let card = ModelCard::read(dir)?;
         let card_path = dir.join("model.toml");
         if !RUNS_VERSIONS.contains(&card.task_version) {
@@ -266,7 +273,7 @@ impl Policy {
                     }
                 };
                 let enc_path = dir.join(&sp.encoder);
-                let (encoder, _) = plan(&enc_path, &[("step", vec![batch, t, d])])?;
+                let (encoder, _) = plan(&enc_path, &[("step", vec![batch, t, d])], true)?;
                 let heads_path = dir.join(&sp.heads);
                 let (heads, heads_inputs) = plan(
                     &heads_path,
@@ -276,6 +283,7 @@ impl Policy {
                         ("ego", vec![batch, d]),
                         ("neighbours", vec![batch, t - 1, d]),
                     ],
+                    values,
                 )?;
                 let engine = Engine::Split(Box::new(Split {
                     encoder,
@@ -302,6 +310,7 @@ impl Policy {
                 let (full, names) = plan(
                     &path,
                     &[("obs", vec![batch, l, t, d]), ("step_mask", vec![batch, l])],
+                    values,
                 )?;
                 (Engine::Full(Box::new(full), names), path)
             }
@@ -334,8 +343,13 @@ impl Policy {
     }
 
     /// Runs one batch: `obs` is `[B][L][1 + n][D]` raw tokens, `mask` `[B][L]`; returns
-    /// `([B][3] actions in [-1, 1], [B] values)`.
-    pub fn run(&mut self, obs: &[f32], mask: &[f32]) -> Result<(Vec<f32>, Vec<f32>), PolicyError> {
+    /// `([B][3] actions in [-1, 1], [B] values)`, the values where loaded with them
+    /// ([`Policy::load_with_values`]).
+    pub fn run(
+        &mut self,
+        obs: &[f32],
+        mask: &[f32],
+    ) -> Result<(Vec<f32>, Option<Vec<f32>>), PolicyError> {
         let [l, t, d] = self.window;
         let b = self.batch;
         let path = self.path.clone();
@@ -409,7 +423,8 @@ impl Policy {
                 a.copy_from_slice(&braked);
             }
         }
-        Ok((action, flat(1)?))
+        let values = if out.len() > 1 { Some(flat(1)?) } else { None };
+        Ok((action, values))
     }
 }
 
@@ -480,11 +495,14 @@ impl Split {
 
 /// A run state of the tract plan for the ONNX file at `path`, each input fixed to the shape
 /// `inputs` gives for its name, and the model's input names in its order. An exporter drops inputs a graph
-/// does not use (heads without the residual link never read `ego`), so inputs are matched
-/// by name; one the runtime does not know is refused.
+/// does not use (older heads read `ego`, newer ones do not), so inputs are matched
+/// by name; one the runtime does not know is refused. Without `all_outputs` the plan
+/// computes the `action` output alone (the first, if none is so named) and tract drops the
+/// nodes only the others need.
 fn plan(
     path: &Path,
     inputs: &[(&str, Vec<usize>)],
+    all_outputs: bool,
 ) -> Result<(TypedSimpleState, Vec<String>), PolicyError> {
     let fail = |e: TractError| PolicyError::Model {
         path: path.to_path_buf(),
@@ -510,6 +528,16 @@ fn plan(
         model = model
             .with_input_fact(i, f32::fact(shape.as_slice()).into())
             .map_err(fail)?;
+    }
+    if !all_outputs {
+        let outputs = model.output_outlets().map_err(fail)?;
+        let action = model
+            .find_outlet_label("action")
+            .filter(|o| outputs.contains(o))
+            .or(outputs.first().copied());
+        if let Some(action) = action {
+            model.select_output_outlets(&[action]).map_err(fail)?;
+        }
     }
     let plan = model
         .into_optimized()

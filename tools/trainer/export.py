@@ -139,11 +139,15 @@ def layer_norm(norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
 
 
 def encoder_layer(layer: nn.TransformerEncoderLayer, q: torch.Tensor, x: torch.Tensor, pad: torch.Tensor,
-                  qkv: Optional[tuple] = None) -> torch.Tensor:
+                  qkv: Optional[tuple] = None, affine: bool = True) -> torch.Tensor:
     """One post-norm encoder layer's output at the queries q, attending over x; `qkv`, where
-    given, holds the self-attention's projections of q and x (see `attend`)."""
+    given, holds the self-attention's projections of q and x (see `attend`). Without
+    `affine`, the output stops before the last LayerNorm's scale and shift."""
     h = layer_norm(layer.norm1, q + attend(layer.self_attn, q, x, pad, qkv))
-    return layer_norm(layer.norm2, h + layer.linear2(layer.activation(layer.linear1(h))))
+    y = h + layer.linear2(layer.activation(layer.linear1(h)))
+    if affine:
+        return layer_norm(layer.norm2, y)
+    return nn.functional.layer_norm(y, layer.norm2.normalized_shape, eps=layer.norm2.eps)
 
 
 def last_query(enc: nn.TransformerEncoder, x: torch.Tensor, pad: torch.Tensor, at: int,
@@ -153,16 +157,30 @@ def last_query(enc: nn.TransformerEncoder, x: torch.Tensor, pad: torch.Tensor, a
     only for the query at `at`. The same numbers as the full encoder, a fraction of its
     last layer's cost, and written with `attend` so the exported graph stays small.
     `first_qkv`, where given, is the first layer's q/k/v projection of x (the heads compute
-    most of it per step: `step_terms`)."""
+    most of it per step: `step_terms`).
+
+    The last full layer's final LayerNorm scale and shift are folded into the last layer's
+    key and value projections (a linear map of a linear map), so they are applied to the
+    one query row only, not to every position."""
     layers = list(enc.layers)
     assert all(not layer.norm_first for layer in layers) and enc.norm is None, "post-norm layers without a final norm"
     qkv = None
     if first_qkv is not None:
         q, k, v = first_qkv.split(layers[0].self_attn.embed_dim, -1)
         qkv = (q if len(layers) > 1 else q[:, at: at + 1], k, v)
-    for layer in layers[:-1]:
-        x, qkv = encoder_layer(layer, x, x, pad, qkv), None
-    return encoder_layer(layers[-1], x[:, at: at + 1], x, pad, qkv)[:, 0]
+    if len(layers) == 1:
+        return encoder_layer(layers[0], x[:, at: at + 1], x, pad, qkv)[:, 0]
+    for i, layer in enumerate(layers[:-1]):
+        x, qkv = encoder_layer(layer, x, x, pad, qkv, affine=i < len(layers) - 2), None
+    # x is the last full layer's output before its norm2's affine (g, c); the query row gets
+    # the affine, the keys and values the folded projections W (g * x + c) + b.
+    last, norm = layers[-1], layers[-2].norm2
+    e = last.self_attn.embed_dim
+    q = nn.functional.linear(x[:, at: at + 1], torch.eye(e) * norm.weight, norm.bias)
+    w, b = _in_proj_of(last.self_attn)
+    wkv = w[e:] * norm.weight
+    kp, vp = nn.functional.linear(x, wkv, b[e:] + w[e:] @ norm.bias).split(e, -1)
+    return encoder_layer(last, q, x, pad, (nn.functional.linear(q, w[:e], b[:e]), kp, vp))[:, 0]
 
 
 def normalise(norm, x: torch.Tensor) -> torch.Tensor:
