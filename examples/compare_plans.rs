@@ -12,6 +12,8 @@ use std::time::Instant;
 use anyhow::Context;
 use tract_onnx::prelude::*;
 
+mod common;
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut plans = Vec::new();
@@ -19,20 +21,7 @@ fn main() -> anyhow::Result<()> {
         let (path, shapes) = group
             .split_first()
             .context("a group needs FILE.onnx SHAPE...")?;
-        let mut model = tract_onnx::onnx().model_for_path(path)?;
-        let mut inputs: TVec<TValue> = tvec![];
-        for (i, s) in shapes.iter().enumerate() {
-            let shape: Vec<usize> = s
-                .split(',')
-                .map(|x| x.parse().with_context(|| format!("shape {s:?}")))
-                .collect::<anyhow::Result<_>>()?;
-            model = model.with_input_fact(i, f32::fact(shape.as_slice()).into())?;
-            let n: usize = shape.iter().product();
-            // Values in [0, 1): flags read as valid, the rest as plausible magnitudes.
-            let data: Vec<f32> = (0..n).map(|k| ((k * 7919) % 100) as f32 / 100.0).collect();
-            inputs.push(Tensor::from_shape(&shape, &data)?.into());
-        }
-        let plan = model.into_optimized()?.into_runnable()?;
+        let (plan, inputs) = common::plan_with_inputs(path, shapes)?;
         let nodes = plan.model().nodes().len();
         plans.push((path.clone(), nodes, TypedSimpleState::new(&plan)?, inputs));
     }

@@ -13,6 +13,8 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use tract_onnx::prelude::*;
+
+mod common;
 use tract_onnx::tract_core::plan::{SimpleState, eval};
 
 fn median_us(mut run: impl FnMut() -> TractResult<()>) -> TractResult<f64> {
@@ -50,20 +52,7 @@ fn main() -> anyhow::Result<()> {
     let Some((path, shapes)) = args.split_first() else {
         bail!("usage: profile_plan FILE.onnx SHAPE... [--by op|node|scope] [--top N]");
     };
-    let mut model = tract_onnx::onnx().model_for_path(path)?;
-    let mut inputs: TVec<TValue> = tvec![];
-    for (i, s) in shapes.iter().enumerate() {
-        let shape: Vec<usize> = s
-            .split(',')
-            .map(|x| x.parse().with_context(|| format!("shape {s:?}")))
-            .collect::<anyhow::Result<_>>()?;
-        model = model.with_input_fact(i, f32::fact(shape.as_slice()).into())?;
-        let n: usize = shape.iter().product();
-        // Values in [0, 1): flags read as valid, ranges and the rest as plausible magnitudes.
-        let data: Vec<f32> = (0..n).map(|k| ((k * 7919) % 100) as f32 / 100.0).collect();
-        inputs.push(Tensor::from_shape(&shape, &data)?.into());
-    }
-    let plan = model.into_optimized()?.into_runnable()?;
+    let (plan, inputs) = common::plan_with_inputs(path, shapes)?;
     println!("optimized nodes: {}", plan.model().nodes().len());
     let mut state = SimpleState::new(&plan)?;
     let kept = median_us(|| state.run(inputs.clone()).map(|_| ()))?;

@@ -269,7 +269,7 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path, mon
 
     import numpy as np
     import onnxruntime as ort
-    from tools.trainer import export
+    from tools.trainer import export, halves
 
     stats = train.main(["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
                         "--total-steps", "64", "--run-dir", str(tmp_path), *TINY])
@@ -299,12 +299,12 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path, mon
     a2, v2 = heads.run(None, {"codes": codes, "step_mask": mask})
     assert np.abs(a2 - action).max() < 1e-5 and np.abs(v2 - value).max() < 1e-4
     assert '[split]' in card and f"code_width = {codes.shape[-1]}" in card
-    # A row is the code, then the per-step terms of the heads (export.step_terms).
+    # A row is the code, then the per-step terms of the heads (halves.step_terms).
     assert 'code_parts = ["code", "qkv", "actor", "critic"]' in card
     # The attention clamp's margin is measured and stated; past half the bound, no export.
     split = tomllib.loads(card)["split"]
-    assert 0.0 < split["largest_score"] <= split["score_bound"] / 2 == export.SCORE_BOUND / 2, split
-    monkeypatch.setattr(export, "SCORE_BOUND", split["largest_score"])
+    assert 0.0 < split["largest_score"] <= split["score_bound"] / 2 == halves.SCORE_BOUND / 2, split
+    monkeypatch.setattr(halves, "SCORE_BOUND", split["largest_score"])
     with pytest.raises(SystemExit, match="past half"):
         export.main([f"{stats['run_dir']}/checkpoint.pt", str(tmp_path / "refused")])
     assert not (tmp_path / "refused").exists(), "a refused export writes nothing"
@@ -312,11 +312,11 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path, mon
 
 @pytest.mark.parametrize("width,heads,layers,length", [(24, 2, 1, 20), (48, 6, 2, 20), (30, 3, 3, 20), (48, 6, 2, 5)])
 def test_exported_attention_computes_what_pytorch_encoder_does(width, heads, layers, length):
-    """export.last_query (written out for tract's costs: see export.attend) gives the
+    """halves.last_query (written out for tract's costs: see halves.attend) gives the
     PyTorch encoder's output at one position, with padded keys, for any query position,
     head count and depth, over a window (20 steps) or a step's tokens (5)."""
     import torch
-    from tools.trainer import export
+    from tools.trainer import halves
     from tools.trainer.networks import encoder
 
     torch.manual_seed(width + layers)
@@ -328,19 +328,19 @@ def test_exported_attention_computes_what_pytorch_encoder_does(width, heads, lay
     with torch.no_grad():
         full = enc(x, src_key_padding_mask=pad)
         for at in (0, length // 3, length - 1):
-            got = export.last_query(enc, x, pad, at)
+            got = halves.last_query(enc, x, pad, at)
             assert torch.allclose(got, full[:, at], atol=1e-5), (got - full[:, at]).abs().max()
             # The first layer's projections given ready, as the heads get them.
-            qkv = torch.nn.functional.linear(x, *export._in_proj_of(enc.layers[0].self_attn))
-            got = export.last_query(enc, x, pad, at, first_qkv=qkv)
+            qkv = torch.nn.functional.linear(x, *halves._in_proj_of(enc.layers[0].self_attn))
+            got = halves.last_query(enc, x, pad, at, first_qkv=qkv)
             assert torch.allclose(got, full[:, at], atol=1e-5), (got - full[:, at]).abs().max()
 
 
 def test_exported_normaliser_computes_what_the_network_does():
-    """export.normalise (one matmul and a clamp) is networks.Normaliser: scaled and shifted
+    """halves.normalise (one matmul and a clamp) is networks.Normaliser: scaled and shifted
     features, clamped to +-10, flags passed through."""
     import torch
-    from tools.trainer import export
+    from tools.trainer import halves
     from tools.trainer.networks import FLAGS, Normaliser
 
     torch.manual_seed(3)
@@ -349,7 +349,7 @@ def test_exported_normaliser_computes_what_the_network_does():
     x = torch.randn(64, 5, 31) * 30.0  # far outside the statistics: the clamp acts
     x[..., list(FLAGS)] = (torch.rand(64, 5, len(FLAGS)) < 0.5).float()
     with torch.no_grad():
-        want, got = norm(x), export.normalise(norm, x)
+        want, got = norm(x), halves.normalise(norm, x)
     assert (want.abs() == 10.0).any() and torch.equal(got[..., list(FLAGS)], x[..., list(FLAGS)])
     assert torch.allclose(got, want, atol=1e-5), (got - want).abs().max()
 
