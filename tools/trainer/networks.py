@@ -66,6 +66,126 @@ def encoder(width: int, heads: int, layers: int) -> nn.TransformerEncoder:
     return nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
 
 
+def temporal_kind(name: str) -> str:
+    """A `--temporal` value -> the reading it names: 'window', 'causal' or 'gru'. Checkpoints
+    from before causal existed say 'transformer', which is the window reading."""
+    kind = {"transformer": "window"}.get(name, name)
+    if kind not in ("window", "causal", "gru"):
+        raise ValueError(f"temporal: {name!r} is not window, causal or gru")
+    return kind
+
+
+def band_mask(age: torch.Tensor, length: int) -> torch.Tensor:
+    """Steps since episode start [B, S] -> which keys each query of a sequence may read
+    [B, S, S] (query t, key s): s in t-L+1 .. t and in t's episode. A step of no episode
+    (age < 0, the zero padding before the first) reads only itself, so it stays finite."""
+    s = age.shape[1]
+    back = torch.arange(s, device=age.device).view(-1, 1) - torch.arange(s, device=age.device).view(1, -1)
+    reach = age.clamp(min=0, max=length - 1).unsqueeze(-1)  # [B, S, 1]
+    return (back >= 0) & (back <= reach)
+
+
+class CausalLayer(nn.Module):
+    """One layer of the causal temporal transformer: nn.TransformerEncoderLayer's post-norm
+    layer (ReLU feed-forward of twice the width, no dropout) whose attention reads the last L
+    steps of the episode, with a learned bias per (head, offset) added to the scores.
+
+    Why relative positions: the window model's learned position embedding is indexed by a
+    step's place in the window, which under a sliding cache would change every tick for the
+    same cached key. A bias on the query-key offset (0 .. L-1) is the same at every tick, so
+    the keys and values a step caches stay exact while it slides back."""
+
+    def __init__(self, width: int, heads: int, length: int):
+        super().__init__()
+        self.heads, self.length = heads, length
+        self.qkv = nn.Linear(width, 3 * width)
+        self.out = nn.Linear(width, width)
+        self.ff1, self.ff2 = nn.Linear(width, 2 * width), nn.Linear(2 * width, width)
+        self.norm1, self.norm2 = nn.LayerNorm(width), nn.LayerNorm(width)
+        self.rel_bias = nn.Parameter(torch.zeros(heads, length))  # [head, offset]
+
+    def project(self, x: torch.Tensor) -> tuple:
+        """[B, S, E] -> q, k, v, each [B, heads, S, E / heads] (q scaled)."""
+        b, s, e = x.shape
+        q, k, v = self.qkv(x).view(b, s, 3, self.heads, e // self.heads).permute(2, 0, 3, 1, 4)
+        return q / math.sqrt(e // self.heads), k, v
+
+    def finish(self, x: torch.Tensor, att: torch.Tensor) -> torch.Tensor:
+        """Residual, norm and feed-forward after attention output att [B, heads, S, E / heads]."""
+        b, _, s, _ = att.shape
+        x = self.norm1(x + self.out(att.transpose(1, 2).reshape(b, s, -1)))
+        return self.norm2(x + self.ff2(torch.relu(self.ff1(x))))
+
+    def forward(self, x: torch.Tensor, allowed: torch.Tensor) -> tuple:
+        """Sequence [B, S, E], band mask [B, S, S] -> (output [B, S, E], k, v [B, H, S, E/H])."""
+        q, k, v = self.project(x)
+        s = x.shape[1]
+        back = (torch.arange(s).view(-1, 1) - torch.arange(s).view(1, -1)).clamp(0, self.length - 1)
+        bias = self.rel_bias[:, back]  # [H, S, S]: the offset's bias (out-of-band entries are masked)
+        scores = (q @ k.transpose(-1, -2) + bias).masked_fill(~allowed.unsqueeze(1), float("-inf"))
+        return self.finish(x, scores.softmax(-1) @ v), k, v
+
+    def step(self, x: torch.Tensor, cache: tuple, step_mask: torch.Tensor) -> tuple:
+        """One new step [B, E] with the cached keys and values of the L-1 steps before it
+        (k, v [B, H, L-1, E/H], oldest first) and the step mask [B, L] (1 = a step of this
+        episode, the current one last) -> (output [B, E], the cache shifted by the new step)."""
+        q, k, v = self.project(x.unsqueeze(1))
+        keys, values = torch.cat([cache[0], k], 2), torch.cat([cache[1], v], 2)
+        # Slot j of the L is offset L-1-j back from the current step.
+        scores = q @ keys.transpose(-1, -2) + self.rel_bias.flip(-1).view(1, self.heads, 1, -1)
+        scores = scores.masked_fill(step_mask.view(-1, 1, 1, self.length) < 0.5, float("-inf"))
+        out = self.finish(x.unsqueeze(1), scores.softmax(-1) @ values)[:, 0]
+        return out, (keys[:, :, 1:], values[:, :, 1:])
+
+
+class CausalTemporal(nn.Module):
+    """The causal, banded temporal transformer: every layer's position t reads positions
+    t-L+1 .. t of its episode. `forward` computes a whole sequence at once (training);
+    `step` one new step from per-layer caches of the last L-1 keys and values (acting). Both
+    compute the same numbers: with K layers, step t's output depends on the codes of steps
+    back to t - K(L-1), all of which a cache kept since the episode start has seen."""
+
+    def __init__(self, width: int, heads: int, layers: int, length: int):
+        super().__init__()
+        self.length = length
+        self.layers = nn.ModuleList(CausalLayer(width, heads, length) for _ in range(layers))
+
+    def reach(self) -> int:
+        """How many steps back an output depends on: K(L-1), the prefix training needs."""
+        return len(self.layers) * (self.length - 1)
+
+    def forward(self, x: torch.Tensor, age: torch.Tensor) -> tuple:
+        """Codes [B, S, E], steps since episode start [B, S] -> (outputs [B, S, E], cache of
+        the last L-1 positions: a list per layer of (k, v) [B, H, L-1, E/H])."""
+        allowed = band_mask(age, self.length)
+        cache = []
+        for layer in self.layers:
+            x, k, v = layer(x, allowed)
+            cache.append((k[:, :, -(self.length - 1):], v[:, :, -(self.length - 1):]))
+        return x, cache
+
+    def empty_cache(self, batch: int) -> list:
+        """Caches for `batch` agents before any step (zeros: masked until filled)."""
+        out = []
+        for layer in self.layers:
+            e = layer.out.out_features
+            z = torch.zeros(batch, layer.heads, self.length - 1, e // layer.heads)
+            out.append((z, z.clone()))
+        return out
+
+    def step(self, x: torch.Tensor, cache: list, age: torch.Tensor) -> tuple:
+        """New step's codes [B, E], per-layer caches, steps since episode start [B] ->
+        (outputs [B, E], new caches). Age 0 (an episode's first step) masks every cached
+        slot: that is the reset."""
+        back = torch.arange(self.length - 1, -1, -1)
+        mask = (back.view(1, -1) <= age.clamp(min=0).view(-1, 1)).float()
+        new = []
+        for layer, c in zip(self.layers, cache):
+            x, c = layer.step(x, c, mask)
+            new.append(c)
+        return x, new
+
+
 class DTPPO(nn.Module):
     """Spatial transformer over the 1 + n tokens of a step, temporal transformer over the
     last L spatial encodings, residual link of the raw ego token into the heads.
@@ -75,9 +195,10 @@ class DTPPO(nn.Module):
     width."""
 
     def __init__(self, token_width: int, tokens: int, history: int, width: int = 150, heads: int = 6,
-                 layers: int = 3, spatial: bool = True, temporal: str = "transformer", residual: bool = True,
+                 layers: int = 3, spatial: bool = True, temporal: str = "window", residual: bool = True,
                  goal: bool = False):
         super().__init__()
+        temporal = temporal_kind(temporal)
         self.history, self.residual, self.temporal_kind, self.spatial_kind = history, residual, temporal, spatial
         self.goal = goal
         self.norm = Normaliser(token_width)
@@ -87,9 +208,11 @@ class DTPPO(nn.Module):
             self.spatial = encoder(width, heads, layers)
         else:
             self.flat = mlp(tokens * feat, width, width)
-        if temporal == "transformer":
+        if temporal == "window":
             self.pos = nn.Parameter(torch.randn(history, width) * 0.02)
             self.temporal = encoder(width, heads, layers)
+        elif temporal == "causal":
+            self.causal = CausalTemporal(width, heads, layers, history)
         else:
             self.gru = nn.GRU(width, width, batch_first=True)
         head_in = width + (feat if residual else 0)
@@ -121,12 +244,22 @@ class DTPPO(nn.Module):
     def heads(self, codes: torch.Tensor, step_mask: torch.Tensor, ego: torch.Tensor):
         """Window of codes [B, L, width] (oldest first, current last), step mask [B, L]
         (1 = real step), current raw ego token [B, D] -> (mean action, normalised value,
-        hidden)."""
-        if self.temporal_kind == "transformer":
+        hidden). The causal model reads the window as a sequence ending at its last step."""
+        if self.temporal_kind == "window":
             h = self.temporal(codes + self.pos, src_key_padding_mask=step_mask < 0.5)[:, -1]
+        elif self.temporal_kind == "causal":
+            # A window holds only L steps: exact where the episode is younger than L (the
+            # layers above the first would read further back than the window goes).
+            age = step_mask.sum(-1, keepdim=True).long() - torch.arange(codes.shape[1], 0, -1)
+            h = self.causal(codes, age)[0][:, -1]
         else:
             _, h = self.gru(codes * step_mask.unsqueeze(-1))
             h = h[0]
+        return self.readout(h, ego)
+
+    def readout(self, h: torch.Tensor, ego: torch.Tensor):
+        """Temporal output [..., width] and raw ego token [..., D] -> (mean action, normalised
+        value, hidden): the heads, with the residual link of the ego token."""
         z = torch.cat([h, self.features(ego)], -1) if self.residual else h
         return torch.tanh(self.actor(z)), self.critic(z).squeeze(-1), h
 

@@ -8,6 +8,9 @@ epochs, logging, checkpoints. Two things differ from a plain PPO, both for speed
 - Each step's spatial encoding is computed once and shared by the L = 20 temporal windows
   that contain it: rollouts keep a ring of codes per agent, and PPO minibatches are sets of
   whole agent trajectories, encoded once per minibatch and cut into windows by indexing.
+  With `--temporal causal` there are no windows: the temporal transformer reads each
+  agent's prefix + rollout as one sequence (banded to L per layer, episodes masked), and
+  the rollout acts one step at a time from per-layer caches of keys and values.
 - Observation normalisation statistics are frozen within an iteration (updated after it),
   so the policy that acted and the policy being updated see the same inputs.
 """
@@ -33,7 +36,7 @@ from torch import nn
 import swarmpilot_sitl as sim
 
 from . import brake as braking
-from .networks import DTPPO, MAPPO, PRED_SLICE, gaussian_entropy, gaussian_logprob
+from .networks import DTPPO, MAPPO, PRED_SLICE, gaussian_entropy, gaussian_logprob, temporal_kind
 
 
 @dataclass
@@ -113,8 +116,11 @@ class Args:
     """layers in each transformer (paper)"""
     no_spatial: bool = False
     """ablation: an MLP over the step's tokens instead of the spatial transformer"""
-    temporal: str = "transformer"
-    """ablation: 'gru' instead of the temporal transformer"""
+    temporal: str = "window"
+    """how DTPPO reads the last L steps: 'window' (the paper's: the temporal transformer
+    re-reads the whole window at every step; 'transformer' in older runs), 'causal' (each
+    step attends to the L steps up to it in every layer, so a trajectory is one pass and
+    acting is one step per layer from cached keys and values), or 'gru' (ablation)"""
     no_residual: bool = False
     """ablation: no residual link of the raw ego token into the heads"""
     goal_features: bool = False
@@ -145,7 +151,7 @@ class Args:
         variant = self.algo
         if self.algo == "dtppo":
             variant += "" if not self.no_spatial else "-nospatial"
-            variant += "" if self.temporal == "transformer" else f"-{self.temporal}"
+            variant += "" if temporal_kind(self.temporal) == "window" else f"-{temporal_kind(self.temporal)}"
             variant += "" if not self.no_residual else "-noresidual"
             variant += "-goal" if self.goal_features else ""
             variant += f"-w{self.width}l{self.layers}"
@@ -229,6 +235,13 @@ def stage_key(a: dict) -> str:
     return command_of({k: v for k, v in a.items() if k not in ("total_steps", "keep_every")})
 
 
+def same_stage(stage: dict, key: str) -> bool:
+    """Whether a recorded stage ran with the flags `key` (stage_key), on this contract.
+    Older stages spell the window reading '--temporal transformer'."""
+    flags = stage["flags"].replace("--temporal transformer", "--temporal window")
+    return flags == key and stage_version(stage) == sim.TASK_VERSION
+
+
 def windows(codes: torch.Tensor, length: int) -> torch.Tensor:
     """Padded-time codes [L-1+T, B, E] -> windows [T, B, L, E] (window t ends at step t)."""
     return codes.unfold(0, length, 1).permute(0, 1, 3, 2)
@@ -253,6 +266,7 @@ def episode_stats(records: list) -> tuple:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    args.temporal = temporal_kind(args.temporal)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
@@ -290,6 +304,12 @@ def main(argv=None) -> dict:
         ck = torch.load(args.resume, weights_only=False)
         # Checkpoints from before DTPPO normalised its values lack the return statistics;
         # they start at (0, 1), which is what that critic was trained against.
+        was = temporal_kind(ck["args"].get("temporal", "window"))
+        if args.algo == "dtppo" and was != args.temporal:
+            # The two transformers share no temporal weights (positions are absolute in one,
+            # relative in the other): a resume would silently start the temporal half afresh.
+            raise SystemExit(f"--resume {args.resume}: trained with --temporal {was}, not {args.temporal}; "
+                             f"a {args.temporal} run cannot resume it (start afresh or pass --temporal {was})")
         if ck["args"].get("goal_features") and not args.goal_features:
             raise SystemExit(f"--resume {args.resume}: trained with --goal-features; pass it again")
         widen = args.goal_features and not ck["args"].get("goal_features")
@@ -310,16 +330,21 @@ def main(argv=None) -> dict:
         stages = stages_of(ck)
     command, key, first_step = command_of(dataclasses.asdict(args)), stage_key(dataclasses.asdict(args)), global_step
 
-    # --- storage (a prefix of L-1 steps carries the history across iterations) ----------
-    obs_buf = torch.zeros(L - 1 + T, A, TOK, D)
-    age_buf = torch.zeros(L - 1 + T, A, dtype=torch.long)
+    # --- storage (a prefix of P steps carries the history across iterations) ------------
+    # A window reads L-1 steps back. The causal model's K layers, each banded to L, read
+    # K(L-1) back: with that prefix, training recomputes exactly what the rollout's cached
+    # steps computed.
+    causal = args.algo == "dtppo" and args.temporal == "causal"
+    P = net.causal.reach() if causal else L - 1
+    obs_buf = torch.zeros(P + T, A, TOK, D)
+    age_buf = torch.zeros(P + T, A, dtype=torch.long)
     actions = torch.zeros(T, A, 3)
     logprobs, rewards, values = torch.zeros(T, A), torch.zeros(T, A), torch.zeros(T, A)
     ends, actives, truncs = torch.zeros(T, A), torch.zeros(T, A), torch.zeros(T, A)
     obs = torch.from_numpy(env.reset().copy())
     age = torch.zeros(A, dtype=torch.long)
-    obs_buf[L - 2] = obs  # so the prefix is well defined
-    age_buf[: L - 1] = -L  # prefix steps belong to no episode
+    obs_buf[P - 1] = obs  # so the prefix is well defined
+    age_buf[:P] = -L  # prefix steps belong to no episode
     code_ring: Optional[torch.Tensor] = None
 
     writer = None
@@ -351,16 +376,29 @@ def main(argv=None) -> dict:
     for it in range(start_iter, iterations):
         t_iter = time.time()
         # --- rollout -------------------------------------------------------------------
-        obs_buf[: L - 1] = obs_buf[T:].clone()
-        age_buf[: L - 1] = age_buf[T:].clone()
+        obs_buf[:P] = obs_buf[T:].clone()
+        age_buf[:P] = age_buf[T:].clone()
         with torch.no_grad():
-            if args.algo == "dtppo":
+            if causal:
+                # Per-layer caches of the prefix's last L-1 steps, with this iteration's
+                # weights and statistics; then one step per tick, as a runtime acts.
+                codes = net.encode_step(obs_buf[:P].reshape(-1, TOK, D)).reshape(P, A, -1)
+                cache = net.causal(codes.transpose(0, 1), age_buf[:P].T)[1]
+                for t in range(T):
+                    obs_buf[P + t], age_buf[P + t] = obs, age
+                    h, cache = net.causal.step(net.encode_step(obs), cache, age)
+                    mean, value, _ = net.readout(h, obs[:, 0])
+                    value = value * net.ret_var.sqrt() + net.ret_mean
+                    a = mean + torch.randn_like(mean) * net.log_std.exp()
+                    actions[t], logprobs[t], values[t] = a, gaussian_logprob(mean, net.log_std, a), value
+                    obs, age = env_step(env, brake(a, obs), t, rewards, ends, actives, truncs, age, *shaping)
+            elif args.algo == "dtppo":
                 if code_ring is None:
                     # Codes of the L-1 prefix steps, behind one slot that the first push drops.
                     prefix = torch.stack([net.encode_step(obs_buf[i]) for i in range(L - 1)], 1)
                     code_ring = torch.cat([torch.zeros_like(prefix[:, :1]), prefix], 1)
                 for t in range(T):
-                    obs_buf[L - 1 + t], age_buf[L - 1 + t] = obs, age
+                    obs_buf[P + t], age_buf[P + t] = obs, age
                     code_ring = torch.cat([code_ring[:, 1:], net.encode_step(obs).unsqueeze(1)], 1)
                     mask = step_masks(age.unsqueeze(0), L)[0]
                     mean, value, _ = net.heads(code_ring, mask, obs[:, 0])
@@ -370,7 +408,7 @@ def main(argv=None) -> dict:
                     obs, age = env_step(env, brake(a, obs), t, rewards, ends, actives, truncs, age, *shaping)
             else:
                 for t in range(T):
-                    obs_buf[L - 1 + t], age_buf[L - 1 + t] = obs, age
+                    obs_buf[P + t], age_buf[P + t] = obs, age
                     mean = net.act_mean(obs)
                     a = mean + torch.randn_like(mean) * net.log_std.exp()
                     v = net.value(obs) * net.ret_var.sqrt() + net.ret_mean
@@ -384,7 +422,10 @@ def main(argv=None) -> dict:
 
         # --- GAE (truncated drones bootstrap from their own value: no final-step window) ----
         with torch.no_grad():
-            if args.algo == "dtppo":
+            if causal:
+                h = net.causal.step(net.encode_step(obs), cache, age)[0]
+                next_value = net.readout(h, obs[:, 0])[1] * net.ret_var.sqrt() + net.ret_mean
+            elif args.algo == "dtppo":
                 mask = step_masks(age.unsqueeze(0), L)[0]
                 codes_next = torch.cat([code_ring[:, 1:], net.encode_step(obs).unsqueeze(1)], 1)
                 next_value = net.heads(codes_next, mask, obs[:, 0])[1] * net.ret_var.sqrt() + net.ret_mean
@@ -417,23 +458,29 @@ def main(argv=None) -> dict:
                 n_act = act.sum().clamp(min=1.0)
                 if args.algo == "dtppo":
                     ob = obs_buf[:, idx]
-                    codes = net.encode_step(ob.reshape(-1, TOK, D)).reshape(L - 1 + T, len(idx), -1)
-                    win = windows(codes, L).reshape(T * len(idx), L, -1)
-                    mask = step_masks(age_buf[L - 1:, idx], L).reshape(T * len(idx), L)
-                    ego = ob[L - 1:, :, 0].reshape(T * len(idx), D)
-                    mean, value, hidden = net.heads(win, mask, ego)
-                    mean, value = mean.view(T, len(idx), 3), value.view(T, len(idx))
+                    codes = net.encode_step(ob.reshape(-1, TOK, D)).reshape(P + T, len(idx), -1)
+                    if causal:
+                        # Each agent's prefix + rollout is one sequence, episodes masked.
+                        h = net.causal(codes.transpose(0, 1), age_buf[:, idx].T)[0][:, P:].transpose(0, 1)
+                        mean, value, hidden = net.readout(h, ob[P:, :, 0])
+                    else:
+                        win = windows(codes, L).reshape(T * len(idx), L, -1)
+                        mask = step_masks(age_buf[P:, idx], L).reshape(T * len(idx), L)
+                        ego = ob[P:, :, 0].reshape(T * len(idx), D)
+                        mean, value, hidden = net.heads(win, mask, ego)
+                    mean, value = mean.reshape(T, len(idx), 3), value.reshape(T, len(idx))
                     # Dynamic predictor: next ego rel_pos/vel, within the same episode.
-                    pred = net.predict_next(hidden, actions[:, idx].reshape(-1, 3)).view(T, len(idx), -1)
-                    nxt = net.norm(torch.cat([ob[L:, :, 0], obs.unsqueeze(0)[:, idx, 0]], 0))[..., PRED_SLICE]
+                    pred = net.predict_next(hidden.reshape(T * len(idx), -1), actions[:, idx].reshape(-1, 3))
+                    pred = pred.view(T, len(idx), -1)
+                    nxt = net.norm(torch.cat([ob[P + 1:, :, 0], obs.unsqueeze(0)[:, idx, 0]], 0))[..., PRED_SLICE]
                     same = act * (1.0 - ends[:, idx])
                     pred_loss = (((pred - nxt) ** 2).mean(-1) * same).sum() / same.sum().clamp(min=1.0)
                     v_loss_target = (returns[:, idx] - net.ret_mean) / net.ret_var.sqrt().clamp(min=1e-3)
                 else:
-                    ob = obs_buf[L - 1:, idx]
+                    ob = obs_buf[P:, idx]
                     mean = net.act_mean(ob.reshape(-1, TOK, D)).view(T, len(idx), 3)
                     # The centralised critic needs whole environments: evaluate all, pick ours.
-                    value = net.value(obs_buf[L - 1:].reshape(-1, TOK, D)).view(T, A)[:, idx]
+                    value = net.value(obs_buf[P:].reshape(-1, TOK, D)).view(T, A)[:, idx]
                     v_loss_target = (returns[:, idx] - net.ret_mean) / net.ret_var.sqrt().clamp(min=1e-3)
                     pred_loss = torch.zeros(())
                 newlogp = gaussian_logprob(mean, net.log_std, actions[:, idx])
@@ -453,7 +500,7 @@ def main(argv=None) -> dict:
                     approx_kl = (((ratio - 1) - (newlogp - logprobs[:, idx])) * act).sum() / n_act
         update_sps = A * T * args.epochs / (time.time() - t_upd)
         # Normalisation statistics move only between iterations.
-        valid = obs_buf[L - 1:].reshape(-1, D)
+        valid = obs_buf[P:].reshape(-1, D)
         net.norm.update(valid[valid[:, 0] > 0.5])
         code_ring = None  # re-encode the history with the new weights next iteration
 
@@ -475,7 +522,7 @@ def main(argv=None) -> dict:
         if (it + 1) % args.checkpoint_every == 0 or it + 1 == iterations:
             # Resuming with the same flags on the same task contract continues the last stage;
             # other flags, or a newer contract, start one.
-            if stages and stages[-1]["flags"] == key and stage_version(stages[-1]) == sim.TASK_VERSION:
+            if stages and same_stage(stages[-1], key):
                 done = [*stages[:-1], {**stages[-1], "command": command, "to": global_step}]
             else:
                 done = [*stages, {"command": command, "flags": key, "from": first_step, "to": global_step,

@@ -1,0 +1,212 @@
+"""The causal temporal transformer (`--temporal causal`): one pass over a sequence computes
+what acting one step at a time from per-layer key/value caches computes, it reads only the
+last L steps per layer and only its own episode, and the trainer acts and trains with it."""
+import math
+
+import pytest
+import torch
+
+from tools.trainer.networks import DTPPO, CausalTemporal, temporal_kind
+
+L = 20
+
+
+def model(layers=2, width=48, heads=6, seed=0):
+    """A causal temporal transformer with random weights, relative biases included (they
+    start at zero in training, which would hide a wrong offset)."""
+    torch.manual_seed(seed)
+    net = CausalTemporal(width, heads, layers, L)
+    with torch.no_grad():
+        for layer in net.layers:
+            layer.rel_bias.normal_(0.0, 1.0)
+    return net.eval()
+
+
+def ages(lengths, total):
+    """Steps since episode start [total] for back-to-back episodes of these lengths (the
+    last one runs on to `total`)."""
+    out, t = [], 0
+    for n in lengths:
+        out += list(range(n))
+    while len(out) < total:
+        out.append(len(out) - sum(lengths))
+    return torch.tensor(out[:total])
+
+
+def stepped(net, codes, age, cache=None):
+    """Outputs [B, S, E] of acting one step at a time from `cache` (empty by default)."""
+    cache = net.empty_cache(codes.shape[0]) if cache is None else cache
+    outs = []
+    for t in range(codes.shape[1]):
+        h, cache = net.step(codes[:, t], cache, age[:, t])
+        outs.append(h)
+    return torch.stack(outs, 1)
+
+
+def test_stepping_with_caches_equals_the_full_sequence_across_episode_resets():
+    net = model()
+    s = 150
+    # Three agents: resets mid-sequence, an episode shorter than L, one longer than K(L-1).
+    age = torch.stack([ages([7, 50, 3], s), ages([60], s), ages([19, 20, 21, 1, 2], s)])
+    codes = torch.randn(3, s, 48) * 2.0
+    with torch.no_grad():
+        full = net(codes, age)[0]
+        step = stepped(net, codes, age)
+    assert (full - step).abs().max() <= 1e-5, (full - step).abs().max()
+
+
+def test_a_prefix_of_k_times_l_minus_1_steps_hands_over_exact_caches():
+    """The trainer's handover: caches taken from a full pass over the last K(L-1) steps of
+    a long episode, then stepped, and the full pass over prefix + rollout (training), both
+    equal what a cache kept since the episode start computed. A prefix of only L-1 steps
+    would not: the layer above the first reads back L-1 further."""
+    net = model()
+    s, start = 160, 70
+    age = ages([s], s).unsqueeze(0).repeat(2, 1)
+    codes = torch.randn(2, s, 48)
+    p = net.reach()
+    assert p == 2 * (L - 1)
+    with torch.no_grad():
+        truth = net(codes, age)[0]
+        cache = net(codes[:, start - p: start], age[:, start - p: start])[1]
+        acted = stepped(net, codes[:, start:], age[:, start:], cache)
+        trained = net(codes[:, start - p:], age[:, start - p:])[0][:, p:]
+        short = net(codes[:, start - (L - 1):], age[:, start - (L - 1):])[0][:, L - 1:]
+    assert (acted - truth[:, start:]).abs().max() <= 1e-5
+    assert (trained - truth[:, start:]).abs().max() <= 1e-5
+    assert (short[:, 0] - truth[:, start]).abs().max() > 1e-3, "an L-1 prefix is not enough for two layers"
+
+
+@pytest.mark.parametrize("layers", [1, 2])
+def test_each_layer_reads_only_the_last_l_steps(layers):
+    """Step t's output moves with the code K(L-1) steps back and not with the one before:
+    with one layer, t sees t-L+1 but not t-L."""
+    net = model(layers)
+    s, t = 100, 90
+    age = ages([s], s).unsqueeze(0)
+    codes = torch.randn(1, s, 48)
+    reach = layers * (L - 1)
+
+    def moved(at):
+        c = codes.clone()
+        c[0, at] += 3.0
+        with torch.no_grad():
+            return (net(c, age)[0][0, t] - net(codes, age)[0][0, t]).abs().max().item()
+
+    assert moved(t - reach) > 1e-4
+    assert moved(t - reach - 1) == 0.0
+    assert moved(t + 1) == 0.0, "causal: nothing after t"
+
+
+def test_no_step_reads_another_episode():
+    """Codes before an episode's first step (its previous episode, or the zero padding of
+    no episode, age < 0) change nothing at or after it, and stay finite."""
+    net = model()
+    s, reset = 80, 30
+    age = ages([reset], s).unsqueeze(0)
+    age[0, :5] = -L  # padding before the first episode: reads only itself
+    codes = torch.randn(1, s, 48)
+    c = codes.clone()
+    c[0, :reset] = torch.randn(reset, 48) * 5.0
+    with torch.no_grad():
+        a, b = net(codes, age)[0], net(c, age)[0]
+    assert torch.isfinite(a).all()
+    assert torch.equal(a[0, reset:], b[0, reset:])
+    assert (a[0, reset - 1] - b[0, reset - 1]).abs().max() > 1e-3
+
+
+def test_a_window_read_causally_equals_stepping_it_from_an_empty_cache():
+    """DTPPO.heads on a window (the self-contained model.onnx's reading) is the causal
+    model stepped over that window from its first real step."""
+    torch.manual_seed(1)
+    net = DTPPO(31, 5, L, 48, 6, 2, temporal="causal").eval()
+    codes = torch.randn(4, L, 48)
+    real = torch.tensor([20, 20, 7, 1])
+    mask = (torch.arange(L).view(1, -1) >= L - real.view(-1, 1)).float()
+    ego = torch.randn(4, 31)
+    with torch.no_grad():
+        mean, value, h = net.heads(codes, mask, ego)
+        for b in range(4):
+            n = int(real[b])
+            want = stepped(net.causal, codes[b:b + 1, L - n:], torch.arange(n).unsqueeze(0))[0, -1]
+            assert (h[b] - want).abs().max() <= 1e-5
+
+
+def test_old_checkpoints_transformer_is_the_window_reading():
+    assert temporal_kind("transformer") == "window"
+    with pytest.raises(ValueError):
+        temporal_kind("causall")
+    old = DTPPO(31, 5, L, 24, 2, 1, temporal="transformer")
+    assert old.temporal_kind == "window" and "pos" in old.state_dict()
+    keys = set(DTPPO(31, 5, L, 24, 2, 1, temporal="window").state_dict())
+    assert set(old.state_dict()) == keys
+
+
+# --- the trainer (needs the simulator's bindings) ------------------------------------------
+
+TINY = ["--width", "24", "--heads", "2", "--layers", "2", "--quiet"]
+
+
+@pytest.mark.parametrize("temporal", ["causal", "window"])
+def test_training_recomputes_exactly_what_the_rollout_acted_with(tmp_path, monkeypatch, temporal):
+    """The first minibatch of every iteration (weights not yet updated) gives each agent the
+    same action means the rollout computed step by step from its caches: over episodes that
+    reset every 20 steps and iterations of 16, so caches and prefixes cross both."""
+    train = pytest.importorskip("tools.trainer.train")
+    acted, checked = [], []
+    real = train.gaussian_logprob
+
+    def spy(mean, log_std, a):
+        if a.dim() == 2:  # a rollout step: [agents, 3]
+            acted.append((mean.clone(), a.clone()))
+        elif acted:  # an iteration's first minibatch: [T, B, 3]
+            means, actions = torch.stack([m for m, _ in acted]), torch.stack([x for _, x in acted])
+            for b in range(a.shape[1]):
+                i = (actions - a[:, b: b + 1]).abs().sum((0, 2)).argmin()
+                checked.append((mean[:, b].detach() - means[:, i]).abs().max().item())
+            acted.clear()
+        return real(mean, log_std, a)
+
+    monkeypatch.setattr(train, "gaussian_logprob", spy)
+    train.main(["--scenes", "forest", "--densities", "25", "--drones", "3", "--num-envs", "2", "--rollout", "16",
+                "--task", "max_steps = 20", "--total-steps", "480", "--minibatches", "2", "--temporal", temporal, "--run-dir",
+                str(tmp_path), *TINY])
+    assert len(checked) == 5 * 3, "five iterations' first minibatches, of three agents each"
+    assert max(checked) <= 1e-5, checked
+
+
+@pytest.mark.parametrize("extra", [[], ["--no-spatial", "--no-residual"],
+                                   ["--goal-features", "--contact-penalty", "10", "--brake", "--brake-drones",
+                                    "--task", 'collision = "crash"']])
+def test_causal_trains_with_the_recipe_switches(tmp_path, extra):
+    import csv
+
+    train = pytest.importorskip("tools.trainer.train")
+    stats = train.main(["--scenes", "forest", "urban", "--densities", "25", "50", "--drones", "3", "--num-envs", "4",
+                        "--total-steps", "1536", "--rollout", "32", "--temporal", "causal", "--run-dir", str(tmp_path),
+                        *TINY, *extra])
+    assert "-causal" in stats["run_dir"]
+    with open(f"{stats['run_dir']}/progress.csv") as f:
+        log = list(csv.DictReader(f))
+    assert len(log) == 4
+    for k in ["policy_loss", "value_loss", "predictor_loss", "approx_kl"]:
+        assert all(math.isfinite(float(r[k])) for r in log), k
+
+
+def test_a_run_cannot_resume_the_other_temporal_reading(tmp_path):
+    train = pytest.importorskip("tools.trainer.train")
+    common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
+              "--total-steps", "32", "--checkpoint-every", "1", *TINY]
+    window = train.main([*common, "--run-dir", str(tmp_path / "w")])
+    causal = train.main([*common, "--run-dir", str(tmp_path / "c"), "--temporal", "causal"])
+    with pytest.raises(SystemExit, match="trained with --temporal window"):
+        train.main([*common, "--run-dir", str(tmp_path / "x"), "--temporal", "causal", "--total-steps", "64",
+                    "--resume", f"{window['run_dir']}/checkpoint.pt"])
+    with pytest.raises(SystemExit, match="trained with --temporal causal"):
+        train.main([*common, "--run-dir", str(tmp_path / "y"), "--total-steps", "64",
+                    "--resume", f"{causal['run_dir']}/checkpoint.pt"])
+    # The same reading resumes, and continues the same stage.
+    again = train.main([*common, "--run-dir", str(tmp_path / "c"), "--temporal", "causal", "--total-steps", "64",
+                        "--resume", f"{causal['run_dir']}/checkpoint.pt"])
+    ck = torch.load(f"{again['run_dir']}/checkpoint.pt", weights_only=False)
+    assert ck["global_step"] == 64 and [(s["from"], s["to"]) for s in ck["stages"]] == [(0, 64)]
