@@ -29,7 +29,7 @@ from . import brake as braking
 from . import halves
 from .brake import Brake, unbraked
 from .halves import Encoder, Heads, largest_score, step_terms
-from .networks import DTPPO, MAPPO
+from .networks import DTPPO, MAPPO, temporal_kind
 from .train import stage_version, stages_of, step_masks
 
 
@@ -344,7 +344,7 @@ def architecture(a: dict, layout: dict) -> list:
         f"heads = {a['heads']}",
         f"layers = {a['layers']}",
         f"spatial_transformer = {str(not a['no_spatial']).lower()}",
-        f'temporal = "{a["temporal"]}"',
+        f'temporal = "{temporal_kind(a["temporal"])}"',
         f"residual = {str(not a['no_residual']).lower()}",
         f"goal_features = {str(bool(a.get('goal_features'))).lower()}",
         f'embedding_note = "raw tokens are {layout["token_width"]} wide'

@@ -178,7 +178,7 @@ def step_terms(net: DTPPO) -> list:
     code is exact; the heads would otherwise recompute it for all L steps every tick."""
     w = _code_width(net)
     terms = [("code", w)]
-    if net.temporal_kind == "transformer":
+    if net.temporal_kind == "window":
         terms.append(("qkv", 3 * w))
     if net.residual:
         terms += [("actor", net.actor[0].out_features), ("critic", net.critic[0].out_features)]
@@ -217,7 +217,7 @@ class Encoder(nn.Module):
         else:
             code = net.flat(f.flatten(1))
         parts = [code]
-        if net.temporal_kind == "transformer":
+        if net.temporal_kind == "window":
             parts.append(nn.functional.linear(code, _in_proj_of(net.temporal.layers[0].self_attn)[0]))
         if net.residual:
             w = code.shape[-1]
@@ -243,7 +243,7 @@ class Heads(nn.Module):
         for name, width in step_terms(net):
             part[name], at = rows[..., at: at + width], at + width
         codes = part["code"]
-        if net.temporal_kind == "transformer":
+        if net.temporal_kind == "window":
             # As net.heads, reading only the current step's output. The positions' share of
             # the first layer's projections is a constant; positions and it are added as
             # full-shape copies: a broadcast add costs tract several times more.

@@ -66,6 +66,41 @@ def encoder(width: int, heads: int, layers: int) -> nn.TransformerEncoder:
     return nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
 
 
+def _softmax(scores: torch.Tensor) -> torch.Tensor:
+    """Softmax over the last axis, written out: over rows of 5 keys PyTorch's own costs
+    about ten times the few elementwise passes this takes on a CPU."""
+    e = (scores - scores.amax(-1, keepdim=True)).exp()
+    return e / e.sum(-1, keepdim=True)
+
+
+def _encoder_layer(layer: nn.TransformerEncoderLayer, x: torch.Tensor, bias: torch.Tensor, ego_only: bool):
+    """One post-norm layer of `encoder` on x [N, S, E] with additive key mask bias [N, 1, 1, S];
+    with `ego_only`, only position 0's output ([N, 1, E])."""
+    attn = layer.self_attn
+    n, s, e = x.shape
+    h = attn.num_heads
+    q, k, v = nn.functional.linear(x, attn.in_proj_weight, attn.in_proj_bias).view(n, s, 3, h, e // h).permute(2, 0, 3, 1, 4)
+    if ego_only:
+        q, x = q[:, :, :1], x[:, :1]
+    scores = q @ k.transpose(-1, -2) * (1.0 / math.sqrt(e // h)) + bias
+    out = (_softmax(scores) @ v).transpose(1, 2).reshape(n, x.shape[1], e)
+    x = layer.norm1(x + attn.out_proj(out))
+    return layer.norm2(x + layer.linear2(layer.activation(layer.linear1(x))))
+
+
+def ego_code(enc: nn.TransformerEncoder, x: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+    """`enc(x, src_key_padding_mask=pad)[:, 0]` computed as training wants it: the same
+    numbers (to float rounding), the last layer for the ego query alone and attention as
+    plain matmuls. PyTorch's layer runs its fused attention, slow on 5 tokens, and all five
+    positions of the last layer, of which DTPPO reads one; this is about half the time,
+    forward and backward."""
+    bias = torch.zeros(pad.shape, dtype=x.dtype).masked_fill(pad, float("-inf"))[:, None, None, :]
+    layers = list(enc.layers)
+    for i, layer in enumerate(layers):
+        x = _encoder_layer(layer, x, bias, ego_only=i == len(layers) - 1)
+    return x[:, 0]
+
+
 def temporal_kind(name: str) -> str:
     """A `--temporal` value -> the reading it names: 'window', 'causal' or 'gru'. Checkpoints
     from before causal existed say 'transformer', which is the window reading."""
@@ -238,7 +273,10 @@ class DTPPO(nn.Module):
             # The ego slot is never masked: a padding step (all zeros) must still give a
             # finite code, or the softmax over no keys is NaN and poisons the window.
             pad = torch.cat([torch.zeros_like(obs[:, :1, 0], dtype=torch.bool), obs[:, 1:, 0] < 0.5], 1)
-            return self.spatial(self.embed(x), src_key_padding_mask=pad)[:, 0]
+            if torch.jit.is_tracing():
+                # The export traces the module itself: its graphs stay as they were.
+                return self.spatial(self.embed(x), src_key_padding_mask=pad)[:, 0]
+            return ego_code(self.spatial, self.embed(x), pad)
         return self.flat(x.flatten(1))
 
     def heads(self, codes: torch.Tensor, step_mask: torch.Tensor, ego: torch.Tensor):

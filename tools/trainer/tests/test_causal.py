@@ -132,6 +132,27 @@ def test_a_window_read_causally_equals_stepping_it_from_an_empty_cache():
             assert (h[b] - want).abs().max() <= 1e-5
 
 
+@pytest.mark.parametrize("layers", [1, 2, 3])
+def test_the_training_spatial_encoder_computes_what_pytorchs_does(layers):
+    """networks.ego_code (what training and acting run) is the spatial encoder's ego output,
+    forward and backward, with padded neighbour tokens."""
+    from tools.trainer.networks import ego_code, encoder
+
+    torch.manual_seed(layers)
+    enc = encoder(48, 6, layers)
+    x = (torch.randn(64, 5, 48) * 2.0).requires_grad_()
+    pad = torch.rand(64, 5) < 0.4
+    pad[:, 0] = False
+    r = torch.randn(64, 48)  # a loss whose gradient LayerNorm does not cancel
+    want = enc(x, src_key_padding_mask=pad)[:, 0]
+    (gw,) = torch.autograd.grad((want * r).sum(), x)
+    got = ego_code(enc, x, pad)
+    (gg,) = torch.autograd.grad((got * r).sum(), x)
+    assert (got - want).abs().max() <= 1e-5
+    assert (gg - gw).abs().max() <= 1e-4 * gw.abs().max()
+    assert gg[pad].abs().max() == 0.0, "a padded token's input changes nothing"
+
+
 def test_old_checkpoints_transformer_is_the_window_reading():
     assert temporal_kind("transformer") == "window"
     with pytest.raises(ValueError):
