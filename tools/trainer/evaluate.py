@@ -29,10 +29,16 @@ def evaluate(checkpoint: str, scenes, densities, episodes: int, drones: int = 8,
     age = torch.zeros(A, dtype=torch.long)
     with torch.no_grad():
         ring = torch.zeros(A, L, net.encode_step(obs).shape[-1])
+        # A causal model acts as it trained: one step per tick from its per-layer caches.
+        cache = net.causal.empty_cache(A) if net.temporal_kind == "causal" else None
         records = []
         while len(records) < episodes * drones:
-            ring = torch.cat([ring[:, 1:], net.encode_step(obs).unsqueeze(1)], 1)
-            mean, _, _ = net.heads(ring, step_masks(age.unsqueeze(0), L)[0], obs[:, 0])
+            if cache is not None:
+                h, cache = net.causal.step(net.encode_step(obs), cache, age)
+                mean = net.readout(h, obs[:, 0])[0]
+            else:
+                ring = torch.cat([ring[:, 1:], net.encode_step(obs).unsqueeze(1)], 1)
+                mean, _, _ = net.heads(ring, step_masks(age.unsqueeze(0), L)[0], obs[:, 0])
             o, _, _, _, _, _, done = env.step(brake(mean, obs).numpy().astype(np.float32))
             obs = torch.from_numpy(o.copy())
             reset = torch.from_numpy(np.repeat(done, drones))

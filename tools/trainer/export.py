@@ -28,7 +28,7 @@ import swarmpilot_sitl as sim
 from . import brake as braking
 from . import halves
 from .brake import Brake, unbraked
-from .halves import Encoder, Heads, largest_score, step_terms
+from .halves import Encoder, Heads, Step, largest_score, step_terms
 from .networks import DTPPO, MAPPO, temporal_kind
 from .train import stage_version, stages_of, step_masks
 
@@ -64,6 +64,93 @@ def export_split(model: Deployed, obs: np.ndarray, mask: np.ndarray, out: Path) 
                       output_names=["action", "value"], opset_version=17,
                       dynamic_axes={k: {0: "batch"} for k in ("codes", "step_mask", "action", "value")},
                       dynamo=False)
+
+
+def record_trajectory(layout: dict, agents: int, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A simulator trajectory for the step graph's fixture: obs [B, S, 1+n, D] of `agents`
+    drones flying a random walk for `steps` steps, with episodes cut at 24 steps so the
+    trajectory crosses resets, and ages [B, S] (steps since each one's episode start)."""
+    env = sim.VecEnv(["forest", "cluttered"], [25, 50], num_envs=2, drones=agents // 2, seed=seed,
+                     task="max_steps = 24")
+    rng = np.random.default_rng(seed)
+    obs, age = [env.reset().copy()], [np.zeros(env.num_agents, np.int64)]
+    for _ in range(steps - 1):
+        o, *_, done = env.step(rng.uniform(-0.8, 0.8, (env.num_agents, 3)).astype(np.float32))
+        obs.append(o.copy())
+        age.append(np.where(np.repeat(done, env.drones), 0, age[-1] + 1))
+    return np.stack(obs, 1).astype(np.float32), np.stack(age, 1)
+
+
+def step_trajectory(net: DTPPO, layout: dict) -> dict:
+    """A recorded trajectory with resets, PyTorch's full-sequence outputs on it (the action
+    before any braking layer), and the checks the step graph must pass, as `export_step`
+    takes them: the step module run over it as a runtime would, and the attention clamp."""
+    obs, age = record_trajectory(layout, 4, 64, 13)
+    b, s, t, d = obs.shape
+    ob, ag = torch.from_numpy(obs), torch.from_numpy(age)
+    with torch.no_grad():
+        codes = net.encode_step(ob.reshape(b * s, t, d)).reshape(b, s, -1)
+        mean, value, _ = net.readout(net.causal(codes, ag)[0], ob[:, :, 0])
+        value = value * net.ret_var.sqrt() + net.ret_mean
+    layers, e = len(net.causal.layers), codes.shape[-1]
+    cache = torch.zeros(b, layers, 2, layout["history"] - 1, e)
+    mask = torch.zeros(b, layout["history"] - 1)
+    # The graph's module stepped over the trajectory as a runtime would (its own entries fed
+    # back, the mask cleared at resets) must give the full-sequence outputs; the spatial
+    # attention's clamp must keep its margin (halves.SCORE_BOUND).
+    halves._seen = []
+    try:
+        worst, c, m = 0.0, cache.clone(), mask.clone()
+        for i in range(s):
+            m[ag[:, i] == 0] = 0.0
+            with torch.no_grad():
+                a_i, _, entries = Step(net)(ob[:, i], c, m)
+            worst = max(worst, float((a_i - mean[:, i]).abs().max()))
+            c = torch.cat([c[:, :, :, 1:], entries.unsqueeze(3)], 3)
+            m = torch.cat([m[:, 1:], torch.ones(b, 1)], 1)
+        score = max(halves._seen)
+    finally:
+        halves._seen = None
+    if worst > 1e-4 or score > halves.SCORE_BOUND / 2:
+        raise SystemExit(f"step graph: stepped actions differ from the full sequence by {worst:.2e} (limit 1e-4), "
+                         f"largest spatial score {score:.1f} (limit {halves.SCORE_BOUND / 2:g}); nothing was written")
+    facts = {"layers": layers, "slots": layout["history"] - 1, "width": e, "heads": net.causal.layers[0].heads,
+             "largest_score": score, "stepped_error": worst}
+    return {"obs": obs, "age": age, "mean": mean, "value": value, "cache": cache, "mask": mask, "facts": facts}
+
+
+def export_step(net: DTPPO, traj: dict, out: Path) -> dict:
+    """step.onnx and its fixture (step_fixture.json: the trajectory and PyTorch's outputs);
+    returns the card's facts."""
+    obs, age, mean, value = traj["obs"], traj["age"], traj["mean"], traj["value"]
+    ob = torch.from_numpy(obs)
+    torch.onnx.export(Step(net).eval(), (ob[:, 0], traj["cache"], traj["mask"]), str(out / "step.onnx"),
+                      input_names=["step", "cache", "cache_mask"], output_names=["action", "value", "entries"],
+                      opset_version=17, dynamic_axes={k: {0: "batch"} for k in
+                                                      ("step", "cache", "cache_mask", "action", "value", "entries")},
+                      dynamo=False)
+    fixture = {"obs": _floats(obs), "obs_shape": list(obs.shape), "age": age.ravel().tolist(),
+               "action": _floats(mean.numpy()), "action_shape": list(mean.shape), "value": _floats(value.numpy())}
+    (out / "step_fixture.json").write_text(json.dumps(fixture))
+    return traj["facts"]
+
+
+def step_lines(facts: dict, brake: bool) -> list:
+    """The card's [step] section: the causal model's step graph and its cache layout."""
+    k, slots, e = facts["layers"], facts["slots"], facts["width"]
+    return ["", "[step]", 'graph = "step.onnx"', 'fixture = "step_fixture.json"',
+            'inputs = ["step", "cache", "cache_mask"]', f"cache_shape = [-1, {k}, 2, {slots}, {e}]",
+            f"cache_mask_shape = [-1, {slots}]", 'outputs = ["action", "value", "entries"]',
+            f"entries_shape = [-1, {k}, 2, {e}]",
+            *(['brake = "runtime"'] if brake else []),
+            'note = "the causal temporal transformer one step at a time: step is the new step\'s raw tokens '
+            '[B, 1+n, D]; cache holds, per layer, the keys then the values of the episode\'s previous '
+            f'{slots} steps (oldest first; each {e} wide, {facts["heads"]} heads of {e // facts["heads"]}, head-major); '
+            'cache_mask is 1 where a slot holds a step of this episode (all 0 at an episode start: the reset). '
+            'entries are the new step\'s keys and values per layer: append them and drop the oldest slot. '
+            'model.onnx reads a window as if the episode began at its first step, which equals the step graph '
+            'run over that window from an empty cache, and equals a kept cache for episodes younger than L.'
+            + (' The action is before the braking layer: the runtime applies [brake]."' if brake else '"')]
 
 
 class DeployedMAPPO(nn.Module):
@@ -155,7 +242,8 @@ def main(argv=None) -> None:
     obs, mask = record_inputs(layout, a.batch, 11)
     with torch.no_grad():
         action, value = model(torch.from_numpy(obs), torch.from_numpy(mask))
-    split = isinstance(model, Deployed)
+    split = isinstance(model, Deployed) and model.net.temporal_kind != "causal"
+    stepped = isinstance(model, Deployed) and model.net.temporal_kind == "causal"
     score = None
     if split:
         # The clamp in the split graphs is exact only while scores stay inside it: measure
@@ -167,15 +255,20 @@ def main(argv=None) -> None:
                              f"the split graphs' clamp (+-{halves.SCORE_BOUND:g}, tools/trainer/halves.py SCORE_BOUND); "
                              "they could differ from the network, so nothing was written. Raise the bound (exp "
                              "of it must stay finite in float32, below 88) and export again.")
+    traj = step_trajectory(model.net, layout) if stepped else None
     out.mkdir(parents=True, exist_ok=True)
     torch.onnx.export(model, (torch.from_numpy(obs), torch.from_numpy(mask)), str(out / "model.onnx"),
                       input_names=["obs", "step_mask"], output_names=["action", "value"], opset_version=17,
                       dynamic_axes={"obs": {0: "batch"}, "step_mask": {0: "batch"}, "action": {0: "batch"}, "value": {0: "batch"}},
                       dynamo=False)
+    facts = export_step(model.net, traj, out) if stepped else None
     if split:
         export_split(model, obs, mask, out)
     else:
         for f in ("encoder.onnx", "heads.onnx"):
+            (out / f).unlink(missing_ok=True)
+    if not stepped:
+        for f in ("step.onnx", "step_fixture.json"):
             (out / f).unlink(missing_ok=True)
     fixture = {"obs": _floats(obs), "obs_shape": list(obs.shape), "step_mask": _floats(mask),
                "step_mask_shape": list(mask.shape), "action": _floats(action.numpy()), "action_shape": list(action.shape),
@@ -184,7 +277,7 @@ def main(argv=None) -> None:
     progress = Path(a.progress) if a.progress else Path(checkpoint).with_name("progress.csv")
     write_card(out, ck, layout, obs.shape, progress if progress.exists() else None,
                json.loads(Path(a.eval_json).read_text()) if a.eval_json else None,
-               code_parts=step_terms(model.net) if split else None, largest_score=score)
+               code_parts=step_terms(model.net) if split else None, largest_score=score, step=facts)
     print(f"exported {checkpoint} -> {out}")
 
 
@@ -252,7 +345,7 @@ def evaluation_lines(ev: dict, model_dir: str | None = None) -> list:
 
 
 def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | None = None, ev: dict | None = None,
-               code_parts: list | None = None, largest_score: float | None = None) -> None:
+               code_parts: list | None = None, largest_score: float | None = None, step: dict | None = None) -> None:
     a = ck["args"]
     stages = stages_of(ck)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
@@ -282,6 +375,7 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         'note = "obs is raw (unnormalised) tokens, oldest step first; step_mask is 1 for steps of the current episode; action is in [-1, 1] (the task contract maps it to m/s)"',
         *([f'value_note = "{VALUE_NOTES[a["algo"]]}"'] if a["algo"] in VALUE_NOTES else []),
         *(split_lines(code_parts, bool(a.get("brake")), largest_score) if code_parts else []),
+        *(step_lines(step, bool(a.get("brake"))) if step else []),
         "",
         "[training]",
         f"scenes = {json.dumps(a['scenes'])}",

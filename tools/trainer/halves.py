@@ -278,3 +278,37 @@ def largest_score(net: DTPPO, obs: np.ndarray, mask: np.ndarray) -> float:
         return max(_seen)
     finally:
         _seen = None
+
+
+class Step(nn.Module):
+    """A causal DTPPO's step graph (step.onnx): one new step's raw tokens [B, 1+n, D], each
+    layer's cached keys and values of the L-1 steps before it, cache [B, K, 2, L-1, E]
+    (layer, keys then values, oldest first; E = heads x head width, head-major, as the
+    layer's in-projection lays them out), and cache_mask [B, L-1] (1 = a slot holding a step
+    of this episode) -> action [B, 3] (before a braking layer, as the split heads), value [B]
+    and the new step's entries [B, K, 2, E], which the runtime appends to its cache, dropping
+    the oldest. At an episode start the mask is all zeros: that is the reset."""
+
+    def __init__(self, net: DTPPO):
+        super().__init__()
+        assert net.temporal_kind == "causal", "a step graph is the causal model's"
+        self.net = net
+
+    def forward(self, step: torch.Tensor, cache: torch.Tensor, cache_mask: torch.Tensor):
+        net = self.net
+        b, layers, _, slots, e = cache.shape
+        f = features(net, step)
+        if net.spatial_kind:
+            pad = torch.cat([torch.zeros_like(step[:, :1, 0], dtype=torch.bool), step[:, 1:, 0] < 0.5], 1)
+            x = last_query(net.spatial, net.embed(f), pad, 0)
+        else:
+            x = net.flat(f.flatten(1))
+        mask = torch.cat([cache_mask, torch.ones_like(cache_mask[:, :1])], 1)
+        entries = []
+        for i, layer in enumerate(net.causal.layers):
+            heads = layer.heads
+            kv = cache[:, i].reshape(b, 2, slots, heads, e // heads).transpose(2, 3)  # [B, 2, H, L-1, hd]
+            x, (k, v) = layer.step(x, (kv[:, 0], kv[:, 1]), mask)
+            entries.append(torch.stack([k[:, :, -1].reshape(b, e), v[:, :, -1].reshape(b, e)], 1))
+        mean, value, _ = net.readout(x, step[:, 0])
+        return mean, value * net.ret_var.sqrt() + net.ret_mean, torch.stack(entries, 1)

@@ -153,6 +153,35 @@ def test_the_training_spatial_encoder_computes_what_pytorchs_does(layers):
     assert gg[pad].abs().max() == 0.0, "a padded token's input changes nothing"
 
 
+def test_the_step_graph_module_equals_the_full_sequence_forward():
+    """halves.Step (what step.onnx holds) fed its own entries back as the runtime's cache,
+    reset at episode starts, computes the network's full-sequence actions and values."""
+    halves = pytest.importorskip("tools.trainer.halves")
+    torch.manual_seed(2)
+    net = DTPPO(31, 5, L, 48, 6, 2, temporal="causal", goal=True).eval()
+    with torch.no_grad():
+        for layer in net.causal.layers:
+            layer.rel_bias.normal_()
+    b, s = 3, 70
+    obs = torch.randn(b, s, 5, 31)
+    obs[..., 0] = (torch.rand(b, s, 5) < 0.7).float()
+    obs[:, :, 0, 0] = 1.0
+    age = torch.stack([ages([30, 25], s), ages([70], s), ages([5, 40], s)])
+    with torch.no_grad():
+        codes = net.encode_step(obs.reshape(b * s, 5, 31)).reshape(b, s, -1)
+        want, want_v, _ = net.readout(net.causal(codes, age)[0], obs[:, :, 0])
+        step = halves.Step(net)
+        cache, slots = torch.zeros(b, 2, 2, L - 1, 48), torch.zeros(b, L - 1)
+        for t in range(s):
+            fresh = age[:, t] == 0
+            slots[fresh] = 0.0
+            a, v, entries = step(obs[:, t], cache, slots)
+            assert (a - want[:, t]).abs().max() <= 1e-5, t
+            assert (v - (want_v[:, t] * net.ret_var.sqrt() + net.ret_mean)).abs().max() <= 1e-4, t
+            cache = torch.cat([cache[:, :, :, 1:], entries.unsqueeze(3)], 3)
+            slots = torch.cat([slots[:, 1:], torch.ones(b, 1)], 1)
+
+
 def test_old_checkpoints_transformer_is_the_window_reading():
     assert temporal_kind("transformer") == "window"
     with pytest.raises(ValueError):
