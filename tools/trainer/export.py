@@ -142,12 +142,16 @@ def step_lines(facts: dict, brake: bool) -> list:
             'inputs = ["step", "cache", "cache_mask"]', f"cache_shape = [-1, {k}, 2, {slots}, {e}]",
             f"cache_mask_shape = [-1, {slots}]", 'outputs = ["action", "value", "entries"]',
             f"entries_shape = [-1, {k}, 2, {e}]",
+            f"score_bound = {halves.SCORE_BOUND:g}",
+            f"largest_score = {facts['largest_score']:.2f}",
             *(['brake = "runtime"'] if brake else []),
             'note = "the causal temporal transformer one step at a time: step is the new step\'s raw tokens '
             '[B, 1+n, D]; cache holds, per layer, the keys then the values of the episode\'s previous '
             f'{slots} steps (oldest first; each {e} wide, {facts["heads"]} heads of {e // facts["heads"]}, head-major); '
             'cache_mask is 1 where a slot holds a step of this episode (all 0 at an episode start: the reset). '
             'entries are the new step\'s keys and values per layer: append them and drop the oldest slot. '
+            'The spatial attention clamps its scores to +-score_bound before exp, as the split graphs do; '
+            'largest_score is the largest the export measured on a simulator trajectory. '
             'model.onnx reads a window as if the episode began at its first step, which equals the step graph '
             'run over that window from an empty cache, and equals a kept cache for episodes younger than L.'
             + (' The action is before the braking layer: the runtime applies [brake]."' if brake else '"')]

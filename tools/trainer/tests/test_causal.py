@@ -260,3 +260,56 @@ def test_a_run_cannot_resume_the_other_temporal_reading(tmp_path):
                         "--resume", f"{causal['run_dir']}/checkpoint.pt"])
     ck = torch.load(f"{again['run_dir']}/checkpoint.pt", weights_only=False)
     assert ck["global_step"] == 64 and [(s["from"], s["to"]) for s in ck["stages"]] == [(0, 64)]
+
+
+def test_a_causal_export_steps_in_onnxruntime_as_pytorch_reads_the_trajectory(tmp_path):
+    """step.onnx run over the fixture's trajectory (its entries fed back, the cache mask
+    cleared at each reset) gives PyTorch's full-sequence actions; model.onnx on a window
+    equals step.onnx run over that window from an empty cache; the card says causal."""
+    import json
+    import tomllib
+
+    import numpy as np
+
+    train = pytest.importorskip("tools.trainer.train")
+    ort = pytest.importorskip("onnxruntime")
+    from tools.trainer import export
+
+    stats = train.main(["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
+                        "--total-steps", "64", "--temporal", "causal", "--run-dir", str(tmp_path), *TINY])
+    out = tmp_path / "model"
+    export.main([f"{stats['run_dir']}/checkpoint.pt", str(out)])
+    card = tomllib.loads((out / "model.toml").read_text())
+    assert card["architecture"]["temporal"] == "causal" and "split" not in card
+    assert card["step"]["cache_shape"] == [-1, 2, 2, L - 1, 24]
+    f = json.loads((out / "step_fixture.json").read_text())
+    obs = np.array(f["obs"], np.float32).reshape(f["obs_shape"])
+    age = np.array(f["age"]).reshape(obs.shape[:2])
+    want = np.array(f["action"], np.float32).reshape(f["action_shape"])
+    assert (age[:, 1:] == 0).any(), "the trajectory crosses a reset"
+    step = ort.InferenceSession(str(out / "step.onnx"))
+    b, s = obs.shape[:2]
+
+    def run(seq, ages):
+        cache, mask, acts = np.zeros((seq.shape[0], 2, 2, L - 1, 24), np.float32), np.zeros((seq.shape[0], L - 1), np.float32), []
+        for t in range(seq.shape[1]):
+            mask[ages[:, t] == 0] = 0.0
+            a, _, entries = step.run(None, {"step": seq[:, t], "cache": cache, "cache_mask": mask})
+            acts.append(a)
+            cache = np.concatenate([cache[:, :, :, 1:], entries[:, :, :, None]], 3)
+            mask = np.concatenate([mask[:, 1:], np.ones((seq.shape[0], 1), np.float32)], 1)
+        return np.stack(acts, 1)
+
+    assert np.abs(run(obs, age) - want).max() <= 1e-4
+    # A full window (the episode older than L) and a short one, through model.onnx.
+    whole = ort.InferenceSession(str(out / "model.onnx"))
+    for t in (23, 40):
+        win = obs[:, t - L + 1: t + 1].copy()
+        first = np.maximum(0, L - 1 - age[:, t])  # the window's first step of this episode
+        mask = (np.arange(L)[None] >= first[:, None]).astype(np.float32)
+        win[mask < 0.5] = 0.0
+        got = whole.run(None, {"obs": win, "step_mask": mask})[0]
+        for i in range(b):
+            n = L - int(first[i])
+            stepped = run(win[i:i + 1, L - n:], np.arange(n)[None])[0, -1]
+            assert np.abs(got[i] - stepped).max() <= 1e-4
