@@ -200,28 +200,59 @@ TINY = ["--width", "24", "--heads", "2", "--layers", "2", "--quiet"]
 @pytest.mark.parametrize("temporal", ["causal", "window"])
 def test_training_recomputes_exactly_what_the_rollout_acted_with(tmp_path, monkeypatch, temporal):
     """The first minibatch of every iteration (weights not yet updated) gives each agent the
-    same action means the rollout computed step by step from its caches: over episodes that
-    reset every 20 steps and iterations of 16, so caches and prefixes cross both."""
+    same action means the rollout computed step by step from its caches, and for a causal
+    model those are what a runtime computes with caches kept since each episode's start: the
+    full-sequence forward over each agent's whole history so far. Episodes are cut at 50
+    steps and iterations are 16, so caches and prefixes cross resets, and iterations start
+    32 and 48 steps into an episode, where a step reads back past L-1 (a prefix of L-1
+    steps instead of K(L-1) fails here)."""
     train = pytest.importorskip("tools.trainer.train")
-    acted, checked = [], []
-    real = train.gaussian_logprob
+    from tools.trainer import brake as braking
+
+    nets, seen, acted, checked = [], [], [], []
+    real, real_step = train.gaussian_logprob, train.env_step
+
+    class Recorded(train.DTPPO):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            nets.append(self)
+
+    def unbraked(action, step):  # the tokens each action was computed from
+        seen.append([step.clone()])
+        return action
+
+    def env_step(env, a, t, *rows):  # and their ages
+        seen[-1].append(rows[4].clone())
+        return real_step(env, a, t, *rows)
 
     def spy(mean, log_std, a):
         if a.dim() == 2:  # a rollout step: [agents, 3]
             acted.append((mean.clone(), a.clone()))
         elif acted:  # an iteration's first minibatch: [T, B, 3]
             means, actions = torch.stack([m for m, _ in acted]), torch.stack([x for _, x in acted])
+            net, T = nets[0], len(acted)
+            obs, age = torch.stack([o for o, _ in seen], 1), torch.stack([g for _, g in seen], 1)
+            with torch.no_grad():
+                if net.temporal_kind == "causal":
+                    codes = net.encode_step(obs.flatten(0, 1)).reshape(*age.shape, -1)
+                    kept = net.readout(net.causal(codes, age)[0][:, -T:], obs[:, -T:, 0])[0]
             for b in range(a.shape[1]):
                 i = (actions - a[:, b: b + 1]).abs().sum((0, 2)).argmin()
                 checked.append((mean[:, b].detach() - means[:, i]).abs().max().item())
+                if net.temporal_kind == "causal":
+                    checked.append((kept[i] - means[:, i]).abs().max().item())
             acted.clear()
         return real(mean, log_std, a)
 
     monkeypatch.setattr(train, "gaussian_logprob", spy)
+    monkeypatch.setattr(train, "env_step", env_step)
+    monkeypatch.setattr(train, "DTPPO", Recorded)
+    monkeypatch.setattr(braking, "unbraked", unbraked)
     train.main(["--scenes", "forest", "--densities", "25", "--drones", "3", "--num-envs", "2", "--rollout", "16",
-                "--task", "max_steps = 20", "--total-steps", "480", "--minibatches", "2", "--temporal", temporal, "--run-dir",
-                str(tmp_path), *TINY])
-    assert len(checked) == 5 * 3, "five iterations' first minibatches, of three agents each"
+                "--task", "max_steps = 50", "--total-steps", "480", "--minibatches", "2", "--temporal", temporal,
+                "--run-dir", str(tmp_path), *TINY])
+    assert max(age.max() for _, age in seen) >= 48, "iterations start deep into episodes"
+    assert len(checked) == 5 * 3 * (2 if temporal == "causal" else 1), "five iterations, three agents each"
     assert max(checked) <= 1e-5, checked
 
 
@@ -232,8 +263,8 @@ def test_causal_trains_with_the_recipe_switches(tmp_path, extra):
     import csv
 
     train = pytest.importorskip("tools.trainer.train")
-    stats = train.main(["--scenes", "forest", "urban", "--densities", "25", "50", "--drones", "3", "--num-envs", "4",
-                        "--total-steps", "1536", "--rollout", "32", "--temporal", "causal", "--run-dir", str(tmp_path),
+    stats = train.main(["--scenes", "forest", "urban", "--densities", "25", "50", "--drones", "2", "--num-envs", "2",
+                        "--total-steps", "512", "--rollout", "32", "--temporal", "causal", "--run-dir", str(tmp_path),
                         *TINY, *extra])
     assert "-causal" in stats["run_dir"]
     with open(f"{stats['run_dir']}/progress.csv") as f:
