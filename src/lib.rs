@@ -12,5 +12,6 @@ pub mod policy;
 pub mod policy_bench;
 pub mod run_cmd;
 pub mod scenes;
+pub mod signing;
 pub mod sim;
 pub mod sitl_cmd;

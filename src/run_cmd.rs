@@ -178,6 +178,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<()> {
         model: a.model.clone(),
         out_dir: a.out.clone(),
         rerun,
+        signing_key: None,
     })?;
     Ok(())
 }

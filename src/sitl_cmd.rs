@@ -13,6 +13,7 @@ use swarmpilot_sitl::geometry::Arena;
 use swarmpilot_sitl::scene::{GeoOrigin, SceneSpec, file, generate};
 
 use crate::cli::SceneArgs;
+use crate::signing::{parse_key_hex, passphrase_key};
 
 /// `swarmpilot sitl` flags.
 #[derive(Debug, Args)]
@@ -92,27 +93,53 @@ fn parse_action(s: &str) -> Result<FailsafeAction, String> {
     }
 }
 
-/// Parses a 64-hex-digit key.
-pub fn parse_key(hex: &str) -> anyhow::Result<[u8; 32]> {
-    let hex = hex.trim();
-    if hex.len() != 64 {
+/// Slowest and fastest simulation speed-ups.
+const MIN_SPEED: f64 = 0.01;
+const MAX_SPEED: f64 = 1000.0;
+/// The longest `--duration` in wall-clock seconds (a year).
+const MAX_WALL_S: f64 = 3.2e7;
+
+/// Refuses port numbers that would run past 65535 for the last drone.
+fn check_ports(flavour: Flavour, n: usize, base: u16, listen: u16) -> anyhow::Result<()> {
+    let last = |first: u16, step: usize| usize::from(first) + step * (n - 1);
+    let step = match flavour {
+        Flavour::Px4 => 1,
+        Flavour::ArduPilot => 10,
+    };
+    if last(base, step) > usize::from(u16::MAX) {
         bail!(
-            "--signing-key: expected 64 hex digits (32 bytes), got {} characters",
-            hex.len()
+            "--base-port {base}: drone {} would need port {}, past 65535",
+            n - 1,
+            last(base, step)
         );
     }
-    let mut key = [0u8; 32];
-    for (i, k) in key.iter_mut().enumerate() {
-        *k = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16)
-            .with_context(|| format!("--signing-key: `{}` is not hex", &hex[2 * i..2 * i + 2]))?;
+    if flavour == Flavour::Px4 && listen != 0 && last(listen, 1) > usize::from(u16::MAX) {
+        bail!(
+            "--listen-port {listen}: drone {} would need port {}, past 65535",
+            n - 1,
+            last(listen, 1)
+        );
     }
-    Ok(key)
+    Ok(())
 }
 
 /// Validates the flags into a SITL configuration.
 pub fn config(a: &SitlArgs) -> anyhow::Result<SitlConfig> {
-    if !(a.speed.is_finite() && a.speed > 0.0) {
-        bail!("--speed must be a positive number, got {}", a.speed);
+    if !(MIN_SPEED..=MAX_SPEED).contains(&a.speed) {
+        bail!("--speed: must be {MIN_SPEED}-{MAX_SPEED}, got {}", a.speed);
+    }
+    if let Some(d) = a.duration
+        && !(d > 0.0 && d / a.speed <= MAX_WALL_S)
+    {
+        bail!(
+            "--duration: must be positive and at most {MAX_WALL_S} s of wall time at this --speed, got {d}"
+        );
+    }
+    if !(a.offboard_loss_timeout > 0.0 && a.offboard_loss_timeout <= 60.0) {
+        bail!(
+            "--offboard-loss-timeout: must be 0-60 s (PX4's COM_OF_LOSS_T range), got {}",
+            a.offboard_loss_timeout
+        );
     }
     let mut scene = match &a.scene.scene_file {
         Some(p) => file::load(p)?,
@@ -136,10 +163,11 @@ pub fn config(a: &SitlArgs) -> anyhow::Result<SitlConfig> {
         Flavour::Px4 => 14540,
         Flavour::ArduPilot => 5760,
     });
+    check_ports(a.flavour, n, base, a.listen_port)?;
     let endpoints = SitlConfig::conventional_endpoints(a.flavour, n, a.host, base, a.listen_port);
     let signing_key = match (&a.signing_key, &a.signing_passphrase) {
-        (Some(k), _) => Some(parse_key(k)?),
-        (None, Some(p)) => Some(sha256(p.as_bytes())),
+        (Some(k), _) => Some(parse_key_hex(k).map_err(|e| anyhow::anyhow!("--signing-key: {e}"))?),
+        (None, Some(p)) => Some(passphrase_key(p)),
         (None, None) => None,
     };
     Ok(SitlConfig {
@@ -159,11 +187,6 @@ pub fn config(a: &SitlArgs) -> anyhow::Result<SitlConfig> {
         dynamics: ParamRanges::default(),
         seed: a.scene.seed,
     })
-}
-
-fn sha256(data: &[u8]) -> [u8; 32] {
-    use sha2::Digest;
-    sha2::Sha256::digest(data).into()
 }
 
 /// Runs the SITL until Ctrl-C (or `--duration`).

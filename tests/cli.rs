@@ -145,3 +145,67 @@ fn task_prints_the_contract() {
         "ranges"
     );
 }
+
+/// Runs `swarmpilot` and asserts it fails cleanly (an error message, no panic) saying `says`.
+fn refused(args: &[&str], says: &str) {
+    let o = swarmpilot(args);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    assert!(err.contains(says), "{args:?}: {err}");
+}
+
+#[test]
+fn absurd_flags_and_huge_arenas_are_refused_naming_the_flag_or_field() {
+    let key = format!("aé{}", "0".repeat(61));
+    for (args, says) in [
+        (vec!["sitl", "--duration=-1"], "--duration"),
+        (vec!["sitl", "--duration", "nan"], "--duration"),
+        (vec!["sitl", "--duration", "1e300"], "--duration"),
+        (
+            vec!["sitl", "--speed", "1e-300", "--duration", "1"],
+            "--speed",
+        ),
+        (vec!["sitl", "--signing-key", key.as_str()], "--signing-key"),
+        (
+            vec!["sitl", "--offboard-loss-timeout", "nan"],
+            "--offboard-loss-timeout",
+        ),
+        (
+            vec!["sitl", "--offboard-loss-timeout=-1"],
+            "--offboard-loss-timeout",
+        ),
+        (
+            vec!["sitl", "--listen-port", "65535", "--drones", "2"],
+            "--listen-port 65535",
+        ),
+        (
+            vec!["sitl", "--base-port", "65535", "--drones", "2"],
+            "--base-port 65535",
+        ),
+        (
+            vec![
+                "sitl",
+                "--flavour",
+                "ardupilot",
+                "--base-port",
+                "65530",
+                "--drones",
+                "2",
+            ],
+            "--base-port 65530",
+        ),
+        (vec!["sitl", "--arena", "1e9"], "size_x"),
+        (
+            vec!["scene", "generate", "--arena", "1e9", "-o", "/dev/null"],
+            "size_x",
+        ),
+    ] {
+        refused(&args, says);
+    }
+    for size in ["3e38", "1e5"] {
+        let path = tmp(&format!("huge-{size}.toml"));
+        std::fs::write(&path, format!("format = 1\nname = \"x\"\n[arena]\nsize_x = {size}\nsize_y = 50.0\nfloor = 2.0\nceiling = 20.0\n")).unwrap();
+        refused(&["scene", "check", path.to_str().unwrap()], "arena.size_x");
+    }
+}

@@ -15,7 +15,7 @@ use swarmpilot_sitl::scene::{Scene, SceneKind, SceneSpec, file, generate};
 
 use super::config::{
     Config, DaemonSection, FileConfig, GoalSpec, RerunMode, RerunSection, SafetyConfig,
-    VehicleSection,
+    SigningSection, VehicleSection,
 };
 use super::summary::RunSummary;
 use super::swarm::{Bound, Control};
@@ -41,6 +41,8 @@ pub struct DemoSpec {
     pub out_dir: PathBuf,
     /// Rerun sink (default: save `out_dir/demo.rrd`).
     pub rerun: Option<RerunSection>,
+    /// MAVLink 2 signing key of every link, the SITL's and the daemon's alike.
+    pub signing_key: Option<[u8; 32]>,
 }
 
 /// A running SITL and the daemon configuration that flies it.
@@ -85,18 +87,7 @@ pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> any
             },
         })
         .collect();
-    let sitl = Sitl::bind(SitlConfig {
-        flavour: spec.flavour,
-        scene: scene.clone(),
-        endpoints,
-        speed: 1.0,
-        sysid_base: 1,
-        signing_key: None,
-        tlog: None,
-        autopilot,
-        dynamics: ParamRanges::default(),
-        seed: spec.seed,
-    })?;
+    let sitl = bind_sitl(&scene, spec, autopilot, endpoints)?;
     let bound = sitl.endpoints();
     let vehicles = bound
         .iter()
@@ -112,6 +103,7 @@ pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> any
                 ned: scene.goals[i].to_array(),
             },
             takeoff_alt: Some(-scene.starts[i].z),
+            signing: None,
         })
         .collect();
     let file = FileConfig {
@@ -129,6 +121,10 @@ pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> any
             url: None,
             path: Some(spec.out_dir.join("demo.rrd")),
         }),
+        signing: spec.signing_key.map(|k| SigningSection {
+            key: Some(k.iter().map(|b| format!("{b:02x}")).collect()),
+            ..SigningSection::default()
+        }),
         vehicles,
     };
     Ok(Rig {
@@ -137,6 +133,27 @@ pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> any
         file,
         scene_path,
     })
+}
+
+/// The SITL of `scene` at real time on the given endpoints, drone i with sysid i + 1.
+pub fn bind_sitl(
+    scene: &Scene,
+    spec: &DemoSpec,
+    autopilot: AutopilotConfig,
+    endpoints: Vec<SitlEndpoint>,
+) -> anyhow::Result<Sitl> {
+    Ok(Sitl::bind(SitlConfig {
+        flavour: spec.flavour,
+        scene: scene.clone(),
+        endpoints,
+        speed: 1.0,
+        sysid_base: 1,
+        signing_key: spec.signing_key,
+        tlog: None,
+        autopilot,
+        dynamics: ParamRanges::default(),
+        seed: spec.seed,
+    })?)
 }
 
 /// Runs the demo to the end and returns the summary (also written as JSON).

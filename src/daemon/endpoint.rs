@@ -32,9 +32,14 @@ impl std::str::FromStr for Endpoint {
         })?;
         let addr = |rest: &str| -> Result<SocketAddr, String> {
             rest.parse::<SocketAddr>().map_err(|_| {
-                format!(
-                    "`{s}`: `{rest}` is not HOST:PORT with a numeric IP (use [::1]:PORT for IPv6)"
-                )
+                match rest.rsplit_once(':').map(|(_, port)| port.parse::<u64>()) {
+                    Some(Ok(port)) if port > 65535 => {
+                        format!("`{s}`: port {port} is not 0-65535")
+                    }
+                    _ => format!(
+                        "`{s}`: `{rest}` is not HOST:PORT with a numeric IP (use [::1]:PORT for IPv6)"
+                    ),
+                }
             })
         };
         match scheme {
@@ -105,6 +110,7 @@ mod tests {
             ("http:1.2.3.4:80", "unknown scheme"),
             ("udpin:localhost:14540", "numeric IP"),
             ("serial:/dev/ttyS0:fast", "baud rate"),
+            ("udpin:127.0.0.1:99999", "port 99999 is not 0-65535"),
         ] {
             let e = s.parse::<Endpoint>().unwrap_err();
             assert!(e.contains(says), "{s}: {e}");

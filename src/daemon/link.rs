@@ -1,5 +1,10 @@
-//! One MAVLink connection per vehicle endpoint (tokio): frames in, counted when bad;
-//! messages out with our ids; the companion heartbeat, sent only while the daemon is healthy.
+//! One MAVLink connection per vehicle endpoint (tokio): frames in, counted when bad or not
+//! the vehicle's; messages out with our ids, signed when the vehicle's link has a key; the
+//! companion heartbeat, sent only while the daemon is healthy.
+//!
+//! A `udpin` link replies to its vehicle's address, learned only from a valid (and, with a
+//! key, correctly signed) frame carrying the vehicle's own sysid: a stray datagram or
+//! another system's frame cannot move where the setpoints go.
 
 use std::io::Write;
 use std::net::SocketAddr;
@@ -41,6 +46,60 @@ pub struct Inbound {
 /// A shared tlog writer: every frame in and out of every link.
 pub type Tlog = Arc<Mutex<std::io::BufWriter<std::fs::File>>>;
 
+/// What a link needs to know of its vehicle and of us.
+#[derive(Clone, Debug)]
+pub struct LinkSpec {
+    /// Where the vehicle is reached.
+    pub endpoint: Endpoint,
+    /// The vehicle's sysid: only its frames are passed on, or may set a `udpin` peer.
+    pub vehicle_sysid: u8,
+    /// Our sysid.
+    pub sysid: u8,
+    /// MAVLink 2 signing key: every frame sent is signed, and only correctly signed,
+    /// fresh frames are accepted.
+    pub key: Option<[u8; 32]>,
+}
+
+/// An endpoint that could not be opened.
+#[derive(Debug, thiserror::Error)]
+#[error("{endpoint}: {source}")]
+pub struct OpenError {
+    /// The endpoint as configured.
+    pub endpoint: Endpoint,
+    /// The cause.
+    pub source: std::io::Error,
+}
+
+/// A bound socket or open device, before its task runs.
+enum Opened {
+    Udp(UdpSocket, Option<SocketAddr>),
+    TcpOut(SocketAddr),
+    TcpIn(TcpListener),
+    Serial(tokio_serial::SerialStream),
+}
+
+/// Binds the endpoint's socket or opens its device, so that a port in use or a missing
+/// device fails the start, naming the endpoint, instead of a vehicle that never connects.
+async fn open(endpoint: &Endpoint) -> std::io::Result<Opened> {
+    Ok(match endpoint {
+        Endpoint::UdpIn(addr) => Opened::Udp(UdpSocket::bind(addr).await?, None),
+        Endpoint::UdpOut(addr) => {
+            let any: SocketAddr = if addr.is_ipv4() {
+                (std::net::Ipv4Addr::UNSPECIFIED, 0).into()
+            } else {
+                (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+            };
+            Opened::Udp(UdpSocket::bind(any).await?, Some(*addr))
+        }
+        Endpoint::TcpOut(addr) => Opened::TcpOut(*addr),
+        Endpoint::TcpIn(addr) => Opened::TcpIn(TcpListener::bind(addr).await?),
+        Endpoint::Serial { path, baud } => Opened::Serial(
+            tokio_serial::SerialStream::open(&tokio_serial::new(path.to_string_lossy(), *baud))
+                .map_err(std::io::Error::other)?,
+        ),
+    })
+}
+
 /// The controller's side of a link.
 #[derive(Debug)]
 pub struct LinkHandle {
@@ -61,7 +120,11 @@ impl Drop for LinkHandle {
 
 struct Io {
     vehicle: usize,
+    vehicle_sysid: u8,
     sysid: u8,
+    /// Sysids heard on this link that are not its vehicle's (warned once each).
+    foreign: Vec<u8>,
+    foreign_frames: u64,
     seq: u8,
     scanner: Scanner,
     inbound: mpsc::Sender<Inbound>,
@@ -79,7 +142,7 @@ impl Io {
             sequence: self.seq,
         };
         self.seq = self.seq.wrapping_add(1);
-        wire::encode(&mut self.buf, header, msg, None);
+        wire::encode(&mut self.buf, header, msg, self.scanner.signing());
         if let Some(t) = &self.tlog
             && let Ok(mut w) = t.lock()
         {
@@ -88,37 +151,60 @@ impl Io {
         &self.buf
     }
 
-    /// Takes received bytes; forwards every good frame.
-    async fn take(&mut self, bytes: &[u8], datagram: bool, peer: Option<SocketAddr>) -> bool {
+    /// Takes received bytes and forwards every good frame of the vehicle's; other
+    /// systems' frames are counted and dropped. `Some(true)` when one of the vehicle's
+    /// frames was among them, `None` when the daemon is gone.
+    async fn take(
+        &mut self,
+        bytes: &[u8],
+        datagram: bool,
+        peer: Option<SocketAddr>,
+    ) -> Option<bool> {
         self.scanner.push(bytes);
-        if datagram {
-            // The scanner counts a datagram's leftovers once it sees the end.
-        }
         let at = Instant::now();
+        let mut own = false;
         while let Some(s) = self.scanner.next_frame() {
-            if let Scanned::Frame(f) = s {
-                if let Some(t) = &self.tlog
-                    && let Ok(mut w) = t.lock()
-                {
-                    let _ = wire::tlog_record(&mut *w, &f.bytes);
-                }
-                let msg = Inbound {
-                    vehicle: self.vehicle,
-                    header: f.header,
-                    msg: f.message,
-                    peer,
-                    at,
-                };
-                if self.inbound.send(msg).await.is_err() {
-                    return false;
-                }
+            let Scanned::Frame(f) = s else { continue };
+            if let Some(t) = &self.tlog
+                && let Ok(mut w) = t.lock()
+            {
+                let _ = wire::tlog_record(&mut *w, &f.bytes);
+            }
+            let sysid = f.header.system_id as u8;
+            if sysid != self.vehicle_sysid {
+                self.on_foreign(sysid, peer);
+                continue;
+            }
+            own = true;
+            let msg = Inbound {
+                vehicle: self.vehicle,
+                header: f.header,
+                msg: f.message,
+                peer,
+                at,
+            };
+            if self.inbound.send(msg).await.is_err() {
+                return None;
             }
         }
         if datagram {
             self.scanner.end_datagram();
         }
         self.publish();
-        true
+        Some(own)
+    }
+
+    /// A valid frame from another system: that link's problem, never another vehicle's.
+    fn on_foreign(&mut self, sysid: u8, peer: Option<SocketAddr>) {
+        self.foreign_frames += 1;
+        if !self.foreign.contains(&sysid) {
+            self.foreign.push(sysid);
+            let from = peer.map_or(String::new(), |p| format!(" from {p}"));
+            tracing::warn!(
+                "link of sysid {}: frames of sysid {sysid}{from} ignored (counted as foreign)",
+                self.vehicle_sysid
+            );
+        }
     }
 
     fn publish(&self) {
@@ -128,6 +214,7 @@ impl Io {
             *s = self.scanner.stats;
             s.sent = sent;
             s.send_failed = failed;
+            s.foreign = self.foreign_frames;
         }
     }
 
@@ -157,103 +244,110 @@ fn heartbeat() -> MavMessage {
     })
 }
 
-/// Opens the link for vehicle `vehicle` in the background.
-pub fn spawn(
+/// Opens the link for vehicle `vehicle` (binding its socket or device now) and runs it in
+/// the background.
+pub async fn spawn(
     vehicle: usize,
-    endpoint: Endpoint,
-    sysid: u8,
+    spec: LinkSpec,
     inbound: mpsc::Sender<Inbound>,
     health: watch::Receiver<Instant>,
     tlog: Option<Tlog>,
-) -> LinkHandle {
+) -> Result<LinkHandle, OpenError> {
+    let opened = open(&spec.endpoint).await.map_err(|source| OpenError {
+        endpoint: spec.endpoint.clone(),
+        source,
+    })?;
     let (tx, rx) = mpsc::channel(256);
     let stats = Arc::new(Mutex::new(LinkStats::default()));
-    let (local_tx, local) = watch::channel(None);
+    let bound = match &opened {
+        Opened::Udp(sock, _) => sock.local_addr().ok(),
+        Opened::TcpIn(l) => l.local_addr().ok(),
+        Opened::TcpOut(_) | Opened::Serial(_) => None,
+    };
+    let (local_tx, local) = watch::channel(bound);
     let io = Io {
         vehicle,
-        sysid,
+        vehicle_sysid: spec.vehicle_sysid,
+        sysid: spec.sysid,
+        foreign: Vec::new(),
+        foreign_frames: 0,
         seq: 0,
-        scanner: Scanner::new(None),
+        scanner: Scanner::new(spec.key),
         inbound,
         health,
         stats: stats.clone(),
         tlog,
         buf: Vec::with_capacity(300),
     };
+    let what = spec.endpoint.to_string();
     let task = tokio::spawn(async move {
-        let what = endpoint.to_string();
-        if let Err(e) = run(endpoint, io, rx, local_tx).await {
+        if let Err(e) = run(opened, io, rx, local_tx).await {
             tracing::error!("link {what}: {e}");
         }
     });
-    LinkHandle {
+    Ok(LinkHandle {
         tx,
         stats,
         local,
         task,
-    }
+    })
 }
 
 async fn run(
-    endpoint: Endpoint,
+    opened: Opened,
     mut io: Io,
     mut rx: mpsc::Receiver<MavMessage>,
     local: watch::Sender<Option<SocketAddr>>,
 ) -> std::io::Result<()> {
-    match endpoint {
-        Endpoint::UdpIn(addr) => {
-            let sock = UdpSocket::bind(addr).await?;
-            local.send_replace(sock.local_addr().ok());
-            udp(sock, None, io, rx).await
-        }
-        Endpoint::UdpOut(addr) => {
-            let any: SocketAddr = if addr.is_ipv4() {
-                "0.0.0.0:0".parse().map_err(std::io::Error::other)?
-            } else {
-                "[::]:0".parse().map_err(std::io::Error::other)?
-            };
-            let sock = UdpSocket::bind(any).await?;
-            local.send_replace(sock.local_addr().ok());
-            udp(sock, Some(addr), io, rx).await
-        }
-        Endpoint::TcpOut(addr) => loop {
-            match TcpStream::connect(addr).await {
-                Ok(s) => {
-                    let _ = s.set_nodelay(true);
-                    local.send_replace(s.local_addr().ok());
-                    tracing::info!("link tcpout:{addr}: connected");
-                    if !stream(s, &mut io, &mut rx).await {
-                        return Ok(());
-                    }
-                    tracing::warn!("link tcpout:{addr}: connection closed; reconnecting");
-                }
-                Err(e) => tracing::debug!("link tcpout:{addr}: {e}; retrying"),
-            }
-            if !idle(Duration::from_secs(1), &mut io, &mut rx).await {
-                return Ok(());
-            }
-        },
-        Endpoint::TcpIn(addr) => {
-            let l = TcpListener::bind(addr).await?;
-            local.send_replace(l.local_addr().ok());
+    match opened {
+        Opened::Udp(sock, fixed) => udp(sock, fixed, io, rx).await,
+        Opened::TcpOut(addr) => {
+            let mut refusals = 0u32;
             loop {
-                let (s, peer) = l.accept().await?;
-                let _ = s.set_nodelay(true);
-                tracing::info!("link tcpin:{addr}: client {peer}");
-                if !stream(s, &mut io, &mut rx).await {
+                match TcpStream::connect(addr).await {
+                    Ok(s) => {
+                        refusals = 0;
+                        let _ = s.set_nodelay(true);
+                        local.send_replace(s.local_addr().ok());
+                        tracing::info!("link tcpout:{addr}: connected");
+                        if !stream(s, &mut io, &mut rx).await {
+                            return Ok(());
+                        }
+                        tracing::warn!("link tcpout:{addr}: connection closed; reconnecting");
+                    }
+                    // The first refusal, then one every RETRY_WARN_EVERY tries, at warn: a
+                    // dead endpoint shows at once, without a line a second.
+                    Err(e) => {
+                        if refusals.is_multiple_of(RETRY_WARN_EVERY) {
+                            tracing::warn!(
+                                "link tcpout:{addr}: {e}; retrying every second ({refusals} so far)"
+                            );
+                        }
+                        refusals += 1;
+                    }
+                }
+                if !idle(Duration::from_secs(1), &mut io, &mut rx).await {
                     return Ok(());
                 }
             }
         }
-        Endpoint::Serial { path, baud } => {
-            let port =
-                tokio_serial::SerialStream::open(&tokio_serial::new(path.to_string_lossy(), baud))
-                    .map_err(std::io::Error::other)?;
+        Opened::TcpIn(l) => loop {
+            let (s, peer) = l.accept().await?;
+            let _ = s.set_nodelay(true);
+            tracing::info!("link tcpin: client {peer}");
+            if !stream(s, &mut io, &mut rx).await {
+                return Ok(());
+            }
+        },
+        Opened::Serial(port) => {
             stream(port, &mut io, &mut rx).await;
             Ok(())
         }
     }
 }
+
+/// A refused `tcpout` connection is logged at warn on the first try and every this many.
+const RETRY_WARN_EVERY: u32 = 10;
 
 /// Waits `d`, draining (and dropping) outgoing messages; false when the daemon is gone.
 async fn idle(d: Duration, io: &mut Io, rx: &mut mpsc::Receiver<MavMessage>) -> bool {
@@ -283,12 +377,16 @@ async fn udp(
         tokio::select! {
             r = sock.recv_from(&mut buf) => match r {
                 Ok((n, from)) => {
-                    if fixed.is_none() {
-                        // udpin: reply to whoever spoke last (PX4 and mavlink's own rule).
-                        peer = Some(from);
-                    }
-                    if !io.take(&buf[..n], true, Some(from)).await {
+                    let Some(own) = io.take(&buf[..n], true, Some(from)).await else {
                         return Ok(());
+                    };
+                    // udpin: reply to where the vehicle itself last spoke from.
+                    if fixed.is_none() && own && peer != Some(from) {
+                        match peer {
+                            None => tracing::info!("link of sysid {}: vehicle at {from}", io.vehicle_sysid),
+                            Some(p) => tracing::warn!("link of sysid {}: vehicle moved from {p} to {from}", io.vehicle_sysid),
+                        }
+                        peer = Some(from);
                     }
                 }
                 // ICMP port-unreachable after a send surfaces here on some systems.
@@ -331,7 +429,7 @@ async fn stream<S: AsyncRead + AsyncWrite + Unpin>(
             n = r.read(&mut buf) => match n {
                 Ok(0) | Err(_) => return true,
                 Ok(n) => {
-                    if !io.take(&buf[..n], false, None).await {
+                    if io.take(&buf[..n], false, None).await.is_none() {
                         return false;
                     }
                 }
@@ -416,6 +514,183 @@ mod tests {
         }
     }
 
+    /// A control loop that stopped ticking a minute ago: the link sends no heartbeats of
+    /// its own, so a socket receives only what a test sends.
+    fn stale_health() -> (watch::Sender<Instant>, watch::Receiver<Instant>) {
+        let now = Instant::now();
+        watch::channel(now.checked_sub(Duration::from_secs(60)).unwrap_or(now))
+    }
+
+    fn spec(endpoint: Endpoint) -> LinkSpec {
+        LinkSpec {
+            endpoint,
+            vehicle_sysid: 1,
+            sysid: 245,
+            key: None,
+        }
+    }
+
+    /// Frames of `sysid` (compid 1) from `sock` to `to`, signed with `key` when given.
+    fn frame(sysid: u8, key: Option<[u8; 32]>, msg: &MavMessage) -> Vec<u8> {
+        let signing = key.map(|k| {
+            mavlink::SigningData::from_config(mavlink::SigningConfig::new(k, 0, true, false))
+        });
+        let mut buf = Vec::new();
+        let h = MavHeader {
+            system_id: sysid.into(),
+            component_id: 1,
+            sequence: 0,
+        };
+        wire::encode(&mut buf, h, msg, signing.as_ref());
+        buf
+    }
+
+    fn autopilot_beat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            ..Default::default()
+        })
+    }
+
+    /// Sends `msg` through the link and returns who received it within 300 ms.
+    async fn who_receives(link: &LinkHandle, socks: &[&UdpSocket]) -> Vec<bool> {
+        link.tx
+            .send(MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()))
+            .await
+            .unwrap();
+        let mut got = Vec::new();
+        let mut buf = [0u8; 512];
+        for s in socks {
+            let r = tokio::time::timeout(Duration::from_millis(300), s.recv_from(&mut buf)).await;
+            got.push(r.is_ok());
+        }
+        got
+    }
+
+    #[tokio::test]
+    async fn a_udpin_peer_is_learned_only_from_the_vehicles_own_frames() {
+        let (in_tx, mut in_rx) = mpsc::channel(64);
+        let (_health, health_rx) = stale_health();
+        let link = spawn(
+            0,
+            spec(Endpoint::UdpIn("127.0.0.1:0".parse().unwrap())),
+            in_tx,
+            health_rx,
+            None,
+        )
+        .await
+        .unwrap();
+        let addr = link.local.borrow().unwrap();
+        let vehicle = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let stray = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        vehicle
+            .send_to(&frame(1, None, &autopilot_beat()), addr)
+            .await
+            .unwrap();
+        assert!(in_rx.recv().await.is_some());
+        // A stray byte, a GCS's heartbeat and another vehicle's sysid from a second socket.
+        stray.send_to(b"\x00", addr).await.unwrap();
+        stray
+            .send_to(&frame(255, None, &autopilot_beat()), addr)
+            .await
+            .unwrap();
+        stray
+            .send_to(&frame(2, None, &autopilot_beat()), addr)
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        assert_eq!(
+            who_receives(&link, &[&vehicle, &stray]).await,
+            [true, false]
+        );
+        assert!(
+            in_rx.try_recv().is_err(),
+            "other systems' frames are not passed on"
+        );
+        let st = *link.stats.lock().unwrap();
+        assert_eq!((st.foreign, st.garbage_bytes), (2, 1), "{st:?}");
+        // The vehicle itself moving (an autopilot restart on a new port) is followed.
+        let moved = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        moved
+            .send_to(&frame(1, None, &autopilot_beat()), addr)
+            .await
+            .unwrap();
+        assert!(in_rx.recv().await.is_some());
+        assert_eq!(
+            who_receives(&link, &[&vehicle, &moved]).await,
+            [false, true]
+        );
+    }
+
+    #[tokio::test]
+    async fn with_a_key_only_signed_frames_count_and_everything_sent_is_signed() {
+        let key = [7u8; 32];
+        let (in_tx, mut in_rx) = mpsc::channel(64);
+        let (_health, health_rx) = stale_health();
+        let spec = LinkSpec {
+            key: Some(key),
+            ..spec(Endpoint::UdpIn("127.0.0.1:0".parse().unwrap()))
+        };
+        let link = spawn(0, spec, in_tx, health_rx, None).await.unwrap();
+        let addr = link.local.borrow().unwrap();
+        let forger = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        forger
+            .send_to(&frame(1, None, &autopilot_beat()), addr)
+            .await
+            .unwrap();
+        forger
+            .send_to(&frame(1, Some([8u8; 32]), &autopilot_beat()), addr)
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        assert!(in_rx.try_recv().is_err());
+        assert_eq!(
+            who_receives(&link, &[&forger]).await,
+            [false],
+            "no peer from forgeries"
+        );
+        let vehicle = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        vehicle
+            .send_to(&frame(1, Some(key), &autopilot_beat()), addr)
+            .await
+            .unwrap();
+        assert!(in_rx.recv().await.is_some());
+        link.tx.send(autopilot_beat()).await.unwrap();
+        let mut buf = [0u8; 512];
+        let (n, _) = vehicle.recv_from(&mut buf).await.unwrap();
+        let mut check = Scanner::new(Some(key));
+        check.push(&buf[..n]);
+        assert!(
+            matches!(check.next_frame(), Some(Scanned::Frame(_))),
+            "signed with the key"
+        );
+        let st = *link.stats.lock().unwrap();
+        assert_eq!((st.unsigned_rejected, st.bad_signature), (1, 1), "{st:?}");
+    }
+
+    #[tokio::test]
+    async fn a_port_in_use_fails_the_open_naming_the_endpoint() {
+        let taken = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let ep = Endpoint::UdpIn(taken.local_addr().unwrap());
+        let (in_tx, _in_rx) = mpsc::channel(1);
+        let (_health, health_rx) = stale_health();
+        let e = spawn(0, spec(ep.clone()), in_tx, health_rx, None)
+            .await
+            .unwrap_err();
+        assert!(e.to_string().starts_with(&ep.to_string()), "{e}");
+        let missing = Endpoint::Serial {
+            path: "/dev/swarmpilot-no-such-device".into(),
+            baud: 57600,
+        };
+        let (in_tx, _in_rx) = mpsc::channel(1);
+        let (_health, health_rx) = stale_health();
+        let e = spawn(0, spec(missing), in_tx, health_rx, None)
+            .await
+            .unwrap_err();
+        assert!(e.to_string().contains("no-such-device"), "{e}");
+    }
+
     #[tokio::test]
     async fn heartbeat_stops_while_the_loop_hangs_and_resumes_after() {
         let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
@@ -423,12 +698,13 @@ mod tests {
         let (health, health_rx) = watch::channel(Instant::now());
         let link = spawn(
             0,
-            Endpoint::UdpOut(sock.local_addr().unwrap()),
-            245,
+            spec(Endpoint::UdpOut(sock.local_addr().unwrap())),
             in_tx,
             health_rx,
             None,
-        );
+        )
+        .await
+        .unwrap();
         let s = Duration::from_secs;
         let alive = heartbeats(&sock, &health, true, s(3)).await;
         assert!(

@@ -58,6 +58,7 @@ pub fn run(
                     url: None,
                     path: None,
                 }),
+                signing_key: None,
             };
             let fail = |e: anyhow::Error| {
                 EvalError::Settings(format!("via MAVLink, {} episode {e}", cell.label))

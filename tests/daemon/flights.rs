@@ -167,3 +167,114 @@ fn decentralised_one_process_per_drone_each_flies_its_own() {
     }
     assert!(rig.sitl.report().iter().all(|r| !r.armed && !r.crashed));
 }
+
+#[test]
+fn a_signed_swarm_flies_and_every_frame_is_verified() {
+    let s = DemoSpec {
+        signing_key: Some([0x5a; 32]),
+        ..spec("signed", Flavour::Px4, SceneKind::Forest, 0.1, 2, 8)
+    };
+    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let summary = f.daemon.join().unwrap().unwrap();
+    check_clean_flight(&summary, &f.rig.sitl);
+    for (d, r) in summary.drones.iter().zip(f.rig.sitl.report()) {
+        // Both ends accepted only signed frames: nothing the other sent was refused.
+        assert!(d.link.frames > 100, "{:?}", d.link);
+        let refused = |l: &wire::LinkStats| l.unsigned_rejected + l.bad_signature + l.replayed;
+        assert_eq!(
+            (refused(&d.link), refused(&r.link)),
+            (0, 0),
+            "{:?} {:?}",
+            d.link,
+            r.link
+        );
+    }
+}
+
+/// Flies `examples/{name}` as written (its origin, geofence, goals and policy; endpoints
+/// moved to the built-in SITL's OS-chosen ports, Rerun and the tlog off), with the drones
+/// taking off from the origin 5 m apart, as SITL instances started at home do.
+fn fly_example(name: &str, flavour: Flavour) -> (RunSummary, SitlHandle) {
+    use swarmpilot_sitl::autopilot::Endpoint as SitlEndpoint;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut file = FileConfig::read(&root.join("examples").join(name)).unwrap();
+    file.daemon.policy = root.join(&file.daemon.policy);
+    file.daemon.tlog = None;
+    file.rerun.mode = RerunMode::Off;
+    let cfg = Config::resolve(file.clone(), Path::new(name)).unwrap();
+    // Where the origin lies in the resolved frame (the flight area's corner moved it).
+    let o = file.daemon.origin.unwrap();
+    let home = cfg.frame.to_ned(o[0], o[1], o[2]);
+    let n = cfg.vehicles.len();
+    let scene = Scene {
+        name: name.into(),
+        kind: None,
+        density: None,
+        seed: None,
+        arena: cfg.map.arena,
+        origin: cfg.map.origin,
+        obstacles: Vec::new(),
+        starts: (0..n)
+            .map(|i| home + Vec3::new(0.0, 5.0 * i as f32, -5.0))
+            .collect(),
+        goals: cfg.vehicles.iter().map(|v| v.goal).collect(),
+    };
+    let s = spec(name, flavour, SceneKind::Empty, 0.0, n, 9);
+    let endpoint = |_| match flavour {
+        Flavour::Px4 => SitlEndpoint::Udp {
+            bind: "127.0.0.1:0".parse().unwrap(),
+            remote: "127.0.0.1:9".parse().unwrap(),
+        },
+        Flavour::ArduPilot => SitlEndpoint::TcpServer {
+            bind: "127.0.0.1:0".parse().unwrap(),
+        },
+    };
+    let sitl = swarmpilot::daemon::demo::bind_sitl(
+        &scene,
+        &s,
+        AutopilotConfig::default(),
+        (0..n).map(endpoint).collect(),
+    )
+    .unwrap();
+    for (v, ep) in file.vehicles.iter_mut().zip(sitl.endpoints()) {
+        v.endpoint = match ep {
+            SitlEndpoint::Udp { bind, .. } => format!("udpout:{bind}"),
+            SitlEndpoint::TcpServer { bind } => format!("tcpout:{bind}"),
+        };
+    }
+    let sitl = sitl.spawn();
+    let cfg = Config::resolve(file, Path::new(name)).unwrap();
+    let summary = run_blocking(
+        cfg,
+        Arc::new(Control::default()),
+        Arc::new(Bound::default()),
+    )
+    .unwrap();
+    (summary, sitl)
+}
+
+#[test]
+fn the_px4_example_flies_as_written_with_no_wall_where_none_was_put() {
+    let (summary, sitl) = fly_example("px4-sitl.toml", Flavour::Px4);
+    check_clean_flight(&summary, &sitl);
+    for d in &summary.drones {
+        assert_eq!(
+            d.contacts_obstacle, 0,
+            "{}: a wall in an empty field",
+            d.name
+        );
+    }
+}
+
+#[test]
+fn the_ardupilot_example_flies_as_written_with_no_wall_where_none_was_put() {
+    let (summary, sitl) = fly_example("ardupilot-sitl.toml", Flavour::ArduPilot);
+    check_clean_flight(&summary, &sitl);
+    for d in &summary.drones {
+        assert_eq!(
+            d.contacts_obstacle, 0,
+            "{}: a wall in an empty field",
+            d.name
+        );
+    }
+}

@@ -171,3 +171,106 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
         scanner.end_datagram();
     }
 }
+
+/// A frame of `sysid` (compid 1) carrying `msg`.
+fn frame_of(sysid: u8, msg: &MavMessage) -> Vec<u8> {
+    let mut buf = Vec::new();
+    let h = MavHeader {
+        system_id: sysid.into(),
+        component_id: 1,
+        sequence: 0,
+    };
+    wire::encode(&mut buf, h, msg, None);
+    buf
+}
+
+#[test]
+fn stray_datagrams_and_borrowed_sysids_steer_no_setpoints_on_udpin_links() {
+    use swarmpilot_sitl::autopilot::Endpoint as SitlEndpoint;
+    // The scene and the daemon's file from a rig; the daemon then listens (udpin), as for
+    // PX4, and a second SITL of the same scene sends to it.
+    let s = spec("udpin", Flavour::Px4, SceneKind::Forest, 0.1, 2, 6);
+    let rig = rig(&s, AutopilotConfig::default()).unwrap();
+    drop(rig.sitl.stop());
+    let mut file = rig.file.clone();
+    for v in &mut file.vehicles {
+        v.endpoint = "udpin:127.0.0.1:0".into();
+    }
+    let cfg = Config::resolve(file, Path::new("<test>")).unwrap();
+    let control = Arc::new(Control::default());
+    let bound = Arc::new(Bound::default());
+    let (c, b) = (control.clone(), bound.clone());
+    let daemon = std::thread::spawn(move || run_blocking(cfg, c, b));
+    assert!(wait_for(10.0, || bound
+        .addrs
+        .lock()
+        .unwrap()
+        .iter()
+        .flatten()
+        .count()
+        == 2));
+    let addrs: Vec<_> = bound
+        .addrs
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|a| a.unwrap())
+        .collect();
+    let endpoints = addrs
+        .iter()
+        .map(|&remote| SitlEndpoint::Udp {
+            bind: "127.0.0.1:0".parse().unwrap(),
+            remote,
+        })
+        .collect();
+    let sitl =
+        swarmpilot::daemon::demo::bind_sitl(&rig.scene, &s, AutopilotConfig::default(), endpoints)
+            .unwrap()
+            .spawn();
+    // Once both fly under the policy: a stray byte at 200 Hz and a GCS heartbeat at 20 Hz
+    // into vehicle 1's port, and an impostor claiming sysid 1 on vehicle 2's.
+    assert!(wait_for(60.0, || (0..2).all(|i| phase_of(&bound, i) == "flying")));
+    let stray = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let gcs = frame_of(255, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
+    let mut impostor = FakeAutopilot::new(1);
+    let end = Instant::now() + Duration::from_secs(4);
+    let mut k = 0;
+    while Instant::now() < end {
+        stray.send_to(b"\x00", addrs[0]).unwrap();
+        if k % 10 == 0 {
+            stray.send_to(&gcs, addrs[0]).unwrap();
+            impostor.heartbeat(addrs[1]);
+        }
+        k += 1;
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let summary = daemon.join().unwrap().unwrap();
+    check_clean_flight(&summary, &sitl);
+    for d in &summary.drones {
+        assert!(d.reason.is_none(), "{}: {:?}", d.name, d.reason);
+    }
+    assert!(
+        summary.drones[0].link.foreign >= 10,
+        "{:?}",
+        summary.drones[0].link
+    );
+    assert!(
+        summary.drones[0].link.garbage_bytes >= 100,
+        "{:?}",
+        summary.drones[0].link
+    );
+    assert!(
+        summary.drones[1].link.foreign >= 10,
+        "{:?}",
+        summary.drones[1].link
+    );
+    // Nothing the daemon sent went to the stray socket or the impostor.
+    for sock in [&stray, &impostor.sock] {
+        sock.set_nonblocking(true).unwrap();
+        let mut buf = [0u8; 512];
+        assert!(
+            sock.recv_from(&mut buf).is_err(),
+            "a frame reached a stranger"
+        );
+    }
+}

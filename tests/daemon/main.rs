@@ -64,6 +64,7 @@ fn spec(
             url: None,
             path: None,
         }),
+        signing_key: None,
     }
 }
 

@@ -7,6 +7,10 @@ from pathlib import Path
 
 import pytest
 
+# pymavlink speaks MAVLink 2 from the start (its default is to switch when it hears a
+# MAVLink 2 frame, and the switch makes a new parser that drops a signing setup).
+os.environ.setdefault("MAVLINK20", "1")
+
 ROOT = Path(__file__).resolve().parents[2]
 BINARY = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "release" / "swarmpilot"
 

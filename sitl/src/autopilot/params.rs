@@ -10,6 +10,10 @@ use super::flavour::Flavour;
 struct Param {
     name: &'static str,
     int: bool,
+    /// The autopilot's own min and max for it (PX4's parameter metadata, ArduPilot's
+    /// `@Range`), raised to the least value our model can fly with where theirs is 0: a
+    /// PARAM_SET outside is clamped, as real autopilots do, and the reply says so.
+    range: (f32, f32),
     get: fn(&AutopilotConfig, u8) -> f32,
     set: fn(&mut AutopilotConfig, f32) -> bool,
 }
@@ -27,6 +31,7 @@ fn table(f: Flavour) -> &'static [Param] {
         Flavour::Px4 => &[
             Param {
                 name: "COM_DISARM_LAND",
+                range: (0.0, 20.0),
                 int: false,
                 get: |c, _| c.disarm_after_land,
                 set: |c, v| {
@@ -36,6 +41,7 @@ fn table(f: Flavour) -> &'static [Param] {
             },
             Param {
                 name: "COM_DISARM_PRFLT",
+                range: (0.0, 20.0),
                 int: false,
                 get: |c, _| c.disarm_preflight,
                 set: |c, v| {
@@ -45,6 +51,7 @@ fn table(f: Flavour) -> &'static [Param] {
             },
             Param {
                 name: "COM_OBL_RC_ACT",
+                range: (0.0, 7.0),
                 int: true,
                 get: |c, _| px4_action(c.offboard_loss_action),
                 set: |c, v| {
@@ -60,6 +67,7 @@ fn table(f: Flavour) -> &'static [Param] {
             },
             Param {
                 name: "COM_OF_LOSS_T",
+                range: (0.01, 60.0),
                 int: false,
                 get: |c, _| c.offboard_loss_timeout,
                 set: |c, v| {
@@ -69,12 +77,14 @@ fn table(f: Flavour) -> &'static [Param] {
             },
             Param {
                 name: "MAV_SYS_ID",
+                range: (1.0, 254.0),
                 int: true,
                 get: |_, id| f32::from(id),
                 set: |_, _| false,
             },
             Param {
                 name: "MIS_TAKEOFF_ALT",
+                range: (0.1, 80.0),
                 int: false,
                 get: |c, _| c.takeoff_altitude,
                 set: |c, v| {
@@ -84,6 +94,7 @@ fn table(f: Flavour) -> &'static [Param] {
             },
             Param {
                 name: "RTL_RETURN_ALT",
+                range: (0.1, 150.0),
                 int: false,
                 get: |c, _| c.rtl_altitude,
                 set: |c, v| {
@@ -95,6 +106,7 @@ fn table(f: Flavour) -> &'static [Param] {
         Flavour::ArduPilot => &[
             Param {
                 name: "DISARM_DELAY",
+                range: (0.0, 127.0),
                 int: true,
                 get: |c, _| c.disarm_after_land,
                 set: |c, v| {
@@ -104,6 +116,7 @@ fn table(f: Flavour) -> &'static [Param] {
             },
             Param {
                 name: "GUID_TIMEOUT",
+                range: (0.1, 5.0),
                 int: false,
                 get: |c, _| c.guided_timeout,
                 set: |c, v| {
@@ -113,6 +126,7 @@ fn table(f: Flavour) -> &'static [Param] {
             },
             Param {
                 name: "PILOT_TKOFF_ALT",
+                range: (10.0, 1000.0),
                 int: false,
                 get: |c, _| c.takeoff_altitude * 100.0,
                 set: |c, v| {
@@ -123,6 +137,7 @@ fn table(f: Flavour) -> &'static [Param] {
             // ArduPilot keeps RTL_ALT in centimetres.
             Param {
                 name: "RTL_ALT",
+                range: (30.0, 300_000.0),
                 int: true,
                 get: |c, _| c.rtl_altitude * 100.0,
                 set: |c, v| {
@@ -132,6 +147,7 @@ fn table(f: Flavour) -> &'static [Param] {
             },
             Param {
                 name: "SYSID_THISMAV",
+                range: (1.0, 255.0),
                 int: true,
                 get: |_, id| f32::from(id),
                 set: |_, _| false,
@@ -194,7 +210,7 @@ pub fn set(
         return Some(i);
     }
     let mut next = cfg.clone();
-    if (p.set)(&mut next, v) {
+    if (p.set)(&mut next, v.clamp(p.range.0, p.range.1)) {
         *cfg = next;
     }
     Some(i)
@@ -239,8 +255,21 @@ mod tests {
         )
         .unwrap();
         assert_eq!(
-            cfg.takeoff_altitude, 7.5,
-            "refused values leave the old one"
+            cfg.takeoff_altitude, 0.1,
+            "clamped to the least it flies with"
+        );
+        set(
+            Flavour::Px4,
+            &mut cfg,
+            "COM_OBL_RC_ACT",
+            f32::from_bits(6),
+            MavParamType::MAV_PARAM_TYPE_INT32,
+        )
+        .unwrap();
+        assert_eq!(
+            cfg.offboard_loss_action,
+            FailsafeAction::Land,
+            "a refused value (Terminate, which we do not model) leaves the old one"
         );
         assert!(
             set(
@@ -261,5 +290,26 @@ mod tests {
         )
         .unwrap();
         assert_eq!(cfg.rtl_altitude, 25.0);
+    }
+
+    #[test]
+    fn absurd_finite_values_are_clamped_to_the_autopilots_range() {
+        let mut cfg = AutopilotConfig::default();
+        let real = MavParamType::MAV_PARAM_TYPE_REAL32;
+        for (f, name, sent, got) in [
+            (Flavour::Px4, "MIS_TAKEOFF_ALT", 1e30, 80.0),
+            (Flavour::Px4, "COM_OF_LOSS_T", 1e9, 60.0),
+            (Flavour::Px4, "COM_OF_LOSS_T", 1e-30, 0.01),
+            (Flavour::ArduPilot, "GUID_TIMEOUT", 1e-30, 0.1),
+            (Flavour::ArduPilot, "RTL_ALT", 2e9, 300_000.0),
+        ] {
+            let i = set(f, &mut cfg, name, sent, real).unwrap();
+            let MavMessage::PARAM_VALUE(v) = value(f, &cfg, 1, i).unwrap() else {
+                panic!()
+            };
+            assert_eq!(v.param_value, got, "{name} = {sent}: the reply");
+        }
+        assert_eq!(cfg.offboard_loss_timeout, 0.01);
+        assert_eq!(cfg.rtl_altitude, 3000.0);
     }
 }

@@ -38,6 +38,9 @@ pub struct LinkStats {
     pub bad_signature: u64,
     /// Correctly signed frames refused for an old timestamp (replays).
     pub replayed: u64,
+    /// Valid frames from a system other than the link's own vehicle, dropped (the
+    /// daemon's links; a SITL drone answers every sender).
+    pub foreign: u64,
     /// Frames sent.
     pub sent: u64,
     /// Frames that could not be sent (socket full or closed).

@@ -4,6 +4,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::Vec3;
 
+/// The longest side an arena may have (m): the feasibility raster has 0.5 m cells, so a
+/// side of 2 km is 16 million of them, and more would exhaust a laptop's memory.
+pub const MAX_SIDE: f32 = 2_000.0;
+/// The highest ceiling (m above ground).
+pub const MAX_CEILING: f32 = 1_000.0;
+
 /// The flyable volume: `x` in `[0, size_x]` (north), `y` in `[0, size_y]` (east), altitude in
 /// `[floor, ceiling]` metres above the ground.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -53,10 +59,18 @@ impl Arena {
                 return Err((name, format!("must be a finite number, got {v}")));
             }
         }
-        if self.size_x < 10.0 || self.size_y < 10.0 {
+        for (name, v) in [("size_x", self.size_x), ("size_y", self.size_y)] {
+            if !(10.0..=MAX_SIDE).contains(&v) {
+                return Err((
+                    name,
+                    format!("must be 10-{MAX_SIDE} m (the arena's side), got {v}"),
+                ));
+            }
+        }
+        if self.ceiling > MAX_CEILING {
             return Err((
-                "size_x",
-                "the arena must be at least 10 m on each side".into(),
+                "ceiling",
+                format!("must be at most {MAX_CEILING} m, got {}", self.ceiling),
             ));
         }
         if self.floor < 0.0 {

@@ -12,7 +12,7 @@ mod obstacle;
 mod sensor;
 mod world;
 
-pub use arena::Arena;
+pub use arena::{Arena, MAX_CEILING, MAX_SIDE};
 pub use grid::Grid;
 pub use obstacle::{Obstacle, Proximity};
 pub use sensor::{DEFAULT_BAND, RangeSensor};

@@ -66,6 +66,12 @@ fn malformed_and_absurd_input_is_counted_and_survived() {
     let g = Gcs::connect(&s.endpoints()[0], None);
     g.send(&velocity_setpoint(1, [f32::NAN, 0.0, 0.0]));
     g.send(&velocity_setpoint(1, [900.0, 0.0, 0.0]));
+    let mut absurd_yaw = velocity_setpoint(1, [1.0, 0.0, 0.0]);
+    if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut absurd_yaw {
+        d.type_mask = PositionTargetTypemask::from_bits_truncate(2503);
+        d.yaw = 1e30;
+    }
+    g.send(&absurd_yaw);
     let mut accel_only = velocity_setpoint(1, [0.0; 3]);
     if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut accel_only {
         d.type_mask = PositionTargetTypemask::from_bits_truncate(0b110_0011_1111);
@@ -84,7 +90,7 @@ fn malformed_and_absurd_input_is_counted_and_survived() {
     assert!(r.link.truncated >= 1, "{:?}", r.link);
     assert!(r.link.unknown_id >= 1, "{:?}", r.link);
     assert!(r.link.garbage_bytes >= 300, "{:?}", r.link);
-    assert_eq!(r.counters.absurd_setpoints, 2, "{:?}", r.counters);
+    assert_eq!(r.counters.absurd_setpoints, 3, "{:?}", r.counters);
     assert_eq!(r.counters.unsupported_setpoints, 2, "{:?}", r.counters);
     assert_eq!(r.counters.setpoints, 0, "nothing bad became a setpoint");
     let p = r.position;

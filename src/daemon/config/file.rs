@@ -146,6 +146,9 @@ pub struct SafetyConfig {
     /// rules always apply). Off only to measure what the policy alone flies, in
     /// simulation (`eval --via-mavlink N --unshielded`); never on real vehicles.
     pub shields: bool,
+    /// Required, besides `shields = false`, to fly without the shields: a flight
+    /// configuration that turns them off by mistake is refused.
+    pub i_know_this_is_unsafe: bool,
     /// The geofence.
     pub geofence: Geofence,
 }
@@ -169,6 +172,7 @@ impl Default for SafetyConfig {
             landing_search: 20.0,
             clearing_speed: 1.5,
             shields: true,
+            i_know_this_is_unsafe: false,
             geofence: Geofence::default(),
         }
     }
@@ -199,6 +203,20 @@ impl Default for Geofence {
     }
 }
 
+/// `[signing]`, or a vehicle's `signing`: MAVLink 2 signing of everything sent on the
+/// link, and only correctly signed, fresh frames accepted from it. Exactly one of the
+/// three keys.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SigningSection {
+    /// The 32-byte secret key as 64 hex digits.
+    pub key: Option<String>,
+    /// A passphrase; the key is SHA-256 of it, as MAVProxy's `signing setup` makes it.
+    pub passphrase: Option<String>,
+    /// A file holding the 64 hex digits (keeps the secret out of swarm.toml).
+    pub key_file: Option<PathBuf>,
+}
+
 /// `[rerun]`.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -213,7 +231,10 @@ pub struct RerunSection {
 
 /// A goal: shared-frame metres or geodetic.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-#[serde(untagged)]
+#[serde(
+    untagged,
+    expecting = "a goal: { ned = [north, east, down] } (3 numbers, m) or { lat = .., lon = .., alt = .. } (deg, deg, m AMSL)"
+)]
 pub enum GoalSpec {
     /// `{ ned = [north, east, down] }` in the shared frame (m).
     Ned {
@@ -245,6 +266,8 @@ pub struct VehicleSection {
     pub goal: GoalSpec,
     /// Its own take-off altitude (m above home), instead of `daemon.takeoff_alt`.
     pub takeoff_alt: Option<f32>,
+    /// Its own signing key, instead of `[signing]`'s.
+    pub signing: Option<SigningSection>,
 }
 
 /// The file as written.
@@ -260,6 +283,9 @@ pub struct FileConfig {
     /// `[rerun]`.
     #[serde(default)]
     pub rerun: RerunSection,
+    /// `[signing]`: every vehicle's link signed with this key (a vehicle may have its own).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub signing: Option<SigningSection>,
     /// `[[vehicle]]`.
     #[serde(default, rename = "vehicle")]
     pub vehicles: Vec<VehicleSection>,
@@ -279,13 +305,26 @@ impl FileConfig {
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let de = toml::Deserializer::parse(text).map_err(|e| ConfigError::Parse {
             path: path.into(),
+            at: at(text, e.span()),
             key: String::new(),
             message: e.message().to_string(),
         })?;
         serde_path_to_error::deserialize(de).map_err(|e| ConfigError::Parse {
             path: path.into(),
+            at: at(text, e.inner().span()),
             key: e.path().to_string(),
             message: e.inner().message().to_string(),
         })
     }
+}
+
+/// `:LINE:COLUMN` (1-based) of a byte span's start in `text`, or nothing.
+fn at(text: &str, span: Option<std::ops::Range<usize>>) -> String {
+    let Some(start) = span.map(|s| s.start.min(text.len())) else {
+        return String::new();
+    };
+    let before = text.get(..start).unwrap_or(text);
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    format!(":{line}:{col}")
 }

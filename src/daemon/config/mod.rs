@@ -7,11 +7,13 @@ use std::path::{Path, PathBuf};
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::scene::{GeoOrigin, Scene};
 
+mod area;
+mod checks;
 mod file;
 
 pub use file::{
     ControlMode, DaemonSection, FileConfig, Geofence, GoalSpec, OnArrival, RerunMode, RerunSection,
-    SafetyConfig, VehicleSection,
+    SafetyConfig, SigningSection, VehicleSection,
 };
 
 use super::endpoint::Endpoint;
@@ -29,10 +31,12 @@ pub enum ConfigError {
         source: std::io::Error,
     },
     /// The file is not valid TOML or a value has the wrong type.
-    #[error("{path}: `{key}`: {message}")]
+    #[error("{}{at}: {}{message}", path.display(), if key.is_empty() { String::new() } else { format!("`{key}`: ") })]
     Parse {
         /// The file.
         path: PathBuf,
+        /// `:LINE:COLUMN` where the problem starts, when known.
+        at: String,
         /// Dotted key of the offending value.
         key: String,
         /// What is wrong.
@@ -63,6 +67,8 @@ pub struct VehicleConfig {
     pub commanded: bool,
     /// Take-off altitude above home (m).
     pub takeoff_alt: f32,
+    /// MAVLink 2 signing key of its link (`[signing]` or the vehicle's own `signing`).
+    pub signing_key: Option<[u8; 32]>,
 }
 
 /// A validated configuration, ready to run.
@@ -129,9 +135,6 @@ impl Config {
                 format!("{} Hz: must be in 1-200 Hz", d.position_hz),
             ));
         }
-        pos("daemon.arrival_hold_s", d.arrival_hold_s + 1e-6, &mut p);
-        pos("daemon.start_timeout_s", d.start_timeout_s, &mut p);
-        pos("daemon.mission_timeout_s", d.mission_timeout_s, &mut p);
         if !(2.5..=50.0).contains(&d.rate_hz) {
             p.push((
                 "daemon.rate_hz".into(),
@@ -142,25 +145,17 @@ impl Config {
             ));
         }
         let s = &file.safety;
-        for (k, v) in [
-            ("safety.max_speed_h", s.max_speed_h),
-            ("safety.max_speed_v", s.max_speed_v),
-            ("safety.min_separation", s.min_separation),
-            ("safety.obstacle_margin", s.obstacle_margin),
-            ("safety.horizon_s", s.horizon_s),
-            ("safety.brake_accel", s.brake_accel),
-            ("safety.reaction_s", s.reaction_s),
-            ("safety.response_s", s.response_s),
-            ("safety.telemetry_timeout_s", s.telemetry_timeout_s),
-            ("safety.link_timeout_s", s.link_timeout_s),
-            ("safety.policy_timeout_s", s.policy_timeout_s),
-            ("safety.stale_radius", s.stale_radius),
-            ("safety.landing_clearance", s.landing_clearance),
-            ("safety.landing_search", s.landing_search),
-            ("safety.clearing_speed", s.clearing_speed),
-        ] {
-            pos(k, v, &mut p);
-        }
+        checks::durations(d, s, &mut p);
+        checks::safety(s, &mut p);
+        checks::ids(
+            d,
+            &file.vehicles.iter().map(|v| v.sysid).collect::<Vec<_>>(),
+            &mut p,
+        );
+        let signing = file
+            .signing
+            .as_ref()
+            .and_then(|sg| checks::signing_key(sg, "signing", &mut p));
         let g = &s.geofence;
         if !g.polygon.is_empty() && g.polygon.len() < 3 {
             p.push((
@@ -241,7 +236,25 @@ impl Config {
         if file.vehicles.is_empty() {
             p.push(("vehicle".into(), "no [[vehicle]] given".into()));
         }
-        let frame = GeoFrame::new(origin);
+        // Without a map the world is the flight area the fence bounds, and the shared
+        // frame's origin its south-west corner, so its arena [0, size] holds the fence.
+        let area = match map {
+            Some(_) => None,
+            None => area::flight_area(origin, &s.geofence)
+                .map_err(|e| p.push(("safety.geofence.polygon".into(), e)))
+                .ok(),
+        };
+        let corner = area.as_ref().map_or(Vec3::ZERO, |a| a.corner);
+        let arena = match (&map, &area) {
+            (Some(m), _) => m.arena,
+            (None, Some(a)) => a.arena,
+            (None, None) => swarmpilot_sitl::geometry::Arena::default(),
+        };
+        let mut safety = s.clone();
+        for v in &mut safety.geofence.polygon {
+            (v[0], v[1]) = (v[0] - corner.x, v[1] - corner.y);
+        }
+        let frame = GeoFrame::new(area.as_ref().map_or(origin, |a| a.origin));
         let mut vehicles = Vec::new();
         for (i, v) in file.vehicles.iter().enumerate() {
             let key = |f: &str| format!("vehicle[{i}].{f}");
@@ -267,8 +280,16 @@ impl Config {
                 p.push((key("endpoint"), format!("also vehicle[{j}]'s endpoint")));
             }
             let goal = match v.goal {
-                GoalSpec::Ned { ned } => Vec3::from_array(ned),
-                GoalSpec::Geo { lat, lon, alt } => frame.to_ned(lat, lon, alt),
+                GoalSpec::Ned { ned } => Vec3::from_array(ned) - corner,
+                GoalSpec::Geo { lat, lon, alt } => {
+                    if !(lat.abs() <= 90.0 && lon.abs() <= 180.0 && alt.is_finite()) {
+                        p.push((
+                            key("goal"),
+                            format!("lat {lat}, lon {lon}, alt {alt}: lat must be -90 to 90 deg, lon -180 to 180 deg, alt finite"),
+                        ));
+                    }
+                    frame.to_ned(lat, lon, alt)
+                }
             };
             if !goal.is_finite() || goal.length() > 10_000.0 {
                 p.push((
@@ -294,6 +315,15 @@ impl Config {
                     ));
                 }
             }
+            if goal.is_finite()
+                && let Some(why) = checks::goal_in_fence(goal, &safety, &arena)
+            {
+                p.push((key("goal"), why));
+            }
+            let signing_key = match &v.signing {
+                Some(sg) => checks::signing_key(sg, &key("signing"), &mut p),
+                None => signing,
+            };
             let takeoff_alt = v.takeoff_alt.unwrap_or(d.takeoff_alt);
             if !(takeoff_alt.is_finite() && takeoff_alt > 0.5) {
                 p.push((
@@ -313,6 +343,7 @@ impl Config {
                     goal,
                     commanded,
                     takeoff_alt,
+                    signing_key,
                 });
             }
         }
@@ -339,15 +370,15 @@ impl Config {
             kind: None,
             density: None,
             seed: None,
-            arena: swarmpilot_sitl::geometry::Arena::square(100.0),
-            origin,
+            arena,
+            origin: frame.origin(),
             obstacles: Vec::new(),
             starts: Vec::new(),
             goals: Vec::new(),
         });
         Ok(Self {
             daemon: file.daemon,
-            safety: file.safety,
+            safety,
             rerun: file.rerun,
             vehicles,
             map,

@@ -22,19 +22,22 @@ fn a_good_file_resolves() {
         [[vehicle]]
         endpoint = "tcpout:127.0.0.1:5760"
         sysid = 2
-        goal = {{ lat = 47.3980, lon = 8.5456, alt = 494.0 }}
+        goal = {{ lat = 47.3980, lon = 8.5460, alt = 494.0 }}
         "#,
         policy_dir()
     );
     let f = FileConfig::parse(&text, Path::new("swarm.toml")).unwrap();
     let c = Config::resolve(f, Path::new("swarm.toml")).unwrap();
     assert_eq!(c.vehicles.len(), 2);
-    assert_eq!(c.vehicles[0].goal, Vec3::new(10.0, 20.0, -5.0));
+    // Without a map the frame's origin is the flight area's south-west corner, 100 m
+    // south and west of daemon.origin (a 200 m square centred on it).
+    assert_eq!(c.vehicles[0].goal, Vec3::new(110.0, 120.0, -5.0));
     assert_eq!(c.vehicles[1].name, "uav2");
-    // 0.000258 deg north of the default origin is 28.7 m; 6 m above it is z = -6.
+    // 0.000258 deg north of the default origin is 28.7 m, 0.000406 deg east 30.6 m; 6 m
+    // above it is z = -6.
     let g = c.vehicles[1].goal;
     assert!(
-        (g.x - 28.7).abs() < 0.2 && g.y.abs() < 1.0 && (g.z + 6.0).abs() < 0.1,
+        (g.x - 128.7).abs() < 0.2 && (g.y - 130.6).abs() < 0.3 && (g.z + 6.0).abs() < 0.1,
         "{g}"
     );
     assert!(c.vehicles.iter().all(|v| v.commanded));
@@ -150,4 +153,189 @@ fn a_landing_clearance_the_shield_would_not_let_a_drone_reach_is_refused() {
     let p = safety_problems("[safety]\nlanding_search = 5000.0");
     assert!(p.iter().any(|(k, _)| k == "safety.landing_search"), "{p:?}");
     assert!(safety_problems("[safety]\nlanding_clearance = 2.0").is_empty());
+}
+
+/// The keys of the problems found in `safety_problems`' file.
+fn problem_keys(safety: &str) -> Vec<String> {
+    safety_problems(safety)
+        .into_iter()
+        .map(|(k, _)| k)
+        .collect()
+}
+
+/// The problems found in a file with `daemon` lines in its `[daemon]` section and `rest`
+/// after it, and one good vehicle.
+fn problems_with(daemon: &str, rest: &str) -> Vec<(String, String)> {
+    let text = format!(
+        "[daemon]\npolicy = {:?}\n{daemon}\n{rest}\n[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\ngoal = {{ ned = [10.0, 10.0, -5.0] }}\n",
+        policy_dir()
+    );
+    match Config::resolve(
+        FileConfig::parse(&text, Path::new("s.toml")).unwrap(),
+        Path::new("s.toml"),
+    ) {
+        Ok(_) => Vec::new(),
+        Err(ConfigError::Invalid { problems, .. }) => problems,
+        Err(e) => panic!("{e}"),
+    }
+}
+
+#[test]
+fn absurd_durations_are_refused_with_their_key() {
+    for (daemon, rest, key) in [
+        (
+            "",
+            "[safety]\npolicy_timeout_s = 1e30",
+            "safety.policy_timeout_s",
+        ),
+        (
+            "",
+            "[safety]\nlink_timeout_s = nan",
+            "safety.link_timeout_s",
+        ),
+        (
+            "",
+            "[safety]\ntelemetry_timeout_s = 0.0",
+            "safety.telemetry_timeout_s",
+        ),
+        ("", "[safety]\nreaction_s = inf", "safety.reaction_s"),
+        ("start_timeout_s = -1.0", "", "daemon.start_timeout_s"),
+        ("mission_timeout_s = 1e9", "", "daemon.mission_timeout_s"),
+        ("arrival_hold_s = -0.5", "", "daemon.arrival_hold_s"),
+    ] {
+        let p = problems_with(daemon, rest);
+        assert_eq!(p.len(), 1, "{daemon}{rest}: {p:?}");
+        assert_eq!(p[0].0, key, "{p:?}");
+    }
+    assert!(problems_with("arrival_hold_s = 0.0", "").is_empty());
+}
+
+#[test]
+fn a_bad_fence_an_unsafe_flight_and_a_borrowed_sysid_are_refused() {
+    for (section, key) in [
+        (
+            "[safety.geofence]\nalt_min = nan",
+            "safety.geofence.alt_min",
+        ),
+        ("[safety.geofence]\nmargin = nan", "safety.geofence.margin"),
+        (
+            "[safety.geofence]\nmargin = -50.0",
+            "safety.geofence.margin",
+        ),
+        ("[safety]\nshields = false", "safety.shields"),
+    ] {
+        assert!(
+            problem_keys(section).contains(&key.to_string()),
+            "{section}: {:?}",
+            safety_problems(section)
+        );
+    }
+    assert!(safety_problems("[safety]\nshields = false\ni_know_this_is_unsafe = true").is_empty());
+    let p = problems_with("sysid = 1", "");
+    assert!(
+        p.iter()
+            .any(|(k, m)| k == "vehicle[0].sysid" && m.contains("daemon's own")),
+        "{p:?}"
+    );
+}
+
+#[test]
+fn a_goal_outside_the_fence_or_its_band_is_refused() {
+    let small = "[safety.geofence]\npolygon = [[0.0, 0.0], [8.0, 0.0], [8.0, 8.0], [0.0, 8.0]]";
+    let p = safety_problems(small);
+    assert!(
+        p.iter()
+            .any(|(k, m)| k == "vehicle[0].goal" && m.contains("polygon")),
+        "{p:?}"
+    );
+    // On the boundary: inside the polygon, but not its margin inside.
+    let edge = "[safety.geofence]\npolygon = [[0.0, 0.0], [10.5, 0.0], [10.5, 10.5], [0.0, 10.5]]";
+    assert!(problem_keys(edge).contains(&"vehicle[0].goal".into()));
+    // The goal flies at 5 m.
+    let p = safety_problems("[safety.geofence]\nalt_min = 6.0");
+    assert!(
+        p.iter()
+            .any(|(k, m)| k == "vehicle[0].goal" && m.contains("altitude")),
+        "{p:?}"
+    );
+    assert!(problem_keys("[safety.geofence]\nalt_max = 5.5").contains(&"vehicle[0].goal".into()));
+    assert!(safety_problems("[safety.geofence]\nalt_min = 3.0\nalt_max = 7.0").is_empty());
+}
+
+#[test]
+fn syntax_and_shape_errors_say_where_and_what_was_expected() {
+    let e = FileConfig::parse("[daemon]\npolicy = \"m\"\n[safety\n", Path::new("s.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.starts_with("s.toml:3:"), "{e}");
+    let e = FileConfig::parse(
+        "[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\ngoal = { ned = [1.0, 2.0] }\n",
+        Path::new("s.toml"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.starts_with("s.toml:4:") && e.contains("{ ned = [north, east, down] }"),
+        "{e}"
+    );
+    let text = format!(
+        "[daemon]\npolicy = {:?}\n[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\ngoal = {{ lat = 95.0, lon = 8.5, alt = 490.0 }}\n",
+        policy_dir()
+    );
+    let e = Config::resolve(
+        FileConfig::parse(&text, Path::new("s.toml")).unwrap(),
+        Path::new("s.toml"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("lat must be -90 to 90"), "{e}");
+}
+
+#[test]
+fn signing_keys_come_from_hex_a_passphrase_or_a_file_and_one_only() {
+    let dir = std::env::temp_dir().join(format!("swarmpilot-keyfile-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("key");
+    std::fs::write(&file, format!("{}\n", "ab".repeat(32))).unwrap();
+    let with = |signing: &str, vehicle: &str| {
+        let text = format!(
+            "[daemon]\npolicy = {:?}\n{signing}\n[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\ngoal = {{ ned = [10.0, 10.0, -5.0] }}\n{vehicle}\n",
+            policy_dir()
+        );
+        Config::resolve(
+            FileConfig::parse(&text, Path::new("s.toml")).unwrap(),
+            Path::new("s.toml"),
+        )
+    };
+    let key =
+        |signing: &str, vehicle: &str| with(signing, vehicle).unwrap().vehicles[0].signing_key;
+    assert_eq!(key("", ""), None);
+    assert_eq!(
+        key(&format!("[signing]\nkey = \"{}\"", "01".repeat(32)), ""),
+        Some([1; 32])
+    );
+    assert_eq!(
+        key("[signing]\npassphrase = \"swarm\"", ""),
+        Some(crate::signing::passphrase_key("swarm"))
+    );
+    assert_eq!(
+        key(
+            "[signing]\npassphrase = \"swarm\"",
+            &format!("signing = {{ key_file = {file:?} }}")
+        ),
+        Some([0xab; 32]),
+        "a vehicle's own key wins"
+    );
+    for (signing, says) in [
+        ("[signing]\nkey = \"0102\"", "signing.key"),
+        ("[signing]\npassphrase = \"\"", "signing.passphrase"),
+        (
+            "[signing]\nkey_file = \"/nonexistent/key\"",
+            "signing.key_file",
+        ),
+        ("[signing]\npassphrase = \"a\"\nkey = \"b\"", "`signing`"),
+    ] {
+        let e = with(signing, "").unwrap_err().to_string();
+        assert!(e.contains(says), "{signing}: {e}");
+    }
 }

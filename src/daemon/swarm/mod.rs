@@ -20,7 +20,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::time::{Duration, Instant};
 
 use super::config::Config;
-use super::link::{self, Inbound, LinkHandle, Tlog};
+use super::link::{self, Inbound, LinkHandle, LinkSpec, OpenError, Tlog};
 use super::safety::{Interventions, Shield};
 use super::summary::RunSummary;
 use super::vehicle::{Ctx, Intent, Phase, Vehicle};
@@ -41,6 +41,14 @@ pub enum DaemonError {
         path: std::path::PathBuf,
         /// The cause.
         source: std::io::Error,
+    },
+    /// A vehicle's endpoint could not be opened (a port in use, a missing device).
+    #[error("vehicle {vehicle}: cannot open {source}")]
+    Endpoint {
+        /// The vehicle's name.
+        vehicle: String,
+        /// The endpoint and the cause.
+        source: OpenError,
     },
     /// The visualisation sink failed to open.
     #[error("{0}")]
@@ -134,21 +142,22 @@ pub async fn run(
     let (in_tx, mut in_rx) = mpsc::channel::<Inbound>(8192);
     let t0 = Instant::now();
     let (health_tx, health_rx) = watch::channel(t0);
-    let links: Vec<LinkHandle> = cfg
-        .vehicles
-        .iter()
-        .enumerate()
-        .map(|(i, v)| {
-            link::spawn(
-                i,
-                v.endpoint.clone(),
-                cfg.daemon.sysid,
-                in_tx.clone(),
-                health_rx.clone(),
-                tlog.clone(),
-            )
-        })
-        .collect();
+    let mut links: Vec<LinkHandle> = Vec::with_capacity(n);
+    for (i, v) in cfg.vehicles.iter().enumerate() {
+        let spec = LinkSpec {
+            endpoint: v.endpoint.clone(),
+            vehicle_sysid: v.sysid,
+            sysid: cfg.daemon.sysid,
+            key: v.signing_key,
+        };
+        let link = link::spawn(i, spec, in_tx.clone(), health_rx.clone(), tlog.clone())
+            .await
+            .map_err(|source| DaemonError::Endpoint {
+                vehicle: v.name.clone(),
+                source,
+            })?;
+        links.push(link);
+    }
     drop(in_tx);
     tracing::info!(vehicles = n, model = %worker.model, "daemon up");
     let mut s = Swarm {
@@ -306,22 +315,9 @@ impl Swarm {
         let sysid = f.header.system_id as u8;
         let is_autopilot_beat = matches!(&f.msg, MavMessage::HEARTBEAT(h)
             if h.autopilot != mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID);
-        if sysid != self.vehicles[i].cfg.sysid {
-            // Another configured vehicle's autopilot on this link: its sysid is claimed twice.
-            if is_autopilot_beat
-                && let Some(j) = self.vehicles.iter().position(|v| v.cfg.sysid == sysid)
-            {
-                let why = format!(
-                    "sysid {sysid} also heard on {}'s link ({}): two vehicles claim it",
-                    self.vehicles[i].cfg.name, self.vehicles[i].cfg.endpoint
-                );
-                self.vehicles[j].quarantine(f.at, why.clone());
-                self.viz
-                    .event(self.t(), &self.vehicles[j].cfg.name.clone(), &why);
-            }
-            return;
-        }
-        if f.header.component_id != 1 {
+        // The link passes on its own vehicle's frames only (it counts the others): a sysid
+        // claimed on a link that is not its own never touches the vehicle that owns it.
+        if sysid != self.vehicles[i].cfg.sysid || f.header.component_id != 1 {
             return;
         }
         if is_autopilot_beat && let Some(peer) = f.peer {

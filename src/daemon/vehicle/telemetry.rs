@@ -11,6 +11,11 @@ use crate::daemon::frame::GeoFrame;
 pub const MAX_RANGE_M: f32 = 10_000.0;
 /// Speeds above this are absurd for a multicopter (m/s).
 pub const MAX_SPEED: f32 = 60.0;
+/// Positions are checked against every sample of this last stretch of time (s): a
+/// speed over a window, so a fast drift is caught however finely it is sampled.
+pub const SPEED_WINDOW_S: f32 = 1.0;
+/// What a receiver's position may jump besides MAX_SPEED (m): GNSS noise and re-locks.
+pub const POSITION_NOISE_M: f32 = 5.0;
 
 /// A timestamped position and velocity.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -98,6 +103,46 @@ pub struct Telemetry {
     pub heading_deg: Option<f32>,
     /// Last STATUSTEXT.
     pub last_text: Option<String>,
+    /// A chunked STATUSTEXT being put back together.
+    chunks: Chunks,
+    /// Shared-frame positions of the last SPEED_WINDOW_S, oldest first.
+    recent: std::collections::VecDeque<(Instant, Vec3)>,
+}
+
+/// Reassembles STATUSTEXT's chunked form: chunks of one id in sequence, the last one
+/// NUL-terminated. A chunk out of sequence drops what was gathered.
+#[derive(Clone, Debug, Default)]
+struct Chunks {
+    id: u16,
+    next: u8,
+    text: Vec<u8>,
+}
+
+impl Chunks {
+    /// The longest text kept (bytes): a flood of chunks cannot grow it further.
+    const MAX: usize = 1000;
+
+    /// Takes one STATUSTEXT's text bytes; returns a whole text when it is complete.
+    fn take(&mut self, id: u16, seq: u8, part: &[u8], last: bool) -> Option<String> {
+        if id == 0 {
+            return Some(String::from_utf8_lossy(part).into_owned());
+        }
+        if seq == 0 || (id, seq) != (self.id, self.next) {
+            self.text.clear();
+            if seq != 0 {
+                self.id = 0;
+                return None;
+            }
+        }
+        (self.id, self.next) = (id, seq.wrapping_add(1));
+        let room = Self::MAX.saturating_sub(self.text.len());
+        self.text.extend_from_slice(&part[..part.len().min(room)]);
+        if !last {
+            return None;
+        }
+        self.id = 0;
+        Some(String::from_utf8_lossy(&std::mem::take(&mut self.text)).into_owned())
+    }
 }
 
 /// Why a message made the vehicle untrustworthy.
@@ -116,6 +161,27 @@ fn check(what: &str, v: Vec3, limit: f32) -> Result<Vec3, Absurd> {
 }
 
 impl Telemetry {
+    /// Refuses a position reached faster than MAX_SPEED (beyond POSITION_NOISE_M) from
+    /// any position of the last SPEED_WINDOW_S: a glitch, a spoofer or an impostor.
+    fn check_speed(&mut self, now: Instant, pos: Vec3) -> Result<(), Absurd> {
+        while let Some(&(at, _)) = self.recent.front()
+            && now.saturating_duration_since(at).as_secs_f32() > SPEED_WINDOW_S
+        {
+            self.recent.pop_front();
+        }
+        for &(at, p) in &self.recent {
+            let dt = now.saturating_duration_since(at).as_secs_f32();
+            let moved = (pos - p).length();
+            if moved > MAX_SPEED * dt + POSITION_NOISE_M {
+                return Err(Absurd(format!(
+                    "position moved {moved:.1} m in {dt:.2} s (over {MAX_SPEED} m/s)"
+                )));
+            }
+        }
+        self.recent.push_back((now, pos));
+        Ok(())
+    }
+
     /// Whether the vehicle's airborne, by its landed state (or armed and off the ground).
     pub fn airborne(&self) -> bool {
         match self.landed {
@@ -162,14 +228,7 @@ impl Telemetry {
                 let pos = check("GLOBAL_POSITION_INT position", pos, MAX_RANGE_M)?;
                 let vel = Vec3::new(f32::from(g.vx), f32::from(g.vy), f32::from(g.vz)) * 0.01;
                 let vel = check("GLOBAL_POSITION_INT velocity", vel, MAX_SPEED)?;
-                if let Some(prev) = self.global {
-                    // Faster than MAX_SPEED between samples is a glitch or an impostor.
-                    let dt = now.saturating_duration_since(prev.at).as_secs_f32();
-                    let jump = (pos - prev.pos).length();
-                    if jump > MAX_SPEED * dt + 5.0 {
-                        return Err(Absurd(format!("position jumped {jump:.1} m in {dt:.2} s")));
-                    }
-                }
+                self.check_speed(now, pos)?;
                 self.global = Some(Sample { at: now, pos, vel });
                 self.heading_deg = (g.hdg != u16::MAX).then(|| f32::from(g.hdg) * 0.01);
             }
@@ -224,8 +283,11 @@ impl Telemetry {
                 });
             }
             MavMessage::STATUSTEXT(t) => {
-                let end = t.text.iter().position(|&b| b == 0).unwrap_or(t.text.len());
-                self.last_text = Some(String::from_utf8_lossy(&t.text[..end]).into_owned());
+                let end = t.text.iter().position(|&b| b == 0);
+                let part = &t.text[..end.unwrap_or(t.text.len())];
+                if let Some(text) = self.chunks.take(t.id, t.chunk_seq, part, end.is_some()) {
+                    self.last_text = Some(text);
+                }
             }
             _ => {}
         }
@@ -261,13 +323,76 @@ mod tests {
         t.update(&gpi(0.0), Instant::now(), &frame).unwrap();
         tokio::time::advance(std::time::Duration::from_millis(100)).await;
         let err = t.update(&gpi(0.01), Instant::now(), &frame).unwrap_err();
-        assert!(err.0.contains("jumped"), "{err}");
+        assert!(err.0.contains("moved"), "{err}");
         assert!(
             t.global.unwrap().pos.length() < 0.05,
             "the jump was not kept"
         );
         t.update(&gpi(1e-5), Instant::now(), &frame).unwrap();
         assert!((t.global.unwrap().pos.x - 1.11).abs() < 0.02);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_long_status_text_arrives_whole_from_its_chunks() {
+        use swarmpilot_sitl::autopilot::drone::statustexts;
+        let frame = GeoFrame::new(GeoOrigin::default());
+        let sev = mavlink::dialects::common::MavSeverity::MAV_SEVERITY_CRITICAL;
+        let mut t = Telemetry::default();
+        for text in [
+            "Crash detected: collided with an obstacle, motors off",
+            &"x".repeat(100),
+            "short",
+            "é".repeat(40).as_str(),
+        ] {
+            let msgs = statustexts(sev, text, 7);
+            for m in &msgs {
+                t.update(m, Instant::now(), &frame).unwrap();
+            }
+            assert_eq!(t.last_text.as_deref(), Some(text), "{} chunks", msgs.len());
+        }
+        // A chunk lost in between: the text is not made up from the rest.
+        t.last_text = None;
+        let msgs = statustexts(sev, &"y".repeat(120), 8);
+        for m in [&msgs[0], &msgs[2]] {
+            t.update(m, Instant::now(), &frame).unwrap();
+        }
+        assert_eq!(t.last_text, None);
+    }
+
+    /// GLOBAL_POSITION_INT `north` metres north of the default origin.
+    fn north_of_origin(north: f64) -> MavMessage {
+        let o = GeoOrigin::default();
+        MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            lat: ((o.lat + north / 111_195.0) * 1e7) as i32,
+            lon: (o.lon * 1e7) as i32,
+            alt: (o.alt * 1e3) as i32,
+            ..Default::default()
+        })
+    }
+
+    /// How many 50 ms samples moving `step` metres each are taken before one is refused.
+    async fn samples_until_refused(step: f64) -> Option<usize> {
+        let frame = GeoFrame::new(GeoOrigin::default());
+        let mut t = Telemetry::default();
+        for k in 0..40 {
+            if t.update(&north_of_origin(step * k as f64), Instant::now(), &frame)
+                .is_err()
+            {
+                return Some(k);
+            }
+            tokio::time::advance(std::time::Duration::from_millis(50)).await;
+        }
+        None
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_fast_drift_is_refused_however_finely_it_is_sampled() {
+        // 120 m/s in 6 m steps: each step alone is within MAX_SPEED * dt + the noise allowance.
+        assert!(matches!(samples_until_refused(6.0).await, Some(k) if k <= 3));
+        // 70 m/s: caught once the window holds more than the noise allowance.
+        assert!(matches!(samples_until_refused(3.5).await, Some(k) if k <= 20));
+        // 50 m/s, fast but possible, for 2 s.
+        assert_eq!(samples_until_refused(2.5).await, None);
     }
 
     fn obstacle_distance(frame: MavFrame, bins: &[(usize, u16)]) -> MavMessage {

@@ -369,10 +369,12 @@ impl Drone {
         }
         let p = Vec3::new(s.x, s.y, s.z);
         let v = Vec3::new(s.vx, s.vy, s.vz);
+        let yaw_used = mask & 1024 == 0;
         if (pos_used && !p.is_finite())
             || (vel_used && !v.is_finite())
             || (vel_used && v.length() > self.cfg.max_setpoint_speed)
             || (pos_used && p.length() > 10_000.0)
+            || (yaw_used && s.yaw.abs() > MAX_YAW)
         {
             self.counters.absurd_setpoints += 1;
             tracing::warn!(sysid = self.sysid, ?p, ?v, "absurd setpoint refused");
@@ -391,14 +393,46 @@ impl Drone {
             (true, false) => Setpoint::Position(pw),
             _ => Setpoint::Velocity(vw),
         };
-        if mask & 1024 == 0 && s.yaw.is_finite() {
-            self.yaw = s.yaw;
+        if yaw_used && s.yaw.is_finite() {
+            self.yaw = wrap_pi(s.yaw);
         }
         self.last_setpoint = now;
         self.counters.setpoints += 1;
         // ArduPilot acts on targets only in GUIDED; PX4 buffers them for OFFBOARD.
         if self.flavour == Flavour::Px4 || self.behaviour == Behaviour::External {
             self.setpoint = Some(sp);
+        }
+    }
+}
+
+/// A yaw beyond two turns either way is no heading a sender meant (rad).
+const MAX_YAW: f32 = 4.0 * std::f32::consts::PI;
+
+/// The angle in (-pi, pi].
+fn wrap_pi(a: f32) -> f32 {
+    let w = (a + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+    if w <= -std::f32::consts::PI {
+        w + std::f32::consts::TAU
+    } else {
+        w
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::wrap_pi;
+    use std::f32::consts::PI;
+
+    #[test]
+    fn yaw_wraps_into_one_turn() {
+        for (a, want) in [
+            (0.0, 0.0),
+            (PI, PI),
+            (-PI, PI),
+            (3.0 * PI, PI),
+            (7.0, 7.0 - 2.0 * PI),
+        ] {
+            assert!((wrap_pi(a) - want).abs() < 1e-5, "{a} -> {}", wrap_pi(a));
         }
     }
 }

@@ -134,6 +134,7 @@ pub struct Drone {
     armed_at: f64,
     grounded_since: Option<f64>,
     yaw: f32,
+    text_id: u16,
     /// Counters.
     pub counters: DroneCounters,
 }
@@ -173,6 +174,7 @@ impl Drone {
             armed_at: 0.0,
             grounded_since: None,
             yaw: 0.0,
+            text_id: 0,
             counters: DroneCounters::default(),
         }
     }
@@ -219,9 +221,12 @@ impl Drone {
         self.vehicle.altitude() < 0.05
     }
 
-    fn text(&self, out: &mut Outbox, severity: MavSeverity, text: &str) {
+    fn text(&mut self, out: &mut Outbox, severity: MavSeverity, text: &str) {
         tracing::info!(sysid = self.sysid, "{text}");
-        out.broadcast.push(statustext(severity, text));
+        // Chunked texts need an id that differs from the last one's; 0 means unchunked.
+        self.text_id = self.text_id.wrapping_add(1).max(1);
+        out.broadcast
+            .extend(statustexts(severity, text, self.text_id));
     }
 
     fn set_behaviour(&mut self, b: Behaviour, custom: u32, now: f64) {
@@ -401,4 +406,4 @@ impl Drone {
 
 mod commands;
 mod telemetry;
-pub use telemetry::{ack, statustext};
+pub use telemetry::{ack, statustext, statustexts};

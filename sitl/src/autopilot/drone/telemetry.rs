@@ -253,13 +253,50 @@ pub fn ack(from: MavHeader, cmd: MavCmd, result: MavResult) -> MavMessage {
     })
 }
 
-/// A STATUSTEXT (truncated to the 50 characters the message holds).
+/// A STATUSTEXT of a text that fits one message (50 bytes; longer is cut).
 pub fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
-    let t: String = text.chars().take(50).collect();
-    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-        severity,
-        text: t.as_str().into(),
-        id: 0,
-        chunk_seq: 0,
-    })
+    statustexts(severity, text, 0).swap_remove(0)
+}
+
+/// The STATUSTEXTs of `text`: one with id 0 when it fits 50 bytes (or `id` is 0: cut);
+/// otherwise chunks of up to 50 bytes (cut between characters) with this `id` and
+/// chunk_seq 0, 1, .., the last shorter than 50 bytes and so NUL-padded, which is how a
+/// receiver knows it is the last (MAVLink's chunked form; an empty chunk ends a text of
+/// whole chunks).
+pub fn statustexts(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage> {
+    let msg = |part: &str, id: u16, chunk_seq: u8| {
+        MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: part.into(),
+            id,
+            chunk_seq,
+        })
+    };
+    if text.len() <= STATUSTEXT_LEN || id == 0 {
+        return vec![msg(cut(text, STATUSTEXT_LEN).0, 0, 0)];
+    }
+    let mut out = Vec::new();
+    let mut rest = text;
+    // A u8 chunk_seq bounds a text to 256 chunks; ours are a line or two.
+    while out.len() < 255 {
+        let (part, tail) = cut(rest, STATUSTEXT_LEN);
+        out.push(msg(part, id, out.len() as u8));
+        if part.len() < STATUSTEXT_LEN {
+            break;
+        }
+        rest = tail;
+    }
+    out
+}
+
+/// The text field's size (bytes).
+const STATUSTEXT_LEN: usize = 50;
+
+/// `s` split after at most `n` bytes, between characters.
+fn cut(s: &str, n: usize) -> (&str, &str) {
+    let mut end = n.min(s.len());
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    s.split_at(end)
 }
