@@ -302,14 +302,14 @@ def main(argv=None) -> dict:
     stages: list = []  # the stages before this run's (see stages_of)
     if args.resume:
         ck = torch.load(args.resume, weights_only=False)
-        # Checkpoints from before DTPPO normalised its values lack the return statistics;
-        # they start at (0, 1), which is what that critic was trained against.
         was = temporal_kind(ck["args"].get("temporal", "window"))
         if args.algo == "dtppo" and was != args.temporal:
             # The two transformers share no temporal weights (positions are absolute in one,
             # relative in the other): a resume would silently start the temporal half afresh.
             raise SystemExit(f"--resume {args.resume}: trained with --temporal {was}, not {args.temporal}; "
                              f"a {args.temporal} run cannot resume it (start afresh or pass --temporal {was})")
+        # Checkpoints from before DTPPO normalised its values lack the return statistics;
+        # they start at (0, 1), which is what that critic was trained against.
         if ck["args"].get("goal_features") and not args.goal_features:
             raise SystemExit(f"--resume {args.resume}: trained with --goal-features; pass it again")
         widen = args.goal_features and not ck["args"].get("goal_features")

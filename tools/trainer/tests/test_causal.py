@@ -291,6 +291,11 @@ def test_a_run_cannot_resume_the_other_temporal_reading(tmp_path):
                         "--resume", f"{causal['run_dir']}/checkpoint.pt"])
     ck = torch.load(f"{again['run_dir']}/checkpoint.pt", weights_only=False)
     assert ck["global_step"] == 64 and [(s["from"], s["to"]) for s in ck["stages"]] == [(0, 64)]
+    # A stage recorded before the readings had names continues as the window one.
+    old = torch.load(f"{window['run_dir']}/checkpoint.pt", weights_only=False)["stages"][-1]
+    assert "--temporal window" in old["flags"]
+    assert train.same_stage({**old, "flags": old["flags"].replace("window", "transformer")}, old["flags"])
+    assert not train.same_stage(old, old["flags"].replace("window", "causal"))
 
 
 def test_a_causal_export_steps_in_onnxruntime_as_pytorch_reads_the_trajectory(tmp_path):
