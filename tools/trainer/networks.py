@@ -67,8 +67,8 @@ def encoder(width: int, heads: int, layers: int) -> nn.TransformerEncoder:
 
 
 def _softmax(scores: torch.Tensor) -> torch.Tensor:
-    """Softmax over the last axis, written out: over rows of 5 keys PyTorch's own costs
-    about ten times the few elementwise passes this takes on a CPU."""
+    """Softmax over the last axis, written out: over rows of 5 keys PyTorch's own takes
+    two to three times as long as these few elementwise passes on a CPU."""
     e = (scores - scores.amax(-1, keepdim=True)).exp()
     return e / e.sum(-1, keepdim=True)
 
