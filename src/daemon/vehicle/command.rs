@@ -38,6 +38,8 @@ struct Pending {
     msg: COMMAND_LONG_DATA,
     deadline: Instant,
     tries: u8,
+    /// A refusal is an answer, not a problem: not counted.
+    optional: bool,
 }
 
 /// Counters of the command traffic.
@@ -86,6 +88,29 @@ impl Commander {
 
     /// Sends `cmd` with `params`, replacing any command still in flight.
     pub fn send(&mut self, cmd: MavCmd, params: [f32; 7], now: Instant, out: &mut Vec<MavMessage>) {
+        self.issue(cmd, params, now, out, false);
+    }
+
+    /// As [`Commander::send`], for a request a vehicle may refuse without anything being
+    /// wrong (a stream of a sensor it lacks): its refusal is reported but not counted.
+    pub fn send_optional(
+        &mut self,
+        cmd: MavCmd,
+        params: [f32; 7],
+        now: Instant,
+        out: &mut Vec<MavMessage>,
+    ) {
+        self.issue(cmd, params, now, out, true);
+    }
+
+    fn issue(
+        &mut self,
+        cmd: MavCmd,
+        params: [f32; 7],
+        now: Instant,
+        out: &mut Vec<MavMessage>,
+        optional: bool,
+    ) {
         let msg = COMMAND_LONG_DATA {
             param1: params[0],
             param2: params[1],
@@ -106,6 +131,7 @@ impl Commander {
             msg,
             deadline: now + RETRY_AFTER,
             tries: 1,
+            optional,
         });
     }
 
@@ -124,7 +150,7 @@ impl Commander {
                 self.pending = None;
             }
             r => {
-                self.stats.refused += 1;
+                self.stats.refused += u32::from(!p.optional);
                 self.done = Some(Outcome::Refused(p.msg.command, r));
                 self.pending = None;
             }
@@ -236,5 +262,13 @@ mod tests {
             Some(Outcome::Refused(cmd, MavResult::MAV_RESULT_DENIED))
         );
         assert_eq!(c.stats.refused, 1);
+        c.send_optional(cmd, [0.0; 7], Instant::now(), &mut out);
+        c.on_ack(&ack(cmd, MavResult::MAV_RESULT_DENIED), Instant::now());
+        assert_eq!(
+            c.poll(Instant::now(), &mut out),
+            Some(Outcome::Refused(cmd, MavResult::MAV_RESULT_DENIED)),
+            "an optional request's refusal is still reported"
+        );
+        assert_eq!(c.stats.refused, 1, "but not counted");
     }
 }

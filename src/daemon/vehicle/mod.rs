@@ -28,6 +28,9 @@ pub const STREAMS: [(u32, f32); 5] = [
     (242, 1.0),  // HOME_POSITION
     (330, 10.0), // OBSTACLE_DISTANCE, where the vehicle has a sensor
 ];
+/// The stream a vehicle without the sensor refuses (ArduPilot does, DENIED): asked for
+/// once, and its refusal not counted as a problem.
+const OPTIONAL_STREAM: u32 = 330;
 /// Setpoints stream this long before OFFBOARD/GUIDED is requested (PX4 proof of life).
 pub const PRE_STREAM: Duration = Duration::from_millis(1200);
 /// A refused mode/arm/takeoff/land request is retried this often before the vehicle aborts.
@@ -369,12 +372,13 @@ impl Vehicle {
                         } else {
                             hz
                         };
-                        self.cmd.send(
-                            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                            [id as f32, 1e6 / hz, 0.0, 0.0, 0.0, 0.0, 0.0],
-                            now,
-                            &mut self.outbox,
-                        );
+                        let params = [id as f32, 1e6 / hz, 0.0, 0.0, 0.0, 0.0, 0.0];
+                        let cmd = MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL;
+                        if id == OPTIONAL_STREAM {
+                            self.cmd.send_optional(cmd, params, now, &mut self.outbox);
+                        } else {
+                            self.cmd.send(cmd, params, now, &mut self.outbox);
+                        }
                         self.phase = Phase::ConfiguringStreams(i + 1);
                     } else if fresh.is_some() && self.local_offset.is_some() {
                         self.go(Phase::Ready, now, "telemetry flowing");
