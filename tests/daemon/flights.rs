@@ -1,6 +1,8 @@
 //! Whole flights: PX4 over UDP and ArduPilot over TCP to the goals and down, a landing
 //! from a tight spot, and decentralised control with one process per drone.
 
+use mavlink::Message;
+
 use super::*;
 
 #[test]
@@ -9,9 +11,43 @@ fn px4_swarm_takes_off_flies_to_its_goals_and_lands() {
     let f = fly(&s, AutopilotConfig::default(), |_| {});
     let summary = f.daemon.join().unwrap().unwrap();
     check_clean_flight(&summary, &f.rig.sitl);
-    // The tlog holds both directions: our setpoints and the autopilots' telemetry.
-    let tlog = std::fs::read(s.out_dir.join("demo.tlog")).unwrap();
-    assert!(tlog.len() > 10_000, "tlog of {} bytes", tlog.len());
+    // The tlog holds both directions: our setpoints and every autopilot's telemetry.
+    let frames = tlog_frames(&s.out_dir.join("demo.tlog"));
+    let count = |sysid: u32, id: MavMessage| {
+        frames
+            .iter()
+            .filter(|(h, m)| h.system_id == sysid && m.message_id() == id.message_id())
+            .count()
+    };
+    let setpoint = MavMessage::SET_POSITION_TARGET_LOCAL_NED(Default::default());
+    let position = MavMessage::GLOBAL_POSITION_INT(Default::default());
+    assert!(count(245, setpoint) > 4 * 20, "our setpoints");
+    for sysid in 1..=4 {
+        assert!(count(sysid, position.clone()) > 100, "sysid {sysid}'s positions");
+    }
+}
+
+/// Every frame of a tlog (8-byte big-endian time, then the frame), decoded.
+fn tlog_frames(path: &Path) -> Vec<(MavHeader, MavMessage)> {
+    let bytes = std::fs::read(path).unwrap();
+    let (mut at, mut out) = (0, Vec::new());
+    while at + 8 < bytes.len() {
+        at += 8;
+        let payload = usize::from(bytes[at + 1]);
+        let len = match bytes[at] {
+            0xFD if bytes[at + 2] & 1 == 1 => 12 + payload + 13,
+            0xFD => 12 + payload,
+            _ => 8 + payload,
+        };
+        let mut scanner = wire::Scanner::new(None);
+        scanner.push(&bytes[at..at + len]);
+        match scanner.next_frame() {
+            Some(wire::Scanned::Frame(f)) => out.push((f.header, f.message)),
+            other => panic!("a record at byte {at} is no frame: {other:?}"),
+        }
+        at += len;
+    }
+    out
 }
 
 #[test]

@@ -65,6 +65,9 @@ pub enum DaemonError {
     },
 }
 
+/// The tlog is flushed every this many ticks (a second at 10 Hz).
+const TLOG_FLUSH_TICKS: u32 = 10;
+
 /// Knobs for the caller (tests, the demo): stop the run, stall the policy.
 #[derive(Debug, Default)]
 pub struct Control {
@@ -235,6 +238,12 @@ pub async fn run(
                     s.on_inbound(f);
                 }
                 s.tick().await;
+                // A tlog read while the daemon runs (a viewer, a test) is at most a second old.
+                if let Some(t) = &tlog
+                    && s.ticks.is_multiple_of(u64::from(TLOG_FLUSH_TICKS))
+                {
+                    link::flush_tlog(t);
+                }
                 if let Ok(mut p) = bound.phases.lock() {
                     *p = s.vehicles.iter().map(|v| v.phase.name().to_string()).collect();
                 }
