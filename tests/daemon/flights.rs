@@ -23,7 +23,10 @@ fn px4_swarm_takes_off_flies_to_its_goals_and_lands() {
     let position = MavMessage::GLOBAL_POSITION_INT(Default::default());
     assert!(count(245, setpoint) > 4 * 20, "our setpoints");
     for sysid in 1..=4 {
-        assert!(count(sysid, position.clone()) > 100, "sysid {sysid}'s positions");
+        assert!(
+            count(sysid, position.clone()) > 100,
+            "sysid {sysid}'s positions"
+        );
     }
 }
 

@@ -1,6 +1,6 @@
-"""MAVLink 2 signing against pymavlink (PyPI), an independent implementation: a signed
-pymavlink client flies the signed SITL while unsigned, wrong-key and replayed frames are
-refused, and pymavlink verifies what the daemon signs."""
+"""The daemon and the SITL against pymavlink (PyPI), an independent implementation: a
+signed pymavlink client flies the signed SITL while unsigned, wrong-key and replayed frames
+are refused; pymavlink verifies what the daemon signs; pymavlink reads the daemon's tlog."""
 import hashlib
 import subprocess
 import time
@@ -67,14 +67,16 @@ def test_signed_client_flies_and_forged_and_replayed_frames_are_refused(sitl):
     assert armed(c), "the replayed disarm was refused"
 
 
-def daemon_config(tmp_path, port, signing):
+def daemon_config(tmp_path, port, extra):
+    """A daemon configuration for one vehicle at udpout PORT, with `extra` lines after
+    [daemon]'s."""
     cfg = tmp_path / "swarm.toml"
     cfg.write_text(f"""
 [daemon]
 policy = "{ROOT / 'models' / 'dtppo'}"
 start_timeout_s = 4.0
 summary = "{tmp_path / 'summary.json'}"
-{signing}
+{extra}
 [[vehicle]]
 endpoint = "udpout:127.0.0.1:{port}"
 sysid = 1
@@ -125,3 +127,31 @@ def test_pymavlink_verifies_what_the_daemon_signs(tmp_path):
 def test_the_daemon_ignores_an_unsigned_autopilot(tmp_path):
     frames = daemon_frames(tmp_path, autopilot_signs=False)
     assert not any(m.get_type() == "COMMAND_LONG" for m in frames), "commanded an unverified vehicle"
+
+
+def test_the_daemons_tlog_reads_back_in_pymavlink(tmp_path):
+    """docs/daemon.md says the daemon's tlog is the standard format: pymavlink reads it,
+    what the daemon sent and what it received."""
+    tlog = tmp_path / "daemon.tlog"
+    port = free_udp_port()
+    ap = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=1)
+    cfg = daemon_config(tmp_path, port, f'tlog = "{tlog}"')
+    p = subprocess.Popen([str(BINARY), "run", "--config", str(cfg)], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        end = time.time() + 3.0
+        while time.time() < end:
+            ap.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3)
+            ap.recv_match(blocking=True, timeout=0.2)
+    finally:
+        p.terminate()
+        p.wait(timeout=15)
+        ap.close()
+    log = mavutil.mavlink_connection(str(tlog))
+    seen = {}
+    while (m := log.recv_match()) is not None:
+        key = (m.get_srcSystem(), m.get_type())
+        seen[key] = seen.get(key, 0) + 1
+    assert seen.get((245, "HEARTBEAT"), 0) >= 2, seen
+    assert seen.get((245, "COMMAND_LONG"), 0) >= 1, seen
+    assert seen.get((1, "HEARTBEAT"), 0) >= 5, seen
