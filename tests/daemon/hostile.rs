@@ -131,6 +131,32 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
     b1.heartbeat(addrs[1]);
     std::thread::sleep(Duration::from_millis(100));
     b2.heartbeat(addrs[1]);
+    // From the moment vehicle 1 is quarantined, it is sent heartbeats only (what was
+    // sent before, while it configured its streams, is drained first).
+    assert!(wait_for(5.0, || phase_of(&bound, 0) == "quarantined"));
+    std::thread::sleep(Duration::from_millis(200));
+    a.sock.set_nonblocking(true).unwrap();
+    let mut buf = [0u8; 512];
+    while a.sock.recv_from(&mut buf).is_ok() {}
+    a.sock.set_nonblocking(false).unwrap();
+    a.sock
+        .set_read_timeout(Some(Duration::from_millis(2500)))
+        .unwrap();
+    let mut scanner = wire::Scanner::new(None);
+    let end = Instant::now() + Duration::from_millis(2500);
+    while Instant::now() < end
+        && let Ok((n, _)) = a.sock.recv_from(&mut buf)
+    {
+        scanner.push(&buf[..n]);
+        while let Some(wire::Scanned::Frame(f)) = scanner.next_frame() {
+            assert!(
+                matches!(f.message, MavMessage::HEARTBEAT(_)),
+                "sent {:?} to a quarantined vehicle",
+                f.message
+            );
+        }
+        scanner.end_datagram();
+    }
     let summary = daemon.join().unwrap().unwrap();
     print!("{}", summary.render());
     let (d1, d2) = (&summary.drones[0], &summary.drones[1]);
@@ -146,30 +172,6 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
         d2.reason.as_deref().unwrap().contains("two sources"),
         "{d2:?}"
     );
-    // Nothing but heartbeats went to the quarantined impostors.
-    let mut buf = [0u8; 512];
-    a.sock
-        .set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
-    let mut scanner = wire::Scanner::new(None);
-    while let Ok((n, _)) = a.sock.recv_from(&mut buf) {
-        scanner.push(&buf[..n]);
-        while let Some(wire::Scanned::Frame(f)) = scanner.next_frame() {
-            assert!(
-                matches!(
-                    f.message,
-                    MavMessage::HEARTBEAT(_)
-                        | MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                            ..
-                        })
-                ),
-                "sent {:?} to a quarantined vehicle",
-                f.message
-            );
-        }
-        scanner.end_datagram();
-    }
 }
 
 /// A frame of `sysid` (compid 1) carrying `msg`.
