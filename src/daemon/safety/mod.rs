@@ -137,6 +137,9 @@ pub struct Neighbour {
     pub cooperative: bool,
 }
 
+/// Passes of the separation corrections over all neighbours, at most.
+const SEPARATION_PASSES: usize = 8;
+
 /// The shield for one swarm.
 #[derive(Clone, Debug)]
 pub struct Shield {
@@ -179,6 +182,32 @@ impl Shield {
         }
     }
 
+    /// Limits `v`'s approach to neighbour `o` (judged from `lead`, where the drone will be
+    /// when the setpoint bites) to its share of the gap over `horizon`; true when it did.
+    fn keep_apart(v: &mut Vec3, lead: Vec3, o: &Neighbour, horizon: f32, max_speed: f32) -> bool {
+        let rel = (o.pos + o.vel * LAG_S) - lead;
+        let dist = rel.length();
+        if dist < 1e-3 || dist > o.keep_out + (max_speed * 2.0) * horizon {
+            return false;
+        }
+        let n = rel / dist;
+        let allowed = (dist - o.keep_out) / horizon;
+        // A shielded neighbour limits its own approach the same way, so each takes half
+        // the allowance and neither relies on the other's (one tick old) velocity.
+        // Anyone else is assumed to keep its velocity.
+        let (closing, allowed) = if o.cooperative {
+            (v.dot(n), allowed * 0.5)
+        } else {
+            (v.dot(n) - o.vel.dot(n), allowed)
+        };
+        if closing > allowed {
+            *v -= n * (closing - allowed);
+            true
+        } else {
+            false
+        }
+    }
+
     /// Makes the velocity setpoint `v` safe for a drone at `p` flying at `v_now`: bounded,
     /// inside the fence, not closing on `others` or obstacles faster than the horizon allows,
     /// judged from where the drone will be when the setpoint bites. Never returns a
@@ -210,27 +239,19 @@ impl Shield {
         }
         let v_now = if v_now.is_finite() { v_now } else { Vec3::ZERO };
         let lead = p + v_now * LAG_S;
-        // Drones: never close faster than the remaining gap over the horizon allows.
+        // Drones: never close faster than the remaining gap over the horizon allows. One
+        // neighbour's correction can push the setpoint toward another, so the corrections
+        // are applied in passes until none bends it (projections onto each limit in turn
+        // converge to a setpoint that keeps them all, where one exists).
         let mut sep = false;
-        for o in others {
-            let rel = (o.pos + o.vel * LAG_S) - lead;
-            let dist = rel.length();
-            if dist < 1e-3 || dist > o.keep_out + (c.max_speed_h * 2.0) * h {
-                continue;
+        for _ in 0..SEPARATION_PASSES {
+            let mut bent = false;
+            for o in others {
+                bent |= Self::keep_apart(&mut v, lead, o, h, c.max_speed_h);
             }
-            let n = rel / dist;
-            let allowed = (dist - o.keep_out) / h;
-            // A shielded neighbour limits its own approach the same way, so each takes half
-            // the allowance and neither relies on the other's (one tick old) velocity.
-            // Anyone else is assumed to keep its velocity.
-            let (closing, allowed) = if o.cooperative {
-                (v.dot(n), allowed * 0.5)
-            } else {
-                (v.dot(n) - o.vel.dot(n), allowed)
-            };
-            if closing > allowed {
-                v -= n * (closing - allowed);
-                sep = true;
+            sep |= bent;
+            if !bent {
+                break;
             }
         }
         count.separation += u32::from(sep);
@@ -256,5 +277,7 @@ impl Shield {
     }
 }
 
+#[cfg(test)]
+mod swarm_tests;
 #[cfg(test)]
 mod tests;
