@@ -266,7 +266,10 @@ def episode_stats(records: list) -> tuple:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    args.temporal = temporal_kind(args.temporal)
+    try:
+        args.temporal = temporal_kind(args.temporal)
+    except ValueError as e:
+        raise SystemExit(f"--{e}")
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
