@@ -55,7 +55,8 @@ pub struct SitlArgs {
     /// Collisions are only counted; drones do not crash.
     #[arg(long)]
     pub no_crash: bool,
-    /// PX4 offboard-loss action: hold, land or return.
+    /// PX4 offboard-loss action: hold, land, return, or position (COM_OBL_RC_ACT 0, PX4's
+    /// own default, which without RC sinks without holding position).
     #[arg(long, default_value = "hold", value_parser = parse_action)]
     pub offboard_loss_action: FailsafeAction,
     /// PX4 offboard-loss timeout, s (COM_OF_LOSS_T).
@@ -87,8 +88,9 @@ fn parse_action(s: &str) -> Result<FailsafeAction, String> {
         "hold" => Ok(FailsafeAction::Hold),
         "land" => Ok(FailsafeAction::Land),
         "return" | "rtl" => Ok(FailsafeAction::Return),
+        "position" => Ok(FailsafeAction::Degrade),
         o => Err(format!(
-            "unknown failsafe action `{o}`: hold, land or return"
+            "unknown failsafe action `{o}`: hold, land, return or position"
         )),
     }
 }

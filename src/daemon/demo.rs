@@ -14,8 +14,8 @@ use swarmpilot_sitl::geometry::Arena;
 use swarmpilot_sitl::scene::{Scene, SceneKind, SceneSpec, file, generate};
 
 use super::config::{
-    Config, DaemonSection, FileConfig, GoalSpec, RerunMode, RerunSection, SafetyConfig,
-    SigningSection, VehicleSection,
+    Config, DaemonSection, FailsafeSection, FileConfig, GoalSpec, RerunMode, RerunSection,
+    SafetyConfig, SigningSection, VehicleSection,
 };
 use super::summary::RunSummary;
 use super::swarm::{Bound, Control};
@@ -121,6 +121,7 @@ pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> any
             url: None,
             path: Some(spec.out_dir.join("demo.rrd")),
         }),
+        failsafe: FailsafeSection::default(),
         signing: spec.signing_key.map(|k| SigningSection {
             key: Some(k.iter().map(|b| format!("{b:02x}")).collect()),
             ..SigningSection::default()

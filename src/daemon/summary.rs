@@ -48,6 +48,8 @@ pub struct DroneSummary {
     pub recoveries: u32,
     /// Commands.
     pub commands: CommandStats,
+    /// The companion-loss failsafe parameters set on it and verified (`NAME = value`).
+    pub failsafe: Vec<String>,
     /// The link's counters.
     pub link: LinkStats,
 }

@@ -6,7 +6,10 @@ use super::*;
 #[test]
 fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
     let s = spec("linkloss", Flavour::Px4, SceneKind::Empty, 0.0, 3, 5);
-    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    // Hold on companion loss, so that there is a vehicle in the air to recover.
+    let f = fly(&s, AutopilotConfig::default(), |f| {
+        f.failsafe.on_companion_loss = CompanionLoss::Hold
+    });
     let sitl = &f.rig.sitl;
     let phase = |i: usize| phase_of(&f.bound, i);
     assert!(
@@ -85,32 +88,103 @@ fn assert_both_fly_offboard(sitl: &SitlHandle) {
     );
 }
 
-#[test]
-fn a_killed_daemon_leaves_the_drones_to_their_offboard_failsafe() {
-    let s = spec("killed", Flavour::Px4, SceneKind::Empty, 0.0, 2, 6);
-    let rig = rig(&s, AutopilotConfig::default()).unwrap();
+/// Kills the daemon flying `flavour` drones (with `[failsafe]` as `tweak` leaves it) once
+/// they fly, and returns the SITL: the drones are left to the failsafe the daemon set.
+fn kill_daemon_in_flight(name: &str, flavour: Flavour, tweak: impl FnOnce(&mut FileConfig)) -> Rig {
+    let s = spec(name, flavour, SceneKind::Empty, 0.0, 2, 6);
+    let mut rig = rig(&s, AutopilotConfig::default()).unwrap();
+    tweak(&mut rig.file);
     let mut child = spawn_daemon_process(&s, &rig);
-    let sitl = &rig.sitl;
-    assert_both_fly_offboard(sitl);
+    let external = match flavour {
+        Flavour::Px4 => "OFFBOARD",
+        Flavour::ArduPilot => "GUIDED",
+    };
+    assert!(
+        wait_for(40.0, || (0..2).all(|i| rig.sitl.report()[i].mode
+            == external
+            && altitude(&rig.sitl, i) > 3.0)),
+        "the drones never flew"
+    );
     std::thread::sleep(Duration::from_secs(1));
     child.kill().unwrap();
     let _ = child.wait();
+    rig
+}
+
+/// Waits until every SITL drone is in `mode`, then until every one is down and disarmed.
+fn assert_all_end_in(sitl: &SitlHandle, mode: &str, secs: f64) {
     assert!(
-        wait_for(3.0, || sitl
-            .report()
-            .iter()
-            .all(|r| r.mode.contains("LOITER"))),
-        "failsafe did not engage: {:?}",
+        wait_for(secs, || sitl.report().iter().all(|r| r.mode == mode)),
+        "not all in {mode}: {:?}",
         sitl.report()
             .iter()
             .map(|r| r.mode.clone())
             .collect::<Vec<_>>()
     );
     assert!(
-        sitl.report()
+        wait_for(30.0, || sitl
+            .report()
             .iter()
-            .all(|r| r.armed && !r.crashed && -r.position[2] > 2.0)
+            .all(|r| !r.armed && !r.crashed && -r.position[2] < 0.2)),
+        "not all landed: {:?}",
+        sitl.report()
     );
+}
+
+#[test]
+fn a_killed_daemon_leaves_px4_drones_to_land_as_it_set_them() {
+    // COM_OBL_RC_ACT = 4, set by the daemon: without it, the SITL's PX4 default (0) would
+    // degrade to a drifting descent, as real PX4 without RC does.
+    let rig = kill_daemon_in_flight("killed-px4", Flavour::Px4, |_| {});
+    assert_all_end_in(&rig.sitl, "AUTO.LAND", 3.0);
+}
+
+#[test]
+fn a_killed_daemon_leaves_ardupilot_drones_to_their_gcs_failsafe() {
+    // FS_GCS_ENABLE = 5 and SYSID_MYGCS = 245, set by the daemon: ArduPilot's default (0)
+    // would hover in GUIDED for ever. FS_GCS_TIMEOUT is 5 s.
+    let rig = kill_daemon_in_flight("killed-ap", Flavour::ArduPilot, |_| {});
+    assert_all_end_in(&rig.sitl, "LAND", 8.0);
+}
+
+#[test]
+fn a_killed_daemon_leaves_px4_drones_to_hold_when_asked() {
+    let rig = kill_daemon_in_flight("killed-hold", Flavour::Px4, |f| {
+        f.failsafe.on_companion_loss = CompanionLoss::Hold
+    });
+    assert!(
+        wait_for(3.0, || rig
+            .sitl
+            .report()
+            .iter()
+            .all(|r| r.mode == "AUTO.LOITER")),
+        "{:?}",
+        rig.sitl.report()
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(
+        rig.sitl
+            .report()
+            .iter()
+            .all(|r| r.armed && -r.position[2] > 2.0)
+    );
+}
+
+#[test]
+fn an_ardupilot_vehicle_asked_to_hold_on_companion_loss_is_refused() {
+    let s = spec("ap-hold", Flavour::ArduPilot, SceneKind::Empty, 0.0, 1, 7);
+    let f = fly(&s, AutopilotConfig::default(), |f| {
+        f.failsafe.on_companion_loss = CompanionLoss::Hold;
+        f.daemon.start_timeout_s = 10.0;
+    });
+    let summary = f.daemon.join().unwrap().unwrap();
+    let d = &summary.drones[0];
+    assert_eq!(d.final_phase, "aborted", "{d:?}");
+    assert!(
+        d.reason.as_deref().unwrap_or("").contains("FS_GCS_ENABLE"),
+        "{d:?}"
+    );
+    assert!(!f.rig.sitl.report()[0].armed);
 }
 
 #[test]
@@ -163,7 +237,9 @@ fn ctrl_c_and_sigterm_hold_then_land_and_exit() {
 fn a_hung_policy_sends_nothing_stale() {
     let mut s = spec("hung", Flavour::Px4, SceneKind::Empty, 0.0, 2, 7);
     s.arena = 100.0; // long enough that nobody arrives before the stall
-    let f = fly(&s, AutopilotConfig::default(), |_| {});
+    let f = fly(&s, AutopilotConfig::default(), |f| {
+        f.failsafe.on_companion_loss = CompanionLoss::Hold
+    });
     let sitl = &f.rig.sitl;
     let phase = |i: usize| phase_of(&f.bound, i);
     assert!(

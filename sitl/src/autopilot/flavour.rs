@@ -28,7 +28,14 @@ pub enum Behaviour {
     Return,
     /// Stop as fast as possible, then hold (ArduPilot BRAKE).
     Brake,
+    /// Sink at [`DESCEND_SPEED`] without holding position, to the ground: PX4 when its
+    /// offboard-loss failsafe asks for a mode that needs RC it does not have (Position,
+    /// Altitude, Stabilized: "Matching flight task was not able to run").
+    Descend,
 }
+
+/// How fast a PX4 without RC sinks when its flight task cannot run (m/s; seen on PX4 SIH).
+pub const DESCEND_SPEED: f32 = 0.7;
 
 /// PX4 main modes.
 pub mod px4 {
@@ -123,11 +130,12 @@ impl Flavour {
             (Flavour::Px4, Behaviour::Takeoff) => px4::custom_mode(px4::AUTO, px4::AUTO_TAKEOFF),
             (Flavour::Px4, Behaviour::Land) => px4::custom_mode(px4::AUTO, px4::AUTO_LAND),
             (Flavour::Px4, Behaviour::Return) => px4::custom_mode(px4::AUTO, px4::AUTO_RTL),
+            (Flavour::Px4, Behaviour::Descend) => px4::custom_mode(px4::POSCTL, 0),
             (Flavour::ArduPilot, Behaviour::Hold) => ardupilot::LOITER,
             (Flavour::ArduPilot, Behaviour::Brake) => ardupilot::BRAKE,
             // ArduPilot takes off within GUIDED.
             (Flavour::ArduPilot, Behaviour::External | Behaviour::Takeoff) => ardupilot::GUIDED,
-            (Flavour::ArduPilot, Behaviour::Land) => ardupilot::LAND,
+            (Flavour::ArduPilot, Behaviour::Land | Behaviour::Descend) => ardupilot::LAND,
             (Flavour::ArduPilot, Behaviour::Return) => ardupilot::RTL,
         }
     }

@@ -20,6 +20,7 @@ struct Param {
 
 fn px4_action(a: FailsafeAction) -> f32 {
     match a {
+        FailsafeAction::Degrade => 0.0,
         FailsafeAction::Hold => 5.0,
         FailsafeAction::Land => 4.0,
         FailsafeAction::Return => 3.0,
@@ -58,8 +59,9 @@ fn table(f: Flavour) -> &'static [Param] {
                     c.offboard_loss_action = match v as i32 {
                         3 => FailsafeAction::Return,
                         4 => FailsafeAction::Land,
-                        // Position, Altitude, Stabilized and Hold all hold without RC.
-                        0 | 1 | 2 | 5 => FailsafeAction::Hold,
+                        5 => FailsafeAction::Hold,
+                        // Position, Altitude and Stabilized need RC, which there is none of.
+                        0..=2 => FailsafeAction::Degrade,
                         _ => return false,
                     };
                     true
@@ -115,6 +117,26 @@ fn table(f: Flavour) -> &'static [Param] {
                 },
             },
             Param {
+                name: "FS_GCS_ENABLE",
+                range: (0.0, 7.0),
+                int: true,
+                get: |c, _| f32::from(c.gcs_failsafe),
+                set: |c, v| {
+                    c.gcs_failsafe = v as u8;
+                    true
+                },
+            },
+            Param {
+                name: "FS_GCS_TIMEOUT",
+                range: (2.0, 120.0),
+                int: false,
+                get: |c, _| c.gcs_timeout,
+                set: |c, v| {
+                    c.gcs_timeout = v;
+                    true
+                },
+            },
+            Param {
                 name: "GUID_TIMEOUT",
                 range: (0.1, 5.0),
                 int: false,
@@ -143,6 +165,16 @@ fn table(f: Flavour) -> &'static [Param] {
                 set: |c, v| {
                     c.rtl_altitude = v / 100.0;
                     v > 0.0
+                },
+            },
+            Param {
+                name: "SYSID_MYGCS",
+                range: (1.0, 255.0),
+                int: true,
+                get: |c, _| f32::from(c.gcs_sysid),
+                set: |c, v| {
+                    c.gcs_sysid = v as u8;
+                    true
                 },
             },
             Param {
@@ -227,7 +259,11 @@ mod tests {
         let MavMessage::PARAM_VALUE(v) = value(Flavour::Px4, &cfg, 1, i).unwrap() else {
             panic!()
         };
-        assert_eq!(v.param_value.to_bits(), 5, "Hold, sent bytewise");
+        assert_eq!(
+            v.param_value.to_bits(),
+            0,
+            "PX4's default (Position), sent bytewise"
+        );
         set(
             Flavour::Px4,
             &mut cfg,

@@ -110,7 +110,10 @@ fn stream_rates_and_set_message_interval() {
 
 #[test]
 fn px4_arming_takeoff_offboard_failsafe_and_landing() {
-    let s = sitl(Flavour::Px4, 1, 2.0, None, |_| {});
+    use swarmpilot_sitl::autopilot::FailsafeAction;
+    let s = sitl(Flavour::Px4, 1, 2.0, None, |c| {
+        c.autopilot.offboard_loss_action = FailsafeAction::Hold
+    });
     let g = Gcs::connect(&s.endpoints()[0], None);
     // OFFBOARD while disarmed is accepted, arming in it without setpoints is refused.
     assert_eq!(
@@ -570,4 +573,70 @@ fn px4_takeoff_commanded_while_disarmed_keeps_its_altitude_when_armed() {
     assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
     let alt = g.wait_altitude(1, 3.9, 10.0);
     assert!((alt - 4.0).abs() < 0.3, "{alt}");
+}
+
+#[test]
+fn px4_without_rc_degrades_to_a_descent_on_its_default_offboard_loss_action() {
+    // COM_OBL_RC_ACT = 0 (Position), PX4's default: without RC the flight task cannot run.
+    let s = sitl(Flavour::Px4, 1, 2.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+    let amsl = home_amsl(&g, 1);
+    g.command(
+        1,
+        MavCmd::MAV_CMD_NAV_TAKEOFF,
+        [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, amsl + 4.0],
+    );
+    let top = g.wait_altitude(1, 3.9, 10.0);
+    let on = stream(g.conn.clone(), 1, [0.0, 0.0, 0.0]);
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(
+        g.set_mode(1, px4::OFFBOARD.into(), 0.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    on.store(false, Ordering::Relaxed);
+    assert!(g.statustext(3.0, "Matching flight task").is_some());
+    assert_eq!(
+        (g.heartbeat_of(1).custom_mode >> 16) & 0xFF,
+        u32::from(px4::POSCTL)
+    );
+    // It sinks at 0.7 m/s, to the ground.
+    std::thread::sleep(Duration::from_millis(1000));
+    let alt = -s.report()[0].position[2];
+    assert!(
+        alt < top - 0.8 && alt > top - 2.2,
+        "{top} m -> {alt} m in 2 s"
+    );
+    assert!(g.wait(15.0, |_, m| matches!(m, MavMessage::EXTENDED_SYS_STATE(e) if e.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND).then_some(())).is_some());
+}
+
+#[test]
+fn ardupilot_gcs_failsafe_lands_when_its_gcs_goes_silent_and_is_off_by_default() {
+    for (enable, lands) in [(5u8, true), (0, false)] {
+        let s = sitl(Flavour::ArduPilot, 1, 4.0, None, |c| {
+            c.autopilot.gcs_failsafe = enable;
+            c.autopilot.gcs_timeout = 10.0;
+        });
+        let g = Gcs::connect(&s.endpoints()[0], None);
+        assert_eq!(
+            g.set_mode(1, 4.0, 0.0),
+            Some(MavResult::MAV_RESULT_ACCEPTED)
+        );
+        assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+        g.command(
+            1,
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0],
+        );
+        g.wait_altitude(1, 3.9, 10.0);
+        // The GCS (sysid 255, SYSID_MYGCS's default) speaks once more, then goes silent.
+        g.heartbeat();
+        if lands {
+            assert!(g.statustext(5.0, "GCS Failsafe").is_some());
+            assert_eq!(g.heartbeat_of(1).custom_mode, 9, "LAND");
+        } else {
+            assert!(g.statustext(4.0, "GCS Failsafe").is_none());
+            assert_eq!(g.heartbeat_of(1).custom_mode, 4, "still GUIDED, hovering");
+        }
+    }
 }

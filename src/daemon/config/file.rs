@@ -203,6 +203,30 @@ impl Default for Geofence {
     }
 }
 
+/// What a vehicle does when the daemon stops commanding it (it died, or the link did).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CompanionLoss {
+    /// Hold position (PX4 AUTO.LOITER); ArduPilot has none and is refused.
+    Hold,
+    /// Land where it is.
+    #[default]
+    Land,
+    /// Return home and land.
+    Rtl,
+}
+
+/// `[failsafe]`: the companion-loss behaviour the daemon sets on every vehicle at start.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct FailsafeSection {
+    /// What a vehicle does when the daemon goes silent.
+    pub on_companion_loss: CompanionLoss,
+    /// Fly a vehicle whose failsafe cannot be set as asked (left as it is, which may hover
+    /// forever or drift); refused otherwise, naming the parameter.
+    pub accept_unsafe_failsafe: bool,
+}
+
 /// `[signing]`, or a vehicle's `signing`: MAVLink 2 signing of everything sent on the
 /// link, and only correctly signed, fresh frames accepted from it. Exactly one of the
 /// three keys.
@@ -283,6 +307,9 @@ pub struct FileConfig {
     /// `[rerun]`.
     #[serde(default)]
     pub rerun: RerunSection,
+    /// `[failsafe]`.
+    #[serde(default)]
+    pub failsafe: FailsafeSection,
     /// `[signing]`: every vehicle's link signed with this key (a vehicle may have its own).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub signing: Option<SigningSection>,

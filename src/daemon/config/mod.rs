@@ -12,8 +12,8 @@ mod checks;
 mod file;
 
 pub use file::{
-    ControlMode, DaemonSection, FileConfig, Geofence, GoalSpec, OnArrival, RerunMode, RerunSection,
-    SafetyConfig, SigningSection, VehicleSection,
+    CompanionLoss, ControlMode, DaemonSection, FailsafeSection, FileConfig, Geofence, GoalSpec,
+    OnArrival, RerunMode, RerunSection, SafetyConfig, SigningSection, VehicleSection,
 };
 
 use super::endpoint::Endpoint;
@@ -69,6 +69,8 @@ pub struct VehicleConfig {
     pub takeoff_alt: f32,
     /// MAVLink 2 signing key of its link (`[signing]` or the vehicle's own `signing`).
     pub signing_key: Option<[u8; 32]>,
+    /// The companion-loss failsafe set on it at start (`None`: left as it is).
+    pub failsafe: Option<crate::daemon::vehicle::FailsafePlan>,
 }
 
 /// A validated configuration, ready to run.
@@ -344,6 +346,11 @@ impl Config {
                     commanded,
                     takeoff_alt,
                     signing_key,
+                    failsafe: Some(crate::daemon::vehicle::FailsafePlan {
+                        on_loss: file.failsafe.on_companion_loss,
+                        accept_unsafe: file.failsafe.accept_unsafe_failsafe,
+                        our_sysid: d.sysid,
+                    }),
                 });
             }
         }

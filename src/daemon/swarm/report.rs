@@ -140,6 +140,10 @@ impl Swarm {
                 policy_setpoints: t.policy_setpoints,
                 recoveries: v.recoveries,
                 commands: v.cmd.stats,
+                failsafe: v
+                    .failsafe
+                    .as_ref()
+                    .map_or_else(Vec::new, |f| f.verified.clone()),
                 link: l.stats.lock().map(|s| *s).unwrap_or_default(),
             })
             .collect();

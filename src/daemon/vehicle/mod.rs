@@ -3,6 +3,7 @@
 
 pub mod command;
 mod exit;
+mod failsafe;
 mod phase;
 pub mod telemetry;
 
@@ -14,6 +15,7 @@ use tokio::time::{Duration, Instant};
 
 pub use command::{Commander, Outcome};
 pub use exit::{CLEARING_TIMEOUT, WAYPOINT_TOLERANCE};
+pub use failsafe::FailsafePlan;
 pub use phase::{Ctx, Intent, Phase, Transition};
 pub use telemetry::{Sample, Telemetry};
 
@@ -76,6 +78,10 @@ pub struct Vehicle {
     pub recoveries: u32,
     /// The way to its landing spot on the way out, once planned (empty: land where it is).
     landing_route: Option<Vec<Vec3>>,
+    /// Its companion-loss failsafe being set, once its flavour is known.
+    pub failsafe: Option<failsafe::Setter>,
+    /// Why it cannot be set as asked.
+    failsafe_problem: Option<String>,
 }
 
 impl Vehicle {
@@ -102,6 +108,40 @@ impl Vehicle {
             arrived_at: None,
             recoveries: 0,
             landing_route: None,
+            failsafe: None,
+            failsafe_problem: None,
+        }
+    }
+
+    /// Starts setting the companion-loss failsafe its configuration asks for, now that
+    /// its flavour is known; a plan the flavour cannot do leaves it unset, which is refused
+    /// later unless it is accepted.
+    fn plan_failsafe(&mut self) {
+        let (Some(plan), Some(flavour)) = (self.cfg.failsafe, self.flavour()) else {
+            return;
+        };
+        match failsafe::params(flavour, &plan) {
+            Ok(todo) => self.failsafe = Some(failsafe::Setter::new(self.cfg.sysid, flavour, todo)),
+            Err(why) => self.failsafe_problem = Some(why),
+        }
+    }
+
+    /// Whether its failsafe is set: `Some(Ok)` set and verified (or nothing to set, or a
+    /// problem accepted), `Some(Err)` refused, `None` still being set.
+    fn failsafe_set(&mut self, now: Instant) -> Option<Result<(), String>> {
+        let accept = self.cfg.failsafe.is_some_and(|p| p.accept_unsafe);
+        let outcome = match (&mut self.failsafe, &self.failsafe_problem) {
+            (_, Some(why)) => Err(why.clone()),
+            (Some(s), None) => s.poll(now, &mut self.outbox)?,
+            (None, None) => Ok(()),
+        };
+        match outcome {
+            Err(why) if accept => {
+                tracing::warn!(vehicle = %self.cfg.name, "companion-loss failsafe not set, flying anyway (accept_unsafe_failsafe): {why}");
+                Some(Ok(()))
+            }
+            Err(why) => Some(Err(format!("companion-loss failsafe: {why}"))),
+            Ok(()) => Some(Ok(())),
         }
     }
 
@@ -222,6 +262,11 @@ impl Vehicle {
         }
         match msg {
             MavMessage::COMMAND_ACK(a) => self.cmd.on_ack(a, now),
+            MavMessage::PARAM_VALUE(p) => {
+                if let Some(f) = &mut self.failsafe {
+                    f.on_value(p);
+                }
+            }
             MavMessage::STATUSTEXT(_) => {
                 if let Some(t) = &self.tel.last_text {
                     tracing::info!(vehicle = %self.cfg.name, "autopilot says: {t}");
@@ -351,6 +396,7 @@ impl Vehicle {
                         now,
                         format!("heartbeat from a {fl} autopilot"),
                     );
+                    self.plan_failsafe();
                 }
             }
             Phase::ConfiguringStreams(i) => {
@@ -381,7 +427,11 @@ impl Vehicle {
                         }
                         self.phase = Phase::ConfiguringStreams(i + 1);
                     } else if fresh.is_some() && self.local_offset.is_some() {
-                        self.go(Phase::Ready, now, "telemetry flowing");
+                        match self.failsafe_set(now) {
+                            Some(Ok(())) => self.go(Phase::Ready, now, "telemetry flowing"),
+                            Some(Err(why)) => self.go(Phase::Aborted(why.clone()), now, why),
+                            None => {}
+                        }
                     }
                 }
             }

@@ -122,6 +122,7 @@ fn vehicle() -> Vehicle {
             commanded: true,
             takeoff_alt: 5.0,
             signing_key: None,
+            failsafe: None,
         },
         Instant::now(),
     )

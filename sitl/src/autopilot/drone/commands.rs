@@ -46,6 +46,7 @@ impl Drone {
                     out,
                 );
             }
+            MavMessage::HEARTBEAT(_) => self.heard(from.system_id as u8, now),
             MavMessage::PARAM_REQUEST_LIST(r)
                 if self.for_me(r.target_system, r.target_component) =>
             {

@@ -4,7 +4,7 @@
 use mavlink::dialects::common::*;
 use serde::{Deserialize, Serialize};
 
-use super::flavour::{Behaviour, Flavour};
+use super::flavour::{Behaviour, DESCEND_SPEED, Flavour};
 use crate::Vec3;
 use crate::dynamics::{Command, Vehicle};
 
@@ -18,6 +18,9 @@ pub enum FailsafeAction {
     Land,
     /// Return to home and land.
     Return,
+    /// What PX4 without RC does when asked for Position, Altitude or Stabilized
+    /// (COM_OBL_RC_ACT 0-2, its default 0): sink without holding position.
+    Degrade,
 }
 
 /// Autopilot parameters (the PX4/ArduPilot parameters they stand for in brackets).
@@ -30,6 +33,14 @@ pub struct AutopilotConfig {
     pub offboard_loss_action: FailsafeAction,
     /// ArduPilot: a GUIDED velocity target expires after this, s (GUID_TIMEOUT).
     pub guided_timeout: f32,
+    /// ArduPilot's GCS failsafe (FS_GCS_ENABLE): 0 off (its default), 5 and 7 land, any
+    /// other value returns home. It fires once the GCS, heard at least once, has been
+    /// silent for `gcs_timeout` in flight.
+    pub gcs_failsafe: u8,
+    /// ArduPilot: GCS heartbeat loss timeout, s (FS_GCS_TIMEOUT).
+    pub gcs_timeout: f32,
+    /// ArduPilot: the system id whose heartbeats are the GCS's (SYSID_MYGCS).
+    pub gcs_sysid: u8,
     /// Default takeoff altitude above home, m (MIS_TAKEOFF_ALT).
     pub takeoff_altitude: f32,
     /// Return altitude above home, m (RTL_RETURN_ALT / RTL_ALT).
@@ -48,8 +59,12 @@ impl Default for AutopilotConfig {
     fn default() -> Self {
         Self {
             offboard_loss_timeout: 1.0,
-            offboard_loss_action: FailsafeAction::Hold,
+            // PX4's default, COM_OBL_RC_ACT = 0 (Position), which without RC degrades.
+            offboard_loss_action: FailsafeAction::Degrade,
             guided_timeout: 3.0,
+            gcs_failsafe: 0,
+            gcs_timeout: 5.0,
+            gcs_sysid: 255,
             takeoff_altitude: 2.5,
             rtl_altitude: 15.0,
             crash_on_collision: true,
@@ -135,6 +150,9 @@ pub struct Drone {
     grounded_since: Option<f64>,
     yaw: f32,
     text_id: u16,
+    /// When the GCS (SYSID_MYGCS) was last heard, and whether its loss was acted on.
+    last_gcs: Option<f64>,
+    gcs_lost: bool,
     /// Counters.
     pub counters: DroneCounters,
 }
@@ -175,6 +193,8 @@ impl Drone {
             grounded_since: None,
             yaw: 0.0,
             text_id: 0,
+            last_gcs: None,
+            gcs_lost: false,
             counters: DroneCounters::default(),
         }
     }
@@ -219,6 +239,39 @@ impl Drone {
 
     fn on_ground(&self) -> bool {
         self.vehicle.altitude() < 0.05
+    }
+
+    /// A heartbeat from `sysid`: the GCS's, when it is SYSID_MYGCS.
+    pub(super) fn heard(&mut self, sysid: u8, now: f64) {
+        if sysid == self.cfg.gcs_sysid {
+            self.last_gcs = Some(now);
+            self.gcs_lost = false;
+        }
+    }
+
+    /// ArduPilot's GCS failsafe (FS_GCS_ENABLE): in flight, once the GCS it heard has been
+    /// silent for FS_GCS_TIMEOUT, land or return home, once per loss.
+    fn gcs_failsafe(&mut self, now: f64, on_ground: bool, out: &mut Outbox) {
+        let Some(last) = self.last_gcs else { return };
+        if self.flavour != Flavour::ArduPilot
+            || self.cfg.gcs_failsafe == 0
+            || self.gcs_lost
+            || !self.armed
+            || on_ground
+            || now - last <= f64::from(self.cfg.gcs_timeout)
+        {
+            return;
+        }
+        self.gcs_lost = true;
+        self.counters.failsafes += 1;
+        let b = match self.cfg.gcs_failsafe {
+            5 | 7 => Behaviour::Land,
+            _ => Behaviour::Return,
+        };
+        if !matches!(self.behaviour, Behaviour::Land | Behaviour::Return) {
+            self.set_behaviour(b, self.flavour.mode_for(b), now);
+        }
+        self.text(out, MavSeverity::MAV_SEVERITY_CRITICAL, "GCS Failsafe");
     }
 
     fn text(&mut self, out: &mut Outbox, severity: MavSeverity, text: &str) {
@@ -269,6 +322,7 @@ impl Drone {
                         FailsafeAction::Hold => (Behaviour::Hold, "holding"),
                         FailsafeAction::Land => (Behaviour::Land, "landing"),
                         FailsafeAction::Return => (Behaviour::Return, "returning"),
+                        FailsafeAction::Degrade => (Behaviour::Descend, "no RC for Position"),
                     };
                     self.counters.failsafes += 1;
                     self.set_behaviour(b, self.flavour.mode_for(b), now);
@@ -277,6 +331,14 @@ impl Drone {
                         MavSeverity::MAV_SEVERITY_WARNING,
                         &format!("Failsafe activated: offboard signal lost, {what}"),
                     );
+                    if b == Behaviour::Descend {
+                        // What real PX4 says when the mode's flight task cannot run.
+                        self.text(
+                            out,
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            "Matching flight task was not able to run, Nav state: 2, Task: 1",
+                        );
+                    }
                 }
                 Flavour::ArduPilot
                     if matches!(self.setpoint, Some(Setpoint::Velocity(_)))
@@ -295,6 +357,7 @@ impl Drone {
                 _ => {}
             }
         }
+        self.gcs_failsafe(now, on_ground, out);
         // Auto-disarm on the ground.
         if self.armed && on_ground {
             let since = *self.grounded_since.get_or_insert(now);
@@ -361,6 +424,7 @@ impl Drone {
                 }
             }
             Behaviour::Land => Command::Land,
+            Behaviour::Descend => Command::Velocity(Vec3::new(0.0, 0.0, DESCEND_SPEED)),
             Behaviour::Return => {
                 let alt = self.return_alt;
                 let far = (pos - self.home).truncate().length() > 1.0;

@@ -1,0 +1,239 @@
+//! The vehicle's companion-loss failsafe, set by PARAM_SET at start and verified by the
+//! PARAM_VALUE each answers with: PX4's offboard-loss action (COM_OBL_RC_ACT), ArduPilot's
+//! GCS failsafe (FS_GCS_ENABLE) listening to our heartbeat (SYSID_MYGCS). What a vehicle
+//! would otherwise do when the daemon dies: PX4 without RC degrades to a drifting descent
+//! (its default Position action needs RC), ArduPilot hovers in GUIDED indefinitely.
+
+use mavlink::dialects::common::{MavMessage, MavParamType, PARAM_SET_DATA, PARAM_VALUE_DATA};
+use swarmpilot_sitl::autopilot::Flavour;
+use tokio::time::{Duration, Instant};
+
+use crate::daemon::config::CompanionLoss;
+
+/// A PARAM_SET unanswered this long is sent again.
+const RETRY_AFTER: Duration = Duration::from_millis(700);
+/// Sends of one PARAM_SET before the vehicle is given up on.
+const TRIES: u8 = 3;
+
+/// What the daemon is to set on a vehicle: the action and our sysid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FailsafePlan {
+    /// What the vehicle does when the daemon stops.
+    pub on_loss: CompanionLoss,
+    /// Fly even when it cannot be set (or is unsafe as asked).
+    pub accept_unsafe: bool,
+    /// The daemon's sysid, whose heartbeat ArduPilot's GCS failsafe is to watch.
+    pub our_sysid: u8,
+}
+
+/// The parameters (integer values) that make `flavour` do `plan.on_loss`, or why none do.
+pub fn params(flavour: Flavour, plan: &FailsafePlan) -> Result<Vec<(&'static str, i32)>, String> {
+    match (flavour, plan.on_loss) {
+        // 5 Hold (AUTO.LOITER), 4 Land, 3 Return: the ones that run without RC.
+        (Flavour::Px4, CompanionLoss::Hold) => Ok(vec![("COM_OBL_RC_ACT", 5)]),
+        (Flavour::Px4, CompanionLoss::Land) => Ok(vec![("COM_OBL_RC_ACT", 4)]),
+        (Flavour::Px4, CompanionLoss::Rtl) => Ok(vec![("COM_OBL_RC_ACT", 3)]),
+        (Flavour::ArduPilot, CompanionLoss::Land) => {
+            Ok(vec![("SYSID_MYGCS", plan.our_sysid.into()), ("FS_GCS_ENABLE", 5)])
+        }
+        (Flavour::ArduPilot, CompanionLoss::Rtl) => {
+            Ok(vec![("SYSID_MYGCS", plan.our_sysid.into()), ("FS_GCS_ENABLE", 1)])
+        }
+        (Flavour::ArduPilot, CompanionLoss::Hold) => Err(
+            "ArduPilot has no hold on companion loss: with FS_GCS_ENABLE = 0 it stops and hovers in GUIDED indefinitely (failsafe.on_companion_loss = \"land\" or \"rtl\", or failsafe.accept_unsafe_failsafe = true)".into(),
+        ),
+    }
+}
+
+/// Sets a list of parameters one by one, each verified by the value the vehicle answers.
+#[derive(Clone, Debug)]
+pub struct Setter {
+    target: u8,
+    flavour: Flavour,
+    todo: Vec<(&'static str, i32)>,
+    next: usize,
+    sent: Option<(Instant, u8)>,
+    outcome: Option<Result<(), String>>,
+    /// `NAME = value` of every parameter set and verified.
+    pub verified: Vec<String>,
+}
+
+impl Setter {
+    /// Will set `todo` on system `target` (component 1).
+    pub fn new(target: u8, flavour: Flavour, todo: Vec<(&'static str, i32)>) -> Self {
+        Self {
+            target,
+            flavour,
+            todo,
+            next: 0,
+            sent: None,
+            outcome: None,
+            verified: Vec::new(),
+        }
+    }
+
+    /// Sends or resends what is due; the outcome once every parameter is verified (or one
+    /// cannot be).
+    pub fn poll(&mut self, now: Instant, out: &mut Vec<MavMessage>) -> Option<Result<(), String>> {
+        if self.outcome.is_none() && self.next >= self.todo.len() {
+            self.outcome = Some(Ok(()));
+        }
+        if self.outcome.is_some() {
+            return self.outcome.clone();
+        }
+        let (name, value) = self.todo[self.next];
+        match self.sent {
+            Some((at, tries))
+                if now.saturating_duration_since(at) < RETRY_AFTER || tries > TRIES => {}
+            Some((_, tries)) if tries == TRIES => {
+                self.outcome = Some(Err(format!(
+                    "{name}: no PARAM_VALUE after {TRIES} PARAM_SETs"
+                )));
+            }
+            sent => {
+                out.push(self.set(name, value));
+                self.sent = Some((now, sent.map_or(1, |(_, t)| t + 1)));
+            }
+        }
+        self.outcome.clone()
+    }
+
+    /// Takes a PARAM_VALUE: the parameter being set, verified or refused.
+    pub fn on_value(&mut self, p: &PARAM_VALUE_DATA) {
+        let Some(&(name, want)) = self.todo.get(self.next) else {
+            return;
+        };
+        if self.outcome.is_some()
+            || p.param_id.to_str().unwrap_or("").trim_end_matches('\0') != name
+        {
+            return;
+        }
+        let got = self.decode(p);
+        if got == Some(want) {
+            self.verified.push(format!("{name} = {want}"));
+            self.next += 1;
+            self.sent = None;
+        } else {
+            self.outcome = Some(Err(format!(
+                "{name}: set to {want}, the vehicle answers {}",
+                got.map_or(format!("{}", p.param_value), |g| g.to_string())
+            )));
+        }
+    }
+
+    fn set(&self, name: &str, value: i32) -> MavMessage {
+        MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: self.encode(value),
+            target_system: self.target,
+            target_component: 1,
+            param_id: name.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+        })
+    }
+
+    /// PX4 carries integers bytewise in the float; ArduPilot casts them.
+    fn encode(&self, v: i32) -> f32 {
+        match self.flavour {
+            Flavour::Px4 => f32::from_bits(v as u32),
+            Flavour::ArduPilot => v as f32,
+        }
+    }
+
+    fn decode(&self, p: &PARAM_VALUE_DATA) -> Option<i32> {
+        match self.flavour {
+            Flavour::Px4 if p.param_type == MavParamType::MAV_PARAM_TYPE_INT32 => {
+                Some(p.param_value.to_bits() as i32)
+            }
+            _ if p.param_value.is_finite() && p.param_value.fract() == 0.0 => {
+                Some(p.param_value as i32)
+            }
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn value(name: &str, v: f32, ty: MavParamType) -> PARAM_VALUE_DATA {
+        PARAM_VALUE_DATA {
+            param_value: v,
+            param_id: name.into(),
+            param_type: ty,
+            ..Default::default()
+        }
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn each_parameter_is_set_verified_and_resent_until_answered() {
+        let plan = FailsafePlan {
+            on_loss: CompanionLoss::Land,
+            accept_unsafe: false,
+            our_sysid: 245,
+        };
+        let mut s = Setter::new(
+            2,
+            Flavour::ArduPilot,
+            params(Flavour::ArduPilot, &plan).unwrap(),
+        );
+        let mut out = Vec::new();
+        assert_eq!(s.poll(Instant::now(), &mut out), None);
+        assert!(
+            matches!(&out[0], MavMessage::PARAM_SET(p) if p.param_value == 245.0 && p.target_system == 2)
+        );
+        tokio::time::advance(RETRY_AFTER).await;
+        assert_eq!(s.poll(Instant::now(), &mut out), None);
+        assert_eq!(out.len(), 2, "resent when unanswered");
+        let int = MavParamType::MAV_PARAM_TYPE_INT32;
+        s.on_value(&value("SYSID_MYGCS", 245.0, int));
+        assert_eq!(s.poll(Instant::now(), &mut out), None);
+        assert!(matches!(&out[2], MavMessage::PARAM_SET(p) if p.param_value == 5.0));
+        s.on_value(&value("FS_GCS_ENABLE", 5.0, int));
+        assert_eq!(s.poll(Instant::now(), &mut out), Some(Ok(())));
+        assert_eq!(s.verified, ["SYSID_MYGCS = 245", "FS_GCS_ENABLE = 5"]);
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_value_that_does_not_stick_or_no_answer_names_the_parameter() {
+        let plan = FailsafePlan {
+            on_loss: CompanionLoss::Land,
+            accept_unsafe: false,
+            our_sysid: 245,
+        };
+        let todo = params(Flavour::Px4, &plan).unwrap();
+        let mut s = Setter::new(1, Flavour::Px4, todo.clone());
+        let mut out = Vec::new();
+        s.poll(Instant::now(), &mut out);
+        let MavMessage::PARAM_SET(p) = &out[0] else {
+            panic!()
+        };
+        assert_eq!(p.param_value.to_bits(), 4, "PX4 integers go bytewise");
+        s.on_value(&value(
+            "COM_OBL_RC_ACT",
+            f32::from_bits(0),
+            MavParamType::MAV_PARAM_TYPE_INT32,
+        ));
+        let e = s.poll(Instant::now(), &mut out).unwrap().unwrap_err();
+        assert!(
+            e.contains("COM_OBL_RC_ACT") && e.contains("answers 0"),
+            "{e}"
+        );
+        let mut silent = Setter::new(1, Flavour::Px4, todo);
+        for _ in 0..4 {
+            silent.poll(Instant::now(), &mut out);
+            tokio::time::advance(RETRY_AFTER).await;
+        }
+        let e = silent.poll(Instant::now(), &mut out).unwrap().unwrap_err();
+        assert!(e.contains("COM_OBL_RC_ACT: no PARAM_VALUE"), "{e}");
+        let hold = FailsafePlan {
+            on_loss: CompanionLoss::Hold,
+            ..plan
+        };
+        assert!(
+            params(Flavour::ArduPilot, &hold)
+                .unwrap_err()
+                .contains("FS_GCS_ENABLE")
+        );
+    }
+}
