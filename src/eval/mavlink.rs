@@ -68,6 +68,8 @@ pub fn run(
             file.daemon.tlog = None;
             file.daemon.summary = None;
             file.safety.shields = !unshielded;
+            // Our own SITL, to measure the policy alone: the one place shields go off.
+            file.safety.i_know_this_is_unsafe = unshielded;
             // The core's episode limit, plus the take-off the core does not fly.
             file.daemon.mission_timeout_s = s.task.max_steps as f32 * s.task.policy_dt + 30.0;
             let cfg = Config::resolve(file, std::path::Path::new("<eval --via-mavlink>"))
