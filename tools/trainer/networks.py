@@ -156,10 +156,11 @@ class CausalLayer(nn.Module):
         q, k, v = self.project(x)
         s = x.shape[1]
         back = (torch.arange(s).view(-1, 1) - torch.arange(s).view(1, -1)).clamp(0, self.length - 1)
-        # The offset's bias, -inf outside the band and the episode: [B, H, S, S]. PyTorch's
-        # fused attention takes it as an additive mask (a quarter faster than written out).
-        bias = self.rel_bias[:, back].unsqueeze(0).masked_fill(~allowed.unsqueeze(1), float("-inf"))
-        return self.finish(x, nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=bias, scale=1.0)), k, v
+        # Written out: PyTorch's fused attention, given the bias as a mask that needs its
+        # gradient, falls back to a path slower than this, forward and backward.
+        bias = self.rel_bias[:, back]  # [H, S, S]: the offset's bias (out-of-band entries are masked)
+        scores = (q @ k.transpose(-1, -2) + bias).masked_fill(~allowed.unsqueeze(1), float("-inf"))
+        return self.finish(x, scores.softmax(-1) @ v), k, v
 
     def step(self, x: torch.Tensor, cache: tuple, step_mask: torch.Tensor) -> tuple:
         """One new step [B, E] with the cached keys and values of the L-1 steps before it
