@@ -292,9 +292,9 @@ fn fly_example(name: &str, flavour: Flavour) -> (RunSummary, SitlHandle) {
     (summary, sitl)
 }
 
-#[test]
-fn the_px4_example_flies_as_written_with_no_wall_where_none_was_put() {
-    let (summary, sitl) = fly_example("px4-sitl.toml", Flavour::Px4);
+/// `examples/{name}` flies as written, and nothing in its empty field is touched.
+fn check_example(name: &str, flavour: Flavour) {
+    let (summary, sitl) = fly_example(name, flavour);
     check_clean_flight(&summary, &sitl);
     for d in &summary.drones {
         assert_eq!(
@@ -306,14 +306,11 @@ fn the_px4_example_flies_as_written_with_no_wall_where_none_was_put() {
 }
 
 #[test]
+fn the_px4_example_flies_as_written_with_no_wall_where_none_was_put() {
+    check_example("px4-sitl.toml", Flavour::Px4);
+}
+
+#[test]
 fn the_ardupilot_example_flies_as_written_with_no_wall_where_none_was_put() {
-    let (summary, sitl) = fly_example("ardupilot-sitl.toml", Flavour::ArduPilot);
-    check_clean_flight(&summary, &sitl);
-    for d in &summary.drones {
-        assert_eq!(
-            d.contacts_obstacle, 0,
-            "{}: a wall in an empty field",
-            d.name
-        );
-    }
+    check_example("ardupilot-sitl.toml", Flavour::ArduPilot);
 }

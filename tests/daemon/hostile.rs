@@ -44,6 +44,31 @@ impl FakeAutopilot {
     }
 }
 
+/// Starts the daemon on `cfg` (two `udpin` vehicles); returns it, what it shows, and the
+/// addresses its links listen on.
+fn listening_daemon(
+    cfg: Config,
+) -> (
+    std::thread::JoinHandle<anyhow::Result<RunSummary>>,
+    Arc<Bound>,
+    Vec<std::net::SocketAddr>,
+) {
+    let bound = Arc::new(Bound::default());
+    let b = bound.clone();
+    let daemon = std::thread::spawn(move || run_blocking(cfg, Arc::new(Control::default()), b));
+    let listening = || bound.addrs.lock().unwrap().iter().flatten().count() == 2;
+    assert!(wait_for(10.0, listening), "the links did not bind");
+    let addrs = bound
+        .addrs
+        .lock()
+        .unwrap()
+        .iter()
+        .flatten()
+        .copied()
+        .collect();
+    (daemon, bound, addrs)
+}
+
 #[test]
 fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
     let dir = out_dir("hostile");
@@ -68,25 +93,7 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
         &dir.join("h.toml"),
     )
     .unwrap();
-    let control = Arc::new(Control::default());
-    let bound = Arc::new(Bound::default());
-    let (c, b) = (control.clone(), bound.clone());
-    let daemon = std::thread::spawn(move || run_blocking(cfg, c, b));
-    assert!(wait_for(5.0, || bound
-        .addrs
-        .lock()
-        .unwrap()
-        .iter()
-        .flatten()
-        .count()
-        == 2));
-    let addrs: Vec<_> = bound
-        .addrs
-        .lock()
-        .unwrap()
-        .iter()
-        .map(|a| a.unwrap())
-        .collect();
+    let (daemon, bound, addrs) = listening_daemon(cfg);
     let frame = swarmpilot::daemon::frame::GeoFrame::new(GeoOrigin::default());
     // Vehicle 1: garbage, a corrupted frame, then NaN positions.
     let mut a = FakeAutopilot::new(1);
@@ -199,25 +206,7 @@ fn stray_datagrams_and_borrowed_sysids_steer_no_setpoints_on_udpin_links() {
         v.endpoint = "udpin:127.0.0.1:0".into();
     }
     let cfg = Config::resolve(file, Path::new("<test>")).unwrap();
-    let control = Arc::new(Control::default());
-    let bound = Arc::new(Bound::default());
-    let (c, b) = (control.clone(), bound.clone());
-    let daemon = std::thread::spawn(move || run_blocking(cfg, c, b));
-    assert!(wait_for(10.0, || bound
-        .addrs
-        .lock()
-        .unwrap()
-        .iter()
-        .flatten()
-        .count()
-        == 2));
-    let addrs: Vec<_> = bound
-        .addrs
-        .lock()
-        .unwrap()
-        .iter()
-        .map(|a| a.unwrap())
-        .collect();
+    let (daemon, bound, addrs) = listening_daemon(cfg);
     let endpoints = addrs
         .iter()
         .map(|&remote| SitlEndpoint::Udp {

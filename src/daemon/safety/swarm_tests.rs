@@ -9,7 +9,7 @@ use crate::daemon::config::Geofence;
 
 /// Every randomised parameter at its worst: slowest response, longest latency, weakest
 /// brakes, fastest, strongest gusts.
-fn worst() -> VehicleParams {
+pub(super) fn worst() -> VehicleParams {
     let r = ParamRanges::default();
     VehicleParams {
         tau: r.tau.1,

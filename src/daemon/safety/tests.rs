@@ -155,22 +155,14 @@ fn stops_short_of_obstacles_and_the_fence_despite_momentum() {
 /// the shield from one-tick-old telemetry by a pilot that ignores obstacles.
 fn fly_adversarially(kind: SceneKind, density: f32, seed: u64, pilot: Pilot) -> (u32, f32) {
     use rand::Rng;
-    use swarmpilot_sitl::dynamics::{Command, ParamRanges, Vehicle, VehicleParams};
+    use swarmpilot_sitl::dynamics::{Command, Vehicle};
     use swarmpilot_sitl::rng::stream;
     use swarmpilot_sitl::scene::{SceneSpec, generate};
 
     let scene = generate(&SceneSpec::new(kind, density, 8, seed)).expect("scene");
     let world = scene.world();
     let s = Shield::new(SafetyConfig::default(), world.arena());
-    let r = ParamRanges::default();
-    let worst = VehicleParams {
-        tau: r.tau.1,
-        latency: r.latency.1,
-        max_accel_h: r.max_accel_h.0,
-        max_speed_h: r.max_speed_h.1,
-        noise_accel: r.noise_accel.1,
-        ..r.base
-    };
+    let worst = super::swarm_tests::worst();
     let mut rng = stream(seed, 7);
     let mut count = Interventions::default();
     let (mut contacts, mut min_clear) = (0, f32::MAX);
