@@ -241,40 +241,7 @@ impl Drone {
         self.vehicle.altitude() < 0.05
     }
 
-    /// A heartbeat from `sysid`: the GCS's, when it is SYSID_MYGCS.
-    pub(super) fn heard(&mut self, sysid: u8, now: f64) {
-        if sysid == self.cfg.gcs_sysid {
-            self.last_gcs = Some(now);
-            self.gcs_lost = false;
-        }
-    }
-
-    /// ArduPilot's GCS failsafe (FS_GCS_ENABLE): in flight, once the GCS it heard has been
-    /// silent for FS_GCS_TIMEOUT, land or return home, once per loss.
-    fn gcs_failsafe(&mut self, now: f64, on_ground: bool, out: &mut Outbox) {
-        let Some(last) = self.last_gcs else { return };
-        if self.flavour != Flavour::ArduPilot
-            || self.cfg.gcs_failsafe == 0
-            || self.gcs_lost
-            || !self.armed
-            || on_ground
-            || now - last <= f64::from(self.cfg.gcs_timeout)
-        {
-            return;
-        }
-        self.gcs_lost = true;
-        self.counters.failsafes += 1;
-        let b = match self.cfg.gcs_failsafe {
-            5 | 7 => Behaviour::Land,
-            _ => Behaviour::Return,
-        };
-        if !matches!(self.behaviour, Behaviour::Land | Behaviour::Return) {
-            self.set_behaviour(b, self.flavour.mode_for(b), now);
-        }
-        self.text(out, MavSeverity::MAV_SEVERITY_CRITICAL, "GCS Failsafe");
-    }
-
-    fn text(&mut self, out: &mut Outbox, severity: MavSeverity, text: &str) {
+    pub(super) fn text(&mut self, out: &mut Outbox, severity: MavSeverity, text: &str) {
         tracing::info!(sysid = self.sysid, "{text}");
         // Chunked texts need an id that differs from the last one's; 0 means unchunked.
         self.text_id = self.text_id.wrapping_add(1).max(1);
@@ -469,5 +436,6 @@ impl Drone {
 }
 
 mod commands;
+mod failsafe;
 mod telemetry;
 pub use telemetry::{ack, statustext, statustexts};
