@@ -106,6 +106,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
             "runtime": "tract",
             "model": m.display().to_string(),
             "split": policies[i].is_split(),
+            "engine": policies[i].engine_name(),
             "drones": a.drones,
             "ticks": a.ticks,
             "load_ms": load_ms[i],

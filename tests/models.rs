@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use swarmpilot::policy::{Policy, PolicyError};
+use swarmpilot::policy::{Policy, PolicyBrake, PolicyError};
 
 fn model_dirs() -> Vec<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -316,4 +316,153 @@ fn a_braked_models_constants_are_the_daemons_braking_rule() {
         apart.contains(&"tiny-dtppo-brake".to_string()),
         "with separation: {apart:?}"
     );
+}
+
+/// A causal model's recorded trajectory (step_fixture.json: 4 drones, 64 steps, episodes
+/// of 24 steps, so past L = 20 the kept cache reaches behind the window) and PyTorch's
+/// full-sequence outputs on it.
+struct Trajectory {
+    obs: Vec<f32>,
+    age: Vec<usize>,
+    action: Vec<f32>,
+    value: Vec<f32>,
+    agents: usize,
+    steps: usize,
+}
+
+fn trajectory(dir: &Path) -> Trajectory {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("step_fixture.json")).unwrap())
+            .unwrap();
+    let floats = |k: &str| {
+        v[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect::<Vec<_>>()
+    };
+    Trajectory {
+        obs: floats("obs"),
+        age: floats("age").iter().map(|&a| a as usize).collect(),
+        action: floats("action"),
+        value: floats("value"),
+        agents: v["obs_shape"][0].as_u64().unwrap() as usize,
+        steps: v["obs_shape"][1].as_u64().unwrap() as usize,
+    }
+}
+
+impl Trajectory {
+    /// Every drone's window `[B][L][step]` and mask ending at step `s`, as the task's
+    /// history holds it: the episode's last L steps, zeros before its start.
+    fn windows(&self, s: usize, l: usize) -> (Vec<f32>, Vec<f32>) {
+        let step = self.obs.len() / (self.agents * self.steps);
+        let (mut obs, mut mask) = (
+            vec![0.0; self.agents * l * step],
+            vec![0.0; self.agents * l],
+        );
+        for i in 0..self.agents {
+            let age = self.age[i * self.steps + s];
+            for j in 0..l.min(age + 1) {
+                let (slot, from) = (i * l + l - 1 - j, i * self.steps + s - j);
+                obs[slot * step..(slot + 1) * step]
+                    .copy_from_slice(&self.obs[from * step..(from + 1) * step]);
+                mask[slot] = 1.0;
+            }
+        }
+        (obs, mask)
+    }
+
+    /// PyTorch's action for drone `i` at step `s` through the runtime's braking layer.
+    fn braked(&self, brake: &PolicyBrake, i: usize, s: usize) -> [f32; 3] {
+        let (step, d) = (self.obs.len() / (self.agents * self.steps), 31);
+        let at = (i * self.steps + s) * step;
+        let a = &self.action[(i * self.steps + s) * 3..][..3];
+        brake.apply([a[0], a[1], a[2]], &self.obs[at..at + step], d)
+    }
+}
+
+/// The causal fixture and any shipped causal model: the runtime's step engine (cache kept
+/// per drone, calls skipped as a busy daemon skips ticks) reproduces PyTorch's full-sequence
+/// forward, computing one step per drone per new step; a window it cannot continue (here
+/// every window, drones shuffled each call) is replayed from an empty cache and equals the
+/// one-graph model.onnx.
+#[test]
+fn causal_models_step_with_kept_caches_as_the_full_sequence_does() {
+    use swarmpilot_sitl::task::TaskConfig;
+    let mut checked = 0;
+    for dir in model_dirs() {
+        if !dir.join("step_fixture.json").exists() {
+            continue;
+        }
+        let f = trajectory(&dir);
+        let (b, l) = (f.agents, TaskConfig::default().history);
+        let mut stepped = Policy::load_with_values(&dir, b, true).unwrap();
+        assert!(
+            stepped.is_stepped(),
+            "{}: a [step] card runs stepped",
+            dir.display()
+        );
+        let card = stepped.card.brake.clone().expect("the fixture is braked");
+        let brake = PolicyBrake::new(&card, TaskConfig::default().layout().rays()).unwrap();
+        let mut fed = 0;
+        let (mut beyond, mut skipped) = (0, 0);
+        for s in 0..f.steps {
+            if s % 7 == 3 {
+                skipped += 1;
+                continue;
+            }
+            let (obs, mask) = f.windows(s, l);
+            let before = stepped.encoded_steps();
+            let (action, value) = stepped.run(&obs, &mask).unwrap();
+            let value = value.unwrap();
+            let mut worst = 0.0f32;
+            for i in 0..b {
+                let want = f.braked(&brake, i, s);
+                for k in 0..3 {
+                    worst = worst.max((action[i * 3 + k] - want[k]).abs());
+                }
+                worst = worst.max((value[i] - f.value[i * f.steps + s]).abs());
+                beyond += usize::from(f.age[i * f.steps + s] >= l);
+            }
+            assert!(worst < 1e-4, "{} step {s}: {worst}", dir.display());
+            // Each drone feeds the steps since the last call (two after a skip; its whole
+            // episode so far on the first call).
+            let new = (0..b)
+                .map(|i| {
+                    let age = f.age[i * f.steps + s];
+                    let since = if fed == 0 {
+                        usize::MAX
+                    } else {
+                        1 + usize::from(s % 7 == 4)
+                    };
+                    (age + 1).min(since).min(l) as u64
+                })
+                .sum::<u64>();
+            assert_eq!(stepped.encoded_steps() - before, new, "step {s}");
+            fed += 1;
+        }
+        assert!(beyond > 0 && skipped > 0, "the fixture reaches past L");
+
+        let mut fresh = Policy::load_with_values(&dir, b, true).unwrap();
+        let mut full = Policy::load_with_values(&dir, b, false).unwrap();
+        assert_eq!(full.engine_name(), "full");
+        for s in (0..f.steps).step_by(3) {
+            let (mut obs, mut mask) = f.windows(s, l);
+            // Rotate the drones so that no window continues its row's last one.
+            let step = obs.len() / (b * l);
+            obs.rotate_left((s % b) * l * step);
+            mask.rotate_left((s % b) * l);
+            let (a1, v1) = fresh.run(&obs, &mask).unwrap();
+            let (a2, v2) = full.run(&obs, &mask).unwrap();
+            let worst = a1
+                .iter()
+                .zip(&a2)
+                .chain(v1.unwrap().iter().zip(&v2.unwrap()))
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-4, "{} step {s}: replayed {worst}", dir.display());
+        }
+        checked += 1;
+    }
+    assert!(checked >= 1, "the tiny causal fixture has a step graph");
 }

@@ -7,10 +7,14 @@
 //! per agent instead of L. Reuse is exact: a code is reused only for a window step whose
 //! raw tokens equal those it was computed from. Where the card says `[split] brake =
 //! "runtime"`, the heads' action then passes the braking layer here ([`PolicyBrake`]).
+//!
+//! A model whose card has a `[step]` section (the causal DTPPO) runs its step graph once
+//! per new step with each drone's keys and values cached between calls ([`step`]).
 
 use std::path::{Path, PathBuf};
 
 mod brake;
+mod step;
 pub use brake::PolicyBrake;
 
 use serde::Deserialize;
@@ -63,6 +67,8 @@ pub struct ModelCard {
     pub io: CardIo,
     /// The two halves, when the model has them.
     pub split: Option<CardSplit>,
+    /// The step graph, when the model is causal.
+    pub step: Option<CardStep>,
     /// The braking layer's constants, when the policy was trained through it.
     pub brake: Option<CardBrake>,
 }
@@ -129,6 +135,18 @@ pub struct CardSplit {
     pub brake: Option<String>,
 }
 
+/// `[step]`: the causal model's step graph (tools/trainer/halves.py `Step`).
+#[derive(Debug, Clone, Deserialize)]
+pub struct CardStep {
+    /// `step [B, 1 + n, D], cache [B, K, 2, L - 1, E], cache_mask [B, L - 1] -> action
+    /// [B, 3], value [B], entries [B, K, 2, E]`.
+    pub graph: String,
+    /// `[-1, K, 2, L - 1, E]`.
+    pub cache_shape: Vec<i64>,
+    /// As [`CardSplit::brake`].
+    pub brake: Option<String>,
+}
+
 /// The model's interface as the card states it.
 #[derive(Debug, Clone, Deserialize)]
 pub struct CardIo {
@@ -157,6 +175,8 @@ enum Engine {
     Full(Box<TypedSimpleState>, Vec<String>),
     /// Encoder + heads with the codes kept between calls.
     Split(Box<Split>),
+    /// The causal step graph with each drone's cache kept between calls.
+    Step(Box<step::Stepper>),
 }
 
 struct Split {
@@ -187,7 +207,7 @@ impl std::fmt::Debug for Policy {
         f.debug_struct("Policy")
             .field("card", &self.card.name)
             .field("batch", &self.batch)
-            .field("split", &matches!(self.engine, Engine::Split(_)))
+            .field("engine", &self.engine_name())
             .finish()
     }
 }
@@ -245,72 +265,29 @@ impl Policy {
         }
         let window = [expect[0] as usize, expect[1] as usize, expect[2] as usize];
         let [l, t, d] = window;
-        let (engine, path) = match card.split.clone().filter(|_| split) {
-            Some(sp) => {
-                let brake = match sp.brake.as_deref() {
-                    None => None,
-                    Some("runtime") => {
-                        let layer = card
-                            .brake
-                            .as_ref()
-                            .ok_or_else(|| {
-                                "[split] brake = \"runtime\" but the card has no [brake]"
-                                    .to_string()
-                            })
-                            .and_then(|b| PolicyBrake::new(b, task.layout().rays()));
-                        Some(layer.map_err(|problem| PolicyError::Card {
-                            path: card_path.clone(),
-                            problem,
-                        })?)
-                    }
-                    Some(other) => {
-                        return Err(PolicyError::Card {
-                            path: card_path,
-                            problem: format!(
-                                "[split] brake = {other:?}: only \"runtime\" is known"
-                            ),
-                        });
-                    }
-                };
-                let enc_path = dir.join(&sp.encoder);
-                let (encoder, _) = plan(&enc_path, &[("step", vec![batch, t, d])], true)?;
-                let heads_path = dir.join(&sp.heads);
-                let (heads, heads_inputs) = plan(
-                    &heads_path,
-                    &[
-                        ("codes", vec![batch, l, sp.code_width]),
-                        ("step_mask", vec![batch, l]),
-                        ("ego", vec![batch, d]),
-                        ("neighbours", vec![batch, t - 1, d]),
-                    ],
-                    values,
-                )?;
-                let engine = Engine::Split(Box::new(Split {
-                    encoder,
-                    heads,
-                    heads_inputs,
-                    width: sp.code_width,
-                    last_obs: vec![0.0; batch * l * t * d],
-                    codes: Tensor::zero::<f32>(&[batch, l, sp.code_width])
-                        .map_err(|e| PolicyError::Model {
-                            path: heads_path.clone(),
-                            problem: format!("{e:#}"),
-                        })?
-                        .into_tvalue(),
-                    known: vec![false; batch * l],
-                    spare_codes: None,
-                    spare_known: Vec::new(),
-                    encoded: 0,
-                    brake,
-                }));
-                (engine, heads_path)
+        let rays = task.layout().rays();
+        let (engine, path) = match (card.step.clone(), card.split.clone()) {
+            (Some(st), _) if split => {
+                let brake = runtime_brake(&card, st.brake.as_deref(), "step", &card_path, rays)?;
+                let path = dir.join(&st.graph);
+                let stepper = load_step(&path, &st, batch, window, values, brake)?;
+                (Engine::Step(Box::new(stepper)), path)
             }
-            None => {
+            (_, Some(sp)) if split => {
+                let brake = runtime_brake(&card, sp.brake.as_deref(), "split", &card_path, rays)?;
+                load_split(dir, &sp, batch, window, values, brake)?
+            }
+            _ => {
                 let path = dir.join("model.onnx");
+                let keep = if values {
+                    None
+                } else {
+                    Some(["action"].as_slice())
+                };
                 let (full, names) = plan(
                     &path,
                     &[("obs", vec![batch, l, t, d]), ("step_mask", vec![batch, l])],
-                    values,
+                    keep,
                 )?;
                 (Engine::Full(Box::new(full), names), path)
             }
@@ -334,10 +311,26 @@ impl Policy {
         matches!(self.engine, Engine::Split(_))
     }
 
-    /// Steps the split encoder has encoded so far (0 for a one-graph model).
+    /// Whether the model runs its causal step graph with each drone's cache kept.
+    pub fn is_stepped(&self) -> bool {
+        matches!(self.engine, Engine::Step(_))
+    }
+
+    /// `"full"`, `"split"` or `"step"`: how the model runs.
+    pub fn engine_name(&self) -> &'static str {
+        match &self.engine {
+            Engine::Full(..) => "full",
+            Engine::Split(_) => "split",
+            Engine::Step(_) => "step",
+        }
+    }
+
+    /// Steps encoded so far: by the split encoder, or by the step graph for a drone (0 for
+    /// a one-graph model).
     pub fn encoded_steps(&self) -> u64 {
         match &self.engine {
             Engine::Split(s) => s.encoded,
+            Engine::Step(s) => s.stepped,
             Engine::Full(..) => 0,
         }
     }
@@ -367,15 +360,18 @@ impl Policy {
                 ),
             });
         }
-        let out = match &mut self.engine {
+        let (mut action, values) = match &mut self.engine {
+            Engine::Step(st) => st.run(obs, mask, [b, l, t, d]).map_err(fail)?,
             Engine::Full(plan, names) => {
                 let obs = Tensor::from_shape(&[b, l, t, d], obs).map_err(fail)?;
                 let mask = Tensor::from_shape(&[b, l], mask).map_err(fail)?;
-                plan.run(feed(
-                    names,
-                    vec![("obs", obs.into()), ("step_mask", mask.into())],
-                ))
-                .map_err(fail)?
+                let out = plan
+                    .run(feed(
+                        names,
+                        vec![("obs", obs.into()), ("step_mask", mask.into())],
+                    ))
+                    .map_err(fail)?;
+                action_and_values(&out).map_err(fail)?
             }
             Engine::Split(sp) => {
                 sp.refresh(obs, mask, [b, l, t, d]).map_err(fail)?;
@@ -401,21 +397,16 @@ impl Policy {
                     let others = Tensor::from_shape(&[b, t - 1, d], &others).map_err(fail)?;
                     inputs.push(("neighbours", others.into()));
                 }
-                sp.heads.run(feed(&sp.heads_inputs, inputs)).map_err(fail)?
+                let out = sp.heads.run(feed(&sp.heads_inputs, inputs)).map_err(fail)?;
+                action_and_values(&out).map_err(fail)?
             }
         };
-        let flat = |i: usize| -> Result<Vec<f32>, PolicyError> {
-            Ok(out[i]
-                .to_plain_array_view::<f32>()
-                .map_err(fail)?
-                .iter()
-                .copied()
-                .collect())
+        let brake = match &self.engine {
+            Engine::Split(sp) => sp.brake.as_ref(),
+            Engine::Step(st) => st.brake.as_ref(),
+            Engine::Full(..) => None,
         };
-        let mut action = flat(0)?;
-        if let Engine::Split(sp) = &self.engine
-            && let Some(brake) = &sp.brake
-        {
+        if let Some(brake) = brake {
             let step = t * d;
             for (i, a) in action.chunks_exact_mut(3).enumerate() {
                 let at = (i * l + l - 1) * step;
@@ -423,9 +414,167 @@ impl Policy {
                 a.copy_from_slice(&braked);
             }
         }
-        let values = if out.len() > 1 { Some(flat(1)?) } else { None };
         Ok((action, values))
     }
+}
+
+/// A plan's outputs as `(action, value)`: the first, and the second where it was kept.
+fn action_and_values(out: &TVec<TValue>) -> TractResult<(Vec<f32>, Option<Vec<f32>>)> {
+    let flat = |i: usize| -> TractResult<Vec<f32>> {
+        Ok(out[i]
+            .to_plain_array_view::<f32>()?
+            .iter()
+            .copied()
+            .collect())
+    };
+    let values = if out.len() > 1 { Some(flat(1)?) } else { None };
+    Ok((flat(0)?, values))
+}
+
+/// The braking layer a `[split]` or `[step]` section leaves to the runtime, if it does.
+fn runtime_brake(
+    card: &ModelCard,
+    which: Option<&str>,
+    section: &str,
+    card_path: &Path,
+    rays: usize,
+) -> Result<Option<PolicyBrake>, PolicyError> {
+    let problem = match which {
+        None => return Ok(None),
+        Some("runtime") => match &card.brake {
+            Some(b) => match PolicyBrake::new(b, rays) {
+                Ok(layer) => return Ok(Some(layer)),
+                Err(problem) => problem,
+            },
+            None => format!("[{section}] brake = \"runtime\" but the card has no [brake]"),
+        },
+        Some(other) => format!("[{section}] brake = {other:?}: only \"runtime\" is known"),
+    };
+    Err(PolicyError::Card {
+        path: card_path.to_path_buf(),
+        problem,
+    })
+}
+
+/// The split engine (encoder + heads) and the heads' path.
+fn load_split(
+    dir: &Path,
+    sp: &CardSplit,
+    batch: usize,
+    [l, t, d]: [usize; 3],
+    values: bool,
+    brake: Option<PolicyBrake>,
+) -> Result<(Engine, PathBuf), PolicyError> {
+    let enc_path = dir.join(&sp.encoder);
+    let (encoder, _) = plan(&enc_path, &[("step", vec![batch, t, d])], None)?;
+    let heads_path = dir.join(&sp.heads);
+    let keep = if values {
+        None
+    } else {
+        Some(["action"].as_slice())
+    };
+    let (heads, heads_inputs) = plan(
+        &heads_path,
+        &[
+            ("codes", vec![batch, l, sp.code_width]),
+            ("step_mask", vec![batch, l]),
+            ("ego", vec![batch, d]),
+            ("neighbours", vec![batch, t - 1, d]),
+        ],
+        keep,
+    )?;
+    let codes =
+        Tensor::zero::<f32>(&[batch, l, sp.code_width]).map_err(|e| PolicyError::Model {
+            path: heads_path.clone(),
+            problem: format!("{e:#}"),
+        })?;
+    let engine = Engine::Split(Box::new(Split {
+        encoder,
+        heads,
+        heads_inputs,
+        width: sp.code_width,
+        last_obs: vec![0.0; batch * l * t * d],
+        codes: codes.into_tvalue(),
+        known: vec![false; batch * l],
+        spare_codes: None,
+        spare_known: Vec::new(),
+        encoded: 0,
+        brake,
+    }));
+    Ok((engine, heads_path))
+}
+
+/// The step engine for the graph at `path`, its cache shaped as the card says.
+fn load_step(
+    path: &Path,
+    st: &CardStep,
+    batch: usize,
+    [l, t, d]: [usize; 3],
+    values: bool,
+    brake: Option<PolicyBrake>,
+) -> Result<step::Stepper, PolicyError> {
+    let shape = &st.cache_shape;
+    let fits = shape.len() == 5
+        && shape[2] == 2
+        && shape[3] == l as i64 - 1
+        && shape[1] > 0
+        && shape[4] > 0;
+    if !fits {
+        return Err(PolicyError::Model {
+            path: path.to_path_buf(),
+            problem: format!(
+                "[step] cache_shape {shape:?} is not [-1, K, 2, {}, E]",
+                l - 1
+            ),
+        });
+    }
+    let (layers, slots, width) = (shape[1] as usize, l - 1, shape[4] as usize);
+    let keep = if values {
+        None
+    } else {
+        Some(["action", "entries"].as_slice())
+    };
+    let (plan, inputs) = plan(
+        path,
+        &[
+            ("step", vec![batch, t, d]),
+            ("cache", vec![batch, layers, 2, slots, width]),
+            ("cache_mask", vec![batch, slots]),
+        ],
+        keep,
+    )?;
+    if inputs != ["step", "cache", "cache_mask"] {
+        return Err(PolicyError::Model {
+            path: path.to_path_buf(),
+            problem: format!("inputs {inputs:?}, expected [\"step\", \"cache\", \"cache_mask\"]"),
+        });
+    }
+    let outputs = if values {
+        step::StepOutputs {
+            action: 0,
+            value: Some(1),
+            entries: 2,
+        }
+    } else {
+        step::StepOutputs {
+            action: 0,
+            value: None,
+            entries: 1,
+        }
+    };
+    Ok(step::Stepper {
+        plan,
+        outputs,
+        layers,
+        slots,
+        width,
+        cache: vec![0.0; batch * layers * 2 * slots * width],
+        cache_mask: vec![0.0; batch * slots],
+        last_obs: Vec::new(),
+        last_mask: Vec::new(),
+        stepped: 0,
+        brake,
+    })
 }
 
 impl Split {
@@ -496,13 +645,13 @@ impl Split {
 /// A run state of the tract plan for the ONNX file at `path`, each input fixed to the shape
 /// `inputs` gives for its name, and the model's input names in its order. An exporter drops inputs a graph
 /// does not use (older heads read `ego`, newer ones do not), so inputs are matched
-/// by name; one the runtime does not know is refused. Without `all_outputs` the plan
-/// computes the `action` output alone (the first, if none is so named) and tract drops the
-/// nodes only the others need.
+/// by name; one the runtime does not know is refused. With `keep` the plan computes those
+/// outputs alone, in that order (`action` falls back to the first output where none is so
+/// named), and tract drops the nodes only the others need.
 fn plan(
     path: &Path,
     inputs: &[(&str, Vec<usize>)],
-    all_outputs: bool,
+    keep: Option<&[&str]>,
 ) -> Result<(TypedSimpleState, Vec<String>), PolicyError> {
     let fail = |e: TractError| PolicyError::Model {
         path: path.to_path_buf(),
@@ -529,15 +678,23 @@ fn plan(
             .with_input_fact(i, f32::fact(shape.as_slice()).into())
             .map_err(fail)?;
     }
-    if !all_outputs {
-        let outputs = model.output_outlets().map_err(fail)?;
-        let action = model
-            .find_outlet_label("action")
-            .filter(|o| outputs.contains(o))
-            .or(outputs.first().copied());
-        if let Some(action) = action {
-            model.select_output_outlets(&[action]).map_err(fail)?;
+    if let Some(keep) = keep {
+        let outputs = model.output_outlets().map_err(fail)?.to_vec();
+        let mut selected = Vec::new();
+        for name in keep {
+            let found = model
+                .find_outlet_label(name)
+                .filter(|o| outputs.contains(o))
+                .or(outputs.first().copied().filter(|_| *name == "action"));
+            let Some(outlet) = found else {
+                return Err(PolicyError::Model {
+                    path: path.to_path_buf(),
+                    problem: format!("no output named `{name}`"),
+                });
+            };
+            selected.push(outlet);
         }
+        model.select_output_outlets(&selected).map_err(fail)?;
     }
     let plan = model
         .into_optimized()

@@ -290,7 +290,9 @@ class DTPPO(nn.Module):
         elif self.temporal_kind == "causal":
             # A window holds only L steps: exact where the episode is younger than L (the
             # layers above the first would read further back than the window goes).
-            age = step_mask.sum(-1, keepdim=True).long() - torch.arange(codes.shape[1], 0, -1)
+            # (L - arange(L), not arange(L, 0, -1): tract infers that Range's length wrong.)
+            l = codes.shape[1]
+            age = step_mask.sum(-1, keepdim=True).long() - (l - torch.arange(l))
             h = self.causal(codes, age)[0][:, -1]
         else:
             _, h = self.gru(codes * step_mask.unsqueeze(-1))

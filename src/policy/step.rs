@@ -1,0 +1,167 @@
+//! The causal model's step engine: `step.onnx` run once per new step, with each drone's
+//! cached keys and values kept between calls.
+//!
+//! The runtime still takes L-step windows ([`super::Policy::run`]); a drone's window that
+//! is its previous one slid by k steps (the daemon skips ticks while the policy is busy)
+//! feeds only its k new steps. Any other window (an episode start, a first call) clears the
+//! drone's cache and feeds the window's real steps from the oldest: the window read as if
+//! its episode began there, which is what `model.onnx` computes.
+
+use tract_onnx::prelude::*;
+
+use super::PolicyBrake;
+
+/// One drone's window `[L][T * D]` and mask `[L]`.
+struct Window<'a> {
+    obs: &'a [f32],
+    mask: &'a [f32],
+}
+
+/// The step plan, the per-drone cache and the previous call's windows.
+pub(super) struct Stepper {
+    /// Inputs `step`, `cache`, `cache_mask`, in that order.
+    pub(super) plan: TypedSimpleState,
+    /// Where `action`, `value` (if kept) and `entries` are among the plan's outputs.
+    pub(super) outputs: StepOutputs,
+    /// Layers K, slots S = L - 1, width E.
+    pub(super) layers: usize,
+    pub(super) slots: usize,
+    pub(super) width: usize,
+    /// `[B][K][2][S][E]`, oldest slot first.
+    pub(super) cache: Vec<f32>,
+    /// `[B][S]`: 1 where a slot holds a step of the drone's episode.
+    pub(super) cache_mask: Vec<f32>,
+    /// The previous call's windows and masks (empty before the first call).
+    pub(super) last_obs: Vec<f32>,
+    pub(super) last_mask: Vec<f32>,
+    /// Rows the step graph has computed for a drone (for tests and benchmarks).
+    pub(super) stepped: u64,
+    pub(super) brake: Option<PolicyBrake>,
+}
+
+/// Output positions of the step plan.
+pub(super) struct StepOutputs {
+    pub(super) action: usize,
+    pub(super) value: Option<usize>,
+    pub(super) entries: usize,
+}
+
+impl Stepper {
+    /// Actions `[B][3]` (before any brake) and values for the windows `obs` `[B][L][T][D]`.
+    pub(super) fn run(
+        &mut self,
+        obs: &[f32],
+        mask: &[f32],
+        [b, l, t, d]: [usize; 4],
+    ) -> TractResult<(Vec<f32>, Option<Vec<f32>>)> {
+        let step = t * d;
+        // The window position each drone feeds from this call.
+        let first: Vec<usize> = (0..b)
+            .map(|i| {
+                let now = window(obs, mask, i, l, step);
+                let kept = (!self.last_obs.is_empty())
+                    .then(|| {
+                        slid_by(
+                            &now,
+                            &window(&self.last_obs, &self.last_mask, i, l, step),
+                            step,
+                        )
+                    })
+                    .flatten();
+                kept.map_or_else(|| self.reset(i, &now), |k| l - k)
+            })
+            .collect();
+        let passes = first.iter().map(|&f| l - f).max().unwrap_or(1);
+        let mut out = None;
+        for p in 0..passes {
+            // Every drone's newest step is fed in the last pass, so pass p feeds window
+            // position j to the drones whose feed starts at or before it.
+            let j = l - passes + p;
+            let mut input = vec![0.0f32; b * step];
+            for i in (0..b).filter(|&i| j >= first[i]) {
+                let src = (i * l + j) * step;
+                input[i * step..(i + 1) * step].copy_from_slice(&obs[src..src + step]);
+            }
+            let got = self.plan.run(tvec!(
+                Tensor::from_shape(&[b, t, d], &input)?.into(),
+                Tensor::from_shape(&[b, self.layers, 2, self.slots, self.width], &self.cache)?
+                    .into(),
+                Tensor::from_shape(&[b, self.slots], &self.cache_mask)?.into(),
+            ))?;
+            let entries: Vec<f32> = got[self.outputs.entries]
+                .to_plain_array_view::<f32>()?
+                .iter()
+                .copied()
+                .collect();
+            for i in (0..b).filter(|&i| j >= first[i]) {
+                self.append(i, &entries[i * self.layers * 2 * self.width..]);
+                self.stepped += 1;
+            }
+            out = Some(got);
+        }
+        self.last_obs.clear();
+        self.last_obs.extend_from_slice(obs);
+        self.last_mask.clear();
+        self.last_mask.extend_from_slice(mask);
+        let Some(out) = out else {
+            return Ok((vec![0.0; 3 * b], None));
+        };
+        let flat = |k: usize| -> TractResult<Vec<f32>> {
+            Ok(out[k]
+                .to_plain_array_view::<f32>()?
+                .iter()
+                .copied()
+                .collect())
+        };
+        let values = self.outputs.value.map(flat).transpose()?;
+        Ok((flat(self.outputs.action)?, values))
+    }
+
+    /// Clears drone `i`'s cache; returns the window position to feed from (its oldest real
+    /// step, or the newest where none is marked real).
+    fn reset(&mut self, i: usize, now: &Window) -> usize {
+        let per = self.layers * 2 * self.slots * self.width;
+        self.cache[i * per..(i + 1) * per].fill(0.0);
+        self.cache_mask[i * self.slots..(i + 1) * self.slots].fill(0.0);
+        let l = now.mask.len();
+        now.mask.iter().position(|&m| m > 0.5).unwrap_or(l - 1)
+    }
+
+    /// Appends one step's entries `[K][2][E]` to drone `i`'s cache, dropping the oldest slot.
+    fn append(&mut self, i: usize, entries: &[f32]) {
+        let (s, e) = (self.slots, self.width);
+        for kv in 0..self.layers * 2 {
+            let at = (i * self.layers * 2 + kv) * s * e;
+            let row = &mut self.cache[at..at + s * e];
+            row.copy_within(e.., 0);
+            row[(s - 1) * e..].copy_from_slice(&entries[kv * e..(kv + 1) * e]);
+        }
+        let m = &mut self.cache_mask[i * s..(i + 1) * s];
+        m.copy_within(1.., 0);
+        m[s - 1] = 1.0;
+    }
+}
+
+/// Drone `i`'s window in the batch `obs`, `mask`.
+fn window<'a>(obs: &'a [f32], mask: &'a [f32], i: usize, l: usize, step: usize) -> Window<'a> {
+    Window {
+        obs: &obs[i * l * step..(i + 1) * l * step],
+        mask: &mask[i * l..(i + 1) * l],
+    }
+}
+
+/// The k (1 <= k < L) such that `now` is `last` slid by k steps with k new real steps, if
+/// any: then the cache, which holds `last`'s steps, stays valid and only the k are fed.
+fn slid_by(now: &Window, last: &Window, step: usize) -> Option<usize> {
+    let l = now.mask.len();
+    (1..l).find(|&k| {
+        now.mask[l - k..].iter().all(|&m| m > 0.5)
+            && (0..l - k).all(|j| {
+                let (m, was) = (now.mask[j] > 0.5, last.mask[j + k] > 0.5);
+                m == was
+                    && (!m
+                        || now.obs[j * step..(j + 1) * step]
+                            == last.obs[(j + k) * step..(j + k + 1) * step])
+            })
+    })
+}
