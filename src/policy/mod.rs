@@ -14,10 +14,12 @@
 use std::path::{Path, PathBuf};
 
 mod brake;
+mod card;
+mod split;
 mod step;
 pub use brake::PolicyBrake;
+pub use card::{CardBrake, CardIo, CardSplit, CardStep, ModelCard};
 
-use serde::Deserialize;
 use swarmpilot_sitl::task::{RUNS_VERSIONS, TASK_VERSION, TaskConfig};
 use tract_onnx::prelude::*;
 
@@ -54,110 +56,6 @@ pub enum PolicyError {
     },
 }
 
-/// What the runtime needs from a model card (other keys are for people).
-#[derive(Debug, Clone, Deserialize)]
-pub struct ModelCard {
-    /// Model name.
-    pub name: String,
-    /// Algorithm (`dtppo`, `mappo`, ...).
-    pub algo: String,
-    /// Task contract version it was trained on.
-    pub task_version: u32,
-    /// Inputs and outputs.
-    pub io: CardIo,
-    /// The two halves, when the model has them.
-    pub split: Option<CardSplit>,
-    /// The step graph, when the model is causal.
-    pub step: Option<CardStep>,
-    /// The braking layer's constants, when the policy was trained through it.
-    pub brake: Option<CardBrake>,
-}
-
-/// `[brake]`: the constants of the braking layer (tools/trainer/brake.py) the policy was
-/// trained through; tests/models.rs checks them against the daemon's braking rule.
-#[derive(Debug, Clone, Deserialize)]
-pub struct CardBrake {
-    /// Keep-out distance from a surface (m).
-    pub keep: f32,
-    /// Deceleration (m/s^2).
-    pub accel: f32,
-    /// Reaction time (s).
-    pub reaction: f32,
-    /// The autopilot's velocity time constant (s).
-    pub response: f32,
-    /// Back out of the keep-out at depth / horizon (s).
-    pub horizon: f32,
-    /// Floor and ceiling of the altitude band (m).
-    pub floor: f32,
-    /// See `floor`.
-    pub ceiling: f32,
-    /// Drone keep-out, centre to centre (m), when the layer keeps drones apart.
-    pub separation: Option<f32>,
-    /// The lead the separation is judged from (s).
-    pub lead: Option<f32>,
-    /// The task's speed limits the action maps to (m/s); needed where the runtime applies
-    /// the layer.
-    pub max_speed_h: Option<f32>,
-    /// See `max_speed_h`.
-    pub max_speed_v: Option<f32>,
-}
-
-impl ModelCard {
-    /// Reads and parses `dir/model.toml` (no contract check: see [`Policy::load`]).
-    pub fn read(dir: &Path) -> Result<Self, PolicyError> {
-        let path = dir.join("model.toml");
-        let text = std::fs::read_to_string(&path).map_err(|e| PolicyError::Card {
-            path: path.clone(),
-            problem: format!("cannot read: {e}"),
-        })?;
-        toml::from_str(&text).map_err(|e| PolicyError::Card {
-            path,
-            problem: e.to_string(),
-        })
-    }
-}
-
-/// `[split]`: the model's per-step encoder and per-window heads as files of their own.
-#[derive(Debug, Clone, Deserialize)]
-pub struct CardSplit {
-    /// `step [B, 1 + n, D] -> code [B, code_width]`: the spatial code, then the heads'
-    /// terms that depend on that step alone (the card's `code_parts`).
-    pub encoder: String,
-    /// `codes [B, L, code_width], step_mask [B, L] -> action [B, 3], value [B]` (heads
-    /// exported before the ego's terms moved into the encoder also take `ego [B, D]`; those
-    /// exported while they held a braking layer with separation, `neighbours [B, n, D]`).
-    pub heads: String,
-    /// Width of one step's encoder output, which the runtime keeps per step.
-    pub code_width: usize,
-    /// `"runtime"` where the heads end before the braking layer and the runtime applies
-    /// `[brake]` to their action ([`PolicyBrake`]); absent where the heads hold the layer
-    /// (or the policy has none).
-    pub brake: Option<String>,
-}
-
-/// `[step]`: the causal model's step graph (tools/trainer/halves.py `Step`).
-#[derive(Debug, Clone, Deserialize)]
-pub struct CardStep {
-    /// `step [B, 1 + n, D], cache [B, K, 2, L - 1, E], cache_mask [B, L - 1] -> action
-    /// [B, 3], value [B], entries [B, K, 2, E]`.
-    pub graph: String,
-    /// `[-1, K, 2, L - 1, E]`.
-    pub cache_shape: Vec<i64>,
-    /// As [`CardSplit::brake`].
-    pub brake: Option<String>,
-}
-
-/// The model's interface as the card states it.
-#[derive(Debug, Clone, Deserialize)]
-pub struct CardIo {
-    /// Input names: `obs`, `step_mask`.
-    pub inputs: Vec<String>,
-    /// `[-1, L, 1 + n, D]`.
-    pub obs_shape: Vec<i64>,
-    /// Output names: `action`, `value`.
-    pub outputs: Vec<String>,
-}
-
 /// A loaded, optimised policy for a fixed batch.
 pub struct Policy {
     /// Its card.
@@ -174,32 +72,9 @@ enum Engine {
     /// One graph over the whole window, and its input names in order.
     Full(Box<TypedSimpleState>, Vec<String>),
     /// Encoder + heads with the codes kept between calls.
-    Split(Box<Split>),
+    Split(Box<split::Split>),
     /// The causal step graph with each drone's cache kept between calls.
     Step(Box<step::Stepper>),
-}
-
-struct Split {
-    encoder: TypedSimpleState,
-    heads: TypedSimpleState,
-    /// The heads' input names in order (older exports also take `ego`, or `neighbours`:
-    /// [`CardSplit::heads`]).
-    heads_inputs: Vec<String>,
-    width: usize,
-    /// The previous call's windows `[B][L][T * D]`, whose codes `[B, L, W]` are kept: the
-    /// heads' input as it was fed (shared, not copied).
-    last_obs: Vec<f32>,
-    codes: TValue,
-    /// Whether `codes` holds a real step's code at `[b][j]`.
-    known: Vec<bool>,
-    /// The call before last's buffers, reused for the next call (no allocation per tick);
-    /// `None` while tract still holds that tensor.
-    spare_codes: Option<Tensor>,
-    spare_known: Vec<bool>,
-    /// Steps encoded so far (for tests and benchmarks).
-    encoded: u64,
-    /// The braking layer the runtime applies to the heads' action.
-    brake: Option<PolicyBrake>,
 }
 
 impl std::fmt::Debug for Policy {
@@ -270,12 +145,12 @@ impl Policy {
             (Some(st), _) if split => {
                 let brake = runtime_brake(&card, st.brake.as_deref(), "step", &card_path, rays)?;
                 let path = dir.join(&st.graph);
-                let stepper = load_step(&path, &st, batch, window, values, brake)?;
+                let stepper = step::load_step(&path, &st, batch, window, values, brake)?;
                 (Engine::Step(Box::new(stepper)), path)
             }
             (_, Some(sp)) if split => {
                 let brake = runtime_brake(&card, sp.brake.as_deref(), "split", &card_path, rays)?;
-                load_split(dir, &sp, batch, window, values, brake)?
+                split::load_split(dir, &sp, batch, window, values, brake)?
             }
             _ => {
                 let path = dir.join("model.onnx");
@@ -373,33 +248,7 @@ impl Policy {
                     .map_err(fail)?;
                 action_and_values(&out).map_err(fail)?
             }
-            Engine::Split(sp) => {
-                sp.refresh(obs, mask, [b, l, t, d]).map_err(fail)?;
-                let codes = sp.codes.clone();
-                let mask = Tensor::from_shape(&[b, l], mask).map_err(fail)?;
-                // The current step's tokens of window i: the ego's, then the neighbours'.
-                let step = t * d;
-                let current = |i: usize, tokens: std::ops::Range<usize>| {
-                    let at = (i * l + l - 1) * step;
-                    obs[at + tokens.start * d..at + tokens.end * d]
-                        .iter()
-                        .copied()
-                };
-                let mut inputs = vec![("codes", codes), ("step_mask", mask.into())];
-                // Heads exported before the ego's terms moved into the encoder read `ego`.
-                if sp.heads_inputs.iter().any(|n| n == "ego") {
-                    let ego: Vec<f32> = (0..b).flat_map(|i| current(i, 0..1)).collect();
-                    let ego = Tensor::from_shape(&[b, d], &ego).map_err(fail)?;
-                    inputs.push(("ego", ego.into()));
-                }
-                if sp.heads_inputs.iter().any(|n| n == "neighbours") {
-                    let others: Vec<f32> = (0..b).flat_map(|i| current(i, 1..t)).collect();
-                    let others = Tensor::from_shape(&[b, t - 1, d], &others).map_err(fail)?;
-                    inputs.push(("neighbours", others.into()));
-                }
-                let out = sp.heads.run(feed(&sp.heads_inputs, inputs)).map_err(fail)?;
-                action_and_values(&out).map_err(fail)?
-            }
+            Engine::Split(sp) => sp.run(obs, mask, [b, l, t, d]).map_err(fail)?,
         };
         let brake = match &self.engine {
             Engine::Split(sp) => sp.brake.as_ref(),
@@ -454,192 +303,6 @@ fn runtime_brake(
         path: card_path.to_path_buf(),
         problem,
     })
-}
-
-/// The split engine (encoder + heads) and the heads' path.
-fn load_split(
-    dir: &Path,
-    sp: &CardSplit,
-    batch: usize,
-    [l, t, d]: [usize; 3],
-    values: bool,
-    brake: Option<PolicyBrake>,
-) -> Result<(Engine, PathBuf), PolicyError> {
-    let enc_path = dir.join(&sp.encoder);
-    let (encoder, _) = plan(&enc_path, &[("step", vec![batch, t, d])], None)?;
-    let heads_path = dir.join(&sp.heads);
-    let keep = if values {
-        None
-    } else {
-        Some(["action"].as_slice())
-    };
-    let (heads, heads_inputs) = plan(
-        &heads_path,
-        &[
-            ("codes", vec![batch, l, sp.code_width]),
-            ("step_mask", vec![batch, l]),
-            ("ego", vec![batch, d]),
-            ("neighbours", vec![batch, t - 1, d]),
-        ],
-        keep,
-    )?;
-    let codes =
-        Tensor::zero::<f32>(&[batch, l, sp.code_width]).map_err(|e| PolicyError::Model {
-            path: heads_path.clone(),
-            problem: format!("{e:#}"),
-        })?;
-    let engine = Engine::Split(Box::new(Split {
-        encoder,
-        heads,
-        heads_inputs,
-        width: sp.code_width,
-        last_obs: vec![0.0; batch * l * t * d],
-        codes: codes.into_tvalue(),
-        known: vec![false; batch * l],
-        spare_codes: None,
-        spare_known: Vec::new(),
-        encoded: 0,
-        brake,
-    }));
-    Ok((engine, heads_path))
-}
-
-/// The step engine for the graph at `path`, its cache shaped as the card says.
-fn load_step(
-    path: &Path,
-    st: &CardStep,
-    batch: usize,
-    [l, t, d]: [usize; 3],
-    values: bool,
-    brake: Option<PolicyBrake>,
-) -> Result<step::Stepper, PolicyError> {
-    let shape = &st.cache_shape;
-    let fits = shape.len() == 5
-        && shape[2] == 2
-        && shape[3] == l as i64 - 1
-        && shape[1] > 0
-        && shape[4] > 0;
-    if !fits {
-        return Err(PolicyError::Model {
-            path: path.to_path_buf(),
-            problem: format!(
-                "[step] cache_shape {shape:?} is not [-1, K, 2, {}, E]",
-                l - 1
-            ),
-        });
-    }
-    let (layers, slots, width) = (shape[1] as usize, l - 1, shape[4] as usize);
-    let keep = if values {
-        None
-    } else {
-        Some(["action", "entries"].as_slice())
-    };
-    let (plan, inputs) = plan(
-        path,
-        &[
-            ("step", vec![batch, t, d]),
-            ("cache", vec![batch, layers, 2, slots, width]),
-            ("cache_mask", vec![batch, slots]),
-        ],
-        keep,
-    )?;
-    if inputs != ["step", "cache", "cache_mask"] {
-        return Err(PolicyError::Model {
-            path: path.to_path_buf(),
-            problem: format!("inputs {inputs:?}, expected [\"step\", \"cache\", \"cache_mask\"]"),
-        });
-    }
-    let outputs = if values {
-        step::StepOutputs {
-            action: 0,
-            value: Some(1),
-            entries: 2,
-        }
-    } else {
-        step::StepOutputs {
-            action: 0,
-            value: None,
-            entries: 1,
-        }
-    };
-    Ok(step::Stepper {
-        plan,
-        outputs,
-        layers,
-        slots,
-        width,
-        cache: vec![0.0; batch * layers * 2 * slots * width],
-        cache_mask: vec![0.0; batch * slots],
-        last_obs: Vec::new(),
-        last_mask: Vec::new(),
-        stepped: 0,
-        brake,
-    })
-}
-
-impl Split {
-    /// Brings `codes` up to date for the windows `obs`: a real step whose raw tokens equal
-    /// the previous call's next-newer step takes that step's code; every other real step
-    /// is encoded, `B` at a time. Padding steps get zeros (the heads ignore them).
-    fn refresh(&mut self, obs: &[f32], mask: &[f32], [b, l, t, d]: [usize; 4]) -> TractResult<()> {
-        let (step, w) = (t * d, self.width);
-        let mut codes = match self.spare_codes.take() {
-            Some(c) => c,
-            None => Tensor::zero::<f32>(&[b, l, w])?,
-        };
-        let mut known = std::mem::take(&mut self.spare_known);
-        known.clear();
-        known.resize(b * l, false);
-        let mut missing = Vec::new();
-        {
-            let prev = self.codes.try_as_plain_ram()?.as_slice::<f32>()?;
-            let mut view = codes.try_as_plain_ram_mut()?;
-            let out = view.as_slice_mut::<f32>()?;
-            for i in 0..b {
-                for j in 0..l {
-                    let slot = i * l + j;
-                    let row = slot * w..(slot + 1) * w;
-                    if mask[slot] < 0.5 {
-                        out[row].fill(0.0);
-                        continue;
-                    }
-                    let raw = &obs[slot * step..(slot + 1) * step];
-                    let prev_slot = slot + 1;
-                    if j + 1 < l
-                        && self.known[prev_slot]
-                        && self.last_obs[prev_slot * step..(prev_slot + 1) * step] == *raw
-                    {
-                        out[row].copy_from_slice(&prev[prev_slot * w..(prev_slot + 1) * w]);
-                        known[slot] = true;
-                    } else {
-                        missing.push(slot);
-                    }
-                }
-            }
-            for chunk in missing.chunks(b) {
-                let mut input = vec![0.0f32; b * step];
-                for (r, &slot) in chunk.iter().enumerate() {
-                    input[r * step..(r + 1) * step]
-                        .copy_from_slice(&obs[slot * step..(slot + 1) * step]);
-                }
-                let got = self
-                    .encoder
-                    .run(tvec!(Tensor::from_shape(&[b, t, d], &input)?.into()))?;
-                let got = got[0].try_as_plain_ram()?.as_slice::<f32>()?;
-                for (r, &slot) in chunk.iter().enumerate() {
-                    out[slot * w..(slot + 1) * w].copy_from_slice(&got[r * w..(r + 1) * w]);
-                    known[slot] = true;
-                }
-                self.encoded += chunk.len() as u64;
-            }
-        }
-        let old = std::mem::replace(&mut self.codes, codes.into_tvalue());
-        // Free again once the heads have dropped it (they did, by the end of their run).
-        self.spare_codes = Arc::try_unwrap(old.into_arc_tensor()).ok();
-        self.spare_known = std::mem::replace(&mut self.known, known);
-        self.last_obs.copy_from_slice(obs);
-        Ok(())
-    }
 }
 
 /// A run state of the tract plan for the ONNX file at `path`, each input fixed to the shape

@@ -9,7 +9,9 @@
 
 use tract_onnx::prelude::*;
 
-use super::PolicyBrake;
+use std::path::Path;
+
+use super::{CardStep, PolicyBrake, PolicyError, plan};
 
 /// One drone's window `[L][T * D]` and mask `[L]`.
 struct Window<'a> {
@@ -20,30 +22,30 @@ struct Window<'a> {
 /// The step plan, the per-drone cache and the previous call's windows.
 pub(super) struct Stepper {
     /// Inputs `step`, `cache`, `cache_mask`, in that order.
-    pub(super) plan: TypedSimpleState,
+    plan: TypedSimpleState,
     /// Where `action`, `value` (if kept) and `entries` are among the plan's outputs.
-    pub(super) outputs: StepOutputs,
+    outputs: StepOutputs,
     /// Layers K, slots S = L - 1, width E.
-    pub(super) layers: usize,
-    pub(super) slots: usize,
-    pub(super) width: usize,
+    layers: usize,
+    slots: usize,
+    width: usize,
     /// `[B][K][2][S][E]`, oldest slot first.
-    pub(super) cache: Vec<f32>,
+    cache: Vec<f32>,
     /// `[B][S]`: 1 where a slot holds a step of the drone's episode.
-    pub(super) cache_mask: Vec<f32>,
+    cache_mask: Vec<f32>,
     /// The previous call's windows and masks (empty before the first call).
-    pub(super) last_obs: Vec<f32>,
-    pub(super) last_mask: Vec<f32>,
+    last_obs: Vec<f32>,
+    last_mask: Vec<f32>,
     /// Rows the step graph has computed for a drone (for tests and benchmarks).
     pub(super) stepped: u64,
     pub(super) brake: Option<PolicyBrake>,
 }
 
 /// Output positions of the step plan.
-pub(super) struct StepOutputs {
-    pub(super) action: usize,
-    pub(super) value: Option<usize>,
-    pub(super) entries: usize,
+struct StepOutputs {
+    action: usize,
+    value: Option<usize>,
+    entries: usize,
 }
 
 impl Stepper {
@@ -163,5 +165,78 @@ fn slid_by(now: &Window, last: &Window, step: usize) -> Option<usize> {
                         || now.obs[j * step..(j + 1) * step]
                             == last.obs[(j + k) * step..(j + k + 1) * step])
             })
+    })
+}
+
+/// The step engine for the graph at `path`, its cache shaped as the card says.
+pub(super) fn load_step(
+    path: &Path,
+    st: &CardStep,
+    batch: usize,
+    [l, t, d]: [usize; 3],
+    values: bool,
+    brake: Option<PolicyBrake>,
+) -> Result<Stepper, PolicyError> {
+    let shape = &st.cache_shape;
+    let fits = shape.len() == 5
+        && shape[2] == 2
+        && shape[3] == l as i64 - 1
+        && shape[1] > 0
+        && shape[4] > 0;
+    if !fits {
+        return Err(PolicyError::Model {
+            path: path.to_path_buf(),
+            problem: format!(
+                "[step] cache_shape {shape:?} is not [-1, K, 2, {}, E]",
+                l - 1
+            ),
+        });
+    }
+    let (layers, slots, width) = (shape[1] as usize, l - 1, shape[4] as usize);
+    let keep = if values {
+        None
+    } else {
+        Some(["action", "entries"].as_slice())
+    };
+    let (plan, inputs) = plan(
+        path,
+        &[
+            ("step", vec![batch, t, d]),
+            ("cache", vec![batch, layers, 2, slots, width]),
+            ("cache_mask", vec![batch, slots]),
+        ],
+        keep,
+    )?;
+    if inputs != ["step", "cache", "cache_mask"] {
+        return Err(PolicyError::Model {
+            path: path.to_path_buf(),
+            problem: format!("inputs {inputs:?}, expected [\"step\", \"cache\", \"cache_mask\"]"),
+        });
+    }
+    let outputs = if values {
+        StepOutputs {
+            action: 0,
+            value: Some(1),
+            entries: 2,
+        }
+    } else {
+        StepOutputs {
+            action: 0,
+            value: None,
+            entries: 1,
+        }
+    };
+    Ok(Stepper {
+        plan,
+        outputs,
+        layers,
+        slots,
+        width,
+        cache: vec![0.0; batch * layers * 2 * slots * width],
+        cache_mask: vec![0.0; batch * slots],
+        last_obs: Vec::new(),
+        last_mask: Vec::new(),
+        stepped: 0,
+        brake,
     })
 }

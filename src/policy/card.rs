@@ -1,0 +1,111 @@
+//! The model card (`model.toml`): what the runtime reads of it.
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+use super::PolicyError;
+
+/// What the runtime needs from a model card (other keys are for people).
+#[derive(Debug, Clone, Deserialize)]
+pub struct ModelCard {
+    /// Model name.
+    pub name: String,
+    /// Algorithm (`dtppo`, `mappo`, ...).
+    pub algo: String,
+    /// Task contract version it was trained on.
+    pub task_version: u32,
+    /// Inputs and outputs.
+    pub io: CardIo,
+    /// The two halves, when the model has them.
+    pub split: Option<CardSplit>,
+    /// The step graph, when the model is causal.
+    pub step: Option<CardStep>,
+    /// The braking layer's constants, when the policy was trained through it.
+    pub brake: Option<CardBrake>,
+}
+
+/// `[brake]`: the constants of the braking layer (tools/trainer/brake.py) the policy was
+/// trained through; tests/models.rs checks them against the daemon's braking rule.
+#[derive(Debug, Clone, Deserialize)]
+pub struct CardBrake {
+    /// Keep-out distance from a surface (m).
+    pub keep: f32,
+    /// Deceleration (m/s^2).
+    pub accel: f32,
+    /// Reaction time (s).
+    pub reaction: f32,
+    /// The autopilot's velocity time constant (s).
+    pub response: f32,
+    /// Back out of the keep-out at depth / horizon (s).
+    pub horizon: f32,
+    /// Floor and ceiling of the altitude band (m).
+    pub floor: f32,
+    /// See `floor`.
+    pub ceiling: f32,
+    /// Drone keep-out, centre to centre (m), when the layer keeps drones apart.
+    pub separation: Option<f32>,
+    /// The lead the separation is judged from (s).
+    pub lead: Option<f32>,
+    /// The task's speed limits the action maps to (m/s); needed where the runtime applies
+    /// the layer.
+    pub max_speed_h: Option<f32>,
+    /// See `max_speed_h`.
+    pub max_speed_v: Option<f32>,
+}
+
+impl ModelCard {
+    /// Reads and parses `dir/model.toml` (no contract check: see [`Policy::load`]).
+    pub fn read(dir: &Path) -> Result<Self, PolicyError> {
+        let path = dir.join("model.toml");
+        let text = std::fs::read_to_string(&path).map_err(|e| PolicyError::Card {
+            path: path.clone(),
+            problem: format!("cannot read: {e}"),
+        })?;
+        toml::from_str(&text).map_err(|e| PolicyError::Card {
+            path,
+            problem: e.to_string(),
+        })
+    }
+}
+
+/// `[split]`: the model's per-step encoder and per-window heads as files of their own.
+#[derive(Debug, Clone, Deserialize)]
+pub struct CardSplit {
+    /// `step [B, 1 + n, D] -> code [B, code_width]`: the spatial code, then the heads'
+    /// terms that depend on that step alone (the card's `code_parts`).
+    pub encoder: String,
+    /// `codes [B, L, code_width], step_mask [B, L] -> action [B, 3], value [B]` (heads
+    /// exported before the ego's terms moved into the encoder also take `ego [B, D]`; those
+    /// exported while they held a braking layer with separation, `neighbours [B, n, D]`).
+    pub heads: String,
+    /// Width of one step's encoder output, which the runtime keeps per step.
+    pub code_width: usize,
+    /// `"runtime"` where the heads end before the braking layer and the runtime applies
+    /// `[brake]` to their action ([`PolicyBrake`]); absent where the heads hold the layer
+    /// (or the policy has none).
+    pub brake: Option<String>,
+}
+
+/// `[step]`: the causal model's step graph (tools/trainer/halves.py `Step`).
+#[derive(Debug, Clone, Deserialize)]
+pub struct CardStep {
+    /// `step [B, 1 + n, D], cache [B, K, 2, L - 1, E], cache_mask [B, L - 1] -> action
+    /// [B, 3], value [B], entries [B, K, 2, E]`.
+    pub graph: String,
+    /// `[-1, K, 2, L - 1, E]`.
+    pub cache_shape: Vec<i64>,
+    /// As [`CardSplit::brake`].
+    pub brake: Option<String>,
+}
+
+/// The model's interface as the card states it.
+#[derive(Debug, Clone, Deserialize)]
+pub struct CardIo {
+    /// Input names: `obs`, `step_mask`.
+    pub inputs: Vec<String>,
+    /// `[-1, L, 1 + n, D]`.
+    pub obs_shape: Vec<i64>,
+    /// Output names: `action`, `value`.
+    pub outputs: Vec<String>,
+}
