@@ -50,6 +50,10 @@ pub struct DroneSummary {
     pub commands: CommandStats,
     /// The companion-loss failsafe parameters set on it and verified (`NAME = value`).
     pub failsafe: Vec<String>,
+    /// The failsafe's timeouts read back (`NAME = value`, or `NAME: no answer`).
+    pub failsafe_read: Vec<String>,
+    /// After how long it acts when the daemon goes silent (s), as it said.
+    pub failsafe_reaction_s: Option<f32>,
     /// The link's counters.
     pub link: LinkStats,
 }

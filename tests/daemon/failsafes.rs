@@ -188,6 +188,25 @@ fn an_ardupilot_vehicle_asked_to_hold_on_companion_loss_is_refused() {
 }
 
 #[test]
+fn a_vehicle_that_would_wait_too_long_after_companion_loss_is_refused() {
+    let s = spec("slow-loss", Flavour::Px4, SceneKind::Empty, 0.0, 1, 8);
+    let ap = AutopilotConfig {
+        offboard_loss_timeout: 30.0,
+        ..AutopilotConfig::default()
+    };
+    let f = fly(&s, ap, |f| f.daemon.start_timeout_s = 10.0);
+    let summary = f.daemon.join().unwrap().unwrap();
+    let d = &summary.drones[0];
+    assert_eq!(d.final_phase, "aborted", "{d:?}");
+    let why = d.reason.as_deref().unwrap_or("");
+    assert!(
+        why.contains("COM_OF_LOSS_T = 30") && why.contains("max_reaction_s = 10"),
+        "{d:?}"
+    );
+    assert!(!f.rig.sitl.report()[0].armed);
+}
+
+#[test]
 fn ctrl_c_and_sigterm_hold_then_land_and_exit() {
     for (k, signal) in ["-INT", "-TERM"].into_iter().enumerate() {
         let s = spec(

@@ -296,12 +296,20 @@ fn fly_example(name: &str, flavour: Flavour) -> (RunSummary, SitlHandle) {
 fn check_example(name: &str, flavour: Flavour) {
     let (summary, sitl) = fly_example(name, flavour);
     check_clean_flight(&summary, &sitl);
+    // The failsafe's timeout as the vehicle reports it: the SITL's defaults, PX4's
+    // COM_OF_LOSS_T 1 s and ArduPilot's FS_GCS_TIMEOUT 5 s.
+    let (param, after) = match flavour {
+        Flavour::Px4 => ("COM_OF_LOSS_T = 1", 1.0),
+        Flavour::ArduPilot => ("FS_GCS_TIMEOUT = 5", 5.0),
+    };
     for d in &summary.drones {
         assert_eq!(
             d.contacts_obstacle, 0,
             "{}: a wall in an empty field",
             d.name
         );
+        assert_eq!(d.failsafe_reaction_s, Some(after), "{d:?}");
+        assert_eq!(d.failsafe_read.first().map(String::as_str), Some(param));
     }
 }
 

@@ -4,7 +4,7 @@
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::geometry::Arena;
 
-use super::file::{DaemonSection, SafetyConfig, SigningSection};
+use super::file::{DaemonSection, FailsafeSection, SafetyConfig, SigningSection};
 use crate::daemon::safety::Fence;
 
 /// `(key, problem)` pairs, in file order.
@@ -12,8 +12,9 @@ pub type Problems = Vec<(String, String)>;
 
 /// Every duration: finite, positive (a hold may be 0) and at most what makes sense, so
 /// nothing downstream turns an absurd one into a panic or a failsafe that never fires.
-pub fn durations(d: &DaemonSection, s: &SafetyConfig, p: &mut Problems) {
+pub fn durations(d: &DaemonSection, s: &SafetyConfig, f: &FailsafeSection, p: &mut Problems) {
     for (key, v, min_inclusive, max) in [
+        ("failsafe.max_reaction_s", f.max_reaction_s, false, 120.0),
         ("daemon.arrival_hold_s", d.arrival_hold_s, true, 3600.0),
         ("daemon.start_timeout_s", d.start_timeout_s, false, 3600.0),
         (

@@ -217,7 +217,7 @@ pub enum CompanionLoss {
 }
 
 /// `[failsafe]`: the companion-loss behaviour the daemon sets on every vehicle at start.
-#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct FailsafeSection {
     /// What a vehicle does when the daemon goes silent.
@@ -225,6 +225,20 @@ pub struct FailsafeSection {
     /// Fly a vehicle whose failsafe cannot be set as asked (left as it is, which may hover
     /// forever or drift); refused otherwise, naming the parameter.
     pub accept_unsafe_failsafe: bool,
+    /// The longest a vehicle may wait after the daemon goes silent before it acts (s): a
+    /// vehicle whose loss timeout (PX4 COM_OF_LOSS_T, ArduPilot FS_GCS_TIMEOUT) is longer
+    /// is refused.
+    pub max_reaction_s: f32,
+}
+
+impl Default for FailsafeSection {
+    fn default() -> Self {
+        Self {
+            on_companion_loss: CompanionLoss::default(),
+            accept_unsafe_failsafe: false,
+            max_reaction_s: 10.0,
+        }
+    }
 }
 
 /// `[signing]`, or a vehicle's `signing`: MAVLink 2 signing of everything sent on the

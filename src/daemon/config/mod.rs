@@ -147,7 +147,7 @@ impl Config {
             ));
         }
         let s = &file.safety;
-        checks::durations(d, s, &mut p);
+        checks::durations(d, s, &file.failsafe, &mut p);
         checks::safety(s, &mut p);
         checks::ids(
             d,
@@ -350,6 +350,7 @@ impl Config {
                         on_loss: file.failsafe.on_companion_loss,
                         accept_unsafe: file.failsafe.accept_unsafe_failsafe,
                         our_sysid: d.sysid,
+                        max_reaction_s: file.failsafe.max_reaction_s,
                     }),
                 });
             }

@@ -144,6 +144,11 @@ impl Swarm {
                     .failsafe
                     .as_ref()
                     .map_or_else(Vec::new, |f| f.verified.clone()),
+                failsafe_read: v
+                    .failsafe
+                    .as_ref()
+                    .map_or_else(Vec::new, |f| f.read.clone()),
+                failsafe_reaction_s: v.failsafe.as_ref().and_then(|f| f.reaction_s),
                 link: l.stats.lock().map(|s| *s).unwrap_or_default(),
             })
             .collect();

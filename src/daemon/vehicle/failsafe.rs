@@ -3,8 +3,13 @@
 //! GCS failsafe (FS_GCS_ENABLE) listening to our heartbeat (SYSID_MYGCS). What a vehicle
 //! would otherwise do when the daemon dies: PX4 without RC degrades to a drifting descent
 //! (its default Position action needs RC), ArduPilot hovers in GUIDED indefinitely.
+//! Then the timeout after which the vehicle acts is read back (PX4 COM_OF_LOSS_T, ArduPilot
+//! FS_GCS_TIMEOUT, with GUID_TIMEOUT, after which GUIDED stops) and reported; one longer
+//! than `[failsafe] max_reaction_s` is refused.
 
-use mavlink::dialects::common::{MavMessage, MavParamType, PARAM_SET_DATA, PARAM_VALUE_DATA};
+use mavlink::dialects::common::{
+    MavMessage, MavParamType, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA, PARAM_VALUE_DATA,
+};
 use swarmpilot_sitl::autopilot::Flavour;
 use tokio::time::{Duration, Instant};
 
@@ -16,7 +21,7 @@ const RETRY_AFTER: Duration = Duration::from_millis(700);
 const TRIES: u8 = 3;
 
 /// What the daemon is to set on a vehicle: the action and our sysid.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FailsafePlan {
     /// What the vehicle does when the daemon stops.
     pub on_loss: CompanionLoss,
@@ -24,6 +29,17 @@ pub struct FailsafePlan {
     pub accept_unsafe: bool,
     /// The daemon's sysid, whose heartbeat ArduPilot's GCS failsafe is to watch.
     pub our_sysid: u8,
+    /// The longest a vehicle may wait after the daemon goes silent before it acts (s).
+    pub max_reaction_s: f32,
+}
+
+/// The parameters read back after the set, the first being the timeout after which the
+/// vehicle acts on a silent companion.
+pub fn reads(flavour: Flavour) -> Vec<&'static str> {
+    match flavour {
+        Flavour::Px4 => vec!["COM_OF_LOSS_T"],
+        Flavour::ArduPilot => vec!["FS_GCS_TIMEOUT", "GUID_TIMEOUT"],
+    }
 }
 
 /// The parameters (integer values) that make `flavour` do `plan.on_loss`, or why none do.
@@ -56,11 +72,25 @@ pub struct Setter {
     outcome: Option<Result<(), String>>,
     /// `NAME = value` of every parameter set and verified.
     pub verified: Vec<String>,
+    /// The parameters to read back, and what each read gave (`None`: no answer).
+    reads: Vec<&'static str>,
+    /// `NAME = value` of every parameter read back, or `NAME: no answer`.
+    pub read: Vec<String>,
+    /// After how long the vehicle acts on a silent companion (s), where it said.
+    pub reaction_s: Option<f32>,
+    max_reaction_s: f32,
 }
 
 impl Setter {
-    /// Will set `todo` on system `target` (component 1).
-    pub fn new(target: u8, flavour: Flavour, todo: Vec<(&'static str, i32)>) -> Self {
+    /// Will set `todo` on system `target` (component 1), then read `reads` back, refusing a
+    /// first one (the reaction timeout) above `max_reaction_s`.
+    pub fn new(
+        target: u8,
+        flavour: Flavour,
+        todo: Vec<(&'static str, i32)>,
+        reads: Vec<&'static str>,
+        max_reaction_s: f32,
+    ) -> Self {
         Self {
             target,
             flavour,
@@ -69,38 +99,70 @@ impl Setter {
             sent: None,
             outcome: None,
             verified: Vec::new(),
+            reads,
+            read: Vec::new(),
+            reaction_s: None,
+            max_reaction_s,
         }
+    }
+
+    /// The parameter being set or read: its name, and the value to set (`None`: a read).
+    fn current(&self) -> Option<(&'static str, Option<i32>)> {
+        match self.todo.get(self.next) {
+            Some(&(name, v)) => Some((name, Some(v))),
+            None => self
+                .reads
+                .get(self.next - self.todo.len())
+                .map(|&n| (n, None)),
+        }
+    }
+
+    /// Moves on to the next parameter.
+    fn advance(&mut self) {
+        self.next += 1;
+        self.sent = None;
     }
 
     /// Sends or resends what is due; the outcome once every parameter is verified (or one
     /// cannot be).
     pub fn poll(&mut self, now: Instant, out: &mut Vec<MavMessage>) -> Option<Result<(), String>> {
-        if self.outcome.is_none() && self.next >= self.todo.len() {
-            self.outcome = Some(Ok(()));
-        }
-        if self.outcome.is_some() {
+        loop {
+            if self.outcome.is_some() {
+                return self.outcome.clone();
+            }
+            let Some((name, value)) = self.current() else {
+                self.outcome = Some(Ok(()));
+                continue;
+            };
+            match (self.sent, value) {
+                (Some((at, _)), _) if now.saturating_duration_since(at) < RETRY_AFTER => {}
+                (Some((_, tries)), Some(_)) if tries >= TRIES => {
+                    self.outcome = Some(Err(format!(
+                        "{name}: no PARAM_VALUE after {TRIES} PARAM_SETs"
+                    )));
+                }
+                // An autopilot that lacks a parameter does not answer: reported, not refused.
+                (Some((_, tries)), None) if tries >= TRIES => {
+                    self.read.push(format!("{name}: no answer"));
+                    self.advance();
+                    continue;
+                }
+                (sent, value) => {
+                    out.push(match value {
+                        Some(v) => self.set(name, v),
+                        None => self.request(name),
+                    });
+                    self.sent = Some((now, sent.map_or(1, |(_, t)| t + 1)));
+                }
+            }
             return self.outcome.clone();
         }
-        let (name, value) = self.todo[self.next];
-        match self.sent {
-            Some((at, tries))
-                if now.saturating_duration_since(at) < RETRY_AFTER || tries > TRIES => {}
-            Some((_, tries)) if tries == TRIES => {
-                self.outcome = Some(Err(format!(
-                    "{name}: no PARAM_VALUE after {TRIES} PARAM_SETs"
-                )));
-            }
-            sent => {
-                out.push(self.set(name, value));
-                self.sent = Some((now, sent.map_or(1, |(_, t)| t + 1)));
-            }
-        }
-        self.outcome.clone()
     }
 
-    /// Takes a PARAM_VALUE: the parameter being set, verified or refused.
+    /// Takes a PARAM_VALUE: the parameter being set, verified or refused; the one being
+    /// read, recorded (the reaction timeout checked).
     pub fn on_value(&mut self, p: &PARAM_VALUE_DATA) {
-        let Some(&(name, want)) = self.todo.get(self.next) else {
+        let Some((name, want)) = self.current() else {
             return;
         };
         if self.outcome.is_some()
@@ -108,17 +170,45 @@ impl Setter {
         {
             return;
         }
+        let Some(want) = want else {
+            self.on_read(name, p.param_value);
+            return;
+        };
         let got = self.decode(p);
         if got == Some(want) {
             self.verified.push(format!("{name} = {want}"));
-            self.next += 1;
-            self.sent = None;
+            self.advance();
         } else {
             self.outcome = Some(Err(format!(
                 "{name}: set to {want}, the vehicle answers {}",
                 got.map_or(format!("{}", p.param_value), |g| g.to_string())
             )));
         }
+    }
+
+    /// Records a read value; the first read is the reaction timeout.
+    fn on_read(&mut self, name: &str, v: f32) {
+        self.read.push(format!("{name} = {v}"));
+        if self.next == self.todo.len() {
+            self.reaction_s = Some(v);
+            if !(v.is_finite() && v <= self.max_reaction_s) {
+                self.outcome = Some(Err(format!(
+                    "{name} = {v} s: the vehicle would wait that long after the daemon stops before it acts, more than failsafe.max_reaction_s = {} s",
+                    self.max_reaction_s
+                )));
+                return;
+            }
+        }
+        self.advance();
+    }
+
+    fn request(&self, name: &str) -> MavMessage {
+        MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: self.target,
+            target_component: 1,
+            param_id: name.into(),
+        })
     }
 
     fn set(&self, name: &str, value: i32) -> MavMessage {
@@ -171,11 +261,14 @@ mod tests {
             on_loss: CompanionLoss::Land,
             accept_unsafe: false,
             our_sysid: 245,
+            max_reaction_s: 10.0,
         };
         let mut s = Setter::new(
             2,
             Flavour::ArduPilot,
             params(Flavour::ArduPilot, &plan).unwrap(),
+            Vec::new(),
+            10.0,
         );
         let mut out = Vec::new();
         assert_eq!(s.poll(Instant::now(), &mut out), None);
@@ -200,9 +293,10 @@ mod tests {
             on_loss: CompanionLoss::Land,
             accept_unsafe: false,
             our_sysid: 245,
+            max_reaction_s: 10.0,
         };
         let todo = params(Flavour::Px4, &plan).unwrap();
-        let mut s = Setter::new(1, Flavour::Px4, todo.clone());
+        let mut s = Setter::new(1, Flavour::Px4, todo.clone(), Vec::new(), 10.0);
         let mut out = Vec::new();
         s.poll(Instant::now(), &mut out);
         let MavMessage::PARAM_SET(p) = &out[0] else {
@@ -219,7 +313,7 @@ mod tests {
             e.contains("COM_OBL_RC_ACT") && e.contains("answers 0"),
             "{e}"
         );
-        let mut silent = Setter::new(1, Flavour::Px4, todo);
+        let mut silent = Setter::new(1, Flavour::Px4, todo, Vec::new(), 10.0);
         for _ in 0..4 {
             silent.poll(Instant::now(), &mut out);
             tokio::time::advance(RETRY_AFTER).await;
@@ -234,6 +328,52 @@ mod tests {
             params(Flavour::ArduPilot, &hold)
                 .unwrap_err()
                 .contains("FS_GCS_ENABLE")
+        );
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn the_reaction_timeout_is_read_back_and_a_long_one_refused() {
+        let plan = FailsafePlan {
+            on_loss: CompanionLoss::Land,
+            accept_unsafe: false,
+            our_sysid: 245,
+            max_reaction_s: 10.0,
+        };
+        let (int, real) = (
+            MavParamType::MAV_PARAM_TYPE_INT32,
+            MavParamType::MAV_PARAM_TYPE_REAL32,
+        );
+        let setter = |fl| Setter::new(1, fl, params(fl, &plan).unwrap(), reads(fl), 10.0);
+        let mut out = Vec::new();
+        let mut ok = setter(Flavour::ArduPilot);
+        ok.poll(Instant::now(), &mut out);
+        ok.on_value(&value("SYSID_MYGCS", 245.0, int));
+        ok.poll(Instant::now(), &mut out);
+        ok.on_value(&value("FS_GCS_ENABLE", 5.0, int));
+        assert_eq!(ok.poll(Instant::now(), &mut out), None, "reading");
+        assert!(
+            matches!(out.last(), Some(MavMessage::PARAM_REQUEST_READ(r)) if r.param_id.to_str().unwrap().starts_with("FS_GCS_TIMEOUT") && r.param_index == -1)
+        );
+        ok.on_value(&value("FS_GCS_TIMEOUT", 5.0, real));
+        assert_eq!(ok.poll(Instant::now(), &mut out), None);
+        // GUID_TIMEOUT unanswered (an older autopilot): reported, not refused.
+        for _ in 0..TRIES {
+            tokio::time::advance(RETRY_AFTER).await;
+            ok.poll(Instant::now(), &mut out);
+        }
+        assert_eq!(ok.poll(Instant::now(), &mut out), Some(Ok(())));
+        assert_eq!(ok.read, ["FS_GCS_TIMEOUT = 5", "GUID_TIMEOUT: no answer"]);
+        assert_eq!(ok.reaction_s, Some(5.0));
+
+        let mut slow = setter(Flavour::Px4);
+        slow.poll(Instant::now(), &mut out);
+        slow.on_value(&value("COM_OBL_RC_ACT", f32::from_bits(4), int));
+        slow.poll(Instant::now(), &mut out);
+        slow.on_value(&value("COM_OF_LOSS_T", 30.0, real));
+        let e = slow.poll(Instant::now(), &mut out).unwrap().unwrap_err();
+        assert!(
+            e.contains("COM_OF_LOSS_T = 30") && e.contains("max_reaction_s"),
+            "{e}"
         );
     }
 }

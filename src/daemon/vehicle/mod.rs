@@ -121,7 +121,17 @@ impl Vehicle {
             return;
         };
         match failsafe::params(flavour, &plan) {
-            Ok(todo) => self.failsafe = Some(failsafe::Setter::new(self.cfg.sysid, flavour, todo)),
+            Ok(todo) => {
+                let reads = failsafe::reads(flavour);
+                let setter = failsafe::Setter::new(
+                    self.cfg.sysid,
+                    flavour,
+                    todo,
+                    reads,
+                    plan.max_reaction_s,
+                );
+                self.failsafe = Some(setter);
+            }
             Err(why) => self.failsafe_problem = Some(why),
         }
     }
@@ -141,7 +151,15 @@ impl Vehicle {
                 Some(Ok(()))
             }
             Err(why) => Some(Err(format!("companion-loss failsafe: {why}"))),
-            Ok(()) => Some(Ok(())),
+            Ok(()) => {
+                if let Some(f) = &self.failsafe {
+                    let after = f
+                        .reaction_s
+                        .map_or("an unknown time".into(), |t| format!("{t} s"));
+                    tracing::info!(vehicle = %self.cfg.name, "companion-loss failsafe set ({}), acting {after} after the daemon goes silent (read: {})", f.verified.join(", "), f.read.join(", "));
+                }
+                Some(Ok(()))
+            }
         }
     }
 
