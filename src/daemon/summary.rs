@@ -6,6 +6,42 @@ use swarmpilot_sitl::autopilot::wire::LinkStats;
 use super::safety::Interventions;
 use super::vehicle::command::CommandStats;
 
+/// The share of a drone's policy setpoints the safety layer changed, in all and by rule
+/// (a setpoint may be changed by several): where it is high, the shield did the flying.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct ShieldRates {
+    /// Changed by any rule.
+    pub changed: f32,
+    /// Cut by a speed limit.
+    pub speed_clamp: f32,
+    /// Bent by the geofence or its altitude band.
+    pub geofence: f32,
+    /// Bent away from another drone.
+    pub separation: f32,
+    /// Bent away from an obstacle.
+    pub obstacle: f32,
+}
+
+impl ShieldRates {
+    /// Rates of `count` (the policy setpoints' interventions) and `changed` over `sent`.
+    pub fn of(count: &Interventions, changed: u32, sent: u32) -> Self {
+        let r = |n: u32| {
+            if sent == 0 {
+                0.0
+            } else {
+                n as f32 / sent as f32
+            }
+        };
+        Self {
+            changed: r(changed),
+            speed_clamp: r(count.speed_clamp),
+            geofence: r(count.geofence),
+            separation: r(count.separation),
+            obstacle: r(count.obstacle),
+        }
+    }
+}
+
 /// One drone's run.
 #[derive(Clone, Debug, Serialize)]
 pub struct DroneSummary {
@@ -44,6 +80,8 @@ pub struct DroneSummary {
     pub interventions: Interventions,
     /// Velocity setpoints sent under the policy.
     pub policy_setpoints: u32,
+    /// How often the safety layer changed them.
+    pub shield: ShieldRates,
     /// Link recoveries.
     pub recoveries: u32,
     /// Commands.
@@ -134,7 +172,7 @@ impl RunSummary {
             self.inference.p50_ms
         );
         s += &format!(
-            "{:<8} {:>5} {:<12} {:>5} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>6}\n",
+            "{:<8} {:>5} {:<12} {:>5} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6}\n",
             "drone",
             "sysid",
             "ended",
@@ -145,6 +183,7 @@ impl RunSummary {
             "min sep",
             "min clr",
             "interv",
+            "shield%",
             "bad rx"
         );
         let opt = |v: Option<f32>| v.map_or("-".to_string(), |x| format!("{x:.1}"));
@@ -155,7 +194,7 @@ impl RunSummary {
                 + d.link.unknown_id
                 + d.link.bad_flags;
             s += &format!(
-                "{:<8} {:>5} {:<12} {:>5} {:>8} {:>8.1} {:>8} {:>8} {:>8} {:>8} {:>6}\n",
+                "{:<8} {:>5} {:<12} {:>5} {:>8} {:>8.1} {:>8} {:>8} {:>8} {:>8} {:>7.0} {:>6}\n",
                 d.name,
                 d.sysid,
                 d.final_phase,
@@ -166,11 +205,24 @@ impl RunSummary {
                 opt(d.min_separation_m),
                 opt(d.min_clearance_m),
                 d.interventions.total(),
+                d.shield.changed * 100.0,
                 bad
             );
             if let Some(r) = &d.reason {
                 s += &format!("         {}: {r}\n", d.name);
             }
+        }
+        let shielded: Vec<&str> = self
+            .drones
+            .iter()
+            .filter(|d| d.shield.changed > 0.5)
+            .map(|d| d.name.as_str())
+            .collect();
+        if !shielded.is_empty() {
+            s += &format!(
+                "the safety layer changed over half the policy's setpoints of {}: it, not the policy, did the flying\n",
+                shielded.join(", ")
+            );
         }
         s += &format!(
             "{} of {} drones reached their goal\n",
@@ -193,5 +245,17 @@ mod tests {
             (l.p50_ms - 50.0).abs() <= 1.0 && (l.p99_ms - 99.0).abs() <= 1.0 && l.max_ms == 100.0
         );
         assert_eq!(Latency::of(&[]).p99_ms, 0.0);
+    }
+
+    #[test]
+    fn shield_rates_are_shares_of_the_policy_setpoints() {
+        let count = Interventions {
+            speed_clamp: 30,
+            geofence: 10,
+            ..Interventions::default()
+        };
+        let r = ShieldRates::of(&count, 35, 40);
+        assert_eq!((r.changed, r.speed_clamp, r.geofence), (0.875, 0.75, 0.25));
+        assert_eq!(ShieldRates::of(&count, 0, 0).changed, 0.0, "nothing sent");
     }
 }

@@ -309,6 +309,11 @@ fn check_example(name: &str, flavour: Flavour) {
             d.name
         );
         assert_eq!(d.failsafe_reaction_s, Some(after), "{d:?}");
+        // The shares the summary reports of the safety layer's work: the examples cap the
+        // speed below the task's, so it cuts most of the policy's setpoints.
+        let r = d.shield;
+        assert!(r.changed <= 1.0 && r.changed >= r.speed_clamp.max(r.geofence), "{r:?}");
+        assert!(r.speed_clamp > 0.5, "max_speed_h = 3 under the task's 5: {r:?}");
         assert_eq!(d.failsafe_read.first().map(String::as_str), Some(param));
     }
 }

@@ -106,6 +106,10 @@ struct Track {
     reward: [f32; RewardTerms::COUNT],
     interventions: Interventions,
     policy_setpoints: u32,
+    /// What the shield did to the policy's setpoints alone (not to take-off, clearing or
+    /// landing), and how many it changed.
+    policy_shield: Interventions,
+    shielded: u32,
     trail: Vec<Vec3>,
 }
 
@@ -490,7 +494,9 @@ impl Swarm {
                         &mut count,
                     );
                     self.tracks[i].interventions.add(&count);
+                    self.tracks[i].policy_shield.add(&count);
                     if count.total() > 0 {
+                        self.tracks[i].shielded += 1;
                         let t = self.t();
                         self.viz.event(
                             t,

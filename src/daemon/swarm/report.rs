@@ -6,7 +6,7 @@ use tokio::time::{Duration, Instant};
 
 use super::Swarm;
 use crate::daemon::config::OnArrival;
-use crate::daemon::summary::{DroneSummary, Latency, RunSummary};
+use crate::daemon::summary::{DroneSummary, Latency, RunSummary, ShieldRates};
 use crate::daemon::vehicle::{CLEARING_TIMEOUT, Phase};
 use crate::daemon::viz::VizDrone;
 
@@ -138,6 +138,7 @@ impl Swarm {
                 episode_return: t.reward.iter().sum(),
                 interventions: t.interventions,
                 policy_setpoints: t.policy_setpoints,
+                shield: ShieldRates::of(&t.policy_shield, t.shielded, t.policy_setpoints),
                 recoveries: v.recoveries,
                 commands: v.cmd.stats,
                 failsafe: v
