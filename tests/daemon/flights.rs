@@ -312,8 +312,14 @@ fn check_example(name: &str, flavour: Flavour) {
         // The shares the summary reports of the safety layer's work: the examples cap the
         // speed below the task's, so it cuts most of the policy's setpoints.
         let r = d.shield;
-        assert!(r.changed <= 1.0 && r.changed >= r.speed_clamp.max(r.geofence), "{r:?}");
-        assert!(r.speed_clamp > 0.5, "max_speed_h = 3 under the task's 5: {r:?}");
+        assert!(
+            r.changed <= 1.0 && r.changed >= r.speed_clamp.max(r.geofence),
+            "{r:?}"
+        );
+        assert!(
+            r.speed_clamp > 0.5,
+            "max_speed_h = 3 under the task's 5: {r:?}"
+        );
         assert_eq!(d.failsafe_read.first().map(String::as_str), Some(param));
     }
 }
@@ -326,4 +332,35 @@ fn the_px4_example_flies_as_written_with_no_wall_where_none_was_put() {
 #[test]
 fn the_ardupilot_example_flies_as_written_with_no_wall_where_none_was_put() {
     check_example("ardupilot-sitl.toml", Flavour::ArduPilot);
+}
+
+#[test]
+fn a_vehicle_standing_outside_the_geofence_is_not_flown() {
+    let s = spec("start-outside", Flavour::Px4, SceneKind::Empty, 0.0, 1, 21);
+    let r = rig(&s, AutopilotConfig::default()).unwrap();
+    let (start, goal) = (r.scene.starts[0], r.scene.goals[0]);
+    let away = (start - goal).truncate().length();
+    assert!(away > 8.0, "the scene's start is {away} m from its goal");
+    let f = fly_rig(r, |f| {
+        // A fence around the goal alone: the start stands outside it.
+        let (n, e) = (goal.x, goal.y);
+        f.safety.geofence.polygon = vec![
+            [n - 5.0, e - 5.0],
+            [n + 5.0, e - 5.0],
+            [n + 5.0, e + 5.0],
+            [n - 5.0, e + 5.0],
+        ];
+        f.safety.geofence.margin = 1.0;
+    });
+    let summary = f.daemon.join().unwrap().unwrap();
+    let d = &summary.drones[0];
+    assert_eq!(d.final_phase, "aborted", "{d:?}");
+    assert!(
+        d.reason
+            .as_deref()
+            .unwrap_or("")
+            .contains("starts outside the flight area"),
+        "{d:?}"
+    );
+    assert!(!f.rig.sitl.report()[0].armed, "never armed");
 }

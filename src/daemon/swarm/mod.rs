@@ -370,6 +370,25 @@ impl Swarm {
         }
     }
 
+    /// Refuses (aborts, on the ground) every ready vehicle that stands outside the flight
+    /// area or on its boundary: the geofence's polygon, or the arena's box.
+    fn refuse_starts_outside(&mut self, now: Instant) {
+        for &i in &self.commanded {
+            let v = &mut self.vehicles[i];
+            let Some(s) = v.tel.global.filter(|_| matches!(v.phase, Phase::Ready)) else {
+                continue;
+            };
+            let inset = self.shield.fence.inset(s.pos);
+            if inset <= 0.0 {
+                let why = format!(
+                    "starts outside the flight area (safety.geofence, or the map's arena): at {:.1} m north, {:.1} m east, {:.1} m beyond its edge",
+                    s.pos.x, s.pos.y, -inset
+                );
+                v.refuse(now, why);
+            }
+        }
+    }
+
     async fn tick(&mut self) {
         let start = Instant::now();
         self.ticks += 1;
@@ -394,6 +413,7 @@ impl Swarm {
                         v.quarantine(start, why);
                     }
                 }
+                self.refuse_starts_outside(start);
                 self.viz.event(self.t(), "swarm", "start");
             }
         }

@@ -177,6 +177,12 @@ impl Vehicle {
         self.retry_at = None;
     }
 
+    /// Aborts it on the ground, before take-off: it is not flown.
+    pub fn refuse(&mut self, now: Instant, why: String) {
+        tracing::warn!(vehicle = %self.cfg.name, "refused: {why}");
+        self.go(Phase::Aborted(why.clone()), now, why);
+    }
+
     /// Quarantines the vehicle: it is never commanded again.
     pub fn quarantine(&mut self, now: Instant, reason: String) {
         if !matches!(self.phase, Phase::Quarantined(_)) {
