@@ -24,17 +24,21 @@ def free_udp_port():
 
 @pytest.fixture
 def sitl():
-    """Starts `swarmpilot sitl` with the given drones; yields the first client port."""
+    """Starts `swarmpilot sitl` with the given drones and flavour; yields the first client
+    port (PX4: UDP, one per drone; ArduPilot: TCP servers 10 apart)."""
     procs = []
 
-    def start(drones=2, speed=1.0, extra=()):
-        # Client ports base, base+1, ...: take a free one and check its neighbours are free.
+    def start(drones=2, speed=1.0, extra=(), flavour="px4"):
+        # PX4: UDP client ports base, base+1, ...; ArduPilot: TCP servers on base, base+10,
+        # ... (as ArduPilot's SITL instances space theirs). Take a free port and check the
+        # others are free too.
+        kind, step = (socket.SOCK_STREAM, 10) if flavour == "ardupilot" else (socket.SOCK_DGRAM, 1)
         for _ in range(50):
             base = free_udp_port()
             try:
-                socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(drones)]
+                socks = [socket.socket(socket.AF_INET, kind) for _ in range(drones)]
                 for i, s in enumerate(socks):
-                    s.bind(("127.0.0.1", base + i))
+                    s.bind(("127.0.0.1", base + step * i))
                 for s in socks:
                     s.close()
                 break
@@ -42,7 +46,7 @@ def sitl():
                 for s in socks:
                     s.close()
         args = [str(BINARY), "sitl", "--scene", "empty", "--drones", str(drones), "--seed", "2",
-                "--speed", str(speed), "--base-port", str(base), "--listen-port", "0", *extra]
+                "--speed", str(speed), "--base-port", str(base), "--listen-port", "0", "--flavour", flavour, *extra]
         p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         procs.append(p)
         # The table of endpoints says it is up.
@@ -51,7 +55,7 @@ def sitl():
         while time.time() < deadline:
             line = p.stdout.readline()
             lines.append(line)
-            if line.strip().startswith(str(drones - 1)) and "udp" in line:
+            if line.strip().startswith(str(drones - 1)) and ("udp" in line or "tcp" in line):
                 return base
             if p.poll() is not None:
                 break

@@ -54,3 +54,41 @@ async def fly(port):
 def test_mavsdk_connects_arms_takes_off_flies_offboard_and_lands(sitl):
     port = sitl(drones=1, speed=2.0)
     asyncio.run(asyncio.wait_for(fly(port), 120))
+
+
+async def fly_ardupilot(port):
+    """MAVSDK's ArduPilot path: its flight modes map to ArduCopter's, take-off and offboard
+    are GUIDED's."""
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"tcpout://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=15.0)
+        assert system is not None, "MAVSDK discovered the autopilot"
+        telemetry = TelemetryAsync(system)
+        action = ActionAsync(system)
+        await first(telemetry.subscribe_health(), lambda h: h.is_armable and h.is_global_position_ok, 20)
+        await action.set_takeoff_altitude(4.0)
+        await action.arm()
+        await first(telemetry.subscribe_armed(), bool, 5)
+        await action.takeoff()
+        pos = await first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 3.7, 30)
+        assert pos.relative_altitude_m < 4.5
+        # Offboard is GUIDED's velocity targets to MAVSDK on ArduPilot.
+        offboard = OffboardAsync(system)
+        await offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
+        await offboard.start()
+        start = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
+        await asyncio.sleep(2.0)
+        now = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
+        moved = now.position.north_m - start.position.north_m
+        assert moved > 1.5, f"flew north {moved} m under offboard"
+        await offboard.stop()
+        await action.land()
+        await first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.LAND, 10)
+        await first(telemetry.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 40)
+        await first(telemetry.subscribe_armed(), lambda a: not a, 20)
+
+
+def test_mavsdk_flies_an_ardupilot_drone_arm_takeoff_offboard_land(sitl):
+    port = sitl(drones=1, speed=2.0, flavour="ardupilot")
+    asyncio.run(asyncio.wait_for(fly_ardupilot(port), 120))

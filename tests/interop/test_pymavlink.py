@@ -102,3 +102,49 @@ def test_tlog_is_readable_by_pymavlink(sitl, tmp_path):
     assert kinds.get("ATTITUDE", 0) > 50
     assert kinds.get("COMMAND_LONG", 0) == 1, "the client's command is recorded too"
     assert kinds.get("COMMAND_ACK", 0) == 1
+
+
+def test_an_ardupilot_drone_guided_arm_takeoff_velocity_and_land(sitl):
+    base = sitl(drones=2, speed=2.0, flavour="ardupilot")
+    c = mavutil.mavlink_connection(f"tcp:127.0.0.1:{base}", source_system=255, source_component=190)
+    hb = c.wait_heartbeat(timeout=10)
+    assert hb is not None and c.target_system == 1
+    assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert hb.type == mavutil.mavlink.MAV_TYPE_QUADROTOR
+    # pymavlink's own ArduCopter mode table names the modes it decodes.
+    hb = wait(c, "HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+    assert mavutil.mode_string_v10(hb) == "STABILIZE"
+    guided = c.mode_mapping()["GUIDED"]
+    assert command(c, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, guided) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+    wait(c, "HEARTBEAT", lambda m: m.get_srcSystem() == 1 and mavutil.mode_string_v10(m) == "GUIDED")
+    assert command(c, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+    c.motors_armed_wait()
+    # ArduPilot reads NAV_TAKEOFF's altitude as metres above home.
+    assert command(c, 1, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4.0) == 0
+    up = wait(c, "GLOBAL_POSITION_INT", lambda m: m.relative_alt > 3800, 15)
+    assert abs(up.relative_alt / 1000.0 - 4.0) < 0.4
+    # GUIDED follows velocity targets without a mode change; they expire after GUID_TIMEOUT.
+    start = wait(c, "LOCAL_POSITION_NED", fresh=True)
+    streaming = threading.Event()
+    streaming.set()
+
+    def stream():
+        while streaming.is_set():
+            c.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, 0, 1.5, 0, 0, 0, 0, 0, 0)
+            time.sleep(0.05)
+
+    streamer = threading.Thread(target=stream)
+    streamer.start()
+    try:
+        time.sleep(2.5)
+        now = wait(c, "LOCAL_POSITION_NED", fresh=True)
+    finally:
+        streaming.clear()
+        streamer.join()
+    moved_east = now.y - start.y
+    assert 3.0 < moved_east < 8.5, moved_east
+    assert abs(now.vy - 1.5) < 0.3
+    assert command(c, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, c.mode_mapping()["LAND"]) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+    wait(c, "HEARTBEAT", lambda m: m.get_srcSystem() == 1 and not m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 30)
+    down = wait(c, "GLOBAL_POSITION_INT", fresh=True)
+    assert abs(down.relative_alt) < 300
