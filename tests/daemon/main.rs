@@ -143,9 +143,11 @@ fn check_clean_flight(summary: &RunSummary, sitl: &SitlHandle) {
         assert!(d.reached_goal, "{} did not reach its goal: {d:?}", d.name);
         assert_eq!(d.final_phase, "landed", "{}: {d:?}", d.name);
         assert_eq!(d.contacts, 0, "{} touched something", d.name);
+        // The shield's configured separation, centre to centre, as telemetry measured it.
+        let keep = swarmpilot::daemon::config::SafetyConfig::default().min_separation;
         assert!(
-            d.min_separation_m.unwrap() > 1.0,
-            "{}: separation {:?}",
+            d.min_separation_m.unwrap() >= keep,
+            "{}: separation {:?}, configured {keep} m",
             d.name,
             d.min_separation_m
         );
