@@ -523,7 +523,13 @@ impl Vehicle {
                 if self.phase == Phase::TakingOff
                     && now.saturating_duration_since(self.since) > TAKEOFF_TIMEOUT
                 {
-                    let why = format!("take-off not done after {} s", TAKEOFF_TIMEOUT.as_secs());
+                    // Armed and perhaps off the ground: land it rather than leave it to
+                    // the offboard-loss failsafe (the command is retried until answered).
+                    self.send_land(now);
+                    let why = format!(
+                        "take-off not done after {} s: told to land",
+                        TAKEOFF_TIMEOUT.as_secs()
+                    );
                     self.go(Phase::Aborted(why.clone()), now, why);
                 }
                 if self.phase == Phase::TakingOff {

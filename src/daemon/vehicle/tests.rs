@@ -152,6 +152,15 @@ async fn configured() -> (Vehicle, Fake) {
 
 /// Drives a PX4 vehicle from connecting to flying.
 async fn to_flying(v: &mut Vehicle, f: &mut Fake) {
+    to_taking_off(v, f).await;
+    f.landed = MavLandedState::MAV_LANDED_STATE_IN_AIR;
+    f.pos.z = -4.6;
+    assert_eq!(step(v, f, true).await, Intent::Policy);
+    assert_eq!(v.phase, Phase::Flying);
+}
+
+/// Drives a PX4 vehicle from connecting to armed and taking off.
+async fn to_taking_off(v: &mut Vehicle, f: &mut Fake) {
     f.telemetry(v);
     v.tick(&ctx(false));
     assert_eq!(v.phase, Phase::ConfiguringStreams(0));
@@ -205,10 +214,67 @@ async fn to_flying(v: &mut Vehicle, f: &mut Fake) {
         matches!(i, Intent::Hold(p) if (p - (f.pos - Vec3::new(0.0, 0.0, 5.0))).length() < 0.05),
         "{i:?}"
     );
-    f.landed = MavLandedState::MAV_LANDED_STATE_IN_AIR;
-    f.pos.z = -4.6;
-    assert_eq!(step(v, f, true).await, Intent::Policy);
-    assert_eq!(v.phase, Phase::Flying);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_take_off_that_never_climbs_is_given_up_and_landed() {
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    to_taking_off(&mut v, &mut f).await;
+    f.pos.z = -1.0;
+    let steps = (TAKEOFF_TIMEOUT.as_millis() / 100) as usize;
+    for _ in 0..steps - 2 {
+        step(&mut v, &f, true).await;
+    }
+    assert_eq!(v.phase, Phase::TakingOff, "not before the timeout");
+    for _ in 0..3 {
+        step(&mut v, &f, true).await;
+    }
+    let Phase::Aborted(why) = &v.phase else {
+        panic!("{:?}", v.phase)
+    };
+    assert!(why.contains("take-off not done after 45 s"), "{why}");
+    let (cmd, _) = sent_command(&mut v).expect("told to land");
+    assert_eq!(cmd, MavCmd::MAV_CMD_NAV_LAND);
+    // Unanswered, the land command is sent again though the vehicle is done.
+    advance(Duration::from_secs(2)).await;
+    f.telemetry(&mut v);
+    assert_eq!(v.tick(&ctx(true)), Intent::None);
+    assert_eq!(
+        sent_command(&mut v).map(|c| c.0),
+        Some(MavCmd::MAV_CMD_NAV_LAND)
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn on_arrival_hold_keeps_it_at_the_goal_and_never_lands() {
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    to_flying(&mut v, &mut f).await;
+    while f.pos.distance(v.cfg.goal) > 2.0 {
+        f.pos += (v.cfg.goal - f.pos).clamp_length_max(0.5);
+        step(&mut v, &f, true).await;
+    }
+    f.pos = v.cfg.goal;
+    let hold = Ctx {
+        on_arrival: OnArrival::Hold,
+        ..ctx(true)
+    };
+    advance(Duration::from_millis(100)).await;
+    f.telemetry(&mut v);
+    v.tick(&hold);
+    assert_eq!(v.phase, Phase::Arrived);
+    for _ in 0..300 {
+        advance(Duration::from_millis(100)).await;
+        f.telemetry(&mut v);
+        let i = v.tick(&Ctx {
+            now: Instant::now(),
+            ..hold
+        });
+        assert_eq!(i, Intent::Hold(v.cfg.goal));
+    }
+    assert_eq!(v.phase, Phase::Arrived, "30 s on, still holding");
+    assert!(sent_command(&mut v).is_none(), "no land command");
 }
 
 #[tokio::test(start_paused = true)]
@@ -572,4 +638,27 @@ async fn stale_or_lost_vehicles_are_inflated_static_obstacles() {
         v.as_neighbour(Instant::now(), &safety).unwrap().keep_out,
         safety.stale_radius
     );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_link_back_after_the_failsafe_landed_it_ends_landed_not_flown_again() {
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    to_flying(&mut v, &mut f).await;
+    for _ in 0..12 {
+        advance(Duration::from_millis(100)).await;
+        v.tick(&ctx(true));
+    }
+    assert_eq!(v.phase, Phase::LinkLost);
+    // While the link was down the failsafe landed and disarmed it.
+    f.pos.z = 0.0;
+    f.armed = false;
+    f.landed = MavLandedState::MAV_LANDED_STATE_ON_GROUND;
+    f.mode = px4::custom_mode(px4::AUTO, px4::AUTO_LAND);
+    assert_eq!(step(&mut v, &f, true).await, Intent::None);
+    assert_eq!(v.phase, Phase::Landed);
+    for _ in 0..20 {
+        assert_eq!(step(&mut v, &f, true).await, Intent::None);
+    }
+    assert!(sent_command(&mut v).is_none(), "not armed again");
 }
