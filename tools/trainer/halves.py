@@ -280,6 +280,31 @@ def largest_score(net: DTPPO, obs: np.ndarray, mask: np.ndarray) -> float:
         _seen = None
 
 
+def causal_step(layer, x: torch.Tensor, keys: torch.Tensor, values: torch.Tensor, keep: torch.Tensor) -> tuple:
+    """`CausalLayer.step` written for tract, the same numbers: one new step [B, E] against
+    the cached keys and values [B, L-1, E] (head-major) and keep [B, L, 1] (1 = a slot of
+    this episode, the new step last) -> (output [B, E], the new step's key and value [B, E]).
+    As `attend`'s one-query path: the query replicated by concatenation, the heads' sums as
+    matmuls with the head indicator, exp of the bounded scores (no per-head matmuls of one
+    row, which cost a runtime per batch entry and head)."""
+    e, h = layer.out.out_features, layer.heads
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        hd, slots = e // h, int(keys.shape[1])
+    q, k, v = layer.qkv(x).split(e, -1)
+    q = q / math.sqrt(hd)
+    keys, values = torch.cat([keys, k.unsqueeze(1)], 1), torch.cat([values, v.unsqueeze(1)], 1)  # [B, L, E]
+    heads = (torch.arange(e).unsqueeze(1) // hd == torch.arange(h).unsqueeze(0)).to(x.dtype)  # [E, H]
+    # Slot j is offset L-1-j back from the new step: the layer's bias of that offset, [L, H].
+    bias = layer.rel_bias.flip(-1).transpose(0, 1)
+    scores = (torch.cat([q.unsqueeze(1)] * (slots + 1), 1) * keys) @ heads + bias  # [B, L, H]
+    weights = torch.exp(_bounded(scores)) * keep
+    ones = torch.ones(1, slots + 1)
+    att = (ones @ ((weights @ heads.T) * values)) / ((ones @ weights) @ heads.T)  # [B, 1, E]
+    y = layer_norm(layer.norm1, x + layer.out(att[:, 0]))
+    return layer_norm(layer.norm2, y + layer.ff2(torch.relu(layer.ff1(y)))), k, v
+
+
 class Step(nn.Module):
     """A causal DTPPO's step graph (step.onnx): one new step's raw tokens [B, 1+n, D], each
     layer's cached keys and values of the L-1 steps before it, cache [B, K, 2, L-1, E]
@@ -303,12 +328,10 @@ class Step(nn.Module):
             x = last_query(net.spatial, net.embed(f), pad, 0)
         else:
             x = net.flat(f.flatten(1))
-        mask = torch.cat([cache_mask, torch.ones_like(cache_mask[:, :1])], 1)
+        keep = torch.cat([cache_mask, torch.ones_like(cache_mask[:, :1])], 1).unsqueeze(-1)  # [B, L, 1]
         entries = []
         for i, layer in enumerate(net.causal.layers):
-            heads = layer.heads
-            kv = cache[:, i].reshape(b, 2, slots, heads, e // heads).transpose(2, 3)  # [B, 2, H, L-1, hd]
-            x, (k, v) = layer.step(x, (kv[:, 0], kv[:, 1]), mask)
-            entries.append(torch.stack([k[:, :, -1].reshape(b, e), v[:, :, -1].reshape(b, e)], 1))
+            x, k, v = causal_step(layer, x, cache[:, i, 0], cache[:, i, 1], keep)
+            entries.append(torch.stack([k, v], 1))
         mean, value, _ = net.readout(x, step[:, 0])
         return mean, value * net.ret_var.sqrt() + net.ret_mean, torch.stack(entries, 1)
