@@ -43,16 +43,33 @@ fn heartbeat_identity_and_px4_mode_encoding() {
 fn stream_rates_and_set_message_interval() {
     let s = sitl(Flavour::Px4, 1, 1.0, None, |_| {});
     let g = Gcs::connect(&s.endpoints()[0], None);
+    // Rates per second of the autopilot's own clock (time_boot_ms of the timestamped
+    // streams heard meanwhile), not of the wall clock: on a loaded machine the two part.
     let count = |id: u32, secs: f64| {
         g.drain();
-        let mut n = 0;
+        let (mut n, mut first, mut last) = (0, None, 0u32);
         g.wait(secs, |_, m| {
             if mavlink::Message::message_id(m) == id {
                 n += 1;
             }
+            let t = match m {
+                MavMessage::ATTITUDE(d) => Some(d.time_boot_ms),
+                MavMessage::GLOBAL_POSITION_INT(d) => Some(d.time_boot_ms),
+                MavMessage::LOCAL_POSITION_NED(d) => Some(d.time_boot_ms),
+                _ => None,
+            };
+            if let Some(t) = t {
+                first.get_or_insert(t);
+                last = last.max(t);
+            }
             None::<()>
         });
-        n as f64 / secs
+        let span = f64::from(last.saturating_sub(first.unwrap_or(last))) / 1e3;
+        assert!(
+            span > 0.5 * secs,
+            "the autopilot's clock moved {span} s in {secs} s"
+        );
+        n as f64 / span
     };
     let att = count(30, 1.5);
     assert!(
