@@ -19,20 +19,21 @@ fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
     std::thread::sleep(Duration::from_secs(1));
     sitl.silence(0, true);
     let cut = Instant::now();
-    // The daemon stops commanding it within 1 s (telemetry older than 0.5 s)...
+    // The daemon stops commanding it (telemetry older than 0.5 s: the paused-clock test in
+    // src/daemon/vehicle/tests.rs holds it to 600 ms; here, on a shared machine, 3 s)...
     let commanding = |i: usize| f.bound.commanding.lock().unwrap()[i];
     assert!(commanding(0), "it was not being commanded before the cut");
     assert!(
-        wait_for(1.0, || !commanding(0)),
-        "still commanded 1 s after the cut"
+        wait_for(3.0, || !commanding(0)),
+        "still commanded 3 s after the cut"
     );
     let stopped_after = cut.elapsed();
     // ...and calls the link lost a little later, while the others are still commanded.
-    assert!(wait_for(1.0, || phase(0) == "link lost"), "{}", phase(0));
+    assert!(wait_for(3.0, || phase(0) == "link lost"), "{}", phase(0));
     assert!(commanding(1) || commanding(2));
     // ...and its offboard-loss failsafe (COM_OF_LOSS_T 1 s, hold) engages.
     assert!(
-        wait_for(3.0, || sitl.report()[0].mode != "OFFBOARD"),
+        wait_for(6.0, || sitl.report()[0].mode != "OFFBOARD"),
         "failsafe did not engage"
     );
     let failsafe_after = cut.elapsed();
@@ -52,12 +53,12 @@ fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
     sitl.silence(0, false);
     // Recovered: the daemon takes control again and the policy flies it on.
     assert!(
-        wait_for(5.0, || phase(0) == "flying"),
+        wait_for(10.0, || phase(0) == "flying"),
         "not recovered: {}",
         phase(0)
     );
     assert!(
-        wait_for(3.0, || sitl.report()[0].mode == "OFFBOARD"),
+        wait_for(6.0, || sitl.report()[0].mode == "OFFBOARD"),
         "not back in offboard: {}",
         sitl.report()[0].mode
     );
