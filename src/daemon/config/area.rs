@@ -24,12 +24,19 @@ pub struct FlightArea {
 }
 
 /// The flight area around `origin` (the file's frame origin) that `fence` bounds: the
-/// polygon's bounding box, or a DEFAULT_SIDE square centred on the origin; its floor and
-/// ceiling are the fence's, or the task's flight band.
-pub fn flight_area(origin: GeoOrigin, fence: &Geofence) -> Result<FlightArea, String> {
+/// polygon's bounding box, or `extent` (`[north, east]`, default DEFAULT_SIDE square)
+/// centred on the origin; its floor and ceiling are the fence's, or the task's flight band.
+pub fn flight_area(
+    origin: GeoOrigin,
+    fence: &Geofence,
+    extent: Option<[f32; 2]>,
+) -> Result<FlightArea, String> {
     let (lo, hi) = if fence.polygon.is_empty() {
-        let h = DEFAULT_SIDE / 2.0;
-        ([-h, -h], [h, h])
+        let [n, e] = extent.unwrap_or([DEFAULT_SIDE; 2]);
+        if !(n.is_finite() && e.is_finite() && n > 0.0 && e > 0.0) {
+            return Err(format!("[{n}, {e}] m: each side must be more than 0"));
+        }
+        ([-n / 2.0, -e / 2.0], [n / 2.0, e / 2.0])
     } else {
         fence.polygon.iter().fold(
             ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]),
@@ -76,7 +83,7 @@ mod tests {
             ..Geofence::default()
         };
         let o = GeoOrigin::default();
-        let a = flight_area(o, &fence).unwrap();
+        let a = flight_area(o, &fence, None).unwrap();
         assert_eq!(
             (a.arena.size_x, a.arena.size_y, a.arena.ceiling),
             (100.0, 100.0, 25.0)
@@ -87,12 +94,26 @@ mod tests {
             (home - Vec3::new(20.0, 30.0, 0.0)).length() < 0.01,
             "{home}"
         );
-        let square = flight_area(o, &Geofence::default()).unwrap();
+        let square = flight_area(o, &Geofence::default(), None).unwrap();
         assert_eq!(square.corner, Vec3::new(-100.0, -100.0, 0.0));
+        // An explicit extent, centred on the origin; the polygon, where given, wins.
+        let stated = flight_area(o, &Geofence::default(), Some([60.0, 300.0])).unwrap();
+        assert_eq!(
+            (stated.arena.size_x, stated.arena.size_y, stated.corner),
+            (60.0, 300.0, Vec3::new(-30.0, -150.0, 0.0))
+        );
+        assert_eq!(flight_area(o, &fence, Some([60.0, 300.0])).unwrap(), a);
+        assert!(
+            flight_area(o, &Geofence::default(), Some([0.0, 10.0]))
+                .unwrap_err()
+                .contains("more than 0")
+        );
         let huge = Geofence {
             polygon: vec![[0.0, 0.0], [5000.0, 0.0], [0.0, 10.0]],
             ..Geofence::default()
         };
-        assert!(flight_area(o, &huge).unwrap_err().contains("at most"));
+        assert!(flight_area(o, &huge, None).unwrap_err().contains("at most"));
+        let wide = flight_area(o, &Geofence::default(), Some([100.0, 2500.0]));
+        assert!(wide.unwrap_err().contains("at most"));
     }
 }

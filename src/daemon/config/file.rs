@@ -60,6 +60,9 @@ pub struct DaemonSection {
     pub map: Option<PathBuf>,
     /// Origin of the shared frame `[lat, lon, alt]`; defaults to the map's.
     pub origin: Option<[f64; 3]>,
+    /// Without a map or a geofence polygon: the flight area's `[north, east]` extent (m),
+    /// centred on the origin (default 200 x 200).
+    pub area: Option<[f32; 2]>,
     /// Take-off altitude above each vehicle's home (m).
     pub takeoff_alt: f32,
     /// Control (policy) rate (Hz); must match the model's policy step.
@@ -89,6 +92,7 @@ impl Default for DaemonSection {
             policy: "models/dtppo".into(),
             map: None,
             origin: None,
+            area: None,
             takeoff_alt: 5.0,
             rate_hz: 10.0,
             position_hz: 20.0,

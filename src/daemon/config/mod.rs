@@ -240,11 +240,23 @@ impl Config {
         }
         // Without a map the world is the flight area the fence bounds, and the shared
         // frame's origin its south-west corner, so its arena [0, size] holds the fence.
+        if d.area.is_some() && (map.is_some() || !s.geofence.polygon.is_empty()) {
+            p.push((
+                "daemon.area".into(),
+                "the flight area comes from daemon.map or safety.geofence.polygon here; give one of the three".into(),
+            ));
+        }
         let area = match map {
             Some(_) => None,
-            None => area::flight_area(origin, &s.geofence)
-                .map_err(|e| p.push(("safety.geofence.polygon".into(), e)))
-                .ok(),
+            None => {
+                let key = match (&d.area, s.geofence.polygon.is_empty()) {
+                    (Some(_), true) => "daemon.area",
+                    _ => "safety.geofence.polygon",
+                };
+                area::flight_area(origin, &s.geofence, d.area)
+                    .map_err(|e| p.push((key.into(), e)))
+                    .ok()
+            }
         };
         let corner = area.as_ref().map_or(Vec3::ZERO, |a| a.corner);
         let arena = match (&map, &area) {

@@ -339,3 +339,29 @@ fn signing_keys_come_from_hex_a_passphrase_or_a_file_and_one_only() {
         assert!(e.contains(says), "{signing}: {e}");
     }
 }
+
+#[test]
+fn an_explicit_area_bounds_a_mapless_flight_and_is_refused_beside_a_polygon() {
+    // A goal 10 m out fits a 40 x 40 m area centred on the origin, not an 8 x 8 m one.
+    assert!(problems_with("area = [40.0, 40.0]", "").is_empty());
+    let p = problems_with("area = [8.0, 8.0]", "");
+    assert!(p.iter().any(|(k, _)| k == "vehicle[0].goal"), "{p:?}");
+    let p = problems_with("area = [0.0, 40.0]", "");
+    assert_eq!(p[0].0, "daemon.area", "{p:?}");
+    let fenced =
+        "[safety.geofence]\npolygon = [[-20.0, -20.0], [20.0, -20.0], [20.0, 20.0], [-20.0, 20.0]]";
+    let p = problems_with("area = [40.0, 40.0]", fenced);
+    assert_eq!(p.len(), 1, "{p:?}");
+    assert_eq!(p[0].0, "daemon.area", "{p:?}");
+    // The resolved arena is the stated extent.
+    let text = format!(
+        "[daemon]\npolicy = {:?}\narea = [60.0, 30.0]\n[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\ngoal = {{ ned = [10.0, 10.0, -5.0] }}\n",
+        policy_dir()
+    );
+    let cfg = Config::resolve(
+        FileConfig::parse(&text, Path::new("s.toml")).unwrap(),
+        Path::new("s.toml"),
+    )
+    .unwrap();
+    assert_eq!((cfg.map.arena.size_x, cfg.map.arena.size_y), (60.0, 30.0));
+}
