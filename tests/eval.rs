@@ -489,5 +489,64 @@ fn via_mavlink_flies_the_same_episode_through_the_sitl_and_the_daemon() {
     }
     let episodes = std::fs::read_to_string(dir.join("via-mavlink/episodes.csv")).unwrap();
     assert_eq!(episodes.lines().count(), 1 + 2);
+    // Drone by drone, the daemon's bookkeeping (from telemetry) against the core's (from
+    // the simulator's state) for the same episode: the same straight line and goal bonus,
+    // a penalty only with a contact, and the progress term the same up to where within the goal
+    // radius each stopped and where each took over from take-off (the daemon's flight
+    // starts at take-off altitude above a ground start). A term read from the wrong field
+    // or frame fails these.
+    let rows = |path: &Path| -> Vec<std::collections::HashMap<String, String>> {
+        let text = std::fs::read_to_string(path).unwrap();
+        let mut lines = text.lines();
+        let head: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+        lines
+            .map(|l| {
+                head.iter()
+                    .cloned()
+                    .zip(l.split(',').map(String::from))
+                    .collect()
+            })
+            .collect()
+    };
+    let (core_rows, mav_rows) = (
+        rows(&dir.join("episodes.csv")),
+        rows(&dir.join("via-mavlink/episodes.csv")),
+    );
+    let f = |r: &std::collections::HashMap<String, String>, k: &str| -> f64 {
+        r[k].parse().unwrap_or_else(|_| panic!("{k}: {}", r[k]))
+    };
+    for (c, m) in core_rows.iter().zip(&mav_rows) {
+        assert_eq!(c["drone"], m["drone"]);
+        assert_eq!(
+            (c["outcome"].as_str(), m["outcome"].as_str()),
+            ("reached", "reached")
+        );
+        assert_eq!(f(c, "goal"), f(m, "goal"), "goal bonus: {c:?} {m:?}");
+        // Contacts differ (the shield flies the MAVLink drones), but each backend pays a
+        // penalty exactly when it counts a contact; the shielded flight touches nothing.
+        for r in [c, m] {
+            let contacts = f(r, "collisions_obstacle") + f(r, "collisions_drone");
+            assert_eq!(f(r, "collision_penalty") == 0.0, contacts == 0.0, "{r:?}");
+        }
+        assert_eq!(
+            f(m, "collisions_obstacle") + f(m, "collisions_drone"),
+            0.0,
+            "{m:?}"
+        );
+        let line = f(c, "straight_line");
+        assert!(
+            (line - f(m, "straight_line")).abs() < 1.5,
+            "straight line: {c:?} {m:?}"
+        );
+        // progress = w (d_start - d_end): w per metre from the core's own row.
+        let w = f(c, "progress") / line;
+        let gap = (f(c, "progress") - f(m, "progress")).abs() / w;
+        assert!(
+            gap < 1.5,
+            "progress differs by {gap:.2} m of distance: {c:?} {m:?}"
+        );
+        let (tc, tm) = (f(c, "time") / f(c, "steps"), f(m, "time") / f(m, "steps"));
+        assert!((tc - tm).abs() < 1e-4, "time term per step: {tc} vs {tm}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
