@@ -333,6 +333,42 @@ mod tests {
     }
 
     #[tokio::test(start_paused = true)]
+    async fn a_position_beyond_10_km_or_a_velocity_over_60_m_s_is_refused() {
+        let frame = GeoFrame::new(GeoOrigin::default());
+        let o = GeoOrigin::default();
+        let gpi = |dlat: f64, vx_cm_s: i16| {
+            MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                lat: ((o.lat + dlat) * 1e7) as i32,
+                lon: (o.lon * 1e7) as i32,
+                alt: (o.alt * 1e3) as i32,
+                vx: vx_cm_s,
+                ..Default::default()
+            })
+        };
+        let mut t = Telemetry::default();
+        // 0.1 degree of latitude: 11 km north of the origin, as a first fix.
+        let far = t.update(&gpi(0.1, 0), Instant::now(), &frame).unwrap_err();
+        assert!(
+            far.0.contains("position") && far.0.contains("exceeds"),
+            "{far}"
+        );
+        assert!(t.global.is_none(), "not kept");
+        let fast = t
+            .update(&gpi(0.0, 6_100), Instant::now(), &frame)
+            .unwrap_err();
+        assert!(
+            fast.0.contains("velocity") && fast.0.contains("exceeds"),
+            "{fast}"
+        );
+        assert!(t.global.is_none(), "not kept");
+        t.update(&gpi(0.05, 5_900), Instant::now(), &frame).unwrap();
+        assert!(
+            (t.global.unwrap().pos.x - 5_559.0).abs() < 10.0,
+            "5.6 km, 59 m/s: kept"
+        );
+    }
+
+    #[tokio::test(start_paused = true)]
     async fn a_long_status_text_arrives_whole_from_its_chunks() {
         use swarmpilot_sitl::autopilot::drone::statustexts;
         let frame = GeoFrame::new(GeoOrigin::default());
