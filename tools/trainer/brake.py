@@ -3,7 +3,7 @@ rays, a fixed (not learned) last layer that a policy is trained and exported wit
 
 A Gaussian policy that steers well still flies into what its rays see 2-4 m ahead at full
 speed: contact penalties, crash mode, a time-to-contact cost and a lower discount all left
-about a quarter of drone-episodes touching something (models/dtppo/README.md). This layer
+about a quarter of drone-episodes touching something (models/dtppo-window/README.md). This layer
 makes the speed toward each echo one the airframe can still stop from, and the policy learns
 to steer on top of it (`train --brake`), so what it was trained with is what flies: the
 layer is part of model.onnx, and a split model's runtime applies its twin in Rust after the
@@ -28,7 +28,7 @@ With `separation` (`train --brake-drones`) it also applies the shield's rule for
 drones first, read from the step's neighbour tokens: judged from where both will be one
 autopilot lag (`lead` s) ahead, neither closes on the other faster than half the gap beyond
 `separation` per `horizon` (every drone runs the same layer, so each takes half). The rays
-do not see drones, and drone contacts were what the ray brake left (models/dtppo/README.md).
+do not see drones, and drone contacts were what the ray brake left (models/dtppo-window/README.md).
 """
 from __future__ import annotations
 
