@@ -32,16 +32,28 @@ struct Fixture {
     batch: usize,
 }
 
-fn fixture(dir: &Path) -> Fixture {
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("fixture.json")).unwrap()).unwrap();
-    let floats = |k: &str| {
+/// A model folder's JSON fixture `name`, and a reader of its float arrays.
+fn read_fixture(
+    dir: &Path,
+    name: &str,
+) -> (
+    serde_json::Value,
+    impl Fn(&serde_json::Value, &str) -> Vec<f32>,
+) {
+    let v = serde_json::from_str(&std::fs::read_to_string(dir.join(name)).unwrap()).unwrap();
+    let floats = |v: &serde_json::Value, k: &str| {
         v[k].as_array()
             .unwrap()
             .iter()
             .map(|x| x.as_f64().unwrap() as f32)
             .collect::<Vec<_>>()
     };
+    (v, floats)
+}
+
+fn fixture(dir: &Path) -> Fixture {
+    let (v, f) = read_fixture(dir, "fixture.json");
+    let floats = |k: &str| f(&v, k);
     Fixture {
         obs: floats("obs"),
         mask: floats("step_mask"),
@@ -331,16 +343,8 @@ struct Trajectory {
 }
 
 fn trajectory(dir: &Path) -> Trajectory {
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("step_fixture.json")).unwrap())
-            .unwrap();
-    let floats = |k: &str| {
-        v[k].as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_f64().unwrap() as f32)
-            .collect::<Vec<_>>()
-    };
+    let (v, f) = read_fixture(dir, "step_fixture.json");
+    let floats = |k: &str| f(&v, k);
     Trajectory {
         obs: floats("obs"),
         age: floats("age").iter().map(|&a| a as usize).collect(),
@@ -374,7 +378,10 @@ impl Trajectory {
 
     /// PyTorch's action for drone `i` at step `s` through the runtime's braking layer.
     fn braked(&self, brake: &PolicyBrake, i: usize, s: usize) -> [f32; 3] {
-        let (step, d) = (self.obs.len() / (self.agents * self.steps), 31);
+        let step = self.obs.len() / (self.agents * self.steps);
+        let d = swarmpilot_sitl::task::TaskConfig::default()
+            .layout()
+            .width();
         let at = (i * self.steps + s) * step;
         let a = &self.action[(i * self.steps + s) * 3..][..3];
         brake.apply([a[0], a[1], a[2]], &self.obs[at..at + step], d)

@@ -18,6 +18,21 @@ async def first(gen, cond, timeout):
     return await asyncio.wait_for(go(), timeout)
 
 
+async def fly_north(offboard, telemetry, mode):
+    """Offboard at 1 m/s north for 2 s (MAVSDK requires a setpoint before start(), as PX4
+    does), in `mode` where the autopilot names one, then offboard stopped."""
+    await offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
+    await offboard.start()
+    if mode is not None:
+        await first(telemetry.subscribe_flight_mode(), lambda m: m == mode, 5)
+    start = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
+    await asyncio.sleep(2.0)
+    now = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
+    moved = now.position.north_m - start.position.north_m
+    assert moved > 1.5, f"flew north {moved} m under offboard"
+    await offboard.stop()
+
+
 async def fly(port):
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as sdk:
@@ -36,16 +51,7 @@ async def fly(port):
         pos = await first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 3.7, 30)
         assert pos.relative_altitude_m < 4.5
         await first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 10)
-        # Offboard: MAVSDK requires a setpoint before start(), as PX4 does.
-        await offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
-        await offboard.start()
-        await first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 5)
-        start = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
-        await asyncio.sleep(2.0)
-        now = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
-        moved = now.position.north_m - start.position.north_m
-        assert moved > 1.5, f"flew north {moved} m under offboard"
-        await offboard.stop()
+        await fly_north(offboard, telemetry, FlightMode.OFFBOARD)
         await action.land()
         await first(telemetry.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 40)
         await first(telemetry.subscribe_armed(), lambda a: not a, 10)
@@ -74,15 +80,7 @@ async def fly_ardupilot(port):
         pos = await first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 3.7, 30)
         assert pos.relative_altitude_m < 4.5
         # Offboard is GUIDED's velocity targets to MAVSDK on ArduPilot.
-        offboard = OffboardAsync(system)
-        await offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
-        await offboard.start()
-        start = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
-        await asyncio.sleep(2.0)
-        now = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
-        moved = now.position.north_m - start.position.north_m
-        assert moved > 1.5, f"flew north {moved} m under offboard"
-        await offboard.stop()
+        await fly_north(OffboardAsync(system), telemetry, None)
         await action.land()
         await first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.LAND, 10)
         await first(telemetry.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 40)

@@ -1,4 +1,5 @@
 """pymavlink (PyPI) as an independent client of the built-in SITL."""
+import contextlib
 import threading
 import time
 
@@ -30,6 +31,26 @@ def command(conn, sysid, cmd, *params):
     return ack.result
 
 
+@contextlib.contextmanager
+def streaming_east(conn, speed):
+    """Velocity setpoints east at `speed` m/s to drone 1, at 20 Hz, while the block runs."""
+    on = threading.Event()
+    on.set()
+
+    def stream():
+        while on.is_set():
+            conn.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, 0, speed, 0, 0, 0, 0, 0, 0)
+            time.sleep(0.05)
+
+    streamer = threading.Thread(target=stream)
+    streamer.start()
+    try:
+        yield
+    finally:
+        on.clear()
+        streamer.join()
+
+
 def test_two_drones_arm_mode_takeoff_and_velocity(sitl):
     base = sitl(drones=2, speed=2.0)
     conns = []
@@ -54,26 +75,13 @@ def test_two_drones_arm_mode_takeoff_and_velocity(sitl):
     assert abs(up.relative_alt / 1000.0 - 4.0) < 0.4
     # Velocity setpoints east at 1.5 m/s, streamed, then OFFBOARD.
     start = wait(c, "LOCAL_POSITION_NED", fresh=True)
-    streaming = threading.Event()
-    streaming.set()
-
-    def stream():
-        while streaming.is_set():
-            c.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, 0, 1.5, 0, 0, 0, 0, 0, 0)
-            time.sleep(0.05)
-
-    streamer = threading.Thread(target=stream)
-    streamer.start()
-    try:
+    with streaming_east(c, 1.5):
         time.sleep(0.8)
         assert command(c, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
         time.sleep(2.5)
         now = wait(c, "LOCAL_POSITION_NED", fresh=True)
         hb = wait(c, "HEARTBEAT", lambda m: m.get_srcSystem() == 1)
         assert mavutil.mode_string_v10(hb) == "OFFBOARD"
-    finally:
-        streaming.clear()
-        streamer.join()
     moved_east = now.y - start.y
     # 2.5 s wall at 2x speed is 5 s of flight at up to 1.5 m/s.
     assert 4.0 < moved_east < 8.5, moved_east
@@ -125,22 +133,9 @@ def test_an_ardupilot_drone_guided_arm_takeoff_velocity_and_land(sitl):
     assert abs(up.relative_alt / 1000.0 - 4.0) < 0.4
     # GUIDED follows velocity targets without a mode change; they expire after GUID_TIMEOUT.
     start = wait(c, "LOCAL_POSITION_NED", fresh=True)
-    streaming = threading.Event()
-    streaming.set()
-
-    def stream():
-        while streaming.is_set():
-            c.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, 0, 1.5, 0, 0, 0, 0, 0, 0)
-            time.sleep(0.05)
-
-    streamer = threading.Thread(target=stream)
-    streamer.start()
-    try:
+    with streaming_east(c, 1.5):
         time.sleep(2.5)
         now = wait(c, "LOCAL_POSITION_NED", fresh=True)
-    finally:
-        streaming.clear()
-        streamer.join()
     moved_east = now.y - start.y
     assert 3.0 < moved_east < 8.5, moved_east
     assert abs(now.vy - 1.5) < 0.3
