@@ -177,10 +177,10 @@ def deployed(checkpoint: str) -> tuple[nn.Module, dict]:
         from . import offpolicy
 
         net, ck = offpolicy.load_checkpoint(checkpoint)
-        return offpolicy.deployed(net).eval(), ck
+        return offpolicy.deployed(net, brake_of(ck) or unbraked).eval(), ck
     if a["algo"] == "mappo":
         layout = sim.task_layout(a["task"] or None)
-        net = MAPPO(layout["token_width"], layout["tokens"], a["drones"])
+        net = MAPPO(layout["token_width"], layout["tokens"], a["drones"], goal=bool(a.get("goal_features")))
         net.load_state_dict(ck["net"])
         return DeployedMAPPO(net.eval(), brake_of(ck)).eval(), ck
     net, ck = load(checkpoint)
@@ -425,18 +425,20 @@ def split_lines(parts: list, brake: bool, score: float) -> list:
 
 def architecture(a: dict, layout: dict) -> list:
     """The card's [architecture] lines for the checkpoint's algorithm."""
+    goal = [f"goal_features = {str(bool(a.get('goal_features'))).lower()}"]
     if a["algo"] == "mappo":
         return ["width = 64", 'actor = "MLP over the latest step\'s tokens (shared by all drones)"',
-                'critic = "centralised: every drone\'s ego token + drone id (not exported)"']
+                'critic = "centralised: every drone\'s ego token + drone id (not exported)"', *goal]
     if a["algo"] == "maddpg":
         return [f"width = {a['width']}", f"critic_width = {a['critic_width']}",
                 'actor = "deterministic MLP over the latest step\'s tokens, parameters shared by all drones"',
-                'critic = "centralised Q over the drone\'s tokens and action and the other drones\' ego tokens and actions (not exported)"']
+                'critic = "centralised Q over the drone\'s tokens and action and the other drones\' ego tokens and actions (not exported)"',
+                *goal]
     if a["algo"] == "mardpg":
         return [f"width = {a['width']}", f"critic_width = {a['critic_width']}",
                 f"burn_in = {a['burn_in']}", f"seq_len = {a['seq_len']}",
                 'actor = "per-step encoder + GRU over the window\'s real steps (from a zero state) + MLP head, shared by all drones"',
-                'critic = "independent: per-step encoder + GRU over the own window + MLP on [state, action]"']
+                'critic = "independent: per-step encoder + GRU over the own window + MLP on [state, action]"', *goal]
     return [
         f"width = {a['width']}",
         f"heads = {a['heads']}",
@@ -444,7 +446,7 @@ def architecture(a: dict, layout: dict) -> list:
         f"spatial_transformer = {str(not a['no_spatial']).lower()}",
         f'temporal = "{temporal_kind(a["temporal"])}"',
         f"residual = {str(not a['no_residual']).lower()}",
-        f"goal_features = {str(bool(a.get('goal_features'))).lower()}",
+        *goal,
         f'embedding_note = "raw tokens are {layout["token_width"]} wide'
         + (" (+ 4 goal features: the unit direction and log length of rel_pos)" if a.get("goal_features") else "")
         + f' and are projected to width {a["width"]}, divisible by {a["heads"]} heads"',

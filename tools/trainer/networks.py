@@ -27,6 +27,13 @@ def goal_features(x: torch.Tensor) -> torch.Tensor:
     return torch.cat([rel / dist.clamp(min=1.0), (torch.log1p(dist.clamp(min=0.0)) - 2.5) / 1.5], -1)
 
 
+def read_tokens(norm: "Normaliser", x: torch.Tensor, goal: bool) -> torch.Tensor:
+    """Raw tokens [..., D] -> what a network reads of each: normalised, and with goal
+    features appended when `goal` (every method takes them alike, so a table compares
+    methods, not inputs)."""
+    return torch.cat([norm(x), goal_features(x)], -1) if goal else norm(x)
+
+
 class Normaliser(nn.Module):
     """Running mean/variance of token features, updated from valid tokens only."""
 
@@ -266,7 +273,7 @@ class DTPPO(nn.Module):
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Raw tokens [..., D] -> what the network reads of each: normalised, and with goal
         features appended where it has them."""
-        return torch.cat([self.norm(x), goal_features(x)], -1) if self.goal else self.norm(x)
+        return read_tokens(self.norm, x, self.goal)
 
     def encode_step(self, obs: torch.Tensor) -> torch.Tensor:
         """One step's tokens [B, T, D] (raw) -> spatial code [B, width]."""
@@ -337,22 +344,24 @@ class MAPPO(nn.Module):
     every drone's ego token in the environment (plus which drone is asking), value
     normalisation by running return statistics (as in the MAPPO paper)."""
 
-    def __init__(self, token_width: int, tokens: int, drones: int, width: int = 64):
+    def __init__(self, token_width: int, tokens: int, drones: int, width: int = 64, goal: bool = False):
         super().__init__()
-        self.drones = drones
+        self.drones, self.goal = drones, goal
         self.norm = Normaliser(token_width)
-        self.actor = mlp(tokens * token_width, width, 3)
+        feat = token_width + (GOAL_FEATURES if goal else 0)
+        self.actor = mlp(tokens * feat, width, 3)
         self.log_std = nn.Parameter(torch.full((3,), -0.5))
-        self.critic = mlp(drones * token_width + drones, width, 1)
+        self.critic = mlp(drones * feat + drones, width, 1)
         self.register_buffer("ret_mean", torch.zeros(()))
         self.register_buffer("ret_var", torch.ones(()))
 
     def act_mean(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.actor(self.norm(obs).flatten(1)))
+        return torch.tanh(self.actor(read_tokens(self.norm, obs, self.goal).flatten(1)))
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         """`obs` [E * N, T, D] ordered env-major -> normalised values [E * N]."""
-        ego = self.norm(obs[:, 0]).reshape(-1, self.drones * obs.shape[-1])
+        ego = read_tokens(self.norm, obs[:, 0], self.goal)
+        ego = ego.reshape(-1, self.drones * ego.shape[-1])
         ego = ego.repeat_interleave(self.drones, 0)
         ids = torch.eye(self.drones, device=obs.device).repeat(obs.shape[0] // self.drones, 1)
         return self.critic(torch.cat([ego, ids], -1)).squeeze(-1)

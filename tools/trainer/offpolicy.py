@@ -56,9 +56,11 @@ from torch import nn
 
 import swarmpilot_sitl as sim
 
-from .networks import Normaliser, mlp
+from . import brake as braking
+from .brake import unbraked
+from .networks import GOAL_FEATURES, Normaliser, mlp, read_tokens
 from .replay import Replay, sequences
-from .train import episode_stats, parse_args, step_masks
+from .train import COLLISION_TERM, episode_stats, parse_args, step_masks
 
 
 @dataclass
@@ -113,6 +115,15 @@ class Args:
     """MARDPG: trained steps per replayed sequence"""
     burn_in: int = 10
     """MARDPG: steps before them that only warm up the GRU state (no gradient)"""
+    contact_penalty: float = 0.0
+    """extra cost per new contact, on top of the contract's (as train.py's flag)"""
+    brake: bool = False
+    """fly every action through the braking layer, in training and in the exported graph
+    (as train.py's flag)"""
+    brake_drones: bool = False
+    """with --brake: the layer also applies the separation rule (as train.py's flag)"""
+    goal_features: bool = False
+    """append the goal features to every token (as train.py's flag)"""
     seed: int = 1
     """seed of the environments and the networks"""
     threads: int = 0
@@ -132,6 +143,10 @@ class Args:
         variant = f"{self.algo}-w{self.width}c{self.critic_width}"
         if self.algo == "mardpg":
             variant += f"-b{self.burn_in}s{self.seq_len}"
+        variant += "-goal" if self.goal_features else ""
+        variant += f"-cp{self.contact_penalty:g}" if self.contact_penalty else ""
+        variant += "-brake" if self.brake else ""
+        variant += "-drones" if self.brake and self.brake_drones else ""
         return f"{variant}_{scenes}_{dens}_n{self.drones}_s{self.seed}"
 
 
@@ -184,24 +199,26 @@ class MADDPG(nn.Module):
     other drones' ego tokens and actions (ordered i+1, i+2, ... mod N)] of the same
     environment; target copies of both. Normalisation statistics are shared by all four."""
 
-    def __init__(self, token_width: int, tokens: int, drones: int, width: int = 64, critic_width: int = 128):
+    def __init__(self, token_width: int, tokens: int, drones: int, width: int = 64, critic_width: int = 128,
+                 goal: bool = False):
         super().__init__()
-        self.norm = Normaliser(token_width)
-        self.actor = mlp(tokens * token_width, width, 3)
-        self.critic = mlp(tokens * token_width + 3 + (drones - 1) * (token_width + 3), critic_width, 1)
+        self.norm, self.goal = Normaliser(token_width), goal
+        feat = token_width + (GOAL_FEATURES if goal else 0)
+        self.actor = mlp(tokens * feat, width, 3)
+        self.critic = mlp(tokens * feat + 3 + (drones - 1) * (feat + 3), critic_width, 1)
         self.actor_target, self.critic_target = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
         others = (torch.arange(drones).unsqueeze(1) + torch.arange(1, drones).unsqueeze(0)) % drones
         self.register_buffer("others", others, persistent=False)
 
     def act(self, obs: torch.Tensor, target: bool = False) -> torch.Tensor:
         """Raw tokens of one step [..., 1+n, D] -> deterministic action [..., 3] in [-1, 1]."""
-        return torch.tanh((self.actor_target if target else self.actor)(self.norm(obs).flatten(-2)))
+        return torch.tanh((self.actor_target if target else self.actor)(read_tokens(self.norm, obs, self.goal).flatten(-2)))
 
     def q(self, obs: torch.Tensor, own: torch.Tensor, joint: torch.Tensor, target: bool = False) -> torch.Tensor:
         """obs [B, N, 1+n, D] raw (the N drones of one environment); own [B, N, 3]: the action
         each drone is valued at; joint [B, N, 3]: where the other drones' actions come from
         -> Q [B, N]."""
-        x = self.norm(obs)
+        x = read_tokens(self.norm, obs, self.goal)
         o = self.others
         z = torch.cat([x.flatten(2), own, x[:, :, 0][:, o].flatten(2), joint[:, o].flatten(2)], -1)
         return (self.critic_target if target else self.critic)(z).squeeze(-1)
@@ -216,16 +233,17 @@ class MARDPG(nn.Module):
     independent recurrent critic Q(own observation history, own action); target copies of
     both. Normalisation statistics are shared by all four."""
 
-    def __init__(self, token_width: int, tokens: int, width: int = 64, critic_width: int = 128):
+    def __init__(self, token_width: int, tokens: int, width: int = 64, critic_width: int = 128, goal: bool = False):
         super().__init__()
-        self.norm = Normaliser(token_width)
-        self.actor = Recurrent(tokens * token_width, width, 0, 3)
-        self.critic = Recurrent(tokens * token_width, critic_width, 3, 1)
+        self.norm, self.goal = Normaliser(token_width), goal
+        feat = token_width + (GOAL_FEATURES if goal else 0)
+        self.actor = Recurrent(tokens * feat, width, 0, 3)
+        self.critic = Recurrent(tokens * feat, critic_width, 3, 1)
         self.actor_target, self.critic_target = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
 
     def features(self, obs: torch.Tensor) -> torch.Tensor:
-        """Raw steps [..., 1+n, D] -> normalised flat steps [..., (1+n) D]."""
-        return self.norm(obs).flatten(-2)
+        """Raw steps [..., 1+n, D] -> normalised flat steps [..., (1+n) D'] (D' = D + the goal features)."""
+        return read_tokens(self.norm, obs, self.goal).flatten(-2)
 
     @staticmethod
     def policy(actor: Recurrent, h: torch.Tensor) -> torch.Tensor:
@@ -248,40 +266,43 @@ class DeployedMADDPG(nn.Module):
     The actor reads the latest step only. The value is zeros: the centralised critic needs
     every drone of the environment and their actions, which one drone's window lacks."""
 
-    def __init__(self, net: MADDPG):
+    def __init__(self, net: MADDPG, brake=unbraked):
         super().__init__()
-        self.net = net
+        self.net, self.brake = net, brake
 
     def forward(self, obs: torch.Tensor, step_mask: torch.Tensor):
-        return self.net.act(obs[:, -1]), step_mask[:, -1] * 0.0
+        return self.brake(self.net.act(obs[:, -1]), obs[:, -1]), step_mask[:, -1] * 0.0
 
 
 class DeployedMARDPG(nn.Module):
     """Export wrapper: obs [B, L, 1+n, D], step_mask [B, L] -> action [B, 3], value [B]:
     the GRU policy over the window's real steps, and the critic's Q of that action."""
 
-    def __init__(self, net: MARDPG):
+    def __init__(self, net: MARDPG, brake=unbraked):
         super().__init__()
-        self.net = net
+        self.net, self.brake = net, brake
 
     def forward(self, obs: torch.Tensor, step_mask: torch.Tensor):
         x = self.net.features(obs)
         a = self.net.policy(self.net.actor, self.net.actor.masked_state(x, step_mask))
-        return a, self.net.value(self.net.critic, self.net.critic.masked_state(x, step_mask), a)
+        # The value is of the policy's own action, the one its critic learned to judge.
+        value = self.net.value(self.net.critic, self.net.critic.masked_state(x, step_mask), a)
+        return self.brake(a, obs[:, -1]), value
 
 
 def build(args: dict, layout: dict):
     """The network of a run's arguments (a dict, as checkpoints store them)."""
     d, tok = layout["token_width"], layout["tokens"]
     if args["algo"] == "maddpg":
-        return MADDPG(d, tok, args["drones"], args["width"], args["critic_width"])
+        return MADDPG(d, tok, args["drones"], args["width"], args["critic_width"], bool(args.get("goal_features")))
     if args["algo"] == "mardpg":
-        return MARDPG(d, tok, args["width"], args["critic_width"])
+        return MARDPG(d, tok, args["width"], args["critic_width"], bool(args.get("goal_features")))
     raise SystemExit(f"--algo: unknown algorithm {args['algo']!r} (maddpg or mardpg)")
 
 
-def deployed(net) -> nn.Module:
-    return DeployedMADDPG(net) if isinstance(net, MADDPG) else DeployedMARDPG(net)
+def deployed(net, brake=unbraked) -> nn.Module:
+    """The export wrapper of `net`, ending in `brake` (the layer it was trained through)."""
+    return DeployedMADDPG(net, brake) if isinstance(net, MADDPG) else DeployedMARDPG(net, brake)
 
 
 @torch.no_grad()
@@ -373,6 +394,11 @@ def main(argv=None) -> dict:
     layout = env.layout()
     assert layout["task_version"] == sim.TASK_VERSION, "bindings and contract disagree"
     M, N, A, (TOK, D), L = args.num_envs, args.drones, env.num_agents, env.obs_shape, layout["history"]
+    if args.brake_drones and not args.brake:
+        raise SystemExit("--brake-drones: only with --brake")
+    # The environment flies the braked action; the replay stores the policy's own (the layer
+    # is a fixed function of it and the observation, part of the environment to the critic).
+    brake = braking.of_args(layout, dataclasses.asdict(args)) or unbraked
 
     # --- networks, optimisers ---------------------------------------------------------
     net = build(dataclasses.asdict(args), layout)
@@ -436,7 +462,9 @@ def main(argv=None) -> dict:
                     else:
                         a = net.act_window(hist, step_masks(age.unsqueeze(0), L)[0])
                     a = (a + torch.randn_like(a) * args.exploration_noise).clamp(-1, 1)
-                o, rew, _, term, _, active, done = env.step(a.numpy().astype(np.float32))
+                o, rew, terms, term, _, active, done = env.step(brake(a, obs).clamp(-1, 1).numpy().astype(np.float32))
+                if args.contact_penalty:
+                    rew = rew + args.contact_penalty * terms[:, COLLISION_TERM]
                 rb.record(a.view(M, N, 3), torch.from_numpy(rew.copy()).view(M, N),
                           torch.from_numpy(term.copy()).view(M, N), torch.from_numpy(active.copy()).view(M, N))
                 done_t = torch.from_numpy(done.copy())

@@ -124,8 +124,8 @@ class Args:
     no_residual: bool = False
     """ablation: no residual link of the raw ego token into the heads"""
     goal_features: bool = False
-    """DTPPO: append to each normalised token the direction and log-length of its rel_pos
-    (networks.goal_features), so the last metres to the goal stay legible; resuming a
+    """append to each normalised token the direction and log-length of its rel_pos
+    (networks.goal_features), so the last metres to the goal stay legible; resuming a DTPPO
     checkpoint without them widens it with zero weights (same outputs at the start)"""
     seed: int = 1
     """seed of the environments and the networks"""
@@ -153,7 +153,8 @@ class Args:
             variant += "" if not self.no_spatial else "-nospatial"
             variant += "" if temporal_kind(self.temporal) == "window" else f"-{temporal_kind(self.temporal)}"
             variant += "" if not self.no_residual else "-noresidual"
-            variant += "-goal" if self.goal_features else ""
+        variant += "-goal" if self.goal_features else ""
+        if self.algo == "dtppo":
             variant += f"-w{self.width}l{self.layers}"
         variant += f"-cp{self.contact_penalty:g}" if self.contact_penalty else ""
         variant += f"-pp{self.proximity_penalty:g}" if self.proximity_penalty else ""
@@ -288,8 +289,6 @@ def main(argv=None) -> dict:
     # far as the gradient is concerned).
     if args.brake_drones and not args.brake:
         raise SystemExit("--brake-drones: only with --brake")
-    if args.goal_features and args.algo != "dtppo":
-        raise SystemExit("--goal-features: only with --algo dtppo")
     brake = braking.of_args(layout, dataclasses.asdict(args)) or braking.unbraked
 
     # --- network -----------------------------------------------------------------------
@@ -297,7 +296,7 @@ def main(argv=None) -> dict:
         net = DTPPO(D, TOK, L, args.width, args.heads, args.layers, spatial=not args.no_spatial,
                     temporal=args.temporal, residual=not args.no_residual, goal=args.goal_features)
     elif args.algo == "mappo":
-        net = MAPPO(D, TOK, args.drones)
+        net = MAPPO(D, TOK, args.drones, goal=args.goal_features)
     else:
         raise SystemExit(f"--algo: unknown algorithm {args.algo!r} (dtppo or mappo)")
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
@@ -316,6 +315,8 @@ def main(argv=None) -> dict:
         if ck["args"].get("goal_features") and not args.goal_features:
             raise SystemExit(f"--resume {args.resume}: trained with --goal-features; pass it again")
         widen = args.goal_features and not ck["args"].get("goal_features")
+        if widen and args.algo != "dtppo":
+            raise SystemExit(f"--resume {args.resume}: only a DTPPO checkpoint can be widened for --goal-features")
         state = net.widen_for_goal(ck["net"]) if widen else ck["net"]
         missing = net.load_state_dict(state, strict=False).missing_keys
         assert set(missing) <= {"ret_mean", "ret_var"}, f"checkpoint lacks {missing}"

@@ -200,3 +200,43 @@ def test_committed_fixture_models_replay_in_onnxruntime(name):
     # Trained before contract v2 (the rays' band), whose builds still run v1 models.
     check_model_folder(out, name.split("-")[1], "offpolicy", version=1)
     assert sum(p.stat().st_size for p in out.iterdir()) < 200_000
+
+
+@pytest.mark.parametrize("algo", ["maddpg", "mardpg", "mappo"])
+def test_the_baselines_take_the_table_recipe_and_export_it(tmp_path, algo):
+    """tools/reproduce gives every method DTPPO's recipe: goal features, the contact price
+    and the braking layer with the separation rule. The baselines train with it, and their
+    graphs end in the layer they trained through."""
+    import tomllib
+
+    import onnxruntime as ort
+    from tools.trainer import brake as brake_mod
+
+    recipe = ["--goal-features", "--contact-penalty", "10", "--brake", "--brake-drones"]
+    if algo == "mappo":
+        stats = train.main(["--algo", "mappo", "--scenes", "forest", "--densities", "50", "--drones", "4",
+                            "--num-envs", "2", "--rollout", "16", "--total-steps", "128", "--threads", "1",
+                            "--run-dir", str(tmp_path), "--quiet", *recipe])
+    else:
+        stats = offpolicy.main(["--algo", algo, *TINY, "--total-steps", "288", "--run-dir", str(tmp_path), *recipe])
+    assert "-goal-cp10-brake-drones_" in stats["run_dir"]
+    out = tmp_path / "model"
+    export.main([f"{stats['run_dir']}/checkpoint.pt", str(out), "--batch", "16"])
+    f = json.loads((out / "fixture.json").read_text())
+    obs = np.array(f["obs"], np.float32).reshape(f["obs_shape"])
+    mask = np.array(f["step_mask"], np.float32).reshape(f["step_mask_shape"])
+    got, _ = ort.InferenceSession(str(out / "model.onnx")).run(None, {"obs": obs, "step_mask": mask})
+    assert np.abs(got - np.array(f["action"], np.float32).reshape(got.shape)).max() < 1e-4
+
+    ck = torch.load(f"{stats['run_dir']}/checkpoint.pt", weights_only=False)
+    assert ck["args"]["goal_features"] and ck["args"]["brake"]
+    deployed, _ = export.deployed(f"{stats['run_dir']}/checkpoint.pt")
+    layer, unbraked = deployed.brake, type(deployed)(deployed.net)
+    with torch.no_grad():
+        raw, _ = unbraked(torch.from_numpy(obs), torch.from_numpy(mask))
+        braked = layer(raw, torch.from_numpy(obs[:, -1])).numpy()
+    assert np.abs(braked - got).max() < 1e-5, "the graph ends in the braking layer"
+    assert np.abs(raw.numpy() - got).max() > 1e-3, "the fixture's windows meet the brake"
+    assert layer.separation == brake_mod.SEPARATION
+    card = tomllib.loads((out / "model.toml").read_text())
+    assert card["architecture"]["goal_features"] is True and card["architecture"]["brake"] is True
