@@ -5,12 +5,13 @@
 Reads top to bottom like CleanRL's PPO: arguments, environment, network, rollout, GAE, PPO
 epochs, logging, checkpoints. Two things differ from a plain PPO, both for speed on CPUs:
 
-- Each step's spatial encoding is computed once and shared by the L = 20 temporal windows
-  that contain it: rollouts keep a ring of codes per agent, and PPO minibatches are sets of
-  whole agent trajectories, encoded once per minibatch and cut into windows by indexing.
-  With `--temporal causal` there are no windows: the temporal transformer reads each
-  agent's prefix + rollout as one sequence (banded to L per layer, episodes masked), and
-  the rollout acts one step at a time from per-layer caches of keys and values.
+- Each step's spatial encoding is computed once per step. With `--temporal causal` (the
+  default) the temporal transformer reads each agent's prefix + rollout as one sequence
+  (banded to L per layer, episodes masked), and the rollout acts one step at a time from
+  per-layer caches of keys and values. With `--temporal window` (the paper's reading) the
+  codes are shared by the L = 20 windows that contain them: rollouts keep a ring of codes
+  per agent, and PPO minibatches are sets of whole agent trajectories, encoded once per
+  minibatch and cut into windows by indexing.
 - Observation normalisation statistics are frozen within an iteration (updated after it),
   so the policy that acted and the policy being updated see the same inputs.
 """
@@ -116,11 +117,12 @@ class Args:
     """layers in each transformer (paper)"""
     no_spatial: bool = False
     """ablation: an MLP over the step's tokens instead of the spatial transformer"""
-    temporal: str = "window"
-    """how DTPPO reads the last L steps: 'window' (the paper's: the temporal transformer
-    re-reads the whole window at every step; 'transformer' in older runs), 'causal' (each
-    step attends to the L steps up to it in every layer, so a trajectory is one pass and
-    acting is one step per layer from cached keys and values), or 'gru' (ablation)"""
+    temporal: str = "causal"
+    """how DTPPO reads the last L steps: 'causal' (each step attends to the L steps up to it
+    in every layer, so a trajectory is one pass and acting is one step per layer from cached
+    keys and values; the default since it beat the window reading on held-out episodes:
+    models/dtppo/select.md), 'window' (the paper's: the temporal transformer re-reads the
+    whole window at every step; 'transformer' in older runs), or 'gru' (ablation)"""
     no_residual: bool = False
     """ablation: no residual link of the raw ego token into the heads"""
     goal_features: bool = False

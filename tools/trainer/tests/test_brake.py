@@ -174,7 +174,7 @@ def test_a_braked_policy_exports_its_brake_and_the_fixture_exercises_it(tmp_path
     stats = train.main(["--scenes", "forest", "--densities", "50", "--drones", "4", "--num-envs", "2",
                         "--rollout", "16", "--total-steps", "128", "--run-dir", str(tmp_path), "--brake",
                         *(["--brake-drones"] if drones else []),
-                        "--width", "24", "--heads", "2", "--layers", "1", "--quiet"])
+                        "--width", "24", "--heads", "2", "--layers", "1", "--temporal", "window", "--quiet"])
     assert stats["run_dir"].endswith("_s1") and ("-brake-drones_" if drones else "-brake_") in stats["run_dir"]
     out = tmp_path / "model"
     export.main([f"{stats['run_dir']}/checkpoint.pt", str(out), "--batch", "16"])

@@ -278,13 +278,13 @@ def test_a_run_cannot_resume_the_other_temporal_reading(tmp_path):
     train = pytest.importorskip("tools.trainer.train")
     common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
               "--total-steps", "32", "--checkpoint-every", "1", *TINY]
-    window = train.main([*common, "--run-dir", str(tmp_path / "w")])
+    window = train.main([*common, "--run-dir", str(tmp_path / "w"), "--temporal", "window"])
     causal = train.main([*common, "--run-dir", str(tmp_path / "c"), "--temporal", "causal"])
     with pytest.raises(SystemExit, match="trained with --temporal window"):
         train.main([*common, "--run-dir", str(tmp_path / "x"), "--temporal", "causal", "--total-steps", "64",
                     "--resume", f"{window['run_dir']}/checkpoint.pt"])
     with pytest.raises(SystemExit, match="trained with --temporal causal"):
-        train.main([*common, "--run-dir", str(tmp_path / "y"), "--total-steps", "64",
+        train.main([*common, "--run-dir", str(tmp_path / "y"), "--total-steps", "64", "--temporal", "window",
                     "--resume", f"{causal['run_dir']}/checkpoint.pt"])
     # The same reading resumes, and continues the same stage.
     again = train.main([*common, "--run-dir", str(tmp_path / "c"), "--temporal", "causal", "--total-steps", "64",

@@ -60,7 +60,7 @@ def test_a_run_resumed_with_goal_features_trains_and_exports_them(tmp_path):
     from tools.trainer import export, train
 
     tiny = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
-            "--width", "24", "--heads", "2", "--layers", "1", "--quiet", "--run-dir", str(tmp_path)]
+            "--width", "24", "--heads", "2", "--layers", "1", "--temporal", "window", "--quiet", "--run-dir", str(tmp_path)]
     first = train.main([*tiny, "--total-steps", "64"])
     second = train.main([*tiny, "--total-steps", "128", "--goal-features", "--resume", f"{first['run_dir']}/checkpoint.pt"])
     assert "dtppo-goal-" in second["run_dir"] and np.isfinite(second["losses/policy_loss"]), second

@@ -272,7 +272,7 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path, mon
     from tools.trainer import export, halves
 
     stats = train.main(["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
-                        "--total-steps", "64", "--run-dir", str(tmp_path), *TINY])
+                        "--total-steps", "64", "--run-dir", str(tmp_path), *TINY, "--temporal", "window"])
     out = tmp_path / "model"
     export.main([f"{stats['run_dir']}/checkpoint.pt", str(out)])
     f = json.loads((out / "fixture.json").read_text())
@@ -354,11 +354,13 @@ def test_exported_normaliser_computes_what_the_network_does():
     assert torch.allclose(got, want, atol=1e-5), (got - want).abs().max()
 
 
-@pytest.mark.parametrize("variant", [["--no-spatial"], ["--temporal", "gru"], ["--no-residual"]])
+@pytest.mark.parametrize("variant", [["--no-spatial", "--temporal", "window"], ["--temporal", "gru"],
+                                     ["--no-residual", "--temporal", "window"]])
 def test_every_ablation_exports_split_halves_that_tract_runs(tmp_path, variant):
-    """Each ablation's halves agree with its one graph (onnxruntime), and the Rust runtime
-    loads and runs them. No variant's heads read the ego token: the residual link's share of
-    the heads is one of the per-step terms the encoder computes."""
+    """Each ablation of the window reading (and the GRU) exports split halves that agree
+    with its one graph (onnxruntime), and the Rust runtime loads and runs them. No variant's
+    heads read the ego token: the residual link's share of the heads is one of the per-step
+    terms the encoder computes."""
     import json
     import os
     import subprocess
