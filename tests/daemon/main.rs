@@ -168,3 +168,4 @@ fn check_clean_flight(summary: &RunSummary, sitl: &SitlHandle) {
 mod failsafes;
 mod flights;
 mod hostile;
+mod parity;

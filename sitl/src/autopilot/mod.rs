@@ -17,4 +17,4 @@ pub mod wire;
 
 pub use drone::{AutopilotConfig, Drone, FailsafeAction};
 pub use flavour::{Behaviour, Flavour};
-pub use server::{Endpoint, Sitl, SitlConfig, SitlError, SitlHandle};
+pub use server::{Endpoint, Sitl, SitlConfig, SitlError, SitlHandle, TruthSample};

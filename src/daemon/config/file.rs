@@ -81,6 +81,10 @@ pub struct DaemonSection {
     pub tlog: Option<PathBuf>,
     /// Write the run summary as JSON here.
     pub summary: Option<PathBuf>,
+    /// Write every tick's observations here, as the policy read them (JSON lines: per
+    /// vehicle its phase, the autopilot clock of its position, the action the policy gave
+    /// it, and its `[1 + n][D]` tokens), to compare flight with training.
+    pub obs_log: Option<PathBuf>,
 }
 
 impl Default for DaemonSection {
@@ -102,6 +106,7 @@ impl Default for DaemonSection {
             mission_timeout_s: 300.0,
             tlog: None,
             summary: None,
+            obs_log: None,
         }
     }
 }

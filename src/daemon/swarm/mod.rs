@@ -5,6 +5,7 @@
 //! what goes out in [`setpoints`], and what is shown and summarised in [`report`].
 
 mod observe;
+mod obslog;
 mod report;
 mod setpoints;
 
@@ -138,6 +139,15 @@ pub async fn run(
         })?),
         None => None,
     };
+    let obs_log = match &cfg.daemon.obs_log {
+        Some(p) => Some(
+            obslog::ObsLog::create(p).map_err(|source| DaemonError::Output {
+                path: p.clone(),
+                source,
+            })?,
+        ),
+        None => None,
+    };
     let world = cfg.map.world();
     viz.map(
         &cfg.map,
@@ -196,6 +206,7 @@ pub async fn run(
         ticks: 0,
         commanding: vec![false; n],
         commanded,
+        obs_log,
         task,
         world,
         worker,
@@ -270,6 +281,7 @@ pub async fn run(
     if let Some(t) = &tlog {
         link::flush_tlog(t);
     }
+    s.flush_obs_log();
     s.viz.close();
     Ok(s.summary())
 }
@@ -283,6 +295,7 @@ struct Swarm {
     links: Vec<LinkHandle>,
     vehicles: Vec<Vehicle>,
     commanded: Vec<usize>,
+    obs_log: Option<obslog::ObsLog>,
     shield: Shield,
     encoder: Encoder,
     history: History,
@@ -556,5 +569,6 @@ impl Swarm {
             self.lat_excl.push((total - infer_s).max(0.0));
         }
         self.draw(&sent_vel);
+        self.log_obs(&intents, actions.is_some());
     }
 }

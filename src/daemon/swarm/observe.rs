@@ -67,6 +67,14 @@ impl Swarm {
                 self.was_flying[i] && !flying && self.vehicles[i].arrived_at.is_some();
             self.was_flying[i] = flying;
             if !flying && !just_arrived {
+                // As in training: a drone done flying earns nothing and acts no more, and
+                // its neighbours read that (its arrival step's reward was shown once).
+                if self.vehicles[i].cfg.commanded {
+                    self.last_action[i] = [0.0; 3];
+                    views[i].last_action = [0.0; 3];
+                }
+                self.last_reward[i] = 0.0;
+                views[i].last_reward = 0.0;
                 continue;
             }
             let p = views[i].pos;

@@ -26,6 +26,8 @@ pub struct Sample {
     pub pos: Vec3,
     /// Velocity (NED, m/s).
     pub vel: Vec3,
+    /// The autopilot's clock when it was measured (`time_boot_ms`).
+    pub boot_ms: u32,
 }
 
 /// An OBSTACLE_DISTANCE reading, in metres.
@@ -229,7 +231,12 @@ impl Telemetry {
                 let vel = Vec3::new(f32::from(g.vx), f32::from(g.vy), f32::from(g.vz)) * 0.01;
                 let vel = check("GLOBAL_POSITION_INT velocity", vel, MAX_SPEED)?;
                 self.check_speed(now, pos)?;
-                self.global = Some(Sample { at: now, pos, vel });
+                self.global = Some(Sample {
+                    at: now,
+                    pos,
+                    vel,
+                    boot_ms: g.time_boot_ms,
+                });
                 self.heading_deg = (g.hdg != u16::MAX).then(|| f32::from(g.hdg) * 0.01);
             }
             MavMessage::LOCAL_POSITION_NED(l) => {
@@ -243,7 +250,12 @@ impl Telemetry {
                     Vec3::new(l.vx, l.vy, l.vz),
                     MAX_SPEED,
                 )?;
-                self.local = Some(Sample { at: now, pos, vel });
+                self.local = Some(Sample {
+                    at: now,
+                    pos,
+                    vel,
+                    boot_ms: l.time_boot_ms,
+                });
             }
             MavMessage::HOME_POSITION(h) => {
                 let p = frame.to_ned(

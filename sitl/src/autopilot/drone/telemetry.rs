@@ -36,7 +36,7 @@ impl Drone {
         world: &World,
         sensor: &RangeSensor,
     ) -> Option<MavMessage> {
-        let boot_ms = (now * 1000.0) as u32;
+        let boot_ms = super::super::server::boot_ms(now);
         let v = &self.vehicle;
         let local = v.pos - self.home;
         Some(match id {

@@ -241,8 +241,33 @@ pub struct Sitl {
     tlog: Option<std::io::BufWriter<std::fs::File>>,
     buf: Vec<u8>,
     report: Arc<Mutex<Vec<DroneReport>>>,
+    truth: Arc<Truth>,
     /// Per drone: its radio is down (traffic both ways is dropped), for link-loss tests.
     silenced: Arc<Vec<AtomicBool>>,
+}
+
+/// A drone's true state at one instant of its autopilot's clock (the `time_boot_ms` its
+/// telemetry of that instant carries), for comparing what a ground station made of it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TruthSample {
+    /// The autopilot's clock (ms since boot).
+    pub boot_ms: u32,
+    /// World position (NED, m).
+    pub pos: Vec3,
+    /// World velocity (NED, m/s).
+    pub vel: Vec3,
+}
+
+/// The autopilot clock's reading (`time_boot_ms`) at `sim` seconds of simulated time.
+pub(crate) fn boot_ms(sim: f64) -> u32 {
+    (sim * 1000.0) as u32
+}
+
+/// Every drone's true states after each physics step, once recording is switched on.
+#[derive(Default)]
+struct Truth {
+    on: AtomicBool,
+    samples: Mutex<Vec<Vec<TruthSample>>>,
 }
 
 /// A SITL running on its own thread.
@@ -251,6 +276,7 @@ pub struct SitlHandle {
     silenced: Arc<Vec<AtomicBool>>,
     thread: Option<std::thread::JoinHandle<()>>,
     report: Arc<Mutex<Vec<DroneReport>>>,
+    truth: Arc<Truth>,
     endpoints: Vec<Endpoint>,
 }
 
@@ -263,6 +289,22 @@ impl SitlHandle {
     /// A snapshot of every drone (refreshed ten times a simulated second).
     pub fn report(&self) -> Vec<DroneReport> {
         self.report.lock().map(|r| r.clone()).unwrap_or_default()
+    }
+
+    /// Starts recording every drone's true state after each physics step (100 Hz of
+    /// simulated time; about 3 MB per drone-hour).
+    pub fn record_truth(&self) {
+        self.truth.on.store(true, Ordering::SeqCst);
+    }
+
+    /// Drone `i`'s recorded true states, oldest first.
+    pub fn truth(&self, i: usize) -> Vec<TruthSample> {
+        self.truth
+            .samples
+            .lock()
+            .ok()
+            .and_then(|t| t.get(i).cloned())
+            .unwrap_or_default()
     }
 
     /// Cuts (`true`) or restores drone `i`'s radio: while cut, everything it would send
@@ -405,6 +447,7 @@ impl Sitl {
             tlog,
             buf: Vec::with_capacity(300),
             report: Arc::new(Mutex::new(Vec::new())),
+            truth: Arc::new(Truth::default()),
             silenced: Arc::new((0..n).map(|_| AtomicBool::new(false)).collect()),
             cfg,
         };
@@ -421,6 +464,7 @@ impl Sitl {
     pub fn spawn(mut self) -> SitlHandle {
         let stop = Arc::new(AtomicBool::new(false));
         let report = self.report.clone();
+        let truth = self.truth.clone();
         let silenced = self.silenced.clone();
         let endpoints = self.endpoints();
         let flag = stop.clone();
@@ -433,6 +477,7 @@ impl Sitl {
             silenced,
             thread,
             report,
+            truth,
             endpoints,
         }
     }
@@ -451,6 +496,7 @@ impl Sitl {
                 self.physics(dt as f32, sim);
                 sim += dt;
                 steps += 1;
+                self.record(sim);
             }
             self.streams(sim);
             if sim >= next_report {
@@ -463,6 +509,24 @@ impl Sitl {
             let _ = t.flush();
         }
         self.publish();
+    }
+
+    /// Every drone's state at `sim`, stamped as its telemetry of this instant is.
+    fn record(&self, sim: f64) {
+        if !self.truth.on.load(Ordering::Relaxed) {
+            return;
+        }
+        let Ok(mut t) = self.truth.samples.lock() else {
+            return;
+        };
+        t.resize_with(self.drones.len(), Vec::new);
+        for (d, out) in self.drones.iter().zip(t.iter_mut()) {
+            out.push(TruthSample {
+                boot_ms: boot_ms(sim),
+                pos: d.vehicle.pos,
+                vel: d.vehicle.vel,
+            });
+        }
     }
 
     fn publish(&self) {
