@@ -1,15 +1,19 @@
-"""The demo's Rerun recording, read back by Rerun's own CLI (rerun-sdk from PyPI): the file
-is valid and holds every entity the daemon promises (obstacles, drones with trails, goals,
-range rays, velocity setpoints, per-vehicle state, interventions, metrics)."""
+"""The demo's Rerun recording, read back by Rerun's own tools (rerun-sdk from PyPI): the CLI
+verifies the file, and the SDK's RRD reader checks what a viewer opens: the layout sent with
+it, one colour per drone on all of its entities and series, the shield's interventions by
+kind, events with levels and phase changes only, and no ray left after a drone stops flying."""
 import os
-import re
 import shutil
 import subprocess
 import sys
 
+import pytest
+
 from conftest import BINARY, ROOT
 
 RERUN = shutil.which("rerun", path=os.path.dirname(sys.executable))
+DRONES = ("uav1", "uav2")
+KINDS = ("separation", "obstacle", "geofence", "speed_clamp", "non_finite", "policy_stale", "telemetry_stale")
 
 
 def rerun_cli(args, home):
@@ -20,29 +24,100 @@ def rerun_cli(args, home):
     return subprocess.run([RERUN, *args], env=env, capture_output=True, text=True, timeout=120)
 
 
-def test_demo_recording_is_valid_and_complete(tmp_path):
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
     assert RERUN, "rerun-sdk is not installed in this venv"
-    out = tmp_path / "demo"
+    out = tmp_path_factory.mktemp("demo")
     demo = subprocess.run(
         [str(BINARY), "demo", "--drones", "2", "--scene", "forest", "--density", "25", "--arena", "40",
          "--model", str(ROOT / "models" / "mappo"), "--out", str(out)],
         capture_output=True, text=True, timeout=240)
     assert demo.returncode == 0, demo.stdout[-2000:] + demo.stderr[-2000:]
-    rrd = out / "demo.rrd"
-    assert rrd.stat().st_size > 10_000
+    return out / "demo.rrd"
 
-    verify = rerun_cli(["rrd", "verify", str(rrd)], tmp_path)
+
+def entities(rrd, blueprint=False):
+    """{entity path: [(static, record batch), ...]} of the recording (or its blueprint)."""
+    import rerun.experimental as rx
+
+    reader = rx.RrdReader(str(rrd))
+    store = reader.blueprints()[0] if blueprint else reader.recordings()[0]
+    out = {}
+    for c in reader.stream(store=store).to_chunks():
+        out.setdefault(c.entity_path, []).append((c.is_static, c.to_record_batch()))
+    return out
+
+
+def column(batches, name, static=None):
+    """Every row of component column `name` over `batches` (a one-instance batch as its
+    instance), with its time (ns; None if static)."""
+    rows = []
+    for is_static, b in batches:
+        if name not in b.schema.names or (static is not None and is_static != static):
+            continue
+        times = b.column("time").cast("int64").to_pylist() if "time" in b.schema.names else [None] * b.num_rows
+        rows += [(t, v[0] if isinstance(v, list) and len(v) == 1 else v)
+                 for t, v in zip(times, b.column(name).to_pylist()) if v is not None]
+    return rows
+
+
+def test_the_file_verifies(recording, tmp_path):
+    verify = rerun_cli(["rrd", "verify", str(recording)], tmp_path)
     assert verify.returncode == 0, verify.stdout + verify.stderr
     assert "verified without error" in verify.stdout + verify.stderr
 
-    stats = rerun_cli(["rrd", "stats", str(rrd)], tmp_path)
-    assert stats.returncode == 0, stats.stderr
-    chunks = {m.group(1): int(m.group(2).replace(" ", ""))
-              for m in re.finditer(r"^(/\S*): ([\d ]+)$", stats.stdout, re.M)}
-    static = ["/world/arena", "/world/goals", "/world/obstacles/cylinders"]
-    per_drone = ["/world/drones/{}", "/world/trails/{}", "/world/drones/{}/rays", "/world/drones/{}/setpoint",
-                 "/state/{}", "/metrics/interventions/{}", "/metrics/goal_distance/{}", "/events/{}"]
-    for path in static + [p.format(f"uav{i}") for p in per_drone for i in (1, 2)]:
-        assert chunks.get(path, 0) > 0, f"{path} missing from the recording: {sorted(chunks)}"
-    # Time series, not one frame: a drone's position was logged throughout the flight.
-    assert chunks["/world/drones/uav1"] > 50
+
+def test_a_layout_is_sent_with_the_recording(recording):
+    names = [v for batches in entities(recording, blueprint=True).values()
+             for _, v in column(batches, "ViewBlueprint:display_name")]
+    assert "swarm" in names and "events" in names, names
+    for plot in ("distance to goal (m)", "speed (m/s)", "altitude (m)", "nearest drone (m)",
+                 "nearest obstacle (m)", "shield interventions, by kind"):
+        assert plot in names, (plot, names)
+
+
+def test_each_drone_has_one_colour_on_everything(recording):
+    e = entities(recording)
+    colours = {}
+    for d in DRONES:
+        point = column(e[f"/world/drones/{d}"], "Points3D:colors", static=True)
+        goal = column(e[f"/world/goals/{d}"], "Points3D:colors")
+        trail = column(e[f"/world/trails/{d}/0"], "LineStrips3D:colors")
+        arrow = column(e[f"/world/drones/{d}/setpoint"], "Arrows3D:colors", static=True)
+        seen = {v for _, v in point + goal + trail + arrow}
+        for plot in ("goal_distance", "speed", "altitude"):
+            seen |= {v for _, v in column(e[f"/plots/{plot}/{d}"], "SeriesLines:colors")}
+        assert len(seen) == 1, f"{d}: {seen}"
+        colours[d] = seen.pop()
+    assert colours["uav1"] != colours["uav2"]
+
+
+def test_the_shield_is_plotted_by_kind_and_its_events_have_levels(recording):
+    e = entities(recording)
+    for kind in KINDS:
+        values = [v for _, v in column(e[f"/plots/interventions/{kind}"], "Scalars:scalars")]
+        assert values and values == sorted(values), f"{kind}: a cumulative count per tick"
+    assert not any(p.startswith("/state/") for p in e), "the phase is not logged every tick"
+    for d in DRONES:
+        levels = {v for _, v in column(e[f"/events/{d}"], "TextLog:level")}
+        texts = [v for _, v in column(e[f"/events/{d}"], "TextLog:text")]
+        assert "INFO" in levels, levels
+        assert any("flying -> arrived" in t for t in texts), texts
+        assert not any("Interventions {" in t for t in texts), "no Rust debug strings"
+        # Phase changes only: a handful of lines, not one per tick.
+        assert len([t for t in texts if "->" in t]) < 20, texts
+
+
+def test_no_ray_or_arrow_is_left_after_a_drone_stops_flying(recording):
+    e = entities(recording)
+    for d in DRONES:
+        arrived = min(t for t, v in column(e[f"/events/{d}"], "TextLog:text") if "flying -> arrived" in v)
+        for part in ("rays", "setpoint", "policy"):
+            batches = e[f"/world/drones/{d}/{part}"]
+            drawn = [t for t, _ in column(batches, "LineStrips3D:strips" if part == "rays" else "Arrows3D:vectors",
+                                          static=False)]
+            cleared = [t for t, _ in column(batches, "Clear:is_recursive")]
+            assert drawn, f"{d} {part} never drawn"
+            assert max(drawn) <= arrived, f"{d} {part} drawn after it arrived"
+            assert cleared and min(c for c in cleared if c >= max(drawn)) <= arrived + 200_000_000, \
+                f"{d} {part} not cleared when it stopped flying: {cleared}"

@@ -122,6 +122,30 @@ impl Interventions {
         self.policy_stale += o.policy_stale;
         self.telemetry_stale += o.telemetry_stale;
     }
+
+    /// Each kind's name and count, in a fixed order.
+    pub fn by_kind(&self) -> [(&'static str, u32); 7] {
+        [
+            ("separation", self.separation),
+            ("obstacle", self.obstacle),
+            ("geofence", self.geofence),
+            ("speed_clamp", self.speed_clamp),
+            ("non_finite", self.non_finite),
+            ("policy_stale", self.policy_stale),
+            ("telemetry_stale", self.telemetry_stale),
+        ]
+    }
+
+    /// The kinds that counted, comma-separated ("separation, obstacle"; empty for none).
+    pub fn names(&self) -> String {
+        let kinds: Vec<&str> = self
+            .by_kind()
+            .iter()
+            .filter(|(_, n)| *n > 0)
+            .map(|(k, _)| *k)
+            .collect();
+        kinds.join(", ")
+    }
 }
 
 /// Another drone as the shield sees it.

@@ -25,7 +25,7 @@ use super::link::{self, Inbound, LinkHandle, LinkSpec, OpenError, Tlog};
 use super::safety::{Interventions, Shield};
 use super::summary::RunSummary;
 use super::vehicle::{Ctx, Intent, Phase, Vehicle};
-use super::viz::Viz;
+use super::viz::{Level, Viz};
 use super::worker::Worker;
 use crate::policy::PolicyError;
 
@@ -111,7 +111,9 @@ struct Track {
     /// landing), and how many it changed.
     policy_shield: Interventions,
     shielded: u32,
-    trail: Vec<Vec3>,
+    /// This tick's distances to the nearest other drone and the nearest obstacle.
+    separation_now: Option<f32>,
+    clearance_now: Option<f32>,
 }
 
 /// Runs the swarm until every vehicle is done, or a stop.
@@ -155,6 +157,7 @@ pub async fn run(
             .iter()
             .map(|v| (v.name.clone(), v.goal))
             .collect::<Vec<_>>(),
+        &cfg.safety.geofence,
     );
     let (in_tx, mut in_rx) = mpsc::channel::<Inbound>(8192);
     let t0 = Instant::now();
@@ -332,7 +335,7 @@ impl Swarm {
             tracing::warn!("{why}: airborne vehicles hold, then land");
             self.stop_at = Some(Instant::now());
             self.viz
-                .event(self.t(), "swarm", &format!("{why}: stopping"));
+                .event(self.t(), "swarm", Level::Warn, &format!("{why}: stopping"));
         }
     }
 
@@ -352,8 +355,12 @@ impl Swarm {
                 Some(p) if p != peer => {
                     let why = format!("sysid {sysid} claimed by two sources: {p} and {peer}");
                     self.vehicles[i].quarantine(f.at, why.clone());
-                    self.viz
-                        .event(self.t(), &self.vehicles[i].cfg.name.clone(), &why);
+                    self.viz.event(
+                        self.t(),
+                        &self.vehicles[i].cfg.name.clone(),
+                        Level::Error,
+                        &why,
+                    );
                     return;
                 }
                 Some(_) => {}
@@ -363,8 +370,12 @@ impl Swarm {
         self.vehicles[i].on_message(&f.msg, f.at, &self.cfg.frame);
         if !was && let Phase::Quarantined(why) = &self.vehicles[i].phase {
             let why = why.clone();
-            self.viz
-                .event(self.t(), &self.vehicles[i].cfg.name.clone(), &why);
+            self.viz.event(
+                self.t(),
+                &self.vehicles[i].cfg.name.clone(),
+                Level::Error,
+                &why,
+            );
         }
     }
 
@@ -427,7 +438,7 @@ impl Swarm {
                     }
                 }
                 self.refuse_starts_outside(start);
-                self.viz.event(self.t(), "swarm", "start");
+                self.viz.event(self.t(), "swarm", Level::Info, "start");
             }
         }
         if self.mission_end.is_none()
@@ -493,6 +504,7 @@ impl Swarm {
         // Setpoints.
         let amap = self.task.action_map();
         let mut sent_vel: Vec<Option<Vec3>> = vec![None; self.vehicles.len()];
+        let mut policy_vel: Vec<Option<Vec3>> = vec![None; self.vehicles.len()];
         self.commanding.fill(false);
         for (r, &i) in self.commanded.clone().iter().enumerate() {
             match intents[i] {
@@ -509,6 +521,7 @@ impl Swarm {
                         self.tracks[i].interventions.non_finite += 1;
                     }
                     self.last_action[i] = san.action;
+                    policy_vel[i] = Some(san.velocity);
                     let Some(me) = self.vehicles[i]
                         .tel
                         .fresh(start, self.cfg.safety.telemetry_timeout_s)
@@ -534,7 +547,8 @@ impl Swarm {
                         self.viz.event(
                             t,
                             &self.vehicles[i].cfg.name.clone(),
-                            &format!("safety: {count:?}"),
+                            Level::Debug,
+                            &format!("shield: {}", count.names()),
                         );
                     }
                     if self.send_setpoint(i, None, Some(v)) {
@@ -568,7 +582,7 @@ impl Swarm {
             self.lat_incl.push(total);
             self.lat_excl.push((total - infer_s).max(0.0));
         }
-        self.draw(&sent_vel);
+        self.draw(&sent_vel, &policy_vel);
         self.log_obs(&intents, actions.is_some());
     }
 }

@@ -115,6 +115,7 @@ impl Swarm {
         self.history.push(&self.obs);
         // Tracks: path, separation, clearance.
         for i in 0..n {
+            (self.tracks[i].separation_now, self.tracks[i].clearance_now) = (None, None);
             let v = &self.vehicles[i];
             if !v.tel.airborne() {
                 continue;
@@ -127,16 +128,15 @@ impl Swarm {
                 t.path += last.distance(s.pos);
             }
             t.last = Some(s.pos);
-            if self.ticks.is_multiple_of(5) {
-                t.trail.push(s.pos);
-            }
             // Clearances beyond 10 m are not interesting, and the search grows with the radius.
             let clear = self.world.clearance_fast(s.pos, 10.0);
             t.min_clear = Some(t.min_clear.map_or(clear, |m| m.min(clear)));
+            t.clearance_now = Some(clear);
             for (j, o) in views.iter().enumerate() {
                 if j != i && o.visible && self.vehicles[j].tel.global.is_some() {
                     let d = o.pos.distance(s.pos);
                     t.min_sep = Some(t.min_sep.map_or(d, |m| m.min(d)));
+                    t.separation_now = Some(t.separation_now.map_or(d, |m| m.min(d)));
                 }
             }
         }

@@ -8,7 +8,7 @@ use super::Swarm;
 use crate::daemon::config::OnArrival;
 use crate::daemon::summary::{DroneSummary, Latency, RunSummary, ShieldRates};
 use crate::daemon::vehicle::{CLEARING_TIMEOUT, Phase};
-use crate::daemon::viz::VizDrone;
+use crate::daemon::viz::{Level, VizDrone};
 
 /// How long a stop waits for acknowledgements before exiting anyway.
 const STOP_GRACE: Duration = Duration::from_secs(5);
@@ -20,16 +20,24 @@ impl Swarm {
         let t = self.t();
         for v in &mut self.vehicles {
             for tr in v.transitions.drain(..) {
+                let level = match tr.to {
+                    "quarantined" | "aborted" => Level::Error,
+                    "link lost" => Level::Warn,
+                    _ => Level::Info,
+                };
                 self.viz.event(
                     t,
                     &v.cfg.name,
+                    level,
                     &format!("{} -> {}: {}", tr.from, tr.to, tr.why),
                 );
             }
         }
     }
 
-    pub(super) fn draw(&mut self, sent: &[Option<Vec3>]) {
+    /// Draws this tick: `sent` the setpoints that went out, `policy` the policy's own
+    /// velocities before the shield.
+    pub(super) fn draw(&mut self, sent: &[Option<Vec3>], policy: &[Option<Vec3>]) {
         let k = self.task.sensor.rays();
         let t = self.t();
         let drones: Vec<VizDrone<'_>> = self
@@ -39,24 +47,20 @@ impl Swarm {
             .map(|(i, v)| VizDrone {
                 name: &v.cfg.name,
                 pos: v.tel.global.map(|s| s.pos),
+                vel: v.tel.global.map(|s| s.vel),
                 setpoint: sent[i],
+                action: policy[i],
                 phase: v.phase.name(),
-                ranges: if v.phase == Phase::Flying {
-                    &self.ranges[i * k..(i + 1) * k]
-                } else {
-                    &[]
-                },
-                interventions: self.tracks[i].interventions.total(),
+                flying: v.phase == Phase::Flying,
+                ranges: &self.ranges[i * k..(i + 1) * k],
+                interventions: self.tracks[i].interventions,
                 goal_distance: v.goal_distance(),
+                separation: self.tracks[i].separation_now,
+                clearance: self.tracks[i].clearance_now,
             })
             .collect();
         self.viz.tick(t, &drones, &self.task.sensor);
         if self.ticks.is_multiple_of(5) {
-            for (v, tr) in self.vehicles.iter().zip(&self.tracks) {
-                if tr.trail.len() > 1 {
-                    self.viz.trail(&v.cfg.name, &tr.trail);
-                }
-            }
             let flying = self
                 .vehicles
                 .iter()
