@@ -41,6 +41,26 @@ struct Core {
     last_reward: f32,
 }
 
+/// The training token that flight token `t` describes: the same slot for the ego token and
+/// padding, else the neighbour whose relative position is nearest (two neighbours at the
+/// same distance to within the telemetry's centimetre can swap slots).
+fn matching<'a>(g: &[f32], t: usize, tokens: &[&'a [f32]]) -> &'a [f32] {
+    if t == 0 || g[TokenLayout::VALID] == 0.0 {
+        return tokens[t];
+    }
+    let gap = |e: &[f32]| -> f32 {
+        (TokenLayout::REL_POS..TokenLayout::REL_POS + 3)
+            .map(|x| (g[x] - e[x]).powi(2))
+            .sum()
+    };
+    tokens[1..]
+        .iter()
+        .copied()
+        .filter(|e| e[TokenLayout::VALID] == 1.0)
+        .min_by(|a, b| gap(a).total_cmp(&gap(b)))
+        .unwrap_or(tokens[t])
+}
+
 #[test]
 fn flight_tokens_are_the_tokens_training_would_see() {
     let mut s = spec("parity", Flavour::Px4, SceneKind::Forest, 0.25, 4, 21);
@@ -167,7 +187,9 @@ fn flight_tokens_are_the_tokens_training_would_see() {
             let rel = Vec3::new(got[2], got[3], got[4]);
             let mut own = vec![0.0; k];
             world.scan(&sensor, views[i].goal - rel, &mut own);
-            for (t, (g, e)) in got.chunks(d).zip(want.chunks(d)).enumerate() {
+            let tokens: Vec<&[f32]> = want.chunks(d).collect();
+            for (t, g) in got.chunks(d).enumerate() {
+                let e = matching(g, t, &tokens);
                 for (f, (name, range, tol)) in TOLERANCES.iter().enumerate() {
                     let fields = range.clone().filter(|&x| t == 0 || x < TokenLayout::RANGES);
                     for x in fields {

@@ -44,12 +44,20 @@ class Normaliser(nn.Module):
         self.register_buffer("count", torch.tensor(1e-4))
 
     @torch.no_grad()
-    def update(self, x: torch.Tensor) -> None:
-        """`x`: [..., width] rows to include."""
-        x = x.reshape(-1, x.shape[-1])
-        if x.shape[0] == 0:
+    def update(self, x: torch.Tensor, total=None) -> None:
+        """`x`: [..., width] rows to include; `total` sums a tensor over the training
+        processes in place (distributed.Ranks.sum), so every process moves the same way."""
+        x = x.reshape(-1, x.shape[-1]).double()
+        moments = torch.cat([torch.tensor([float(x.shape[0])], dtype=torch.float64), x.sum(0), (x * x).sum(0)])
+        if total is not None:
+            moments = total(moments)
+        w = x.shape[-1]
+        n = moments[0]
+        if n == 0:
             return
-        m, v, n = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        m = moments[1: 1 + w] / n
+        v = ((moments[1 + w:] / n - m * m).clamp(min=0.0)).float()
+        m, n = m.float(), float(n)
         delta, tot = m - self.mean, self.count + n
         self.mean += delta * n / tot
         self.var = (self.var * self.count + v * n + delta**2 * self.count * n / tot) / tot

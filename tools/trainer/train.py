@@ -37,6 +37,7 @@ from torch import nn
 import swarmpilot_sitl as sim
 
 from . import brake as braking
+from .distributed import Ranks
 from .networks import DTPPO, MAPPO, PRED_SLICE, gaussian_entropy, gaussian_logprob, temporal_kind
 
 
@@ -274,15 +275,19 @@ def main(argv=None) -> dict:
     except ValueError as e:
         raise SystemExit(f"--{e}")
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    # Under torchrun every rank is one of `ranks.world` (distributed.py); alone, the only one.
+    ranks = Ranks()
     torch.manual_seed(args.seed)
-    np.random.seed(args.seed)
+    np.random.seed(args.seed + 7919 * ranks.rank)
     run = Path(args.run_dir) / args.run_name()
-    run.mkdir(parents=True, exist_ok=True)
-    (run / "config.json").write_text(json.dumps({**dataclasses.asdict(args), "command": " ".join(sys.argv)}, indent=2))
+    if ranks.main:
+        run.mkdir(parents=True, exist_ok=True)
+        config = {**dataclasses.asdict(args), "command": " ".join(sys.argv), "ranks": ranks.world}
+        (run / "config.json").write_text(json.dumps(config, indent=2))
 
-    # --- environment -------------------------------------------------------------------
+    # --- environment (each rank its own episodes) -----------------------------------------
     env = sim.VecEnv(args.scenes, args.densities, num_envs=args.num_envs, drones=args.drones,
-                     seed=args.seed, task=args.task or None, arena=args.arena)
+                     seed=args.seed + 7919 * ranks.rank, task=args.task or None, arena=args.arena)
     layout = env.layout()
     assert layout["task_version"] == sim.TASK_VERSION, "bindings and contract disagree"
     A, (TOK, D), L, T = env.num_agents, env.obs_shape, layout["history"], args.rollout
@@ -334,6 +339,7 @@ def main(argv=None) -> dict:
                 net.log_std.fill_(math.log(args.reset_std))
         start_iter, global_step = ck["iteration"], ck["global_step"]
         stages = stages_of(ck)
+    ranks.broadcast(net)
     command, key, first_step = command_of(dataclasses.asdict(args)), stage_key(dataclasses.asdict(args)), global_step
 
     # --- storage (a prefix of P steps carries the history across iterations) ------------
@@ -353,21 +359,29 @@ def main(argv=None) -> dict:
     age_buf[:P] = -L  # prefix steps belong to no episode
     code_ring: Optional[torch.Tensor] = None
 
-    writer = None
-    try:
-        from torch.utils.tensorboard import SummaryWriter
+    writer, log, csvw, ddp = None, None, None, None
+    if ranks.main:
+        try:
+            from torch.utils.tensorboard import SummaryWriter
 
-        writer = SummaryWriter(str(run))
-    except ImportError:
-        pass
-    log = open(run / "progress.csv", "a", newline="")
-    csvw = csv.writer(log)
-    if log.tell() == 0:
-        csvw.writerow(["iteration", "global_step", "episodic_return", "success_rate", "collision_rate",
-                       "policy_loss", "value_loss", "predictor_loss", "entropy", "approx_kl", "sps", "update_sps"])
-    iterations = max(1, args.total_steps // (A * T))
+            writer = SummaryWriter(str(run))
+        except ImportError:
+            pass
+        log = open(run / "progress.csv", "a", newline="")
+        csvw = csv.writer(log)
+        if log.tell() == 0:
+            csvw.writerow(["iteration", "global_step", "episodic_return", "success_rate", "collision_rate",
+                           "policy_loss", "value_loss", "predictor_loss", "entropy", "approx_kl", "sps", "update_sps"])
+        if ranks.world > 1:
+            # How far apart the ranks' weights were after each update (0: identical).
+            spread_log = open(run / "ranks.csv", "a", newline="", buffering=1)
+            ddp = csv.writer(spread_log)
+            if spread_log.tell() == 0:
+                ddp.writerow(["iteration", "global_step", "ranks", "weight_spread"])
+    # One iteration collects A * T agent-steps on every rank.
+    iterations = max(1, args.total_steps // (A * T * ranks.world))
     bar = None
-    if not args.quiet:
+    if not args.quiet and ranks.main:
         try:
             from tqdm import tqdm
 
@@ -421,7 +435,7 @@ def main(argv=None) -> dict:
                     actions[t], logprobs[t], values[t] = a, gaussian_logprob(mean, net.log_std, a), v
                     obs, age = env_step(env, brake(a, obs), t, rewards, ends, actives, truncs, age, *shaping)
         env_sps = A * T / (time.time() - t_iter)
-        global_step += A * T
+        global_step += A * T * ranks.world
         for e in env.episodes():
             recent.append(e)
         recent = recent[-400:]
@@ -448,10 +462,14 @@ def main(argv=None) -> dict:
                 adv[t] = last
             returns = adv + values
             act = actives > 0
-            if act.any():
-                bm, bv = returns[act].mean(), returns[act].var()
-                net.ret_mean.mul_(0.99).add_(0.01 * bm)
-                net.ret_var.mul_(0.99).add_(0.01 * bv)
+            # The return statistics of every rank's flying drones (unbiased variance).
+            n, s1, s2 = ranks.sum(torch.stack([act.sum().double(), returns[act].double().sum(),
+                                               (returns[act].double() ** 2).sum()]))
+            if n > 1:
+                bm = s1 / n
+                bv = (s2 - n * bm * bm) / (n - 1)
+                net.ret_mean.mul_(0.99).add_(0.01 * bm.float())
+                net.ret_var.mul_(0.99).add_(0.01 * bv.float())
 
         # --- PPO epochs over minibatches of agent trajectories ---------------------------
         t_upd = time.time()
@@ -500,6 +518,7 @@ def main(argv=None) -> dict:
                 loss = args.actor_coef * pg_loss + args.critic_coef * v_loss + args.predictor_coef * pred_loss - args.entropy_coef * ent
                 opt.zero_grad()
                 loss.backward()
+                ranks.average_gradients(net)
                 nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
                 opt.step()
                 with torch.no_grad():
@@ -507,10 +526,15 @@ def main(argv=None) -> dict:
         update_sps = A * T * args.epochs / (time.time() - t_upd)
         # Normalisation statistics move only between iterations.
         valid = obs_buf[P:].reshape(-1, D)
-        net.norm.update(valid[valid[:, 0] > 0.5])
+        net.norm.update(valid[valid[:, 0] > 0.5], ranks.sum)
         code_ring = None  # re-encode the history with the new weights next iteration
 
-        # --- logging ---------------------------------------------------------------------
+        # --- logging (rank 0: its own drones' episodes) ------------------------------------
+        spread = ranks.spread(net)
+        if not ranks.main:
+            continue
+        if ddp:
+            ddp.writerow([it + 1, global_step, ranks.world, spread])
         ret, succ, coll = episode_stats(recent)
         stats = {"charts/episodic_return": ret, "charts/success_rate": succ, "charts/collision_rate": coll,
                  "losses/policy_loss": pg_loss.item(), "losses/value_loss": v_loss.item(),
@@ -540,9 +564,11 @@ def main(argv=None) -> dict:
                 shutil.copyfile(run / "checkpoint.pt", run / f"ck-{global_step}.pt")
     if bar:
         bar.close()
-    log.close()
+    if log:
+        log.close()
     if writer:
         writer.close()
+    ranks.close()
     stats["wall_s"] = time.time() - t_start
     stats["run_dir"] = str(run)
     return stats
