@@ -159,6 +159,10 @@ pub struct DemoArgs {
     /// Stream to a viewer instead of saving: spawn or connect.
     #[arg(long, value_parser = parse_rerun)]
     pub rerun: Option<RerunMode>,
+    /// Fly this scene file (the `sitl` format) instead of a generated scene: its own drones,
+    /// or `--drones` placed on it (from `--seed`) when it has none.
+    #[arg(long, conflicts_with_all = ["scene", "density", "arena"])]
+    pub scene_file: Option<PathBuf>,
 }
 
 /// Runs the demo.
@@ -168,7 +172,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<()> {
         url: None,
         path: Some(a.out.join("demo.rrd")),
     });
-    demo::run(&DemoSpec {
+    let spec = DemoSpec {
         scene: a.scene,
         density: a.density,
         drones: a.drones,
@@ -179,6 +183,19 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<()> {
         out_dir: a.out.clone(),
         rerun,
         signing_key: None,
-    })?;
+    };
+    match &a.scene_file {
+        Some(path) => {
+            let scene = swarmpilot_sitl::scene::file::load(path)?;
+            let scene = if scene.drones() == 0 {
+                swarmpilot_sitl::scene::place_drones(&scene, a.drones, a.seed)
+                    .with_context(|| format!("{}", path.display()))?
+            } else {
+                scene
+            };
+            demo::run_on(scene, &spec)?
+        }
+        None => demo::run(&spec)?,
+    };
     Ok(())
 }

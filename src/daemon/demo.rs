@@ -159,11 +159,19 @@ pub fn bind_sitl(
 
 /// Runs the demo to the end and returns the summary (also written as JSON).
 pub fn run(spec: &DemoSpec) -> anyhow::Result<RunSummary> {
-    let rig = rig(spec, AutopilotConfig::default())?;
+    fly(rig(spec, AutopilotConfig::default())?, spec)
+}
+
+/// As [`run`], on `scene` (a user's scene file) instead of a generated one.
+pub fn run_on(scene: Scene, spec: &DemoSpec) -> anyhow::Result<RunSummary> {
+    fly(rig_for(scene, spec, AutopilotConfig::default())?, spec)
+}
+
+fn fly(rig: Rig, spec: &DemoSpec) -> anyhow::Result<RunSummary> {
     let cfg = Config::resolve(rig.file.clone(), Path::new("<demo>"))?;
     println!(
         "swarmpilot demo: {} drones ({:?} flavour) in `{}`, policy {}",
-        spec.drones,
+        rig.scene.drones(),
         spec.flavour,
         rig.scene.name,
         spec.model.display()

@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use swarmpilot_sitl::geometry::Arena;
 use swarmpilot_sitl::rng::splitmix64;
-use swarmpilot_sitl::scene::{GenerateError, Scene, SceneKind, SceneSpec, generate};
+use swarmpilot_sitl::scene::{GenerateError, Scene, SceneKind, SceneSpec, generate, place_drones};
 
 /// Where a cell's scenes come from.
 #[derive(Clone, Debug)]
@@ -21,6 +21,9 @@ pub enum CellScene {
     /// The same scene every episode (its starts and goals place the drones); episodes
     /// differ in the drones' randomised dynamics and noise.
     Fixed(Arc<Scene>),
+    /// A map that places no drones: every episode draws starts and goals on it as the
+    /// generators do (`place_drones`).
+    Placed(Arc<Scene>),
 }
 
 /// One row of the results: a scene source and the label it is reported under.
@@ -71,11 +74,20 @@ impl Cell {
         }
     }
 
+    /// A map with starts and goals drawn per episode, reported as `label`.
+    pub fn placed(label: impl Into<String>, scene: Arc<Scene>) -> Self {
+        let fixed = Self::fixed(label, scene.clone());
+        Self {
+            scene: CellScene::Placed(scene),
+            ..fixed
+        }
+    }
+
     /// The scene family, if generated.
     pub fn kind(&self) -> Option<SceneKind> {
         match &self.scene {
             CellScene::Generated { kind, .. } => Some(*kind),
-            CellScene::Fixed(s) => s.kind,
+            CellScene::Fixed(s) | CellScene::Placed(s) => s.kind,
         }
     }
 
@@ -83,7 +95,7 @@ impl Cell {
     pub fn density(&self) -> Option<f32> {
         match &self.scene {
             CellScene::Generated { density, .. } => Some(*density),
-            CellScene::Fixed(s) => s.density,
+            CellScene::Fixed(s) | CellScene::Placed(s) => s.density,
         }
     }
 
@@ -118,6 +130,7 @@ impl Cell {
                 Ok(Arc::new(generate(&spec)?))
             }
             CellScene::Fixed(s) => Ok(s.clone()),
+            CellScene::Placed(s) => Ok(Arc::new(place_drones(s, drones, seeds.scene)?)),
         }
     }
 }

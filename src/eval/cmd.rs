@@ -2,12 +2,13 @@
 //! and the command (progress bar, output files, the markdown printed).
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use swarmpilot_sitl::geometry::Arena;
-use swarmpilot_sitl::scene::SceneKind;
+use swarmpilot_sitl::scene::{SceneKind, file};
 use swarmpilot_sitl::task::{CollisionMode, TaskConfig};
 
 use super::runner::EvalSettings;
@@ -26,18 +27,24 @@ pub struct EvalArgs {
     #[arg(long)]
     pub model: String,
     /// Scenes: `all` (forest, urban, cluttered) or a comma-separated list of forest
-    /// (scene-i), urban (scene-ii), cluttered (scene-iii), empty.
-    #[arg(long, default_value = "all", value_parser = parse_scenes)]
-    pub scenes: SceneList,
+    /// (scene-i), urban (scene-ii), cluttered (scene-iii), empty [default: all, or none
+    /// with --scene-file].
+    #[arg(long, value_parser = parse_scenes)]
+    pub scenes: Option<SceneList>,
+    /// A scene file (the `sitl` format) to evaluate as a row of its own, or a folder of
+    /// them (every .toml in it); repeatable. A file's own starts and goals place the drones
+    /// every episode; a map without them gets starts and goals drawn per episode.
+    #[arg(long, value_name = "FILE|DIR")]
+    pub scene_file: Vec<PathBuf>,
     /// Densities, comma-separated ("25,50", "25%", "0.5").
     #[arg(long, default_value = "25,50", value_delimiter = ',', value_parser = parse_density)]
     pub densities: Vec<f32>,
     /// Episodes per scene and density.
     #[arg(long, default_value_t = 200)]
     pub episodes: usize,
-    /// Drones per episode (the policy's batch).
-    #[arg(long, default_value_t = 8)]
-    pub drones: usize,
+    /// Drones per episode (the policy's batch) [default: 8, or the scene files' own count].
+    #[arg(long)]
+    pub drones: Option<usize>,
     /// Seed: the same seed flies the same episodes for every policy.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -87,6 +94,61 @@ fn parse_scenes(s: &str) -> Result<SceneList, String> {
     Ok(SceneList(kinds))
 }
 
+/// The first scene file that places drones of its own, and how many.
+type OwnDrones = Option<(PathBuf, usize)>;
+
+/// The cells of `--scene-file` arguments (folders expanded to their .toml files, sorted),
+/// and the first file that places drones with its count (all that do must agree).
+fn scene_files(args: &[PathBuf]) -> Result<(Vec<Cell>, OwnDrones), EvalError> {
+    let mut paths = Vec::new();
+    for a in args {
+        if a.is_dir() {
+            let mut found: Vec<PathBuf> = std::fs::read_dir(a)
+                .map_err(|e| EvalError::Settings(format!("{}: {e}", a.display())))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+                .collect();
+            if found.is_empty() {
+                return Err(EvalError::Settings(format!(
+                    "{}: no .toml scene files in it",
+                    a.display()
+                )));
+            }
+            found.sort();
+            paths.extend(found);
+        } else {
+            paths.push(a.clone());
+        }
+    }
+    let mut cells = Vec::new();
+    let mut placed: Option<(PathBuf, usize)> = None;
+    for p in paths {
+        let scene = file::load(&p).map_err(|e| EvalError::Settings(e.to_string()))?;
+        let label = p.file_stem().map_or_else(
+            || p.display().to_string(),
+            |s| s.to_string_lossy().into_owned(),
+        );
+        let n = scene.drones();
+        if n == 0 {
+            cells.push(Cell::placed(label, Arc::new(scene)));
+            continue;
+        }
+        match &placed {
+            Some((first, m)) if *m != n => {
+                return Err(EvalError::Settings(format!(
+                    "{} places {n} drones and {} places {m}: one run flies one batch size",
+                    p.display(),
+                    first.display()
+                )));
+            }
+            None => placed = Some((p.clone(), n)),
+            Some(_) => {}
+        }
+        cells.push(Cell::fixed(label, Arc::new(scene)));
+    }
+    Ok((cells, placed))
+}
+
 impl EvalSettings {
     /// Validates the `eval` flags.
     pub fn from_args(a: &EvalArgs) -> Result<Self, EvalError> {
@@ -95,7 +157,19 @@ impl EvalSettings {
                 "--via-mavlink N needs N >= 1 episodes per cell".into(),
             ));
         }
-        if a.episodes == 0 || a.drones == 0 {
+        let (files, placed_by_file) = scene_files(&a.scene_file)?;
+        let drones = match (a.drones, placed_by_file) {
+            (Some(n), Some((file, m))) if n != m => {
+                return Err(EvalError::Settings(format!(
+                    "{}: the scene places {m} drones, but --drones is {n}",
+                    file.display()
+                )));
+            }
+            (Some(n), _) => n,
+            (None, Some((_, m))) => m,
+            (None, None) => 8,
+        };
+        if a.episodes == 0 || drones == 0 {
             return Err(EvalError::Settings(
                 "--episodes and --drones must be at least 1".into(),
             ));
@@ -115,17 +189,21 @@ impl EvalSettings {
                 densities.push(d);
             }
         }
-        let cells = a
-            .scenes
-            .0
+        let kinds = match &a.scenes {
+            Some(list) => list.0.clone(),
+            None if files.is_empty() => SceneKind::PAPER.to_vec(),
+            None => Vec::new(),
+        };
+        let mut cells: Vec<Cell> = kinds
             .iter()
             .flat_map(|&k| densities.iter().map(move |&d| Cell::generated(k, d, arena)))
             .collect();
+        cells.extend(files);
         Ok(Self {
             controller: Controller::parse(&a.model)?,
             cells,
             episodes: a.episodes,
-            drones: a.drones,
+            drones,
             seed: a.seed,
             threads,
             task: TaskConfig {

@@ -95,6 +95,17 @@ pub enum GenerateError {
         /// Requested separation.
         min_separation: f32,
     },
+    /// A map has no room for the drones: no draw put every start and goal clear of its
+    /// obstacles, apart, and each goal reachable from its start.
+    #[error(
+        "no placement of {drones} drones on this map (starts on one edge, goals on the opposite, 3 m apart, 1 m clear, each goal reachable) after {attempts} draws"
+    )]
+    NoPlacement {
+        /// Requested drones.
+        drones: usize,
+        /// Draws tried.
+        attempts: u64,
+    },
     /// No feasible draw was found.
     #[error("no feasible {kind} scene at density {density} for seed {seed} after {attempts} draws")]
     Infeasible {
@@ -229,6 +240,52 @@ pub fn generate(spec: &SceneSpec) -> Result<Scene, GenerateError> {
         kind: spec.kind,
         density: spec.density,
         seed: spec.seed,
+        attempts: ATTEMPTS,
+    })
+}
+
+/// `scene` (a map: its obstacles and arena) with `drones` starts near one edge and goals
+/// near the opposite one, placed as the generators place them (apart, clear of obstacles,
+/// every goal reachable from its start), drawn from `seed`: for a scene file that places no
+/// drones of its own.
+pub fn place_drones(scene: &Scene, drones: usize, seed: u64) -> Result<Scene, GenerateError> {
+    let kind = scene.kind.unwrap_or(SceneKind::Empty);
+    let spec = SceneSpec {
+        arena: scene.arena,
+        ..SceneSpec::new(kind, scene.density.unwrap_or(0.0), drones, seed)
+    };
+    spec.arena
+        .validate()
+        .map_err(|(field, problem)| GenerateError::Arena { field, problem })?;
+    let world = scene.world();
+    let free = FreeSpace::for_drone(&world, spec.drone_radius);
+    for attempt in 0..ATTEMPTS {
+        let mut r = rng::stream(seed, 0x706c_6163_6500 ^ attempt);
+        let travel = Travel {
+            axis: r.random_range(0..2),
+            from_low: r.random(),
+        };
+        let (Some(starts), Some(mut goals)) = (
+            spawn(&mut r, &spec, &world, &free, travel, true),
+            spawn(&mut r, &spec, &world, &free, travel, false),
+        ) else {
+            continue;
+        };
+        goals.shuffle(&mut r);
+        if starts
+            .iter()
+            .zip(&goals)
+            .all(|(s, g)| free.connected((s.x, s.y), (g.x, g.y)))
+        {
+            return Ok(Scene {
+                starts,
+                goals,
+                ..scene.clone()
+            });
+        }
+    }
+    Err(GenerateError::NoPlacement {
+        drones,
         attempts: ATTEMPTS,
     })
 }

@@ -8,7 +8,7 @@ pub mod file;
 mod generate;
 
 pub use feasibility::FreeSpace;
-pub use generate::{GenerateError, SceneSpec, generate};
+pub use generate::{GenerateError, SceneSpec, generate, place_drones};
 
 use serde::{Deserialize, Serialize};
 
