@@ -10,6 +10,8 @@
 //! next call (one copy from the simulator's buffers per step, no allocation); copy them to
 //! keep them. Errors from the simulator become `ValueError` with its message.
 
+use std::sync::Arc;
+
 use ::swarmpilot_sitl::env::SceneSource;
 use ::swarmpilot_sitl::geometry::Arena;
 use ::swarmpilot_sitl::scene::SceneKind;
@@ -139,7 +141,7 @@ impl VecEnv {
     /// every batch co-trains on all combinations. Densities are shares (0.25) or percents
     /// (25). `task` is TOML overriding `TaskConfig` fields (e.g. "max_steps = 300").
     #[new]
-    #[pyo3(signature = (scenes, densities, num_envs, drones, seed=0, parallel=true, task=None, arena=100.0, episodes_per_scene=1))]
+    #[pyo3(signature = (scenes, densities, num_envs, drones, seed=0, parallel=true, task=None, arena=100.0, episodes_per_scene=1, scene_files=Vec::new()))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -152,14 +154,28 @@ impl VecEnv {
         task: Option<&str>,
         arena: f32,
         episodes_per_scene: u32,
+        scene_files: Vec<std::path::PathBuf>,
     ) -> PyResult<Self> {
-        if scenes.is_empty() || densities.is_empty() || num_envs == 0 {
+        if (scenes.is_empty() && scene_files.is_empty()) || num_envs == 0 {
             return Err(err(
-                "need at least one scene, one density and one environment",
+                "need at least one scene (or scene file) and one environment",
             ));
+        }
+        if !scenes.is_empty() && densities.is_empty() {
+            return Err(err("need at least one density for the generated scenes"));
         }
         let task = parse_task(task)?;
         let mut combos = Vec::new();
+        // A user's maps, through the core's one loader (its errors name file, line and
+        // field): their own drones, or drones placed on them every episode.
+        for path in &scene_files {
+            let scene = Arc::new(::swarmpilot_sitl::scene::file::load(path).map_err(err)?);
+            combos.push(if scene.drones() == 0 {
+                SceneSource::Placed(scene)
+            } else {
+                SceneSource::Fixed(scene)
+            });
+        }
         for s in &scenes {
             for &d in &densities {
                 combos.push(SceneSource::Generated {

@@ -6,7 +6,7 @@ use crate::Vec3;
 use crate::dynamics::{Command, Vehicle};
 use crate::geometry::{Arena, World};
 use crate::rng::{self, SimRng, splitmix64};
-use crate::scene::{GenerateError, Scene, SceneKind, SceneSpec, generate};
+use crate::scene::{GenerateError, Scene, SceneKind, SceneSpec, generate, place_drones};
 use crate::task::{
     CollisionMode, DroneEpisode, DroneView, Encoder, EpisodeAccumulator, Outcome, RewardTerms,
     TaskConfig,
@@ -28,6 +28,9 @@ pub enum SceneSource {
     },
     /// Always this scene (from a file, say); its starts and goals place the drones.
     Fixed(Arc<Scene>),
+    /// This map (a scene file without drones), with starts and goals drawn on it every
+    /// episode as the generators place them ([`place_drones`]).
+    Placed(Arc<Scene>),
 }
 
 impl SceneSource {
@@ -206,7 +209,7 @@ impl SwarmEnv {
             SceneSource::Generated {
                 episodes_per_scene, ..
             } => u64::from(episodes_per_scene.max(1)),
-            SceneSource::Fixed(_) => 1,
+            SceneSource::Fixed(_) | SceneSource::Placed(_) => 1,
         };
         splitmix64(self.seed ^ splitmix64(episode / per + 1))
     }
@@ -237,6 +240,14 @@ impl SwarmEnv {
                 if !Arc::ptr_eq(s, &self.scene) {
                     self.scene = s.clone();
                     self.world = Arc::new(s.world());
+                }
+            }
+            SceneSource::Placed(map) => {
+                // The obstacles are the map's every episode: its world is built once.
+                let first = self.scene.starts.is_empty();
+                self.scene = Arc::new(place_drones(map, n, self.scene_seed(self.episode))?);
+                if first {
+                    self.world = Arc::new(map.world());
                 }
             }
         }

@@ -71,6 +71,9 @@ class Args:
     """maddpg or mardpg"""
     scenes: List[str] = field(default_factory=lambda: ["forest", "urban"])
     """scene families co-trained in every batch"""
+    scene_files: List[str] = field(default_factory=list)
+    """scene files (the `sitl` format) co-trained beside them: a file's own drones (as many
+    as --drones), or drones placed on a map without them every episode"""
     densities: List[float] = field(default_factory=lambda: [25.0, 50.0])
     """obstacle densities (percent) co-trained in every batch"""
     drones: int = 8
@@ -138,7 +141,7 @@ class Args:
     """no progress bar"""
 
     def run_name(self) -> str:
-        scenes = "+".join(self.scenes)
+        scenes = "+".join([*self.scenes, *(Path(f).stem for f in self.scene_files)])
         dens = "+".join(f"{d:g}" for d in self.densities)
         variant = f"{self.algo}-w{self.width}c{self.critic_width}"
         if self.algo == "mardpg":
@@ -390,7 +393,8 @@ def main(argv=None) -> dict:
 
     # --- environment -------------------------------------------------------------------
     env = sim.VecEnv(args.scenes, args.densities, num_envs=args.num_envs, drones=args.drones,
-                     seed=args.seed, task=args.task or None, arena=args.arena)
+                     seed=args.seed, task=args.task or None, arena=args.arena,
+                     scene_files=args.scene_files)
     layout = env.layout()
     assert layout["task_version"] == sim.TASK_VERSION, "bindings and contract disagree"
     M, N, A, (TOK, D), L = args.num_envs, args.drones, env.num_agents, env.obs_shape, layout["history"]

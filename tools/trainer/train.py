@@ -49,6 +49,9 @@ class Args:
     """dtppo or mappo"""
     scenes: List[str] = field(default_factory=lambda: ["forest", "urban"])
     """scene families co-trained in every batch"""
+    scene_files: List[str] = field(default_factory=list)
+    """scene files (the `sitl` format) co-trained beside them: a file's own drones (as many
+    as --drones), or drones placed on a map without them every episode"""
     densities: List[float] = field(default_factory=lambda: [25.0, 50.0])
     """obstacle densities (percent) co-trained in every batch"""
     drones: int = 8
@@ -164,7 +167,7 @@ class Args:
         variant += f"-ttc{self.ttc_penalty:g}" if self.ttc_penalty else ""
         variant += "-brake" if self.brake else ""
         variant += "-drones" if self.brake and self.brake_drones else ""
-        scenes = "+".join(self.scenes)
+        scenes = "+".join([*self.scenes, *(Path(f).stem for f in self.scene_files)])
         dens = "+".join(f"{d:g}" for d in self.densities)
         return f"{variant}_{scenes}_{dens}_n{self.drones}_s{self.seed}"
 
@@ -183,7 +186,7 @@ def parse_args(argv=None, cls=None, description: str = ""):
             p.add_argument(flag, action="store_true", default=default)
         elif str(f.type).startswith("List"):
             inner = float if "float" in str(f.type) else str
-            p.add_argument(flag, nargs="+", type=inner, default=default)
+            p.add_argument(flag, nargs="*", type=inner, default=default)
         else:
             p.add_argument(flag, type=type(default), default=default)
     return cls(**vars(p.parse_args(argv)))
@@ -194,7 +197,7 @@ def command_of(a: dict, script: str = "train") -> str:
     output folder, the progress bar and where it resumed from are left out)."""
     out = []
     for k, v in a.items():
-        if k in ("quiet", "resume", "run_dir") or v in ("", False, None):
+        if k in ("quiet", "resume", "run_dir") or v in ("", False, None) or (v == [] and k != "scenes"):
             continue
         flag = "--" + k.replace("_", "-")
         if v is True:
@@ -287,7 +290,8 @@ def main(argv=None) -> dict:
 
     # --- environment (each rank its own episodes) -----------------------------------------
     env = sim.VecEnv(args.scenes, args.densities, num_envs=args.num_envs, drones=args.drones,
-                     seed=args.seed + 7919 * ranks.rank, task=args.task or None, arena=args.arena)
+                     seed=args.seed + 7919 * ranks.rank, task=args.task or None, arena=args.arena,
+                     scene_files=args.scene_files)
     layout = env.layout()
     assert layout["task_version"] == sim.TASK_VERSION, "bindings and contract disagree"
     A, (TOK, D), L, T = env.num_agents, env.obs_shape, layout["history"], args.rollout
