@@ -321,6 +321,13 @@ fn check_example(name: &str, flavour: Flavour) {
             "max_speed_h = 3 under the task's 5: {r:?}"
         );
         assert_eq!(d.failsafe_read.first().map(String::as_str), Some(param));
+        if flavour == Flavour::Px4 {
+            // What the vehicle would do without RC, read as PX4 answers it.
+            assert_eq!(
+                d.failsafe_read[1..],
+                ["NAV_RCL_ACT = 2", "COM_RC_IN_MODE = 3"]
+            );
+        }
     }
 }
 

@@ -68,6 +68,26 @@ fn table(f: Flavour) -> &'static [Param] {
                 },
             },
             Param {
+                name: "COM_RC_IN_MODE",
+                range: (0.0, 4.0),
+                int: true,
+                get: |c, _| f32::from(c.rc_in_mode),
+                set: |c, v| {
+                    c.rc_in_mode = v as u8;
+                    true
+                },
+            },
+            Param {
+                name: "NAV_RCL_ACT",
+                range: (0.0, 6.0),
+                int: true,
+                get: |c, _| f32::from(c.rc_loss_action),
+                set: |c, v| {
+                    c.rc_loss_action = v as u8;
+                    true
+                },
+            },
+            Param {
                 name: "COM_OF_LOSS_T",
                 range: (0.01, 60.0),
                 int: false,

@@ -34,10 +34,12 @@ pub struct FailsafePlan {
 }
 
 /// The parameters read back after the set, the first being the timeout after which the
-/// vehicle acts on a silent companion.
+/// vehicle acts on a silent companion. On PX4 also what it does without RC, which a
+/// companion-flown vehicle usually has none of: the RC-loss action (NAV_RCL_ACT) and where
+/// it takes manual control from (COM_RC_IN_MODE), reported for the operator to check.
 pub fn reads(flavour: Flavour) -> Vec<&'static str> {
     match flavour {
-        Flavour::Px4 => vec!["COM_OF_LOSS_T"],
+        Flavour::Px4 => vec!["COM_OF_LOSS_T", "NAV_RCL_ACT", "COM_RC_IN_MODE"],
         Flavour::ArduPilot => vec!["FS_GCS_TIMEOUT", "GUID_TIMEOUT"],
     }
 }
@@ -171,7 +173,11 @@ impl Setter {
             return;
         }
         let Some(want) = want else {
-            self.on_read(name, p.param_value);
+            // An integer parameter is read as the integer it is (PX4 sends its bits).
+            let int = (p.param_type == MavParamType::MAV_PARAM_TYPE_INT32)
+                .then(|| self.decode(p))
+                .flatten();
+            self.on_read(name, int.map_or(p.param_value, |i| i as f32));
             return;
         };
         let got = self.decode(p);
@@ -363,6 +369,22 @@ mod tests {
         }
         assert_eq!(ok.poll(Instant::now(), &mut out), Some(Ok(())));
         assert_eq!(ok.read, ["FS_GCS_TIMEOUT = 5", "GUID_TIMEOUT: no answer"]);
+
+        // PX4's integer parameters come as their bits in the float: read as integers.
+        let mut rc = setter(Flavour::Px4);
+        rc.poll(Instant::now(), &mut out);
+        rc.on_value(&value("COM_OBL_RC_ACT", f32::from_bits(4), int));
+        rc.poll(Instant::now(), &mut out);
+        rc.on_value(&value("COM_OF_LOSS_T", 1.0, real));
+        rc.poll(Instant::now(), &mut out);
+        rc.on_value(&value("NAV_RCL_ACT", f32::from_bits(2), int));
+        rc.poll(Instant::now(), &mut out);
+        rc.on_value(&value("COM_RC_IN_MODE", f32::from_bits(3), int));
+        assert_eq!(rc.poll(Instant::now(), &mut out), Some(Ok(())));
+        assert_eq!(
+            rc.read,
+            ["COM_OF_LOSS_T = 1", "NAV_RCL_ACT = 2", "COM_RC_IN_MODE = 3"]
+        );
         assert_eq!(ok.reaction_s, Some(5.0));
 
         let mut slow = setter(Flavour::Px4);

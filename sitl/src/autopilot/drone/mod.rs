@@ -53,6 +53,12 @@ pub struct AutopilotConfig {
     pub disarm_preflight: f32,
     /// Setpoint speeds above this (m/s) are refused as absurd.
     pub max_setpoint_speed: f32,
+    /// PX4: the action on RC loss (NAV_RCL_ACT); stored and reported, as a companion
+    /// computer reads it. The SITL has no RC, and its offboard flight never loses one.
+    pub rc_loss_action: u8,
+    /// PX4: where manual control comes from (COM_RC_IN_MODE: 0 RC, 1 MAVLink, 2-3 both,
+    /// 4 none); stored and reported.
+    pub rc_in_mode: u8,
 }
 
 impl Default for AutopilotConfig {
@@ -71,6 +77,9 @@ impl Default for AutopilotConfig {
             disarm_after_land: 2.0,
             disarm_preflight: 10.0,
             max_setpoint_speed: 30.0,
+            // PX4's defaults: Return on RC loss, RC or MAVLink (the first one heard).
+            rc_loss_action: 2,
+            rc_in_mode: 3,
         }
     }
 }
