@@ -734,3 +734,40 @@ fn demo_flies_a_users_map_placing_drones_on_it() {
     assert_eq!(flown.drones(), 2);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn via_mavlink_flies_a_scene_file_through_the_stack() {
+    let dir = std::env::temp_dir().join(format!("swarmpilot-eval-file-mav-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let yard = map_file(
+        &dir,
+        "yard.toml",
+        &[
+            ([5.0, 18.0, 6.0], [55.0, 18.0, 6.0]),
+            ([5.0, 33.0, 6.0], [55.0, 33.0, 6.0]),
+        ],
+    );
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/mappo");
+    let out = dir.join("out");
+    let o = swarmpilot(&[
+        "eval",
+        "--model",
+        model.to_str().unwrap(),
+        "--scene-file",
+        yard.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--via-mavlink",
+        "1",
+        "--threads",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let c = cells(&out.join("via-mavlink"));
+    assert_eq!(c[0]["scene"], "yard");
+    assert_eq!(c[0]["summary"]["drone_episodes"], 2);
+    assert_eq!(c[0]["summary"]["success_rate"]["mean"], 1.0, "{c:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
