@@ -1,10 +1,10 @@
 //! The layout every recording and stream is opened with: the swarm in 3D, a plot per
 //! quantity with every drone in it, the shield's interventions by kind, and the events.
 
-use rerun::blueprint::components::{LoopMode, PlayState};
+use rerun::blueprint::components::{LoopMode, PanelState, PlayState};
 use rerun::blueprint::{
-    Blueprint, BlueprintActivation, Grid, Horizontal, Spatial3DView, TextLogView, TimePanel,
-    TimeSeriesView, Vertical,
+    Blueprint, BlueprintActivation, BlueprintPanel, Grid, Horizontal, SelectionPanel,
+    Spatial3DView, TextLogView, TimePanel, TimeSeriesView, Vertical,
 };
 
 /// The plots: entity folder under `plots/`, title.
@@ -46,8 +46,11 @@ pub(super) fn send(rec: &rerun::RecordingStream, saved: bool) -> rerun::Recordin
             .with_timeline("time")
             .with_play_state(PlayState::Following)
     };
+    // The side panels start folded away: the swarm and its plots get the window.
     Blueprint::new(root)
         .with_auto_views(false)
-        .with_time_panel(time)
+        .with_blueprint_panel(BlueprintPanel::from_state(PanelState::Collapsed))
+        .with_selection_panel(SelectionPanel::from_state(PanelState::Collapsed))
+        .with_time_panel(time.with_state(PanelState::Collapsed))
         .send(rec, BlueprintActivation::default())
 }
