@@ -137,7 +137,8 @@ impl Drawn {
         p: swarmpilot_sitl::Vec3,
     ) {
         self.ticks += 1;
-        if !self.ticks.is_multiple_of(TRAIL_EVERY) || (-p.z < 0.2 && self.trail.is_empty()) {
+        // Airborne only: from lift-off to touchdown.
+        if !self.ticks.is_multiple_of(TRAIL_EVERY) || -p.z < 0.2 {
             return;
         }
         self.trail.push(enu(p));
