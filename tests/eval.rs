@@ -576,6 +576,17 @@ fn cells(out: &Path) -> Vec<serde_json::Value> {
     r["cells"].as_array().unwrap().clone()
 }
 
+/// Every row of OUT/episodes.csv with its value in column `name`.
+fn episode_column(out: &Path, name: &str) -> Vec<(String, String)> {
+    let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let at = head.iter().position(|h| *h == name).unwrap();
+    csv.lines()
+        .skip(1)
+        .map(|l| (l.to_string(), l.split(',').nth(at).unwrap().to_string()))
+        .collect()
+}
+
 #[test]
 fn eval_flies_a_users_scene_files_with_their_drones_or_drones_it_places() {
     let dir = std::env::temp_dir().join(format!("swarmpilot-eval-files-{}", std::process::id()));
@@ -621,11 +632,8 @@ fn eval_flies_a_users_scene_files_with_their_drones_or_drones_it_places() {
     assert_eq!(c[0]["summary"]["drone_episodes"], 6);
     assert_eq!(c[0]["summary"]["success_rate"]["mean"], 1.0, "{text}");
     // The same starts every episode: every episode's straight line is the file's.
-    let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
-    let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
-    let line = head.iter().position(|h| *h == "straight_line").unwrap();
-    for l in csv.lines().skip(1) {
-        let d: f32 = l.split(',').nth(line).unwrap().parse().unwrap();
+    for (l, d) in episode_column(&out, "straight_line") {
+        let d: f32 = d.parse().unwrap();
         assert!(
             (d - 49.0).abs() < 0.01,
             "50 m less the 1 m goal radius: {l}"
@@ -660,13 +668,10 @@ fn eval_flies_a_users_scene_files_with_their_drones_or_drones_it_places() {
     let labels: Vec<&str> = c.iter().map(|c| c["scene"].as_str().unwrap()).collect();
     assert_eq!(labels, ["forest 25%", "field"], "{c:?}");
     assert_eq!(c[1]["summary"]["drone_episodes"], 9);
-    let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
-    let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
-    let line = head.iter().position(|h| *h == "straight_line").unwrap();
-    let lines: std::collections::HashSet<String> = csv
-        .lines()
-        .filter(|l| l.contains("field"))
-        .map(|l| l.split(',').nth(line).unwrap().to_string())
+    let lines: std::collections::HashSet<String> = episode_column(&out, "straight_line")
+        .into_iter()
+        .filter(|(l, _)| l.contains("field"))
+        .map(|(_, d)| d)
         .collect();
     assert!(
         lines.len() > 3,

@@ -62,25 +62,21 @@ impl Cell {
 
     /// Always `scene`, reported as `label`.
     pub fn fixed(label: impl Into<String>, scene: Arc<Scene>) -> Self {
-        let label = label.into();
-        // FNV-1a of the label: a stable key across runs and platforms.
-        let key = label.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
-        });
-        Self {
-            label,
-            scene: CellScene::Fixed(scene),
-            key,
-        }
+        Self::labelled(label.into(), CellScene::Fixed(scene))
     }
 
     /// A map with starts and goals drawn per episode, reported as `label`.
     pub fn placed(label: impl Into<String>, scene: Arc<Scene>) -> Self {
-        let fixed = Self::fixed(label, scene.clone());
-        Self {
-            scene: CellScene::Placed(scene),
-            ..fixed
-        }
+        Self::labelled(label.into(), CellScene::Placed(scene))
+    }
+
+    /// A cell whose episodes are keyed by its label: FNV-1a of it, stable across runs and
+    /// platforms.
+    fn labelled(label: String, scene: CellScene) -> Self {
+        let key = label.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+        });
+        Self { label, scene, key }
     }
 
     /// The scene family, if generated.

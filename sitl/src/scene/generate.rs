@@ -200,24 +200,7 @@ pub fn generate(spec: &SceneSpec) -> Result<Scene, GenerateError> {
         };
         let world = World::new(spec.arena, obstacles);
         let free = FreeSpace::for_drone(&world, spec.drone_radius);
-        let Some(starts) = spawn(&mut r, spec, &world, &free, travel, true) else {
-            return Err(GenerateError::TooManyDrones {
-                drones: spec.drones,
-                min_separation: spec.min_separation,
-            });
-        };
-        let Some(mut goals) = spawn(&mut r, spec, &world, &free, travel, false) else {
-            return Err(GenerateError::TooManyDrones {
-                drones: spec.drones,
-                min_separation: spec.min_separation,
-            });
-        };
-        goals.shuffle(&mut r);
-        if starts
-            .iter()
-            .zip(&goals)
-            .all(|(s, g)| free.connected((s.x, s.y), (g.x, g.y)))
-        {
+        if let Some((starts, goals)) = draw_pairs(&mut r, spec, &world, &free, travel)? {
             return Ok(Scene {
                 name: format!(
                     "{}-{:.0}-seed{}",
@@ -265,18 +248,7 @@ pub fn place_drones(scene: &Scene, drones: usize, seed: u64) -> Result<Scene, Ge
             axis: r.random_range(0..2),
             from_low: r.random(),
         };
-        let (Some(starts), Some(mut goals)) = (
-            spawn(&mut r, &spec, &world, &free, travel, true),
-            spawn(&mut r, &spec, &world, &free, travel, false),
-        ) else {
-            continue;
-        };
-        goals.shuffle(&mut r);
-        if starts
-            .iter()
-            .zip(&goals)
-            .all(|(s, g)| free.connected((s.x, s.y), (g.x, g.y)))
-        {
+        if let Ok(Some((starts, goals))) = draw_pairs(&mut r, &spec, &world, &free, travel) {
             return Ok(Scene {
                 starts,
                 goals,
@@ -288,6 +260,33 @@ pub fn place_drones(scene: &Scene, drones: usize, seed: u64) -> Result<Scene, Ge
         drones,
         attempts: ATTEMPTS,
     })
+}
+
+/// Starts, and the goals that go with them.
+type Pairs = (Vec<Vec3>, Vec<Vec3>);
+
+/// One draw of starts near the travel's first edge and shuffled goals near the other: an
+/// error when a strip has no room for the drones, `None` when a goal is not reachable from
+/// its start (another draw may do).
+fn draw_pairs(
+    r: &mut SimRng,
+    spec: &SceneSpec,
+    world: &World,
+    free: &FreeSpace,
+    travel: Travel,
+) -> Result<Option<Pairs>, GenerateError> {
+    let no_room = || GenerateError::TooManyDrones {
+        drones: spec.drones,
+        min_separation: spec.min_separation,
+    };
+    let starts = spawn(r, spec, world, free, travel, true).ok_or_else(no_room)?;
+    let mut goals = spawn(r, spec, world, free, travel, false).ok_or_else(no_room)?;
+    goals.shuffle(r);
+    let reachable = starts
+        .iter()
+        .zip(&goals)
+        .all(|(s, g)| free.connected((s.x, s.y), (g.x, g.y)));
+    Ok(reachable.then_some((starts, goals)))
 }
 
 fn pick(r: &mut SimRng, mut cells: Vec<(usize, usize)>, n: usize) -> Vec<(usize, usize)> {

@@ -104,22 +104,22 @@ impl Drawn {
         p: swarmpilot_sitl::Vec3,
         now: Interventions,
     ) {
-        let bent = Interventions {
-            separation: now.separation - self.seen.separation,
-            obstacle: now.obstacle - self.seen.obstacle,
-            geofence: now.geofence - self.seen.geofence,
-            speed_clamp: now.speed_clamp - self.seen.speed_clamp,
-            non_finite: now.non_finite - self.seen.non_finite,
-            ..Interventions::default()
-        };
+        // The kinds that bent the setpoint since the last tick (the stale ones withheld it).
+        let bent: Vec<&str> = now
+            .by_kind()
+            .iter()
+            .zip(self.seen.by_kind())
+            .filter(|((kind, n), (_, before))| n > before && !kind.ends_with("_stale"))
+            .map(|((kind, _), _)| *kind)
+            .collect();
         self.seen = now;
         let path = format!("{base}/shield");
-        if bent.total() > 0 {
+        if !bent.is_empty() {
             let _ = rec.log(
                 path,
                 &rerun::Points3D::new([enu(p)])
                     .with_radii([0.9])
-                    .with_labels([format!("shield: {}", bent.names())])
+                    .with_labels([format!("shield: {}", bent.join(", "))])
                     .with_colors([rerun::Color::from_unmultiplied_rgba(255, 40, 40, 110)]),
             );
             self.marked = true;
