@@ -44,31 +44,24 @@ fn stream_rates_and_set_message_interval() {
     let s = sitl(Flavour::Px4, 1, 1.0, None, |_| {});
     let g = Gcs::connect(&s.endpoints()[0], None);
     // Rates per second of the autopilot's own clock (time_boot_ms of the timestamped
-    // streams heard meanwhile), not of the wall clock: on a loaded machine the two part.
+    // streams), not of the wall clock: on a loaded machine the two part. Counts `id` over
+    // `secs` of that clock, however long the wall clock takes to get there.
     let count = |id: u32, secs: f64| {
         g.drain();
-        let (mut n, mut first, mut last) = (0, None, 0u32);
-        g.wait(secs, |_, m| {
+        let span_ms = (secs * 1e3) as u32;
+        let (mut n, mut first) = (0, None::<u32>);
+        let span = g.wait(10.0 * secs + 10.0, |_, m| {
+            let t = boot_ms_of(m);
+            // The window opens at the first stamped message heard.
+            first = first.or(t);
+            let t0 = first?;
             if mavlink::Message::message_id(m) == id {
                 n += 1;
             }
-            let t = match m {
-                MavMessage::ATTITUDE(d) => Some(d.time_boot_ms),
-                MavMessage::GLOBAL_POSITION_INT(d) => Some(d.time_boot_ms),
-                MavMessage::LOCAL_POSITION_NED(d) => Some(d.time_boot_ms),
-                _ => None,
-            };
-            if let Some(t) = t {
-                first.get_or_insert(t);
-                last = last.max(t);
-            }
-            None::<()>
+            t.filter(|&t| t >= t0 + span_ms)
+                .map(|t| f64::from(t - t0) / 1e3)
         });
-        let span = f64::from(last.saturating_sub(first.unwrap_or(last))) / 1e3;
-        assert!(
-            span > 0.5 * secs,
-            "the autopilot's clock moved {span} s in {secs} s"
-        );
+        let span = span.unwrap_or_else(|| panic!("the autopilot's clock did not move {secs} s"));
         n as f64 / span
     };
     let att = count(30, 1.5);
@@ -107,7 +100,7 @@ fn stream_rates_and_set_message_interval() {
         ..Default::default()
     }));
     let order: Vec<&str> = g
-        .wait(2.0, {
+        .wait(10.0, {
             let mut seen = Vec::new();
             move |_, m| {
                 match m {
@@ -141,7 +134,7 @@ fn px4_arming_takeoff_offboard_failsafe_and_landing() {
         g.arm(1, true),
         Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
     );
-    assert!(g.statustext(2.0, "Arming denied").is_some());
+    assert!(g.statustext(10.0, "Arming denied").is_some());
     // Back to POSCTL: arm, take off to 5 m above home (param7 is AMSL on PX4).
     assert_eq!(
         g.set_mode(1, px4::POSCTL.into(), 0.0),
@@ -164,22 +157,21 @@ fn px4_arming_takeoff_offboard_failsafe_and_landing() {
     );
     let alt = g.wait_altitude(1, 4.9, 10.0);
     assert!((alt - 5.0).abs() < 0.3, "took off to {alt} m");
-    assert!(g.wait(4.0, |_, m| matches!(m, MavMessage::HEARTBEAT(h) if (h.custom_mode >> 24) == u32::from(px4::AUTO_LOITER)).then_some(())).is_some(), "holds after takeoff");
+    assert!(g.wait(10.0, |_, m| matches!(m, MavMessage::HEARTBEAT(h) if (h.custom_mode >> 24) == u32::from(px4::AUTO_LOITER)).then_some(())).is_some(), "holds after takeoff");
     // Airborne, OFFBOARD without a setpoint stream is refused.
     assert_eq!(
         g.set_mode(1, px4::OFFBOARD.into(), 0.0),
         Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
     );
-    // Stream 2 m/s north, then switch: the drone flies north.
+    // Stream 2 m/s north, then switch: the drone flies north (for 4 s of its clock).
     let x0 = g.local(1).x;
     let on = stream(g.conn.clone(), 1, [2.0, 0.0, 0.0]);
-    std::thread::sleep(Duration::from_millis(700));
     assert_eq!(
-        g.set_mode(1, px4::OFFBOARD.into(), 0.0),
+        g.offboard_when_streaming(1, 10.0),
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
-    std::thread::sleep(Duration::from_millis(2000));
-    let l = g.local(1);
+    let switched = g.local(1).time_boot_ms;
+    let l = g.local_at(1, switched + 4000);
     assert!(
         l.x - x0 > 4.0 && (l.vx - 2.0).abs() < 0.4,
         "flew north: dx {} vx {}",
@@ -187,20 +179,23 @@ fn px4_arming_takeoff_offboard_failsafe_and_landing() {
         l.vx
     );
     // The setpoint in force is echoed.
-    let echoed = g.wait(2.0, |_, m| match m {
+    let echoed = g.wait(10.0, |_, m| match m {
         MavMessage::POSITION_TARGET_LOCAL_NED(p) => Some(p.vx),
         _ => None,
     });
     assert_eq!(echoed, Some(2.0));
     // Stop streaming: after COM_OF_LOSS_T the failsafe holds and says so.
     on.store(false, Ordering::Relaxed);
-    assert!(g.statustext(3.0, "Failsafe").is_some());
+    assert!(g.statustext(10.0, "Failsafe").is_some());
     let hb = g.heartbeat_of(1);
     assert_eq!((hb.custom_mode >> 16) & 0xff, u32::from(px4::AUTO));
     assert_eq!(hb.custom_mode >> 24, u32::from(px4::AUTO_LOITER));
     let v = g.local(1);
-    std::thread::sleep(Duration::from_millis(1500));
-    assert!(g.local(1).vx.abs() < 0.3 && v.x > x0, "holding position");
+    let held = g.local_at(1, v.time_boot_ms + 3000);
+    assert!(
+        held.vx.abs() < 0.3 && v.x > x0,
+        "holding position 3 s later: {held:?}"
+    );
     // Land: on the ground, then auto-disarmed.
     assert_eq!(
         g.command(1, MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]),
@@ -215,7 +210,7 @@ fn px4_arming_takeoff_offboard_failsafe_and_landing() {
         _ => None,
     });
     assert!(landed.is_some(), "landed");
-    assert!(g.statustext(4.0, "auto disarm").is_some());
+    assert!(g.statustext(10.0, "auto disarm").is_some());
     assert!(
         !g.heartbeat_of(1)
             .base_mode
@@ -267,14 +262,15 @@ fn several_drones_fly_independently() {
         target_component: 1,
         ..Default::default()
     }));
+    let r = report_when(&s, 10.0, |r| r[0].counters.foreign >= 1);
+    assert!(r[0].counters.foreign >= 1, "{:?}", r[0].counters);
+    // Drone 1 has read it: an ack would have gone out already; 1 s for the socket.
     assert!(
         gs[0]
             .wait(1.0, |_, m| matches!(m, MavMessage::COMMAND_ACK(_))
                 .then_some(()))
             .is_none()
     );
-    let r = s.report();
-    assert!(r[0].counters.foreign >= 1, "{:?}", r[0].counters);
 }
 
 #[test]
@@ -319,14 +315,14 @@ fn ardupilot_over_tcp_guided_takeoff_and_velocity_timeout() {
     );
     // One velocity target, then silence: it moves, then stops after GUID_TIMEOUT.
     g.send(&velocity_setpoint(1, [0.0, 2.0, 0.0]));
-    std::thread::sleep(Duration::from_millis(300));
-    assert!(g.local(1).vy > 0.5);
-    assert!(g.statustext(3.0, "timed out").is_some());
-    std::thread::sleep(Duration::from_millis(1500));
-    let l = g.local(1);
+    let l = g.local_when(1, 10.0, |l| l.vy > 0.5);
+    assert!(l.vy > 0.5, "moved: {l:?}");
+    assert!(g.statustext(10.0, "timed out").is_some());
+    let t = g.local(1).time_boot_ms;
+    let l = g.local_at(1, t + 3000);
     assert!(
         l.vy.abs() < 0.3 && l.y > 0.5,
-        "stopped after the timeout: {l:?}"
+        "stopped 3 s after the timeout: {l:?}"
     );
     assert_eq!(g.heartbeat_of(1).custom_mode, 4);
     // RTL brings it home and lands.
@@ -370,12 +366,16 @@ fn collisions_crash_the_drone_or_are_only_counted() {
         );
         g.wait_altitude(1, 2.9, 10.0);
         let on = stream(g.conn.clone(), 1, [3.0, 0.0, 0.0]);
-        std::thread::sleep(Duration::from_millis(600));
-        g.set_mode(1, px4::OFFBOARD.into(), 0.0);
-        let said = g.statustext(4.0, "Crash detected");
-        std::thread::sleep(Duration::from_millis(500));
+        assert_eq!(
+            g.offboard_when_streaming(1, 10.0),
+            Some(MavResult::MAV_RESULT_ACCEPTED)
+        );
+        let r = report_when(&s, 30.0, |r| r[0].counters.obstacle_collisions >= 1);
+        // The crash's text went out before the report counted the contact: 2 s is for
+        // the socket to deliver it, and with no crash, time for one to show if it would.
+        let said = g.statustext(if crash { 10.0 } else { 2.0 }, "Crash detected");
         on.store(false, Ordering::Relaxed);
-        let r = &s.report()[0];
+        let r = &r[0];
         assert!(r.counters.obstacle_collisions >= 1, "{:?}", r.counters);
         assert_eq!(said.is_some(), crash);
         assert_eq!(r.crashed, crash);
@@ -476,12 +476,12 @@ fn command_int_position_setpoints_and_geodetic_consistency() {
                 &sp,
             );
             seq = seq.wrapping_add(1);
+            // Paces the sender (25 Hz); nothing is read here.
             std::thread::sleep(Duration::from_millis(40));
         }
     });
-    std::thread::sleep(Duration::from_millis(300));
     assert_eq!(
-        g.set_mode(1, px4::OFFBOARD.into(), 0.0),
+        g.offboard_when_streaming(1, 10.0),
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
     let arrived = g.wait(20.0, |_, m| match m {
@@ -556,13 +556,12 @@ fn offboard_loss_can_land_instead_of_holding() {
     );
     g.wait_altitude(1, 2.9, 10.0);
     let on = stream(g.conn.clone(), 1, [0.0, 0.0, 0.0]);
-    std::thread::sleep(Duration::from_millis(300));
     assert_eq!(
-        g.set_mode(1, px4::OFFBOARD.into(), 0.0),
+        g.offboard_when_streaming(1, 10.0),
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
     on.store(false, Ordering::Relaxed);
-    assert!(g.statustext(3.0, "landing").is_some());
+    assert!(g.statustext(10.0, "landing").is_some());
     assert_eq!(
         g.heartbeat_of(1).custom_mode >> 24,
         u32::from(px4::AUTO_LAND)
@@ -604,25 +603,26 @@ fn px4_without_rc_degrades_to_a_descent_on_its_default_offboard_loss_action() {
         MavCmd::MAV_CMD_NAV_TAKEOFF,
         [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, amsl + 4.0],
     );
-    let top = g.wait_altitude(1, 3.9, 10.0);
+    g.wait_altitude(1, 3.9, 10.0);
     let on = stream(g.conn.clone(), 1, [0.0, 0.0, 0.0]);
-    std::thread::sleep(Duration::from_millis(300));
     assert_eq!(
-        g.set_mode(1, px4::OFFBOARD.into(), 0.0),
+        g.offboard_when_streaming(1, 10.0),
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
     on.store(false, Ordering::Relaxed);
-    assert!(g.statustext(3.0, "Matching flight task").is_some());
+    assert!(g.statustext(10.0, "Matching flight task").is_some());
     assert_eq!(
         (g.heartbeat_of(1).custom_mode >> 16) & 0xFF,
         u32::from(px4::POSCTL)
     );
-    // It sinks at 0.7 m/s, to the ground.
-    std::thread::sleep(Duration::from_millis(1000));
-    let alt = -s.report()[0].position[2];
+    // It sinks at 0.7 m/s (over 2 s of the autopilot's clock), to the ground.
+    let a = g.global(1);
+    let b = g.global_at(1, a.time_boot_ms + 2000);
+    let (top, alt) = (a.relative_alt as f32 / 1e3, b.relative_alt as f32 / 1e3);
+    let secs = f64::from(b.time_boot_ms - a.time_boot_ms) / 1e3;
     assert!(
         alt < top - 0.8 && alt > top - 2.2,
-        "{top} m -> {alt} m in 2 s"
+        "{top} m -> {alt} m in {secs} s"
     );
     assert!(g.wait(15.0, |_, m| matches!(m, MavMessage::EXTENDED_SYS_STATE(e) if e.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND).then_some(())).is_some());
 }
@@ -649,10 +649,18 @@ fn ardupilot_gcs_failsafe_lands_when_its_gcs_goes_silent_and_is_off_by_default()
         // The GCS (sysid 255, SYSID_MYGCS's default) speaks once more, then goes silent.
         g.heartbeat();
         if lands {
-            assert!(g.statustext(5.0, "GCS Failsafe").is_some());
+            assert!(g.statustext(30.0, "GCS Failsafe").is_some());
             assert_eq!(g.heartbeat_of(1).custom_mode, 9, "LAND");
         } else {
-            assert!(g.statustext(4.0, "GCS Failsafe").is_none());
+            // No failsafe in 12 s of the autopilot's clock (FS_GCS_TIMEOUT is 10 s).
+            let quiet_until = g.global(1).time_boot_ms + 12_000;
+            let failsafe = g.wait(60.0, |_, m| {
+                if text_of(m).is_some_and(|t| t.contains("GCS Failsafe")) {
+                    return Some(true);
+                }
+                boot_ms_of(m).filter(|&t| t >= quiet_until).map(|_| false)
+            });
+            assert_eq!(failsafe, Some(false), "a GCS failsafe while it is off");
             assert_eq!(g.heartbeat_of(1).custom_mode, 4, "still GUIDED, hovering");
         }
     }

@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 use mavlink::dialects::common::*;
 use mavlink::{MavConnection, MavHeader};
 use swarmpilot_sitl::autopilot::flavour::px4;
+use swarmpilot_sitl::autopilot::server::DroneReport;
 use swarmpilot_sitl::autopilot::{
     AutopilotConfig, Endpoint, Flavour, Sitl, SitlConfig, SitlHandle,
 };
@@ -167,6 +168,8 @@ impl Gcs {
             target_component: 1,
             confirmation: 0,
         }));
+        // The ack comes from the SITL's next loop; the signing tests read none in 3 s as
+        // "ignored".
         self.wait(3.0, |h, m| match m {
             MavMessage::COMMAND_ACK(a) if h.system_id == u32::from(sysid) && a.command == cmd => {
                 Some(a.result)
@@ -178,7 +181,7 @@ impl Gcs {
     fn heartbeat_of(&self, sysid: u8) -> HEARTBEAT_DATA {
         // The freshest one: drop what queued up while the test slept.
         self.drain();
-        self.wait(3.0, |h, m| match m {
+        self.wait(10.0, |h, m| match m {
             MavMessage::HEARTBEAT(hb) if h.system_id == u32::from(sysid) => Some(hb.clone()),
             _ => None,
         })
@@ -188,7 +191,7 @@ impl Gcs {
     fn global(&self, sysid: u8) -> GLOBAL_POSITION_INT_DATA {
         // The freshest one: drop what queued up while the test slept.
         self.drain();
-        self.wait(3.0, |h, m| match m {
+        self.wait(10.0, |h, m| match m {
             MavMessage::GLOBAL_POSITION_INT(g) if h.system_id == u32::from(sysid) => {
                 Some(g.clone())
             }
@@ -200,7 +203,7 @@ impl Gcs {
     fn local(&self, sysid: u8) -> LOCAL_POSITION_NED_DATA {
         // The freshest one: drop what queued up while the test slept.
         self.drain();
-        self.wait(3.0, |h, m| match m {
+        self.wait(10.0, |h, m| match m {
             MavMessage::LOCAL_POSITION_NED(g) if h.system_id == u32::from(sysid) => Some(g.clone()),
             _ => None,
         })
@@ -220,12 +223,70 @@ impl Gcs {
         .unwrap_or_else(|| self.global(sysid).relative_alt as f32 / 1000.0)
     }
 
+    /// The first LOCAL_POSITION_NED of `sysid` (from here on, nothing drained) for which `f`
+    /// holds, or the freshest one once `secs` pass, for the caller's assertion to show.
+    fn local_when(
+        &self,
+        sysid: u8,
+        secs: f64,
+        mut f: impl FnMut(&LOCAL_POSITION_NED_DATA) -> bool,
+    ) -> LOCAL_POSITION_NED_DATA {
+        self.wait(secs, |h, m| match m {
+            MavMessage::LOCAL_POSITION_NED(l) if h.system_id == u32::from(sysid) && f(l) => {
+                Some(l.clone())
+            }
+            _ => None,
+        })
+        .unwrap_or_else(|| self.local(sysid))
+    }
+
+    /// The first LOCAL_POSITION_NED of `sysid` stamped `boot_ms` or later on the autopilot's
+    /// own clock: "so long after" measured in simulated time, whatever the machine's load.
+    fn local_at(&self, sysid: u8, boot_ms: u32) -> LOCAL_POSITION_NED_DATA {
+        self.wait(60.0, |h, m| match m {
+            MavMessage::LOCAL_POSITION_NED(l)
+                if h.system_id == u32::from(sysid) && l.time_boot_ms >= boot_ms =>
+            {
+                Some(l.clone())
+            }
+            _ => None,
+        })
+        .unwrap_or_else(|| panic!("the autopilot's clock never reached {boot_ms} ms"))
+    }
+
+    /// The first GLOBAL_POSITION_INT of `sysid` stamped `boot_ms` or later (as `local_at`).
+    fn global_at(&self, sysid: u8, boot_ms: u32) -> GLOBAL_POSITION_INT_DATA {
+        self.wait(60.0, |h, m| match m {
+            MavMessage::GLOBAL_POSITION_INT(g)
+                if h.system_id == u32::from(sysid) && g.time_boot_ms >= boot_ms =>
+            {
+                Some(g.clone())
+            }
+            _ => None,
+        })
+        .unwrap_or_else(|| panic!("the autopilot's clock never reached {boot_ms} ms"))
+    }
+
     fn set_mode(&self, sysid: u8, main: f32, sub: f32) -> Option<MavResult> {
         self.command(
             sysid,
             MavCmd::MAV_CMD_DO_SET_MODE,
             [1.0, main, sub, 0.0, 0.0, 0.0, 0.0],
         )
+    }
+
+    /// OFFBOARD once a setpoint stream runs: PX4 refuses it (TEMPORARILY_REJECTED) until a
+    /// setpoint has arrived in the last 0.5 s, so it asks again until then or `secs` pass.
+    fn offboard_when_streaming(&self, sysid: u8, secs: f64) -> Option<MavResult> {
+        let end = Instant::now() + Duration::from_secs_f64(secs);
+        loop {
+            let r = self.set_mode(sysid, px4::OFFBOARD.into(), 0.0);
+            if r != Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED) || Instant::now() >= end {
+                return r;
+            }
+            // Poll, not a deadline: the stream's first setpoints are on their way.
+            std::thread::sleep(Duration::from_millis(50));
+        }
     }
 
     fn arm(&self, sysid: u8, arm: bool) -> Option<MavResult> {
@@ -237,18 +298,48 @@ impl Gcs {
     }
 
     fn statustext(&self, secs: f64, needle: &str) -> Option<String> {
-        self.wait(secs, |_, m| match m {
-            MavMessage::STATUSTEXT(t) => {
-                let s = t
-                    .text
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_string();
-                s.contains(needle).then_some(s)
-            }
-            _ => None,
-        })
+        self.wait(secs, |_, m| text_of(m).filter(|s| s.contains(needle)))
+    }
+}
+
+/// A STATUSTEXT's text.
+fn text_of(m: &MavMessage) -> Option<String> {
+    match m {
+        MavMessage::STATUSTEXT(t) => Some(
+            t.text
+                .to_str()
+                .unwrap_or("")
+                .trim_end_matches('\0')
+                .to_string(),
+        ),
+        _ => None,
+    }
+}
+
+/// The autopilot's clock (`time_boot_ms`) on the timestamped streams.
+fn boot_ms_of(m: &MavMessage) -> Option<u32> {
+    match m {
+        MavMessage::ATTITUDE(d) => Some(d.time_boot_ms),
+        MavMessage::GLOBAL_POSITION_INT(d) => Some(d.time_boot_ms),
+        MavMessage::LOCAL_POSITION_NED(d) => Some(d.time_boot_ms),
+        _ => None,
+    }
+}
+
+/// Polls the SITL's report every 20 ms until `f` holds of it or `secs` pass; returns the
+/// report it read last, for the caller to assert on.
+fn report_when(
+    s: &SitlHandle,
+    secs: f64,
+    mut f: impl FnMut(&[DroneReport]) -> bool,
+) -> Vec<DroneReport> {
+    let end = Instant::now() + Duration::from_secs_f64(secs);
+    loop {
+        let r = s.report();
+        if f(&r) || Instant::now() >= end {
+            return r;
+        }
+        std::thread::sleep(Duration::from_millis(20));
     }
 }
 
@@ -281,6 +372,7 @@ fn stream(conn: Arc<Conn>, sysid: u8, v: [f32; 3]) -> Arc<AtomicBool> {
                 &velocity_setpoint(sysid, v),
             );
             seq = seq.wrapping_add(1);
+            // Paces the sender (25 Hz); nothing is read here.
             std::thread::sleep(Duration::from_millis(40));
         }
     });

@@ -17,7 +17,9 @@ fn signing_accepts_signed_and_rejects_unsigned_and_foreign_keys() {
         None,
         "commands signed with another key are ignored"
     );
-    let r = s.report();
+    let r = report_when(&s, 10.0, |r| {
+        r[0].link.unsigned_rejected >= 2 && r[0].link.bad_signature >= 2
+    });
     assert!(
         r[0].link.unsigned_rejected >= 2 && r[0].link.bad_signature >= 2,
         "{:?}",
@@ -82,7 +84,15 @@ fn malformed_and_absurd_input_is_counted_and_survived() {
         d.coordinate_frame = MavFrame::MAV_FRAME_GLOBAL;
     }
     g.send(&bad_frame);
-    std::thread::sleep(Duration::from_millis(300));
+    // Until all five setpoints and the raw datagrams are accounted for, one way or another.
+    report_when(&s, 10.0, |r| {
+        let (c, l) = (&r[0].counters, &r[0].link);
+        c.absurd_setpoints + c.unsupported_setpoints + c.setpoints >= 5
+            && l.bad_crc >= 1
+            && l.truncated >= 1
+            && l.unknown_id >= 1
+            && l.garbage_bytes >= 300
+    });
     // Still alive and answering.
     assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
     let r = &s.report()[0];
@@ -104,7 +114,13 @@ fn tlog_records_traffic_in_both_directions() {
     let s = sitl(Flavour::Px4, 1, 1.0, None, move |c| c.tlog = Some(p2));
     let g = Gcs::connect(&s.endpoints()[0], None);
     assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
-    std::thread::sleep(Duration::from_millis(300));
+    // Some telemetry: every frame the client gets was written to the tlog before it went.
+    let mut heard = 0;
+    g.wait(10.0, |_, _| {
+        heard += 1;
+        (heard > 20).then_some(())
+    });
+    // Dropping the handle joins the SITL's thread, which flushes the tlog.
     drop(s);
     let bytes = std::fs::read(&path).unwrap();
     // tlog: [u64 big-endian microseconds][one MAVLink frame], repeated.
@@ -202,11 +218,11 @@ fn replayed_signed_frames_are_rejected() {
     .unwrap();
     let raw = UdpSocket::bind("127.0.0.1:0").unwrap();
     raw.send_to(&frame, bind).unwrap();
-    std::thread::sleep(Duration::from_millis(200));
+    let r = report_when(&s, 10.0, |r| r[0].armed);
+    assert!(r[0].armed, "the first copy armed");
     raw.send_to(&frame, bind).unwrap();
-    std::thread::sleep(Duration::from_millis(200));
-    let r = &s.report()[0];
-    assert!(r.armed, "the first copy armed");
+    let r = &report_when(&s, 10.0, |r| r[0].link.replayed >= 1)[0];
+    assert!(r.armed, "the replay changed nothing");
     assert_eq!(r.link.replayed, 1, "{:?}", r.link);
 }
 
@@ -242,12 +258,11 @@ fn a_signed_frame_replayed_on_a_new_connection_is_still_a_replay() {
     .unwrap();
     let mut first = std::net::TcpStream::connect(bind).unwrap();
     first.write_all(&frame).unwrap();
-    std::thread::sleep(Duration::from_millis(300));
+    let r = report_when(&s, 10.0, |r| r[0].mode == "GUIDED");
+    assert_eq!(r[0].mode, "GUIDED", "the first copy was accepted");
     let mut second = std::net::TcpStream::connect(bind).unwrap();
     second.write_all(&frame).unwrap();
-    std::thread::sleep(Duration::from_millis(300));
-    let r = &s.report()[0];
-    assert_eq!(r.mode, "GUIDED", "the first copy was accepted");
+    let r = &report_when(&s, 10.0, |r| r[0].link.replayed >= 1)[0];
     assert_eq!(r.link.replayed, 1, "{:?}", r.link);
 }
 
@@ -268,10 +283,12 @@ fn garbage_from_a_stranger_does_not_steal_telemetry() {
             )
             .unwrap();
     }
-    std::thread::sleep(Duration::from_millis(200));
+    // Once the SITL has read all five (a bad checksum each), telemetry still comes here.
+    let r = report_when(&s, 10.0, |r| r[0].link.bad_crc >= 5);
+    assert!(r[0].link.bad_crc >= 5, "{:?}", r[0].link);
     g.heartbeat_of(1);
     assert!(
-        g.wait(1.0, |_, m| matches!(m, MavMessage::ATTITUDE(_))
+        g.wait(5.0, |_, m| matches!(m, MavMessage::ATTITUDE(_))
             .then_some(()))
             .is_some(),
         "telemetry still comes to the client"
