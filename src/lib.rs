@@ -1,17 +1,14 @@
 //! swarmpilot: a companion-computer daemon that flies drone swarms with a learned policy.
 //!
-//! This crate is the product binary and its libraries: the command line, the daemon
-//! ([`daemon`]: links, vehicle state machines, the policy thread, the safety layer,
-//! visualisation), the policy runtime ([`policy`]) and the headless simulator runner
-//! ([`sim`]). Observations are encoded with the `swarmpilot-sitl` crate's task contract.
+//! This crate is the product binary and its libraries: the daemon ([`daemon`]: links,
+//! vehicle state machines, the policy thread, the safety layer, visualisation), the policy
+//! runtime ([`policy`]), the evaluation bench ([`eval`]) and the headless simulator runner
+//! ([`sim`]); the command line ([`cmd`]) sits on top and no library imports it.
+//! Observations are encoded, and the per-drone rules kept, by the `swarmpilot-sitl` crate.
 
-pub mod cli;
+pub mod cmd;
 pub mod daemon;
 pub mod eval;
 pub mod policy;
-pub mod policy_bench;
-pub mod run_cmd;
-pub mod scenes;
 pub mod signing;
 pub mod sim;
-pub mod sitl_cmd;

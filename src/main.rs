@@ -3,7 +3,7 @@
 use clap::Parser;
 
 fn main() -> anyhow::Result<()> {
-    let cli = swarmpilot::cli::Cli::parse();
+    let cli = swarmpilot::cmd::Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -11,5 +11,5 @@ fn main() -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
-    swarmpilot::cli::run(cli)
+    swarmpilot::cmd::run(cli)
 }

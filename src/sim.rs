@@ -1,20 +1,25 @@
 //! `swarmpilot sim`: fly episodes headless on the simulator core and report their metrics.
 
-use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
+use clap::ValueEnum;
 use serde::Serialize;
 use swarmpilot_sitl::baseline::PotentialField;
 use swarmpilot_sitl::env::SceneSource;
-use swarmpilot_sitl::geometry::Arena;
-use swarmpilot_sitl::scene::file;
-use swarmpilot_sitl::task::{
-    CollisionMode, DroneEpisode, Summary, TASK_VERSION, TaskConfig, TokenLayout,
-};
+use swarmpilot_sitl::task::{DroneEpisode, Summary, TASK_VERSION, TaskConfig, TokenLayout};
 use swarmpilot_sitl::vec_env::VecEnv;
 
-use crate::cli::{PolicyKind, SimArgs};
+/// Which built-in controller flies the drones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PolicyKind {
+    /// The classical potential-field reference.
+    PotentialField,
+    /// Straight at the goal, no avoidance.
+    Straight,
+    /// Zero action: hover in place.
+    Zero,
+}
 
 /// Validated settings of a simulator run.
 #[derive(Debug, Clone)]
@@ -35,61 +40,6 @@ pub struct SimSettings {
     pub task: TaskConfig,
     /// Seed.
     pub seed: u64,
-}
-
-impl SimSettings {
-    /// Validates the `sim` flags (loading the scene file if one is named).
-    pub fn from_args(a: &SimArgs) -> anyhow::Result<Self> {
-        let task = TaskConfig {
-            collision: if a.crash {
-                CollisionMode::Crash
-            } else {
-                CollisionMode::Bounce
-            },
-            ..TaskConfig::default()
-        };
-        let (source, label, drones) = match &a.scene.scene_file {
-            Some(path) => {
-                let scene = file::load(path)?;
-                anyhow::ensure!(
-                    scene.drones() > 0,
-                    "{}: the scene places no drones (add [[drones]] with start and goal)",
-                    path.display()
-                );
-                let n = scene.drones();
-                (
-                    SceneSource::Fixed(Arc::new(scene)),
-                    path.display().to_string(),
-                    n,
-                )
-            }
-            None => (
-                SceneSource::Generated {
-                    kind: a.scene.scene,
-                    density: a.scene.density,
-                    arena: Arena::square(a.scene.arena),
-                    episodes_per_scene: 1,
-                },
-                format!(
-                    "{} ({}) {:.0}%",
-                    a.scene.scene,
-                    a.scene.scene.paper_label(),
-                    a.scene.density * 100.0
-                ),
-                a.scene.drones,
-            ),
-        };
-        Ok(Self {
-            source,
-            scene_label: label,
-            drones,
-            episodes: a.episodes,
-            envs: a.envs.min(a.episodes),
-            policy: a.policy,
-            task,
-            seed: a.scene.seed,
-        })
-    }
 }
 
 /// What a run produced.

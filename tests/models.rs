@@ -274,8 +274,9 @@ fn split_models_reuse_step_codes_and_match_the_one_graph_model() {
 #[test]
 fn a_braked_models_constants_are_the_daemons_braking_rule() {
     use swarmpilot::daemon::config::SafetyConfig;
-    use swarmpilot::daemon::safety::{DRONE_RADIUS, LAG_S};
+    use swarmpilot::daemon::safety::LAG_S;
     use swarmpilot_sitl::geometry::Arena;
+    use swarmpilot_sitl::rules::DRONE_RADIUS;
 
     let s = SafetyConfig::default();
     let arena = Arena::default();

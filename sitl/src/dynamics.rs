@@ -57,7 +57,7 @@ impl Default for VehicleParams {
             pos_gain: 1.0,
             takeoff_speed: 1.5,
             land_speed: 0.7,
-            radius: 0.3,
+            radius: crate::rules::DRONE_RADIUS,
         }
     }
 }

@@ -6,10 +6,10 @@ use crate::Vec3;
 use crate::dynamics::{Command, Vehicle};
 use crate::geometry::{Arena, World};
 use crate::rng::{self, SimRng, splitmix64};
+use crate::rules::{Ledger, nearest_share};
 use crate::scene::{GenerateError, Scene, SceneKind, SceneSpec, generate, place_drones};
 use crate::task::{
-    CollisionMode, DroneEpisode, DroneView, Encoder, EpisodeAccumulator, Outcome, RewardTerms,
-    TaskConfig,
+    CollisionMode, DroneEpisode, DroneView, Encoder, Outcome, RewardTerms, TaskConfig,
 };
 
 /// Where an environment's scenes come from.
@@ -90,13 +90,8 @@ struct Drone {
     vehicle: Vehicle,
     start: Vec3,
     goal: Vec3,
-    last_action: [f32; 3],
-    last_reward: f32,
     status: Status,
-    prev_dist: f32,
-    touching_obstacle: bool,
-    touching_drone: bool,
-    acc: EpisodeAccumulator,
+    ledger: Ledger,
 }
 
 /// Output slices for one environment's step, each sized for its N drones.
@@ -259,13 +254,8 @@ impl SwarmEnv {
                 vehicle: Vehicle::new(params, start),
                 start,
                 goal,
-                last_action: [0.0; 3],
-                last_reward: 0.0,
                 status: Status::Flying,
-                prev_dist: start.distance(goal),
-                touching_obstacle: false,
-                touching_drone: false,
-                acc: EpisodeAccumulator::new(),
+                ledger: Ledger::new(Some(start.distance(goal))),
             });
         }
         self.step_in_episode = 0;
@@ -313,8 +303,8 @@ impl SwarmEnv {
                 pos: d.vehicle.pos,
                 vel: d.vehicle.vel,
                 goal: d.goal,
-                last_action: d.last_action,
-                last_reward: d.last_reward,
+                last_action: d.ledger.last_action,
+                last_reward: d.ledger.last_reward,
                 arrived: d.status == Status::Arrived,
                 visible: d.status != Status::Crashed,
             };
@@ -332,22 +322,17 @@ impl SwarmEnv {
             match d.status {
                 Status::Flying => {
                     let s = map.map([a[0], a[1], a[2]]);
-                    d.acc.repaired_actions += u32::from(s.repaired);
-                    d.last_action = s.action;
+                    d.ledger.acc.repaired_actions += u32::from(s.repaired);
+                    d.ledger.last_action = s.action;
                     // Finite by construction of the action map.
                     let _ = d.vehicle.command(Command::Velocity(s.velocity));
                 }
                 Status::Arrived => {
                     let _ = d.vehicle.command(Command::Position(d.goal));
-                    // Done drones earn nothing and act no more: say so in their tokens
-                    // (the arrival step's reward was shown once).
-                    d.last_reward = 0.0;
-                    d.last_action = [0.0; 3];
+                    // The arrival step's reward was shown once.
+                    d.ledger.idle();
                 }
-                Status::Crashed => {
-                    d.last_reward = 0.0;
-                    d.last_action = [0.0; 3];
-                }
+                Status::Crashed => d.ledger.idle(),
             }
         }
         self.physics();
@@ -359,37 +344,27 @@ impl SwarmEnv {
         for (i, d) in self.drones.iter_mut().enumerate() {
             out.terminated[i] = 0;
             out.truncated[i] = 0;
-            let new_obstacle = self.touched_obstacle[i] && !d.touching_obstacle;
-            let new_drone = self.touched_drone[i] && !d.touching_drone;
-            d.touching_obstacle = self.touched_obstacle[i];
-            d.touching_drone = self.touched_drone[i];
+            let new = d
+                .ledger
+                .touch(self.touched_obstacle[i], self.touched_drone[i]);
+            let terms_out = &mut out.terms[i * RewardTerms::COUNT..(i + 1) * RewardTerms::COUNT];
             if d.status != Status::Flying {
                 out.active[i] = 0;
                 out.reward[i] = 0.0;
-                out.terms[i * 5..(i + 1) * 5].fill(0.0);
+                terms_out.fill(0.0);
                 continue;
             }
             out.active[i] = 1;
-            d.acc.collisions_obstacle += u32::from(new_obstacle);
-            d.acc.collisions_drone += u32::from(new_drone);
             let dist = d.vehicle.pos.distance(d.goal);
             let reached = dist < self.task.goal_radius;
-            let min_range = self.ranges[i * k..(i + 1) * k]
-                .iter()
-                .copied()
-                .fold(max_range, f32::min);
-            let terms = RewardTerms::compute(
-                &w,
-                d.prev_dist - dist,
-                reached,
-                u32::from(new_obstacle) + u32::from(new_drone),
-                min_range / max_range,
-            );
-            d.prev_dist = dist;
-            d.acc.add(&terms);
-            d.last_reward = terms.total();
-            out.reward[i] = d.last_reward;
-            out.terms[i * 5..(i + 1) * 5].copy_from_slice(&terms.to_array());
+            let free = nearest_share(&self.ranges[i * k..(i + 1) * k], max_range);
+            // Always paid: the distance before the step is known from the start.
+            let terms = d
+                .ledger
+                .pay(&w, dist, reached, new, free)
+                .unwrap_or_default();
+            out.reward[i] = d.ledger.last_reward;
+            terms_out.copy_from_slice(&terms.to_array());
             if reached {
                 d.status = Status::Arrived;
                 out.terminated[i] = 1;
@@ -417,7 +392,7 @@ impl SwarmEnv {
                     Outcome::TimedOut
                 }
             };
-            let rec = d.acc.finish(
+            let rec = d.ledger.acc.finish(
                 self.index,
                 self.episode,
                 i as u32,
@@ -468,8 +443,10 @@ impl SwarmEnv {
                 let (a, b) = (&self.drones[i], &self.drones[j]);
                 let dist = a.vehicle.pos.distance(b.vehicle.pos);
                 let contact = a.vehicle.params.radius + b.vehicle.params.radius;
-                self.drones[i].acc.min_separation = self.drones[i].acc.min_separation.min(dist);
-                self.drones[j].acc.min_separation = self.drones[j].acc.min_separation.min(dist);
+                self.drones[i].ledger.acc.min_separation =
+                    self.drones[i].ledger.acc.min_separation.min(dist);
+                self.drones[j].ledger.acc.min_separation =
+                    self.drones[j].ledger.acc.min_separation.min(dist);
                 if dist < contact + reach {
                     self.pairs.push((i as u32, j as u32));
                 }
@@ -511,7 +488,7 @@ impl SwarmEnv {
                     self.touched_obstacle[i] = true;
                 }
                 if d.status == Status::Flying {
-                    d.acc.path_length += d.vehicle.pos.distance(before);
+                    d.ledger.acc.path_length += d.vehicle.pos.distance(before);
                 }
             }
             for &(i, j) in &self.pairs {
@@ -520,8 +497,8 @@ impl SwarmEnv {
                 let (a, b) = (&mut lo[i], &mut hi[0]);
                 let delta = b.vehicle.pos - a.vehicle.pos;
                 let dist = delta.length();
-                a.acc.min_separation = a.acc.min_separation.min(dist);
-                b.acc.min_separation = b.acc.min_separation.min(dist);
+                a.ledger.acc.min_separation = a.ledger.acc.min_separation.min(dist);
+                b.ledger.acc.min_separation = b.ledger.acc.min_separation.min(dist);
                 let contact = a.vehicle.params.radius + b.vehicle.params.radius;
                 if dist < contact {
                     let normal = if dist > 1e-6 { delta / dist } else { Vec3::X };

@@ -9,6 +9,8 @@
 //! - [`dynamics`]: a multirotor under its autopilot's velocity/position controller;
 //! - [`task`]: the versioned task contract (observation tokens, action mapping, reward terms,
 //!   episode metrics, observation history);
+//! - [`rules`]: what each drone obeys and counts alike in simulation and flight (airframe,
+//!   braking and separation rules, the per-drone episode ledger);
 //! - [`env`] and [`vec_env`]: one swarm episode, and M of them stepped as a batch into flat
 //!   buffers;
 //! - [`baseline`]: a classical potential-field policy that reads the same observation.
@@ -22,6 +24,7 @@ pub mod dynamics;
 pub mod env;
 pub mod geometry;
 pub mod rng;
+pub mod rules;
 pub mod scene;
 pub mod task;
 pub mod vec_env;

@@ -13,17 +13,17 @@
 //! - [`controller`]: what flies the drones, and its per-worker instance;
 //! - [`runner`]: the parallel episode runner;
 //! - [`report`]: the per-cell summaries and their JSON, CSV and markdown forms;
-//! - [`cmd`]: the command line flags and the command.
+//! - [`mavlink`]: the first episodes of a cell flown through the whole stack.
+//!
+//! The command line is `crate::cmd`'s.
 
 pub mod cell;
-pub mod cmd;
 pub mod controller;
 pub mod mavlink;
 pub mod report;
 pub mod runner;
 
 pub use cell::{Cell, CellScene};
-pub use cmd::EvalArgs;
 pub use controller::Controller;
 pub use report::{CellReport, EvalReport, Throughput};
 pub use runner::{EvalSettings, run};

@@ -7,11 +7,10 @@
 //! last), and a graph runtime pays for each node; here it is a few hundred flops.
 //! `model.onnx` keeps the layer inside (it stays self-contained), and the golden fixture's
 //! actions are PyTorch's through brake.py, so the parity test checks this file against it.
-//! The rule itself is the daemon's ([`Brake::allowed`]), as in brake.py.
+//! The rules are the core crate's ([`Brake`], [`Separation`]), as in brake.py.
 
+use swarmpilot_sitl::rules::{Brake, Separation};
 use swarmpilot_sitl::task::TokenLayout;
-
-use crate::daemon::safety::Brake;
 
 use super::CardBrake;
 
@@ -120,19 +119,22 @@ impl PolicyBrake {
         sep: f32,
         lead: f32,
     ) -> [f32; 3] {
-        let h = self.rule.horizon;
+        let rule = Separation {
+            keep_out: sep,
+            horizon: self.rule.horizon,
+        };
         for tok in neighbours.chunks_exact(d) {
             let p = &tok[TokenLayout::REL_POS..TokenLayout::REL_POS + 3];
             let u = &tok[TokenLayout::VEL..TokenLayout::VEL + 3];
             let rel = [p[0] + u[0] * lead, p[1] + u[1] * lead, p[2] + u[2] * lead];
             let dist = (rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]).sqrt();
-            let near =
-                tok[TokenLayout::VALID] > 0.5 && dist > 1e-3 && dist <= sep + 2.0 * self.vmax_h * h;
-            if !near {
+            let valid = tok[TokenLayout::VALID] > 0.5;
+            if !(valid && rule.applies(dist, self.vmax_h)) {
                 continue;
             }
             let n = rel.map(|x| x / dist.max(1e-3));
-            let allowed = 0.5 * (dist - sep) / h;
+            // Every drone runs the layer: each takes half.
+            let allowed = rule.allowed(dist, 0.5);
             let excess = (v[0] * n[0] + v[1] * n[1] + v[2] * n[2] - allowed).max(0.0);
             v = [
                 v[0] - excess * n[0],

@@ -10,7 +10,7 @@ layer is part of model.onnx, and a split model's runtime applies its twin in Rus
 heads (src/policy/brake.rs: as ~300 graph nodes run one after another it cost tract more than
 the transformer), which the golden fixture checks against this file.
 
-The rule is the daemon's obstacle shield's (src/daemon/safety/mod.rs, `Brake`, with its
+The rule is the daemon's obstacle shield's (`Brake` in sitl/src/rules/brake.rs, with its
 default `SafetyConfig`): toward a surface `gap` metres beyond the keep-out distance the
 drone may close no faster than the speed from which it still stops, reacting for
 `reaction` s and braking at `accel`, minus the lead its autopilot's first-order lag
@@ -85,7 +85,7 @@ class Brake(nn.Module):
 
     def allowed(self, gap: torch.Tensor, closing: torch.Tensor) -> torch.Tensor:
         """The largest approach setpoint (m/s) toward a surface `gap` m beyond the keep-out,
-        for a drone already closing at `closing` m/s (the daemon's `Brake::allowed`)."""
+        for a drone already closing at `closing` m/s (the core's `rules::Brake::allowed`)."""
         at = self.accel * self.reaction
         safe = -at + torch.sqrt(at * at + 2.0 * self.accel * gap.clamp(min=0.0))
         slope = self.accel / (safe + at)
@@ -98,8 +98,9 @@ class Brake(nn.Module):
         return v * torch.where(norm > self.vmax_h, self.vmax_h / norm.clamp(min=1e-6), torch.ones_like(norm))
 
     def apart(self, v: torch.Tensor, neighbours: torch.Tensor) -> torch.Tensor:
-        """The shield's cooperative separation rule (src/daemon/safety/mod.rs, `filter`) on
-        the velocity setpoint v [B, 3] toward each neighbour token [B, n, D]."""
+        """The shield's cooperative separation rule (`rules::Separation`, as the shield's
+        `filter` applies it) on the velocity setpoint v [B, 3] toward each neighbour token
+        [B, n, D]."""
         h = self.horizon
         rel = neighbours[..., self.rel_pos] + neighbours[..., self.vel] * self.lead
         dist = rel.norm(dim=-1)

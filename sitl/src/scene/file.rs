@@ -50,6 +50,7 @@ use serde::{Deserialize, Serialize};
 use super::{GeoOrigin, Scene, SceneKind};
 use crate::Vec3;
 use crate::geometry::{Arena, Obstacle};
+use crate::rules::DRONE_RADIUS;
 
 /// The file format version this build reads and writes.
 pub const FORMAT: u32 = 1;
@@ -380,10 +381,10 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneFileError> {
                     format!("{p:?} lies outside the arena or its flight band"),
                 ));
             }
-            if let Some((o, _)) = world.obstacle_contact(q, 0.3) {
+            if let Some((o, _)) = world.obstacle_contact(q, DRONE_RADIUS) {
                 return Err(invalid(
                     field,
-                    format!("{p:?} lies within 0.3 m of obstacles[{o}]"),
+                    format!("{p:?} lies within {DRONE_RADIUS} m of obstacles[{o}]"),
                 ));
             }
         }

@@ -54,7 +54,7 @@ impl SceneSpec {
             arena: Arena::default(),
             drones,
             min_separation: 3.0,
-            drone_radius: 0.3,
+            drone_radius: crate::rules::DRONE_RADIUS,
             seed,
         }
     }

@@ -198,9 +198,9 @@ impl Config {
         }
         // A clearing drone must be able to reach its landing spot: the shield holds it
         // its standoff off obstacles and the fence margin inside the fence.
-        let need = crate::daemon::safety::DRONE_RADIUS
+        let need = swarmpilot_sitl::rules::DRONE_RADIUS
             + s.obstacle_margin
-                .max(g.margin - crate::daemon::safety::DRONE_RADIUS)
+                .max(g.margin - swarmpilot_sitl::rules::DRONE_RADIUS)
             + crate::daemon::vehicle::WAYPOINT_TOLERANCE;
         if s.landing_clearance < need {
             p.push((

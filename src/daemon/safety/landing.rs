@@ -11,8 +11,9 @@ use std::collections::BinaryHeap;
 
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::geometry::World;
+use swarmpilot_sitl::rules::DRONE_RADIUS;
 
-use super::{DRONE_RADIUS, Fence};
+use super::Fence;
 
 /// Raster of the search (m).
 const CELL: f32 = 0.5;

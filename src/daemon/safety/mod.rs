@@ -5,6 +5,7 @@ use serde::Serialize;
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::dynamics::clamp_hv;
 use swarmpilot_sitl::geometry::{Arena, World};
+use swarmpilot_sitl::rules::{Brake, DRONE_RADIUS, Separation};
 
 use super::config::SafetyConfig;
 
@@ -12,74 +13,10 @@ mod fence;
 pub mod landing;
 pub use fence::Fence;
 
-/// Airframe radius assumed for the drones (m), as in the simulator.
-pub const DRONE_RADIUS: f32 = 0.3;
 /// How long a new setpoint takes to bite (s): the control tick, telemetry age, the
 /// autopilot's velocity response (about 0.3 s) and its latency. The drone-drone shield
 /// judges from where both drones will be by then, at their current velocities.
 pub const LAG_S: f32 = 0.5;
-
-/// The braking rule of the obstacle and fence shields, judged from where the drone is
-/// and how fast it already closes (not from a predicted point: a point predicted ahead can
-/// lie beyond a thin obstacle, whose nearest face then points the wrong way).
-///
-/// The safe approach speed toward a surface `gap` metres beyond the keep-out distance is
-/// the one from which the drone still stops in time, reacting for `reaction` seconds and
-/// then braking at `accel` (the rule PX4's collision prevention uses). The autopilot
-/// tracks a setpoint with a first-order lag of `response` seconds, so the setpoint must
-/// lead: it is the safe speed minus what the lag would otherwise carry past the curve (a
-/// control barrier on the first-order response).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Brake {
-    /// Deceleration (m/s^2).
-    pub accel: f32,
-    /// Reaction time (s).
-    pub reaction: f32,
-    /// The autopilot's velocity time constant (s).
-    pub response: f32,
-    /// Inside the margin, back out at `depth / horizon` (s).
-    pub horizon: f32,
-}
-
-impl Brake {
-    /// The largest speed toward a surface `gap` metres beyond the keep-out distance from
-    /// which the drone still stops in time; negative (move away) inside that distance.
-    pub fn safe_speed(&self, gap: f32) -> f32 {
-        if gap <= 0.0 {
-            return gap / self.horizon;
-        }
-        // Solve reaction * u + u^2 / (2 accel) = gap for u.
-        let at = self.accel * self.reaction;
-        -at + (at * at + 2.0 * self.accel * gap).sqrt()
-    }
-
-    /// The largest approach setpoint for a drone closing at `closing` m/s, `gap` metres
-    /// beyond the keep-out distance: with h = safe_speed(gap) - closing, the setpoint keeps
-    /// dh/dt >= -h / response under the first-order lag.
-    pub fn allowed(&self, gap: f32, closing: f32) -> f32 {
-        let safe = self.safe_speed(gap);
-        if gap <= 0.0 {
-            return safe;
-        }
-        // d(safe_speed)/d(gap), times the closing speed: how fast the curve falls.
-        let slope = self.accel / (safe + self.accel * self.reaction);
-        safe - self.response * slope * closing.max(0.0)
-    }
-
-    /// Removes from `v` whatever approach toward a surface with outward normal `n`, `gap`
-    /// metres beyond the keep-out distance, exceeds [`Self::allowed`] for a drone moving at
-    /// `v_now`; true when it did.
-    pub fn limit(&self, v: &mut Vec3, v_now: Vec3, n: Vec3, gap: f32) -> bool {
-        let approach = -v.dot(n);
-        let allowed = self.allowed(gap, -v_now.dot(n));
-        if approach > allowed {
-            *v += n * (approach - allowed);
-            true
-        } else {
-            false
-        }
-    }
-}
 
 /// Counts of what the safety layer changed or withheld.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -211,18 +148,21 @@ impl Shield {
     fn keep_apart(v: &mut Vec3, lead: Vec3, o: &Neighbour, horizon: f32, max_speed: f32) -> bool {
         let rel = (o.pos + o.vel * LAG_S) - lead;
         let dist = rel.length();
-        if dist < 1e-3 || dist > o.keep_out + (max_speed * 2.0) * horizon {
+        let rule = Separation {
+            keep_out: o.keep_out,
+            horizon,
+        };
+        if !rule.applies(dist, max_speed) {
             return false;
         }
         let n = rel / dist;
-        let allowed = (dist - o.keep_out) / horizon;
         // A shielded neighbour limits its own approach the same way, so each takes half
         // the allowance and neither relies on the other's (one tick old) velocity.
         // Anyone else is assumed to keep its velocity.
         let (closing, allowed) = if o.cooperative {
-            (v.dot(n), allowed * 0.5)
+            (v.dot(n), rule.allowed(dist, 0.5))
         } else {
-            (v.dot(n) - o.vel.dot(n), allowed)
+            (v.dot(n) - o.vel.dot(n), rule.allowed(dist, 1.0))
         };
         if closing > allowed {
             *v -= n * (closing - allowed);

@@ -16,7 +16,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use mavlink::dialects::common::MavMessage;
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::geometry::World;
-use swarmpilot_sitl::task::{Encoder, History, RewardTerms, TaskConfig};
+use swarmpilot_sitl::rules::Ledger;
+use swarmpilot_sitl::task::{Encoder, History, TaskConfig};
 use tokio::sync::{mpsc, watch};
 use tokio::time::{Duration, Instant};
 
@@ -97,14 +98,9 @@ struct Track {
     start: Option<Vec3>,
     min_sep: Option<f32>,
     min_clear: Option<f32>,
-    /// New contacts with obstacles or the arena bounds, and with other drones (a contact
-    /// lasting several ticks counts once, as in the simulator).
-    contacts_obstacle: u32,
-    contacts_drone: u32,
-    touching_obstacle: bool,
-    touching_drone: bool,
-    /// Reward terms summed over the flight (the task contract's, from telemetry).
-    reward: [f32; RewardTerms::COUNT],
+    /// The policy's episode as training counts it, from telemetry: restarted at each
+    /// take-off, its contact and reward sums over the run.
+    ledger: Ledger,
     interventions: Interventions,
     policy_setpoints: u32,
     /// What the shield did to the policy's setpoints alone (not to take-off, clearing or
@@ -192,9 +188,6 @@ pub async fn run(
         history: History::new(task.history, n, task.step_obs_len()),
         obs: vec![0.0; n * task.step_obs_len()],
         ranges: vec![0.0; n * task.sensor.rays()],
-        last_action: vec![[0.0; 3]; n],
-        last_reward: vec![0.0; n],
-        prev_dist: vec![None; n],
         was_flying: vec![false; n],
         peers: vec![None; n],
         tracks: (0..n).map(|_| Track::default()).collect(),
@@ -304,9 +297,6 @@ struct Swarm {
     history: History,
     obs: Vec<f32>,
     ranges: Vec<f32>,
-    last_action: Vec<[f32; 3]>,
-    last_reward: Vec<f32>,
-    prev_dist: Vec<Option<f32>>,
     was_flying: Vec<bool>,
     peers: Vec<Option<SocketAddr>>,
     tracks: Vec<Track>,
@@ -520,7 +510,7 @@ impl Swarm {
                     if san.repaired {
                         self.tracks[i].interventions.non_finite += 1;
                     }
-                    self.last_action[i] = san.action;
+                    self.tracks[i].ledger.last_action = san.action;
                     policy_vel[i] = Some(san.velocity);
                     let Some(me) = self.vehicles[i]
                         .tel

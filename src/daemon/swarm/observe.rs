@@ -2,11 +2,11 @@
 //! pushed into the policy's history; and the per-flight tracks the summary reports.
 
 use swarmpilot_sitl::Vec3;
-use swarmpilot_sitl::task::{DroneView, RewardTerms};
+use swarmpilot_sitl::rules::{DRONE_RADIUS, nearest_share};
+use swarmpilot_sitl::task::DroneView;
 use tokio::time::Instant;
 
 use super::Swarm;
-use crate::daemon::safety::DRONE_RADIUS;
 use crate::daemon::vehicle::Phase;
 
 impl Swarm {
@@ -19,8 +19,9 @@ impl Swarm {
         for (i, v) in self.vehicles.iter().enumerate() {
             let Some(s) = v.tel.global else { continue };
             let fresh = v.tel.fresh(now, tmo).is_some();
+            let ledger = &self.tracks[i].ledger;
             let last_action = if v.cfg.commanded {
-                self.last_action[i]
+                ledger.last_action
             } else {
                 // Observed drones: their action, estimated from their velocity.
                 let m = self.task.action_map();
@@ -35,7 +36,7 @@ impl Swarm {
                 vel: if fresh { s.vel } else { Vec3::ZERO },
                 goal: v.cfg.goal,
                 last_action,
-                last_reward: self.last_reward[i],
+                last_reward: ledger.last_reward,
                 arrived: v.arrived_at.is_some(),
                 visible: v.tel.airborne(),
             };
@@ -52,28 +53,29 @@ impl Swarm {
         let max_range = self.task.sensor.max_range();
         for i in 0..n {
             let flying = self.vehicles[i].phase == Phase::Flying;
+            let ledger = &mut self.tracks[i].ledger;
             if flying && !self.was_flying[i] {
                 // A new flight is a new episode for the policy.
                 self.history.reset_agent(i);
-                self.last_action[i] = [0.0; 3];
-                self.last_reward[i] = 0.0;
-                self.prev_dist[i] = None;
+                ledger.restart();
                 views[i].last_action = [0.0; 3];
                 views[i].last_reward = 0.0;
                 self.tracks[i].start = Some(views[i].pos);
             }
+            let ledger = &mut self.tracks[i].ledger;
             // The step that reached the goal ends the flight; it is still paid (the bonus).
             let just_arrived =
                 self.was_flying[i] && !flying && self.vehicles[i].arrived_at.is_some();
             self.was_flying[i] = flying;
             if !flying && !just_arrived {
                 // As in training: a drone done flying earns nothing and acts no more, and
-                // its neighbours read that (its arrival step's reward was shown once).
+                // its neighbours read that (its arrival step's reward was shown once); an
+                // observed drone's action stays its velocity.
                 if self.vehicles[i].cfg.commanded {
-                    self.last_action[i] = [0.0; 3];
+                    ledger.idle();
                     views[i].last_action = [0.0; 3];
                 }
-                self.last_reward[i] = 0.0;
+                ledger.last_reward = 0.0;
                 views[i].last_reward = 0.0;
                 continue;
             }
@@ -85,31 +87,10 @@ impl Swarm {
                 .iter()
                 .enumerate()
                 .any(|(j, o)| j != i && o.visible && o.pos.distance(p) < 2.0 * DRONE_RADIUS);
-            let t = &mut self.tracks[i];
-            let new_obstacle = obstacle && !t.touching_obstacle;
-            let new_drone = drone && !t.touching_drone;
-            (t.touching_obstacle, t.touching_drone) = (obstacle, drone);
-            t.contacts_obstacle += u32::from(new_obstacle);
-            t.contacts_drone += u32::from(new_drone);
-            if let Some(prev) = self.prev_dist[i] {
-                let min_range = self.ranges[i * k..(i + 1) * k]
-                    .iter()
-                    .copied()
-                    .fold(max_range, f32::min);
-                let terms = RewardTerms::compute(
-                    &w,
-                    prev - dist,
-                    dist < self.task.goal_radius,
-                    u32::from(new_obstacle) + u32::from(new_drone),
-                    min_range / max_range,
-                );
-                for (sum, x) in self.tracks[i].reward.iter_mut().zip(terms.to_array()) {
-                    *sum += x;
-                }
-                self.last_reward[i] = terms.total();
-                views[i].last_reward = self.last_reward[i];
-            }
-            self.prev_dist[i] = Some(dist);
+            let new = ledger.touch(obstacle, drone);
+            let free = nearest_share(&self.ranges[i * k..(i + 1) * k], max_range);
+            ledger.pay(&w, dist, dist < self.task.goal_radius, new, free);
+            views[i].last_reward = ledger.last_reward;
         }
         self.encoder.encode_all(&views, &self.ranges, &mut self.obs);
         self.history.push(&self.obs);

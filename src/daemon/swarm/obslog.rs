@@ -49,7 +49,8 @@ impl Swarm {
             .map(|(i, v)| VehicleLine {
                 phase: v.phase.name(),
                 boot_ms: v.tel.global.map(|s| s.boot_ms),
-                action: (acted && intents[i] == Intent::Policy).then_some(self.last_action[i]),
+                action: (acted && intents[i] == Intent::Policy)
+                    .then_some(self.tracks[i].ledger.last_action),
                 obs: &self.obs[i * sl..(i + 1) * sl],
             })
             .collect();

@@ -5,11 +5,12 @@ use mavlink::dialects::common::{
     MavFrame, MavMessage, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use swarmpilot_sitl::Vec3;
+use swarmpilot_sitl::rules::DRONE_RADIUS;
 use tokio::time::Instant;
 
 use super::Swarm;
 use crate::daemon::safety::landing::{self, Landing, LandingRule};
-use crate::daemon::safety::{DRONE_RADIUS, Interventions, Neighbour};
+use crate::daemon::safety::{Interventions, Neighbour};
 use crate::daemon::vehicle::Phase;
 
 /// Velocity-only setpoint (ignore position, acceleration, yaw, yaw rate).

@@ -11,9 +11,8 @@ use swarmpilot_sitl::geometry::Arena;
 use swarmpilot_sitl::scene::{SceneKind, file};
 use swarmpilot_sitl::task::{CollisionMode, TaskConfig};
 
-use super::runner::EvalSettings;
-use super::{Cell, Controller, EvalError};
-use crate::cli::{parse_density, parse_kind};
+use super::args::{parse_density, parse_kind};
+use crate::eval::{Cell, Controller, EvalError, EvalSettings};
 
 /// Scene families as `--scenes` gives them: `all` or a comma-separated list.
 #[derive(Clone, Debug, PartialEq)]
@@ -220,7 +219,7 @@ impl EvalSettings {
 
 /// Runs `swarmpilot eval`: flies the episodes with a progress bar, writes the results and
 /// prints the markdown table.
-pub fn command(a: &EvalArgs) -> anyhow::Result<()> {
+pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
     let s = EvalSettings::from_args(a)?;
     let out = a
         .out
@@ -239,7 +238,7 @@ pub fn command(a: &EvalArgs) -> anyhow::Result<()> {
         s.controller.label(),
         s.threads
     ));
-    let report = super::run(&s, &bar).context("evaluation failed")?;
+    let report = crate::eval::run(&s, &bar).context("evaluation failed")?;
     bar.finish_and_clear();
     let mut written = report.write_to(&out)?;
     print!("{}", report.markdown());
@@ -248,12 +247,12 @@ pub fn command(a: &EvalArgs) -> anyhow::Result<()> {
             "flying {n} episode(s) per cell through the MAVLink SITL and the daemon (real time)"
         );
         bar.reset();
-        let mav = super::mavlink::run(&s, n, a.unshielded, &bar)
+        let mav = crate::eval::mavlink::run(&s, n, a.unshielded, &bar)
             .context("evaluation via MAVLink failed")?;
         bar.finish_and_clear();
         let dir = out.join("via-mavlink");
         written.extend(mav.write_to(&dir)?);
-        let table = super::mavlink::comparison(&report, &mav);
+        let table = crate::eval::mavlink::comparison(&report, &mav);
         let path = dir.join("comparison.md");
         std::fs::write(&path, &table)
             .with_context(|| format!("cannot write {}", path.display()))?;

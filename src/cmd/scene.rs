@@ -1,13 +1,15 @@
 //! `swarmpilot scene` and `swarmpilot task`: scene files and the task contract's layout.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use clap::Subcommand;
 use swarmpilot_sitl::geometry::Arena;
+use swarmpilot_sitl::rules::DRONE_RADIUS;
 use swarmpilot_sitl::scene::{FreeSpace, SceneSpec, file, generate};
 use swarmpilot_sitl::task::{TASK_VERSION, TaskConfig};
 
-use crate::cli::SceneArgs;
+use super::args::SceneArgs;
 
 /// Generates the scene of `a` and writes it to `out`.
 pub fn generate_to_file(a: &SceneArgs, out: &Path) -> anyhow::Result<()> {
@@ -31,7 +33,7 @@ pub fn generate_to_file(a: &SceneArgs, out: &Path) -> anyhow::Result<()> {
 pub fn check_file(path: &Path) -> anyhow::Result<()> {
     let scene = file::load(path)?;
     let world = scene.world();
-    let free = FreeSpace::for_drone(&world, 0.3);
+    let free = FreeSpace::for_drone(&world, DRONE_RADIUS);
     println!(
         "{}: scene `{}`, arena {} x {} m, band {}-{} m, {} obstacles, {} drones",
         path.display(),
@@ -96,4 +98,31 @@ pub fn task_layout(json: bool) -> String {
         );
     }
     o
+}
+
+/// `swarmpilot scene` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum SceneCommand {
+    /// Generate a scene and write it as a scene file.
+    Generate {
+        /// The scene.
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// Output file (TOML).
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Load a scene file, validate it and check every start-goal pair is connected.
+    Check {
+        /// The file.
+        file: PathBuf,
+    },
+}
+
+/// Runs `swarmpilot scene ...`.
+pub fn run(c: SceneCommand) -> anyhow::Result<()> {
+    match c {
+        SceneCommand::Generate { scene, output } => generate_to_file(&scene, &output),
+        SceneCommand::Check { file } => check_file(&file),
+    }
 }

@@ -12,7 +12,7 @@ use swarmpilot_sitl::dynamics::ParamRanges;
 use swarmpilot_sitl::geometry::Arena;
 use swarmpilot_sitl::scene::{GeoOrigin, SceneSpec, file, generate};
 
-use crate::cli::SceneArgs;
+use super::args::SceneArgs;
 use crate::signing::{parse_key_hex, passphrase_key};
 
 /// `swarmpilot sitl` flags.

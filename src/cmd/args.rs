@@ -1,0 +1,66 @@
+//! Flags several commands share: where a scene comes from, scene families and densities.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use swarmpilot_sitl::scene::SceneKind;
+
+/// Where the scene comes from: a generator spec or a file.
+#[derive(Debug, Args, Clone)]
+pub struct SceneArgs {
+    /// Scene family: forest (scene-i), urban (scene-ii), cluttered (scene-iii), empty.
+    #[arg(long, default_value = "urban", value_parser = parse_kind)]
+    pub scene: SceneKind,
+    /// Obstacle density: share of 5 m cells holding an obstacle ("50", "50%" or "0.5").
+    #[arg(long, default_value = "50", value_parser = parse_density)]
+    pub density: f32,
+    /// Arena side length (m).
+    #[arg(long, default_value_t = 100.0)]
+    pub arena: f32,
+    /// Drones.
+    #[arg(long, default_value_t = 8)]
+    pub drones: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Load the scene from this file instead (its drones' starts and goals are used).
+    #[arg(long, conflicts_with_all = ["scene", "density", "arena"])]
+    pub scene_file: Option<PathBuf>,
+}
+
+/// Parses a scene family name (ours or the paper's).
+pub fn parse_kind(s: &str) -> Result<SceneKind, String> {
+    s.parse()
+}
+
+/// Parses a density given as a percentage ("50", "50%") or a share ("0.5").
+pub fn parse_density(s: &str) -> Result<f32, String> {
+    let t = s.trim().trim_end_matches('%');
+    let v: f32 = t
+        .parse()
+        .map_err(|_| format!("`{s}` is not a density: use 25, 50%, or 0.25"))?;
+    let share = if v > 1.0 || s.contains('%') {
+        v / 100.0
+    } else {
+        v
+    };
+    if !(0.0..=1.0).contains(&share) {
+        return Err(format!("density {s} is outside 0-100%"));
+    }
+    Ok(share)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn densities_parse_as_percent_or_share() {
+        assert_eq!(parse_density("50"), Ok(0.5));
+        assert_eq!(parse_density("25%"), Ok(0.25));
+        assert_eq!(parse_density("0.25"), Ok(0.25));
+        assert_eq!(parse_density("1%"), Ok(0.01));
+        assert!(parse_density("150").is_err());
+        assert!(parse_density("lots").is_err());
+    }
+}

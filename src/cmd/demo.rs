@@ -1,0 +1,84 @@
+//! `swarmpilot demo`: the built-in SITL's swarm flown by the daemon, saved for Rerun.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use swarmpilot_sitl::autopilot::Flavour;
+use swarmpilot_sitl::scene::SceneKind;
+
+use super::args::parse_density;
+use super::run::parse_rerun;
+use crate::daemon::config::{RerunMode, RerunSection};
+use crate::daemon::demo::{self, DemoSpec};
+
+/// `swarmpilot demo` flags.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Drones.
+    #[arg(long, default_value_t = 8)]
+    pub drones: usize,
+    /// Scene family (default Scene-II, urban).
+    #[arg(long, default_value = "urban", value_parser = |s: &str| s.parse::<SceneKind>())]
+    pub scene: SceneKind,
+    /// Obstacle density.
+    #[arg(long, default_value = "25", value_parser = parse_density)]
+    pub density: f32,
+    /// Seed of the scene.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Arena side (m).
+    #[arg(long, default_value_t = 100.0)]
+    pub arena: f32,
+    /// Autopilot flavour of the simulated drones: px4 (UDP) or ardupilot (TCP).
+    #[arg(long, default_value = "px4", value_parser = |s: &str| s.parse::<Flavour>())]
+    pub flavour: Flavour,
+    /// Model folder.
+    #[arg(long, default_value = "models/dtppo")]
+    pub model: PathBuf,
+    /// Output folder (demo.rrd, demo.tlog, demo-scene.toml, demo-summary.json).
+    #[arg(long, default_value = "runs")]
+    pub out: PathBuf,
+    /// Stream to a viewer instead of saving: spawn or connect.
+    #[arg(long, value_parser = parse_rerun)]
+    pub rerun: Option<RerunMode>,
+    /// Fly this scene file (the `sitl` format) instead of a generated scene: its own drones,
+    /// or `--drones` placed on it (from `--seed`) when it has none.
+    #[arg(long, conflicts_with_all = ["scene", "density", "arena"])]
+    pub scene_file: Option<PathBuf>,
+}
+
+/// Runs the demo.
+pub fn run(a: &DemoArgs) -> anyhow::Result<()> {
+    let rerun = a.rerun.map(|mode| RerunSection {
+        mode,
+        url: None,
+        path: Some(a.out.join("demo.rrd")),
+    });
+    let spec = DemoSpec {
+        scene: a.scene,
+        density: a.density,
+        drones: a.drones,
+        arena: a.arena,
+        seed: a.seed,
+        flavour: a.flavour,
+        model: a.model.clone(),
+        out_dir: a.out.clone(),
+        rerun,
+        signing_key: None,
+    };
+    match &a.scene_file {
+        Some(path) => {
+            let scene = swarmpilot_sitl::scene::file::load(path)?;
+            let scene = if scene.drones() == 0 {
+                swarmpilot_sitl::scene::place_drones(&scene, a.drones, a.seed)
+                    .with_context(|| format!("{}", path.display()))?
+            } else {
+                scene
+            };
+            demo::run_on(scene, &spec)?
+        }
+        None => demo::run(&spec)?,
+    };
+    Ok(())
+}
