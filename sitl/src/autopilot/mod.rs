@@ -4,6 +4,7 @@
 //! - [`drone`]: one autopilot (commands, modes, arming, offboard/guided rules, failsafes,
 //!   telemetry) around a [`crate::dynamics::Vehicle`];
 //! - [`params`]: the parameter protocol for the parameters we honour;
+//! - [`protocol`]: the message ids and type masks the daemon shares;
 //! - [`wire`]: framing, with every kind of bad input counted, and signing;
 //! - [`server`]: the real-time loop with one MAVLink endpoint per drone and the tlog;
 //! - [`geo`]: WGS84 conversions.
@@ -12,6 +13,7 @@ pub mod drone;
 pub mod flavour;
 pub mod geo;
 pub mod params;
+pub mod protocol;
 pub mod server;
 pub mod wire;
 

@@ -5,6 +5,7 @@ use mavlink::dialects::common::{
     MavFrame, MavMessage, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use swarmpilot_sitl::Vec3;
+use swarmpilot_sitl::autopilot::protocol::mask;
 use swarmpilot_sitl::rules::DRONE_RADIUS;
 use tokio::time::Instant;
 
@@ -12,11 +13,6 @@ use super::Swarm;
 use crate::daemon::safety::landing::{self, Landing, LandingRule};
 use crate::daemon::safety::{Interventions, Neighbour};
 use crate::daemon::vehicle::Phase;
-
-/// Velocity-only setpoint (ignore position, acceleration, yaw, yaw rate).
-const MASK_VELOCITY: u16 = 3527;
-/// Position-only setpoint.
-const MASK_POSITION: u16 = 3576;
 
 impl Swarm {
     /// Everyone else as the shield sees them (`Vehicle::as_neighbour`).
@@ -129,10 +125,10 @@ impl Swarm {
             self.tracks[i].interventions.non_finite += 1;
             return false;
         }
-        let mask = if pos.is_some() {
-            MASK_POSITION
+        let bits = if pos.is_some() {
+            mask::POSITION_ONLY
         } else {
-            MASK_VELOCITY
+            mask::VELOCITY_ONLY
         };
         let msg = MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
             time_boot_ms: self.t0.elapsed().as_millis() as u32,
@@ -142,7 +138,7 @@ impl Swarm {
             vx: v.x,
             vy: v.y,
             vz: v.z,
-            type_mask: PositionTargetTypemask::from_bits_truncate(mask),
+            type_mask: PositionTargetTypemask::from_bits_truncate(bits),
             target_system: self.vehicles[i].cfg.sysid,
             target_component: 1,
             coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,

@@ -11,6 +11,7 @@ use mavlink::dialects::common::{MavCmd, MavMessage};
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::autopilot::Flavour;
 use swarmpilot_sitl::autopilot::flavour::{ardupilot, px4};
+use swarmpilot_sitl::autopilot::protocol::msg;
 use tokio::time::{Duration, Instant};
 
 pub use command::{Commander, Outcome};
@@ -24,15 +25,19 @@ use super::safety::Neighbour;
 
 /// Streams asked for while configuring: (message id, rate in Hz).
 pub const STREAMS: [(u32, f32); 5] = [
-    (33, 20.0),  // GLOBAL_POSITION_INT: the shared-frame position
-    (32, 20.0),  // LOCAL_POSITION_NED: the vehicle's own frame, for position setpoints
-    (245, 5.0),  // EXTENDED_SYS_STATE: landed state
-    (242, 1.0),  // HOME_POSITION
-    (330, 10.0), // OBSTACLE_DISTANCE, where the vehicle has a sensor
+    // The shared-frame position.
+    (msg::GLOBAL_POSITION_INT, 20.0),
+    // The vehicle's own frame, for position setpoints.
+    (msg::LOCAL_POSITION_NED, 20.0),
+    // The landed state.
+    (msg::EXTENDED_SYS_STATE, 5.0),
+    (msg::HOME_POSITION, 1.0),
+    // Where the vehicle has a sensor.
+    (msg::OBSTACLE_DISTANCE, 10.0),
 ];
 /// The stream a vehicle without the sensor refuses (ArduPilot does, DENIED): asked for
 /// once, and its refusal not counted as a problem.
-const OPTIONAL_STREAM: u32 = 330;
+const OPTIONAL_STREAM: u32 = msg::OBSTACLE_DISTANCE;
 /// Setpoints stream this long before OFFBOARD/GUIDED is requested (PX4 proof of life).
 pub const PRE_STREAM: Duration = Duration::from_millis(1200);
 /// A refused mode/arm/takeoff/land request is retried this often before the vehicle aborts.
@@ -437,7 +442,8 @@ impl Vehicle {
                     if i < STREAMS.len() {
                         let (id, hz) = STREAMS[i];
                         // Position streams at the configured rate; the rest as listed.
-                        let hz = if id == 33 || id == 32 {
+                        let hz = if id == msg::GLOBAL_POSITION_INT || id == msg::LOCAL_POSITION_NED
+                        {
                             ctx.position_hz
                         } else {
                             hz

@@ -6,6 +6,7 @@ use mavlink::dialects::common::*;
 
 use super::super::flavour::{Behaviour, Flavour, ModeRefusal};
 use super::super::geo::LocalFrame;
+use super::super::protocol::mask as bits;
 use super::{Drone, Outbox, Setpoint, ack};
 use crate::Vec3;
 
@@ -341,11 +342,11 @@ impl Drone {
     #[allow(deprecated)]
     fn position_target(&mut self, s: &SET_POSITION_TARGET_LOCAL_NED_DATA, now: f64) {
         let mask = s.type_mask.bits();
-        let pos_ignored = mask & 0b111 == 0b111;
-        let pos_used = mask & 0b111 == 0;
-        let vel_ignored = mask & 0b111000 == 0b111000;
-        let vel_used = mask & 0b111000 == 0;
-        let acc_ignored = mask & 0b1_1100_0000 == 0b1_1100_0000;
+        let pos_ignored = mask & bits::POSITION == bits::POSITION;
+        let pos_used = mask & bits::POSITION == 0;
+        let vel_ignored = mask & bits::VELOCITY == bits::VELOCITY;
+        let vel_used = mask & bits::VELOCITY == 0;
+        let acc_ignored = mask & bits::ACCELERATION == bits::ACCELERATION;
         let shape_ok = acc_ignored
             && (pos_used || pos_ignored)
             && (vel_used || vel_ignored)

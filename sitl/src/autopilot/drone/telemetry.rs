@@ -5,6 +5,7 @@ use mavlink::dialects::common::*;
 
 use super::super::flavour::{Behaviour, Flavour, px4};
 use super::super::geo::LocalFrame;
+use super::super::protocol::{mask, msg};
 use super::{Drone, Setpoint};
 use crate::Vec3;
 use crate::geometry::{RangeSensor, World};
@@ -40,15 +41,15 @@ impl Drone {
         let v = &self.vehicle;
         let local = v.pos - self.home;
         Some(match id {
-            0 => MavMessage::HEARTBEAT(self.heartbeat()),
-            1 => MavMessage::SYS_STATUS(self.sys_status()),
-            2 => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+            msg::HEARTBEAT => MavMessage::HEARTBEAT(self.heartbeat()),
+            msg::SYS_STATUS => MavMessage::SYS_STATUS(self.sys_status()),
+            msg::SYSTEM_TIME => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
                 time_unix_usec: std::time::SystemTime::now()
                     .duration_since(std::time::UNIX_EPOCH)
                     .map_or(0, |d| d.as_micros() as u64),
                 time_boot_ms: boot_ms,
             }),
-            30 => {
+            msg::ATTITUDE => {
                 // Tilt from the horizontal acceleration, heading from the yaw setpoint.
                 let g = 9.81;
                 let (sy, cy) = self.yaw.sin_cos();
@@ -64,7 +65,7 @@ impl Drone {
                     ..Default::default()
                 })
             }
-            32 => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            msg::LOCAL_POSITION_NED => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
                 time_boot_ms: boot_ms,
                 x: local.x,
                 y: local.y,
@@ -73,7 +74,7 @@ impl Drone {
                 vy: v.vel.y,
                 vz: v.vel.z,
             }),
-            33 => {
+            msg::GLOBAL_POSITION_INT => {
                 let (lat, lon, alt) = frame.to_geodetic(v.pos);
                 let hdg = (self.yaw.to_degrees().rem_euclid(360.0) * 100.0) as u16;
                 MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
@@ -88,18 +89,18 @@ impl Drone {
                     hdg,
                 })
             }
-            85 => {
-                let (mask, p, vel) = match (self.behaviour, self.setpoint) {
+            msg::POSITION_TARGET_LOCAL_NED => {
+                let (bits, p, vel) = match (self.behaviour, self.setpoint) {
                     (Behaviour::External, Some(Setpoint::Velocity(vv))) => {
-                        (3527u16, Vec3::ZERO, vv)
+                        (mask::VELOCITY_ONLY, Vec3::ZERO, vv)
                     }
                     (Behaviour::External, Some(Setpoint::PositionVelocity(pp, vv))) => {
-                        (3520, pp - self.home, vv)
+                        (mask::POSITION_VELOCITY, pp - self.home, vv)
                     }
                     (Behaviour::External, Some(Setpoint::Position(pp))) => {
-                        (3576, pp - self.home, Vec3::ZERO)
+                        (mask::POSITION_ONLY, pp - self.home, Vec3::ZERO)
                     }
-                    _ => (3576, self.hold_point - self.home, Vec3::ZERO),
+                    _ => (mask::POSITION_ONLY, self.hold_point - self.home, Vec3::ZERO),
                 };
                 MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
                     time_boot_ms: boot_ms,
@@ -110,12 +111,12 @@ impl Drone {
                     vy: vel.y,
                     vz: vel.z,
                     yaw: self.yaw,
-                    type_mask: PositionTargetTypemask::from_bits_truncate(mask),
+                    type_mask: PositionTargetTypemask::from_bits_truncate(bits),
                     coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
                     ..Default::default()
                 })
             }
-            148 => MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            msg::AUTOPILOT_VERSION => MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
                 capabilities: MavProtocolCapability::from_bits_truncate(
                     // MISSION_FLOAT | PARAM_FLOAT | MISSION_INT | COMMAND_INT | SET_POSITION_TARGET_LOCAL_NED | MAVLINK2
                     1 | 2 | 4 | 8 | 128 | 8192,
@@ -130,7 +131,7 @@ impl Drone {
                 product_id: 1,
                 ..Default::default()
             }),
-            242 => {
+            msg::HOME_POSITION => {
                 let (lat, lon, alt) = frame.to_geodetic(self.home);
                 MavMessage::HOME_POSITION(HOME_POSITION_DATA {
                     latitude: (lat * 1e7).round() as i32,
@@ -141,11 +142,11 @@ impl Drone {
                     ..Default::default()
                 })
             }
-            245 => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+            msg::EXTENDED_SYS_STATE => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
                 vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
                 landed_state: self.landed_state(),
             }),
-            330 => {
+            msg::OBSTACLE_DISTANCE => {
                 let mut ranges = [0.0f32; 72];
                 world.scan(sensor, v.pos, &mut ranges);
                 let max_cm = (sensor.max_range() * 100.0) as u16;

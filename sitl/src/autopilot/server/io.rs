@@ -7,6 +7,7 @@ use mavlink::MavHeader;
 use mavlink::dialects::common::{MESSAGE_INTERVAL_DATA, MavCmd, MavMessage, MavResult};
 
 use super::super::drone::{Outbox, ack};
+use super::super::protocol::msg;
 use super::super::wire::{self, Scanned, encode, encode_unknown_ack};
 use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
@@ -196,7 +197,7 @@ impl Sitl {
                     let id = if command == MavCmd::MAV_CMD_REQUEST_MESSAGE {
                         param1 as u32
                     } else {
-                        148
+                        msg::AUTOPILOT_VERSION
                     };
                     match self.drones[i].message(id, now, &self.frame, &self.world, &self.sensor) {
                         Some(m) => {

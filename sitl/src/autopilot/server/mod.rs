@@ -18,6 +18,7 @@ use serde::Serialize;
 use super::drone::{AutopilotConfig, Drone, DroneCounters, Outbox};
 use super::flavour::Flavour;
 use super::geo::LocalFrame;
+use super::protocol::msg;
 use super::wire::{LinkStats, Scanner};
 use crate::Vec3;
 use crate::dynamics::{ParamRanges, Vehicle};
@@ -198,34 +199,46 @@ type RxSigning = Option<Arc<(SigningData, [u8; 32])>>;
 fn default_streams(f: Flavour) -> &'static [(u32, f64)] {
     match f {
         Flavour::Px4 => &[
-            (0, 1.0),
-            (1, 5.0),
-            (2, 1.0),
-            (30, 100.0),
-            (32, 30.0),
-            (33, 50.0),
-            (85, 10.0),
-            (242, 0.5),
-            (245, 5.0),
-            (330, 10.0),
+            (msg::HEARTBEAT, 1.0),
+            (msg::SYS_STATUS, 5.0),
+            (msg::SYSTEM_TIME, 1.0),
+            (msg::ATTITUDE, 100.0),
+            (msg::LOCAL_POSITION_NED, 30.0),
+            (msg::GLOBAL_POSITION_INT, 50.0),
+            (msg::POSITION_TARGET_LOCAL_NED, 10.0),
+            (msg::HOME_POSITION, 0.5),
+            (msg::EXTENDED_SYS_STATE, 5.0),
+            (msg::OBSTACLE_DISTANCE, 10.0),
         ],
         Flavour::ArduPilot => &[
-            (0, 1.0),
-            (1, 2.0),
-            (2, 1.0),
-            (30, 10.0),
-            (32, 10.0),
-            (33, 10.0),
-            (85, 4.0),
-            (242, 0.2),
-            (245, 2.0),
-            (330, 5.0),
+            (msg::HEARTBEAT, 1.0),
+            (msg::SYS_STATUS, 2.0),
+            (msg::SYSTEM_TIME, 1.0),
+            (msg::ATTITUDE, 10.0),
+            (msg::LOCAL_POSITION_NED, 10.0),
+            (msg::GLOBAL_POSITION_INT, 10.0),
+            (msg::POSITION_TARGET_LOCAL_NED, 4.0),
+            (msg::HOME_POSITION, 0.2),
+            (msg::EXTENDED_SYS_STATE, 2.0),
+            (msg::OBSTACLE_DISTANCE, 5.0),
         ],
     }
 }
 
 /// Messages that can be requested or streamed on request.
-const PRODUCIBLE: [u32; 11] = [0, 1, 2, 30, 32, 33, 85, 148, 242, 245, 330];
+const PRODUCIBLE: [u32; 11] = [
+    msg::HEARTBEAT,
+    msg::SYS_STATUS,
+    msg::SYSTEM_TIME,
+    msg::ATTITUDE,
+    msg::LOCAL_POSITION_NED,
+    msg::GLOBAL_POSITION_INT,
+    msg::POSITION_TARGET_LOCAL_NED,
+    msg::AUTOPILOT_VERSION,
+    msg::HOME_POSITION,
+    msg::EXTENDED_SYS_STATE,
+    msg::OBSTACLE_DISTANCE,
+];
 
 /// The SITL, bound and ready to run.
 pub struct Sitl {
