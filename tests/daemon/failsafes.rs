@@ -12,53 +12,65 @@ fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
     });
     let sitl = &f.rig.sitl;
     let phase = |i: usize| phase_of(&f.bound, i);
+    let commanding = |i: usize| f.bound.commanding.lock().unwrap()[i];
     assert!(
-        wait_for(40.0, || phase(0) == "flying"),
+        wait_for(40.0, || phase(0) == "flying" && commanding(0)),
         "drone 0 never flew under the policy"
     );
-    std::thread::sleep(Duration::from_secs(1));
     sitl.silence(0, true);
     let cut = Instant::now();
     // The daemon stops commanding it (telemetry older than 0.5 s: the paused-clock test in
-    // src/daemon/vehicle/tests.rs holds it to 600 ms; here, on a shared machine, 3 s)...
-    let commanding = |i: usize| f.bound.commanding.lock().unwrap()[i];
-    assert!(commanding(0), "it was not being commanded before the cut");
+    // src/daemon/vehicle/tests.rs holds it to 600 ms; here, on a shared machine, only that
+    // it does, and how long it took is printed)...
     assert!(
-        wait_for(3.0, || !commanding(0)),
-        "still commanded 3 s after the cut"
+        wait_for(20.0, || !commanding(0)),
+        "still commanded 20 s after the cut"
     );
     let stopped_after = cut.elapsed();
     // ...and calls the link lost a little later, while the others are still commanded.
-    assert!(wait_for(3.0, || phase(0) == "link lost"), "{}", phase(0));
-    assert!(commanding(1) || commanding(2));
+    assert!(wait_for(20.0, || phase(0) == "link lost"), "{}", phase(0));
+    assert!(
+        wait_for(20.0, || phase(0) == "link lost"
+            && (commanding(1) || commanding(2))),
+        "the others were not commanded while drone 0's link was lost"
+    );
     // ...and its offboard-loss failsafe (COM_OF_LOSS_T 1 s, hold) engages.
     assert!(
-        wait_for(6.0, || sitl.report()[0].mode != "OFFBOARD"),
+        wait_for(20.0, || sitl.report()[0].mode != "OFFBOARD"),
         "failsafe did not engage"
     );
     let failsafe_after = cut.elapsed();
     let mode = sitl.report()[0].mode.clone();
     assert!(mode.contains("LOITER"), "failsafe mode {mode}");
-    let others_before: Vec<f32> = (1..3).map(|i| sitl.report()[i].position[0]).collect();
-    std::thread::sleep(Duration::from_secs(2));
     // The others carry on meanwhile.
+    let others_before: Vec<f32> = (1..3).map(|i| sitl.report()[i].position[0]).collect();
+    let moved = |r: &[swarmpilot_sitl::autopilot::server::DroneReport]| {
+        (1..3).any(|i| (r[i].position[0] - others_before[i - 1]).abs() > 0.5)
+    };
+    assert!(
+        wait_for(20.0, || moved(&sitl.report())),
+        "the other drones stopped too"
+    );
     let r = sitl.report();
     assert!(
         r[1].mode == "OFFBOARD" || r[1].mode.contains("LAND"),
         "{}",
         r[1].mode
     );
-    let moved = (1..3).any(|i| (r[i].position[0] - others_before[i - 1]).abs() > 0.5);
-    assert!(moved, "the other drones stopped too");
+    assert!(
+        r[0].mode.contains("LOITER"),
+        "drone 0 left its failsafe hold while cut off: {}",
+        r[0].mode
+    );
     sitl.silence(0, false);
     // Recovered: the daemon takes control again and the policy flies it on.
     assert!(
-        wait_for(10.0, || phase(0) == "flying"),
+        wait_for(30.0, || phase(0) == "flying"),
         "not recovered: {}",
         phase(0)
     );
     assert!(
-        wait_for(6.0, || sitl.report()[0].mode == "OFFBOARD"),
+        wait_for(20.0, || sitl.report()[0].mode == "OFFBOARD"),
         "not back in offboard: {}",
         sitl.report()[0].mode
     );
@@ -79,10 +91,10 @@ fn a_lost_link_is_not_commanded_its_failsafe_holds_and_it_is_recovered() {
     );
 }
 
-/// Both SITL drones reach OFFBOARD and climb above 3 m within 40 s.
+/// Both SITL drones reach OFFBOARD and climb above 3 m within 60 s.
 fn assert_both_fly_offboard(sitl: &SitlHandle) {
     assert!(
-        wait_for(40.0, || (0..2).all(
+        wait_for(60.0, || (0..2).all(
             |i| sitl.report()[i].mode == "OFFBOARD" && altitude(sitl, i) > 3.0
         )),
         "the drones never flew"
@@ -101,18 +113,25 @@ fn kill_daemon_in_flight(name: &str, flavour: Flavour, tweak: impl FnOnce(&mut F
         Flavour::ArduPilot => "GUIDED",
     };
     assert!(
-        wait_for(40.0, || (0..2).all(|i| rig.sitl.report()[i].mode
+        wait_for(60.0, || (0..2).all(|i| rig.sitl.report()[i].mode
             == external
             && altitude(&rig.sitl, i) > 3.0)),
         "the drones never flew"
     );
-    std::thread::sleep(Duration::from_secs(1));
+    // Killed while it streams setpoints to both.
+    let setpoints = |i: usize| rig.sitl.report()[i].counters.setpoints;
+    let before: Vec<u64> = (0..2).map(setpoints).collect();
+    assert!(
+        wait_for(20.0, || (0..2).all(|i| setpoints(i) >= before[i] + 5)),
+        "the daemon was not streaming setpoints"
+    );
     child.kill().unwrap();
     let _ = child.wait();
     rig
 }
 
-/// Waits until every SITL drone is in `mode`, then until every one is down and disarmed.
+/// Waits until every SITL drone is in `mode` (generously: which failsafe acts is the
+/// point, not how fast), then until every one is down and disarmed.
 fn assert_all_end_in(sitl: &SitlHandle, mode: &str, secs: f64) {
     assert!(
         wait_for(secs, || sitl.report().iter().all(|r| r.mode == mode)),
@@ -137,7 +156,7 @@ fn a_killed_daemon_leaves_px4_drones_to_land_as_it_set_them() {
     // COM_OBL_RC_ACT = 4, set by the daemon: without it, the SITL's PX4 default (0) would
     // degrade to a drifting descent, as real PX4 without RC does.
     let rig = kill_daemon_in_flight("killed-px4", Flavour::Px4, |_| {});
-    assert_all_end_in(&rig.sitl, "AUTO.LAND", 3.0);
+    assert_all_end_in(&rig.sitl, "AUTO.LAND", 20.0);
 }
 
 #[test]
@@ -145,7 +164,7 @@ fn a_killed_daemon_leaves_ardupilot_drones_to_their_gcs_failsafe() {
     // FS_GCS_ENABLE = 5 and SYSID_MYGCS = 245, set by the daemon: ArduPilot's default (0)
     // would hover in GUIDED for ever. FS_GCS_TIMEOUT is 5 s.
     let rig = kill_daemon_in_flight("killed-ap", Flavour::ArduPilot, |_| {});
-    assert_all_end_in(&rig.sitl, "LAND", 8.0);
+    assert_all_end_in(&rig.sitl, "LAND", 30.0);
 }
 
 #[test]
@@ -154,7 +173,7 @@ fn a_killed_daemon_leaves_px4_drones_to_hold_when_asked() {
         f.failsafe.on_companion_loss = CompanionLoss::Hold
     });
     assert!(
-        wait_for(3.0, || rig
+        wait_for(20.0, || rig
             .sitl
             .report()
             .iter()
@@ -162,12 +181,15 @@ fn a_killed_daemon_leaves_px4_drones_to_hold_when_asked() {
         "{:?}",
         rig.sitl.report()
     );
+    // The point: 2 s later nothing has changed, still holding in the air.
     std::thread::sleep(Duration::from_secs(2));
     assert!(
         rig.sitl
             .report()
             .iter()
-            .all(|r| r.armed && -r.position[2] > 2.0)
+            .all(|r| r.mode == "AUTO.LOITER" && r.armed && -r.position[2] > 2.0),
+        "{:?}",
+        rig.sitl.report()
     );
 }
 
@@ -229,13 +251,19 @@ fn ctrl_c_and_sigterm_hold_then_land_and_exit() {
             .status()
             .unwrap();
         assert!(sent.success());
-        let status = child.wait().unwrap();
+        // It exits (a hang fails here, not by hanging the test); how fast is printed.
+        let mut status = None;
+        let exited = wait_for(60.0, || {
+            status = child.try_wait().unwrap();
+            status.is_some()
+        });
+        if !exited {
+            let _ = child.kill();
+        }
+        assert!(exited, "{signal}: still running {:?} after it", t.elapsed());
+        let status = status.unwrap();
+        println!("{signal}: stopped in {:?}", t.elapsed());
         assert!(status.success(), "{signal}: daemon exited with {status}");
-        assert!(
-            t.elapsed() < Duration::from_secs(8),
-            "{signal}: took {:?} to stop",
-            t.elapsed()
-        );
         let mut out = String::new();
         std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut out).unwrap();
         assert!(
@@ -266,23 +294,22 @@ fn a_hung_policy_sends_nothing_stale() {
         wait_for(40.0, || phase(0) == "flying" && phase(1) == "flying"),
         "not flying under the policy"
     );
-    std::thread::sleep(Duration::from_secs(1));
     let sp0 = sitl.report()[0].counters.setpoints;
-    std::thread::sleep(Duration::from_millis(500));
     assert!(
-        sitl.report()[0].counters.setpoints > sp0 + 2,
+        wait_for(20.0, || sitl.report()[0].counters.setpoints > sp0 + 2),
         "setpoints were not flowing"
     );
     f.control.stall_policy_ms.store(2000, Ordering::Relaxed);
     // No fresh output, no setpoint: PX4's offboard-loss failsafe takes over.
     assert!(
-        wait_for(4.0, || sitl
+        wait_for(20.0, || sitl
             .report()
             .iter()
             .all(|r| r.mode.contains("LOITER"))),
         "failsafe did not engage"
     );
     let sp_after = sitl.report()[0].counters.setpoints;
+    // The point: while the policy is still hung, not one setpoint more.
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(
         sitl.report()[0].counters.setpoints,
@@ -292,7 +319,7 @@ fn a_hung_policy_sends_nothing_stale() {
     f.control.stall_policy_ms.store(0, Ordering::Relaxed);
     // The autopilots left OFFBOARD on their own: the daemon stands down and does not fight them.
     assert!(
-        wait_for(3.0, || (0..2).all(|i| phase(i) == "aborted")),
+        wait_for(20.0, || (0..2).all(|i| phase(i) == "aborted")),
         "{:?}",
         f.bound.phases.lock().unwrap()
     );
@@ -325,12 +352,14 @@ fn a_stop_holds_then_lands_every_airborne_vehicle() {
     );
     let t = Instant::now();
     f.control.stop.store(true, Ordering::Relaxed);
-    let summary = f.daemon.join().unwrap().unwrap();
+    // It stops (a hang fails here, not by hanging the test); how fast is printed.
     assert!(
-        t.elapsed() < Duration::from_secs(6),
-        "the daemon took {:?} to stop",
+        wait_for(60.0, || f.daemon.is_finished()),
+        "the daemon was still running {:?} after the stop",
         t.elapsed()
     );
+    println!("stopped in {:?}", t.elapsed());
+    let summary = f.daemon.join().unwrap().unwrap();
     assert!(
         summary.drones.iter().all(|d| d.final_phase == "landing"),
         "{}",

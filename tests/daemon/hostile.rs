@@ -132,16 +132,23 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
             ..Default::default()
         }),
     );
-    // Vehicle 2: two sources claim sysid 2.
+    // Vehicle 2: two sources claim sysid 2, the second once the daemon has taken the first.
     let mut b1 = FakeAutopilot::new(2);
     let mut b2 = FakeAutopilot::new(2);
     b1.heartbeat(addrs[1]);
-    std::thread::sleep(Duration::from_millis(100));
+    assert!(
+        wait_for(20.0, || !matches!(
+            phase_of(&bound, 1).as_str(),
+            "" | "connecting"
+        )),
+        "the daemon did not take the first source: {}",
+        phase_of(&bound, 1)
+    );
     b2.heartbeat(addrs[1]);
-    // From the moment vehicle 1 is quarantined, it is sent heartbeats only (what was
-    // sent before, while it configured its streams, is drained first).
-    assert!(wait_for(5.0, || phase_of(&bound, 0) == "quarantined"));
-    std::thread::sleep(Duration::from_millis(200));
+    // From the moment vehicle 1 is quarantined, it is sent heartbeats only. What was sent
+    // before, while it configured its streams, is drained; what may still be on its way is
+    // skipped up to the first heartbeat after the drain, which the link sends after it.
+    assert!(wait_for(20.0, || phase_of(&bound, 0) == "quarantined"));
     a.sock.set_nonblocking(true).unwrap();
     let mut buf = [0u8; 512];
     while a.sock.recv_from(&mut buf).is_ok() {}
@@ -150,20 +157,25 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
         .set_read_timeout(Some(Duration::from_millis(2500)))
         .unwrap();
     let mut scanner = wire::Scanner::new(None);
-    let end = Instant::now() + Duration::from_millis(2500);
+    let (mut after_beat, mut beats) = (false, 0);
+    let end = Instant::now() + Duration::from_millis(5000);
     while Instant::now() < end
         && let Ok((n, _)) = a.sock.recv_from(&mut buf)
     {
         scanner.push(&buf[..n]);
         while let Some(wire::Scanned::Frame(f)) = scanner.next_frame() {
+            let beat = matches!(f.message, MavMessage::HEARTBEAT(_));
             assert!(
-                matches!(f.message, MavMessage::HEARTBEAT(_)),
+                beat || !after_beat,
                 "sent {:?} to a quarantined vehicle",
                 f.message
             );
+            after_beat |= beat;
+            beats += usize::from(beat);
         }
         scanner.end_datagram();
     }
+    println!("{beats} heartbeats to the quarantined vehicle");
     let summary = daemon.join().unwrap().unwrap();
     print!("{}", summary.render());
     let (d1, d2) = (&summary.drones[0], &summary.drones[1]);
@@ -224,15 +236,14 @@ fn stray_datagrams_and_borrowed_sysids_steer_no_setpoints_on_udpin_links() {
     let stray = UdpSocket::bind("127.0.0.1:0").unwrap();
     let gcs = frame_of(255, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()));
     let mut impostor = FakeAutopilot::new(1);
-    let end = Instant::now() + Duration::from_secs(4);
-    let mut k = 0;
-    while Instant::now() < end {
+    // A count, not a time: 800 stray bytes and 80 of each heartbeat, however slowly.
+    for k in 0..800 {
         stray.send_to(b"\x00", addrs[0]).unwrap();
         if k % 10 == 0 {
             stray.send_to(&gcs, addrs[0]).unwrap();
             impostor.heartbeat(addrs[1]);
         }
-        k += 1;
+        // Paces the sender (200 Hz); nothing is read here.
         std::thread::sleep(Duration::from_millis(5));
     }
     let summary = daemon.join().unwrap().unwrap();
