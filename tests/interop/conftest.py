@@ -1,5 +1,6 @@
 """Fixtures for the interoperability tests: a built-in SITL started on OS-chosen ports."""
 import os
+import signal
 import socket
 import subprocess
 import time
@@ -25,8 +26,16 @@ def free_udp_port():
 @pytest.fixture
 def sitl():
     """Starts `swarmpilot sitl` with the given drones and flavour; yields the first client
-    port (PX4: UDP, one per drone; ArduPilot: TCP servers 10 apart)."""
+    port (PX4: UDP, one per drone; ArduPilot: TCP servers 10 apart). `sitl.stop()` stops
+    the SITLs started so far as Ctrl-C does, flushing their tlogs, and waits for them."""
     procs = []
+
+    def stop():
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs:
+            p.wait(timeout=30)
 
     def start(drones=2, speed=1.0, extra=(), flavour="px4"):
         # PX4: UDP client ports base, base+1, ...; ArduPilot: TCP servers on base, base+10,
@@ -61,6 +70,7 @@ def sitl():
                 break
         raise RuntimeError("sitl did not start:\n" + "".join(lines))
 
+    start.stop = stop
     yield start
     for p in procs:
         p.terminate()

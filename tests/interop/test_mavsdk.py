@@ -19,17 +19,27 @@ async def first(gen, cond, timeout):
 
 
 async def fly_north(offboard, telemetry, mode):
-    """Offboard at 1 m/s north for 2 s (MAVSDK requires a setpoint before start(), as PX4
-    does), in `mode` where the autopilot names one, then offboard stopped."""
+    """Offboard at 1 m/s north until it has flown 1.5 m at that speed (MAVSDK requires a
+    setpoint before start(), as PX4 does), in `mode` where the autopilot names one, then
+    offboard stopped."""
     await offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
     await offboard.start()
     if mode is not None:
         await first(telemetry.subscribe_flight_mode(), lambda m: m == mode, 5)
     start = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
-    await asyncio.sleep(2.0)
-    now = await first(telemetry.subscribe_position_velocity_ned(), lambda p: True, 5)
-    moved = now.position.north_m - start.position.north_m
-    assert moved > 1.5, f"flew north {moved} m under offboard"
+    # Waited for, generously, not timed: MAVSDK's samples carry no autopilot clock.
+    last = start
+
+    def flown(p):
+        nonlocal last
+        last = p
+        return p.position.north_m - start.position.north_m > 1.5 and abs(p.velocity.north_m_s - 1.0) < 0.2
+
+    try:
+        await first(telemetry.subscribe_position_velocity_ned(), flown, 30)
+    except asyncio.TimeoutError:
+        moved = last.position.north_m - start.position.north_m
+        raise AssertionError(f"flew north {moved} m at {last.velocity.north_m_s} m/s under offboard") from None
     await offboard.stop()
 
 

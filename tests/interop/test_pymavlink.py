@@ -31,6 +31,17 @@ def command(conn, sysid, cmd, *params):
     return ack.result
 
 
+def command_when_ready(conn, sysid, cmd, *params, timeout=10.0):
+    """`command`, asked again while the autopilot answers TEMPORARILY_REJECTED (PX4 refuses
+    OFFBOARD until a setpoint has come in the last 0.5 s) until `timeout` passes."""
+    end = time.time() + timeout
+    while True:
+        result = command(conn, sysid, cmd, *params)
+        if result != mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED or time.time() >= end:
+            return result
+        time.sleep(0.05)  # a poll: the stream's first setpoints are on their way
+
+
 @contextlib.contextmanager
 def streaming_east(conn, speed):
     """Velocity setpoints east at `speed` m/s to drone 1, at 20 Hz, while the block runs."""
@@ -40,7 +51,7 @@ def streaming_east(conn, speed):
     def stream():
         while on.is_set():
             conn.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 3527, 0, 0, 0, 0, speed, 0, 0, 0, 0, 0, 0)
-            time.sleep(0.05)
+            time.sleep(0.05)  # paces the sender (20 Hz); nothing is read here
 
     streamer = threading.Thread(target=stream)
     streamer.start()
@@ -76,14 +87,14 @@ def test_two_drones_arm_mode_takeoff_and_velocity(sitl):
     # Velocity setpoints east at 1.5 m/s, streamed, then OFFBOARD.
     start = wait(c, "LOCAL_POSITION_NED", fresh=True)
     with streaming_east(c, 1.5):
-        time.sleep(0.8)
-        assert command(c, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
-        time.sleep(2.5)
-        now = wait(c, "LOCAL_POSITION_NED", fresh=True)
+        assert command_when_ready(c, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        # 5 s of the autopilot's clock (time_boot_ms), however long the wall clock takes.
+        switched = wait(c, "LOCAL_POSITION_NED", fresh=True).time_boot_ms
+        now = wait(c, "LOCAL_POSITION_NED", lambda m: m.time_boot_ms >= switched + 5000, 60)
         hb = wait(c, "HEARTBEAT", lambda m: m.get_srcSystem() == 1)
         assert mavutil.mode_string_v10(hb) == "OFFBOARD"
     moved_east = now.y - start.y
-    # 2.5 s wall at 2x speed is 5 s of flight at up to 1.5 m/s.
+    # 5 s of flight at up to 1.5 m/s.
     assert 4.0 < moved_east < 8.5, moved_east
     assert abs(now.x - start.x) < 1.0
     assert abs(now.vy - 1.5) < 0.3
@@ -98,7 +109,12 @@ def test_tlog_is_readable_by_pymavlink(sitl, tmp_path):
     c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{base}", source_system=255)
     c.wait_heartbeat(timeout=10)
     assert command(c, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-    time.sleep(1.5)
+    # The SITL writes each frame to the tlog before it sends it: once the client has heard
+    # 60 ATTITUDEs, so has the tlog.
+    for _ in range(60):
+        wait(c, "ATTITUDE")
+    # Its tlog is buffered until it stops (as Ctrl-C stops it); read before, it may be cut.
+    sitl.stop()
     log = mavutil.mavlink_connection(str(tlog))
     kinds = {}
     while True:
@@ -134,8 +150,8 @@ def test_an_ardupilot_drone_guided_arm_takeoff_velocity_and_land(sitl):
     # GUIDED follows velocity targets without a mode change; they expire after GUID_TIMEOUT.
     start = wait(c, "LOCAL_POSITION_NED", fresh=True)
     with streaming_east(c, 1.5):
-        time.sleep(2.5)
-        now = wait(c, "LOCAL_POSITION_NED", fresh=True)
+        # 5 s of the autopilot's clock (time_boot_ms), however long the wall clock takes.
+        now = wait(c, "LOCAL_POSITION_NED", lambda m: m.time_boot_ms >= start.time_boot_ms + 5000, 60)
     moved_east = now.y - start.y
     assert 3.0 < moved_east < 8.5, moved_east
     assert abs(now.vy - 1.5) < 0.3
