@@ -523,7 +523,9 @@ fn via_mavlink_flies_the_same_episode_through_the_sitl_and_the_daemon() {
         );
         assert_eq!(f(c, "goal"), f(m, "goal"), "goal bonus: {c:?} {m:?}");
         // Contacts differ (the shield flies the MAVLink drones), but each backend pays a
-        // penalty exactly when it counts a contact; the shielded flight touches nothing.
+        // penalty exactly when it counts a contact (through MAVLink the SITL's physics
+        // counts them, the daemon pays them from telemetry); the shielded flight touches
+        // nothing.
         for r in [c, m] {
             let contacts = f(r, "collisions_obstacle") + f(r, "collisions_drone");
             assert_eq!(f(r, "collision_penalty") == 0.0, contacts == 0.0, "{r:?}");

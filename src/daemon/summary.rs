@@ -2,6 +2,7 @@
 
 use serde::Serialize;
 use swarmpilot_sitl::autopilot::wire::LinkStats;
+use swarmpilot_sitl::task::RewardTerms;
 
 use super::safety::Interventions;
 use super::vehicle::command::CommandStats;
@@ -43,7 +44,7 @@ impl ShieldRates {
 }
 
 /// One drone's run.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Default, Serialize)]
 pub struct DroneSummary {
     /// Name.
     pub name: String,
@@ -73,7 +74,7 @@ pub struct DroneSummary {
     pub contacts_drone: u32,
     /// The task contract's reward terms summed over the policy flight, in buffer order
     /// (progress, goal, collision, free_space, time), as the simulator would have paid them.
-    pub reward_terms: [f32; 5],
+    pub reward_terms: [f32; RewardTerms::COUNT],
     /// Their sum: the paper's episode return.
     pub episode_return: f32,
     /// Safety-layer interventions.

@@ -5,6 +5,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
+use swarmpilot_sitl::autopilot::server::DroneReport;
 use swarmpilot_sitl::autopilot::{AutopilotConfig, Flavour};
 use swarmpilot_sitl::scene::SceneKind;
 use swarmpilot_sitl::task::{DroneEpisode, Outcome};
@@ -60,8 +61,8 @@ pub fn run(
                 }),
                 signing_key: None,
             };
-            let fail = |e: anyhow::Error| {
-                EvalError::Settings(format!("via MAVLink, {} episode {e}", cell.label))
+            let fail = |err: anyhow::Error| {
+                EvalError::Settings(format!("via MAVLink, {} episode {e}: {err:#}", cell.label))
             };
             let rig = rig_for((*scene).clone(), &spec, AutopilotConfig::default()).map_err(fail)?;
             let mut file = rig.file.clone();
@@ -80,13 +81,26 @@ pub fn run(
                 Arc::new(Bound::default()),
             )
             .map_err(fail)?;
-            rig.sitl.stop();
-            let records: Vec<DroneEpisode> = summary
+            let truth = rig.sitl.stop();
+            let records = summary
                 .drones
                 .iter()
                 .enumerate()
-                .map(|(i, d)| record(d, c, e, i, cell.kind(), cell.density(), seeds.scene, s))
-                .collect();
+                .map(|(i, d)| {
+                    let r = truth.iter().find(|r| r.sysid == d.sysid).ok_or_else(|| {
+                        fail(anyhow::anyhow!("the SITL has no drone {}", d.sysid))
+                    })?;
+                    let at = Slot {
+                        cell: c,
+                        episode: e,
+                        drone: i,
+                        kind: cell.kind(),
+                        density: cell.density(),
+                        scene_seed: seeds.scene,
+                    };
+                    Ok(record(d, r, &at, s.task.goal_radius))
+                })
+                .collect::<Result<Vec<DroneEpisode>, EvalError>>()?;
             steps += records.iter().map(|r| u64::from(r.steps)).sum::<u64>();
             episodes.push(records);
             progress.inc(1);
@@ -110,42 +124,33 @@ pub fn run(
     ))
 }
 
-/// A daemon's per-drone summary as the simulator's episode record. A drone that never
-/// flew under the policy counts as timed out with nothing flown.
-#[allow(clippy::too_many_arguments)]
-fn record(
-    d: &DroneSummary,
+/// Where an episode record belongs.
+struct Slot {
     cell: usize,
     episode: usize,
     drone: usize,
     kind: Option<SceneKind>,
     density: Option<f32>,
     scene_seed: u64,
-    s: &EvalSettings,
-) -> DroneEpisode {
+}
+
+/// One drone's flight as the simulator's episode record: what happened from the SITL's
+/// physics (`truth`: its contacts, counted once each at 100 Hz, and whether the autopilot
+/// crashed), what the policy was paid and flew from the daemon's summary (the contract's
+/// reward terms from telemetry). A drone that never flew under the policy counts as timed
+/// out with nothing flown.
+fn record(d: &DroneSummary, truth: &DroneReport, at: &Slot, goal_radius: f32) -> DroneEpisode {
     let [progress, goal, collision, free_space, time] = d.reward_terms;
-    // The autopilot's crash detection ends a flight at the first contact, often before a
-    // telemetry sample shows the drone touching: a crash is a contact of the kind it names.
-    let crashed = d.final_phase == "aborted"
-        && d.reason
-            .as_deref()
-            .is_some_and(|r| r.contains("Crash detected"));
-    let by_drone = d
-        .reason
-        .as_deref()
-        .is_some_and(|r| r.contains("another drone"));
-    let collisions_obstacle = d.contacts_obstacle.max(u32::from(crashed && !by_drone));
-    let collisions_drone = d.contacts_drone.max(u32::from(crashed && by_drone));
     DroneEpisode {
-        env: cell as u32,
-        episode: episode as u64,
-        drone: drone as u32,
-        kind,
-        density,
-        scene_seed: Some(scene_seed),
+        env: at.cell as u32,
+        episode: at.episode as u64,
+        drone: at.drone as u32,
+        kind: at.kind,
+        density: at.density,
+        scene_seed: Some(at.scene_seed),
         outcome: if d.reached_goal {
             Outcome::Reached
-        } else if d.final_phase == "aborted" {
+        } else if truth.crashed {
             Outcome::Crashed
         } else {
             Outcome::TimedOut
@@ -157,14 +162,14 @@ fn record(
         collision_penalty: -collision,
         free_space,
         time,
-        collisions_obstacle,
-        collisions_drone,
+        collisions_obstacle: truth.counters.obstacle_collisions as u32,
+        collisions_drone: truth.counters.drone_collisions as u32,
         time_to_goal: d.time_to_goal_s,
         path_length: d.path_length_m,
         // The core measures to the goal sphere, not its centre.
         straight_line: d
             .straight_line_m
-            .map_or(0.0, |l| (l - s.task.goal_radius).max(0.0)),
+            .map_or(0.0, |l| (l - goal_radius).max(0.0)),
         min_separation: d.min_separation_m.unwrap_or(f32::INFINITY),
         repaired_actions: d.interventions.non_finite,
     }
@@ -206,4 +211,59 @@ pub fn comparison(core: &EvalReport, mav: &EvalReport) -> String {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use swarmpilot_sitl::autopilot::Collider;
+    use swarmpilot_sitl::autopilot::server::Endpoint;
+
+    use super::*;
+
+    #[test]
+    fn the_sitl_says_what_was_hit_and_the_daemon_what_was_paid() {
+        let d = DroneSummary {
+            sysid: 3,
+            final_phase: "aborted".into(),
+            reason: Some("the autopilot disarmed in flight".into()),
+            reward_terms: [4.0, 0.0, -10.0, 0.5, -1.0],
+            episode_return: -6.5,
+            policy_setpoints: 40,
+            straight_line_m: Some(12.0),
+            ..DroneSummary::default()
+        };
+        let bind = "127.0.0.1:0".parse().unwrap();
+        let mut truth = DroneReport {
+            sysid: 3,
+            endpoint: Endpoint::TcpServer { bind },
+            mode: "LAND".into(),
+            armed: false,
+            crashed: true,
+            crashed_into: Some(Collider::Drone),
+            position: [0.0; 3],
+            link: Default::default(),
+            counters: Default::default(),
+        };
+        truth.counters.drone_collisions = 1;
+        truth.counters.obstacle_collisions = 2;
+        let at = Slot {
+            cell: 1,
+            episode: 4,
+            drone: 0,
+            kind: Some(SceneKind::Forest),
+            density: Some(0.25),
+            scene_seed: 9,
+        };
+        let r = record(&d, &truth, &at, 1.0);
+        assert_eq!(r.outcome, Outcome::Crashed);
+        assert_eq!((r.collisions_obstacle, r.collisions_drone), (2, 1));
+        assert_eq!(
+            (r.collision_penalty, r.steps, r.straight_line),
+            (10.0, 40, 11.0)
+        );
+        assert_eq!((r.env, r.episode, r.scene_seed), (1, 4, Some(9)));
+        // Aborted for any other reason, the drone did not crash: it ran out of time.
+        truth.crashed = false;
+        assert_eq!(record(&d, &truth, &at, 1.0).outcome, Outcome::TimedOut);
+    }
 }

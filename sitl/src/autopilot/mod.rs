@@ -17,6 +17,6 @@ pub mod protocol;
 pub mod server;
 pub mod wire;
 
-pub use drone::{AutopilotConfig, Drone, FailsafeAction};
+pub use drone::{AutopilotConfig, Collider, Drone, FailsafeAction};
 pub use flavour::{Behaviour, Flavour};
 pub use server::{Endpoint, Sitl, SitlConfig, SitlError, SitlHandle, TruthSample};

@@ -162,7 +162,7 @@ impl Drone {
             if self.armed {
                 return MavResult::MAV_RESULT_ACCEPTED;
             }
-            if self.crashed {
+            if self.crashed() {
                 self.text(
                     out,
                     MavSeverity::MAV_SEVERITY_CRITICAL,
@@ -320,7 +320,7 @@ impl Drone {
         if !target.is_finite() || target > 1000.0 {
             return MavResult::MAV_RESULT_DENIED;
         }
-        if self.crashed {
+        if self.crashed() {
             return MavResult::MAV_RESULT_DENIED;
         }
         if target <= self.vehicle.altitude() + 0.1 && !self.on_ground() {

@@ -118,6 +118,16 @@ pub struct DroneCounters {
     pub failsafes: u64,
 }
 
+/// What a drone collided with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Collider {
+    /// An obstacle.
+    Obstacle,
+    /// Another drone.
+    Drone,
+}
+
 /// Messages produced while handling input or ticking: replies go to the link the request
 /// came from, the rest to every link.
 #[derive(Debug, Default)]
@@ -144,7 +154,7 @@ pub struct Drone {
     custom_mode: u32,
     behaviour: Behaviour,
     armed: bool,
-    crashed: bool,
+    crashed_into: Option<Collider>,
     hold_point: Vec3,
     takeoff_target: f32,
     /// Altitude (m above ground) of the return, fixed when RTL starts.
@@ -189,7 +199,7 @@ impl Drone {
             custom_mode: flavour.boot_mode(),
             behaviour: Behaviour::Hold,
             armed: false,
-            crashed: false,
+            crashed_into: None,
             hold_point: home,
             takeoff_target: 0.0,
             return_alt: 0.0,
@@ -215,7 +225,12 @@ impl Drone {
 
     /// Whether it has crashed.
     pub fn crashed(&self) -> bool {
-        self.crashed
+        self.crashed_into.is_some()
+    }
+
+    /// What it crashed into, if it did.
+    pub fn crashed_into(&self) -> Option<Collider> {
+        self.crashed_into
     }
 
     /// HEARTBEAT.custom_mode.
@@ -358,7 +373,7 @@ impl Drone {
     }
 
     fn vehicle_command(&mut self, out: &mut Outbox, now: f64) -> Command {
-        if !self.armed || self.crashed {
+        if !self.armed || self.crashed() {
             return Command::Idle;
         }
         let pos = self.vehicle.pos;
@@ -424,8 +439,12 @@ impl Drone {
         } else {
             self.counters.obstacle_collisions += 1;
         }
-        if self.cfg.crash_on_collision && !self.crashed && self.armed {
-            self.crashed = true;
+        if self.cfg.crash_on_collision && !self.crashed() && self.armed {
+            self.crashed_into = Some(if with_drone {
+                Collider::Drone
+            } else {
+                Collider::Obstacle
+            });
             self.armed = false;
             self.setpoint = None;
             let what = if with_drone {

@@ -198,7 +198,7 @@ impl Drone {
             mavtype: MavType::MAV_TYPE_QUADROTOR,
             autopilot: self.flavour.autopilot(),
             base_mode: base,
-            system_status: if self.crashed {
+            system_status: if self.crashed() {
                 MavState::MAV_STATE_EMERGENCY
             } else if self.armed {
                 MavState::MAV_STATE_ACTIVE
@@ -225,7 +225,7 @@ impl Drone {
             | 2_097_152
             | 268_435_456;
         let mut health = present;
-        if self.crashed {
+        if self.crashed() {
             // A crashed vehicle fails its pre-arm checks and its motor outputs.
             health &= !(268_435_456 | 32768);
         }

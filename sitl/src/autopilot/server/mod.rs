@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use mavlink::{SigningConfig, SigningData};
 use serde::Serialize;
 
-use super::drone::{AutopilotConfig, Drone, DroneCounters, Outbox};
+use super::drone::{AutopilotConfig, Collider, Drone, DroneCounters, Outbox};
 use super::flavour::Flavour;
 use super::geo::LocalFrame;
 use super::protocol::msg;
@@ -159,6 +159,8 @@ pub struct DroneReport {
     pub armed: bool,
     /// Crashed.
     pub crashed: bool,
+    /// What it crashed into.
+    pub crashed_into: Option<Collider>,
     /// World position (NED, m).
     pub position: [f32; 3],
     /// Framing counters summed over its links.
@@ -558,6 +560,7 @@ impl Sitl {
                     mode: d.mode_name(),
                     armed: d.armed(),
                     crashed: d.crashed(),
+                    crashed_into: d.crashed_into(),
                     position: d.vehicle.pos.to_array(),
                     link,
                     counters: d.counters,
