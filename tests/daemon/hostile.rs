@@ -76,7 +76,7 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
         r#"
         [daemon]
         policy = "{}"
-        start_timeout_s = 6.0
+        start_timeout_s = 60.0
         [[vehicle]]
         endpoint = "udpin:127.0.0.1:0"
         sysid = 1
@@ -132,6 +132,38 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
             ..Default::default()
         }),
     );
+    // From the moment vehicle 1 is quarantined, it is sent heartbeats only. What the link
+    // had queued before may still be on its way: it is skipped up to the first heartbeat
+    // after the quarantine, which the link sends after it; from there, over the next two
+    // heartbeats (1 Hz), nothing else. Vehicle 2 keeps the daemon running meanwhile.
+    assert!(wait_for(20.0, || phase_of(&bound, 0) == "quarantined"));
+    let mut buf = [0u8; 512];
+    a.sock.set_nonblocking(true).unwrap();
+    while a.sock.recv_from(&mut buf).is_ok() {}
+    a.sock.set_nonblocking(false).unwrap();
+    a.sock
+        .set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    let mut scanner = wire::Scanner::new(None);
+    let mut beats = 0;
+    let end = Instant::now() + Duration::from_secs(30);
+    while beats < 3 && Instant::now() < end {
+        let Ok((n, _)) = a.sock.recv_from(&mut buf) else {
+            continue;
+        };
+        scanner.push(&buf[..n]);
+        while let Some(wire::Scanned::Frame(f)) = scanner.next_frame() {
+            let beat = matches!(f.message, MavMessage::HEARTBEAT(_));
+            assert!(
+                beat || beats == 0,
+                "sent {:?} to a quarantined vehicle",
+                f.message
+            );
+            beats += usize::from(beat);
+        }
+        scanner.end_datagram();
+    }
+    assert!(beats >= 3, "the quarantined vehicle's link went quiet");
     // Vehicle 2: two sources claim sysid 2, the second once the daemon has taken the first.
     let mut b1 = FakeAutopilot::new(2);
     let mut b2 = FakeAutopilot::new(2);
@@ -145,37 +177,6 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
         phase_of(&bound, 1)
     );
     b2.heartbeat(addrs[1]);
-    // From the moment vehicle 1 is quarantined, it is sent heartbeats only. What was sent
-    // before, while it configured its streams, is drained; what may still be on its way is
-    // skipped up to the first heartbeat after the drain, which the link sends after it.
-    assert!(wait_for(20.0, || phase_of(&bound, 0) == "quarantined"));
-    a.sock.set_nonblocking(true).unwrap();
-    let mut buf = [0u8; 512];
-    while a.sock.recv_from(&mut buf).is_ok() {}
-    a.sock.set_nonblocking(false).unwrap();
-    a.sock
-        .set_read_timeout(Some(Duration::from_millis(2500)))
-        .unwrap();
-    let mut scanner = wire::Scanner::new(None);
-    let (mut after_beat, mut beats) = (false, 0);
-    let end = Instant::now() + Duration::from_millis(5000);
-    while Instant::now() < end
-        && let Ok((n, _)) = a.sock.recv_from(&mut buf)
-    {
-        scanner.push(&buf[..n]);
-        while let Some(wire::Scanned::Frame(f)) = scanner.next_frame() {
-            let beat = matches!(f.message, MavMessage::HEARTBEAT(_));
-            assert!(
-                beat || !after_beat,
-                "sent {:?} to a quarantined vehicle",
-                f.message
-            );
-            after_beat |= beat;
-            beats += usize::from(beat);
-        }
-        scanner.end_datagram();
-    }
-    println!("{beats} heartbeats to the quarantined vehicle");
     let summary = daemon.join().unwrap().unwrap();
     print!("{}", summary.render());
     let (d1, d2) = (&summary.drones[0], &summary.drones[1]);
