@@ -57,7 +57,7 @@ pub struct SimReport {
     pub seed: u64,
     /// Every drone episode, ordered by episode then drone.
     pub episodes: Vec<DroneEpisode>,
-    /// Aggregates over all of them.
+    /// Aggregates over all of them, intervals over episodes (a swarm's drones are not independent).
     pub summary: Summary,
     /// Agent-steps simulated.
     pub agent_steps: u64,
@@ -108,13 +108,16 @@ pub fn run(s: &SimSettings) -> anyhow::Result<SimReport> {
         records.extend(all.drain(..).filter(want));
     }
     records.sort_by_key(|r| ((r.episode as usize) * s.envs + r.env as usize, r.drone));
+    // A swarm's drones share their episode: intervals are over episodes, as `eval`'s.
+    let by_episode: Vec<&[DroneEpisode]> = records.chunks(s.drones.max(1)).collect();
+    let summary = Summary::of_episodes(&by_episode);
     Ok(SimReport {
         task_version: TASK_VERSION,
         scene: s.scene_label.clone(),
         policy: format!("{:?}", s.policy),
         drones: s.drones,
         seed: s.seed,
-        summary: Summary::of(&records),
+        summary,
         episodes: records,
         agent_steps,
         seconds: t0.elapsed().as_secs_f64(),
@@ -161,7 +164,7 @@ impl SimReport {
         let s = &self.summary;
         let _ = writeln!(
             o,
-            "\nover {} drone episodes (mean ± 95% CI):",
+            "\nover {} drone episodes (mean ± 95% CI over episodes):",
             s.drone_episodes
         );
         let rows = [

@@ -54,7 +54,8 @@ impl Worker {
     pub fn start(dir: &std::path::Path, batch: usize) -> Result<Self, PolicyError> {
         let mut policy = Policy::load(dir, batch)?;
         let model = policy.card.name.clone();
-        // One request in the queue at most: a busy worker makes `submit` refuse, not queue.
+        // One batch may wait in the channel's slot while the worker runs another; `submit`
+        // refuses any beyond that.
         let (tx, rx) = sync_channel::<Request>(1);
         let stall_ms = Arc::new(AtomicU64::new(0));
         let stall = stall_ms.clone();
@@ -103,7 +104,7 @@ impl Worker {
     }
 
     /// Makes every later batch wait `ms` first: a stand-in for a policy that hangs, used by
-    /// the tests and `--debug-policy-stall-ms` to show that late outputs are never flown.
+    /// the tests to show that late outputs are never flown.
     pub fn set_stall_ms(&self, ms: u64) {
         self.stall_ms.store(ms, Ordering::Relaxed);
     }

@@ -53,8 +53,6 @@ pub(super) fn load_split(
         &[
             ("codes", vec![batch, l, sp.code_width]),
             ("step_mask", vec![batch, l]),
-            ("ego", vec![batch, d]),
-            ("neighbours", vec![batch, t - 1, d]),
         ],
         keep,
     )?;
@@ -91,26 +89,7 @@ impl Split {
         self.refresh(obs, mask, [b, l, t, d])?;
         let codes = self.codes.clone();
         let mask = Tensor::from_shape(&[b, l], mask)?;
-        // The current step's tokens of window i: the ego's, then the neighbours'.
-        let step = t * d;
-        let current = |i: usize, tokens: std::ops::Range<usize>| {
-            let at = (i * l + l - 1) * step;
-            obs[at + tokens.start * d..at + tokens.end * d]
-                .iter()
-                .copied()
-        };
-        let mut inputs = vec![("codes", codes), ("step_mask", mask.into())];
-        // Heads exported before the ego's terms moved into the encoder read `ego`.
-        if self.heads_inputs.iter().any(|n| n == "ego") {
-            let ego: Vec<f32> = (0..b).flat_map(|i| current(i, 0..1)).collect();
-            let ego = Tensor::from_shape(&[b, d], &ego)?;
-            inputs.push(("ego", ego.into()));
-        }
-        if self.heads_inputs.iter().any(|n| n == "neighbours") {
-            let others: Vec<f32> = (0..b).flat_map(|i| current(i, 1..t)).collect();
-            let others = Tensor::from_shape(&[b, t - 1, d], &others)?;
-            inputs.push(("neighbours", others.into()));
-        }
+        let inputs = vec![("codes", codes), ("step_mask", mask.into())];
         let out = self.heads.run(feed(&self.heads_inputs, inputs))?;
         action_and_values(&out)
     }
