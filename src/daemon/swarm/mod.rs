@@ -4,6 +4,7 @@
 //! The loop and its tick are here; what one tick does to telemetry is in [`observe`],
 //! what goes out in [`setpoints`], and what is shown and summarised in [`report`].
 
+mod member;
 mod observe;
 mod obslog;
 mod report;
@@ -16,19 +17,19 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use mavlink::dialects::common::MavMessage;
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::geometry::World;
-use swarmpilot_sitl::rules::Ledger;
 use swarmpilot_sitl::task::{Encoder, History, TaskConfig};
 use tokio::sync::{mpsc, watch};
 use tokio::time::{Duration, Instant};
 
 use super::config::Config;
-use super::link::{self, Inbound, LinkHandle, LinkSpec, OpenError, Tlog};
+use super::link::{self, Inbound, LinkSpec, OpenError, Tlog};
 use super::safety::{Interventions, Shield};
 use super::summary::RunSummary;
 use super::vehicle::{Ctx, Intent, Phase, Vehicle};
 use super::viz::{Level, Viz};
 use super::worker::Worker;
 use crate::policy::PolicyError;
+use member::Member;
 
 /// Why the daemon could not run.
 #[derive(Debug, thiserror::Error)]
@@ -90,34 +91,99 @@ pub struct Bound {
     pub commanding: std::sync::Mutex<Vec<bool>>,
 }
 
-/// What the summary reports of one vehicle's flight, accumulated tick by tick.
-#[derive(Default)]
-struct Track {
-    path: f32,
-    last: Option<Vec3>,
-    start: Option<Vec3>,
-    min_sep: Option<f32>,
-    min_clear: Option<f32>,
-    /// The policy's episode as training counts it, from telemetry: restarted at each
-    /// take-off, its contact and reward sums over the run.
-    ledger: Ledger,
-    interventions: Interventions,
-    policy_setpoints: u32,
-    /// What the shield did to the policy's setpoints alone (not to take-off, clearing or
-    /// landing), and how many it changed.
-    policy_shield: Interventions,
-    shielded: u32,
-    /// This tick's distances to the nearest other drone and the nearest obstacle.
-    separation_now: Option<f32>,
-    clearance_now: Option<f32>,
-}
-
 /// Runs the swarm until every vehicle is done, or a stop.
 pub async fn run(
     cfg: Config,
     control: Arc<Control>,
     bound: Arc<Bound>,
 ) -> Result<RunSummary, DaemonError> {
+    let (mut s, io) = open(cfg).await?;
+    let Io {
+        inbound: mut in_rx,
+        health: health_tx,
+        tlog,
+    } = io;
+    let mut tick = tokio::time::interval(s.period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    #[cfg(unix)]
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+    let ctrl_c = tokio::signal::ctrl_c();
+    tokio::pin!(ctrl_c);
+    // A finished future must not be polled again: the branch is off after the first Ctrl-C.
+    let mut ctrl_c_seen = false;
+    loop {
+        #[cfg(unix)]
+        let term_fut = async {
+            match term.as_mut() {
+                Some(t) => {
+                    t.recv().await;
+                }
+                None => std::future::pending::<()>().await,
+            }
+        };
+        #[cfg(not(unix))]
+        let term_fut = std::future::pending::<()>();
+        tokio::select! {
+            f = in_rx.recv() => match f {
+                Some(f) => s.on_inbound(f),
+                None => break,
+            },
+            _ = tick.tick() => {
+                if let Ok(mut a) = bound.addrs.lock() {
+                    *a = s.members.iter().map(|m| *m.link.local.borrow()).collect();
+                }
+                if control.stop.load(Ordering::Relaxed) {
+                    s.begin_stop("stop requested");
+                }
+                s.worker.set_stall_ms(control.stall_policy_ms.load(Ordering::Relaxed));
+                health_tx.send_replace(Instant::now());
+                while let Ok(f) = in_rx.try_recv() {
+                    s.on_inbound(f);
+                }
+                s.tick().await;
+                // A tlog read while the daemon runs (a viewer, a test) is at most a second old.
+                if let Some(t) = &tlog
+                    && s.ticks.is_multiple_of(u64::from(TLOG_FLUSH_TICKS))
+                {
+                    link::flush_tlog(t);
+                }
+                if let Ok(mut p) = bound.phases.lock() {
+                    *p = s.vehicles().map(|v| v.phase.name().to_string()).collect();
+                }
+                if let Ok(mut c) = bound.commanding.lock() {
+                    *c = s.members.iter().map(|m| m.commanding).collect();
+                }
+                if s.done() {
+                    break;
+                }
+            }
+            _ = &mut ctrl_c, if !ctrl_c_seen => {
+                ctrl_c_seen = true;
+                s.begin_stop("Ctrl-C");
+            }
+            _ = term_fut => s.begin_stop("SIGTERM"),
+        }
+    }
+    // Let the links write out what is queued (acks of the final commands).
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    if let Some(t) = &tlog {
+        link::flush_tlog(t);
+    }
+    s.flush_obs_log();
+    s.viz.close();
+    Ok(s.summary())
+}
+
+/// What the loop reads and feeds besides the swarm: frames from the links, the health
+/// beat their heartbeats follow, the tlog.
+struct Io {
+    inbound: mpsc::Receiver<Inbound>,
+    health: watch::Sender<Instant>,
+    tlog: Option<Tlog>,
+}
+
+/// Checks the rate, loads the policy, opens the outputs and every vehicle's link.
+async fn open(cfg: Config) -> Result<(Swarm, Io), DaemonError> {
     let task = TaskConfig::default();
     let trained_hz = 1.0 / task.policy_dt;
     if (cfg.daemon.rate_hz - trained_hz).abs() > 0.01 {
@@ -155,10 +221,10 @@ pub async fn run(
             .collect::<Vec<_>>(),
         &cfg.safety.geofence,
     );
-    let (in_tx, mut in_rx) = mpsc::channel::<Inbound>(8192);
+    let (in_tx, in_rx) = mpsc::channel::<Inbound>(8192);
     let t0 = Instant::now();
     let (health_tx, health_rx) = watch::channel(t0);
-    let mut links: Vec<LinkHandle> = Vec::with_capacity(n);
+    let mut members = Vec::with_capacity(n);
     for (i, v) in cfg.vehicles.iter().enumerate() {
         let spec = LinkSpec {
             endpoint: v.endpoint.clone(),
@@ -172,25 +238,18 @@ pub async fn run(
                 vehicle: v.name.clone(),
                 source,
             })?;
-        links.push(link);
+        members.push(Member::new(Vehicle::new(v.clone(), t0), link));
     }
     drop(in_tx);
     tracing::info!(vehicles = n, model = %worker.model, "daemon up");
-    let mut s = Swarm {
+    let s = Swarm {
         period: Duration::from_secs_f32(1.0 / cfg.daemon.rate_hz),
-        vehicles: cfg
-            .vehicles
-            .iter()
-            .map(|v| Vehicle::new(v.clone(), t0))
-            .collect(),
+        members,
         shield: Shield::new(cfg.safety.clone(), &cfg.map.arena),
         encoder: Encoder::new(&task),
         history: History::new(task.history, n, task.step_obs_len()),
         obs: vec![0.0; n * task.step_obs_len()],
         ranges: vec![0.0; n * task.sensor.rays()],
-        was_flying: vec![false; n],
-        peers: vec![None; n],
-        tracks: (0..n).map(|_| Track::default()).collect(),
         bufs: Some((Vec::new(), Vec::new())),
         lat_excl: Vec::new(),
         lat_incl: Vec::new(),
@@ -200,86 +259,23 @@ pub async fn run(
         mission_end: None,
         last_clearing: None,
         ticks: 0,
-        commanding: vec![false; n],
         commanded,
         obs_log,
         task,
         world,
         worker,
         viz,
-        links,
         cfg,
         t0,
     };
-    let mut tick = tokio::time::interval(s.period);
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    #[cfg(unix)]
-    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
-    let ctrl_c = tokio::signal::ctrl_c();
-    tokio::pin!(ctrl_c);
-    // A finished future must not be polled again: the branch is off after the first Ctrl-C.
-    let mut ctrl_c_seen = false;
-    loop {
-        #[cfg(unix)]
-        let term_fut = async {
-            match term.as_mut() {
-                Some(t) => {
-                    t.recv().await;
-                }
-                None => std::future::pending::<()>().await,
-            }
-        };
-        #[cfg(not(unix))]
-        let term_fut = std::future::pending::<()>();
-        tokio::select! {
-            f = in_rx.recv() => match f {
-                Some(f) => s.on_inbound(f),
-                None => break,
-            },
-            _ = tick.tick() => {
-                if let Ok(mut a) = bound.addrs.lock() {
-                    *a = s.links.iter().map(|l| *l.local.borrow()).collect();
-                }
-                if control.stop.load(Ordering::Relaxed) {
-                    s.begin_stop("stop requested");
-                }
-                s.worker.set_stall_ms(control.stall_policy_ms.load(Ordering::Relaxed));
-                health_tx.send_replace(Instant::now());
-                while let Ok(f) = in_rx.try_recv() {
-                    s.on_inbound(f);
-                }
-                s.tick().await;
-                // A tlog read while the daemon runs (a viewer, a test) is at most a second old.
-                if let Some(t) = &tlog
-                    && s.ticks.is_multiple_of(u64::from(TLOG_FLUSH_TICKS))
-                {
-                    link::flush_tlog(t);
-                }
-                if let Ok(mut p) = bound.phases.lock() {
-                    *p = s.vehicles.iter().map(|v| v.phase.name().to_string()).collect();
-                }
-                if let Ok(mut c) = bound.commanding.lock() {
-                    c.clone_from(&s.commanding);
-                }
-                if s.done() {
-                    break;
-                }
-            }
-            _ = &mut ctrl_c, if !ctrl_c_seen => {
-                ctrl_c_seen = true;
-                s.begin_stop("Ctrl-C");
-            }
-            _ = term_fut => s.begin_stop("SIGTERM"),
-        }
-    }
-    // Let the links write out what is queued (acks of the final commands).
-    tokio::time::sleep(Duration::from_millis(100)).await;
-    if let Some(t) = &tlog {
-        link::flush_tlog(t);
-    }
-    s.flush_obs_log();
-    s.viz.close();
-    Ok(s.summary())
+    Ok((
+        s,
+        Io {
+            inbound: in_rx,
+            health: health_tx,
+            tlog,
+        },
+    ))
 }
 
 struct Swarm {
@@ -288,8 +284,8 @@ struct Swarm {
     world: World,
     worker: Worker,
     viz: Viz,
-    links: Vec<LinkHandle>,
-    vehicles: Vec<Vehicle>,
+    /// Every vehicle, commanded or observed, in the configuration's order.
+    members: Vec<Member>,
     commanded: Vec<usize>,
     obs_log: Option<obslog::ObsLog>,
     shield: Shield,
@@ -297,9 +293,6 @@ struct Swarm {
     history: History,
     obs: Vec<f32>,
     ranges: Vec<f32>,
-    was_flying: Vec<bool>,
-    peers: Vec<Option<SocketAddr>>,
-    tracks: Vec<Track>,
     bufs: Option<(Vec<f32>, Vec<f32>)>,
     lat_excl: Vec<f64>,
     lat_incl: Vec<f64>,
@@ -312,10 +305,13 @@ struct Swarm {
     ticks: u64,
     period: Duration,
     t0: Instant,
-    commanding: Vec<bool>,
 }
 
 impl Swarm {
+    fn vehicles(&self) -> impl Iterator<Item = &Vehicle> {
+        self.members.iter().map(|m| &m.vehicle)
+    }
+
     fn t(&self) -> f64 {
         self.t0.elapsed().as_secs_f64()
     }
@@ -336,18 +332,18 @@ impl Swarm {
             if h.autopilot != mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID);
         // The link passes on its own vehicle's frames only (it counts the others): a sysid
         // claimed on a link that is not its own never touches the vehicle that owns it.
-        if sysid != self.vehicles[i].cfg.sysid || f.header.component_id != 1 {
+        if sysid != self.members[i].vehicle.cfg.sysid || f.header.component_id != 1 {
             return;
         }
         if is_autopilot_beat && let Some(peer) = f.peer {
-            match self.peers[i] {
-                None => self.peers[i] = Some(peer),
+            match self.members[i].peer {
+                None => self.members[i].peer = Some(peer),
                 Some(p) if p != peer => {
                     let why = format!("sysid {sysid} claimed by two sources: {p} and {peer}");
-                    self.vehicles[i].quarantine(f.at, why.clone());
+                    self.members[i].vehicle.quarantine(f.at, why.clone());
                     self.viz.event(
                         self.t(),
-                        &self.vehicles[i].cfg.name.clone(),
+                        &self.members[i].vehicle.cfg.name.clone(),
                         Level::Error,
                         &why,
                     );
@@ -356,13 +352,15 @@ impl Swarm {
                 Some(_) => {}
             }
         }
-        let was = matches!(self.vehicles[i].phase, Phase::Quarantined(_));
-        self.vehicles[i].on_message(&f.msg, f.at, &self.cfg.frame);
-        if !was && let Phase::Quarantined(why) = &self.vehicles[i].phase {
+        let was = matches!(self.members[i].vehicle.phase, Phase::Quarantined(_));
+        self.members[i]
+            .vehicle
+            .on_message(&f.msg, f.at, &self.cfg.frame);
+        if !was && let Phase::Quarantined(why) = &self.members[i].vehicle.phase {
             let why = why.clone();
             self.viz.event(
                 self.t(),
-                &self.vehicles[i].cfg.name.clone(),
+                &self.members[i].vehicle.cfg.name.clone(),
                 Level::Error,
                 &why,
             );
@@ -388,7 +386,7 @@ impl Swarm {
     /// area or on its boundary: the geofence's polygon, or the arena's box.
     fn refuse_starts_outside(&mut self, now: Instant) {
         for &i in &self.commanded {
-            let v = &mut self.vehicles[i];
+            let v = &mut self.members[i].vehicle;
             let Some(s) = v.tel.global.filter(|_| matches!(v.phase, Phase::Ready)) else {
                 continue;
             };
@@ -406,173 +404,216 @@ impl Swarm {
     async fn tick(&mut self) {
         let start = Instant::now();
         self.ticks += 1;
-        // Start once every commanded vehicle is ready, or at the start timeout without the
-        // ones that are not.
         if !self.started {
-            let ready = self.commanded.iter().all(|&i| {
-                matches!(self.vehicles[i].phase, Phase::Ready) || self.vehicles[i].phase.is_final()
-            });
-            let timed_out = start.saturating_duration_since(self.t0).as_secs_f32()
-                > self.cfg.daemon.start_timeout_s;
-            if ready || timed_out {
-                self.started = true;
-                for &i in &self.commanded {
-                    let v = &mut self.vehicles[i];
-                    if !matches!(v.phase, Phase::Ready) && !v.phase.is_final() {
-                        let why = format!(
-                            "not ready within {} s ({})",
-                            self.cfg.daemon.start_timeout_s,
-                            v.phase.name()
-                        );
-                        v.quarantine(start, why);
-                    }
-                }
-                self.refuse_starts_outside(start);
-                self.viz.event(self.t(), "swarm", Level::Info, "start");
-            }
+            self.start_when_ready(start);
         }
-        if self.mission_end.is_none()
-            && let Some(first) = self.vehicles.iter().filter_map(|v| v.flight_start).min()
-            && start.saturating_duration_since(first).as_secs_f32()
-                > self.cfg.daemon.mission_timeout_s
-        {
-            tracing::warn!("mission timeout: everything lands");
-            self.mission_end = Some(start);
-        }
+        self.check_mission_timeout(start);
         let ctx = self.ctx(start);
         if ctx.shutdown {
             self.guide_landings(start);
         }
-        let mut intents = Vec::with_capacity(self.vehicles.len());
-        for v in &mut self.vehicles {
-            intents.push(v.tick(&ctx));
-        }
-        if self.vehicles.iter().any(|v| v.phase == Phase::Clearing) {
+        let intents: Vec<Intent> = self
+            .members
+            .iter_mut()
+            .map(|m| m.vehicle.tick(&ctx))
+            .collect();
+        if self.vehicles().any(|v| v.phase == Phase::Clearing) {
             self.last_clearing = Some(start);
         }
         self.report_transitions();
         self.observe(start);
-        // Policy: one batch for the commanded drones that fly.
-        let flying: Vec<bool> = intents.iter().map(|i| *i == Intent::Policy).collect();
-        let mut actions: Option<Vec<f32>> = None;
-        let mut infer_s = 0.0;
-        if self.commanded.iter().any(|&i| flying[i]) {
-            let (l, sl) = (self.task.history, self.task.step_obs_len());
-            let (mut obs, mut mask) = self.bufs.take().unwrap_or_default();
-            obs.resize(self.worker.batch * l * sl, 0.0);
-            mask.resize(self.worker.batch * l, 0.0);
-            for (r, &i) in self.commanded.iter().enumerate() {
-                self.history.window(
-                    i,
-                    &mut obs[r * l * sl..(r + 1) * l * sl],
-                    &mut mask[r * l..(r + 1) * l],
-                );
-            }
-            let deadline = Duration::from_secs_f32(self.cfg.safety.policy_timeout_s);
-            match self.worker.submit(obs, mask) {
-                Some(rx) => match tokio::time::timeout(deadline, rx).await {
-                    Ok(Ok(reply)) => {
-                        infer_s = reply.took.as_secs_f64();
-                        self.infer.push(infer_s);
-                        match reply.actions {
-                            Ok(a) => actions = Some(a),
-                            Err(e) => tracing::error!("policy failed: {e}"),
-                        }
-                        self.bufs = Some((reply.obs, reply.mask));
-                    }
-                    // Late: its answer is dropped when it comes; nothing stale is flown.
-                    _ => tracing::warn!(
-                        "policy missed its {:.0} ms deadline: no setpoints this tick",
-                        deadline.as_secs_f32() * 1e3
-                    ),
-                },
-                None => tracing::warn!(
-                    "policy still busy with an earlier batch: no setpoints this tick"
-                ),
-            }
-        }
-        // Setpoints.
-        let amap = self.task.action_map();
-        let mut sent_vel: Vec<Option<Vec3>> = vec![None; self.vehicles.len()];
-        let mut policy_vel: Vec<Option<Vec3>> = vec![None; self.vehicles.len()];
-        self.commanding.fill(false);
-        for (r, &i) in self.commanded.clone().iter().enumerate() {
-            match intents[i] {
-                Intent::Policy => {
-                    let Some(a) = actions
-                        .as_ref()
-                        .map(|a| [a[r * 3], a[r * 3 + 1], a[r * 3 + 2]])
-                    else {
-                        self.tracks[i].interventions.policy_stale += 1;
-                        continue;
-                    };
-                    let san = amap.map(a);
-                    if san.repaired {
-                        self.tracks[i].interventions.non_finite += 1;
-                    }
-                    self.tracks[i].ledger.last_action = san.action;
-                    policy_vel[i] = Some(san.velocity);
-                    let Some(me) = self.vehicles[i]
-                        .tel
-                        .fresh(start, self.cfg.safety.telemetry_timeout_s)
-                    else {
-                        self.tracks[i].interventions.telemetry_stale += 1;
-                        continue;
-                    };
-                    let others = self.neighbours(i, start);
-                    let mut count = Interventions::default();
-                    let v = self.shield.filter(
-                        me.pos,
-                        me.vel,
-                        san.velocity,
-                        &others,
-                        &self.world,
-                        &mut count,
-                    );
-                    self.tracks[i].interventions.add(&count);
-                    self.tracks[i].policy_shield.add(&count);
-                    if count.total() > 0 {
-                        self.tracks[i].shielded += 1;
-                        let t = self.t();
-                        self.viz.event(
-                            t,
-                            &self.vehicles[i].cfg.name.clone(),
-                            Level::Debug,
-                            &format!("shield: {}", count.names()),
-                        );
-                    }
-                    if self.send_setpoint(i, None, Some(v)) {
-                        self.commanding[i] = true;
-                        self.tracks[i].policy_setpoints += 1;
-                        sent_vel[i] = Some(v);
-                    }
-                }
-                Intent::Goto(target) => {
-                    if let Some(v) = self.clearing_velocity(i, target, start) {
-                        self.commanding[i] = self.send_setpoint(i, None, Some(v));
-                        sent_vel[i] = Some(v);
-                    }
-                }
-                Intent::Hold(p) => {
-                    if let Some(local) = self.vehicles[i].to_local(p) {
-                        self.commanding[i] = self.send_setpoint(i, Some(local), None);
-                    }
-                }
-                Intent::None => {
-                    if self.vehicles[i].phase == Phase::Flying {
-                        self.tracks[i].interventions.telemetry_stale += 1;
-                    }
-                }
-            }
-        }
+        let (actions, infer_s) = self.infer(&intents).await;
+        let (sent_vel, policy_vel) = self.command(&intents, actions.as_deref(), start);
         self.flush_outboxes();
-        let end = Instant::now();
-        let total = end.saturating_duration_since(start).as_secs_f64();
+        let total = Instant::now()
+            .saturating_duration_since(start)
+            .as_secs_f64();
         if actions.is_some() {
             self.lat_incl.push(total);
             self.lat_excl.push((total - infer_s).max(0.0));
         }
         self.draw(&sent_vel, &policy_vel);
         self.log_obs(&intents, actions.is_some());
+    }
+
+    /// Starts once every commanded vehicle is ready, or at the start timeout without the
+    /// ones that are not.
+    fn start_when_ready(&mut self, now: Instant) {
+        let ready = self.commanded.iter().all(|&i| {
+            let p = &self.members[i].vehicle.phase;
+            matches!(p, Phase::Ready) || p.is_final()
+        });
+        let timed_out =
+            now.saturating_duration_since(self.t0).as_secs_f32() > self.cfg.daemon.start_timeout_s;
+        if !(ready || timed_out) {
+            return;
+        }
+        self.started = true;
+        for &i in &self.commanded {
+            let v = &mut self.members[i].vehicle;
+            if !matches!(v.phase, Phase::Ready) && !v.phase.is_final() {
+                let why = format!(
+                    "not ready within {} s ({})",
+                    self.cfg.daemon.start_timeout_s,
+                    v.phase.name()
+                );
+                v.quarantine(now, why);
+            }
+        }
+        self.refuse_starts_outside(now);
+        self.viz.event(self.t(), "swarm", Level::Info, "start");
+    }
+
+    /// Ends the mission (everything lands) once the first flight is older than its limit.
+    fn check_mission_timeout(&mut self, now: Instant) {
+        if self.mission_end.is_none()
+            && let Some(first) = self.vehicles().filter_map(|v| v.flight_start).min()
+            && now.saturating_duration_since(first).as_secs_f32()
+                > self.cfg.daemon.mission_timeout_s
+        {
+            tracing::warn!("mission timeout: everything lands");
+            self.mission_end = Some(now);
+        }
+    }
+
+    /// One policy batch for the commanded drones that fly under it, within the deadline:
+    /// their actions (`[commanded][3]`) and the inference time, or none.
+    async fn infer(&mut self, intents: &[Intent]) -> (Option<Vec<f32>>, f64) {
+        if !self.commanded.iter().any(|&i| intents[i] == Intent::Policy) {
+            return (None, 0.0);
+        }
+        let (l, sl) = (self.task.history, self.task.step_obs_len());
+        let (mut obs, mut mask) = self.bufs.take().unwrap_or_default();
+        obs.resize(self.worker.batch * l * sl, 0.0);
+        mask.resize(self.worker.batch * l, 0.0);
+        for (r, &i) in self.commanded.iter().enumerate() {
+            self.history.window(
+                i,
+                &mut obs[r * l * sl..(r + 1) * l * sl],
+                &mut mask[r * l..(r + 1) * l],
+            );
+        }
+        let deadline = Duration::from_secs_f32(self.cfg.safety.policy_timeout_s);
+        let Some(rx) = self.worker.submit(obs, mask) else {
+            tracing::warn!("policy still busy with an earlier batch: no setpoints this tick");
+            return (None, 0.0);
+        };
+        match tokio::time::timeout(deadline, rx).await {
+            Ok(Ok(reply)) => {
+                let infer_s = reply.took.as_secs_f64();
+                self.infer.push(infer_s);
+                self.bufs = Some((reply.obs, reply.mask));
+                match reply.actions {
+                    Ok(a) => (Some(a), infer_s),
+                    Err(e) => {
+                        tracing::error!("policy failed: {e}");
+                        (None, infer_s)
+                    }
+                }
+            }
+            // Late: its answer is dropped when it comes; nothing stale is flown.
+            _ => {
+                tracing::warn!(
+                    "policy missed its {:.0} ms deadline: no setpoints this tick",
+                    deadline.as_secs_f32() * 1e3
+                );
+                (None, 0.0)
+            }
+        }
+    }
+
+    /// Each commanded vehicle's setpoint for its intent: the velocities sent and the
+    /// policy's own before the shield, per vehicle.
+    fn command(
+        &mut self,
+        intents: &[Intent],
+        actions: Option<&[f32]>,
+        now: Instant,
+    ) -> (Vec<Option<Vec3>>, Vec<Option<Vec3>>) {
+        let n = self.members.len();
+        let (mut sent, mut policy) = (vec![None; n], vec![None; n]);
+        for m in &mut self.members {
+            m.commanding = false;
+        }
+        for (r, &i) in self.commanded.clone().iter().enumerate() {
+            match intents[i] {
+                Intent::Policy => {
+                    let a = actions.map(|a| [a[r * 3], a[r * 3 + 1], a[r * 3 + 2]]);
+                    (policy[i], sent[i]) = self.fly_policy(i, a, now);
+                }
+                Intent::Goto(target) => {
+                    if let Some(v) = self.clearing_velocity(i, target, now) {
+                        self.members[i].commanding = self.send_setpoint(i, None, Some(v));
+                        sent[i] = Some(v);
+                    }
+                }
+                Intent::Hold(p) => {
+                    if let Some(local) = self.members[i].vehicle.to_local(p) {
+                        self.members[i].commanding = self.send_setpoint(i, Some(local), None);
+                    }
+                }
+                Intent::None => {
+                    if self.members[i].vehicle.phase == Phase::Flying {
+                        self.members[i].track.interventions.telemetry_stale += 1;
+                    }
+                }
+            }
+        }
+        (sent, policy)
+    }
+
+    /// Vehicle `i` under the policy's `action`: mapped, shielded and sent. Returns the
+    /// policy's velocity and the one sent.
+    fn fly_policy(
+        &mut self,
+        i: usize,
+        action: Option<[f32; 3]>,
+        now: Instant,
+    ) -> (Option<Vec3>, Option<Vec3>) {
+        let Some(a) = action else {
+            self.members[i].track.interventions.policy_stale += 1;
+            return (None, None);
+        };
+        let san = self.task.action_map().map(a);
+        let track = &mut self.members[i].track;
+        if san.repaired {
+            track.interventions.non_finite += 1;
+        }
+        track.ledger.last_action = san.action;
+        let wanted = Some(san.velocity);
+        let tmo = self.cfg.safety.telemetry_timeout_s;
+        let Some(me) = self.members[i].vehicle.tel.fresh(now, tmo) else {
+            self.members[i].track.interventions.telemetry_stale += 1;
+            return (wanted, None);
+        };
+        let others = self.neighbours(i, now);
+        let mut count = Interventions::default();
+        let v = self.shield.filter(
+            me.pos,
+            me.vel,
+            san.velocity,
+            &others,
+            &self.world,
+            &mut count,
+        );
+        let track = &mut self.members[i].track;
+        track.interventions.add(&count);
+        track.policy_shield.add(&count);
+        if count.total() > 0 {
+            track.shielded += 1;
+            let t = self.t();
+            self.viz.event(
+                t,
+                &self.members[i].vehicle.cfg.name.clone(),
+                Level::Debug,
+                &format!("shield: {}", count.names()),
+            );
+        }
+        if !self.send_setpoint(i, None, Some(v)) {
+            return (wanted, None);
+        }
+        self.members[i].commanding = true;
+        self.members[i].track.policy_setpoints += 1;
+        (wanted, Some(v))
     }
 }

@@ -12,28 +12,40 @@ use crate::daemon::vehicle::Phase;
 impl Swarm {
     /// Telemetry to observations: views, ranges, rewards, the history push.
     pub(super) fn observe(&mut self, now: Instant) {
-        let n = self.vehicles.len();
-        let k = self.task.sensor.rays();
+        let mut views = self.views(now);
+        self.scan(now, &views);
+        self.pay(&mut views);
+        self.encoder.encode_all(&views, &self.ranges, &mut self.obs);
+        self.history.push(&self.obs);
+        self.update_tracks(&views);
+    }
+
+    /// Every vehicle as the encoder reads it (a default view without a position fix).
+    fn views(&self, now: Instant) -> Vec<DroneView> {
         let tmo = self.cfg.safety.telemetry_timeout_s;
-        let mut views = vec![DroneView::default(); n];
-        for (i, v) in self.vehicles.iter().enumerate() {
+        let m = self.task.action_map();
+        let mut views = vec![DroneView::default(); self.members.len()];
+        for (view, member) in views.iter_mut().zip(&self.members) {
+            let v = &member.vehicle;
             let Some(s) = v.tel.global else { continue };
-            let fresh = v.tel.fresh(now, tmo).is_some();
-            let ledger = &self.tracks[i].ledger;
+            let ledger = &member.track.ledger;
             let last_action = if v.cfg.commanded {
                 ledger.last_action
             } else {
                 // Observed drones: their action, estimated from their velocity.
-                let m = self.task.action_map();
                 [
                     (s.vel.x / m.max_speed_h).clamp(-1.0, 1.0),
                     (s.vel.y / m.max_speed_h).clamp(-1.0, 1.0),
                     (s.vel.z / m.max_speed_v).clamp(-1.0, 1.0),
                 ]
             };
-            views[i] = DroneView {
+            *view = DroneView {
                 pos: s.pos,
-                vel: if fresh { s.vel } else { Vec3::ZERO },
+                vel: if v.tel.fresh(now, tmo).is_some() {
+                    s.vel
+                } else {
+                    Vec3::ZERO
+                },
                 goal: v.cfg.goal,
                 last_action,
                 last_reward: ledger.last_reward,
@@ -41,37 +53,52 @@ impl Swarm {
                 visible: v.tel.airborne(),
             };
         }
-        for (i, v) in self.vehicles.iter().enumerate() {
+        views
+    }
+
+    /// Each drone's range rays on the map, fused with its own sensor where it has one.
+    fn scan(&mut self, now: Instant, views: &[DroneView]) {
+        let k = self.task.sensor.rays();
+        for (i, m) in self.members.iter().enumerate() {
             let r = &mut self.ranges[i * k..(i + 1) * k];
             self.world.scan(&self.task.sensor, views[i].pos, r);
-            if let Some(o) = &v.tel.obstacles {
-                o.fuse(now, v.tel.heading_deg, r, self.task.sensor.max_range());
+            if let Some(o) = &m.vehicle.tel.obstacles {
+                o.fuse(
+                    now,
+                    m.vehicle.tel.heading_deg,
+                    r,
+                    self.task.sensor.max_range(),
+                );
             }
         }
-        // Rewards of the step that just ended, for the drones the policy flies.
+    }
+
+    /// Rewards of the step that just ended, for the drones the policy flies, into their
+    /// ledgers and into `views` (what their neighbours read).
+    fn pay(&mut self, views: &mut [DroneView]) {
+        let k = self.task.sensor.rays();
         let w = self.task.reward;
         let max_range = self.task.sensor.max_range();
-        for i in 0..n {
-            let flying = self.vehicles[i].phase == Phase::Flying;
-            let ledger = &mut self.tracks[i].ledger;
-            if flying && !self.was_flying[i] {
+        for i in 0..self.members.len() {
+            let m = &mut self.members[i];
+            let flying = m.vehicle.phase == Phase::Flying;
+            if flying && !m.was_flying {
                 // A new flight is a new episode for the policy.
                 self.history.reset_agent(i);
-                ledger.restart();
+                m.track.ledger.restart();
                 views[i].last_action = [0.0; 3];
                 views[i].last_reward = 0.0;
-                self.tracks[i].start = Some(views[i].pos);
+                m.track.start = Some(views[i].pos);
             }
-            let ledger = &mut self.tracks[i].ledger;
             // The step that reached the goal ends the flight; it is still paid (the bonus).
-            let just_arrived =
-                self.was_flying[i] && !flying && self.vehicles[i].arrived_at.is_some();
-            self.was_flying[i] = flying;
+            let just_arrived = m.was_flying && !flying && m.vehicle.arrived_at.is_some();
+            m.was_flying = flying;
+            let ledger = &mut m.track.ledger;
             if !flying && !just_arrived {
                 // As in training: a drone done flying earns nothing and acts no more, and
                 // its neighbours read that (its arrival step's reward was shown once); an
                 // observed drone's action stays its velocity.
-                if self.vehicles[i].cfg.commanded {
+                if m.vehicle.cfg.commanded {
                     ledger.idle();
                     views[i].last_action = [0.0; 3];
                 }
@@ -92,17 +119,18 @@ impl Swarm {
             ledger.pay(&w, dist, dist < self.task.goal_radius, new, free);
             views[i].last_reward = ledger.last_reward;
         }
-        self.encoder.encode_all(&views, &self.ranges, &mut self.obs);
-        self.history.push(&self.obs);
-        // Tracks: path, separation, clearance.
-        for i in 0..n {
-            (self.tracks[i].separation_now, self.tracks[i].clearance_now) = (None, None);
-            let v = &self.vehicles[i];
+    }
+
+    /// Tracks: path, separation, clearance.
+    fn update_tracks(&mut self, views: &[DroneView]) {
+        let fixed: Vec<bool> = self.vehicles().map(|v| v.tel.global.is_some()).collect();
+        for (i, m) in self.members.iter_mut().enumerate() {
+            let (v, t) = (&m.vehicle, &mut m.track);
+            (t.separation_now, t.clearance_now) = (None, None);
             if !v.tel.airborne() {
                 continue;
             }
             let Some(s) = v.tel.global else { continue };
-            let t = &mut self.tracks[i];
             if v.phase == Phase::Flying
                 && let Some(last) = t.last
             {
@@ -114,7 +142,7 @@ impl Swarm {
             t.min_clear = Some(t.min_clear.map_or(clear, |m| m.min(clear)));
             t.clearance_now = Some(clear);
             for (j, o) in views.iter().enumerate() {
-                if j != i && o.visible && self.vehicles[j].tel.global.is_some() {
+                if j != i && o.visible && fixed[j] {
                     let d = o.pos.distance(s.pos);
                     t.min_sep = Some(t.min_sep.map_or(d, |m| m.min(d)));
                     t.separation_now = Some(t.separation_now.map_or(d, |m| m.min(d)));

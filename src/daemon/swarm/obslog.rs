@@ -43,14 +43,14 @@ impl Swarm {
         };
         let sl = self.task.step_obs_len();
         let vehicles = self
-            .vehicles
+            .members
             .iter()
             .enumerate()
-            .map(|(i, v)| VehicleLine {
-                phase: v.phase.name(),
-                boot_ms: v.tel.global.map(|s| s.boot_ms),
+            .map(|(i, m)| VehicleLine {
+                phase: m.vehicle.phase.name(),
+                boot_ms: m.vehicle.tel.global.map(|s| s.boot_ms),
                 action: (acted && intents[i] == Intent::Policy)
-                    .then_some(self.tracks[i].ledger.last_action),
+                    .then_some(m.track.ledger.last_action),
                 obs: &self.obs[i * sl..(i + 1) * sl],
             })
             .collect();

@@ -5,6 +5,7 @@ use swarmpilot_sitl::Vec3;
 use tokio::time::{Duration, Instant};
 
 use super::Swarm;
+use super::member::Member;
 use crate::daemon::config::OnArrival;
 use crate::daemon::summary::{DroneSummary, Latency, RunSummary, ShieldRates};
 use crate::daemon::vehicle::{CLEARING_TIMEOUT, Phase};
@@ -18,7 +19,7 @@ const LAND_GRACE: Duration = Duration::from_secs(60);
 impl Swarm {
     pub(super) fn report_transitions(&mut self) {
         let t = self.t();
-        for v in &mut self.vehicles {
+        for v in self.members.iter_mut().map(|m| &mut m.vehicle) {
             for tr in v.transitions.drain(..) {
                 let level = match tr.to {
                     "quarantined" | "aborted" => Level::Error,
@@ -41,44 +42,43 @@ impl Swarm {
         let k = self.task.sensor.rays();
         let t = self.t();
         let drones: Vec<VizDrone<'_>> = self
-            .vehicles
+            .members
             .iter()
             .enumerate()
-            .map(|(i, v)| VizDrone {
-                name: &v.cfg.name,
-                pos: v.tel.global.map(|s| s.pos),
-                vel: v.tel.global.map(|s| s.vel),
-                setpoint: sent[i],
-                action: policy[i],
-                phase: v.phase.name(),
-                flying: v.phase == Phase::Flying,
-                ranges: &self.ranges[i * k..(i + 1) * k],
-                interventions: self.tracks[i].interventions,
-                goal_distance: v.goal_distance(),
-                separation: self.tracks[i].separation_now,
-                clearance: self.tracks[i].clearance_now,
-            })
+            .map(
+                |(
+                    i,
+                    Member {
+                        vehicle: v, track, ..
+                    },
+                )| VizDrone {
+                    name: &v.cfg.name,
+                    pos: v.tel.global.map(|s| s.pos),
+                    vel: v.tel.global.map(|s| s.vel),
+                    setpoint: sent[i],
+                    action: policy[i],
+                    phase: v.phase.name(),
+                    flying: v.phase == Phase::Flying,
+                    ranges: &self.ranges[i * k..(i + 1) * k],
+                    interventions: track.interventions,
+                    goal_distance: v.goal_distance(),
+                    separation: track.separation_now,
+                    clearance: track.clearance_now,
+                },
+            )
             .collect();
         self.viz.tick(t, &drones, &self.task.sensor);
         if self.ticks.is_multiple_of(5) {
-            let flying = self
-                .vehicles
-                .iter()
-                .filter(|v| v.phase == Phase::Flying)
-                .count();
+            let flying = self.vehicles().filter(|v| v.phase == Phase::Flying).count();
             self.viz.metric(t, "flying", flying as f64);
-            let arrived = self
-                .vehicles
-                .iter()
-                .filter(|v| v.arrived_at.is_some())
-                .count();
+            let arrived = self.vehicles().filter(|v| v.arrived_at.is_some()).count();
             self.viz.metric(t, "arrived", arrived as f64);
         }
     }
 
     pub(super) fn done(&self) -> bool {
         let now = Instant::now();
-        let mine = || self.commanded.iter().map(|&i| &self.vehicles[i]);
+        let mine = || self.commanded.iter().map(|&i| &self.members[i].vehicle);
         if let Some(at) = self.stop_at {
             // Stop: exit once every hold/land request is answered (or the grace is over).
             let settled = mine().all(|v| {
@@ -114,48 +114,53 @@ impl Swarm {
 
     pub(super) fn summary(&self) -> RunSummary {
         let drones = self
-            .vehicles
+            .members
             .iter()
-            .zip(&self.tracks)
-            .zip(&self.links)
-            .map(|((v, t), l)| DroneSummary {
-                name: v.cfg.name.clone(),
-                sysid: v.cfg.sysid,
-                final_phase: v.phase.name().into(),
-                reason: match &v.phase {
-                    Phase::Quarantined(r) | Phase::Aborted(r) => Some(r.clone()),
-                    _ => None,
+            .map(
+                |Member {
+                     vehicle: v,
+                     track: t,
+                     link: l,
+                     ..
+                 }| DroneSummary {
+                    name: v.cfg.name.clone(),
+                    sysid: v.cfg.sysid,
+                    final_phase: v.phase.name().into(),
+                    reason: match &v.phase {
+                        Phase::Quarantined(r) | Phase::Aborted(r) => Some(r.clone()),
+                        _ => None,
+                    },
+                    reached_goal: v.arrived_at.is_some(),
+                    time_to_goal_s: v
+                        .arrived_at
+                        .zip(v.flight_start)
+                        .map(|(a, s)| a.saturating_duration_since(s).as_secs_f32()),
+                    path_length_m: t.path,
+                    straight_line_m: t.start.map(|s| s.distance(v.cfg.goal)),
+                    min_separation_m: t.min_sep,
+                    min_clearance_m: t.min_clear,
+                    contacts: t.ledger.acc.collisions_obstacle + t.ledger.acc.collisions_drone,
+                    contacts_obstacle: t.ledger.acc.collisions_obstacle,
+                    contacts_drone: t.ledger.acc.collisions_drone,
+                    reward_terms: t.ledger.acc.terms.to_array(),
+                    episode_return: t.ledger.acc.terms.to_array().iter().sum(),
+                    interventions: t.interventions,
+                    policy_setpoints: t.policy_setpoints,
+                    shield: ShieldRates::of(&t.policy_shield, t.shielded, t.policy_setpoints),
+                    recoveries: v.recoveries,
+                    commands: v.cmd.stats,
+                    failsafe: v
+                        .failsafe
+                        .as_ref()
+                        .map_or_else(Vec::new, |f| f.verified.clone()),
+                    failsafe_read: v
+                        .failsafe
+                        .as_ref()
+                        .map_or_else(Vec::new, |f| f.read.clone()),
+                    failsafe_reaction_s: v.failsafe.as_ref().and_then(|f| f.reaction_s),
+                    link: l.stats.lock().map(|s| *s).unwrap_or_default(),
                 },
-                reached_goal: v.arrived_at.is_some(),
-                time_to_goal_s: v
-                    .arrived_at
-                    .zip(v.flight_start)
-                    .map(|(a, s)| a.saturating_duration_since(s).as_secs_f32()),
-                path_length_m: t.path,
-                straight_line_m: t.start.map(|s| s.distance(v.cfg.goal)),
-                min_separation_m: t.min_sep,
-                min_clearance_m: t.min_clear,
-                contacts: t.ledger.acc.collisions_obstacle + t.ledger.acc.collisions_drone,
-                contacts_obstacle: t.ledger.acc.collisions_obstacle,
-                contacts_drone: t.ledger.acc.collisions_drone,
-                reward_terms: t.ledger.acc.terms.to_array(),
-                episode_return: t.ledger.acc.terms.to_array().iter().sum(),
-                interventions: t.interventions,
-                policy_setpoints: t.policy_setpoints,
-                shield: ShieldRates::of(&t.policy_shield, t.shielded, t.policy_setpoints),
-                recoveries: v.recoveries,
-                commands: v.cmd.stats,
-                failsafe: v
-                    .failsafe
-                    .as_ref()
-                    .map_or_else(Vec::new, |f| f.verified.clone()),
-                failsafe_read: v
-                    .failsafe
-                    .as_ref()
-                    .map_or_else(Vec::new, |f| f.read.clone()),
-                failsafe_reaction_s: v.failsafe.as_ref().and_then(|f| f.reaction_s),
-                link: l.stats.lock().map(|s| *s).unwrap_or_default(),
-            })
+            )
             .collect();
         RunSummary {
             model: self.worker.model.clone(),

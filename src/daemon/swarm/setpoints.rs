@@ -10,6 +10,7 @@ use swarmpilot_sitl::rules::DRONE_RADIUS;
 use tokio::time::Instant;
 
 use super::Swarm;
+use super::member::Member;
 use crate::daemon::safety::landing::{self, Landing, LandingRule};
 use crate::daemon::safety::{Interventions, Neighbour};
 use crate::daemon::vehicle::Phase;
@@ -17,8 +18,7 @@ use crate::daemon::vehicle::Phase;
 impl Swarm {
     /// Everyone else as the shield sees them (`Vehicle::as_neighbour`).
     pub(super) fn neighbours(&self, i: usize, now: Instant) -> Vec<Neighbour> {
-        self.vehicles
-            .iter()
+        self.vehicles()
             .enumerate()
             .filter(|&(j, _)| j != i)
             .filter_map(|(_, o)| o.as_neighbour(now, &self.cfg.safety))
@@ -38,13 +38,13 @@ impl Swarm {
             standoff: DRONE_RADIUS + s.obstacle_margin,
         };
         // Where everyone comes down: only needed while someone still wants a plan.
-        let mut spots: Vec<Option<Vec3>> = if self.vehicles.iter().any(|v| v.wants_landing_plan()) {
-            self.vehicles.iter().map(|v| v.landing_spot()).collect()
+        let mut spots: Vec<Option<Vec3>> = if self.vehicles().any(|v| v.wants_landing_plan()) {
+            self.vehicles().map(|v| v.landing_spot()).collect()
         } else {
             Vec::new()
         };
-        for i in 0..self.vehicles.len() {
-            let v = &self.vehicles[i];
+        for i in 0..self.members.len() {
+            let v = &self.members[i].vehicle;
             let Some(me) = v.tel.fresh(now, s.telemetry_timeout_s) else {
                 continue;
             };
@@ -52,7 +52,7 @@ impl Swarm {
                 if let [_, after, ..] = v.landing_route()
                     && landing::in_sight(&self.world, &self.shield.fence, me.pos, *after)
                 {
-                    self.vehicles[i].skip_waypoint();
+                    self.members[i].vehicle.skip_waypoint();
                 }
                 continue;
             }
@@ -91,7 +91,7 @@ impl Swarm {
                 }
             );
             spots[i] = Some(route.last().copied().unwrap_or(me.pos));
-            self.vehicles[i].set_landing_route(route);
+            self.members[i].vehicle.set_landing_route(route);
         }
     }
 
@@ -104,7 +104,8 @@ impl Swarm {
         target: Vec3,
         now: Instant,
     ) -> Option<Vec3> {
-        let me = self.vehicles[i]
+        let me = self.members[i]
+            .vehicle
             .tel
             .fresh(now, self.cfg.safety.telemetry_timeout_s)?;
         let to = target - me.pos;
@@ -114,7 +115,7 @@ impl Swarm {
         let v = self
             .shield
             .filter(me.pos, me.vel, want, &others, &self.world, &mut count);
-        self.tracks[i].interventions.add(&count);
+        self.members[i].track.interventions.add(&count);
         Some(v)
     }
 
@@ -122,7 +123,7 @@ impl Swarm {
     pub(super) fn send_setpoint(&mut self, i: usize, pos: Option<Vec3>, vel: Option<Vec3>) -> bool {
         let (p, v) = (pos.unwrap_or(Vec3::ZERO), vel.unwrap_or(Vec3::ZERO));
         if !(p.is_finite() && v.is_finite()) {
-            self.tracks[i].interventions.non_finite += 1;
+            self.members[i].track.interventions.non_finite += 1;
             return false;
         }
         let bits = if pos.is_some() {
@@ -139,17 +140,22 @@ impl Swarm {
             vy: v.y,
             vz: v.z,
             type_mask: PositionTargetTypemask::from_bits_truncate(bits),
-            target_system: self.vehicles[i].cfg.sysid,
+            target_system: self.members[i].vehicle.cfg.sysid,
             target_component: 1,
             coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
             ..Default::default()
         });
-        self.vehicles[i].outbox.push(msg);
+        self.members[i].vehicle.outbox.push(msg);
         true
     }
 
     pub(super) fn flush_outboxes(&mut self) {
-        for (v, l) in self.vehicles.iter_mut().zip(&self.links) {
+        for Member {
+            vehicle: v,
+            link: l,
+            ..
+        } in &mut self.members
+        {
             for m in v.outbox.drain(..) {
                 if l.tx.try_send(m).is_err() {
                     tracing::warn!(vehicle = %v.cfg.name, "link queue full: message dropped");
