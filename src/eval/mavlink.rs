@@ -11,7 +11,7 @@ use swarmpilot_sitl::scene::SceneKind;
 use swarmpilot_sitl::task::{DroneEpisode, Outcome};
 
 use super::report::{EvalReport, Throughput};
-use super::runner::EvalSettings;
+use super::settings::EvalSettings;
 use super::{Controller, EvalError};
 use crate::daemon::config::{Config, RerunMode, RerunSection};
 use crate::daemon::demo::{DemoSpec, rig_for};

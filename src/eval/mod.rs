@@ -11,6 +11,7 @@
 //!
 //! - [`cell`]: what a table row is (scene x density) and the seeds of its episodes;
 //! - [`controller`]: what flies the drones, and its per-worker instance;
+//! - [`settings`]: what an evaluation runs;
 //! - [`runner`]: the parallel episode runner;
 //! - [`report`]: the per-cell summaries and their JSON, CSV and markdown forms;
 //! - [`mavlink`]: the first episodes of a cell flown through the whole stack.
@@ -22,11 +23,13 @@ pub mod controller;
 pub mod mavlink;
 pub mod report;
 pub mod runner;
+pub mod settings;
 
 pub use cell::{Cell, CellScene};
 pub use controller::Controller;
 pub use report::{CellReport, EvalReport, Throughput};
-pub use runner::{EvalSettings, run};
+pub use runner::run;
+pub use settings::EvalSettings;
 
 use std::path::PathBuf;
 

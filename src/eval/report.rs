@@ -8,7 +8,7 @@ use swarmpilot_sitl::scene::SceneKind;
 use swarmpilot_sitl::task::{CollisionMode, DroneEpisode, Estimate, Summary, TASK_VERSION};
 
 use super::EvalError;
-use super::runner::EvalSettings;
+use super::settings::EvalSettings;
 use crate::policy::ModelCard;
 
 /// Everything an evaluation produced.

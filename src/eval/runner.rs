@@ -10,29 +10,10 @@ use swarmpilot_sitl::env::{SceneSource, StepOut, SwarmEnv};
 use swarmpilot_sitl::task::{DroneEpisode, RewardTerms, TaskConfig};
 
 use super::EvalError;
-use super::cell::Cell;
-use super::controller::{Actor, Controller};
+use super::controller::Actor;
 use super::report::{EvalReport, Throughput};
+use super::settings::EvalSettings;
 use crate::policy::ModelCard;
-
-/// Validated settings of an evaluation.
-#[derive(Clone, Debug)]
-pub struct EvalSettings {
-    /// What flies.
-    pub controller: Controller,
-    /// The rows.
-    pub cells: Vec<Cell>,
-    /// Episodes per cell.
-    pub episodes: usize,
-    /// Drones per episode (the policy's batch).
-    pub drones: usize,
-    /// Run seed.
-    pub seed: u64,
-    /// Worker threads (each loads its own policy instance).
-    pub threads: usize,
-    /// The task contract's parameters (a model checks its shapes against them).
-    pub task: TaskConfig,
-}
 
 /// One finished episode.
 struct EpisodeRun {

@@ -154,3 +154,110 @@ pub fn signing_key(s: &SigningSection, key: &str, p: &mut Problems) -> Option<[u
         }
     }
 }
+
+/// `[daemon]`: the policy folder, the take-off altitude and the rates.
+pub fn daemon(d: &DaemonSection, p: &mut Problems) {
+    if !d.policy.join("model.toml").is_file() {
+        p.push((
+            "daemon.policy".into(),
+            format!("{} has no model.toml", d.policy.display()),
+        ));
+    }
+    let pos = |k: &str, v: f32, p: &mut Vec<(String, String)>| {
+        if !(v.is_finite() && v > 0.0) {
+            p.push((k.into(), format!("must be a positive number, got {v}")));
+        }
+    };
+    pos("daemon.takeoff_alt", d.takeoff_alt, p);
+    if !(1.0..=200.0).contains(&d.position_hz) {
+        p.push((
+            "daemon.position_hz".into(),
+            format!("{} Hz: must be in 1-200 Hz", d.position_hz),
+        ));
+    }
+    if !(2.5..=50.0).contains(&d.rate_hz) {
+        p.push((
+            "daemon.rate_hz".into(),
+            format!(
+                "{} Hz: must be in 2.5-50 Hz (PX4 needs setpoints above 2 Hz)",
+                d.rate_hz
+            ),
+        ));
+    }
+}
+
+/// `[safety.geofence]` and the landing search it bounds: a convex polygon of at least 3
+/// distinct vertices, room to clear to a landing spot, an ordered altitude band.
+pub fn geofence(s: &SafetyConfig, p: &mut Problems) {
+    let g = &s.geofence;
+    if !g.polygon.is_empty() && g.polygon.len() < 3 {
+        p.push((
+            "safety.geofence.polygon".into(),
+            "needs at least 3 vertices".into(),
+        ));
+    }
+    if g.polygon.iter().flatten().any(|v| !v.is_finite()) {
+        p.push((
+            "safety.geofence.polygon".into(),
+            "vertices must be finite".into(),
+        ));
+    }
+    if g.polygon.len() >= 3 && g.polygon.iter().flatten().all(|v| v.is_finite()) {
+        let mut pts = g.polygon.clone();
+        pts.dedup();
+        if pts.len() > 1 && pts.first() == pts.last() {
+            pts.pop();
+        }
+        let turns: Vec<f32> = (0..pts.len())
+            .map(|i| {
+                let (a, b, c) = (pts[i], pts[(i + 1) % pts.len()], pts[(i + 2) % pts.len()]);
+                (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
+            })
+            .collect();
+        if pts.len() < 3 {
+            p.push((
+                "safety.geofence.polygon".into(),
+                "needs at least 3 distinct vertices".into(),
+            ));
+        } else if turns.iter().any(|&t| t > 1e-6) && turns.iter().any(|&t| t < -1e-6) {
+            // The fence shield keeps the drone inside every edge's line.
+            p.push((
+                "safety.geofence.polygon".into(),
+                "must be convex, its vertices in order around it".into(),
+            ));
+        }
+    }
+    // A clearing drone must be able to reach its landing spot: the shield holds it
+    // its standoff off obstacles and the fence margin inside the fence.
+    let need = swarmpilot_sitl::rules::DRONE_RADIUS
+        + s.obstacle_margin
+            .max(g.margin - swarmpilot_sitl::rules::DRONE_RADIUS)
+        + crate::daemon::safety::landing::WAYPOINT_TOLERANCE;
+    if s.landing_clearance < need {
+        p.push((
+            "safety.landing_clearance".into(),
+            format!(
+                "{} m is less than the shield keeps a drone away from obstacles and the fence, plus {} m: at least {need:.2} m",
+                s.landing_clearance,
+                crate::daemon::safety::landing::WAYPOINT_TOLERANCE
+            ),
+        ));
+    }
+    if s.landing_search > 100.0 {
+        p.push((
+            "safety.landing_search".into(),
+            format!(
+                "{} m is more than the 100 m it may search",
+                s.landing_search
+            ),
+        ));
+    }
+    if let (Some(lo), Some(hi)) = (g.alt_min, g.alt_max)
+        && lo >= hi
+    {
+        p.push((
+            "safety.geofence.alt_min".into(),
+            format!("{lo} m is not below alt_max {hi} m"),
+        ));
+    }
+}

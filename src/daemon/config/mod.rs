@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use swarmpilot_sitl::Vec3;
+use swarmpilot_sitl::geometry::Arena;
 use swarmpilot_sitl::scene::{GeoOrigin, Scene};
 
 mod area;
@@ -18,6 +19,7 @@ pub use file::{
 
 use super::endpoint::Endpoint;
 use super::frame::GeoFrame;
+use checks::Problems;
 
 /// Why a configuration cannot be used.
 #[derive(Debug, thiserror::Error)]
@@ -70,7 +72,7 @@ pub struct VehicleConfig {
     /// MAVLink 2 signing key of its link (`[signing]` or the vehicle's own `signing`).
     pub signing_key: Option<[u8; 32]>,
     /// The companion-loss failsafe set on it at start (`None`: left as it is).
-    pub failsafe: Option<crate::daemon::vehicle::FailsafePlan>,
+    pub failsafe: Option<FailsafePlan>,
 }
 
 /// A validated configuration, ready to run.
@@ -90,62 +92,27 @@ pub struct Config {
     pub frame: GeoFrame,
 }
 
+/// What the daemon is to set on a vehicle: the action and our sysid.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FailsafePlan {
+    /// What the vehicle does when the daemon stops.
+    pub on_loss: CompanionLoss,
+    /// Fly even when it cannot be set (or is unsafe as asked).
+    pub accept_unsafe: bool,
+    /// The daemon's sysid, whose heartbeat ArduPilot's GCS failsafe is to watch.
+    pub our_sysid: u8,
+    /// The longest a vehicle may wait after the daemon goes silent before it acts (s).
+    pub max_reaction_s: f32,
+}
+
 impl Config {
     /// Validates `file` (read from `path`) and resolves goals, the map and the frame.
     /// Every problem found is reported, with its key.
     pub fn resolve(file: FileConfig, path: &Path) -> Result<Self, ConfigError> {
         let mut p: Vec<(String, String)> = Vec::new();
         let d = &file.daemon;
-        let map = match &d.map {
-            Some(m) => match swarmpilot_sitl::scene::file::load(m) {
-                Ok(s) => Some(s),
-                Err(e) => {
-                    p.push(("daemon.map".into(), e.to_string()));
-                    None
-                }
-            },
-            None => None,
-        };
-        let origin = match (d.origin, &map) {
-            (Some([lat, lon, alt]), _) => {
-                if !(lat.abs() <= 90.0 && lon.abs() <= 180.0 && alt.is_finite()) {
-                    p.push((
-                        "daemon.origin".into(),
-                        "expected [lat, lon, alt] in degrees and metres".into(),
-                    ));
-                }
-                GeoOrigin { lat, lon, alt }
-            }
-            (None, Some(m)) => m.origin,
-            (None, None) => GeoOrigin::default(),
-        };
-        if !d.policy.join("model.toml").is_file() {
-            p.push((
-                "daemon.policy".into(),
-                format!("{} has no model.toml", d.policy.display()),
-            ));
-        }
-        let pos = |k: &str, v: f32, p: &mut Vec<(String, String)>| {
-            if !(v.is_finite() && v > 0.0) {
-                p.push((k.into(), format!("must be a positive number, got {v}")));
-            }
-        };
-        pos("daemon.takeoff_alt", d.takeoff_alt, &mut p);
-        if !(1.0..=200.0).contains(&d.position_hz) {
-            p.push((
-                "daemon.position_hz".into(),
-                format!("{} Hz: must be in 1-200 Hz", d.position_hz),
-            ));
-        }
-        if !(2.5..=50.0).contains(&d.rate_hz) {
-            p.push((
-                "daemon.rate_hz".into(),
-                format!(
-                    "{} Hz: must be in 2.5-50 Hz (PX4 needs setpoints above 2 Hz)",
-                    d.rate_hz
-                ),
-            ));
-        }
+        let (map, origin) = map_and_origin(d, &mut p);
+        checks::daemon(d, &mut p);
         let s = &file.safety;
         checks::durations(d, s, &file.failsafe, &mut p);
         checks::safety(s, &mut p);
@@ -158,77 +125,7 @@ impl Config {
             .signing
             .as_ref()
             .and_then(|sg| checks::signing_key(sg, "signing", &mut p));
-        let g = &s.geofence;
-        if !g.polygon.is_empty() && g.polygon.len() < 3 {
-            p.push((
-                "safety.geofence.polygon".into(),
-                "needs at least 3 vertices".into(),
-            ));
-        }
-        if g.polygon.iter().flatten().any(|v| !v.is_finite()) {
-            p.push((
-                "safety.geofence.polygon".into(),
-                "vertices must be finite".into(),
-            ));
-        }
-        if g.polygon.len() >= 3 && g.polygon.iter().flatten().all(|v| v.is_finite()) {
-            let mut pts = g.polygon.clone();
-            pts.dedup();
-            if pts.len() > 1 && pts.first() == pts.last() {
-                pts.pop();
-            }
-            let turns: Vec<f32> = (0..pts.len())
-                .map(|i| {
-                    let (a, b, c) = (pts[i], pts[(i + 1) % pts.len()], pts[(i + 2) % pts.len()]);
-                    (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
-                })
-                .collect();
-            if pts.len() < 3 {
-                p.push((
-                    "safety.geofence.polygon".into(),
-                    "needs at least 3 distinct vertices".into(),
-                ));
-            } else if turns.iter().any(|&t| t > 1e-6) && turns.iter().any(|&t| t < -1e-6) {
-                // The fence shield keeps the drone inside every edge's line.
-                p.push((
-                    "safety.geofence.polygon".into(),
-                    "must be convex, its vertices in order around it".into(),
-                ));
-            }
-        }
-        // A clearing drone must be able to reach its landing spot: the shield holds it
-        // its standoff off obstacles and the fence margin inside the fence.
-        let need = swarmpilot_sitl::rules::DRONE_RADIUS
-            + s.obstacle_margin
-                .max(g.margin - swarmpilot_sitl::rules::DRONE_RADIUS)
-            + crate::daemon::vehicle::WAYPOINT_TOLERANCE;
-        if s.landing_clearance < need {
-            p.push((
-                "safety.landing_clearance".into(),
-                format!(
-                    "{} m is less than the shield keeps a drone away from obstacles and the fence, plus {} m: at least {need:.2} m",
-                    s.landing_clearance,
-                    crate::daemon::vehicle::WAYPOINT_TOLERANCE
-                ),
-            ));
-        }
-        if s.landing_search > 100.0 {
-            p.push((
-                "safety.landing_search".into(),
-                format!(
-                    "{} m is more than the 100 m it may search",
-                    s.landing_search
-                ),
-            ));
-        }
-        if let (Some(lo), Some(hi)) = (g.alt_min, g.alt_max)
-            && lo >= hi
-        {
-            p.push((
-                "safety.geofence.alt_min".into(),
-                format!("{lo} m is not below alt_max {hi} m"),
-            ));
-        }
+        checks::geofence(s, &mut p);
         match file.rerun.mode {
             RerunMode::Save if file.rerun.path.is_none() => {
                 p.push(("rerun.path".into(), "mode = \"save\" needs a path".into()))
@@ -270,101 +167,17 @@ impl Config {
         }
         let frame = GeoFrame::new(area.as_ref().map_or(origin, |a| a.origin));
         let mut vehicles = Vec::new();
-        for (i, v) in file.vehicles.iter().enumerate() {
-            let key = |f: &str| format!("vehicle[{i}].{f}");
-            let endpoint = match v.endpoint.parse::<Endpoint>() {
-                Ok(e) => Some(e),
-                Err(e) => {
-                    p.push((key("endpoint"), e));
-                    None
-                }
-            };
-            if v.sysid == 0 {
-                p.push((key("sysid"), "0 is the broadcast id".into()));
-            }
-            if let Some(j) = file.vehicles[..i].iter().position(|o| o.sysid == v.sysid) {
-                p.push((key("sysid"), format!("{} is also vehicle[{j}]'s", v.sysid)));
-            }
-            // Port 0 lets the OS choose, so two of them never clash.
-            if !v.endpoint.ends_with(":0")
-                && let Some(j) = file.vehicles[..i]
-                    .iter()
-                    .position(|o| o.endpoint == v.endpoint)
-            {
-                p.push((key("endpoint"), format!("also vehicle[{j}]'s endpoint")));
-            }
-            let goal = match v.goal {
-                GoalSpec::Ned { ned } => Vec3::from_array(ned) - corner,
-                GoalSpec::Geo { lat, lon, alt } => {
-                    if !(lat.abs() <= 90.0 && lon.abs() <= 180.0 && alt.is_finite()) {
-                        p.push((
-                            key("goal"),
-                            format!("lat {lat}, lon {lon}, alt {alt}: lat must be -90 to 90 deg, lon -180 to 180 deg, alt finite"),
-                        ));
-                    }
-                    frame.to_ned(lat, lon, alt)
-                }
-            };
-            if !goal.is_finite() || goal.length() > 10_000.0 {
-                p.push((
-                    key("goal"),
-                    "must be finite and within 10 km of the origin".into(),
-                ));
-            }
-            if let Some(m) = &map {
-                let a = m.arena;
-                let inside = goal.x >= 0.0
-                    && goal.y >= 0.0
-                    && goal.x <= a.size_x
-                    && goal.y <= a.size_y
-                    && -goal.z >= a.floor
-                    && -goal.z <= a.ceiling;
-                if !inside {
-                    p.push((
-                        key("goal"),
-                        format!(
-                            "({:.1}, {:.1}, {:.1}) lies outside the map's arena (0-{} m N, 0-{} m E, {}-{} m up)",
-                            goal.x, goal.y, goal.z, a.size_x, a.size_y, a.floor, a.ceiling
-                        ),
-                    ));
-                }
-            }
-            if goal.is_finite()
-                && let Some(why) = checks::goal_in_fence(goal, &safety, &arena)
-            {
-                p.push((key("goal"), why));
-            }
-            let signing_key = match &v.signing {
-                Some(sg) => checks::signing_key(sg, &key("signing"), &mut p),
-                None => signing,
-            };
-            let takeoff_alt = v.takeoff_alt.unwrap_or(d.takeoff_alt);
-            if !(takeoff_alt.is_finite() && takeoff_alt > 0.5) {
-                p.push((
-                    key("takeoff_alt"),
-                    format!("{takeoff_alt} m: must be above 0.5 m"),
-                ));
-            }
-            let commanded = match d.control {
-                ControlMode::Centralised => true,
-                ControlMode::Decentralised => d.own == Some(v.sysid),
-            };
-            if let Some(endpoint) = endpoint {
-                vehicles.push(VehicleConfig {
-                    name: v.name.clone().unwrap_or_else(|| format!("uav{}", v.sysid)),
-                    endpoint,
-                    sysid: v.sysid,
-                    goal,
-                    commanded,
-                    takeoff_alt,
-                    signing_key,
-                    failsafe: Some(crate::daemon::vehicle::FailsafePlan {
-                        on_loss: file.failsafe.on_companion_loss,
-                        accept_unsafe: file.failsafe.accept_unsafe_failsafe,
-                        our_sysid: d.sysid,
-                        max_reaction_s: file.failsafe.max_reaction_s,
-                    }),
-                });
+        let place = Placement {
+            corner,
+            frame: &frame,
+            map: map.as_ref(),
+            safety: &safety,
+            arena: &arena,
+            signing,
+        };
+        for i in 0..file.vehicles.len() {
+            if let Some(v) = place.vehicle(&file, i, &mut p) {
+                vehicles.push(v);
             }
         }
         if d.control == ControlMode::Decentralised {
@@ -403,6 +216,146 @@ impl Config {
             vehicles,
             map,
             frame,
+        })
+    }
+}
+
+/// The map `daemon.map` names and the frame origin (`daemon.origin`, else the map's).
+fn map_and_origin(d: &DaemonSection, p: &mut Problems) -> (Option<Scene>, GeoOrigin) {
+    let map = match &d.map {
+        Some(m) => match swarmpilot_sitl::scene::file::load(m) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                p.push(("daemon.map".into(), e.to_string()));
+                None
+            }
+        },
+        None => None,
+    };
+    let origin = match (d.origin, &map) {
+        (Some([lat, lon, alt]), _) => {
+            if !(lat.abs() <= 90.0 && lon.abs() <= 180.0 && alt.is_finite()) {
+                p.push((
+                    "daemon.origin".into(),
+                    "expected [lat, lon, alt] in degrees and metres".into(),
+                ));
+            }
+            GeoOrigin { lat, lon, alt }
+        }
+        (None, Some(m)) => m.origin,
+        (None, None) => GeoOrigin::default(),
+    };
+    (map, origin)
+}
+
+/// Where the vehicles are placed: the frame their goals resolve in and what bounds them.
+struct Placement<'a> {
+    corner: Vec3,
+    frame: &'a GeoFrame,
+    map: Option<&'a Scene>,
+    safety: &'a SafetyConfig,
+    arena: &'a Arena,
+    signing: Option<[u8; 32]>,
+}
+
+impl Placement<'_> {
+    /// `[[vehicle]]` `i` of `file`, its goal resolved and checked; `None` when its endpoint
+    /// does not parse (the problem is in `p`).
+    fn vehicle(&self, file: &FileConfig, i: usize, p: &mut Problems) -> Option<VehicleConfig> {
+        let (v, d) = (&file.vehicles[i], &file.daemon);
+        let (corner, frame) = (self.corner, self.frame);
+        let key = |f: &str| format!("vehicle[{i}].{f}");
+        let endpoint = match v.endpoint.parse::<Endpoint>() {
+            Ok(e) => Some(e),
+            Err(e) => {
+                p.push((key("endpoint"), e));
+                None
+            }
+        };
+        if v.sysid == 0 {
+            p.push((key("sysid"), "0 is the broadcast id".into()));
+        }
+        if let Some(j) = file.vehicles[..i].iter().position(|o| o.sysid == v.sysid) {
+            p.push((key("sysid"), format!("{} is also vehicle[{j}]'s", v.sysid)));
+        }
+        // Port 0 lets the OS choose, so two of them never clash.
+        if !v.endpoint.ends_with(":0")
+            && let Some(j) = file.vehicles[..i]
+                .iter()
+                .position(|o| o.endpoint == v.endpoint)
+        {
+            p.push((key("endpoint"), format!("also vehicle[{j}]'s endpoint")));
+        }
+        let goal = match v.goal {
+            GoalSpec::Ned { ned } => Vec3::from_array(ned) - corner,
+            GoalSpec::Geo { lat, lon, alt } => {
+                if !(lat.abs() <= 90.0 && lon.abs() <= 180.0 && alt.is_finite()) {
+                    p.push((
+                        key("goal"),
+                        format!("lat {lat}, lon {lon}, alt {alt}: lat must be -90 to 90 deg, lon -180 to 180 deg, alt finite"),
+                    ));
+                }
+                frame.to_ned(lat, lon, alt)
+            }
+        };
+        if !goal.is_finite() || goal.length() > 10_000.0 {
+            p.push((
+                key("goal"),
+                "must be finite and within 10 km of the origin".into(),
+            ));
+        }
+        if let Some(m) = self.map {
+            let a = m.arena;
+            let inside = goal.x >= 0.0
+                && goal.y >= 0.0
+                && goal.x <= a.size_x
+                && goal.y <= a.size_y
+                && -goal.z >= a.floor
+                && -goal.z <= a.ceiling;
+            if !inside {
+                p.push((
+                    key("goal"),
+                    format!(
+                        "({:.1}, {:.1}, {:.1}) lies outside the map's arena (0-{} m N, 0-{} m E, {}-{} m up)",
+                        goal.x, goal.y, goal.z, a.size_x, a.size_y, a.floor, a.ceiling
+                    ),
+                ));
+            }
+        }
+        if goal.is_finite()
+            && let Some(why) = checks::goal_in_fence(goal, self.safety, self.arena)
+        {
+            p.push((key("goal"), why));
+        }
+        let signing_key = match &v.signing {
+            Some(sg) => checks::signing_key(sg, &key("signing"), p),
+            None => self.signing,
+        };
+        let takeoff_alt = v.takeoff_alt.unwrap_or(d.takeoff_alt);
+        if !(takeoff_alt.is_finite() && takeoff_alt > 0.5) {
+            p.push((
+                key("takeoff_alt"),
+                format!("{takeoff_alt} m: must be above 0.5 m"),
+            ));
+        }
+        let commanded = match d.control {
+            ControlMode::Centralised => true,
+            ControlMode::Decentralised => d.own == Some(v.sysid),
+        };
+        endpoint.map(|endpoint| VehicleConfig {
+            name: v.name.clone().unwrap_or_else(|| format!("uav{}", v.sysid)),
+            endpoint,
+            sysid: v.sysid,
+            goal,
+            commanded,
+            takeoff_alt,
+            signing_key,
+            failsafe: Some(FailsafePlan {
+                on_loss: file.failsafe.on_companion_loss,
+                accept_unsafe: file.failsafe.accept_unsafe_failsafe,
+                our_sysid: d.sysid,
+                max_reaction_s: file.failsafe.max_reaction_s,
+            }),
         })
     }
 }

@@ -4,8 +4,8 @@
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::geometry::Arena;
 
-use super::super::config::SafetyConfig;
 use super::Brake;
+use super::SafetyConfig;
 
 /// The horizontal fence: a convex polygon with inward edge normals, and an altitude band.
 #[derive(Clone, Debug, PartialEq)]

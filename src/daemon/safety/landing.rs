@@ -15,6 +15,8 @@ use swarmpilot_sitl::rules::DRONE_RADIUS;
 
 use super::Fence;
 
+/// A waypoint of a clearing route is reached within this (m).
+pub const WAYPOINT_TOLERANCE: f32 = 0.4;
 /// Raster of the search (m).
 const CELL: f32 = 0.5;
 /// A cell is passable at flight altitude when its centre clears every obstacle by this
@@ -239,7 +241,7 @@ pub fn plan(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::config::SafetyConfig;
+    use crate::daemon::safety::SafetyConfig;
     use swarmpilot_sitl::geometry::{Arena, Obstacle};
 
     const RULE: LandingRule = LandingRule {

@@ -7,11 +7,11 @@ use swarmpilot_sitl::dynamics::clamp_hv;
 use swarmpilot_sitl::geometry::{Arena, World};
 use swarmpilot_sitl::rules::{Brake, DRONE_RADIUS, Separation};
 
-use super::config::SafetyConfig;
-
 mod fence;
 pub mod landing;
+mod settings;
 pub use fence::Fence;
+pub use settings::{Geofence, SafetyConfig};
 
 /// How long a new setpoint takes to bite (s): the control tick, telemetry age, the
 /// autopilot's velocity response (about 0.3 s) and its latency. The drone-drone shield

@@ -5,7 +5,7 @@ use swarmpilot_sitl::dynamics::{Command, ParamRanges, Vehicle, VehicleParams};
 use swarmpilot_sitl::rng::stream;
 
 use super::*;
-use crate::daemon::config::Geofence;
+use crate::daemon::safety::Geofence;
 
 /// Every randomised parameter at its worst: slowest response, longest latency, weakest
 /// brakes, fastest, strongest gusts.

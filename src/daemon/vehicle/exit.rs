@@ -5,10 +5,9 @@ use swarmpilot_sitl::Vec3;
 use tokio::time::{Duration, Instant};
 
 use super::{Intent, Phase, Sample, Vehicle};
+use crate::daemon::safety::landing::WAYPOINT_TOLERANCE;
 use mavlink::dialects::common::MavCmd;
 
-/// A waypoint of the clearing route is reached within this (m).
-pub const WAYPOINT_TOLERANCE: f32 = 0.4;
 /// At the last waypoint, the drone must also have slowed below this (m/s) before the
 /// autopilot takes over.
 pub const SETTLED_SPEED: f32 = 0.5;

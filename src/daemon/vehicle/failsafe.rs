@@ -13,25 +13,12 @@ use mavlink::dialects::common::{
 use swarmpilot_sitl::autopilot::Flavour;
 use tokio::time::{Duration, Instant};
 
-use crate::daemon::config::CompanionLoss;
+use crate::daemon::config::{CompanionLoss, FailsafePlan};
 
 /// A PARAM_SET unanswered this long is sent again.
 const RETRY_AFTER: Duration = Duration::from_millis(700);
 /// Sends of one PARAM_SET before the vehicle is given up on.
 const TRIES: u8 = 3;
-
-/// What the daemon is to set on a vehicle: the action and our sysid.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FailsafePlan {
-    /// What the vehicle does when the daemon stops.
-    pub on_loss: CompanionLoss,
-    /// Fly even when it cannot be set (or is unsafe as asked).
-    pub accept_unsafe: bool,
-    /// The daemon's sysid, whose heartbeat ArduPilot's GCS failsafe is to watch.
-    pub our_sysid: u8,
-    /// The longest a vehicle may wait after the daemon goes silent before it acts (s).
-    pub max_reaction_s: f32,
-}
 
 /// The parameters read back after the set, the first being the timeout after which the
 /// vehicle acts on a silent companion. On PX4 also what it does without RC, which a

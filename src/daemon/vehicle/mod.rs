@@ -15,8 +15,7 @@ use swarmpilot_sitl::autopilot::protocol::msg;
 use tokio::time::{Duration, Instant};
 
 pub use command::{Commander, Outcome};
-pub use exit::{CLEARING_TIMEOUT, WAYPOINT_TOLERANCE};
-pub use failsafe::FailsafePlan;
+pub use exit::CLEARING_TIMEOUT;
 pub use phase::{Ctx, Intent, Phase, Transition};
 pub use telemetry::{Sample, Telemetry};
 
