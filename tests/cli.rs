@@ -209,3 +209,53 @@ fn absurd_flags_and_huge_arenas_are_refused_naming_the_flag_or_field() {
         refused(&["scene", "check", path.to_str().unwrap()], "arena.size_x");
     }
 }
+
+/// SIGTERM (what `kill`, systemd and test fixtures send) stops the SITL as Ctrl-C does, so
+/// its tlog is written out: before the fix it died with the tlog's buffer unwritten.
+#[cfg(unix)]
+#[test]
+fn sigterm_stops_the_sitl_and_its_tlog_is_written() {
+    use std::time::{Duration, Instant};
+    let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    gcs.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let port = gcs.local_addr().unwrap().port().to_string();
+    let tlog = tmp("sigterm.tlog");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
+        .args([
+            "sitl",
+            "--drones",
+            "1",
+            "--listen-port",
+            "0",
+            "--base-port",
+            &port,
+        ])
+        .arg("--tlog")
+        .arg(&tlog)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Its telemetry reaching us means it runs and has written frames to the tlog.
+    let mut buf = [0u8; 512];
+    assert!(gcs.recv(&mut buf).is_ok(), "no telemetry from the SITL");
+    let sent = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t0.elapsed() > Duration::from_secs(30) {
+            child.kill().unwrap();
+            panic!("the SITL did not stop within 30 s of SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "{status:?}");
+    let written = std::fs::metadata(&tlog).map_or(0, |m| m.len());
+    // A tlog entry is an 8-byte timestamp and a frame of at least 12 bytes.
+    assert!(written >= 20, "tlog holds {written} bytes");
+}
