@@ -5,6 +5,7 @@ pub mod command;
 mod exit;
 mod failsafe;
 mod phase;
+mod steps;
 pub mod telemetry;
 
 use mavlink::dialects::common::{MavCmd, MavMessage};
@@ -361,51 +362,11 @@ impl Vehicle {
             .last_frame
             .is_some_and(|t| now.saturating_duration_since(t).as_secs_f32() <= ctx.link_timeout_s);
         if !link_ok && !matches!(self.phase, Phase::Connecting | Phase::LinkLost) {
-            self.resume_airborne = self.tel.airborne();
-            self.cmd.cancel();
-            self.go(
-                Phase::LinkLost,
-                now,
-                "no telemetry: the autopilot's failsafe is in charge",
-            );
+            self.lose_link(now);
             return Intent::None;
         }
         let fresh = self.tel.fresh(now, ctx.telemetry_timeout_s);
-        // A pilot or ground station that takes the vehicle out of our mode wins.
-        let controlled = matches!(
-            self.phase,
-            Phase::Arming | Phase::TakingOff | Phase::Flying | Phase::Arrived
-        );
-        let beat_after_request = self
-            .tel
-            .last_heartbeat
-            .is_some_and(|h| self.mode_requested_at.is_none_or(|r| h > r));
-        if self.in_control_mode() && beat_after_request {
-            self.mode_confirmed = true;
-        } else if controlled && self.mode_confirmed && !ctx.shutdown {
-            let why = format!(
-                "the autopilot left our mode (custom_mode {:#x}): standing down",
-                self.tel.custom_mode
-            );
-            self.go(Phase::Aborted(why.clone()), now, why);
-            return Intent::None;
-        }
-        // Disarmed in the air (a crash, a kill switch, the autopilot's own decision): the
-        // vehicle is not ours to fly any more.
-        let airborne_phase = matches!(
-            self.phase,
-            Phase::TakingOff | Phase::Flying | Phase::Arrived | Phase::Clearing
-        );
-        // Judged only on heartbeats sent after the vehicle was armed: the arm ack comes
-        // before the first heartbeat that shows it armed.
-        let beat_since_armed = self
-            .armed_at
-            .is_some_and(|t| self.tel.last_heartbeat.is_some_and(|h| h > t));
-        if airborne_phase && beat_since_armed && !self.tel.armed {
-            let text = self.autopilot_says();
-            let why = format!("disarmed in flight{text}");
-            tracing::warn!(vehicle = %self.cfg.name, "{why}");
-            self.go(Phase::Aborted(why.clone()), now, why);
+        if self.stood_down(ctx) {
             return Intent::None;
         }
         if ctx.shutdown && self.shutdown_step(now, fresh.is_some()) {
@@ -413,56 +374,9 @@ impl Vehicle {
         }
         let retry_due = self.retry_at.is_none_or(|t| now >= t);
         match self.phase.clone() {
-            Phase::Connecting => {
-                if self.tel.last_heartbeat.is_some() && self.flavour().is_some() {
-                    let fl = self.flavour().map_or("?", |f| match f {
-                        Flavour::Px4 => "PX4",
-                        Flavour::ArduPilot => "ArduPilot",
-                    });
-                    self.go(
-                        Phase::ConfiguringStreams(0),
-                        now,
-                        format!("heartbeat from a {fl} autopilot"),
-                    );
-                    self.plan_failsafe();
-                }
-            }
+            Phase::Connecting => self.on_connecting(now),
             Phase::ConfiguringStreams(i) => {
-                if outcome.is_some() || !self.cmd.busy() {
-                    match outcome {
-                        Some(Outcome::Refused(_, r)) => {
-                            tracing::debug!(vehicle = %self.cfg.name, "stream {} not set: {r:?}", STREAMS[i.saturating_sub(1)].0);
-                        }
-                        Some(Outcome::NoAnswer(_)) => {
-                            tracing::debug!(vehicle = %self.cfg.name, "stream {} request unanswered", STREAMS[i.saturating_sub(1)].0);
-                        }
-                        _ => {}
-                    }
-                    if i < STREAMS.len() {
-                        let (id, hz) = STREAMS[i];
-                        // Position streams at the configured rate; the rest as listed.
-                        let hz = if id == msg::GLOBAL_POSITION_INT || id == msg::LOCAL_POSITION_NED
-                        {
-                            ctx.position_hz
-                        } else {
-                            hz
-                        };
-                        let params = [id as f32, 1e6 / hz, 0.0, 0.0, 0.0, 0.0, 0.0];
-                        let cmd = MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL;
-                        if id == OPTIONAL_STREAM {
-                            self.cmd.send_optional(cmd, params, now, &mut self.outbox);
-                        } else {
-                            self.cmd.send(cmd, params, now, &mut self.outbox);
-                        }
-                        self.phase = Phase::ConfiguringStreams(i + 1);
-                    } else if fresh.is_some() && self.local_offset.is_some() {
-                        match self.failsafe_set(now) {
-                            Some(Ok(())) => self.go(Phase::Ready, now, "telemetry flowing"),
-                            Some(Err(why)) => self.go(Phase::Aborted(why.clone()), now, why),
-                            None => {}
-                        }
-                    }
-                }
+                self.configure_streams(i, outcome, fresh.is_some(), ctx)
             }
             Phase::Ready => {
                 if ctx.go
@@ -490,28 +404,7 @@ impl Vehicle {
                     self.go(Phase::EnteringControl, now, "requesting offboard control");
                 }
             }
-            Phase::EnteringControl => match outcome {
-                Some(Outcome::Accepted(_)) => {
-                    if !self.tel.armed {
-                        self.cmd.send(
-                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-                            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                            now,
-                            &mut self.outbox,
-                        );
-                        self.go(Phase::Arming, now, "in control; arming");
-                    } else if self.tel.airborne() {
-                        self.armed_at = Some(now);
-                        self.go(Phase::Flying, now, "in control of an airborne vehicle");
-                        self.flight_start.get_or_insert(now);
-                    } else {
-                        self.armed_at = Some(now);
-                        self.start_takeoff(now, self.cfg.takeoff_alt);
-                    }
-                }
-                Some(o) => self.refused(o, Phase::PreStreaming, now),
-                None => {}
-            },
+            Phase::EnteringControl => self.entering_control(outcome, now),
             Phase::Arming => match outcome {
                 Some(Outcome::Accepted(_)) => {
                     self.attempts = 0;
@@ -521,38 +414,7 @@ impl Vehicle {
                 Some(o) => self.refused(o, Phase::PreStreaming, now),
                 None => {}
             },
-            Phase::TakingOff => {
-                if let Some(o @ (Outcome::Refused(..) | Outcome::NoAnswer(_))) = outcome {
-                    self.refused(o, Phase::TakingOff, now);
-                }
-                if self.phase == Phase::TakingOff
-                    && now.saturating_duration_since(self.since) > TAKEOFF_TIMEOUT
-                {
-                    // Armed and perhaps off the ground: land it rather than leave it to
-                    // the offboard-loss failsafe (the command is retried until answered).
-                    self.send_land(now);
-                    let why = format!(
-                        "take-off not done after {} s: told to land",
-                        TAKEOFF_TIMEOUT.as_secs()
-                    );
-                    self.go(Phase::Aborted(why.clone()), now, why);
-                }
-                if self.phase == Phase::TakingOff {
-                    if self.flavour() == Some(Flavour::ArduPilot)
-                        && !self.cmd.busy()
-                        && self.retry_at.is_some_and(|t| now >= t)
-                    {
-                        self.retry_at = None;
-                        self.send_takeoff(self.cfg.takeoff_alt, now);
-                    }
-                    if let (Some(s), Some(g)) = (fresh, self.ground_z)
-                        && g - s.pos.z >= self.cfg.takeoff_alt - TAKEOFF_TOLERANCE
-                    {
-                        self.flight_start = Some(now);
-                        self.go(Phase::Flying, now, "at take-off altitude; the policy flies");
-                    }
-                }
-            }
+            Phase::TakingOff => self.taking_off_step(outcome, fresh, now),
             Phase::Flying => {
                 if let Some(s) = fresh
                     && s.pos.distance(self.cfg.goal) < ctx.goal_radius
@@ -582,37 +444,8 @@ impl Vehicle {
                 }
                 None => {}
             },
-            Phase::Landing => {
-                if let Some(o @ (Outcome::Refused(..) | Outcome::NoAnswer(_))) = outcome {
-                    self.refused(o, Phase::Landing, now);
-                }
-                if self.phase == Phase::Landing {
-                    if self.retry_at.is_some_and(|t| now >= t) && !self.cmd.busy() {
-                        self.retry_at = None;
-                        self.send_land(now);
-                    }
-                    if !self.tel.armed && !self.tel.airborne() {
-                        self.go(Phase::Landed, now, "on the ground, disarmed");
-                    }
-                }
-            }
-            Phase::LinkLost => {
-                if link_ok && let Some(s) = fresh {
-                    if !self.tel.airborne() && !self.tel.armed {
-                        if self.resume_airborne || self.flight_start.is_some() {
-                            self.go(Phase::Landed, now, "link back; the failsafe landed it");
-                        } else {
-                            self.go(Phase::Ready, now, "link back, on the ground");
-                        }
-                    } else {
-                        self.recoveries += 1;
-                        self.hold = s.pos;
-                        self.attempts = 0;
-                        self.mode_confirmed = false;
-                        self.go(Phase::PreStreaming, now, "link back; taking control again");
-                    }
-                }
-            }
+            Phase::Landing => self.landing_step(outcome, now),
+            Phase::LinkLost => self.link_back(link_ok, fresh, now),
             Phase::Observed | Phase::Landed | Phase::Quarantined(_) | Phase::Aborted(_) => {}
         }
         self.intent_for_phase(fresh)
