@@ -38,7 +38,7 @@ pub struct SimSettings {
     pub policy: PolicyKind,
     /// Task contract parameters.
     pub task: TaskConfig,
-    /// Seed.
+    /// Seeds every environment's scenes, airframes and noise.
     pub seed: u64,
 }
 
@@ -53,7 +53,7 @@ pub struct SimReport {
     pub policy: String,
     /// Drones per episode.
     pub drones: usize,
-    /// Seed.
+    /// The seed the run was made with.
     pub seed: u64,
     /// Every drone episode, ordered by episode then drone.
     pub episodes: Vec<DroneEpisode>,

@@ -17,11 +17,11 @@ use crate::task::{
 pub enum SceneSource {
     /// A fresh scene from the generator every `episodes_per_scene` episodes.
     Generated {
-        /// Family.
+        /// Scene family.
         kind: SceneKind,
-        /// Density.
+        /// Share of 5 m cells holding an obstacle.
         density: f32,
-        /// Arena.
+        /// The box the scenes fill.
         arena: Arena,
         /// Episodes flown in one scene before drawing the next (1 = a new scene each time).
         episodes_per_scene: u32,
@@ -47,13 +47,13 @@ impl SceneSource {
 
 /// The environment could not be built or reset.
 #[derive(Debug, thiserror::Error)]
+// Each variant's #[error] message says what its fields are.
+#[allow(missing_docs)]
 pub enum EnvError {
     /// The task configuration is unusable.
     #[error("task.{field}: {problem}")]
     Config {
-        /// Field.
         field: &'static str,
-        /// Problem.
         problem: String,
     },
     /// A scene could not be generated.

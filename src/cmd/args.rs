@@ -17,10 +17,10 @@ pub struct SceneArgs {
     /// Arena side length (m).
     #[arg(long, default_value_t = 100.0)]
     pub arena: f32,
-    /// Drones.
+    /// Drones in the swarm.
     #[arg(long, default_value_t = 8)]
     pub drones: usize,
-    /// Seed.
+    /// Seed of the scene, starts and goals.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Load the scene from this file instead (its drones' starts and goals are used).

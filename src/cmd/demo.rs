@@ -15,7 +15,7 @@ use crate::daemon::demo::{self, DemoSpec};
 /// `swarmpilot demo` flags.
 #[derive(Debug, Args)]
 pub struct DemoArgs {
-    /// Drones.
+    /// Drones in the swarm.
     #[arg(long, default_value_t = 8)]
     pub drones: usize,
     /// Scene family (default Scene-II, urban).

@@ -20,7 +20,7 @@ pub struct Cli {
     /// More log output (-v info, -vv debug); RUST_LOG overrides.
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
     pub verbose: u8,
-    /// The command.
+    /// What to run.
     #[command(subcommand)]
     pub command: Command,
 }

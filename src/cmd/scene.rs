@@ -114,7 +114,7 @@ pub enum SceneCommand {
     },
     /// Load a scene file, validate it and check every start-goal pair is connected.
     Check {
-        /// The file.
+        /// The scene file (TOML).
         file: PathBuf,
     },
 }

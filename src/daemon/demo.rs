@@ -27,7 +27,7 @@ pub struct DemoSpec {
     pub scene: SceneKind,
     /// Obstacle density (share).
     pub density: f32,
-    /// Drones.
+    /// Drones in the swarm, one SITL autopilot each.
     pub drones: usize,
     /// Arena side (m).
     pub arena: f32,

@@ -47,7 +47,7 @@ impl GeoFrame {
         }
     }
 
-    /// The origin.
+    /// The geodetic point the frame's NED axes start from.
     pub fn origin(&self) -> GeoOrigin {
         self.origin
     }

@@ -46,7 +46,7 @@ impl ShieldRates {
 /// One drone's run.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct DroneSummary {
-    /// Name.
+    /// The vehicle's name (`[[vehicle]] name`, or `uav<sysid>`).
     pub name: String,
     /// System id.
     pub sysid: u8,
@@ -85,7 +85,7 @@ pub struct DroneSummary {
     pub shield: ShieldRates,
     /// Link recoveries.
     pub recoveries: u32,
-    /// Commands.
+    /// Commands sent, acknowledged, refused and unanswered.
     pub commands: CommandStats,
     /// The companion-loss failsafe parameters set on it and verified (`NAME = value`).
     pub failsafe: Vec<String>,

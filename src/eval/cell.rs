@@ -11,11 +11,11 @@ use swarmpilot_sitl::scene::{GenerateError, Scene, SceneKind, SceneSpec, generat
 pub enum CellScene {
     /// A fresh generated scene every episode.
     Generated {
-        /// Family.
+        /// Scene family.
         kind: SceneKind,
         /// Share of 5 m cells holding an obstacle.
         density: f32,
-        /// Arena.
+        /// The box the scenes fill.
         arena: Arena,
     },
     /// The same scene every episode (its starts and goals place the drones); episodes

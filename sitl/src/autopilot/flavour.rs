@@ -37,21 +37,17 @@ pub enum Behaviour {
 /// How fast a PX4 without RC sinks when its flight task cannot run (m/s; seen on PX4 SIH).
 pub const DESCEND_SPEED: f32 = 0.7;
 
-/// PX4 main modes.
+/// PX4 main modes (HEARTBEAT.custom_mode bits 16-23) and AUTO's sub modes (24-31).
+// A main mode's constant is its PX4 name: a doc would restate it.
+#[allow(missing_docs)]
 pub mod px4 {
-    /// MANUAL
     pub const MANUAL: u8 = 1;
-    /// ALTCTL
     pub const ALTCTL: u8 = 2;
-    /// POSCTL
     pub const POSCTL: u8 = 3;
     /// AUTO (sub mode says which)
     pub const AUTO: u8 = 4;
-    /// ACRO
     pub const ACRO: u8 = 5;
-    /// OFFBOARD
     pub const OFFBOARD: u8 = 6;
-    /// STABILIZED
     pub const STABILIZED: u8 = 7;
     /// AUTO sub mode TAKEOFF
     pub const AUTO_TAKEOFF: u8 = 2;
@@ -70,25 +66,18 @@ pub mod px4 {
     }
 }
 
-/// ArduPilot Copter mode numbers.
+/// ArduPilot Copter mode numbers (HEARTBEAT.custom_mode).
+// Each constant is the mode's ArduPilot name: a doc would restate it.
+#[allow(missing_docs)]
 pub mod ardupilot {
-    /// STABILIZE
     pub const STABILIZE: u32 = 0;
-    /// ALT_HOLD
     pub const ALT_HOLD: u32 = 2;
-    /// AUTO
     pub const AUTO: u32 = 3;
-    /// GUIDED
     pub const GUIDED: u32 = 4;
-    /// LOITER
     pub const LOITER: u32 = 5;
-    /// RTL
     pub const RTL: u32 = 6;
-    /// LAND
     pub const LAND: u32 = 9;
-    /// POSHOLD
     pub const POSHOLD: u32 = 16;
-    /// BRAKE
     pub const BRAKE: u32 = 17;
 }
 

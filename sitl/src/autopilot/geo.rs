@@ -58,7 +58,7 @@ impl LocalFrame {
         }
     }
 
-    /// The origin.
+    /// The geodetic point the local NED axes start from.
     pub fn origin(&self) -> GeoOrigin {
         self.origin
     }

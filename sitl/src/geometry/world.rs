@@ -65,7 +65,7 @@ impl World {
         }
     }
 
-    /// The arena.
+    /// The box the world is bounded by.
     pub fn arena(&self) -> &Arena {
         &self.arena
     }

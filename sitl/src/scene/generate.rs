@@ -41,7 +41,7 @@ pub struct SceneSpec {
     pub min_separation: f32,
     /// Drone collision radius (m); the feasibility check inflates obstacles by more.
     pub drone_radius: f32,
-    /// Seed.
+    /// Seeds the obstacles, starts and goals.
     pub seed: u64,
 }
 
@@ -62,6 +62,8 @@ impl SceneSpec {
 
 /// Why a spec cannot give a scene.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+// Each variant's #[error] message says what its fields are.
+#[allow(missing_docs)]
 pub enum GenerateError {
     /// The arena numbers are unusable.
     #[error("arena.{field}: {problem}")]
@@ -76,7 +78,6 @@ pub enum GenerateError {
         "density {density}: the {kind} layout of this arena holds at most {max} of {cells} cells ({share:.0}%)"
     )]
     TooDense {
-        /// Scene family.
         kind: SceneKind,
         /// Requested density.
         density: f32,
@@ -109,11 +110,8 @@ pub enum GenerateError {
     /// No feasible draw was found.
     #[error("no feasible {kind} scene at density {density} for seed {seed} after {attempts} draws")]
     Infeasible {
-        /// Scene family.
         kind: SceneKind,
-        /// Density.
         density: f32,
-        /// Seed.
         seed: u64,
         /// Draws tried.
         attempts: u64,

@@ -115,7 +115,7 @@ pub struct Scene {
     pub arena: Arena,
     /// Geodetic origin of the world frame.
     pub origin: GeoOrigin,
-    /// Obstacles.
+    /// Obstacles, in the world frame.
     pub obstacles: Vec<Obstacle>,
     /// Start of each drone (world NED).
     pub starts: Vec<Vec3>,

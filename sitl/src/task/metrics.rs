@@ -101,7 +101,7 @@ pub struct EpisodeAccumulator {
     pub path_length: f32,
     /// Smallest separation seen.
     pub min_separation: f32,
-    /// Repaired actions.
+    /// Non-finite actions repaired to zero.
     pub repaired_actions: u32,
 }
 

@@ -221,16 +221,16 @@ pub struct VehicleSection {
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FileConfig {
-    /// `[daemon]`.
+    /// `[daemon]`: the policy, rates, control mode, outputs.
     #[serde(default)]
     pub daemon: DaemonSection,
-    /// `[safety]`.
+    /// `[safety]`: the shields, limits and geofence.
     #[serde(default)]
     pub safety: SafetyConfig,
-    /// `[rerun]`.
+    /// `[rerun]`: where the run is shown or saved.
     #[serde(default)]
     pub rerun: RerunSection,
-    /// `[failsafe]`.
+    /// `[failsafe]`: what each vehicle does when the daemon stops.
     #[serde(default)]
     pub failsafe: FailsafeSection,
     /// `[signing]`: every vehicle's link signed with this key (a vehicle may have its own).

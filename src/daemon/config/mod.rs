@@ -59,7 +59,7 @@ pub enum ConfigError {
 pub struct VehicleConfig {
     /// Display name.
     pub name: String,
-    /// Endpoint.
+    /// Where its autopilot is reached.
     pub endpoint: Endpoint,
     /// Expected sysid.
     pub sysid: u8,
@@ -80,9 +80,9 @@ pub struct VehicleConfig {
 pub struct Config {
     /// `[daemon]` as given.
     pub daemon: DaemonSection,
-    /// `[safety]`.
+    /// `[safety]`, its polygon moved into the shared frame.
     pub safety: SafetyConfig,
-    /// `[rerun]`.
+    /// `[rerun]`: where the run is shown or saved.
     pub rerun: RerunSection,
     /// The vehicles, in file order.
     pub vehicles: Vec<VehicleConfig>,

@@ -50,7 +50,7 @@ pub struct SafetyConfig {
     /// Required, besides `shields = false`, to fly without the shields: a flight
     /// configuration that turns them off by mistake is refused.
     pub i_know_this_is_unsafe: bool,
-    /// The geofence.
+    /// The region and altitude band the drones stay inside.
     pub geofence: Geofence,
 }
 

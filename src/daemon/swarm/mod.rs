@@ -33,6 +33,8 @@ use member::Member;
 
 /// Why the daemon could not run.
 #[derive(Debug, thiserror::Error)]
+// Each variant's #[error] message says what its fields are.
+#[allow(missing_docs)]
 pub enum DaemonError {
     /// The model folder is unusable.
     #[error(transparent)]
@@ -60,12 +62,7 @@ pub enum DaemonError {
     #[error(
         "daemon.rate_hz = {rate} Hz, but the policy was trained at {trained} Hz (task policy_dt)"
     )]
-    Rate {
-        /// Configured.
-        rate: f32,
-        /// Trained.
-        trained: f32,
-    },
+    Rate { rate: f32, trained: f32 },
 }
 
 /// The tlog is flushed every this many ticks (a second at 10 Hz).

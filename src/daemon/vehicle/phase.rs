@@ -93,7 +93,7 @@ pub enum Intent {
 /// What the swarm tells every vehicle each tick.
 #[derive(Clone, Copy, Debug)]
 pub struct Ctx {
-    /// Now.
+    /// The tick's time.
     pub now: Instant,
     /// The swarm may start (every vehicle ready, or the start timeout passed).
     pub go: bool,
@@ -118,10 +118,10 @@ pub struct Ctx {
 pub struct Transition {
     /// When.
     pub at: Instant,
-    /// From.
+    /// The phase left.
     pub from: &'static str,
-    /// To.
+    /// The phase entered.
     pub to: &'static str,
-    /// Why.
+    /// What caused it, as logged.
     pub why: String,
 }

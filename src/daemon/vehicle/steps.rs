@@ -112,7 +112,13 @@ impl Vehicle {
 
     /// Asks for stream `i` (after the answer to `i - 1`), then waits for fresh telemetry
     /// and the failsafe's set before the vehicle is ready.
-    pub(super) fn configure_streams(&mut self, i: usize, outcome: Option<Outcome>, fresh: bool, ctx: &Ctx) {
+    pub(super) fn configure_streams(
+        &mut self,
+        i: usize,
+        outcome: Option<Outcome>,
+        fresh: bool,
+        ctx: &Ctx,
+    ) {
         let now = ctx.now;
         if outcome.is_some() || !self.cmd.busy() {
             match outcome {
@@ -152,7 +158,12 @@ impl Vehicle {
 
     /// Take-off: retried where refused or (ArduPilot) due, given up after its timeout,
     /// done at the take-off altitude.
-    pub(super) fn taking_off_step(&mut self, outcome: Option<Outcome>, fresh: Option<Sample>, now: Instant) {
+    pub(super) fn taking_off_step(
+        &mut self,
+        outcome: Option<Outcome>,
+        fresh: Option<Sample>,
+        now: Instant,
+    ) {
         if let Some(o @ (Outcome::Refused(..) | Outcome::NoAnswer(_))) = outcome {
             self.refused(o, Phase::TakingOff, now);
         }

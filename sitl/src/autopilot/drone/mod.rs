@@ -172,7 +172,7 @@ pub struct Drone {
     /// When the GCS (SYSID_MYGCS) was last heard, and whether its loss was acted on.
     last_gcs: Option<f64>,
     gcs_lost: bool,
-    /// Counters.
+    /// What it handled, refused and hit.
     pub counters: DroneCounters,
 }
 

@@ -105,6 +105,8 @@ impl SitlConfig {
 
 /// The SITL could not start.
 #[derive(Debug, thiserror::Error)]
+// Each variant's #[error] message says what its fields are.
+#[allow(missing_docs)]
 pub enum SitlError {
     /// An endpoint could not be bound.
     #[error("drone {drone} (sysid {sysid}): cannot bind {addr}: {source}")]
@@ -131,19 +133,12 @@ pub enum SitlError {
     /// The tlog could not be created.
     #[error("cannot create tlog {path}: {source}")]
     Tlog {
-        /// Path.
         path: PathBuf,
-        /// Cause.
         source: std::io::Error,
     },
     /// A sysid would exceed 255.
     #[error("sysid base {base} with {n} drones exceeds 255")]
-    Sysid {
-        /// Base.
-        base: u8,
-        /// Drones.
-        n: usize,
-    },
+    Sysid { base: u8, n: usize },
 }
 
 /// A drone's state as the SITL reports it.
@@ -155,9 +150,9 @@ pub struct DroneReport {
     pub endpoint: Endpoint,
     /// Mode name.
     pub mode: String,
-    /// Armed.
+    /// Whether its motors are armed.
     pub armed: bool,
-    /// Crashed.
+    /// Whether a collision crashed it (motors off).
     pub crashed: bool,
     /// What it crashed into.
     pub crashed_into: Option<Collider>,
