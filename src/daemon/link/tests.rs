@@ -1,0 +1,248 @@
+//! Links over real loopback sockets: the peer a udpin link learns, signing, a port in
+//! use, the heartbeat tied to the loop's health.
+
+use super::*;
+use swarmpilot_sitl::autopilot::wire::Scanned;
+
+/// Heartbeats (type 18, compid 191) counted on a real UDP socket for `dur`, while the
+/// control loop's health stamp is refreshed every 100 ms or not at all.
+async fn heartbeats(
+    sock: &UdpSocket,
+    health: &watch::Sender<Instant>,
+    ticking: bool,
+    dur: Duration,
+) -> usize {
+    let mut scanner = Scanner::new(None);
+    let mut buf = vec![0u8; 2048];
+    let (mut n, end) = (0, Instant::now() + dur);
+    let mut tick = tokio::time::interval(Duration::from_millis(100));
+    loop {
+        tokio::select! {
+            _ = tokio::time::sleep_until(end) => return n,
+            _ = tick.tick() => if ticking {
+                health.send_replace(Instant::now());
+            },
+            r = sock.recv_from(&mut buf) => {
+                let (len, _) = r.unwrap();
+                scanner.push(&buf[..len]);
+                while let Some(s) = scanner.next_frame() {
+                    if let Scanned::Frame(f) = s
+                        && let MavMessage::HEARTBEAT(h) = &f.message
+                    {
+                        assert_eq!(h.mavtype, MavType::MAV_TYPE_ONBOARD_CONTROLLER);
+                        assert_eq!((f.header.system_id, f.header.component_id), (245, COMPID));
+                        n += 1;
+                    }
+                }
+                scanner.end_datagram();
+            }
+        }
+    }
+}
+
+/// A control loop that stopped ticking a minute ago: the link sends no heartbeats of
+/// its own, so a socket receives only what a test sends.
+fn stale_health() -> (watch::Sender<Instant>, watch::Receiver<Instant>) {
+    let now = Instant::now();
+    watch::channel(now.checked_sub(Duration::from_secs(60)).unwrap_or(now))
+}
+
+fn spec(endpoint: Endpoint) -> LinkSpec {
+    LinkSpec {
+        endpoint,
+        vehicle_sysid: 1,
+        sysid: 245,
+        key: None,
+    }
+}
+
+/// Frames of `sysid` (compid 1) from `sock` to `to`, signed with `key` when given.
+fn frame(sysid: u8, key: Option<[u8; 32]>, msg: &MavMessage) -> Vec<u8> {
+    let signing = key
+        .map(|k| mavlink::SigningData::from_config(mavlink::SigningConfig::new(k, 0, true, false)));
+    let mut buf = Vec::new();
+    let h = MavHeader {
+        system_id: sysid.into(),
+        component_id: 1,
+        sequence: 0,
+    };
+    wire::encode(&mut buf, h, msg, signing.as_ref());
+    buf
+}
+
+fn autopilot_beat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        ..Default::default()
+    })
+}
+
+/// Sends `msg` through the link and returns who received it within 300 ms.
+async fn who_receives(link: &LinkHandle, socks: &[&UdpSocket]) -> Vec<bool> {
+    link.tx
+        .send(MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()))
+        .await
+        .unwrap();
+    let mut got = Vec::new();
+    let mut buf = [0u8; 512];
+    for s in socks {
+        let r = tokio::time::timeout(Duration::from_millis(300), s.recv_from(&mut buf)).await;
+        got.push(r.is_ok());
+    }
+    got
+}
+
+#[tokio::test]
+async fn a_udpin_peer_is_learned_only_from_the_vehicles_own_frames() {
+    let (in_tx, mut in_rx) = mpsc::channel(64);
+    let (_health, health_rx) = stale_health();
+    let link = spawn(
+        0,
+        spec(Endpoint::UdpIn("127.0.0.1:0".parse().unwrap())),
+        in_tx,
+        health_rx,
+        None,
+    )
+    .await
+    .unwrap();
+    let addr = link.local.borrow().unwrap();
+    let vehicle = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let stray = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    vehicle
+        .send_to(&frame(1, None, &autopilot_beat()), addr)
+        .await
+        .unwrap();
+    assert!(in_rx.recv().await.is_some());
+    // A stray byte, a GCS's heartbeat and another vehicle's sysid from a second socket.
+    stray.send_to(b"\x00", addr).await.unwrap();
+    stray
+        .send_to(&frame(255, None, &autopilot_beat()), addr)
+        .await
+        .unwrap();
+    stray
+        .send_to(&frame(2, None, &autopilot_beat()), addr)
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(
+        who_receives(&link, &[&vehicle, &stray]).await,
+        [true, false]
+    );
+    assert!(
+        in_rx.try_recv().is_err(),
+        "other systems' frames are not passed on"
+    );
+    let st = *link.stats.lock().unwrap();
+    assert_eq!((st.foreign, st.garbage_bytes), (2, 1), "{st:?}");
+    // The vehicle itself moving (an autopilot restart on a new port) is followed.
+    let moved = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    moved
+        .send_to(&frame(1, None, &autopilot_beat()), addr)
+        .await
+        .unwrap();
+    assert!(in_rx.recv().await.is_some());
+    assert_eq!(
+        who_receives(&link, &[&vehicle, &moved]).await,
+        [false, true]
+    );
+}
+
+#[tokio::test]
+async fn with_a_key_only_signed_frames_count_and_everything_sent_is_signed() {
+    let key = [7u8; 32];
+    let (in_tx, mut in_rx) = mpsc::channel(64);
+    let (_health, health_rx) = stale_health();
+    let spec = LinkSpec {
+        key: Some(key),
+        ..spec(Endpoint::UdpIn("127.0.0.1:0".parse().unwrap()))
+    };
+    let link = spawn(0, spec, in_tx, health_rx, None).await.unwrap();
+    let addr = link.local.borrow().unwrap();
+    let forger = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    forger
+        .send_to(&frame(1, None, &autopilot_beat()), addr)
+        .await
+        .unwrap();
+    forger
+        .send_to(&frame(1, Some([8u8; 32]), &autopilot_beat()), addr)
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert!(in_rx.try_recv().is_err());
+    assert_eq!(
+        who_receives(&link, &[&forger]).await,
+        [false],
+        "no peer from forgeries"
+    );
+    let vehicle = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    vehicle
+        .send_to(&frame(1, Some(key), &autopilot_beat()), addr)
+        .await
+        .unwrap();
+    assert!(in_rx.recv().await.is_some());
+    link.tx.send(autopilot_beat()).await.unwrap();
+    let mut buf = [0u8; 512];
+    let (n, _) = vehicle.recv_from(&mut buf).await.unwrap();
+    let mut check = Scanner::new(Some(key));
+    check.push(&buf[..n]);
+    assert!(
+        matches!(check.next_frame(), Some(Scanned::Frame(_))),
+        "signed with the key"
+    );
+    let st = *link.stats.lock().unwrap();
+    assert_eq!((st.unsigned_rejected, st.bad_signature), (1, 1), "{st:?}");
+}
+
+#[tokio::test]
+async fn a_port_in_use_fails_the_open_naming_the_endpoint() {
+    let taken = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let ep = Endpoint::UdpIn(taken.local_addr().unwrap());
+    let (in_tx, _in_rx) = mpsc::channel(1);
+    let (_health, health_rx) = stale_health();
+    let e = spawn(0, spec(ep.clone()), in_tx, health_rx, None)
+        .await
+        .unwrap_err();
+    assert!(e.to_string().starts_with(&ep.to_string()), "{e}");
+    let missing = Endpoint::Serial {
+        path: "/dev/swarmpilot-no-such-device".into(),
+        baud: 57600,
+    };
+    let (in_tx, _in_rx) = mpsc::channel(1);
+    let (_health, health_rx) = stale_health();
+    let e = spawn(0, spec(missing), in_tx, health_rx, None)
+        .await
+        .unwrap_err();
+    assert!(e.to_string().contains("no-such-device"), "{e}");
+}
+
+#[tokio::test]
+async fn heartbeat_stops_while_the_loop_hangs_and_resumes_after() {
+    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let (in_tx, _in_rx) = mpsc::channel(16);
+    let (health, health_rx) = watch::channel(Instant::now());
+    let link = spawn(
+        0,
+        spec(Endpoint::UdpOut(sock.local_addr().unwrap())),
+        in_tx,
+        health_rx,
+        None,
+    )
+    .await
+    .unwrap();
+    let s = Duration::from_secs;
+    let alive = heartbeats(&sock, &health, true, s(3)).await;
+    assert!(
+        (2..=4).contains(&alive),
+        "{alive} heartbeats in 3 s of ticking"
+    );
+    // The loop hangs: the beats already due inside HEALTH_TIMEOUT (on a loaded machine
+    // one more, received late or fired late by the 1 s interval), then silence.
+    let hung = heartbeats(&sock, &health, false, s(3)).await;
+    assert!(hung <= 2, "{hung} heartbeats while the loop hung");
+    let silent = heartbeats(&sock, &health, false, s(2)).await;
+    assert_eq!(silent, 0, "heartbeats while the loop stayed hung");
+    let back = heartbeats(&sock, &health, true, s(3)).await;
+    assert!(back >= 2, "{back} heartbeats after the loop came back");
+    link.task.abort();
+}
