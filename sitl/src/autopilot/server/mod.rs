@@ -15,6 +15,9 @@ use std::time::{Duration, Instant};
 use mavlink::{SigningConfig, SigningData};
 use serde::Serialize;
 
+use truth::Truth;
+pub use truth::TruthSample;
+
 use super::drone::{AutopilotConfig, Collider, Drone, DroneCounters, Outbox};
 use super::flavour::Flavour;
 use super::geo::LocalFrame;
@@ -256,28 +259,9 @@ pub struct Sitl {
     silenced: Arc<Vec<AtomicBool>>,
 }
 
-/// A drone's true state at one instant of its autopilot's clock (the `time_boot_ms` its
-/// telemetry of that instant carries), for comparing what a ground station made of it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TruthSample {
-    /// The autopilot's clock (ms since boot).
-    pub boot_ms: u32,
-    /// World position (NED, m).
-    pub pos: Vec3,
-    /// World velocity (NED, m/s).
-    pub vel: Vec3,
-}
-
 /// The autopilot clock's reading (`time_boot_ms`) at `sim` seconds of simulated time.
 pub(crate) fn boot_ms(sim: f64) -> u32 {
     (sim * 1000.0) as u32
-}
-
-/// Every drone's true states after each physics step, once recording is switched on.
-#[derive(Default)]
-struct Truth {
-    on: AtomicBool,
-    samples: Mutex<Vec<Vec<TruthSample>>>,
 }
 
 /// A SITL running on its own thread.
@@ -304,17 +288,12 @@ impl SitlHandle {
     /// Starts recording every drone's true state after each physics step (100 Hz of
     /// simulated time; about 3 MB per drone-hour).
     pub fn record_truth(&self) {
-        self.truth.on.store(true, Ordering::SeqCst);
+        self.truth.start();
     }
 
     /// Drone `i`'s recorded true states, oldest first.
     pub fn truth(&self, i: usize) -> Vec<TruthSample> {
-        self.truth
-            .samples
-            .lock()
-            .ok()
-            .and_then(|t| t.get(i).cloned())
-            .unwrap_or_default()
+        self.truth.of(i)
     }
 
     /// Cuts (`true`) or restores drone `i`'s radio: while cut, everything it would send
@@ -506,7 +485,7 @@ impl Sitl {
                 self.physics(dt as f32, sim);
                 sim += dt;
                 steps += 1;
-                self.record(sim);
+                self.truth.record(&self.drones, sim);
             }
             self.streams(sim);
             if sim >= next_report {
@@ -519,24 +498,6 @@ impl Sitl {
             let _ = t.flush();
         }
         self.publish();
-    }
-
-    /// Every drone's state at `sim`, stamped as its telemetry of this instant is.
-    fn record(&self, sim: f64) {
-        if !self.truth.on.load(Ordering::Relaxed) {
-            return;
-        }
-        let Ok(mut t) = self.truth.samples.lock() else {
-            return;
-        };
-        t.resize_with(self.drones.len(), Vec::new);
-        for (d, out) in self.drones.iter().zip(t.iter_mut()) {
-            out.push(TruthSample {
-                boot_ms: boot_ms(sim),
-                pos: d.vehicle.pos,
-                vel: d.vehicle.vel,
-            });
-        }
     }
 
     fn publish(&self) {
@@ -648,3 +609,4 @@ fn add_stats(into: &mut LinkStats, s: &LinkStats) {
 }
 
 mod io;
+mod truth;
