@@ -15,7 +15,7 @@ import swarmpilot_sitl as sim
 
 from .brake import unbraked
 from .export import brake_of, load
-from .train import step_masks
+from .policy import Memory
 
 
 def evaluate(checkpoint: str, scenes, densities, episodes: int, drones: int = 8, seed: int = 1000) -> dict:
@@ -23,22 +23,15 @@ def evaluate(checkpoint: str, scenes, densities, episodes: int, drones: int = 8,
     brake = brake_of(ck) or unbraked
     envs = min(episodes, 8)
     env = sim.VecEnv(scenes, densities, num_envs=envs, drones=drones, seed=seed)
-    L = env.layout()["history"]
     obs = torch.from_numpy(env.reset().copy())
     A = env.num_agents
     age = torch.zeros(A, dtype=torch.long)
     with torch.no_grad():
-        ring = torch.zeros(A, L, net.encode_step(obs).shape[-1])
-        # A causal model acts as it trained: one step per tick from its per-layer caches.
-        cache = net.causal.empty_cache(A) if net.temporal_kind == "causal" else None
+        # As the policy acted in training: one step per tick from each drone's memory.
+        memory = Memory.empty(net, A)
         records = []
         while len(records) < episodes * drones:
-            if cache is not None:
-                h, cache = net.causal.step(net.encode_step(obs), cache, age)
-                mean = net.readout(h, obs[:, 0])[0]
-            else:
-                ring = torch.cat([ring[:, 1:], net.encode_step(obs).unsqueeze(1)], 1)
-                mean, _, _ = net.heads(ring, step_masks(age.unsqueeze(0), L)[0], obs[:, 0])
+            mean, _ = memory.step(obs, age)
             o, _, _, _, _, _, done = env.step(brake(mean, obs).numpy().astype(np.float32))
             obs = torch.from_numpy(o.copy())
             reset = torch.from_numpy(np.repeat(done, drones))

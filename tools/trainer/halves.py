@@ -262,7 +262,7 @@ class Heads(nn.Module):
             return m[1:](first)
 
         mean, value = torch.tanh(mlp(net.actor, "actor")), mlp(net.critic, "critic").squeeze(-1)
-        return mean, value * net.ret_var.sqrt() + net.ret_mean
+        return mean, net.unnormalised(value)
 
 
 def largest_score(net: DTPPO, obs: np.ndarray, mask: np.ndarray) -> float:
@@ -334,4 +334,4 @@ class Step(nn.Module):
             x, k, v = causal_step(layer, x, cache[:, i, 0], cache[:, i, 1], keep)
             entries.append(torch.stack([k, v], 1))
         mean, value, _ = net.readout(x, step[:, 0])
-        return mean, value * net.ret_var.sqrt() + net.ret_mean, torch.stack(entries, 1)
+        return mean, net.unnormalised(value), torch.stack(entries, 1)

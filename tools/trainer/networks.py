@@ -125,6 +125,12 @@ def temporal_kind(name: str) -> str:
     return kind
 
 
+def step_masks(age: torch.Tensor, length: int) -> torch.Tensor:
+    """Steps since episode start [T, B] -> window masks [T, B, L] (1 = step of this episode)."""
+    back = torch.arange(length - 1, -1, -1, device=age.device)
+    return (back.view(1, 1, -1) <= age.unsqueeze(-1)).float()
+
+
 def band_mask(age: torch.Tensor, length: int) -> torch.Tensor:
     """Steps since episode start [B, S] -> which keys each query of a sequence may read
     [B, S, S] (query t, key s): s in t-L+1 .. t and in t's episode. A step of no episode
@@ -252,6 +258,7 @@ class DTPPO(nn.Module):
         super().__init__()
         temporal = temporal_kind(temporal)
         self.history, self.residual, self.temporal_kind, self.spatial_kind = history, residual, temporal, spatial
+        self.width = width  # of a step's code
         self.goal = goal
         self.norm = Normaliser(token_width)
         feat = token_width + (GOAL_FEATURES if goal else 0)
@@ -277,6 +284,10 @@ class DTPPO(nn.Module):
         # shared encoders.
         self.register_buffer("ret_mean", torch.zeros(()))
         self.register_buffer("ret_var", torch.ones(()))
+
+    def unnormalised(self, value: torch.Tensor) -> torch.Tensor:
+        """The critic's normalised value -> return units."""
+        return value * self.ret_var.sqrt() + self.ret_mean
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Raw tokens [..., D] -> what the network reads of each: normalised, and with goal
@@ -362,6 +373,10 @@ class MAPPO(nn.Module):
         self.critic = mlp(drones * feat + drones, width, 1)
         self.register_buffer("ret_mean", torch.zeros(()))
         self.register_buffer("ret_var", torch.ones(()))
+
+    def unnormalised(self, value: torch.Tensor) -> torch.Tensor:
+        """The critic's normalised value -> return units."""
+        return value * self.ret_var.sqrt() + self.ret_mean
 
     def act_mean(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.actor(read_tokens(self.norm, obs, self.goal).flatten(1)))

@@ -104,7 +104,7 @@ def test_toward_a_neighbour_it_takes_half_the_daemons_separation_allowance():
 def new_contacts(env, pilot, braked: bool, steps: int, separation=None) -> int:
     """New contacts (the contract's collision term) of `env`'s drones flown by `pilot`
     (obs -> actions), through the brake or not."""
-    from tools.trainer.train import COLLISION_TERM
+    from tools.trainer.runs import COLLISION_TERM
 
     b = Brake(env.layout(), separation=separation)
     obs, touched = env.reset().copy(), 0

@@ -294,8 +294,10 @@ def test_a_run_cannot_resume_the_other_temporal_reading(tmp_path):
     # A stage recorded before the readings had names continues as the window one.
     old = torch.load(f"{window['run_dir']}/checkpoint.pt", weights_only=False)["stages"][-1]
     assert "--temporal window" in old["flags"]
-    assert train.same_stage({**old, "flags": old["flags"].replace("window", "transformer")}, old["flags"])
-    assert not train.same_stage(old, old["flags"].replace("window", "causal"))
+    from tools.trainer.lineage import same_stage
+
+    assert same_stage({**old, "flags": old["flags"].replace("window", "transformer")}, old["flags"])
+    assert not same_stage(old, old["flags"].replace("window", "causal"))
 
 
 def test_a_causal_export_steps_in_onnxruntime_as_pytorch_reads_the_trajectory(tmp_path):

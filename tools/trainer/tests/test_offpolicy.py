@@ -11,7 +11,7 @@ import pytest
 import torch
 import swarmpilot_sitl as sim
 
-from tools.trainer import export, offpolicy, replay, train
+from tools.trainer import dpg, export, offpolicy, replay, train
 
 torch.set_num_threads(1)
 ROOT = Path(__file__).resolve().parents[3]
@@ -126,7 +126,7 @@ def test_replay_sequences_with_burn_in_never_mix_episodes():
 
 def test_deployed_gru_skips_masked_steps_and_matches_the_training_gru():
     torch.manual_seed(0)
-    rec = offpolicy.Recurrent(10, 8, 0, 3)
+    rec = dpg.Recurrent(10, 8, 0, 3)
     x = torch.randn(4, 9, 10)
     with torch.no_grad():
         fused = rec.states(x)
@@ -142,7 +142,7 @@ def test_deployed_gru_skips_masked_steps_and_matches_the_training_gru():
 
 def test_soft_update_moves_targets_exactly_tau_toward_online():
     torch.manual_seed(0)
-    for net in [offpolicy.MADDPG(31, 5, 3, 8, 8), offpolicy.MARDPG(31, 5, 8, 8)]:
+    for net in [dpg.MADDPG(31, 5, 3, 8, 8), dpg.MARDPG(31, 5, 8, 8)]:
         with torch.no_grad():
             for p in [*net.actor.parameters(), *net.critic.parameters()]:
                 p.add_(torch.randn_like(p))

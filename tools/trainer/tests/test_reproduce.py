@@ -56,13 +56,13 @@ def test_a_cards_evaluation_command_reproduces_its_numbers(tmp_path):
     import shlex
     import tomllib
 
-    from tools.trainer import export
+    from tools.trainer import card
 
     binary = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "release" / "swarmpilot"
 
     def card_of(args):
         subprocess.run([str(binary), *args, "--out", str(tmp_path / "ev")], cwd=ROOT, check=True, capture_output=True)
-        lines = export.evaluation_lines(json.loads((tmp_path / "ev" / "eval.json").read_text()))
+        lines = card.evaluation_lines(json.loads((tmp_path / "ev" / "eval.json").read_text()))
         return tomllib.loads("\n".join(lines))["evaluation"]
 
     first = card_of(["eval", "--model", "random", "--scenes", "forest", "--densities", "25", "--episodes", "2",

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.trainer import train
+from tools.trainer import lineage, runs, train
 
 TINY = ["--width", "24", "--heads", "2", "--layers", "1", "--quiet"]
 
@@ -55,7 +55,7 @@ class _Recording:
         import numpy as np
 
         out = self.env.step(a)
-        self.terms.append(out[2][:, train.COLLISION_TERM].copy())
+        self.terms.append(out[2][:, runs.COLLISION_TERM].copy())
         ended = np.repeat(out[6], self.drones)[:, None, None]
         self.after.append((np.where(ended, self.env.final_obs, out[0]), out[5].copy()))
         return out
@@ -63,7 +63,7 @@ class _Recording:
 
 def _fly_pair(seed, actions_seed, shaping, full_speed=False):
     """Two identical 50% forests flown with the same random actions for 80 steps through
-    `train.env_step`, the first unshaped, the second with `shaping` (its keyword args);
+    `train.env_step`, the first unpriced, the second with `shaping` (its keyword args);
     returns the two recordings and their rollout rows (rewards, ends, actives, truncs)."""
     import numpy as np
     import torch
@@ -103,73 +103,6 @@ def test_contact_penalty_prices_each_new_contact_and_nothing_else():
         assert torch.equal(bufs[0][k], bufs[1][k])
 
 
-def test_proximity_penalty_charges_flying_drones_by_their_nearest_ray():
-    """The same flight with and without `proximity_penalty`: each flying drone pays
-    penalty x (1.5 - nearest ray) / 1.5 for the reading after the step, nothing beyond
-    1.5 m, nothing once it stopped flying, and the rest of the rollout is unchanged."""
-    import numpy as np
-    import torch
-
-    import swarmpilot_sitl as sim
-
-    layout = sim.task_layout()
-    ranges = next(f for f in layout["fields"] if f["name"] == "ranges")
-    rays = slice(ranges["offset"], ranges["offset"] + ranges["len"])
-    envs, bufs = _fly_pair(5, 1, {"proximity_penalty": 0.5, "proximity_range": 1.5})
-    nearest = torch.tensor(np.stack([o[:, 0, rays].min(axis=1) for o, _ in envs[0].after]))
-    flying = torch.tensor(np.stack([act for _, act in envs[0].after]))
-    expected = 0.5 * ((1.5 - nearest) / 1.5).clamp(0, 1) * flying
-    charged = bufs[0][0] - bufs[1][0]
-    assert (expected > 0.05).sum() >= 10, "the flight should pass close to trees"
-    assert torch.allclose(charged, expected, atol=1e-5)
-    assert torch.all(charged[nearest >= 1.5] == 0)
-    for k in (1, 2, 3):
-        assert torch.equal(bufs[0][k], bufs[1][k])
-
-
-def test_time_to_contact_counts_only_speed_toward_what_a_ray_sees():
-    import numpy as np
-
-    obs = np.zeros((4, 5, 31), np.float32)
-    obs[:, 0, 15:] = 10.0  # every ray reads its maximum: nothing in range
-    obs[0, 0, 5], obs[0, 0, 15] = 4.0, 2.0  # north at 4 m/s, 2 m ahead on ray 0: 0.5 s
-    obs[1, 0, 6], obs[1, 0, 15] = 4.0, 0.5  # east at 4 m/s past a tree 0.5 m to the north
-    obs[2, 0, 5], obs[2, 0, 15 + 8] = -3.0, 1.5  # south at 3 m/s, 1.5 m ahead on ray 8: 0.5 s
-    obs[3, 0, 5], obs[3, 0, 15 + 8] = 3.0, 0.3  # north at 3 m/s, away from a tree behind
-    assert np.allclose(train.time_to_contact(obs, 1.0), [0.5, 0.0, 0.5, 0.0])
-    # 45 degrees off (ray 2, north-east), 4 m/s north closes at 2.83 m/s: 1 m is 0.35 s away.
-    obs[3, 0, 15 + 2] = 1.0
-    obs[3, 0, 5] = 4.0
-    assert np.isclose(train.time_to_contact(obs, 1.0)[3], 1 - 1 / (4 * np.cos(np.pi / 4)), atol=1e-5)
-
-
-def test_ttc_penalty_charges_flying_drones_by_their_soonest_contact():
-    """The same flight with and without `ttc_penalty`: each flying drone pays penalty x
-    (1 - t / 1 s) for its shortest time to contact t over the rays after the step (computed
-    here ray by ray), and the rest of the rollout is unchanged."""
-    import math
-
-    import numpy as np
-    import torch
-
-    envs, bufs = _fly_pair(5, 2, {"ttc_penalty": 2.0, "ttc_horizon": 1.0}, full_speed=True)
-    expected = torch.zeros_like(bufs[0][0])
-    for t, (o, flying) in enumerate(envs[0].after):
-        for i in range(o.shape[0]):
-            soonest = math.inf
-            for k in range(16):
-                closing = o[i, 0, 5] * math.cos(k * math.pi / 8) + o[i, 0, 6] * math.sin(k * math.pi / 8)
-                if closing > 1e-6:
-                    soonest = min(soonest, o[i, 0, 15 + k] / closing)
-            expected[t, i] = float(2.0 * min(max(1.0 - soonest, 0.0), 1.0) * flying[i])
-    charged = bufs[0][0] - bufs[1][0]
-    assert (expected > 0.2).sum() >= 10, "full speed in a 50% forest should run at trees"
-    assert (expected == 0).sum() >= 10, "and not always"
-    assert torch.allclose(charged, expected, atol=1e-4)
-    for k in (1, 2, 3):
-        assert torch.equal(bufs[0][k], bufs[1][k])
-
-
 def test_resume_continues_from_the_checkpoint(tmp_path):
     common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
               "--run-dir", str(tmp_path), "--checkpoint-every", "1", *TINY]
@@ -199,7 +132,7 @@ def test_a_fine_tune_with_other_flags_is_a_second_stage_in_the_card(tmp_path):
 
     import torch
 
-    from tools.trainer import export
+    from tools.trainer.card import write_card
 
     common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
               "--checkpoint-every", "1", *TINY]
@@ -213,10 +146,10 @@ def test_a_fine_tune_with_other_flags_is_a_second_stage_in_the_card(tmp_path):
     ck2 = torch.load(f"{tuned['run_dir']}/checkpoint.pt", weights_only=False)
     assert [(s["from"], s["to"]) for s in ck2["stages"]] == [(0, 256), (256, 384)]
     assert "--contact-penalty 5" in ck2["stages"][1]["command"]
-    assert "--contact-penalty" not in ck2["stages"][0]["command"]
+    assert "--contact-penalty 0.0 " in ck2["stages"][0]["command"], "an explicit zero is recorded"
     out = tmp_path / "card"
     out.mkdir()
-    export.write_card(out, ck2, sim_layout(), (1, 20, 5, 31))
+    write_card(out, ck2, sim_layout(), (1, 20, 5, 31))
     card = tomllib.loads((out / "model.toml").read_text())
     assert card["training"]["command"] == ck2["stages"][1]["command"]
     assert [s["to_agent_steps"] for s in card["training"]["stages"]] == [256, 384]
@@ -231,7 +164,7 @@ def test_a_resume_on_a_newer_task_contract_is_a_stage_of_its_own(tmp_path):
     import swarmpilot_sitl as sim
     import torch
 
-    from tools.trainer import export
+    from tools.trainer.card import write_card
 
     common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
               "--checkpoint-every", "1", *TINY]
@@ -250,7 +183,7 @@ def test_a_resume_on_a_newer_task_contract_is_a_stage_of_its_own(tmp_path):
     def card_version(c: dict, name: str) -> int:
         out = tmp_path / name
         out.mkdir()
-        export.write_card(out, c, sim_layout(), (1, 20, 5, 31))
+        write_card(out, c, sim_layout(), (1, 20, 5, 31))
         return tomllib.loads((out / "model.toml").read_text())["task_version"]
 
     assert card_version(ck, "v1") == 1
@@ -402,4 +335,4 @@ def test_a_checkpoint_resumed_in_place_is_one_stage(tmp_path):
     path = tmp_path / "checkpoint.pt"
     ck = {"args": {"algo": "dtppo", "resume": str(path), "total_steps": 10}, "global_step": 100}
     torch.save(ck, path)
-    assert [(s["from"], s["to"]) for s in train.stages_of(ck)] == [(0, 100)]
+    assert [(s["from"], s["to"]) for s in lineage.stages_of(ck)] == [(0, 100)]

@@ -1,0 +1,93 @@
+"""What both trainers (train.py, offpolicy.py) share around their loops: flags from a
+dataclass, the contact price, episode statistics, and the run folder's progress log."""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+import swarmpilot_sitl as sim
+
+COLLISION_TERM = sim.task_layout()["reward_terms"].index("collision")
+
+
+def parse_args(argv, cls, description: str):
+    """Command line -> an instance of the flag dataclass `cls`: every field is a
+    `--field-name` flag, bools are switches, lists take several values."""
+    p = argparse.ArgumentParser(description=description)
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if f.type in ("bool", bool):
+            p.add_argument(flag, action="store_true", default=default)
+        elif str(f.type).startswith("List"):
+            inner = float if "float" in str(f.type) else str
+            p.add_argument(flag, nargs="*", type=inner, default=default)
+        else:
+            p.add_argument(flag, type=type(default), default=default)
+    return cls(**vars(p.parse_args(argv)))
+
+
+def priced(reward: np.ndarray, terms: np.ndarray, contact_penalty: float) -> np.ndarray:
+    """The reward the trainers optimise: the contract's, plus `contact_penalty` times its
+    collision term (-1 per new contact). The contract's price is one a policy happily pays
+    to save a detour; this raises it without changing what the policy observes."""
+    return reward + contact_penalty * terms[:, COLLISION_TERM] if contact_penalty else reward.copy()
+
+
+def episode_stats(records: list) -> tuple:
+    """Drone-episode records (env.episodes()) -> (mean return, success rate, collision rate),
+    nan while there are none."""
+    if not records:
+        return float("nan"), float("nan"), float("nan")
+    ret = float(np.mean([e["episode_return"] for e in records]))
+    succ = float(np.mean([e["outcome"] == "reached" for e in records]))
+    coll = float(np.mean([(e["collisions_obstacle"] + e["collisions_drone"]) > 0 for e in records]))
+    return ret, succ, coll
+
+
+class Progress:
+    """A run folder's log: progress.csv (appended to, so a resumed run continues it),
+    TensorBoard events where it is installed, and a progress bar unless `quiet`."""
+
+    def __init__(self, run: Path, columns: list, iterations: int, start: int, quiet: bool):
+        self.writer = self.bar = None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(run))
+        except ImportError:
+            pass
+        self.log = open(run / "progress.csv", "a", newline="")
+        self.csv = csv.writer(self.log)
+        if self.log.tell() == 0:
+            self.csv.writerow(columns)
+        if not quiet:
+            try:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=iterations, initial=start, desc=run.name, dynamic_ncols=True)
+            except ImportError:
+                pass
+
+    def write(self, row: list, stats: dict, step: int, **postfix) -> None:
+        """One iteration: its progress.csv row, its `stats` as TensorBoard scalars at agent-step
+        `step`, and the bar's `postfix`."""
+        if self.writer:
+            for k, v in stats.items():
+                self.writer.add_scalar(k, v, step)
+        self.csv.writerow(row)
+        self.log.flush()
+        if self.bar:
+            self.bar.set_postfix(**postfix)
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar:
+            self.bar.close()
+        self.log.close()
+        if self.writer:
+            self.writer.close()
