@@ -130,9 +130,10 @@ fn flight_tokens_are_the_tokens_training_would_see() {
                 let mut r = vec![0.0; k];
                 world.scan(&sensor, pos, &mut r);
                 let min = r.iter().copied().fold(sensor.max_range(), f32::min);
-                // The daemon judged arrival on a sample quantised to ~1 cm.
-                let reached =
-                    dist < task.goal_radius || (!flying && dist < task.goal_radius + 0.03);
+                // The daemon judged arrival on a sample quantised to ~1 cm: within 3 cm of
+                // the goal sphere, its call (still flying, or not) decides.
+                let band = if flying { -0.03 } else { 0.03 };
+                let reached = dist < task.goal_radius + band;
                 let terms = RewardTerms::compute(
                     &w,
                     c.prev_dist - dist,
