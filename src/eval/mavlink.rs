@@ -39,68 +39,11 @@ pub fn run(
     let tmp = std::env::temp_dir().join(format!("swarmpilot-via-mavlink-{}", std::process::id()));
     let mut per_cell = Vec::with_capacity(s.cells.len());
     let mut cell_steps = Vec::with_capacity(s.cells.len());
-    for (c, cell) in s.cells.iter().enumerate() {
+    for c in 0..s.cells.len() {
         let mut episodes = Vec::with_capacity(n);
         let mut steps = 0u64;
         for e in 0..n {
-            let seeds = cell.seeds(s.seed, e);
-            let scene = cell.scene_for(&seeds, s.drones)?;
-            let spec = DemoSpec {
-                scene: cell.kind().unwrap_or(SceneKind::Empty),
-                density: cell.density().unwrap_or(0.0),
-                drones: s.drones,
-                arena: scene.arena.size_x,
-                seed: seeds.env,
-                flavour: Flavour::Px4,
-                model: dir.clone(),
-                out_dir: tmp.join(format!("c{c}-e{e}")),
-                rerun: Some(RerunSection {
-                    mode: RerunMode::Off,
-                    url: None,
-                    path: None,
-                }),
-                signing_key: None,
-            };
-            let fail = |err: anyhow::Error| {
-                EvalError::Settings(format!("via MAVLink, {} episode {e}: {err:#}", cell.label))
-            };
-            let rig = rig_for((*scene).clone(), &spec, AutopilotConfig::default()).map_err(fail)?;
-            let mut file = rig.file.clone();
-            file.daemon.tlog = None;
-            file.daemon.summary = None;
-            file.safety.shields = !unshielded;
-            // Our own SITL, to measure the policy alone: the one place shields go off.
-            file.safety.i_know_this_is_unsafe = unshielded;
-            // The core's episode limit, plus the take-off the core does not fly.
-            file.daemon.mission_timeout_s = s.task.max_steps as f32 * s.task.policy_dt + 30.0;
-            let cfg = Config::resolve(file, std::path::Path::new("<eval --via-mavlink>"))
-                .map_err(|e| fail(e.into()))?;
-            let summary = run_blocking(
-                cfg,
-                Arc::new(Control::default()),
-                Arc::new(Bound::default()),
-            )
-            .map_err(fail)?;
-            let truth = rig.sitl.stop();
-            let records = summary
-                .drones
-                .iter()
-                .enumerate()
-                .map(|(i, d)| {
-                    let r = truth.iter().find(|r| r.sysid == d.sysid).ok_or_else(|| {
-                        fail(anyhow::anyhow!("the SITL has no drone {}", d.sysid))
-                    })?;
-                    let at = Slot {
-                        cell: c,
-                        episode: e,
-                        drone: i,
-                        kind: cell.kind(),
-                        density: cell.density(),
-                        scene_seed: seeds.scene,
-                    };
-                    Ok(record(d, r, &at, s.task.goal_radius))
-                })
-                .collect::<Result<Vec<DroneEpisode>, EvalError>>()?;
+            let records = fly_episode(s, dir, &tmp, c, e, unshielded)?;
             steps += records.iter().map(|r| u64::from(r.steps)).sum::<u64>();
             episodes.push(records);
             progress.inc(1);
@@ -122,6 +65,78 @@ pub fn run(
         &cell_steps,
         Throughput::new(seconds, s.cells.len() * n, agent_steps, 0.0, 1),
     ))
+}
+
+/// Episode `e` of cell `c` flown once through a fresh SITL and the daemon: each drone's
+/// record.
+fn fly_episode(
+    s: &EvalSettings,
+    dir: &std::path::Path,
+    tmp: &std::path::Path,
+    c: usize,
+    e: usize,
+    unshielded: bool,
+) -> Result<Vec<DroneEpisode>, EvalError> {
+    let cell = &s.cells[c];
+    let seeds = cell.seeds(s.seed, e);
+    let scene = cell.scene_for(&seeds, s.drones)?;
+    let spec = DemoSpec {
+        scene: cell.kind().unwrap_or(SceneKind::Empty),
+        density: cell.density().unwrap_or(0.0),
+        drones: s.drones,
+        arena: scene.arena.size_x,
+        seed: seeds.env,
+        flavour: Flavour::Px4,
+        model: dir.to_path_buf(),
+        out_dir: tmp.join(format!("c{c}-e{e}")),
+        rerun: Some(RerunSection {
+            mode: RerunMode::Off,
+            url: None,
+            path: None,
+        }),
+        signing_key: None,
+    };
+    let fail = |err: anyhow::Error| {
+        EvalError::Settings(format!("via MAVLink, {} episode {e}: {err:#}", cell.label))
+    };
+    let rig = rig_for((*scene).clone(), &spec, AutopilotConfig::default()).map_err(fail)?;
+    let mut file = rig.file.clone();
+    file.daemon.tlog = None;
+    file.daemon.summary = None;
+    file.safety.shields = !unshielded;
+    // Our own SITL, to measure the policy alone: the one place shields go off.
+    file.safety.i_know_this_is_unsafe = unshielded;
+    // The core's episode limit, plus the take-off the core does not fly.
+    file.daemon.mission_timeout_s = s.task.max_steps as f32 * s.task.policy_dt + 30.0;
+    let cfg = Config::resolve(file, std::path::Path::new("<eval --via-mavlink>"))
+        .map_err(|e| fail(e.into()))?;
+    let summary = run_blocking(
+        cfg,
+        Arc::new(Control::default()),
+        Arc::new(Bound::default()),
+    )
+    .map_err(fail)?;
+    let truth = rig.sitl.stop();
+    summary
+        .drones
+        .iter()
+        .enumerate()
+        .map(|(i, d)| {
+            let r = truth
+                .iter()
+                .find(|r| r.sysid == d.sysid)
+                .ok_or_else(|| fail(anyhow::anyhow!("the SITL has no drone {}", d.sysid)))?;
+            let at = Slot {
+                cell: c,
+                episode: e,
+                drone: i,
+                kind: cell.kind(),
+                density: cell.density(),
+                scene_seed: seeds.scene,
+            };
+            Ok(record(d, r, &at, s.task.goal_radius))
+        })
+        .collect()
 }
 
 /// Where an episode record belongs.
