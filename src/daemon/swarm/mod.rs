@@ -179,6 +179,34 @@ struct Io {
     tlog: Option<Tlog>,
 }
 
+/// Every vehicle's link, opened at start (a port in use fails the run, naming the
+/// vehicle), and the channel their frames arrive on.
+async fn open_links(
+    cfg: &Config,
+    t0: Instant,
+    health: &watch::Receiver<Instant>,
+    tlog: &Option<Tlog>,
+) -> Result<(Vec<Member>, mpsc::Receiver<Inbound>), DaemonError> {
+    let (in_tx, in_rx) = mpsc::channel::<Inbound>(8192);
+    let mut members = Vec::with_capacity(cfg.vehicles.len());
+    for (i, v) in cfg.vehicles.iter().enumerate() {
+        let spec = LinkSpec {
+            endpoint: v.endpoint.clone(),
+            vehicle_sysid: v.sysid,
+            sysid: cfg.daemon.sysid,
+            key: v.signing_key,
+        };
+        let link = link::spawn(i, spec, in_tx.clone(), health.clone(), tlog.clone())
+            .await
+            .map_err(|source| DaemonError::Endpoint {
+                vehicle: v.name.clone(),
+                source,
+            })?;
+        members.push(Member::new(Vehicle::new(v.clone(), t0), link));
+    }
+    Ok((members, in_rx))
+}
+
 /// Checks the rate, loads the policy, opens the outputs and every vehicle's link.
 async fn open(cfg: Config) -> Result<(Swarm, Io), DaemonError> {
     let task = TaskConfig::default();
@@ -218,26 +246,9 @@ async fn open(cfg: Config) -> Result<(Swarm, Io), DaemonError> {
             .collect::<Vec<_>>(),
         &cfg.safety.geofence,
     );
-    let (in_tx, in_rx) = mpsc::channel::<Inbound>(8192);
     let t0 = Instant::now();
     let (health_tx, health_rx) = watch::channel(t0);
-    let mut members = Vec::with_capacity(n);
-    for (i, v) in cfg.vehicles.iter().enumerate() {
-        let spec = LinkSpec {
-            endpoint: v.endpoint.clone(),
-            vehicle_sysid: v.sysid,
-            sysid: cfg.daemon.sysid,
-            key: v.signing_key,
-        };
-        let link = link::spawn(i, spec, in_tx.clone(), health_rx.clone(), tlog.clone())
-            .await
-            .map_err(|source| DaemonError::Endpoint {
-                vehicle: v.name.clone(),
-                source,
-            })?;
-        members.push(Member::new(Vehicle::new(v.clone(), t0), link));
-    }
-    drop(in_tx);
+    let (members, in_rx) = open_links(&cfg, t0, &health_rx, &tlog).await?;
     tracing::info!(vehicles = n, model = %worker.model, "daemon up");
     let s = Swarm {
         period: Duration::from_secs_f32(1.0 / cfg.daemon.rate_hz),
