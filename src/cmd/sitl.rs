@@ -238,7 +238,7 @@ pub fn run(a: &SitlArgs) -> anyhow::Result<()> {
             r.sysid,
             r.mode,
             r.armed,
-            r.crashed,
+            r.crashed(),
             l.frames,
             l.sent,
             dropped,

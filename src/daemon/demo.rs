@@ -182,14 +182,14 @@ fn fly(rig: Rig, spec: &DemoSpec) -> anyhow::Result<RunSummary> {
         Arc::new(Bound::default()),
     )?;
     let report = rig.sitl.stop();
-    let crashed = report.iter().filter(|r| r.crashed).count();
+    let crashed = report.iter().filter(|r| r.crashed()).count();
     if let Some(p) = &cfg.daemon.summary {
         std::fs::write(p, serde_json::to_string_pretty(&summary)?)
             .with_context(|| format!("cannot write {}", p.display()))?;
     }
     println!("{}", summary.render());
     println!("SITL: {crashed} of {} drones crashed", report.len());
-    for r in report.iter().filter(|r| r.crashed) {
+    for r in report.iter().filter(|r| r.crashed()) {
         let c = &r.counters;
         println!(
             "  sysid {} crashed: {} obstacle and {} drone contacts, came down at N {:.1} E {:.1}, altitude {:.1} m",

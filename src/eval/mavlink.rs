@@ -165,7 +165,7 @@ fn record(d: &DroneSummary, truth: &DroneReport, at: &Slot, goal_radius: f32) ->
         scene_seed: Some(at.scene_seed),
         outcome: if d.reached_goal {
             Outcome::Reached
-        } else if truth.crashed {
+        } else if truth.crashed() {
             Outcome::Crashed
         } else {
             Outcome::TimedOut
@@ -253,7 +253,6 @@ mod tests {
             endpoint: Endpoint::TcpServer { bind },
             mode: "LAND".into(),
             armed: false,
-            crashed: true,
             crashed_into: Some(Collider::Drone),
             position: [0.0; 3],
             link: Default::default(),
@@ -278,7 +277,7 @@ mod tests {
         );
         assert_eq!((r.env, r.episode, r.scene_seed), (1, 4, Some(9)));
         // Aborted for any other reason, the drone did not crash: it ran out of time.
-        truth.crashed = false;
+        truth.crashed_into = None;
         assert_eq!(record(&d, &truth, &at, 1.0).outcome, Outcome::TimedOut);
     }
 }

@@ -145,7 +145,7 @@ fn assert_all_end_in(sitl: &SitlHandle, mode: &str, secs: f64) {
         wait_for(30.0, || sitl
             .report()
             .iter()
-            .all(|r| !r.armed && !r.crashed && -r.position[2] < 0.2)),
+            .all(|r| !r.armed && !r.crashed() && -r.position[2] < 0.2)),
         "not all landed: {:?}",
         sitl.report()
     );
@@ -374,5 +374,5 @@ fn a_stop_holds_then_lands_every_airborne_vehicle() {
         wait_for(30.0, || sitl.report().iter().all(|r| !r.armed)),
         "the drones did not land"
     );
-    assert!(sitl.report().iter().all(|r| !r.crashed));
+    assert!(sitl.report().iter().all(|r| !r.crashed()));
 }

@@ -111,7 +111,7 @@ fn assert_came_down_clear(world: &World, sitl: &SitlHandle) {
         sitl.report()[0]
     );
     let r = &sitl.report()[0];
-    assert!(!r.crashed, "{r:?}");
+    assert!(!r.crashed(), "{r:?}");
     assert_eq!(r.counters.obstacle_collisions, 0, "{r:?}");
     let [x, y, _] = r.position;
     let room = world.clearance_fast(Vec3::new(x, y, -0.01), 5.0);
@@ -204,7 +204,7 @@ fn decentralised_one_process_per_drone_each_flies_its_own() {
             "the other drone was not observed"
         );
     }
-    assert!(rig.sitl.report().iter().all(|r| !r.armed && !r.crashed));
+    assert!(rig.sitl.report().iter().all(|r| !r.armed && !r.crashed()));
 }
 
 #[test]

@@ -156,7 +156,7 @@ fn check_clean_flight(summary: &RunSummary, sitl: &SitlHandle) {
             "{} was hardly flown by the policy",
             d.name
         );
-        assert!(!r.crashed && !r.armed, "SITL drone {}: {r:?}", r.sysid);
+        assert!(!r.crashed() && !r.armed, "SITL drone {}: {r:?}", r.sysid);
         assert_eq!(
             r.counters.obstacle_collisions + r.counters.drone_collisions,
             0,

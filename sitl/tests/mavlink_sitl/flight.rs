@@ -378,7 +378,7 @@ fn collisions_crash_the_drone_or_are_only_counted() {
         let r = &r[0];
         assert!(r.counters.obstacle_collisions >= 1, "{:?}", r.counters);
         assert_eq!(said.is_some(), crash);
-        assert_eq!(r.crashed, crash);
+        assert_eq!(r.crashed(), crash);
         assert!(
             r.position[0] < s_start_x(&s) + 4.0,
             "never through the wall"

@@ -543,7 +543,8 @@ impl Swarm {
         for m in &mut self.members {
             m.commanding = false;
         }
-        for (r, &i) in self.commanded.clone().iter().enumerate() {
+        for r in 0..self.commanded.len() {
+            let i = self.commanded[r];
             match intents[i] {
                 Intent::Policy => {
                     let a = actions.map(|a| [a[r * 3], a[r * 3 + 1], a[r * 3 + 2]]);

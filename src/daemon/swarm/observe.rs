@@ -123,7 +123,6 @@ impl Swarm {
 
     /// Tracks: path, separation, clearance.
     fn update_tracks(&mut self, views: &[DroneView]) {
-        let fixed: Vec<bool> = self.vehicles().map(|v| v.tel.global.is_some()).collect();
         for (i, m) in self.members.iter_mut().enumerate() {
             let (v, t) = (&m.vehicle, &mut m.track);
             (t.separation_now, t.clearance_now) = (None, None);
@@ -141,8 +140,9 @@ impl Swarm {
             let clear = self.world.clearance_fast(s.pos, 10.0);
             t.min_clear = Some(t.min_clear.map_or(clear, |m| m.min(clear)));
             t.clearance_now = Some(clear);
+            // A vehicle without a fix has the default view, not visible.
             for (j, o) in views.iter().enumerate() {
-                if j != i && o.visible && fixed[j] {
+                if j != i && o.visible {
                     let d = o.pos.distance(s.pos);
                     t.min_sep = Some(t.min_sep.map_or(d, |m| m.min(d)));
                     t.separation_now = Some(t.separation_now.map_or(d, |m| m.min(d)));

@@ -155,9 +155,7 @@ pub struct DroneReport {
     pub mode: String,
     /// Whether its motors are armed.
     pub armed: bool,
-    /// Whether a collision crashed it (motors off).
-    pub crashed: bool,
-    /// What it crashed into.
+    /// What a collision crashed it into (motors off), if one did.
     pub crashed_into: Option<Collider>,
     /// World position (NED, m).
     pub position: [f32; 3],
@@ -165,6 +163,13 @@ pub struct DroneReport {
     pub link: LinkStats,
     /// Autopilot counters.
     pub counters: DroneCounters,
+}
+
+impl DroneReport {
+    /// Whether a collision crashed it.
+    pub fn crashed(&self) -> bool {
+        self.crashed_into.is_some()
+    }
 }
 
 struct Link {
@@ -515,7 +520,6 @@ impl Sitl {
                     endpoint: io.endpoint,
                     mode: d.mode_name(),
                     armed: d.armed(),
-                    crashed: d.crashed(),
                     crashed_into: d.crashed_into(),
                     position: d.vehicle.pos.to_array(),
                     link,
