@@ -26,7 +26,8 @@ def free_udp_port():
 @pytest.fixture
 def sitl():
     """Starts `swarmpilot sitl` with the given drones and flavour; yields the first client
-    port (PX4: UDP, one per drone; ArduPilot: TCP servers 10 apart). `sitl.stop()` stops
+    port (PX4: UDP, one per drone; ArduPilot: TCP servers 10 apart); `scene_file` flies that
+    scene (its drones' starts and goals) instead of an empty one. `sitl.stop()` stops
     the SITLs started so far as Ctrl-C does, flushing their tlogs, and waits for them."""
     procs = []
 
@@ -37,7 +38,7 @@ def sitl():
         for p in procs:
             p.wait(timeout=30)
 
-    def start(drones=2, speed=1.0, extra=(), flavour="px4"):
+    def start(drones=2, speed=1.0, extra=(), flavour="px4", scene_file=None):
         # PX4: UDP client ports base, base+1, ...; ArduPilot: TCP servers on base, base+10,
         # ... (as ArduPilot's SITL instances space theirs). Take a free port and check the
         # others are free too.
@@ -54,7 +55,8 @@ def sitl():
             except OSError:
                 for s in socks:
                     s.close()
-        args = [str(BINARY), "sitl", "--scene", "empty", "--drones", str(drones), "--seed", "2",
+        scene = ["--scene-file", str(scene_file)] if scene_file else ["--scene", "empty"]
+        args = [str(BINARY), "sitl", *scene, "--drones", str(drones), "--seed", "2",
                 "--speed", str(speed), "--base-port", str(base), "--listen-port", "0", "--flavour", flavour, *extra]
         p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         procs.append(p)

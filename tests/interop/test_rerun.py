@@ -1,7 +1,8 @@
 """The demo's Rerun recording, read back by Rerun's own tools (rerun-sdk from PyPI): the CLI
 verifies the file, and the SDK's RRD reader checks what a viewer opens: the layout sent with
 it, one colour per drone on all of its entities and series, the shield's interventions by
-kind, events with levels and phase changes only, and no ray left after a drone stops flying."""
+kind, events with levels and phase changes only, no ray left after a drone stops flying, and
+a configured geofence drawn where it stands around the drones."""
 import os
 import shutil
 import subprocess
@@ -121,3 +122,57 @@ def test_no_ray_or_arrow_is_left_after_a_drone_stops_flying(recording):
             assert max(drawn) <= arrived, f"{d} {part} drawn after it arrived"
             assert cleared and min(c for c in cleared if c >= max(drawn)) <= arrived + 200_000_000, \
                 f"{d} {part} not cleared when it stopped flying: {cleared}"
+
+
+# A five-sided fence (north, east metres from the origin) around a drone that starts at HOME.
+FENCE = [[10.0, 12.0], [55.0, 12.0], [55.0, 48.0], [32.0, 58.0], [10.0, 48.0]]
+HOME, BAND = (30.0, 30.0), (2.0, 15.0)
+
+
+def test_the_geofence_is_drawn_where_the_config_puts_it(sitl, tmp_path):
+    scene = tmp_path / "scene.toml"
+    scene.write_text(f"""format = 1
+name = "fence"
+obstacles = []
+[arena]
+size_x = 60.0
+size_y = 60.0
+floor = 2.0
+ceiling = 20.0
+[[drones]]
+start = [{HOME[0]}, {HOME[1]}, 5.0]
+goal = [42.0, {HOME[1]}, 5.0]
+""")
+    base = sitl(drones=1, scene_file=scene)
+    rrd = tmp_path / "run.rrd"
+    config = tmp_path / "run.toml"
+    config.write_text(f"""[daemon]
+policy = "{ROOT / 'models' / 'mappo'}"
+takeoff_alt = 5.0
+[safety.geofence]
+polygon = {FENCE}
+alt_min = {BAND[0]}
+alt_max = {BAND[1]}
+[rerun]
+mode = "save"
+path = "{rrd}"
+[[vehicle]]
+endpoint = "udpin:127.0.0.1:{base}"
+sysid = 1
+goal = {{ ned = [42.0, {HOME[1]}, -5.0] }}
+""")
+    run = subprocess.run([str(BINARY), "run", "--config", str(config)], capture_output=True, text=True,
+                         timeout=240)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    e = entities(rrd)
+    [strips] = [v for _, v in column(e["/world/geofence"], "LineStrips3D:strips", static=True)]
+    # The daemon's frame has its own origin: compare the fence with where the drone was first seen.
+    _, start = min(column(e["/world/drones/uav1"], "Points3D:positions", static=False))
+    floor, ceiling, *edges = strips
+    for ring, z in ((floor, BAND[0]), (ceiling, BAND[1])):
+        assert len(ring) == len(FENCE) + 1 and ring[0] == ring[-1], ring
+        for (x, y, h), (n, east) in zip(ring, FENCE):
+            assert abs(x - start[0] - (east - HOME[1])) < 0.5 and abs(y - start[1] - (n - HOME[0])) < 0.5, \
+                (ring, start)
+            assert h == pytest.approx(z)
+    assert len(edges) == len(FENCE) and all(a[:2] == b[:2] for a, b in edges), edges
