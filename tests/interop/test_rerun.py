@@ -75,6 +75,12 @@ def test_a_layout_is_sent_with_the_recording(recording):
     for plot in ("distance to goal (m)", "speed (m/s)", "altitude (m)", "nearest drone (m)",
                  "nearest obstacle (m)", "shield interventions, by kind"):
         assert plot in names, (plot, names)
+    # A saved file plays (Rerun's PlayState 2, not following: 3) through all of it in a loop
+    # (LoopMode 3): the viewer starts it from its first moment, not at the end with all landed.
+    panel = entities(recording, blueprint=True)["/time_panel"]
+    assert [v for _, v in column(panel, "TimePanelBlueprint:play_state")] == [2]
+    assert [v for _, v in column(panel, "TimePanelBlueprint:loop_mode")] == [3]
+    assert [v for _, v in column(panel, "TimePanelBlueprint:timeline")] == ["time"]
 
 
 def test_each_drone_has_one_colour_on_everything(recording):

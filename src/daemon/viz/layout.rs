@@ -36,7 +36,8 @@ pub(super) fn send(rec: &rerun::RecordingStream, saved: bool) -> rerun::Recordin
     ])
     .with_column_shares([3.0, 2.0]);
     let time = if saved {
-        // The viewer opens a file at its end; playing it in a loop starts it over.
+        // Playing, not following, starts the viewer's clock at the file's first moment; the
+        // loop also brings it there when the data reached the viewer before this layout did.
         TimePanel::new()
             .with_timeline("time")
             .with_play_state(PlayState::Playing)
