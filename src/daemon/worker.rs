@@ -50,9 +50,21 @@ impl std::fmt::Debug for Worker {
 }
 
 impl Worker {
-    /// Loads the model (card checked) for `batch` drones and starts the thread.
-    pub fn start(dir: &std::path::Path, batch: usize) -> Result<Self, PolicyError> {
+    /// Loads the model (card checked) for `batch` drones, its braking layer holding them
+    /// within the altitudes `band` (see [`Policy::hold_within`]), and starts the thread.
+    pub fn start(
+        dir: &std::path::Path,
+        batch: usize,
+        band: (f32, f32),
+    ) -> Result<Self, PolicyError> {
         let mut policy = Policy::load(dir, batch)?;
+        if policy.hold_within(band.0, band.1) {
+            tracing::info!(
+                lo = band.0,
+                hi = band.1,
+                "the policy's braking layer holds the shield's altitude band"
+            );
+        }
         let model = policy.card.name.clone();
         // One batch may wait in the channel's slot while the worker runs another; `submit`
         // refuses any beyond that.

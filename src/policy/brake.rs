@@ -63,6 +63,14 @@ impl PolicyBrake {
         })
     }
 
+    /// Holds the drone within altitudes `[lo, hi]` as well as within the band it was
+    /// trained in: the layer stops where the flight's shield would (so the shield is left
+    /// with nothing to bend at the band's edges), never outside what training saw.
+    pub fn hold_within(&mut self, lo: f32, hi: f32) {
+        self.floor = self.floor.max(lo - self.keep);
+        self.ceiling = self.ceiling.min(hi + self.keep);
+    }
+
     /// brake.py's `Brake.forward` for one drone: `action` (any range) and the step's raw
     /// tokens (`[1 + n][d]`, ego first) -> the braked action in [-1, 1].
     pub fn apply(&self, action: [f32; 3], step: &[f32], d: usize) -> [f32; 3] {

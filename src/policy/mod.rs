@@ -210,6 +210,18 @@ impl Policy {
         }
     }
 
+    /// Holds the drones within altitudes `[lo, hi]` where the runtime applies the braking
+    /// layer ([`PolicyBrake::hold_within`]); false when the model has none to set (no
+    /// layer, or one inside its graph, whose band is the trained one).
+    pub fn hold_within(&mut self, lo: f32, hi: f32) -> bool {
+        let brake = match &mut self.engine {
+            Engine::Split(sp) => sp.brake.as_mut(),
+            Engine::Step(st) => st.brake.as_mut(),
+            Engine::Full(..) => None,
+        };
+        brake.map(|b| b.hold_within(lo, hi)).is_some()
+    }
+
     /// Runs one batch: `obs` is `[B][L][1 + n][D]` raw tokens, `mask` `[B][L]`; returns
     /// `([B][3] actions in [-1, 1], [B] values)`, the values where loaded with them
     /// ([`Policy::load_with_values`]).

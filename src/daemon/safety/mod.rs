@@ -143,6 +143,12 @@ impl Shield {
         }
     }
 
+    /// The altitudes (m) the shield keeps a drone within: the fence's band less its margin.
+    pub fn band(&self) -> (f32, f32) {
+        let f = &self.fence;
+        (f.alt_min + f.margin, f.alt_max - f.margin)
+    }
+
     /// Limits `v`'s approach to neighbour `o` (judged from `lead`, where the drone will be
     /// when the setpoint bites) to its share of the gap over `horizon`; true when it did.
     fn keep_apart(v: &mut Vec3, lead: Vec3, o: &Neighbour, horizon: f32, max_speed: f32) -> bool {

@@ -287,3 +287,72 @@ fn with_the_shields_off_only_the_clamps_and_nan_repair_remain() {
     assert_eq!(v, Vec3::ZERO);
     assert_eq!(c.non_finite, 1);
 }
+
+/// The layer the shipped models were trained through, as their cards state it.
+fn trained_layer() -> crate::policy::PolicyBrake {
+    let card = crate::policy::CardBrake {
+        keep: 0.9,
+        accel: 3.0,
+        reaction: 0.4,
+        response: 0.45,
+        horizon: 1.0,
+        floor: 2.0,
+        ceiling: 20.0,
+        separation: None,
+        lead: None,
+        max_speed_h: Some(5.0),
+        max_speed_v: Some(2.0),
+    };
+    crate::policy::PolicyBrake::new(&card, 16).unwrap()
+}
+
+#[test]
+fn a_layer_holding_the_shields_band_leaves_the_fence_nothing_to_bend() {
+    use swarmpilot_sitl::task::TokenLayout;
+    let s = shield();
+    let (lo, hi) = s.band();
+    let mut held = trained_layer();
+    held.hold_within(lo, hi);
+    let brake = s.brake();
+    let (mut bent_trained, mut bent_held) = (0, 0);
+    // Drones still or moving vertically at every altitude near the band's edges, the
+    // policy asking for a full climb or descent.
+    for alt in (0..=40)
+        .map(|i| 2.0 + i as f32 * 0.05)
+        .chain((0..=40).map(|i| 18.0 + i as f32 * 0.05))
+    {
+        for vz in [-1.5, -0.5, 0.0, 0.5, 1.5] {
+            for ask in [-1.0, 1.0] {
+                let mut tok = vec![0.0; 31];
+                tok[TokenLayout::ALTITUDE] = alt;
+                tok[TokenLayout::VEL + 2] = vz;
+                tok[TokenLayout::RANGES..TokenLayout::RANGES + 16].fill(30.0);
+                let p = Vec3::new(50.0, 50.0, -alt);
+                let v_now = Vec3::new(0.0, 0.0, vz);
+                for (layer, bent) in [
+                    (&trained_layer(), &mut bent_trained),
+                    (&held, &mut bent_held),
+                ] {
+                    let a = layer.apply([0.0, 0.0, ask], &tok, 31);
+                    let mut v = Vec3::new(0.0, 0.0, a[2] * 2.0);
+                    let before = v;
+                    s.fence.limit(p, v_now, &mut v, &brake);
+                    *bent += usize::from((v - before).length() > 1e-4);
+                }
+            }
+        }
+    }
+    // The band as trained (2.9-19.1 m) lets a drone ride 0.1 m past the shield's (3-19 m).
+    assert!(bent_trained > 50, "{bent_trained}");
+    assert_eq!(bent_held, 0);
+    // A wider flight band leaves the trained one: the policy never flies where it never was.
+    let mut wide = trained_layer();
+    wide.hold_within(0.0, 60.0);
+    let mut tok = vec![0.0; 31];
+    tok[TokenLayout::ALTITUDE] = 19.5;
+    tok[TokenLayout::RANGES..TokenLayout::RANGES + 16].fill(30.0);
+    assert!(
+        wide.apply([0.0, 0.0, -1.0], &tok, 31)[2] >= 0.0,
+        "held under 19.1 m"
+    );
+}
