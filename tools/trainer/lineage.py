@@ -17,6 +17,9 @@ UNRECORDED = ("quiet", "resume", "run_dir")
 # cost: models/dtppo-window/README.md), each penalty with the reach it was measured over.
 # Checkpoints from before their removal still hold them; with the penalty at 0 they did nothing.
 RETIRED = {"proximity_penalty": "proximity_range", "ttc_penalty": "ttc_horizon"}
+# The flags only DTPPO reads (its network and its dynamic predictor): a MAPPO run's command
+# and stage key leave them out, as its earlier records, which hold them, are read.
+DTPPO_ONLY = ("width", "heads", "layers", "no_spatial", "temporal", "no_residual", "predictor_coef")
 
 
 def flag(name: str) -> str:
@@ -24,9 +27,23 @@ def flag(name: str) -> str:
 
 
 def current(a: dict) -> dict:
-    """A run's arguments without the retired shaping flags whose penalty was 0."""
+    """A run's arguments without the retired shaping flags whose penalty was 0, and a MAPPO
+    run's without DTPPO's."""
     off = {k for penalty, reach in RETIRED.items() if not a.get(penalty) for k in (penalty, reach)}
+    if a.get("algo") == "mappo":
+        off |= set(DTPPO_ONLY)
     return {k: v for k, v in a.items() if k not in off}
+
+
+def dropped(words: list, name: str) -> list:
+    """A command's words without flag `name` and its values."""
+    if flag(name) not in words:
+        return words
+    at = words.index(flag(name))
+    end = at + 1
+    while end < len(words) and not words[end].startswith("--"):
+        end += 1
+    return words[:at] + words[end:]
 
 
 def command_of(a: dict, script: str = "train") -> str:
@@ -61,13 +78,16 @@ def stage_version(stage: dict) -> int:
 
 def same_stage(stage: dict, key: str) -> bool:
     """Whether a recorded stage ran with the flags `key` (stage_key), on this contract.
-    Older stages spell the window reading '--temporal transformer' and name the retired
-    reaches (`--proximity-range 1.5`) where their penalty was off."""
+    Older stages spell the window reading '--temporal transformer', name the retired
+    reaches (`--proximity-range 1.5`) where their penalty was off, and a MAPPO stage DTPPO's
+    flags."""
     words = stage["flags"].split(" ")
     for penalty, reach in RETIRED.items():
-        if flag(penalty) not in words and flag(reach) in words:
-            at = words.index(flag(reach))
-            del words[at: at + 2]
+        if flag(penalty) not in words:
+            words = dropped(words, reach)
+    if " --algo mappo " in f" {' '.join(words)} ":
+        for name in DTPPO_ONLY:
+            words = dropped(words, name)
     flags = " ".join(words).replace("--temporal transformer", "--temporal window")
     return flags == key and stage_version(stage) == sim.TASK_VERSION
 

@@ -48,3 +48,17 @@ def test_a_checkpoint_from_before_the_retired_flags_resumes_as_its_stage(tmp_pat
     again = torch.load(path, weights_only=False)
     assert [(s["from"], s["to"]) for s in again["stages"]] == [(0, 128)]
     assert "proximity_range" not in again["args"] and "--proximity" not in again["stages"][0]["command"]
+
+
+def test_a_mappo_run_records_no_dtppo_flag_and_its_older_stages_still_match():
+    a = {"algo": "mappo", "contact_penalty": 10.0, "predictor_coef": 0.01, "width": 150, "heads": 6,
+         "layers": 3, "no_spatial": False, "temporal": "causal", "no_residual": False, "seed": 1}
+    command = lineage.command_of(a)
+    assert command == "python -m tools.trainer.train --algo mappo --contact-penalty 10.0 --seed 1"
+    key = lineage.stage_key(a)
+    # Stages recorded before held them (the window reading under its old name too).
+    old = key.replace(" --seed", " --predictor-coef 0.01 --width 150 --heads 6 --layers 3 --temporal transformer --seed")
+    assert lineage.same_stage({"flags": old, "task_version": 2}, key)
+    assert not lineage.same_stage({"flags": old.replace("10.0", "5.0"), "task_version": 2}, key)
+    # DTPPO's own commands keep them.
+    assert "--width 150 --heads 6 --layers 3 --temporal causal" in lineage.command_of({**a, "algo": "dtppo"})
