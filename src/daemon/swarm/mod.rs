@@ -1,12 +1,15 @@
 //! The control loop: telemetry in, state machines, observations, the policy, the safety
 //! layer, setpoints out, every tick; and the orderly stop.
 //!
-//! The loop and its tick are here; what one tick does to telemetry is in [`observe`],
-//! what goes out in [`setpoints`], and what is shown and summarised in [`report`].
+//! The loop and its tick are here; start-up is in [`open`], what one tick does to
+//! telemetry is in [`observe`], what the policy flies in [`fly`], what goes out in
+//! [`setpoints`], and what is shown and summarised in [`report`].
 
+mod fly;
 mod member;
 mod observe;
 mod obslog;
+mod open;
 mod report;
 mod setpoints;
 
@@ -15,15 +18,14 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use mavlink::dialects::common::MavMessage;
-use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::geometry::World;
 use swarmpilot_sitl::task::{Encoder, History, TaskConfig};
 use tokio::sync::{mpsc, watch};
 use tokio::time::{Duration, Instant};
 
 use super::config::Config;
-use super::link::{self, Inbound, LinkSpec, OpenError, Tlog};
-use super::safety::{Interventions, Shield};
+use super::link::{self, Inbound, OpenError, Tlog};
+use super::safety::Shield;
 use super::summary::RunSummary;
 use super::vehicle::{Ctx, Intent, Phase, Vehicle};
 use super::viz::{Level, Viz};
@@ -94,7 +96,7 @@ pub async fn run(
     control: Arc<Control>,
     bound: Arc<Bound>,
 ) -> Result<RunSummary, DaemonError> {
-    let (mut s, io) = open(cfg).await?;
+    let (mut s, io) = open::open(cfg).await?;
     let Io {
         inbound: mut in_rx,
         health: health_tx,
@@ -177,113 +179,6 @@ struct Io {
     inbound: mpsc::Receiver<Inbound>,
     health: watch::Sender<Instant>,
     tlog: Option<Tlog>,
-}
-
-/// Every vehicle's link, opened at start (a port in use fails the run, naming the
-/// vehicle), and the channel their frames arrive on.
-async fn open_links(
-    cfg: &Config,
-    t0: Instant,
-    health: &watch::Receiver<Instant>,
-    tlog: &Option<Tlog>,
-) -> Result<(Vec<Member>, mpsc::Receiver<Inbound>), DaemonError> {
-    let (in_tx, in_rx) = mpsc::channel::<Inbound>(8192);
-    let mut members = Vec::with_capacity(cfg.vehicles.len());
-    for (i, v) in cfg.vehicles.iter().enumerate() {
-        let spec = LinkSpec {
-            endpoint: v.endpoint.clone(),
-            vehicle_sysid: v.sysid,
-            sysid: cfg.daemon.sysid,
-            key: v.signing_key,
-        };
-        let link = link::spawn(i, spec, in_tx.clone(), health.clone(), tlog.clone())
-            .await
-            .map_err(|source| DaemonError::Endpoint {
-                vehicle: v.name.clone(),
-                source,
-            })?;
-        members.push(Member::new(Vehicle::new(v.clone(), t0), link));
-    }
-    Ok((members, in_rx))
-}
-
-/// Checks the rate, loads the policy, opens the outputs and every vehicle's link.
-async fn open(cfg: Config) -> Result<(Swarm, Io), DaemonError> {
-    let task = TaskConfig::default();
-    let trained_hz = 1.0 / task.policy_dt;
-    if (cfg.daemon.rate_hz - trained_hz).abs() > 0.01 {
-        return Err(DaemonError::Rate {
-            rate: cfg.daemon.rate_hz,
-            trained: trained_hz,
-        });
-    }
-    let n = cfg.vehicles.len();
-    let commanded: Vec<usize> = (0..n).filter(|&i| cfg.vehicles[i].commanded).collect();
-    let worker = Worker::start(&cfg.daemon.policy, commanded.len().max(1))?;
-    let viz = Viz::open(&cfg.rerun).map_err(DaemonError::Viz)?;
-    let tlog: Option<Tlog> = match &cfg.daemon.tlog {
-        Some(p) => Some(link::open_tlog(p).map_err(|source| DaemonError::Output {
-            path: p.clone(),
-            source,
-        })?),
-        None => None,
-    };
-    let obs_log = match &cfg.daemon.obs_log {
-        Some(p) => Some(
-            obslog::ObsLog::create(p).map_err(|source| DaemonError::Output {
-                path: p.clone(),
-                source,
-            })?,
-        ),
-        None => None,
-    };
-    let world = cfg.map.world();
-    viz.map(
-        &cfg.map,
-        &cfg.vehicles
-            .iter()
-            .map(|v| (v.name.clone(), v.goal))
-            .collect::<Vec<_>>(),
-        &cfg.safety.geofence,
-    );
-    let t0 = Instant::now();
-    let (health_tx, health_rx) = watch::channel(t0);
-    let (members, in_rx) = open_links(&cfg, t0, &health_rx, &tlog).await?;
-    tracing::info!(vehicles = n, model = %worker.model, "daemon up");
-    let s = Swarm {
-        period: Duration::from_secs_f32(1.0 / cfg.daemon.rate_hz),
-        members,
-        shield: Shield::new(cfg.safety.clone(), &cfg.map.arena),
-        encoder: Encoder::new(&task),
-        history: History::new(task.history, n, task.step_obs_len()),
-        obs: vec![0.0; n * task.step_obs_len()],
-        ranges: vec![0.0; n * task.sensor.rays()],
-        bufs: Some((Vec::new(), Vec::new())),
-        lat_excl: Vec::new(),
-        lat_incl: Vec::new(),
-        infer: Vec::new(),
-        started: false,
-        stop_at: None,
-        mission_end: None,
-        last_clearing: None,
-        ticks: 0,
-        commanded,
-        obs_log,
-        task,
-        world,
-        worker,
-        viz,
-        cfg,
-        t0,
-    };
-    Ok((
-        s,
-        Io {
-            inbound: in_rx,
-            health: health_tx,
-            tlog,
-        },
-    ))
 }
 
 struct Swarm {
@@ -482,147 +377,5 @@ impl Swarm {
             tracing::warn!("mission timeout: everything lands");
             self.mission_end = Some(now);
         }
-    }
-
-    /// One policy batch for the commanded drones that fly under it, within the deadline:
-    /// their actions (`[commanded][3]`) and the inference time, or none.
-    async fn infer(&mut self, intents: &[Intent]) -> (Option<Vec<f32>>, f64) {
-        if !self.commanded.iter().any(|&i| intents[i] == Intent::Policy) {
-            return (None, 0.0);
-        }
-        let (l, sl) = (self.task.history, self.task.step_obs_len());
-        let (mut obs, mut mask) = self.bufs.take().unwrap_or_default();
-        obs.resize(self.worker.batch * l * sl, 0.0);
-        mask.resize(self.worker.batch * l, 0.0);
-        for (r, &i) in self.commanded.iter().enumerate() {
-            self.history.window(
-                i,
-                &mut obs[r * l * sl..(r + 1) * l * sl],
-                &mut mask[r * l..(r + 1) * l],
-            );
-        }
-        let deadline = Duration::from_secs_f32(self.cfg.safety.policy_timeout_s);
-        let Some(rx) = self.worker.submit(obs, mask) else {
-            tracing::warn!("policy still busy with an earlier batch: no setpoints this tick");
-            return (None, 0.0);
-        };
-        match tokio::time::timeout(deadline, rx).await {
-            Ok(Ok(reply)) => {
-                let infer_s = reply.took.as_secs_f64();
-                self.infer.push(infer_s);
-                self.bufs = Some((reply.obs, reply.mask));
-                match reply.actions {
-                    Ok(a) => (Some(a), infer_s),
-                    Err(e) => {
-                        tracing::error!("policy failed: {e}");
-                        (None, infer_s)
-                    }
-                }
-            }
-            // Late: its answer is dropped when it comes; nothing stale is flown.
-            _ => {
-                tracing::warn!(
-                    "policy missed its {:.0} ms deadline: no setpoints this tick",
-                    deadline.as_secs_f32() * 1e3
-                );
-                (None, 0.0)
-            }
-        }
-    }
-
-    /// Each commanded vehicle's setpoint for its intent: the velocities sent and the
-    /// policy's own before the shield, per vehicle.
-    fn command(
-        &mut self,
-        intents: &[Intent],
-        actions: Option<&[f32]>,
-        now: Instant,
-    ) -> (Vec<Option<Vec3>>, Vec<Option<Vec3>>) {
-        let n = self.members.len();
-        let (mut sent, mut policy) = (vec![None; n], vec![None; n]);
-        for m in &mut self.members {
-            m.commanding = false;
-        }
-        for r in 0..self.commanded.len() {
-            let i = self.commanded[r];
-            match intents[i] {
-                Intent::Policy => {
-                    let a = actions.map(|a| [a[r * 3], a[r * 3 + 1], a[r * 3 + 2]]);
-                    (policy[i], sent[i]) = self.fly_policy(i, a, now);
-                }
-                Intent::Goto(target) => {
-                    if let Some(v) = self.clearing_velocity(i, target, now) {
-                        self.members[i].commanding = self.send_setpoint(i, None, Some(v));
-                        sent[i] = Some(v);
-                    }
-                }
-                Intent::Hold(p) => {
-                    if let Some(local) = self.members[i].vehicle.to_local(p) {
-                        self.members[i].commanding = self.send_setpoint(i, Some(local), None);
-                    }
-                }
-                Intent::None => {
-                    if self.members[i].vehicle.phase == Phase::Flying {
-                        self.members[i].track.interventions.telemetry_stale += 1;
-                    }
-                }
-            }
-        }
-        (sent, policy)
-    }
-
-    /// Vehicle `i` under the policy's `action`: mapped, shielded and sent. Returns the
-    /// policy's velocity and the one sent.
-    fn fly_policy(
-        &mut self,
-        i: usize,
-        action: Option<[f32; 3]>,
-        now: Instant,
-    ) -> (Option<Vec3>, Option<Vec3>) {
-        let Some(a) = action else {
-            self.members[i].track.interventions.policy_stale += 1;
-            return (None, None);
-        };
-        let san = self.task.action_map().map(a);
-        let track = &mut self.members[i].track;
-        if san.repaired {
-            track.interventions.non_finite += 1;
-        }
-        track.ledger.last_action = san.action;
-        let wanted = Some(san.velocity);
-        let tmo = self.cfg.safety.telemetry_timeout_s;
-        let Some(me) = self.members[i].vehicle.tel.fresh(now, tmo) else {
-            self.members[i].track.interventions.telemetry_stale += 1;
-            return (wanted, None);
-        };
-        let others = self.neighbours(i, now);
-        let mut count = Interventions::default();
-        let v = self.shield.filter(
-            me.pos,
-            me.vel,
-            san.velocity,
-            &others,
-            &self.world,
-            &mut count,
-        );
-        let track = &mut self.members[i].track;
-        track.interventions.add(&count);
-        track.policy_shield.add(&count);
-        if count.total() > 0 {
-            track.shielded += 1;
-            let t = self.t();
-            self.viz.event(
-                t,
-                &self.members[i].vehicle.cfg.name.clone(),
-                Level::Debug,
-                &format!("shield: {}", count.names()),
-            );
-        }
-        if !self.send_setpoint(i, None, Some(v)) {
-            return (wanted, None);
-        }
-        self.members[i].commanding = true;
-        self.members[i].track.policy_setpoints += 1;
-        (wanted, Some(v))
     }
 }
