@@ -4,14 +4,15 @@
 pub mod command;
 mod exit;
 mod failsafe;
+mod messages;
 mod phase;
+mod requests;
 mod steps;
 pub mod telemetry;
 
-use mavlink::dialects::common::{MavCmd, MavMessage};
+use mavlink::dialects::common::MavMessage;
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::autopilot::Flavour;
-use swarmpilot_sitl::autopilot::flavour::{ardupilot, px4};
 use swarmpilot_sitl::autopilot::protocol::msg;
 use tokio::time::{Duration, Instant};
 
@@ -222,121 +223,9 @@ impl Vehicle {
         })
     }
 
-    /// " (autopilot: <its last STATUSTEXT>)", or nothing: appended to reasons it gave.
-    fn autopilot_says(&self) -> String {
-        self.tel
-            .last_text
-            .as_ref()
-            .map(|t| format!(" (autopilot: {t})"))
-            .unwrap_or_default()
-    }
-
     /// Its flavour, once a heartbeat said.
     pub fn flavour(&self) -> Option<Flavour> {
         self.tel.flavour
-    }
-
-    fn control_mode(&self) -> (f32, f32) {
-        match self.flavour() {
-            Some(Flavour::ArduPilot) => (ardupilot::GUIDED as f32, 0.0),
-            _ => (f32::from(px4::OFFBOARD), 0.0),
-        }
-    }
-
-    fn in_control_mode(&self) -> bool {
-        match self.flavour() {
-            Some(Flavour::ArduPilot) => self.tel.custom_mode == ardupilot::GUIDED,
-            _ => (self.tel.custom_mode >> 16) & 0xFF == u32::from(px4::OFFBOARD),
-        }
-    }
-
-    fn send_mode(&mut self, main: f32, sub: f32, now: Instant) {
-        // Only a heartbeat that follows the request may confirm it: the last one may still
-        // show our mode from before a link loss, or the mode being left.
-        self.mode_confirmed = false;
-        self.mode_requested_at = Some(now);
-        let armed = if self.tel.armed { 128.0 } else { 0.0 };
-        self.cmd.send(
-            MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0 + armed, main, sub, 0.0, 0.0, 0.0, 0.0],
-            now,
-            &mut self.outbox,
-        );
-    }
-
-    fn send_hold_mode(&mut self, now: Instant) {
-        match self.flavour() {
-            Some(Flavour::ArduPilot) => self.send_mode(ardupilot::LOITER as f32, 0.0, now),
-            _ => self.send_mode(f32::from(px4::AUTO), f32::from(px4::AUTO_LOITER), now),
-        }
-    }
-
-    fn send_land(&mut self, now: Instant) {
-        self.cmd.send(
-            MavCmd::MAV_CMD_NAV_LAND,
-            [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, f32::NAN],
-            now,
-            &mut self.outbox,
-        );
-    }
-
-    /// Takes one message from the vehicle's autopilot.
-    pub fn on_message(&mut self, msg: &MavMessage, now: Instant, frame: &super::frame::GeoFrame) {
-        if matches!(self.phase, Phase::Quarantined(_)) {
-            return;
-        }
-        if let Err(e) = self.tel.update(msg, now, frame) {
-            self.quarantine(now, e.0);
-            return;
-        }
-        match msg {
-            MavMessage::COMMAND_ACK(a) => self.cmd.on_ack(a, now),
-            MavMessage::PARAM_VALUE(p) => {
-                if let Some(f) = &mut self.failsafe {
-                    f.on_value(p);
-                }
-            }
-            MavMessage::STATUSTEXT(_) => {
-                if let Some(t) = &self.tel.last_text {
-                    tracing::info!(vehicle = %self.cfg.name, "autopilot says: {t}");
-                }
-            }
-            MavMessage::LOCAL_POSITION_NED(_) | MavMessage::GLOBAL_POSITION_INT(_) => {
-                self.update_offset();
-            }
-            _ => {}
-        }
-    }
-
-    /// Re-estimates the local frame's offset from a pair of samples close in time. The EKF
-    /// origin does not move, so the offset is smoothed heavily once known.
-    fn update_offset(&mut self) {
-        let (Some(g), Some(l)) = (self.tel.global, self.tel.local) else {
-            return;
-        };
-        let dt =
-            g.at.max(l.at)
-                .saturating_duration_since(g.at.min(l.at))
-                .as_secs_f32();
-        if dt > 0.03 {
-            return;
-        }
-        // Project the older sample to the newer one's time with its velocity.
-        let (gp, lp) = if g.at >= l.at {
-            (g.pos, l.pos + l.vel * dt)
-        } else {
-            (g.pos + g.vel * dt, l.pos)
-        };
-        let off = gp - lp;
-        self.local_offset = Some(match self.local_offset {
-            Some(o) if (o - off).length() < 2.0 => o + (off - o) * 0.05,
-            _ => off,
-        });
-    }
-
-    /// A shared-frame point in the vehicle's own LOCAL_NED frame.
-    pub fn to_local(&self, p: Vec3) -> Option<Vec3> {
-        self.local_offset.map(|o| p - o)
     }
 
     /// Distance to its goal, if its position is known.
@@ -466,47 +355,6 @@ impl Vehicle {
             Phase::Arrived => Intent::Hold(self.cfg.goal),
             Phase::Clearing => self.clearing_intent(),
             _ => Intent::None,
-        }
-    }
-
-    fn start_takeoff(&mut self, now: Instant, alt: f32) {
-        let g = self.ground_z.unwrap_or(self.hold.z);
-        self.ground_z = Some(g);
-        // PX4 climbs on OFFBOARD position setpoints; ArduPilot needs NAV_TAKEOFF in GUIDED.
-        self.hold.z = g - alt;
-        if self.flavour() == Some(Flavour::ArduPilot) {
-            self.send_takeoff(alt, now);
-        }
-        self.go(Phase::TakingOff, now, "armed; taking off");
-    }
-
-    fn send_takeoff(&mut self, alt: f32, now: Instant) {
-        self.cmd.send(
-            MavCmd::MAV_CMD_NAV_TAKEOFF,
-            [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, alt],
-            now,
-            &mut self.outbox,
-        );
-    }
-
-    fn refused(&mut self, o: Outcome, back_to: Phase, now: Instant) {
-        self.attempts += 1;
-        let what = match o {
-            Outcome::Refused(c, r) => format!("{c:?} refused: {r:?}"),
-            Outcome::NoAnswer(c) => format!("{c:?} unanswered"),
-            Outcome::Accepted(c) => format!("{c:?} accepted"),
-        };
-        let text = self.autopilot_says();
-        if self.attempts >= ATTEMPTS {
-            let why = format!("{what}{text}, {} times", self.attempts);
-            tracing::warn!(vehicle = %self.cfg.name, "aborting: {why}");
-            self.go(Phase::Aborted(why.clone()), now, why);
-        } else {
-            tracing::warn!(vehicle = %self.cfg.name, "{what}{text}; retrying");
-            if self.phase != back_to {
-                self.go(back_to, now, what);
-            }
-            self.retry_at = Some(now + RETRY_WAIT);
         }
     }
 }
