@@ -2,7 +2,8 @@
 //! use, the heartbeat tied to the loop's health.
 
 use super::*;
-use swarmpilot_sitl::autopilot::wire::Scanned;
+use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavType};
+use swarmpilot_sitl::autopilot::wire::{self, Scanned};
 
 /// Heartbeats (type 18, compid 191) counted on a real UDP socket for `dur`, while the
 /// control loop's health stamp is refreshed every 100 ms or not at all.

@@ -1,0 +1,175 @@
+//! Each kind of endpoint's loop: UDP (a `udpin` peer learned from the vehicle's own
+//! frames), a TCP stream (`tcpout` reconnecting, `tcpin` accepting), a serial device; all
+//! send the heartbeat while the daemon is healthy.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use mavlink::dialects::common::MavMessage;
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::net::{TcpStream, UdpSocket};
+use tokio::sync::{mpsc, watch};
+
+use super::Opened;
+use super::framing::{Io, heartbeat};
+
+pub(super) async fn run(
+    opened: Opened,
+    mut io: Io,
+    mut rx: mpsc::Receiver<MavMessage>,
+    local: watch::Sender<Option<SocketAddr>>,
+) -> std::io::Result<()> {
+    match opened {
+        Opened::Udp(sock, fixed) => udp(sock, fixed, io, rx).await,
+        Opened::TcpOut(addr) => {
+            let mut refusals = 0u32;
+            loop {
+                match TcpStream::connect(addr).await {
+                    Ok(s) => {
+                        refusals = 0;
+                        let _ = s.set_nodelay(true);
+                        local.send_replace(s.local_addr().ok());
+                        tracing::info!("link tcpout:{addr}: connected");
+                        if !stream(s, &mut io, &mut rx).await {
+                            return Ok(());
+                        }
+                        tracing::warn!("link tcpout:{addr}: connection closed; reconnecting");
+                    }
+                    // The first refusal, then one every RETRY_WARN_EVERY tries, at warn: a
+                    // dead endpoint shows at once, without a line a second.
+                    Err(e) => {
+                        if refusals.is_multiple_of(RETRY_WARN_EVERY) {
+                            tracing::warn!(
+                                "link tcpout:{addr}: {e}; retrying every second ({refusals} so far)"
+                            );
+                        }
+                        refusals += 1;
+                    }
+                }
+                if !idle(Duration::from_secs(1), &mut io, &mut rx).await {
+                    return Ok(());
+                }
+            }
+        }
+        Opened::TcpIn(l) => loop {
+            let (s, peer) = l.accept().await?;
+            let _ = s.set_nodelay(true);
+            tracing::info!("link tcpin: client {peer}");
+            if !stream(s, &mut io, &mut rx).await {
+                return Ok(());
+            }
+        },
+        Opened::Serial(port) => {
+            stream(port, &mut io, &mut rx).await;
+            Ok(())
+        }
+    }
+}
+
+/// A refused `tcpout` connection is logged at warn on the first try and every this many.
+const RETRY_WARN_EVERY: u32 = 10;
+
+/// Waits `d`, draining (and dropping) outgoing messages; false when the daemon is gone.
+async fn idle(d: Duration, io: &mut Io, rx: &mut mpsc::Receiver<MavMessage>) -> bool {
+    let end = tokio::time::sleep(d);
+    tokio::pin!(end);
+    loop {
+        tokio::select! {
+            _ = &mut end => return true,
+            m = rx.recv() => match m {
+                Some(_) => io.sent(false),
+                None => return false,
+            },
+        }
+    }
+}
+
+async fn udp(
+    sock: UdpSocket,
+    fixed: Option<SocketAddr>,
+    mut io: Io,
+    mut rx: mpsc::Receiver<MavMessage>,
+) -> std::io::Result<()> {
+    let mut peer = fixed;
+    let mut buf = vec![0u8; 65536];
+    let mut beat = tokio::time::interval(Duration::from_secs(1));
+    loop {
+        tokio::select! {
+            r = sock.recv_from(&mut buf) => match r {
+                Ok((n, from)) => {
+                    let Some(own) = io.take(&buf[..n], true, Some(from)).await else {
+                        return Ok(());
+                    };
+                    // udpin: reply to where the vehicle itself last spoke from.
+                    if fixed.is_none() && own && peer != Some(from) {
+                        match peer {
+                            None => tracing::info!("link of sysid {}: vehicle at {from}", io.vehicle_sysid),
+                            Some(p) => tracing::warn!("link of sysid {}: vehicle moved from {p} to {from}", io.vehicle_sysid),
+                        }
+                        peer = Some(from);
+                    }
+                }
+                // ICMP port-unreachable after a send surfaces here on some systems.
+                Err(e) => tracing::debug!("udp recv: {e}"),
+            },
+            m = rx.recv() => {
+                let Some(m) = m else { return Ok(()) };
+                let ok = match peer {
+                    Some(p) => {
+                        let bytes = io.encode(&m).to_vec();
+                        sock.send_to(&bytes, p).await.is_ok()
+                    }
+                    // Nobody to send to yet: a udpin link waits for the vehicle to speak.
+                    None => false,
+                };
+                io.sent(ok);
+            }
+            _ = beat.tick() => {
+                if io.healthy() && let Some(p) = peer {
+                    let bytes = io.encode(&heartbeat()).to_vec();
+                    let ok = sock.send_to(&bytes, p).await.is_ok();
+                    io.sent(ok);
+                }
+            }
+        }
+    }
+}
+
+/// Runs a byte stream (TCP, serial) until it closes; false when the daemon is gone.
+async fn stream<S: AsyncRead + AsyncWrite + Unpin>(
+    s: S,
+    io: &mut Io,
+    rx: &mut mpsc::Receiver<MavMessage>,
+) -> bool {
+    let (mut r, mut w) = tokio::io::split(s);
+    let mut buf = vec![0u8; 8192];
+    let mut beat = tokio::time::interval(Duration::from_secs(1));
+    loop {
+        tokio::select! {
+            n = r.read(&mut buf) => match n {
+                Ok(0) | Err(_) => return true,
+                Ok(n) => {
+                    if io.take(&buf[..n], false, None).await.is_none() {
+                        return false;
+                    }
+                }
+            },
+            m = rx.recv() => {
+                let Some(m) = m else { return false };
+                let bytes = io.encode(&m).to_vec();
+                let ok = w.write_all(&bytes).await.is_ok();
+                io.sent(ok);
+                if !ok {
+                    return true;
+                }
+            }
+            _ = beat.tick() => {
+                if io.healthy() {
+                    let bytes = io.encode(&heartbeat()).to_vec();
+                    let ok = w.write_all(&bytes).await.is_ok();
+                    io.sent(ok);
+                }
+            }
+        }
+    }
+}
