@@ -12,7 +12,8 @@ use super::super::wire::{self, Scanned, encode, encode_unknown_ack};
 use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
 
-use super::{Link, LinkIo, PRODUCIBLE, Sitl, add_stats, default_streams};
+use super::Sitl;
+use super::links::{Link, LinkIo, PRODUCIBLE, add_stats, default_streams};
 
 impl Sitl {
     /// Reads everything available on every endpoint and handles it.

@@ -1,0 +1,127 @@
+//! What a SITL run is given: how each drone is reached, the run's configuration, and why
+//! it could not start.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use super::super::drone::AutopilotConfig;
+use super::super::flavour::Flavour;
+use crate::dynamics::ParamRanges;
+use crate::scene::Scene;
+
+/// How a drone is reached.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Endpoint {
+    /// PX4 style: listen on `bind`, send to `remote` until a peer speaks, then to that peer.
+    Udp {
+        /// Local address.
+        bind: SocketAddr,
+        /// Where telemetry goes before anyone has spoken.
+        remote: SocketAddr,
+    },
+    /// ArduPilot style: a TCP server; every client is a link of its own.
+    TcpServer {
+        /// Local address.
+        bind: SocketAddr,
+    },
+}
+
+impl std::fmt::Display for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Endpoint::Udp { bind, remote } => write!(f, "udp {bind} -> {remote}"),
+            Endpoint::TcpServer { bind } => write!(f, "tcp server {bind}"),
+        }
+    }
+}
+
+/// Everything a SITL run needs.
+#[derive(Clone, Debug)]
+pub struct SitlConfig {
+    /// Autopilot flavour of every drone.
+    pub flavour: Flavour,
+    /// The scene: obstacles, and drone `i` starts on the ground below `starts[i]`.
+    pub scene: Scene,
+    /// One endpoint per drone (their count is the number of drones).
+    pub endpoints: Vec<Endpoint>,
+    /// Simulation seconds per wall-clock second.
+    pub speed: f64,
+    /// MAV_SYS_ID of drone 0 (drone i gets `sysid_base + i`).
+    pub sysid_base: u8,
+    /// With a key, every link requires and sends MAVLink 2 signed frames.
+    pub signing_key: Option<[u8; 32]>,
+    /// Record all traffic here in the tlog format.
+    pub tlog: Option<PathBuf>,
+    /// Autopilot parameters.
+    pub autopilot: AutopilotConfig,
+    /// Airframe randomisation.
+    pub dynamics: ParamRanges,
+    /// Seed for the airframes and gusts.
+    pub seed: u64,
+}
+
+impl SitlConfig {
+    /// The conventional endpoints for `n` drones of `flavour` on `host`: PX4 instance i
+    /// listens on `listen_base + i` and sends to `remote_base + i`
+    /// (14580 + i and 14540 + i by default); ArduPilot instance i serves TCP on
+    /// `remote_base + 10 i` (5760 + 10 i).
+    pub fn conventional_endpoints(
+        flavour: Flavour,
+        n: usize,
+        host: std::net::IpAddr,
+        remote_base: u16,
+        listen_base: u16,
+    ) -> Vec<Endpoint> {
+        (0..n as u16)
+            .map(|i| match flavour {
+                Flavour::Px4 => Endpoint::Udp {
+                    bind: SocketAddr::new(host, listen_base + i),
+                    remote: SocketAddr::new(host, remote_base + i),
+                },
+                Flavour::ArduPilot => Endpoint::TcpServer {
+                    bind: SocketAddr::new(host, remote_base + 10 * i),
+                },
+            })
+            .collect()
+    }
+}
+
+/// The SITL could not start.
+#[derive(Debug, thiserror::Error)]
+// Each variant's #[error] message says what its fields are.
+#[allow(missing_docs)]
+pub enum SitlError {
+    /// An endpoint could not be bound.
+    #[error("drone {drone} (sysid {sysid}): cannot bind {addr}: {source}")]
+    Bind {
+        /// Drone index.
+        drone: usize,
+        /// Its sysid.
+        sysid: u8,
+        /// Address.
+        addr: SocketAddr,
+        /// Cause (e.g. address in use).
+        source: std::io::Error,
+    },
+    /// More drones than the scene places.
+    #[error("the scene `{scene}` places {placed} drones, {asked} endpoints were given")]
+    TooManyDrones {
+        /// Scene name.
+        scene: String,
+        /// Starts in the scene.
+        placed: usize,
+        /// Endpoints given.
+        asked: usize,
+    },
+    /// The tlog could not be created.
+    #[error("cannot create tlog {path}: {source}")]
+    Tlog {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// A sysid would exceed 255.
+    #[error("sysid base {base} with {n} drones exceeds 255")]
+    Sysid { base: u8, n: usize },
+}
