@@ -1,16 +1,20 @@
 //! One swarm episode at a time: N drones in one scene, stepped by the task contract.
+//!
+//! The environment, its episodes and observations are here; a policy step is in `step`,
+//! its physics substeps in `physics`.
+
+mod physics;
+mod step;
 
 use std::sync::Arc;
 
 use crate::Vec3;
-use crate::dynamics::{Command, Vehicle};
+use crate::dynamics::Vehicle;
 use crate::geometry::{Arena, World};
 use crate::rng::{self, SimRng, splitmix64};
-use crate::rules::{Ledger, nearest_share};
+use crate::rules::Ledger;
 use crate::scene::{GenerateError, Scene, SceneKind, SceneSpec, generate, place_drones};
-use crate::task::{
-    CollisionMode, DroneEpisode, DroneView, Encoder, Outcome, RewardTerms, TaskConfig,
-};
+use crate::task::{DroneEpisode, DroneView, Encoder, TaskConfig};
 
 /// Where an environment's scenes come from.
 #[derive(Clone, Debug)]
@@ -101,7 +105,7 @@ pub struct StepOut<'a> {
     pub obs: &'a mut [f32],
     /// Total reward (`[N]`).
     pub reward: &'a mut [f32],
-    /// Reward terms (`[N][5]`, order of [`RewardTerms::NAMES`]).
+    /// Reward terms (`[N][5]`, order of [`RewardTerms::NAMES`](crate::task::RewardTerms::NAMES)).
     pub terms: &'a mut [f32],
     /// 1 where the drone reached a terminal state this step (goal, crash).
     pub terminated: &'a mut [u8],
@@ -310,206 +314,6 @@ impl SwarmEnv {
             };
         }
         self.encoder.encode_all(&self.views, &self.ranges, out);
-    }
-
-    /// Advances one policy step with `actions` (`[N][3]`, in [-1, 1]) and writes the results.
-    /// Ends and restarts the episode when every drone is done or the step limit is reached.
-    pub fn step(&mut self, actions: &[f32], out: StepOut<'_>) -> Result<bool, EnvError> {
-        let n = self.drones.len();
-        assert_eq!(actions.len(), n * 3, "actions: expected [{n}][3]");
-        let map = self.task.action_map();
-        for (d, a) in self.drones.iter_mut().zip(actions.chunks_exact(3)) {
-            match d.status {
-                Status::Flying => {
-                    let s = map.map([a[0], a[1], a[2]]);
-                    d.ledger.acc.repaired_actions += u32::from(s.repaired);
-                    d.ledger.last_action = s.action;
-                    // Finite by construction of the action map.
-                    let _ = d.vehicle.command(Command::Velocity(s.velocity));
-                }
-                Status::Arrived => {
-                    let _ = d.vehicle.command(Command::Position(d.goal));
-                    // The arrival step's reward was shown once.
-                    d.ledger.idle();
-                }
-                Status::Crashed => d.ledger.idle(),
-            }
-        }
-        self.physics();
-        self.scan_all();
-        let k = self.task.sensor.rays();
-        let w = self.task.reward;
-        let max_range = self.task.sensor.max_range();
-        let crash = self.task.collision == CollisionMode::Crash;
-        for (i, d) in self.drones.iter_mut().enumerate() {
-            out.terminated[i] = 0;
-            out.truncated[i] = 0;
-            let new = d
-                .ledger
-                .touch(self.touched_obstacle[i], self.touched_drone[i]);
-            let terms_out = &mut out.terms[i * RewardTerms::COUNT..(i + 1) * RewardTerms::COUNT];
-            if d.status != Status::Flying {
-                out.active[i] = 0;
-                out.reward[i] = 0.0;
-                terms_out.fill(0.0);
-                continue;
-            }
-            out.active[i] = 1;
-            let dist = d.vehicle.pos.distance(d.goal);
-            let reached = dist < self.task.goal_radius;
-            let free = nearest_share(&self.ranges[i * k..(i + 1) * k], max_range);
-            // Always paid: the distance before the step is known from the start.
-            let terms = d
-                .ledger
-                .pay(&w, dist, reached, new, free)
-                .unwrap_or_default();
-            out.reward[i] = d.ledger.last_reward;
-            terms_out.copy_from_slice(&terms.to_array());
-            if reached {
-                d.status = Status::Arrived;
-                out.terminated[i] = 1;
-            } else if crash && (self.touched_obstacle[i] || self.touched_drone[i]) {
-                d.status = Status::Crashed;
-                d.vehicle.vel = Vec3::ZERO;
-                out.terminated[i] = 1;
-            }
-        }
-        self.step_in_episode += 1;
-        let all_done = self.drones.iter().all(|d| d.status != Status::Flying);
-        let timed_out = self.step_in_episode >= self.task.max_steps;
-        if !(all_done || timed_out) {
-            self.write_obs(out.obs);
-            return Ok(false);
-        }
-        self.write_obs(out.final_obs);
-        let scene_id = (self.scene.kind, self.scene.density, self.scene.seed);
-        for (i, d) in self.drones.iter().enumerate() {
-            let outcome = match d.status {
-                Status::Arrived => Outcome::Reached,
-                Status::Crashed => Outcome::Crashed,
-                Status::Flying => {
-                    out.truncated[i] = 1;
-                    Outcome::TimedOut
-                }
-            };
-            let rec = d.ledger.acc.finish(
-                self.index,
-                self.episode,
-                i as u32,
-                scene_id,
-                outcome,
-                (d.start.distance(d.goal) - self.task.goal_radius).max(0.0),
-                self.task.policy_dt,
-            );
-            self.finished.push(rec);
-        }
-        self.reset()?;
-        self.write_obs(out.obs);
-        Ok(true)
-    }
-
-    /// Integrates the substeps: vehicle dynamics, then contacts with obstacles, the arena
-    /// boundary and other drones, resolved by pushing apart and removing approach speed.
-    fn physics(&mut self) {
-        let dt = self.task.physics_dt();
-        let n = self.drones.len();
-        self.touched_obstacle.fill(false);
-        self.touched_drone.fill(false);
-        // Pairs that could touch within this policy step; the rest cannot close the gap.
-        self.pairs.clear();
-        // No drone moves farther than this in one policy step: its controller caps the
-        // speed, and 1.5x covers transients and gusts.
-        let max_move = 1.5
-            * self.task.policy_dt
-            * self
-                .drones
-                .iter()
-                .map(|d| {
-                    d.vehicle
-                        .params
-                        .max_speed_h
-                        .hypot(d.vehicle.params.max_speed_v)
-                })
-                .fold(self.task.max_speed_h.hypot(self.task.max_speed_v), f32::max);
-        let reach = 2.0 * max_move;
-        for i in 0..n {
-            if self.drones[i].status == Status::Crashed {
-                continue;
-            }
-            for j in i + 1..n {
-                if self.drones[j].status == Status::Crashed {
-                    continue;
-                }
-                let (a, b) = (&self.drones[i], &self.drones[j]);
-                let dist = a.vehicle.pos.distance(b.vehicle.pos);
-                let contact = a.vehicle.params.radius + b.vehicle.params.radius;
-                self.drones[i].ledger.acc.min_separation =
-                    self.drones[i].ledger.acc.min_separation.min(dist);
-                self.drones[j].ledger.acc.min_separation =
-                    self.drones[j].ledger.acc.min_separation.min(dist);
-                if dist < contact + reach {
-                    self.pairs.push((i as u32, j as u32));
-                }
-            }
-        }
-        let arena = *self.world.arena();
-        // An obstacle-free ball around each drone lets substeps skip the contact test until
-        // the drone leaves it (so the skip is exact whatever `max_move` is; it only sizes
-        // the clearance query).
-        for (d, s) in self.drones.iter().zip(&mut self.step_start) {
-            let p = d.vehicle.pos;
-            *s = (
-                p,
-                self.world
-                    .clearance_fast(p, d.vehicle.params.radius + max_move)
-                    - d.vehicle.params.radius,
-            );
-        }
-        for _ in 0..self.task.substeps {
-            for (i, d) in self.drones.iter_mut().enumerate() {
-                if d.status == Status::Crashed {
-                    continue;
-                }
-                let before = d.vehicle.pos;
-                d.vehicle.step(dt, &mut self.rng);
-                let r = d.vehicle.params.radius;
-                let (origin, free) = self.step_start[i];
-                // A drone that started the step touching something (free <= 0) is always
-                // tested.
-                if free > 0.0 && d.vehicle.pos.distance_squared(origin) < free * free {
-                    // Still inside the obstacle-free ball: no contact possible.
-                } else if let Some((_, prox)) = self.world.obstacle_contact(d.vehicle.pos, r) {
-                    d.vehicle.push_out(prox.normal, r - prox.distance);
-                    self.touched_obstacle[i] = true;
-                }
-                let (inside, normal) = arena.inner_distance(d.vehicle.pos);
-                if inside < r {
-                    d.vehicle.push_out(normal, r - inside);
-                    self.touched_obstacle[i] = true;
-                }
-                if d.status == Status::Flying {
-                    d.ledger.acc.path_length += d.vehicle.pos.distance(before);
-                }
-            }
-            for &(i, j) in &self.pairs {
-                let (i, j) = (i as usize, j as usize);
-                let (lo, hi) = self.drones.split_at_mut(j);
-                let (a, b) = (&mut lo[i], &mut hi[0]);
-                let delta = b.vehicle.pos - a.vehicle.pos;
-                let dist = delta.length();
-                a.ledger.acc.min_separation = a.ledger.acc.min_separation.min(dist);
-                b.ledger.acc.min_separation = b.ledger.acc.min_separation.min(dist);
-                let contact = a.vehicle.params.radius + b.vehicle.params.radius;
-                if dist < contact {
-                    let normal = if dist > 1e-6 { delta / dist } else { Vec3::X };
-                    let depth = (contact - dist) / 2.0;
-                    a.vehicle.push_out(-normal, depth);
-                    b.vehicle.push_out(normal, depth);
-                    self.touched_drone[i] = true;
-                    self.touched_drone[j] = true;
-                }
-            }
-        }
     }
 
     /// Takes the records of drones whose episodes ended since the last call.
