@@ -2,87 +2,11 @@
 //! failsafes on a [`Vehicle`], and produces the telemetry a real PX4 or ArduPilot sends.
 
 use mavlink::dialects::common::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
-use super::flavour::{Behaviour, DESCEND_SPEED, Flavour};
+use super::flavour::{Behaviour, Flavour};
 use crate::Vec3;
 use crate::dynamics::{Command, Vehicle};
-
-/// What a PX4 drone does when offboard setpoints stop (COM_OBL_RC_ACT).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum FailsafeAction {
-    /// Hold position (AUTO.LOITER).
-    Hold,
-    /// Land in place.
-    Land,
-    /// Return to home and land.
-    Return,
-    /// What PX4 without RC does when asked for Position, Altitude or Stabilized
-    /// (COM_OBL_RC_ACT 0-2, its default 0): sink without holding position.
-    Degrade,
-}
-
-/// Autopilot parameters (the PX4/ArduPilot parameters they stand for in brackets).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AutopilotConfig {
-    /// Offboard setpoint loss timeout, s (COM_OF_LOSS_T).
-    pub offboard_loss_timeout: f32,
-    /// Action on offboard loss (COM_OBL_RC_ACT).
-    pub offboard_loss_action: FailsafeAction,
-    /// ArduPilot: a GUIDED velocity target expires after this, s (GUID_TIMEOUT).
-    pub guided_timeout: f32,
-    /// ArduPilot's GCS failsafe (FS_GCS_ENABLE): 0 off (its default), 5 and 7 land, any
-    /// other value returns home. It fires once the GCS, heard at least once, has been
-    /// silent for `gcs_timeout` in flight.
-    pub gcs_failsafe: u8,
-    /// ArduPilot: GCS heartbeat loss timeout, s (FS_GCS_TIMEOUT).
-    pub gcs_timeout: f32,
-    /// ArduPilot: the system id whose heartbeats are the GCS's (SYSID_MYGCS).
-    pub gcs_sysid: u8,
-    /// Default takeoff altitude above home, m (MIS_TAKEOFF_ALT).
-    pub takeoff_altitude: f32,
-    /// Return altitude above home, m (RTL_RETURN_ALT / RTL_ALT).
-    pub rtl_altitude: f32,
-    /// A collision crashes the drone (disarm, fall); otherwise it is only counted.
-    pub crash_on_collision: bool,
-    /// Auto-disarm this long after landing, s (COM_DISARM_LAND).
-    pub disarm_after_land: f32,
-    /// Auto-disarm when armed on the ground without taking off, s (COM_DISARM_PRFLT).
-    pub disarm_preflight: f32,
-    /// Setpoint speeds above this (m/s) are refused as absurd.
-    pub max_setpoint_speed: f32,
-    /// PX4: the action on RC loss (NAV_RCL_ACT); stored and reported, as a companion
-    /// computer reads it. The SITL has no RC, and its offboard flight never loses one.
-    pub rc_loss_action: u8,
-    /// PX4: where manual control comes from (COM_RC_IN_MODE: 0 RC, 1 MAVLink, 2-3 both,
-    /// 4 none); stored and reported.
-    pub rc_in_mode: u8,
-}
-
-impl Default for AutopilotConfig {
-    fn default() -> Self {
-        Self {
-            offboard_loss_timeout: 1.0,
-            // PX4's default, COM_OBL_RC_ACT = 0 (Position), which without RC degrades.
-            offboard_loss_action: FailsafeAction::Degrade,
-            guided_timeout: 3.0,
-            gcs_failsafe: 0,
-            gcs_timeout: 5.0,
-            gcs_sysid: 255,
-            takeoff_altitude: 2.5,
-            rtl_altitude: 15.0,
-            crash_on_collision: true,
-            disarm_after_land: 2.0,
-            disarm_preflight: 10.0,
-            max_setpoint_speed: 30.0,
-            // PX4's defaults: Return on RC loss, RC or MAVLink (the first one heard).
-            rc_loss_action: 2,
-            rc_in_mode: 3,
-        }
-    }
-}
 
 /// A setpoint in world NED.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -273,31 +197,6 @@ impl Drone {
             .extend(statustexts(severity, text, self.text_id));
     }
 
-    fn set_behaviour(&mut self, b: Behaviour, custom: u32, now: f64) {
-        self.custom_mode = custom;
-        self.behaviour = b;
-        self.hold_point = self.vehicle.pos;
-        if b == Behaviour::Takeoff {
-            // The default; an explicit NAV_TAKEOFF sets its own right after.
-            self.takeoff_target = self.home_alt_target(self.cfg.takeoff_altitude);
-        }
-        if b == Behaviour::Return {
-            self.return_alt = self
-                .home_alt_target(self.cfg.rtl_altitude)
-                .max(self.vehicle.altitude());
-            self.return_cruising = false;
-        }
-        if b != Behaviour::External && self.flavour == Flavour::ArduPilot {
-            self.setpoint = None;
-        }
-        let _ = now;
-    }
-
-    /// Altitude (m above ground) of `above_home` metres above home.
-    fn home_alt_target(&self, above_home: f32) -> f32 {
-        -self.home.z + above_home
-    }
-
     /// Runs the mode logic at simulation time `now` and commands the vehicle.
     pub fn tick(&mut self, now: f64, out: &mut Outbox) {
         let on_ground = self.on_ground();
@@ -372,66 +271,6 @@ impl Drone {
         }
     }
 
-    fn vehicle_command(&mut self, out: &mut Outbox, now: f64) -> Command {
-        if !self.armed || self.crashed() {
-            return Command::Idle;
-        }
-        let pos = self.vehicle.pos;
-        match self.behaviour {
-            Behaviour::Hold => Command::Position(self.hold_point),
-            Behaviour::Brake => {
-                if self.vehicle.vel.length() < 0.1 {
-                    self.hold_point = pos;
-                    self.behaviour = Behaviour::Hold;
-                }
-                Command::Velocity(Vec3::ZERO)
-            }
-            Behaviour::External => match self.setpoint {
-                Some(Setpoint::Velocity(v)) => Command::Velocity(v),
-                Some(Setpoint::Position(p)) => Command::Position(p),
-                Some(Setpoint::PositionVelocity(p, v)) => Command::PositionVelocity(p, v),
-                None => Command::Position(self.hold_point),
-            },
-            Behaviour::Takeoff => {
-                if self.vehicle.altitude() >= self.takeoff_target - 0.1 {
-                    self.hold_point = Vec3::new(
-                        pos.x,
-                        pos.y,
-                        -self.takeoff_target.max(self.vehicle.altitude()),
-                    );
-                    let b = if self.flavour == Flavour::Px4 {
-                        Behaviour::Hold
-                    } else {
-                        Behaviour::External
-                    };
-                    self.custom_mode = self.flavour.mode_for(b);
-                    self.behaviour = b;
-                    self.setpoint = None;
-                    self.text(out, MavSeverity::MAV_SEVERITY_INFO, "Takeoff complete");
-                    let _ = now;
-                    Command::Position(self.hold_point)
-                } else {
-                    Command::Takeoff(self.takeoff_target)
-                }
-            }
-            Behaviour::Land => Command::Land,
-            Behaviour::Descend => Command::Velocity(Vec3::new(0.0, 0.0, DESCEND_SPEED)),
-            Behaviour::Return => {
-                let alt = self.return_alt;
-                let far = (pos - self.home).truncate().length() > 1.0;
-                if far && !self.return_cruising && self.vehicle.altitude() < alt - 0.3 {
-                    // Climb first, where RTL started.
-                    Command::Position(Vec3::new(self.hold_point.x, self.hold_point.y, -alt))
-                } else if far {
-                    self.return_cruising = true;
-                    Command::Position(Vec3::new(self.home.x, self.home.y, -alt))
-                } else {
-                    Command::Land
-                }
-            }
-        }
-    }
-
     /// Reports a collision found by the physics; crashes the drone when so configured.
     pub fn on_collision(&mut self, with_drone: bool, out: &mut Outbox) {
         if with_drone {
@@ -464,6 +303,9 @@ impl Drone {
 }
 
 mod commands;
+mod config;
 mod failsafe;
+mod flight;
 mod telemetry;
+pub use config::{AutopilotConfig, FailsafeAction};
 pub use telemetry::{ack, statustext, statustexts};
