@@ -10,9 +10,29 @@ use crate::task::{CollisionMode, Outcome, RewardTerms};
 impl SwarmEnv {
     /// Advances one policy step with `actions` (`[N][3]`, in [-1, 1]) and writes the results.
     /// Ends and restarts the episode when every drone is done or the step limit is reached.
-    pub fn step(&mut self, actions: &[f32], out: StepOut<'_>) -> Result<bool, EnvError> {
+    pub fn step(&mut self, actions: &[f32], mut out: StepOut<'_>) -> Result<bool, EnvError> {
         let n = self.drones.len();
         assert_eq!(actions.len(), n * 3, "actions: expected [{n}][3]");
+        self.apply_actions(actions);
+        self.physics();
+        self.scan_all();
+        self.pay_rewards(&mut out);
+        self.step_in_episode += 1;
+        let all_done = self.drones.iter().all(|d| d.status != Status::Flying);
+        let timed_out = self.step_in_episode >= self.task.max_steps;
+        if !(all_done || timed_out) {
+            self.write_obs(out.obs);
+            return Ok(false);
+        }
+        self.write_obs(out.final_obs);
+        self.record_episode(out.truncated);
+        self.reset()?;
+        self.write_obs(out.obs);
+        Ok(true)
+    }
+
+    /// Commands every drone: the mapped action while flying, its goal once arrived.
+    fn apply_actions(&mut self, actions: &[f32]) {
         let map = self.task.action_map();
         for (d, a) in self.drones.iter_mut().zip(actions.chunks_exact(3)) {
             match d.status {
@@ -31,8 +51,11 @@ impl SwarmEnv {
                 Status::Crashed => d.ledger.idle(),
             }
         }
-        self.physics();
-        self.scan_all();
+    }
+
+    /// Pays each flying drone's reward terms into `out` and ends the ones that reached
+    /// their goal or (crash mode) touched something.
+    fn pay_rewards(&mut self, out: &mut StepOut<'_>) {
         let k = self.task.sensor.rays();
         let w = self.task.reward;
         let max_range = self.task.sensor.max_range();
@@ -70,21 +93,18 @@ impl SwarmEnv {
                 out.terminated[i] = 1;
             }
         }
-        self.step_in_episode += 1;
-        let all_done = self.drones.iter().all(|d| d.status != Status::Flying);
-        let timed_out = self.step_in_episode >= self.task.max_steps;
-        if !(all_done || timed_out) {
-            self.write_obs(out.obs);
-            return Ok(false);
-        }
-        self.write_obs(out.final_obs);
+    }
+
+    /// Keeps every drone's record of the episode that just ended, marking in `truncated`
+    /// the ones still flying at the step limit.
+    fn record_episode(&mut self, truncated: &mut [u8]) {
         let scene_id = (self.scene.kind, self.scene.density, self.scene.seed);
         for (i, d) in self.drones.iter().enumerate() {
             let outcome = match d.status {
                 Status::Arrived => Outcome::Reached,
                 Status::Crashed => Outcome::Crashed,
                 Status::Flying => {
-                    out.truncated[i] = 1;
+                    truncated[i] = 1;
                     Outcome::TimedOut
                 }
             };
@@ -99,8 +119,5 @@ impl SwarmEnv {
             );
             self.finished.push(rec);
         }
-        self.reset()?;
-        self.write_obs(out.obs);
-        Ok(true)
     }
 }
