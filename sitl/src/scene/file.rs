@@ -288,73 +288,13 @@ pub fn load(path: &Path) -> Result<Scene, SceneFileError> {
 
 /// Parses and validates scene-file text; `path` is only used in error messages.
 pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneFileError> {
-    let line_of = |span: Option<std::ops::Range<usize>>| {
-        span.map_or(0, |s| {
-            text[..s.start.min(text.len())].matches('\n').count() + 1
-        })
-    };
-    let de = toml::Deserializer::parse(text).map_err(|e| SceneFileError::Syntax {
-        path: path.to_owned(),
-        line: line_of(e.span()),
-        field: ".".into(),
-        problem: e.message().to_owned(),
-    })?;
-    let f: FileScene =
-        serde_path_to_error::deserialize(de).map_err(|e| SceneFileError::Syntax {
-            path: path.to_owned(),
-            line: line_of(e.inner().span()),
-            field: e.path().to_string(),
-            problem: e.inner().message().to_owned(),
-        })?;
+    let f = deserialize(text, path)?;
     let invalid = |field: String, problem: String| SceneFileError::Invalid {
         path: path.to_owned(),
         field,
         problem,
     };
-    if f.format != FORMAT {
-        return Err(invalid(
-            "format".into(),
-            format!(
-                "this build reads format {FORMAT}, the file is format {}",
-                f.format
-            ),
-        ));
-    }
-    f.arena
-        .validate()
-        .map_err(|(field, problem)| invalid(format!("arena.{field}"), problem))?;
-    for (name, v) in [
-        ("origin.lat", f.origin.lat),
-        ("origin.lon", f.origin.lon),
-        ("origin.alt", f.origin.alt),
-    ] {
-        if !v.is_finite() {
-            return Err(invalid(
-                name.into(),
-                format!("must be a finite number, got {v}"),
-            ));
-        }
-    }
-    if f.origin.lat.abs() > 90.0 {
-        return Err(invalid(
-            "origin.lat".into(),
-            format!("must be within [-90, 90] degrees, got {}", f.origin.lat),
-        ));
-    }
-    if f.origin.lon.abs() > 180.0 {
-        return Err(invalid(
-            "origin.lon".into(),
-            format!("must be within [-180, 180] degrees, got {}", f.origin.lon),
-        ));
-    }
-    if let Some(d) = f.density
-        && !(0.0..=1.0).contains(&d)
-    {
-        return Err(invalid(
-            "density".into(),
-            format!("must be a share in [0, 1], got {d}"),
-        ));
-    }
+    check_header(&f).map_err(|(field, problem)| invalid(field, problem))?;
     let obstacles = f
         .obstacles
         .iter()
@@ -365,30 +305,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneFileError> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     let world = crate::geometry::World::new(f.arena, obstacles);
-    for (i, d) in f.drones.iter().enumerate() {
-        for (what, p) in [("start", d.start), ("goal", d.goal)] {
-            let field = format!("drones[{i}].{what}");
-            if p.iter().any(|v| !v.is_finite()) {
-                return Err(invalid(
-                    field,
-                    format!("must be three finite numbers, got {p:?}"),
-                ));
-            }
-            let q = to_ned(p);
-            if world.arena().inner_distance(q).0 < 0.0 {
-                return Err(invalid(
-                    field,
-                    format!("{p:?} lies outside the arena or its flight band"),
-                ));
-            }
-            if let Some((o, _)) = world.obstacle_contact(q, DRONE_RADIUS) {
-                return Err(invalid(
-                    field,
-                    format!("{p:?} lies within {DRONE_RADIUS} m of obstacles[{o}]"),
-                ));
-            }
-        }
-    }
+    check_drones(&f.drones, &world).map_err(|(field, problem)| invalid(field, problem))?;
     Ok(Scene {
         name: f.name,
         kind: f.kind,
@@ -400,6 +317,103 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneFileError> {
         starts: f.drones.iter().map(|d| to_ned(d.start)).collect(),
         goals: f.drones.iter().map(|d| to_ned(d.goal)).collect(),
     })
+}
+
+/// The text as a file's fields: a TOML or type error names its line and field.
+fn deserialize(text: &str, path: &Path) -> Result<FileScene, SceneFileError> {
+    let line_of = |span: Option<std::ops::Range<usize>>| {
+        span.map_or(0, |s| {
+            text[..s.start.min(text.len())].matches('\n').count() + 1
+        })
+    };
+    let de = toml::Deserializer::parse(text).map_err(|e| SceneFileError::Syntax {
+        path: path.to_owned(),
+        line: line_of(e.span()),
+        field: ".".into(),
+        problem: e.message().to_owned(),
+    })?;
+    serde_path_to_error::deserialize(de).map_err(|e| SceneFileError::Syntax {
+        path: path.to_owned(),
+        line: line_of(e.inner().span()),
+        field: e.path().to_string(),
+        problem: e.inner().message().to_owned(),
+    })
+}
+
+/// The format, arena, origin and density checked: the first `(field, problem)` found.
+fn check_header(f: &FileScene) -> Result<(), (String, String)> {
+    if f.format != FORMAT {
+        return Err((
+            "format".into(),
+            format!(
+                "this build reads format {FORMAT}, the file is format {}",
+                f.format
+            ),
+        ));
+    }
+    f.arena
+        .validate()
+        .map_err(|(field, problem)| (format!("arena.{field}"), problem))?;
+    for (name, v) in [
+        ("origin.lat", f.origin.lat),
+        ("origin.lon", f.origin.lon),
+        ("origin.alt", f.origin.alt),
+    ] {
+        if !v.is_finite() {
+            return Err((name.into(), format!("must be a finite number, got {v}")));
+        }
+    }
+    if f.origin.lat.abs() > 90.0 {
+        return Err((
+            "origin.lat".into(),
+            format!("must be within [-90, 90] degrees, got {}", f.origin.lat),
+        ));
+    }
+    if f.origin.lon.abs() > 180.0 {
+        return Err((
+            "origin.lon".into(),
+            format!("must be within [-180, 180] degrees, got {}", f.origin.lon),
+        ));
+    }
+    if let Some(d) = f.density
+        && !(0.0..=1.0).contains(&d)
+    {
+        return Err((
+            "density".into(),
+            format!("must be a share in [0, 1], got {d}"),
+        ));
+    }
+    Ok(())
+}
+
+/// Every drone's start and goal checked against `world`: finite, inside the arena's
+/// flight band, clear of obstacles. The first `(field, problem)` found.
+fn check_drones(
+    drones: &[FileDrone],
+    world: &crate::geometry::World,
+) -> Result<(), (String, String)> {
+    for (i, d) in drones.iter().enumerate() {
+        for (what, p) in [("start", d.start), ("goal", d.goal)] {
+            let field = format!("drones[{i}].{what}");
+            if p.iter().any(|v| !v.is_finite()) {
+                return Err((field, format!("must be three finite numbers, got {p:?}")));
+            }
+            let q = to_ned(p);
+            if world.arena().inner_distance(q).0 < 0.0 {
+                return Err((
+                    field,
+                    format!("{p:?} lies outside the arena or its flight band"),
+                ));
+            }
+            if let Some((o, _)) = world.obstacle_contact(q, DRONE_RADIUS) {
+                return Err((
+                    field,
+                    format!("{p:?} lies within {DRONE_RADIUS} m of obstacles[{o}]"),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -103,6 +103,32 @@ pub(super) fn cluttered(
 ) -> Vec<Obstacle> {
     let mut free: std::collections::BTreeSet<(usize, usize)> = available.into_iter().collect();
     let mut out = Vec::with_capacity(n);
+    walls(r, l, travel, &mut free, n, &mut out);
+    let used_cells = out
+        .iter()
+        .map(|o| {
+            let (x, y) = o.centre();
+            ((x / CELL) as usize, (y / CELL) as usize)
+        })
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    let rest = pick(r, free.into_iter().collect(), n.saturating_sub(used_cells));
+    for (ix, iy) in rest {
+        out.push(clutter_in(r, l.centre(ix, iy)));
+    }
+    out
+}
+
+/// The cluttered scene's walls, about a third of its `n` obstacle cells, taken from
+/// `free`: rows across the travel, each a box per cell and one cell split by the gap.
+fn walls(
+    r: &mut SimRng,
+    l: &Layout,
+    travel: Travel,
+    free: &mut std::collections::BTreeSet<(usize, usize)>,
+    n: usize,
+    out: &mut Vec<Obstacle>,
+) {
     // Walls take about a third of the obstacle cells.
     let mut wall_budget = n / 3;
     let (n_along, n_across) = if travel.axis == 0 {
@@ -165,32 +191,23 @@ pub(super) fn cluttered(
         }
         wall_budget -= len;
     }
-    let used_cells = out
-        .iter()
-        .map(|o| {
-            let (x, y) = o.centre();
-            ((x / CELL) as usize, (y / CELL) as usize)
-        })
-        .collect::<std::collections::BTreeSet<_>>()
-        .len();
-    let rest = pick(r, free.into_iter().collect(), n.saturating_sub(used_cells));
-    for (ix, iy) in rest {
-        let c = l.centre(ix, iy);
-        if r.random_bool(0.5) {
-            out.push(cylinder_in(r, c));
-        } else {
-            let (hx, hy): (f32, f32) = (r.random_range(0.8..2.0), r.random_range(0.4..1.2));
-            let slack = CELL / 2.0 - (hx * hx + hy * hy).sqrt() - 0.1;
-            let slack = slack.max(0.0);
-            out.push(Obstacle::Box {
-                x: c.0 + r.random_range(-slack..=slack),
-                y: c.1 + r.random_range(-slack..=slack),
-                half_x: hx,
-                half_y: hy,
-                yaw: r.random_range(-std::f32::consts::PI..std::f32::consts::PI),
-                height: r.random_range(6.0..40.0),
-            });
+}
+
+/// A tree or a yawed box in the cell centred at `c`, with room to spare inside it.
+fn clutter_in(r: &mut SimRng, c: (f32, f32)) -> Obstacle {
+    if r.random_bool(0.5) {
+        cylinder_in(r, c)
+    } else {
+        let (hx, hy): (f32, f32) = (r.random_range(0.8..2.0), r.random_range(0.4..1.2));
+        let slack = CELL / 2.0 - (hx * hx + hy * hy).sqrt() - 0.1;
+        let slack = slack.max(0.0);
+        Obstacle::Box {
+            x: c.0 + r.random_range(-slack..=slack),
+            y: c.1 + r.random_range(-slack..=slack),
+            half_x: hx,
+            half_y: hy,
+            yaw: r.random_range(-std::f32::consts::PI..std::f32::consts::PI),
+            height: r.random_range(6.0..40.0),
         }
     }
-    out
 }
