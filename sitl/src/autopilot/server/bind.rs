@@ -52,63 +52,7 @@ impl Sitl {
                 cfg.autopilot.clone(),
                 vehicle,
             ));
-            let rx_signing: RxSigning = cfg.signing_key.map(|k| {
-                Arc::new((
-                    SigningData::from_config(SigningConfig::new(k, 0, true, false)),
-                    k,
-                ))
-            });
-            let bind_err = |addr, source| SitlError::Bind {
-                drone: i,
-                sysid,
-                addr,
-                source,
-            };
-            let (endpoint, udp, tcp, links) = match *ep {
-                Endpoint::Udp { bind, remote } => {
-                    let s = UdpSocket::bind(bind).map_err(|e| bind_err(bind, e))?;
-                    s.set_nonblocking(true).map_err(|e| bind_err(bind, e))?;
-                    let local = s.local_addr().map_err(|e| bind_err(bind, e))?;
-                    let link = Link::new(
-                        cfg.flavour,
-                        rx_signing.clone(),
-                        LinkIo::Udp { partner: remote },
-                    );
-                    (
-                        Endpoint::Udp {
-                            bind: local,
-                            remote,
-                        },
-                        Some(s),
-                        None,
-                        vec![link],
-                    )
-                }
-                Endpoint::TcpServer { bind } => {
-                    let l = TcpListener::bind(bind).map_err(|e| bind_err(bind, e))?;
-                    l.set_nonblocking(true).map_err(|e| bind_err(bind, e))?;
-                    let local = l.local_addr().map_err(|e| bind_err(bind, e))?;
-                    (
-                        Endpoint::TcpServer { bind: local },
-                        None,
-                        Some(l),
-                        Vec::new(),
-                    )
-                }
-            };
-            let tx_signing = cfg
-                .signing_key
-                .map(|k| SigningData::from_config(SigningConfig::new(k, 0, true, false)));
-            io.push(DroneIo {
-                endpoint,
-                udp,
-                tcp,
-                links,
-                retired: LinkStats::default(),
-                seq: 0,
-                tx_signing,
-                rx_signing,
-            });
+            io.push(Self::bind_endpoint(&cfg, i, sysid, *ep)?);
         }
         let tlog = match &cfg.tlog {
             Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).map_err(
@@ -137,5 +81,72 @@ impl Sitl {
         };
         s.publish();
         Ok(s)
+    }
+
+    /// Drone `i`'s endpoint bound (non-blocking) and its links and signing state: a UDP
+    /// endpoint is one link from the start, a TCP server gains one per client.
+    fn bind_endpoint(
+        cfg: &SitlConfig,
+        i: usize,
+        sysid: u8,
+        ep: Endpoint,
+    ) -> Result<DroneIo, SitlError> {
+        let rx_signing: RxSigning = cfg.signing_key.map(|k| {
+            Arc::new((
+                SigningData::from_config(SigningConfig::new(k, 0, true, false)),
+                k,
+            ))
+        });
+        let bind_err = |addr, source| SitlError::Bind {
+            drone: i,
+            sysid,
+            addr,
+            source,
+        };
+        let (endpoint, udp, tcp, links) = match ep {
+            Endpoint::Udp { bind, remote } => {
+                let s = UdpSocket::bind(bind).map_err(|e| bind_err(bind, e))?;
+                s.set_nonblocking(true).map_err(|e| bind_err(bind, e))?;
+                let local = s.local_addr().map_err(|e| bind_err(bind, e))?;
+                let link = Link::new(
+                    cfg.flavour,
+                    rx_signing.clone(),
+                    LinkIo::Udp { partner: remote },
+                );
+                (
+                    Endpoint::Udp {
+                        bind: local,
+                        remote,
+                    },
+                    Some(s),
+                    None,
+                    vec![link],
+                )
+            }
+            Endpoint::TcpServer { bind } => {
+                let l = TcpListener::bind(bind).map_err(|e| bind_err(bind, e))?;
+                l.set_nonblocking(true).map_err(|e| bind_err(bind, e))?;
+                let local = l.local_addr().map_err(|e| bind_err(bind, e))?;
+                (
+                    Endpoint::TcpServer { bind: local },
+                    None,
+                    Some(l),
+                    Vec::new(),
+                )
+            }
+        };
+        let tx_signing = cfg
+            .signing_key
+            .map(|k| SigningData::from_config(SigningConfig::new(k, 0, true, false)));
+        Ok(DroneIo {
+            endpoint,
+            udp,
+            tcp,
+            links,
+            retired: LinkStats::default(),
+            seq: 0,
+            tx_signing,
+            rx_signing,
+        })
     }
 }

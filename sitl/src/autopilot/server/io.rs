@@ -20,84 +20,102 @@ impl Sitl {
     pub(super) fn poll(&mut self, now: f64) {
         let mut datagram = [0u8; 2048];
         for i in 0..self.drones.len() {
-            // Accept new TCP clients.
-            let mut accepted = Vec::new();
-            if let Some(l) = &self.io[i].tcp {
-                while let Ok((stream, _)) = l.accept() {
-                    let _ = stream.set_nonblocking(true);
-                    let _ = stream.set_nodelay(true);
-                    accepted.push(stream);
+            self.accept_clients(i);
+            self.read_udp(i, now, &mut datagram);
+            self.read_tcp(i, now, &mut datagram);
+            self.retire_closed(i);
+        }
+    }
+
+    /// Drone `i`'s new TCP clients, each a link of its own.
+    fn accept_clients(&mut self, i: usize) {
+        let mut accepted = Vec::new();
+        if let Some(l) = &self.io[i].tcp {
+            while let Ok((stream, _)) = l.accept() {
+                let _ = stream.set_nonblocking(true);
+                let _ = stream.set_nodelay(true);
+                accepted.push(stream);
+            }
+        }
+        for stream in accepted {
+            let link = Link::new(
+                self.cfg.flavour,
+                self.io[i].rx_signing.clone(),
+                LinkIo::Tcp(stream),
+            );
+            self.io[i].links.push(link);
+        }
+    }
+
+    /// Drone `i`'s UDP datagrams, on its one link; the partner follows whoever spoke last.
+    fn read_udp(&mut self, i: usize, now: f64, datagram: &mut [u8]) {
+        let mut datagrams = Vec::new();
+        if let Some(sock) = &self.io[i].udp {
+            loop {
+                match sock.recv_from(datagram) {
+                    Ok((len, from)) => datagrams.push((datagram[..len].to_vec(), from)),
+                    Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                    // ICMP port-unreachable from an absent client, and the like.
+                    Err(e) => {
+                        tracing::debug!(drone = i, "udp receive: {e}");
+                        break;
+                    }
                 }
             }
-            for stream in accepted {
-                let link = Link::new(
-                    self.cfg.flavour,
-                    self.io[i].rx_signing.clone(),
-                    LinkIo::Tcp(stream),
-                );
-                self.io[i].links.push(link);
-            }
-            // UDP: one link; the partner follows whoever spoke last.
-            let mut datagrams = Vec::new();
-            if let Some(sock) = &self.io[i].udp {
+        }
+        if self.silenced[i].load(Ordering::Relaxed) {
+            datagrams.clear();
+        }
+        for (bytes, from) in datagrams {
+            // The partner follows a sender only once it has sent a valid (and, with
+            // signing, verified) frame: garbage or forgeries cannot steal telemetry.
+            let before = self.io[i].links[0].scanner.stats.frames;
+            self.io[i].links[0].scanner.push(&bytes);
+            self.drain_from(i, 0, now, Some(from), before);
+            self.io[i].links[0].scanner.end_datagram();
+        }
+    }
+
+    /// What drone `i`'s TCP clients sent; a client that hung up or failed is marked closed.
+    fn read_tcp(&mut self, i: usize, now: f64, buf: &mut [u8]) {
+        for l in 0..self.io[i].links.len() {
+            let mut chunks = Vec::new();
+            if let LinkIo::Tcp(stream) = &mut self.io[i].links[l].io {
                 loop {
-                    match sock.recv_from(&mut datagram) {
-                        Ok((len, from)) => datagrams.push((datagram[..len].to_vec(), from)),
+                    match stream.read(buf) {
+                        Ok(0) => {
+                            self.io[i].links[l].closed = true;
+                            break;
+                        }
+                        Ok(len) => chunks.push(buf[..len].to_vec()),
                         Err(e) if e.kind() == ErrorKind::WouldBlock => break,
-                        // ICMP port-unreachable from an absent client, and the like.
-                        Err(e) => {
-                            tracing::debug!(drone = i, "udp receive: {e}");
+                        Err(_) => {
+                            self.io[i].links[l].closed = true;
                             break;
                         }
                     }
                 }
             }
             if self.silenced[i].load(Ordering::Relaxed) {
-                datagrams.clear();
+                chunks.clear();
             }
-            for (bytes, from) in datagrams {
-                // The partner follows a sender only once it has sent a valid (and, with
-                // signing, verified) frame: garbage or forgeries cannot steal telemetry.
-                let before = self.io[i].links[0].scanner.stats.frames;
-                self.io[i].links[0].scanner.push(&bytes);
-                self.drain_from(i, 0, now, Some(from), before);
-                self.io[i].links[0].scanner.end_datagram();
+            for c in chunks {
+                self.io[i].links[l].scanner.push(&c);
+                self.drain(i, l, now);
             }
-            for l in 0..self.io[i].links.len() {
-                let mut chunks = Vec::new();
-                if let LinkIo::Tcp(stream) = &mut self.io[i].links[l].io {
-                    loop {
-                        match stream.read(&mut datagram) {
-                            Ok(0) => {
-                                self.io[i].links[l].closed = true;
-                                break;
-                            }
-                            Ok(len) => chunks.push(datagram[..len].to_vec()),
-                            Err(e) if e.kind() == ErrorKind::WouldBlock => break,
-                            Err(_) => {
-                                self.io[i].links[l].closed = true;
-                                break;
-                            }
-                        }
-                    }
-                }
-                if self.silenced[i].load(Ordering::Relaxed) {
-                    chunks.clear();
-                }
-                for c in chunks {
-                    self.io[i].links[l].scanner.push(&c);
-                    self.drain(i, l, now);
-                }
-            }
-            let io = &mut self.io[i];
-            let retired = &mut io.retired;
-            io.links.retain(|l| {
-                if l.closed {
-                    add_stats(retired, &l.scanner.stats);
-                }
-                !l.closed
-            });
         }
+    }
+
+    /// Drops drone `i`'s closed links, keeping their counters in its retired total.
+    fn retire_closed(&mut self, i: usize) {
+        let io = &mut self.io[i];
+        let retired = &mut io.retired;
+        io.links.retain(|l| {
+            if l.closed {
+                add_stats(retired, &l.scanner.stats);
+            }
+            !l.closed
+        });
     }
 
     fn drain(&mut self, i: usize, l: usize, now: f64) {
