@@ -27,6 +27,8 @@ fn px4_action(a: FailsafeAction) -> f32 {
     }
 }
 
+/// Every parameter we honour, per flavour. Long because it is a table: one entry per
+/// parameter, kept in one place on purpose.
 fn table(f: Flavour) -> &'static [Param] {
     match f {
         Flavour::Px4 => &[

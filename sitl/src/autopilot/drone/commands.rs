@@ -51,55 +51,15 @@ impl Drone {
             MavMessage::PARAM_REQUEST_LIST(r)
                 if self.for_me(r.target_system, r.target_component) =>
             {
-                for i in 0..super::super::params::count(self.flavour) {
-                    out.reply.extend(super::super::params::value(
-                        self.flavour,
-                        &self.cfg,
-                        self.sysid,
-                        i,
-                    ));
-                }
+                self.param_list(out)
             }
             MavMessage::PARAM_REQUEST_READ(r)
                 if self.for_me(r.target_system, r.target_component) =>
             {
-                let name = r
-                    .param_id
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_string();
-                let i = if r.param_index >= 0 {
-                    Some(r.param_index as usize)
-                } else {
-                    super::super::params::index_of(self.flavour, &name)
-                };
-                out.reply.extend(i.and_then(|i| {
-                    super::super::params::value(self.flavour, &self.cfg, self.sysid, i)
-                }));
+                self.param_read(r, out)
             }
             MavMessage::PARAM_SET(r) if self.for_me(r.target_system, r.target_component) => {
-                let name = r
-                    .param_id
-                    .to_str()
-                    .unwrap_or("")
-                    .trim_end_matches('\0')
-                    .to_string();
-                // The reply carries the value now in force, accepted or not.
-                if let Some(i) = super::super::params::set(
-                    self.flavour,
-                    &mut self.cfg,
-                    &name,
-                    r.param_value,
-                    r.param_type,
-                ) {
-                    out.broadcast.extend(super::super::params::value(
-                        self.flavour,
-                        &self.cfg,
-                        self.sysid,
-                        i,
-                    ));
-                }
+                self.param_set(r, out)
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
                 if !self.for_me(s.target_system, s.target_component) {

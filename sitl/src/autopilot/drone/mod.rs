@@ -306,6 +306,7 @@ mod commands;
 mod config;
 mod failsafe;
 mod flight;
+mod param_requests;
 mod telemetry;
 pub use config::{AutopilotConfig, FailsafeAction};
 pub use telemetry::{ack, statustext, statustexts};

@@ -28,7 +28,8 @@ impl Drone {
         }
     }
 
-    /// The telemetry message `id`, if this autopilot produces it.
+    /// The telemetry message `id`, if this autopilot produces it. Long because it is a
+    /// table on purpose: one arm per message, each filled where it is read.
     pub fn message(
         &self,
         id: u32,
