@@ -150,26 +150,54 @@ pub fn plan(
     // Room is judged lazily (most cells are never reached); None: not passable.
     let mut rooms: Vec<Option<Option<f32>>> = vec![None; side * side];
     let reach = rule.standoff.max(need) + 0.1;
-    let mut cell_room = |c: usize| {
+    let cell_room = |c: usize| {
         *rooms[c].get_or_insert_with(|| {
             let (x, y) = at(c);
             Some(room(world, fence, x, y, from.z, reach)).filter(|&r| r >= need)
         })
     };
     let start = (r as usize) * side + r as usize;
+    let is_pad = |c: usize| {
+        let (x, y) = at(c);
+        pad(world, fence, x, y, rule, taken)
+    };
+    let Some((goal, prev)) = cheapest_path(side, start, rule.standoff, cell_room, is_pad) else {
+        return Landing::Nowhere;
+    };
+    let mut cells = vec![goal];
+    let mut c = goal;
+    while c != start {
+        c = prev[c];
+        cells.push(c);
+    }
+    cells.reverse();
+    let pts: Vec<(f32, f32)> = std::iter::once((from.x, from.y))
+        .chain(cells[1..].iter().map(|&c| at(c)))
+        .collect();
+    Landing::Route(straighten(world, fence, &pts, from.z, need))
+}
+
+/// Dijkstra over the `side` x `side` raster from cell `start` to the nearest cell other
+/// than it where `is_pad`: through cells with room (`cell_room`), no corner cut, each
+/// step dearer the tighter its room is below `standoff`. The pad and each cell's
+/// predecessor, or None when no pad is reachable.
+fn cheapest_path(
+    side: usize,
+    start: usize,
+    standoff: f32,
+    mut cell_room: impl FnMut(usize) -> Option<f32>,
+    is_pad: impl Fn(usize) -> bool,
+) -> Option<(usize, Vec<usize>)> {
     let mut dist = vec![f32::INFINITY; side * side];
     let mut prev = vec![usize::MAX; side * side];
     let mut heap = BinaryHeap::from([Open(0.0, start)]);
     dist[start] = 0.0;
-    let mut goal = None;
     while let Some(Open(d, c)) = heap.pop() {
         if d > dist[c] {
             continue;
         }
-        let (x, y) = at(c);
-        if c != start && pad(world, fence, x, y, rule, taken) {
-            goal = Some(c);
-            break;
+        if c != start && is_pad(c) {
+            return Some((c, prev));
         }
         let (i, j) = ((c / side) as i32, (c % side) as i32);
         for (di, dj) in [
@@ -197,7 +225,7 @@ pub fn plan(
             {
                 continue;
             }
-            let tight = ((rule.standoff - room_n) / (rule.standoff - DRONE_RADIUS)).clamp(0.0, 1.0);
+            let tight = ((standoff - room_n) / (standoff - DRONE_RADIUS)).clamp(0.0, 1.0);
             let step = if diagonal {
                 std::f32::consts::SQRT_2
             } else {
@@ -211,31 +239,23 @@ pub fn plan(
             }
         }
     }
-    let Some(goal) = goal else {
-        return Landing::Nowhere;
-    };
-    let mut cells = vec![goal];
-    let mut c = goal;
-    while c != start {
-        c = prev[c];
-        cells.push(c);
-    }
-    cells.reverse();
-    let pts: Vec<(f32, f32)> = std::iter::once((from.x, from.y))
-        .chain(cells[1..].iter().map(|&c| at(c)))
-        .collect();
-    // Straighten: from each kept point, jump to the farthest one in plain sight.
+    None
+}
+
+/// Straightens the raster path `pts` at altitude `z`: from each kept point, a jump to the
+/// farthest one in plain sight with room `need`.
+fn straighten(world: &World, fence: &Fence, pts: &[(f32, f32)], z: f32, need: f32) -> Vec<Vec3> {
     let mut route = Vec::new();
     let mut k = 0;
     while k + 1 < pts.len() {
         let next = (k + 1..pts.len())
             .rev()
-            .find(|&m| m == k + 1 || segment_clear(world, fence, pts[k], pts[m], from.z, need))
+            .find(|&m| m == k + 1 || segment_clear(world, fence, pts[k], pts[m], z, need))
             .unwrap_or(k + 1);
-        route.push(Vec3::new(pts[next].0, pts[next].1, from.z));
+        route.push(Vec3::new(pts[next].0, pts[next].1, z));
         k = next;
     }
-    Landing::Route(route)
+    route
 }
 
 #[cfg(test)]
