@@ -5,12 +5,12 @@
 use std::path::{Path, PathBuf};
 
 use swarmpilot_sitl::Vec3;
-use swarmpilot_sitl::geometry::Arena;
 use swarmpilot_sitl::scene::{GeoOrigin, Scene};
 
 mod area;
 mod checks;
 mod file;
+mod placement;
 
 pub use file::{
     CompanionLoss, ControlMode, DaemonSection, FailsafeSection, FileConfig, Geofence, GoalSpec,
@@ -20,6 +20,7 @@ pub use file::{
 use super::endpoint::Endpoint;
 use super::frame::GeoFrame;
 use checks::Problems;
+use placement::Placement;
 
 /// Why a configuration cannot be used.
 #[derive(Debug, thiserror::Error)]
@@ -112,49 +113,9 @@ impl Config {
         let mut p: Vec<(String, String)> = Vec::new();
         let d = &file.daemon;
         let (map, origin) = map_and_origin(d, &mut p);
-        checks::daemon(d, &mut p);
+        let signing = check_sections(&file, &mut p);
         let s = &file.safety;
-        checks::durations(d, s, &file.failsafe, &mut p);
-        checks::safety(s, &mut p);
-        checks::ids(
-            d,
-            &file.vehicles.iter().map(|v| v.sysid).collect::<Vec<_>>(),
-            &mut p,
-        );
-        let signing = file
-            .signing
-            .as_ref()
-            .and_then(|sg| checks::signing_key(sg, "signing", &mut p));
-        checks::geofence(s, &mut p);
-        match file.rerun.mode {
-            RerunMode::Save if file.rerun.path.is_none() => {
-                p.push(("rerun.path".into(), "mode = \"save\" needs a path".into()))
-            }
-            _ => {}
-        }
-        if file.vehicles.is_empty() {
-            p.push(("vehicle".into(), "no [[vehicle]] given".into()));
-        }
-        // Without a map the world is the flight area the fence bounds, and the shared
-        // frame's origin its south-west corner, so its arena [0, size] holds the fence.
-        if d.area.is_some() && (map.is_some() || !s.geofence.polygon.is_empty()) {
-            p.push((
-                "daemon.area".into(),
-                "the flight area comes from daemon.map or safety.geofence.polygon here; give one of the three".into(),
-            ));
-        }
-        let area = match map {
-            Some(_) => None,
-            None => {
-                let key = match (&d.area, s.geofence.polygon.is_empty()) {
-                    (Some(_), true) => "daemon.area",
-                    _ => "safety.geofence.polygon",
-                };
-                area::flight_area(origin, &s.geofence, d.area)
-                    .map_err(|e| p.push((key.into(), e)))
-                    .ok()
-            }
-        };
+        let area = flight_area(d, s, map.is_some(), origin, &mut p);
         let corner = area.as_ref().map_or(Vec3::ZERO, |a| a.corner);
         let arena = match (&map, &area) {
             (Some(m), _) => m.arena,
@@ -180,18 +141,7 @@ impl Config {
                 vehicles.push(v);
             }
         }
-        if d.control == ControlMode::Decentralised {
-            match d.own {
-                None => p.push((
-                    "daemon.own".into(),
-                    "decentralised control needs the sysid this process commands".into(),
-                )),
-                Some(o) if !file.vehicles.iter().any(|v| v.sysid == o) => {
-                    p.push(("daemon.own".into(), format!("no [[vehicle]] has sysid {o}")))
-                }
-                _ => {}
-            }
-        }
+        check_own(&file, &mut p);
         if !p.is_empty() {
             return Err(ConfigError::Invalid {
                 path: path.into(),
@@ -217,6 +167,81 @@ impl Config {
             map,
             frame,
         })
+    }
+}
+
+/// The checks of the sections that need nothing resolved: daemon, durations, safety, ids,
+/// the shared signing key (returned), the fence, rerun, and that vehicles are given.
+fn check_sections(file: &FileConfig, p: &mut Problems) -> Option<[u8; 32]> {
+    let d = &file.daemon;
+    checks::daemon(d, p);
+    let s = &file.safety;
+    checks::durations(d, s, &file.failsafe, p);
+    checks::safety(s, p);
+    checks::ids(
+        d,
+        &file.vehicles.iter().map(|v| v.sysid).collect::<Vec<_>>(),
+        p,
+    );
+    let signing = file
+        .signing
+        .as_ref()
+        .and_then(|sg| checks::signing_key(sg, "signing", p));
+    checks::geofence(s, p);
+    match file.rerun.mode {
+        RerunMode::Save if file.rerun.path.is_none() => {
+            p.push(("rerun.path".into(), "mode = \"save\" needs a path".into()))
+        }
+        _ => {}
+    }
+    if file.vehicles.is_empty() {
+        p.push(("vehicle".into(), "no [[vehicle]] given".into()));
+    }
+    signing
+}
+
+/// Without a map the world is the flight area the fence bounds, and the shared frame's
+/// origin its south-west corner, so its arena [0, size] holds the fence. None with a map
+/// (or when the area is unusable: the problem is in `p`).
+fn flight_area(
+    d: &DaemonSection,
+    s: &SafetyConfig,
+    has_map: bool,
+    origin: GeoOrigin,
+    p: &mut Problems,
+) -> Option<area::FlightArea> {
+    if d.area.is_some() && (has_map || !s.geofence.polygon.is_empty()) {
+        p.push((
+            "daemon.area".into(),
+            "the flight area comes from daemon.map or safety.geofence.polygon here; give one of the three".into(),
+        ));
+    }
+    if has_map {
+        return None;
+    }
+    let key = match (&d.area, s.geofence.polygon.is_empty()) {
+        (Some(_), true) => "daemon.area",
+        _ => "safety.geofence.polygon",
+    };
+    area::flight_area(origin, &s.geofence, d.area)
+        .map_err(|e| p.push((key.into(), e)))
+        .ok()
+}
+
+/// Decentralised control: `daemon.own` names one of the vehicles.
+fn check_own(file: &FileConfig, p: &mut Problems) {
+    let d = &file.daemon;
+    if d.control == ControlMode::Decentralised {
+        match d.own {
+            None => p.push((
+                "daemon.own".into(),
+                "decentralised control needs the sysid this process commands".into(),
+            )),
+            Some(o) if !file.vehicles.iter().any(|v| v.sysid == o) => {
+                p.push(("daemon.own".into(), format!("no [[vehicle]] has sysid {o}")))
+            }
+            _ => {}
+        }
     }
 }
 
@@ -246,118 +271,6 @@ fn map_and_origin(d: &DaemonSection, p: &mut Problems) -> (Option<Scene>, GeoOri
         (None, None) => GeoOrigin::default(),
     };
     (map, origin)
-}
-
-/// Where the vehicles are placed: the frame their goals resolve in and what bounds them.
-struct Placement<'a> {
-    corner: Vec3,
-    frame: &'a GeoFrame,
-    map: Option<&'a Scene>,
-    safety: &'a SafetyConfig,
-    arena: &'a Arena,
-    signing: Option<[u8; 32]>,
-}
-
-impl Placement<'_> {
-    /// `[[vehicle]]` `i` of `file`, its goal resolved and checked; `None` when its endpoint
-    /// does not parse (the problem is in `p`).
-    fn vehicle(&self, file: &FileConfig, i: usize, p: &mut Problems) -> Option<VehicleConfig> {
-        let (v, d) = (&file.vehicles[i], &file.daemon);
-        let (corner, frame) = (self.corner, self.frame);
-        let key = |f: &str| format!("vehicle[{i}].{f}");
-        let endpoint = match v.endpoint.parse::<Endpoint>() {
-            Ok(e) => Some(e),
-            Err(e) => {
-                p.push((key("endpoint"), e));
-                None
-            }
-        };
-        if v.sysid == 0 {
-            p.push((key("sysid"), "0 is the broadcast id".into()));
-        }
-        if let Some(j) = file.vehicles[..i].iter().position(|o| o.sysid == v.sysid) {
-            p.push((key("sysid"), format!("{} is also vehicle[{j}]'s", v.sysid)));
-        }
-        // Port 0 lets the OS choose, so two of them never clash.
-        if !v.endpoint.ends_with(":0")
-            && let Some(j) = file.vehicles[..i]
-                .iter()
-                .position(|o| o.endpoint == v.endpoint)
-        {
-            p.push((key("endpoint"), format!("also vehicle[{j}]'s endpoint")));
-        }
-        let goal = match v.goal {
-            GoalSpec::Ned { ned } => Vec3::from_array(ned) - corner,
-            GoalSpec::Geo { lat, lon, alt } => {
-                if !(lat.abs() <= 90.0 && lon.abs() <= 180.0 && alt.is_finite()) {
-                    p.push((
-                        key("goal"),
-                        format!("lat {lat}, lon {lon}, alt {alt}: lat must be -90 to 90 deg, lon -180 to 180 deg, alt finite"),
-                    ));
-                }
-                frame.to_ned(lat, lon, alt)
-            }
-        };
-        if !goal.is_finite() || goal.length() > 10_000.0 {
-            p.push((
-                key("goal"),
-                "must be finite and within 10 km of the origin".into(),
-            ));
-        }
-        if let Some(m) = self.map {
-            let a = m.arena;
-            let inside = goal.x >= 0.0
-                && goal.y >= 0.0
-                && goal.x <= a.size_x
-                && goal.y <= a.size_y
-                && -goal.z >= a.floor
-                && -goal.z <= a.ceiling;
-            if !inside {
-                p.push((
-                    key("goal"),
-                    format!(
-                        "({:.1}, {:.1}, {:.1}) lies outside the map's arena (0-{} m N, 0-{} m E, {}-{} m up)",
-                        goal.x, goal.y, goal.z, a.size_x, a.size_y, a.floor, a.ceiling
-                    ),
-                ));
-            }
-        }
-        if goal.is_finite()
-            && let Some(why) = checks::goal_in_fence(goal, self.safety, self.arena)
-        {
-            p.push((key("goal"), why));
-        }
-        let signing_key = match &v.signing {
-            Some(sg) => checks::signing_key(sg, &key("signing"), p),
-            None => self.signing,
-        };
-        let takeoff_alt = v.takeoff_alt.unwrap_or(d.takeoff_alt);
-        if !(takeoff_alt.is_finite() && takeoff_alt > 0.5) {
-            p.push((
-                key("takeoff_alt"),
-                format!("{takeoff_alt} m: must be above 0.5 m"),
-            ));
-        }
-        let commanded = match d.control {
-            ControlMode::Centralised => true,
-            ControlMode::Decentralised => d.own == Some(v.sysid),
-        };
-        endpoint.map(|endpoint| VehicleConfig {
-            name: v.name.clone().unwrap_or_else(|| format!("uav{}", v.sysid)),
-            endpoint,
-            sysid: v.sysid,
-            goal,
-            commanded,
-            takeoff_alt,
-            signing_key,
-            failsafe: Some(FailsafePlan {
-                on_loss: file.failsafe.on_companion_loss,
-                accept_unsafe: file.failsafe.accept_unsafe_failsafe,
-                our_sysid: d.sysid,
-                max_reaction_s: file.failsafe.max_reaction_s,
-            }),
-        })
-    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,147 @@
+//! Each `[[vehicle]]` placed in the shared frame: its endpoint and ids checked against the
+//! ones before it, its goal resolved and kept inside the map and the fence.
+
+use swarmpilot_sitl::Vec3;
+use swarmpilot_sitl::geometry::Arena;
+use swarmpilot_sitl::scene::Scene;
+
+use super::checks::{self, Problems};
+use super::{
+    ControlMode, FailsafePlan, FileConfig, GoalSpec, SafetyConfig, VehicleConfig, VehicleSection,
+};
+use crate::daemon::endpoint::Endpoint;
+use crate::daemon::frame::GeoFrame;
+
+/// Where the vehicles are placed: the frame their goals resolve in and what bounds them.
+pub(super) struct Placement<'a> {
+    pub(super) corner: Vec3,
+    pub(super) frame: &'a GeoFrame,
+    pub(super) map: Option<&'a Scene>,
+    pub(super) safety: &'a SafetyConfig,
+    pub(super) arena: &'a Arena,
+    pub(super) signing: Option<[u8; 32]>,
+}
+
+impl Placement<'_> {
+    /// `[[vehicle]]` `i` of `file`, its goal resolved and checked; `None` when its endpoint
+    /// does not parse (the problem is in `p`).
+    pub(super) fn vehicle(
+        &self,
+        file: &FileConfig,
+        i: usize,
+        p: &mut Problems,
+    ) -> Option<VehicleConfig> {
+        let (v, d) = (&file.vehicles[i], &file.daemon);
+        let key = |f: &str| format!("vehicle[{i}].{f}");
+        let endpoint = Self::endpoint_and_ids(file, i, p);
+        let goal = self.goal(v, i, p);
+        let signing_key = match &v.signing {
+            Some(sg) => checks::signing_key(sg, &key("signing"), p),
+            None => self.signing,
+        };
+        let takeoff_alt = v.takeoff_alt.unwrap_or(d.takeoff_alt);
+        if !(takeoff_alt.is_finite() && takeoff_alt > 0.5) {
+            p.push((
+                key("takeoff_alt"),
+                format!("{takeoff_alt} m: must be above 0.5 m"),
+            ));
+        }
+        let commanded = match d.control {
+            ControlMode::Centralised => true,
+            ControlMode::Decentralised => d.own == Some(v.sysid),
+        };
+        endpoint.map(|endpoint| VehicleConfig {
+            name: v.name.clone().unwrap_or_else(|| format!("uav{}", v.sysid)),
+            endpoint,
+            sysid: v.sysid,
+            goal,
+            commanded,
+            takeoff_alt,
+            signing_key,
+            failsafe: Some(FailsafePlan {
+                on_loss: file.failsafe.on_companion_loss,
+                accept_unsafe: file.failsafe.accept_unsafe_failsafe,
+                our_sysid: d.sysid,
+                max_reaction_s: file.failsafe.max_reaction_s,
+            }),
+        })
+    }
+
+    /// Vehicle `i`'s endpoint (None when it does not parse) and its sysid and endpoint
+    /// checked against the vehicles before it.
+    fn endpoint_and_ids(file: &FileConfig, i: usize, p: &mut Problems) -> Option<Endpoint> {
+        let v = &file.vehicles[i];
+        let key = |f: &str| format!("vehicle[{i}].{f}");
+        let endpoint = match v.endpoint.parse::<Endpoint>() {
+            Ok(e) => Some(e),
+            Err(e) => {
+                p.push((key("endpoint"), e));
+                None
+            }
+        };
+        if v.sysid == 0 {
+            p.push((key("sysid"), "0 is the broadcast id".into()));
+        }
+        if let Some(j) = file.vehicles[..i].iter().position(|o| o.sysid == v.sysid) {
+            p.push((key("sysid"), format!("{} is also vehicle[{j}]'s", v.sysid)));
+        }
+        // Port 0 lets the OS choose, so two of them never clash.
+        if !v.endpoint.ends_with(":0")
+            && let Some(j) = file.vehicles[..i]
+                .iter()
+                .position(|o| o.endpoint == v.endpoint)
+        {
+            p.push((key("endpoint"), format!("also vehicle[{j}]'s endpoint")));
+        }
+        endpoint
+    }
+
+    /// Vehicle `v`'s (the `i`th) goal in the shared frame, checked: finite, near the
+    /// origin, inside the map's arena and the fence.
+    fn goal(&self, v: &VehicleSection, i: usize, p: &mut Problems) -> Vec3 {
+        let (corner, frame) = (self.corner, self.frame);
+        let key = |f: &str| format!("vehicle[{i}].{f}");
+        let goal = match v.goal {
+            GoalSpec::Ned { ned } => Vec3::from_array(ned) - corner,
+            GoalSpec::Geo { lat, lon, alt } => {
+                if !(lat.abs() <= 90.0 && lon.abs() <= 180.0 && alt.is_finite()) {
+                    p.push((
+                        key("goal"),
+                        format!("lat {lat}, lon {lon}, alt {alt}: lat must be -90 to 90 deg, lon -180 to 180 deg, alt finite"),
+                    ));
+                }
+                frame.to_ned(lat, lon, alt)
+            }
+        };
+        if !goal.is_finite() || goal.length() > 10_000.0 {
+            p.push((
+                key("goal"),
+                "must be finite and within 10 km of the origin".into(),
+            ));
+        }
+        if let Some(m) = self.map {
+            let a = m.arena;
+            let inside = goal.x >= 0.0
+                && goal.y >= 0.0
+                && goal.x <= a.size_x
+                && goal.y <= a.size_y
+                && -goal.z >= a.floor
+                && -goal.z <= a.ceiling;
+            if !inside {
+                p.push((
+                    key("goal"),
+                    format!(
+                        "({:.1}, {:.1}, {:.1}) lies outside the map's arena (0-{} m N, 0-{} m E, {}-{} m up)",
+                        goal.x, goal.y, goal.z, a.size_x, a.size_y, a.floor, a.ceiling
+                    ),
+                ));
+            }
+        }
+        if goal.is_finite()
+            && let Some(why) = checks::goal_in_fence(goal, self.safety, self.arena)
+        {
+            p.push((key("goal"), why));
+        }
+        goal
+    }
+}
