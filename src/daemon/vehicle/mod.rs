@@ -21,7 +21,7 @@ pub use exit::CLEARING_TIMEOUT;
 pub use phase::{Ctx, Intent, Phase, Transition};
 pub use telemetry::{Sample, Telemetry};
 
-use super::config::{OnArrival, SafetyConfig, VehicleConfig};
+use super::config::{SafetyConfig, VehicleConfig};
 use super::safety::Neighbour;
 
 /// Streams asked for while configuring: (message id, rate in Hz).
@@ -267,72 +267,15 @@ impl Vehicle {
             Phase::ConfiguringStreams(i) => {
                 self.configure_streams(i, outcome, fresh.is_some(), ctx)
             }
-            Phase::Ready => {
-                if ctx.go
-                    && let Some(s) = fresh
-                {
-                    self.hold = s.pos;
-                    self.attempts = 0;
-                    if !self.tel.airborne() {
-                        self.ground_z = Some(s.pos.z);
-                    }
-                    self.go(
-                        Phase::PreStreaming,
-                        now,
-                        "streaming setpoints before taking control",
-                    );
-                }
-            }
-            Phase::PreStreaming => {
-                if now.saturating_duration_since(self.since) >= PRE_STREAM
-                    && retry_due
-                    && fresh.is_some()
-                {
-                    let (main, sub) = self.control_mode();
-                    self.send_mode(main, sub, now);
-                    self.go(Phase::EnteringControl, now, "requesting offboard control");
-                }
-            }
+            Phase::Ready => self.ready_step(ctx, fresh),
+            Phase::PreStreaming => self.pre_streaming_step(retry_due, fresh.is_some(), now),
             Phase::EnteringControl => self.entering_control(outcome, now),
-            Phase::Arming => match outcome {
-                Some(Outcome::Accepted(_)) => {
-                    self.attempts = 0;
-                    self.armed_at = Some(now);
-                    self.start_takeoff(now, self.cfg.takeoff_alt);
-                }
-                Some(o) => self.refused(o, Phase::PreStreaming, now),
-                None => {}
-            },
+            Phase::Arming => self.arming_step(outcome, now),
             Phase::TakingOff => self.taking_off_step(outcome, fresh, now),
-            Phase::Flying => {
-                if let Some(s) = fresh
-                    && s.pos.distance(self.cfg.goal) < ctx.goal_radius
-                {
-                    self.arrived_at.get_or_insert(now);
-                    self.go(Phase::Arrived, now, "at the goal");
-                }
-            }
-            Phase::Arrived => {
-                if ctx.on_arrival == OnArrival::Land
-                    && now.saturating_duration_since(self.since).as_secs_f32() >= ctx.arrival_hold_s
-                    && retry_due
-                {
-                    self.send_land(now);
-                    self.go(Phase::Landing, now, "landing at the goal");
-                }
-            }
+            Phase::Flying => self.flying_step(ctx, fresh),
+            Phase::Arrived => self.arrived_step(ctx, retry_due),
             Phase::Clearing => self.clearing_step(fresh, now),
-            Phase::Holding => match outcome {
-                Some(_) => {
-                    self.send_land(now);
-                    self.go(Phase::Landing, now, "holding; now landing");
-                }
-                None if !self.cmd.busy() => {
-                    self.send_land(now);
-                    self.go(Phase::Landing, now, "landing");
-                }
-                None => {}
-            },
+            Phase::Holding => self.holding_step(outcome, now),
             Phase::Landing => self.landing_step(outcome, now),
             Phase::LinkLost => self.link_back(link_ok, fresh, now),
             Phase::Observed | Phase::Landed | Phase::Quarantined(_) | Phase::Aborted(_) => {}

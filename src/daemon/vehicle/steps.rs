@@ -1,5 +1,5 @@
 //! The phase steps `Vehicle::tick` dispatches to: connecting, streams, taking control,
-//! take-off, landing, a lost and a recovered link.
+//! arming, take-off, flying, arrival, holding, landing, a lost and a recovered link.
 
 use mavlink::dialects::common::MavCmd;
 use swarmpilot_sitl::autopilot::Flavour;
@@ -8,8 +8,10 @@ use tokio::time::Instant;
 
 use super::command::Outcome;
 use super::{
-    Ctx, OPTIONAL_STREAM, Phase, STREAMS, Sample, TAKEOFF_TIMEOUT, TAKEOFF_TOLERANCE, Vehicle,
+    Ctx, OPTIONAL_STREAM, PRE_STREAM, Phase, STREAMS, Sample, TAKEOFF_TIMEOUT, TAKEOFF_TOLERANCE,
+    Vehicle,
 };
+use crate::daemon::config::OnArrival;
 
 impl Vehicle {
     /// The first heartbeat that names its autopilot: configure its streams.
@@ -229,6 +231,87 @@ impl Vehicle {
                 self.mode_confirmed = false;
                 self.go(Phase::PreStreaming, now, "link back; taking control again");
             }
+        }
+    }
+
+    /// Ready: on the go, with fresh telemetry, holds where it is and streams setpoints
+    /// before it asks for control.
+    pub(super) fn ready_step(&mut self, ctx: &Ctx, fresh: Option<Sample>) {
+        let now = ctx.now;
+        if ctx.go
+            && let Some(s) = fresh
+        {
+            self.hold = s.pos;
+            self.attempts = 0;
+            if !self.tel.airborne() {
+                self.ground_z = Some(s.pos.z);
+            }
+            self.go(
+                Phase::PreStreaming,
+                now,
+                "streaming setpoints before taking control",
+            );
+        }
+    }
+
+    /// Pre-streaming: once setpoints have streamed for [`PRE_STREAM`], asks for the
+    /// control mode.
+    pub(super) fn pre_streaming_step(&mut self, retry_due: bool, fresh: bool, now: Instant) {
+        if now.saturating_duration_since(self.since) >= PRE_STREAM && retry_due && fresh {
+            let (main, sub) = self.control_mode();
+            self.send_mode(main, sub, now);
+            self.go(Phase::EnteringControl, now, "requesting offboard control");
+        }
+    }
+
+    /// Arming: armed, it takes off; refused, it streams again before the next try.
+    pub(super) fn arming_step(&mut self, outcome: Option<Outcome>, now: Instant) {
+        match outcome {
+            Some(Outcome::Accepted(_)) => {
+                self.attempts = 0;
+                self.armed_at = Some(now);
+                self.start_takeoff(now, self.cfg.takeoff_alt);
+            }
+            Some(o) => self.refused(o, Phase::PreStreaming, now),
+            None => {}
+        }
+    }
+
+    /// Flying: arrives once fresh telemetry puts it within the goal radius.
+    pub(super) fn flying_step(&mut self, ctx: &Ctx, fresh: Option<Sample>) {
+        let now = ctx.now;
+        if let Some(s) = fresh
+            && s.pos.distance(self.cfg.goal) < ctx.goal_radius
+        {
+            self.arrived_at.get_or_insert(now);
+            self.go(Phase::Arrived, now, "at the goal");
+        }
+    }
+
+    /// Arrived: lands at the goal after its hold, when so configured.
+    pub(super) fn arrived_step(&mut self, ctx: &Ctx, retry_due: bool) {
+        let now = ctx.now;
+        if ctx.on_arrival == OnArrival::Land
+            && now.saturating_duration_since(self.since).as_secs_f32() >= ctx.arrival_hold_s
+            && retry_due
+        {
+            self.send_land(now);
+            self.go(Phase::Landing, now, "landing at the goal");
+        }
+    }
+
+    /// Holding: lands once the hold request is answered, or at once with none in flight.
+    pub(super) fn holding_step(&mut self, outcome: Option<Outcome>, now: Instant) {
+        match outcome {
+            Some(_) => {
+                self.send_land(now);
+                self.go(Phase::Landing, now, "holding; now landing");
+            }
+            None if !self.cmd.busy() => {
+                self.send_land(now);
+                self.go(Phase::Landing, now, "landing");
+            }
+            None => {}
         }
     }
 }

@@ -1,6 +1,9 @@
 //! What a vehicle's telemetry says, checked: NaN or absurd values are reported, never stored.
 
-use mavlink::dialects::common::{MavAutopilot, MavFrame, MavLandedState, MavMessage, MavModeFlag};
+use mavlink::dialects::common::{
+    GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavFrame,
+    MavLandedState, MavMessage, MavModeFlag, OBSTACLE_DISTANCE_DATA,
+};
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::autopilot::Flavour;
 use tokio::time::Instant;
@@ -209,54 +212,9 @@ impl Telemetry {
     ) -> Result<(), Absurd> {
         self.last_frame = Some(now);
         match msg {
-            MavMessage::HEARTBEAT(h) => {
-                self.last_heartbeat = Some(now);
-                self.flavour = match h.autopilot {
-                    MavAutopilot::MAV_AUTOPILOT_PX4 => Some(Flavour::Px4),
-                    MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Some(Flavour::ArduPilot),
-                    _ => self.flavour,
-                };
-                self.custom_mode = h.custom_mode;
-                self.armed = h
-                    .base_mode
-                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-            }
-            MavMessage::GLOBAL_POSITION_INT(g) => {
-                let (lat, lon) = (f64::from(g.lat) * 1e-7, f64::from(g.lon) * 1e-7);
-                if lat.abs() > 90.0 || lon.abs() > 180.0 {
-                    return Err(Absurd(format!("GLOBAL_POSITION_INT lat/lon {lat}, {lon}")));
-                }
-                let pos = frame.to_ned(lat, lon, f64::from(g.alt) * 1e-3);
-                let pos = check("GLOBAL_POSITION_INT position", pos, MAX_RANGE_M)?;
-                let vel = Vec3::new(f32::from(g.vx), f32::from(g.vy), f32::from(g.vz)) * 0.01;
-                let vel = check("GLOBAL_POSITION_INT velocity", vel, MAX_SPEED)?;
-                self.check_speed(now, pos)?;
-                self.global = Some(Sample {
-                    at: now,
-                    pos,
-                    vel,
-                    boot_ms: g.time_boot_ms,
-                });
-                self.heading_deg = (g.hdg != u16::MAX).then(|| f32::from(g.hdg) * 0.01);
-            }
-            MavMessage::LOCAL_POSITION_NED(l) => {
-                let pos = check(
-                    "LOCAL_POSITION_NED position",
-                    Vec3::new(l.x, l.y, l.z),
-                    MAX_RANGE_M,
-                )?;
-                let vel = check(
-                    "LOCAL_POSITION_NED velocity",
-                    Vec3::new(l.vx, l.vy, l.vz),
-                    MAX_SPEED,
-                )?;
-                self.local = Some(Sample {
-                    at: now,
-                    pos,
-                    vel,
-                    boot_ms: l.time_boot_ms,
-                });
-            }
+            MavMessage::HEARTBEAT(h) => self.on_heartbeat(h, now),
+            MavMessage::GLOBAL_POSITION_INT(g) => self.on_global(g, now, frame)?,
+            MavMessage::LOCAL_POSITION_NED(l) => self.on_local(l, now)?,
             MavMessage::HOME_POSITION(h) => {
                 let p = frame.to_ned(
                     f64::from(h.latitude) * 1e-7,
@@ -266,34 +224,7 @@ impl Telemetry {
                 self.home = Some(check("HOME_POSITION", p, MAX_RANGE_M)?);
             }
             MavMessage::EXTENDED_SYS_STATE(e) => self.landed = Some(e.landed_state),
-            MavMessage::OBSTACLE_DISTANCE(o) => {
-                let inc = if o.increment_f > 0.0 {
-                    o.increment_f
-                } else {
-                    f32::from(o.increment)
-                };
-                if !(inc.is_finite() && inc > 0.0 && o.angle_offset.is_finite()) {
-                    return Ok(());
-                }
-                let bins = o
-                    .distances
-                    .iter()
-                    .map(|&d| match d {
-                        u16::MAX => None,
-                        d if d > o.max_distance => Some(f32::INFINITY),
-                        d if d < o.min_distance => None,
-                        d => Some(f32::from(d) * 0.01),
-                    })
-                    .collect();
-                let body = matches!(o.frame, MavFrame::MAV_FRAME_BODY_FRD);
-                self.obstacles = Some(Obstacles {
-                    at: now,
-                    offset_deg: o.angle_offset,
-                    increment_deg: inc,
-                    body,
-                    bins,
-                });
-            }
+            MavMessage::OBSTACLE_DISTANCE(o) => self.on_obstacles(o, now),
             MavMessage::STATUSTEXT(t) => {
                 let end = t.text.iter().position(|&b| b == 0);
                 let part = &t.text[..end.unwrap_or(t.text.len())];
@@ -304,6 +235,100 @@ impl Telemetry {
             _ => {}
         }
         Ok(())
+    }
+
+    /// HEARTBEAT: its flavour (kept when the autopilot field names neither), mode and
+    /// armed state.
+    fn on_heartbeat(&mut self, h: &HEARTBEAT_DATA, now: Instant) {
+        self.last_heartbeat = Some(now);
+        self.flavour = match h.autopilot {
+            MavAutopilot::MAV_AUTOPILOT_PX4 => Some(Flavour::Px4),
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Some(Flavour::ArduPilot),
+            _ => self.flavour,
+        };
+        self.custom_mode = h.custom_mode;
+        self.armed = h
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+    }
+
+    /// GLOBAL_POSITION_INT: the shared-frame sample, checked (range, speed, and the
+    /// speed since the recent positions), and the heading when it is known.
+    fn on_global(
+        &mut self,
+        g: &GLOBAL_POSITION_INT_DATA,
+        now: Instant,
+        frame: &GeoFrame,
+    ) -> Result<(), Absurd> {
+        let (lat, lon) = (f64::from(g.lat) * 1e-7, f64::from(g.lon) * 1e-7);
+        if lat.abs() > 90.0 || lon.abs() > 180.0 {
+            return Err(Absurd(format!("GLOBAL_POSITION_INT lat/lon {lat}, {lon}")));
+        }
+        let pos = frame.to_ned(lat, lon, f64::from(g.alt) * 1e-3);
+        let pos = check("GLOBAL_POSITION_INT position", pos, MAX_RANGE_M)?;
+        let vel = Vec3::new(f32::from(g.vx), f32::from(g.vy), f32::from(g.vz)) * 0.01;
+        let vel = check("GLOBAL_POSITION_INT velocity", vel, MAX_SPEED)?;
+        self.check_speed(now, pos)?;
+        self.global = Some(Sample {
+            at: now,
+            pos,
+            vel,
+            boot_ms: g.time_boot_ms,
+        });
+        self.heading_deg = (g.hdg != u16::MAX).then(|| f32::from(g.hdg) * 0.01);
+        Ok(())
+    }
+
+    /// LOCAL_POSITION_NED: the vehicle's own-frame sample, checked.
+    fn on_local(&mut self, l: &LOCAL_POSITION_NED_DATA, now: Instant) -> Result<(), Absurd> {
+        let pos = check(
+            "LOCAL_POSITION_NED position",
+            Vec3::new(l.x, l.y, l.z),
+            MAX_RANGE_M,
+        )?;
+        let vel = check(
+            "LOCAL_POSITION_NED velocity",
+            Vec3::new(l.vx, l.vy, l.vz),
+            MAX_SPEED,
+        )?;
+        self.local = Some(Sample {
+            at: now,
+            pos,
+            vel,
+            boot_ms: l.time_boot_ms,
+        });
+        Ok(())
+    }
+
+    /// OBSTACLE_DISTANCE in metres; a reading without a usable bin width or offset is
+    /// ignored.
+    fn on_obstacles(&mut self, o: &OBSTACLE_DISTANCE_DATA, now: Instant) {
+        let inc = if o.increment_f > 0.0 {
+            o.increment_f
+        } else {
+            f32::from(o.increment)
+        };
+        if !(inc.is_finite() && inc > 0.0 && o.angle_offset.is_finite()) {
+            return;
+        }
+        let bins = o
+            .distances
+            .iter()
+            .map(|&d| match d {
+                u16::MAX => None,
+                d if d > o.max_distance => Some(f32::INFINITY),
+                d if d < o.min_distance => None,
+                d => Some(f32::from(d) * 0.01),
+            })
+            .collect();
+        let body = matches!(o.frame, MavFrame::MAV_FRAME_BODY_FRD);
+        self.obstacles = Some(Obstacles {
+            at: now,
+            offset_deg: o.angle_offset,
+            increment_deg: inc,
+            body,
+            bins,
+        });
     }
 }
 

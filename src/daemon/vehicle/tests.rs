@@ -12,7 +12,7 @@ use swarmpilot_sitl::scene::GeoOrigin;
 use tokio::time::{Duration, Instant, advance};
 
 use super::*;
-use crate::daemon::config::VehicleConfig;
+use crate::daemon::config::{OnArrival, VehicleConfig};
 use crate::daemon::endpoint::Endpoint;
 use crate::daemon::frame::GeoFrame;
 
