@@ -27,6 +27,13 @@ pub struct BenchArgs {
     pub no_full: bool,
 }
 
+/// The models take turns in blocks of BLOCK ticks, the first WARM of each untimed: turns
+/// per tick would time every tick with the other models' weights in the cache, which no
+/// flight sees.
+const BLOCK: usize = 25;
+/// The untimed ticks that open each block.
+const WARM: usize = 5;
+
 /// Times `ticks` control ticks after a warm-up; prints one JSON line per model
 /// (milliseconds). Each tick the windows slide by one step with a new synthetic step, as in
 /// flight, so a split model encodes one step per drone; `full_*` times the one-graph
@@ -49,56 +56,9 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
     };
     let task = TaskConfig::default();
     let (l, step) = (task.history, task.step_obs_len());
-    // Plausible magnitudes: the values do not change the work a dense network does.
-    let synth = |k: usize| -> Vec<f32> {
-        (0..a.drones * step)
-            .map(|i| (((i + k * 131) * 7919) % 1000) as f32 / 100.0 - 5.0)
-            .collect()
-    };
-    let window = |steps: &[Vec<f32>]| -> Vec<f32> {
-        let mut w = vec![0.0f32; a.drones * l * step];
-        for (j, s) in steps.iter().enumerate() {
-            for b in 0..a.drones {
-                w[(b * l + j) * step..(b * l + j + 1) * step]
-                    .copy_from_slice(&s[b * step..(b + 1) * step]);
-            }
-        }
-        w
-    };
     let mask = vec![1.0f32; a.drones * l];
-    // Every model's sorted tick times, and the ticks it ran. The models take turns in blocks of BLOCK ticks, the
-    // first WARM of each untimed: turns per tick would time every tick with the other
-    // models' weights in the cache, which no flight sees.
-    const BLOCK: usize = 25;
-    const WARM: usize = 5;
-    let time = |ps: &mut [Policy]| -> anyhow::Result<(Vec<Vec<f64>>, Vec<usize>)> {
-        let mut steps: Vec<Vec<Vec<f32>>> =
-            ps.iter().map(|_| (0..l).map(synth).collect()).collect();
-        let mut next = vec![l; ps.len()];
-        let mut times = vec![Vec::with_capacity(a.ticks); ps.len()];
-        while times.iter().any(|t| t.len() < a.ticks) {
-            for (i, p) in ps.iter_mut().enumerate() {
-                for k in 0..BLOCK {
-                    steps[i].remove(0);
-                    steps[i].push(synth(next[i]));
-                    next[i] += 1;
-                    let obs = window(&steps[i]);
-                    let start = Instant::now();
-                    p.run(&obs, &mask)?;
-                    if k >= WARM && times[i].len() < a.ticks {
-                        times[i].push(start.elapsed().as_secs_f64() * 1e3);
-                    }
-                }
-            }
-        }
-        for t in &mut times {
-            t.sort_by(f64::total_cmp);
-        }
-        let ran = next.iter().map(|n| n - l).collect();
-        Ok((times, ran))
-    };
-    let (times, ran) = time(&mut policies)?;
-    let (full_times, _) = time(&mut fulls)?;
+    let (times, ran) = time(a, (l, step), &mask, &mut policies)?;
+    let (full_times, _) = time(a, (l, step), &mask, &mut fulls)?;
     let pct = |t: &[f64], p: f64| t[((t.len() - 1) as f64 * p).round() as usize];
     for (i, m) in a.model.iter().enumerate() {
         let t = &times[i];
@@ -122,4 +82,61 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
         println!("{out}");
     }
     Ok(())
+}
+
+/// Synthetic step `k` of every drone (`[drones][step]`), of plausible magnitudes: the
+/// values do not change the work a dense network does.
+fn synth(drones: usize, step: usize, k: usize) -> Vec<f32> {
+    (0..drones * step)
+        .map(|i| (((i + k * 131) * 7919) % 1000) as f32 / 100.0 - 5.0)
+        .collect()
+}
+
+/// Every drone's window (`[drones][l][step]`) of the `l` steps in `steps`.
+fn window(drones: usize, (l, step): (usize, usize), steps: &[Vec<f32>]) -> Vec<f32> {
+    let mut w = vec![0.0f32; drones * l * step];
+    for (j, s) in steps.iter().enumerate() {
+        for b in 0..drones {
+            w[(b * l + j) * step..(b * l + j + 1) * step]
+                .copy_from_slice(&s[b * step..(b + 1) * step]);
+        }
+    }
+    w
+}
+
+/// Every model's sorted tick times, and the ticks it ran, the models taking turns in
+/// blocks; `dims` is the window's `(steps, step length)`.
+fn time(
+    a: &BenchArgs,
+    dims: (usize, usize),
+    mask: &[f32],
+    ps: &mut [Policy],
+) -> anyhow::Result<(Vec<Vec<f64>>, Vec<usize>)> {
+    let (l, step) = dims;
+    let mut steps: Vec<Vec<Vec<f32>>> = ps
+        .iter()
+        .map(|_| (0..l).map(|k| synth(a.drones, step, k)).collect())
+        .collect();
+    let mut next = vec![l; ps.len()];
+    let mut times = vec![Vec::with_capacity(a.ticks); ps.len()];
+    while times.iter().any(|t| t.len() < a.ticks) {
+        for (i, p) in ps.iter_mut().enumerate() {
+            for k in 0..BLOCK {
+                steps[i].remove(0);
+                steps[i].push(synth(a.drones, step, next[i]));
+                next[i] += 1;
+                let obs = window(a.drones, dims, &steps[i]);
+                let start = Instant::now();
+                p.run(&obs, mask)?;
+                if k >= WARM && times[i].len() < a.ticks {
+                    times[i].push(start.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+        }
+    }
+    for t in &mut times {
+        t.sort_by(f64::total_cmp);
+    }
+    let ran = next.iter().map(|n| n - l).collect();
+    Ok((times, ran))
 }

@@ -264,8 +264,28 @@ impl EvalReport {
                 CollisionMode::Crash => "crash",
             }
         );
-        let rows: Vec<(String, String, &Summary, f32)> = self
-            .cells
+        let rows = self.rows();
+        paper_table(&mut o, &rows);
+        metrics_table(&mut o, &rows);
+        let t = &self.throughput;
+        let _ = writeln!(
+            o,
+            "\n{} episodes, {} agent-steps in {:.1} s on {} threads: {:.2} episodes/s, {:.0} \
+             agent-steps/s (computing actions: {:.0}% of worker time).",
+            t.episodes,
+            t.agent_steps,
+            t.seconds,
+            t.threads,
+            t.episodes_per_s,
+            t.agent_steps_per_s,
+            t.policy_share * 100.0
+        );
+        o
+    }
+
+    /// The markdown tables' rows: one per cell, and `all` when there are several.
+    fn rows(&self) -> Vec<Row<'_>> {
+        self.cells
             .iter()
             .map(|c| {
                 let scene = match c.paper_label {
@@ -287,56 +307,7 @@ impl EvalReport {
                     .fold(f32::INFINITY, f32::min);
                 ("all".to_string(), "".to_string(), &self.overall, closest)
             }))
-            .collect();
-        o.push_str(
-            "| scene | density | transfer reward | collision penalty | free-space reward |\n\
-             |---|---:|---:|---:|---:|\n",
-        );
-        for (scene, density, s, _) in &rows {
-            let _ = writeln!(
-                o,
-                "| {scene} | {density} | {} | {} | {} |",
-                est(&s.episode_return, 1.0, 2),
-                est(&s.collision_penalty, 1.0, 2),
-                est(&s.free_space, 1.0, 2)
-            );
-        }
-        o.push_str(
-            "\n| scene | density | success % | obstacle collision % | drone collision % | \
-             time to goal (s) | path ratio | min separation (m) | closest (m) |\n\
-             |---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
-        );
-        for (scene, density, s, closest) in &rows {
-            let _ = writeln!(
-                o,
-                "| {scene} | {density} | {} | {} | {} | {} | {} | {} | {} |",
-                est(&s.success_rate, 100.0, 1),
-                est(&s.obstacle_collision_rate, 100.0, 1),
-                est(&s.drone_collision_rate, 100.0, 1),
-                est(&s.time_to_goal, 1.0, 1),
-                est(&s.path_ratio, 1.0, 3),
-                est(&s.min_separation, 1.0, 2),
-                if closest.is_finite() {
-                    format!("{closest:.2}")
-                } else {
-                    "-".into()
-                }
-            );
-        }
-        let t = &self.throughput;
-        let _ = writeln!(
-            o,
-            "\n{} episodes, {} agent-steps in {:.1} s on {} threads: {:.2} episodes/s, {:.0} \
-             agent-steps/s (computing actions: {:.0}% of worker time).",
-            t.episodes,
-            t.agent_steps,
-            t.seconds,
-            t.threads,
-            t.episodes_per_s,
-            t.agent_steps_per_s,
-            t.policy_share * 100.0
-        );
-        o
+            .collect()
     }
 
     /// Writes `eval.json`, `summary.csv`, `episodes.csv` and `eval.md` into `dir` (created
@@ -400,6 +371,52 @@ fn csv_text(s: &str) -> String {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {
         s.to_string()
+    }
+}
+
+/// A markdown table row: scene, density, its summary, closest approach (m).
+type Row<'a> = (String, String, &'a Summary, f32);
+
+/// The paper's metrics: transfer reward, collision penalty, free-space reward.
+fn paper_table(o: &mut String, rows: &[Row<'_>]) {
+    o.push_str(
+        "| scene | density | transfer reward | collision penalty | free-space reward |\n\
+         |---|---:|---:|---:|---:|\n",
+    );
+    for (scene, density, s, _) in rows {
+        let _ = writeln!(
+            o,
+            "| {scene} | {density} | {} | {} | {} |",
+            est(&s.episode_return, 1.0, 2),
+            est(&s.collision_penalty, 1.0, 2),
+            est(&s.free_space, 1.0, 2)
+        );
+    }
+}
+
+/// Our metrics: success, collisions, time to goal, path ratio, separation, closest approach.
+fn metrics_table(o: &mut String, rows: &[Row<'_>]) {
+    o.push_str(
+        "\n| scene | density | success % | obstacle collision % | drone collision % | \
+         time to goal (s) | path ratio | min separation (m) | closest (m) |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for (scene, density, s, closest) in rows {
+        let _ = writeln!(
+            o,
+            "| {scene} | {density} | {} | {} | {} | {} | {} | {} | {} |",
+            est(&s.success_rate, 100.0, 1),
+            est(&s.obstacle_collision_rate, 100.0, 1),
+            est(&s.drone_collision_rate, 100.0, 1),
+            est(&s.time_to_goal, 1.0, 1),
+            est(&s.path_ratio, 1.0, 3),
+            est(&s.min_separation, 1.0, 2),
+            if closest.is_finite() {
+                format!("{closest:.2}")
+            } else {
+                "-".into()
+            }
+        );
     }
 }
 
