@@ -17,11 +17,11 @@ impl Swarm {
             return (None, 0.0);
         }
         let (l, sl) = (self.task.history, self.task.step_obs_len());
-        let (mut obs, mut mask) = self.bufs.take().unwrap_or_default();
+        let (mut obs, mut mask) = self.tokens.bufs.take().unwrap_or_default();
         obs.resize(self.worker.batch * l * sl, 0.0);
         mask.resize(self.worker.batch * l, 0.0);
         for (r, &i) in self.commanded.iter().enumerate() {
-            self.history.window(
+            self.tokens.history.window(
                 i,
                 &mut obs[r * l * sl..(r + 1) * l * sl],
                 &mut mask[r * l..(r + 1) * l],
@@ -35,8 +35,8 @@ impl Swarm {
         match tokio::time::timeout(deadline, rx).await {
             Ok(Ok(reply)) => {
                 let infer_s = reply.took.as_secs_f64();
-                self.infer.push(infer_s);
-                self.bufs = Some((reply.obs, reply.mask));
+                self.stats.infer.push(infer_s);
+                self.tokens.bufs = Some((reply.obs, reply.mask));
                 match reply.actions {
                     Ok(a) => (Some(a), infer_s),
                     Err(e) => {

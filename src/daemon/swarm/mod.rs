@@ -142,7 +142,7 @@ pub async fn run(
                 s.tick().await;
                 // A tlog read while the daemon runs (a viewer, a test) is at most a second old.
                 if let Some(t) = &tlog
-                    && s.ticks.is_multiple_of(u64::from(TLOG_FLUSH_TICKS))
+                    && s.stats.ticks.is_multiple_of(u64::from(TLOG_FLUSH_TICKS))
                 {
                     link::flush_tlog(t);
                 }
@@ -192,22 +192,41 @@ struct Swarm {
     commanded: Vec<usize>,
     obs_log: Option<obslog::ObsLog>,
     shield: Shield,
+    tokens: Tokens,
+    stage: Stage,
+    stats: TickStats,
+    period: Duration,
+    t0: Instant,
+}
+
+/// The swarm's observation as the policy reads it: this tick's step tokens of every
+/// vehicle (from its ranges), their windows, and the batch buffers lent to the policy
+/// thread and handed back.
+struct Tokens {
     encoder: Encoder,
     history: History,
     obs: Vec<f32>,
     ranges: Vec<f32>,
     bufs: Option<(Vec<f32>, Vec<f32>)>,
-    lat_excl: Vec<f64>,
-    lat_incl: Vec<f64>,
-    infer: Vec<f64>,
+}
+
+/// Where the run stands: flying started, a stop asked for, the mission over.
+#[derive(Default)]
+struct Stage {
     started: bool,
     stop_at: Option<Instant>,
     mission_end: Option<Instant>,
     /// The last tick on which a vehicle was clearing to a landing spot (a stop waits).
     last_clearing: Option<Instant>,
+}
+
+/// Ticks run and their latencies (s), for the summary.
+#[derive(Default)]
+struct TickStats {
     ticks: u64,
-    period: Duration,
-    t0: Instant,
+    lat_excl: Vec<f64>,
+    lat_incl: Vec<f64>,
+    infer: Vec<f64>,
 }
 
 impl Swarm {
@@ -220,9 +239,9 @@ impl Swarm {
     }
 
     fn begin_stop(&mut self, why: &str) {
-        if self.stop_at.is_none() {
+        if self.stage.stop_at.is_none() {
             tracing::warn!("{why}: airborne vehicles hold, then land");
-            self.stop_at = Some(Instant::now());
+            self.stage.stop_at = Some(Instant::now());
             self.viz
                 .event(self.t(), "swarm", Level::Warn, &format!("{why}: stopping"));
         }
@@ -274,8 +293,8 @@ impl Swarm {
         let d = &self.cfg.daemon;
         Ctx {
             now,
-            go: self.started,
-            shutdown: self.stop_at.is_some() || self.mission_end.is_some(),
+            go: self.stage.started,
+            shutdown: self.stage.stop_at.is_some() || self.stage.mission_end.is_some(),
             goal_radius: self.task.goal_radius,
             on_arrival: d.on_arrival,
             arrival_hold_s: d.arrival_hold_s,
@@ -306,8 +325,8 @@ impl Swarm {
 
     async fn tick(&mut self) {
         let start = Instant::now();
-        self.ticks += 1;
-        if !self.started {
+        self.stats.ticks += 1;
+        if !self.stage.started {
             self.start_when_ready(start);
         }
         self.check_mission_timeout(start);
@@ -321,7 +340,7 @@ impl Swarm {
             .map(|m| m.vehicle.tick(&ctx))
             .collect();
         if self.vehicles().any(|v| v.phase == Phase::Clearing) {
-            self.last_clearing = Some(start);
+            self.stage.last_clearing = Some(start);
         }
         self.report_transitions();
         self.observe(start);
@@ -332,8 +351,8 @@ impl Swarm {
             .saturating_duration_since(start)
             .as_secs_f64();
         if actions.is_some() {
-            self.lat_incl.push(total);
-            self.lat_excl.push((total - infer_s).max(0.0));
+            self.stats.lat_incl.push(total);
+            self.stats.lat_excl.push((total - infer_s).max(0.0));
         }
         self.draw(&sent_vel, &policy_vel);
         self.log_obs(&intents, actions.is_some());
@@ -351,7 +370,7 @@ impl Swarm {
         if !(ready || timed_out) {
             return;
         }
-        self.started = true;
+        self.stage.started = true;
         for &i in &self.commanded {
             let v = &mut self.members[i].vehicle;
             if !matches!(v.phase, Phase::Ready) && !v.phase.is_final() {
@@ -369,13 +388,13 @@ impl Swarm {
 
     /// Ends the mission (everything lands) once the first flight is older than its limit.
     fn check_mission_timeout(&mut self, now: Instant) {
-        if self.mission_end.is_none()
+        if self.stage.mission_end.is_none()
             && let Some(first) = self.vehicles().filter_map(|v| v.flight_start).min()
             && now.saturating_duration_since(first).as_secs_f32()
                 > self.cfg.daemon.mission_timeout_s
         {
             tracing::warn!("mission timeout: everything lands");
-            self.mission_end = Some(now);
+            self.stage.mission_end = Some(now);
         }
     }
 }

@@ -15,8 +15,10 @@ impl Swarm {
         let mut views = self.views(now);
         self.scan(now, &views);
         self.pay(&mut views);
-        self.encoder.encode_all(&views, &self.ranges, &mut self.obs);
-        self.history.push(&self.obs);
+        self.tokens
+            .encoder
+            .encode_all(&views, &self.tokens.ranges, &mut self.tokens.obs);
+        self.tokens.history.push(&self.tokens.obs);
         self.update_tracks(&views);
     }
 
@@ -60,7 +62,7 @@ impl Swarm {
     fn scan(&mut self, now: Instant, views: &[DroneView]) {
         let k = self.task.sensor.rays();
         for (i, m) in self.members.iter().enumerate() {
-            let r = &mut self.ranges[i * k..(i + 1) * k];
+            let r = &mut self.tokens.ranges[i * k..(i + 1) * k];
             self.world.scan(&self.task.sensor, views[i].pos, r);
             if let Some(o) = &m.vehicle.tel.obstacles {
                 o.fuse(
@@ -84,7 +86,7 @@ impl Swarm {
             let flying = m.vehicle.phase == Phase::Flying;
             if flying && !m.was_flying {
                 // A new flight is a new episode for the policy.
-                self.history.reset_agent(i);
+                self.tokens.history.reset_agent(i);
                 m.track.ledger.restart();
                 views[i].last_action = [0.0; 3];
                 views[i].last_reward = 0.0;
@@ -115,7 +117,7 @@ impl Swarm {
                 .enumerate()
                 .any(|(j, o)| j != i && o.visible && o.pos.distance(p) < 2.0 * DRONE_RADIUS);
             let new = ledger.touch(obstacle, drone);
-            let free = nearest_share(&self.ranges[i * k..(i + 1) * k], max_range);
+            let free = nearest_share(&self.tokens.ranges[i * k..(i + 1) * k], max_range);
             ledger.pay(&w, dist, dist < self.task.goal_radius, new, free);
             views[i].last_reward = ledger.last_reward;
         }

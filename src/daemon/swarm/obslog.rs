@@ -51,11 +51,11 @@ impl Swarm {
                 boot_ms: m.vehicle.tel.global.map(|s| s.boot_ms),
                 action: (acted && intents[i] == Intent::Policy)
                     .then_some(m.track.ledger.last_action),
-                obs: &self.obs[i * sl..(i + 1) * sl],
+                obs: &self.tokens.obs[i * sl..(i + 1) * sl],
             })
             .collect();
         let line = Line {
-            tick: self.ticks,
+            tick: self.stats.ticks,
             vehicles,
         };
         let written = serde_json::to_writer(&mut log.0, &line)

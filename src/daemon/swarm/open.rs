@@ -6,7 +6,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::time::{Duration, Instant};
 
 use super::member::Member;
-use super::{DaemonError, Io, Swarm, obslog};
+use super::{DaemonError, Io, Stage, Swarm, TickStats, Tokens, obslog};
 use crate::daemon::config::Config;
 use crate::daemon::link::{self, Inbound, LinkSpec, Tlog};
 use crate::daemon::safety::Shield;
@@ -90,19 +90,15 @@ pub(super) async fn open(cfg: Config) -> Result<(Swarm, Io), DaemonError> {
         period: Duration::from_secs_f32(1.0 / cfg.daemon.rate_hz),
         members,
         shield,
-        encoder: Encoder::new(&task),
-        history: History::new(task.history, n, task.step_obs_len()),
-        obs: vec![0.0; n * task.step_obs_len()],
-        ranges: vec![0.0; n * task.sensor.rays()],
-        bufs: Some((Vec::new(), Vec::new())),
-        lat_excl: Vec::new(),
-        lat_incl: Vec::new(),
-        infer: Vec::new(),
-        started: false,
-        stop_at: None,
-        mission_end: None,
-        last_clearing: None,
-        ticks: 0,
+        tokens: Tokens {
+            encoder: Encoder::new(&task),
+            history: History::new(task.history, n, task.step_obs_len()),
+            obs: vec![0.0; n * task.step_obs_len()],
+            ranges: vec![0.0; n * task.sensor.rays()],
+            bufs: Some((Vec::new(), Vec::new())),
+        },
+        stage: Stage::default(),
+        stats: TickStats::default(),
         commanded,
         obs_log,
         task,

@@ -59,7 +59,7 @@ impl Swarm {
                     action: policy[i],
                     phase: v.phase.name(),
                     flying: v.phase == Phase::Flying,
-                    ranges: &self.ranges[i * k..(i + 1) * k],
+                    ranges: &self.tokens.ranges[i * k..(i + 1) * k],
                     interventions: track.interventions,
                     goal_distance: v.goal_distance(),
                     separation: track.separation_now,
@@ -68,7 +68,7 @@ impl Swarm {
             )
             .collect();
         self.viz.tick(t, &drones, &self.task.sensor);
-        if self.ticks.is_multiple_of(5) {
+        if self.stats.ticks.is_multiple_of(5) {
             let flying = self.vehicles().filter(|v| v.phase == Phase::Flying).count();
             self.viz.metric(t, "flying", flying as f64);
             let arrived = self.vehicles().filter(|v| v.arrived_at.is_some()).count();
@@ -79,7 +79,7 @@ impl Swarm {
     pub(super) fn done(&self) -> bool {
         let now = Instant::now();
         let mine = || self.commanded.iter().map(|&i| &self.members[i].vehicle);
-        if let Some(at) = self.stop_at {
+        if let Some(at) = self.stage.stop_at {
             // Stop: exit once every hold/land request is answered (or the grace is over).
             let settled = mine().all(|v| {
                 !v.cmd.busy()
@@ -96,12 +96,12 @@ impl Swarm {
             // A drone clearing to a landing spot is given its time, and the grace for its
             // hold and land requests starts when it is clear: cut off earlier, it would come
             // down on the autopilot's own failsafe where it is too tight, or hover.
-            let since = self.last_clearing.map_or(at, |c| c.max(at));
+            let since = self.stage.last_clearing.map_or(at, |c| c.max(at));
             return settled
                 || now.saturating_duration_since(since) > STOP_GRACE
                 || now.saturating_duration_since(at) > STOP_GRACE * 2 + CLEARING_TIMEOUT;
         }
-        if let Some(at) = self.mission_end
+        if let Some(at) = self.stage.mission_end
             && now.saturating_duration_since(at) > LAND_GRACE
         {
             return true;
@@ -165,10 +165,10 @@ impl Swarm {
         RunSummary {
             model: self.worker.model.clone(),
             duration_s: self.t0.elapsed().as_secs_f32(),
-            ticks: self.ticks,
-            tick_latency_excl_inference: Latency::of(&self.lat_excl),
-            tick_latency_incl_inference: Latency::of(&self.lat_incl),
-            inference: Latency::of(&self.infer),
+            ticks: self.stats.ticks,
+            tick_latency_excl_inference: Latency::of(&self.stats.lat_excl),
+            tick_latency_incl_inference: Latency::of(&self.stats.lat_incl),
+            inference: Latency::of(&self.stats.infer),
             peak_rss_mb: crate::daemon::summary::peak_rss_mb(),
             drones,
         }
