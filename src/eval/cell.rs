@@ -31,7 +31,7 @@ pub enum CellScene {
 pub struct Cell {
     /// Row label (`forest 25%`, or a fixed scene's name).
     pub label: String,
-    /// Its scenes.
+    /// Where its episodes' scenes come from: generated per episode, or fixed.
     pub scene: CellScene,
     /// Mixed into every episode seed, so a cell's episodes do not depend on which other
     /// cells run beside it (`--scenes forest` flies the same forest episodes as `all`).

@@ -22,7 +22,7 @@ pub struct EvalReport {
     pub card: Option<CardInfo>,
     /// Drones per episode.
     pub drones: usize,
-    /// Episodes per cell.
+    /// Episodes flown in each cell: the sample its rates and intervals are taken over.
     pub episodes_per_cell: usize,
     /// Run seed.
     pub seed: u64,

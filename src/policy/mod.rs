@@ -58,7 +58,7 @@ pub enum PolicyError {
 
 /// A loaded, optimised policy for a fixed batch.
 pub struct Policy {
-    /// Its card.
+    /// The model card it was loaded from, checked against the graphs.
     pub card: ModelCard,
     batch: usize,
     window: [usize; 3],

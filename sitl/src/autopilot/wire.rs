@@ -52,7 +52,7 @@ pub struct LinkStats {
 pub struct Frame {
     /// Sender's header.
     pub header: MavHeader,
-    /// The message.
+    /// The payload, decoded (CRC checked).
     pub message: MavMessage,
     /// The raw bytes (for the tlog).
     pub bytes: Vec<u8>,

@@ -98,7 +98,7 @@ pub enum SitlError {
     Bind {
         /// Drone index.
         drone: usize,
-        /// Its sysid.
+        /// The MAV_SYS_ID it would have had.
         sysid: u8,
         /// Address.
         addr: SocketAddr,
