@@ -10,7 +10,6 @@ from typing import Optional
 import torch
 from torch import nn
 
-import swarmpilot_sitl as sim
 
 from .brake import unbraked
 from .networks import GOAL_FEATURES, Normaliser, mlp, read_tokens
@@ -171,13 +170,3 @@ def build(args: dict, layout: dict):
 def deployed(net, brake=unbraked) -> nn.Module:
     """The export wrapper of `net`, ending in `brake` (the layer it was trained through)."""
     return DeployedMADDPG(net, brake) if isinstance(net, MADDPG) else DeployedMARDPG(net, brake)
-
-
-def load_checkpoint(path: str):
-    """(network, checkpoint dict) of a saved run, in eval mode."""
-    ck = torch.load(path, weights_only=False)
-    net = build(ck["args"], sim.task_layout(ck["args"]["task"] or None))
-    net.load_state_dict(ck["net"])
-    return net.eval(), ck
-
-

@@ -148,17 +148,31 @@ class DeployedMAPPO(nn.Module):
 def deployed(checkpoint: str) -> tuple[nn.Module, dict]:
     """The export graph of any algorithm's checkpoint, in eval mode, and the checkpoint."""
     ck = torch.load(checkpoint, weights_only=False)
-    a = ck["args"]
-    if a["algo"] in ("maddpg", "mardpg"):
-        net, ck = dpg.load_checkpoint(checkpoint)
+    net, algo = network(ck, checkpoint), ck["args"]["algo"]
+    if algo in ("maddpg", "mardpg"):
         return dpg.deployed(net, brake_of(ck) or unbraked).eval(), ck
-    if a["algo"] == "mappo":
-        layout = sim.task_layout(a["task"] or None)
+    wrapper = DeployedMAPPO if algo == "mappo" else Deployed
+    return wrapper(net, brake_of(ck)).eval(), ck
+
+
+def network(ck: dict, path: str) -> nn.Module:
+    """The network a checkpoint (read from `path`) holds, whichever algorithm trained it,
+    with its weights, in eval mode."""
+    a = ck["args"]
+    layout = sim.task_layout(a["task"] or None)
+    if a["algo"] in ("maddpg", "mardpg"):
+        net = dpg.build(a, layout)
+    elif a["algo"] == "mappo":
         net = MAPPO(layout["token_width"], layout["tokens"], a["drones"], goal=bool(a.get("goal_features")))
-        net.load_state_dict(ck["net"])
-        return DeployedMAPPO(net.eval(), brake_of(ck)).eval(), ck
-    net, ck = load(checkpoint)
-    return Deployed(net, brake_of(ck)).eval(), ck
+    else:
+        net = DTPPO(layout["token_width"], layout["tokens"], layout["history"], a["width"], a["heads"], a["layers"],
+                    spatial=not a["no_spatial"], temporal=a["temporal"], residual=not a["no_residual"],
+                    goal=bool(a.get("goal_features")))
+    # Older DTPPO checkpoints predate value normalisation: their critic is raw, i.e. (0, 1).
+    got = net.load_state_dict(ck["net"], strict=False)
+    assert set(got.missing_keys) <= {"ret_mean", "ret_var"}, f"{path} lacks {got.missing_keys}"
+    assert not got.unexpected_keys, f"{path} holds weights the network has no place for: {got.unexpected_keys}"
+    return net.eval()
 
 
 def brake_of(ck: dict) -> Optional[Brake]:
@@ -167,19 +181,10 @@ def brake_of(ck: dict) -> Optional[Brake]:
     return braking.of_args(sim.task_layout(a["task"] or None), a)
 
 
-def load(checkpoint: str) -> tuple[DTPPO, dict]:
-    """A DTPPO (or ablation) checkpoint's network, in eval mode, and the checkpoint."""
+def load(checkpoint: str) -> tuple[nn.Module, dict]:
+    """A checkpoint's network, in eval mode, and the checkpoint."""
     ck = torch.load(checkpoint, weights_only=False)
-    a = ck["args"]
-    layout = sim.task_layout(a["task"] or None)
-    net = DTPPO(layout["token_width"], layout["tokens"], layout["history"], a["width"], a["heads"], a["layers"],
-                spatial=not a["no_spatial"], temporal=a["temporal"], residual=not a["no_residual"],
-                goal=bool(a.get("goal_features")))
-    # Older checkpoints predate value normalisation: their critic is raw, i.e. (0, 1).
-    missing = net.load_state_dict(ck["net"], strict=False).missing_keys
-    assert set(missing) <= {"ret_mean", "ret_var"}, f"{checkpoint} lacks {missing}"
-    net.eval()
-    return net, ck
+    return network(ck, checkpoint), ck
 
 
 def record_inputs(layout: dict, batch: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
