@@ -371,3 +371,24 @@ fn a_vehicle_standing_outside_the_geofence_is_not_flown() {
     );
     assert!(!f.rig.sitl.report()[0].armed, "never armed");
 }
+
+/// A policy that climbs toward the top of its trained 2-20 m band, flown under a geofence
+/// whose ceiling is lower: its braking layer stops it where the shield would, so the
+/// shield has nothing to bend there (without that, it bends every cruising setpoint).
+#[test]
+fn under_a_low_ceiling_the_policy_stops_where_the_shield_would() {
+    let mut s = spec("low-ceiling", Flavour::Px4, SceneKind::Empty, 0.0, 2, 4);
+    s.model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/dtppo");
+    let r = rig(&s, AutopilotConfig::default()).unwrap();
+    let top = r.scene.goals.iter().map(|g| -g.z).fold(6.0, f32::max);
+    let f = fly_rig(r, |f| {
+        f.safety.geofence.alt_max = Some(top + 2.5);
+        f.safety.geofence.margin = 1.0;
+    });
+    let summary = f.daemon.join().unwrap().unwrap();
+    check_clean_flight(&summary, &f.rig.sitl);
+    for d in &summary.drones {
+        assert!(d.reached_goal, "{d:?}");
+        assert!(d.shield.geofence < 0.05, "{}: {:?}", d.name, d.shield);
+    }
+}
