@@ -154,28 +154,30 @@ impl PolicyBrake {
     }
 }
 
+/// The `[brake]` table the shipped models were trained with (`apart`: with `--brake-drones`).
+#[cfg(test)]
+pub(crate) fn trained_card(apart: bool) -> CardBrake {
+    CardBrake {
+        keep: 0.9,
+        accel: 3.0,
+        reaction: 0.4,
+        response: 0.45,
+        horizon: 1.0,
+        floor: 2.0,
+        ceiling: 20.0,
+        separation: apart.then_some(1.5),
+        lead: apart.then_some(0.5),
+        max_speed_h: Some(5.0),
+        max_speed_v: Some(2.0),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     const D: usize = 31;
     const RAYS: usize = 16;
-
-    fn card(apart: bool) -> CardBrake {
-        CardBrake {
-            keep: 0.9,
-            accel: 3.0,
-            reaction: 0.4,
-            response: 0.45,
-            horizon: 1.0,
-            floor: 2.0,
-            ceiling: 20.0,
-            separation: apart.then_some(1.5),
-            lead: apart.then_some(0.5),
-            max_speed_h: Some(5.0),
-            max_speed_v: Some(2.0),
-        }
-    }
 
     /// An ego token at `alt` m, still, every ray clear but ray 0 (north) reading `north`.
     fn ego(alt: f32, north: f32) -> Vec<f32> {
@@ -190,7 +192,7 @@ mod tests {
 
     #[test]
     fn an_echo_ahead_slows_the_approach_and_nothing_else_changes() {
-        let b = PolicyBrake::new(&card(false), RAYS).unwrap();
+        let b = PolicyBrake::new(&trained_card(false), RAYS).unwrap();
         let free = b.apply([0.3, -0.4, 0.1], &ego(10.0, 30.0), D);
         assert!(
             (free[0] - 0.3).abs() < 1e-6
@@ -211,7 +213,7 @@ mod tests {
 
     #[test]
     fn the_ceiling_and_floor_of_the_band_hold_the_vertical_speed() {
-        let b = PolicyBrake::new(&card(false), RAYS).unwrap();
+        let b = PolicyBrake::new(&trained_card(false), RAYS).unwrap();
         // NED: -z climbs. Just under the ceiling a full climb is cut, a descent is not.
         assert!(b.apply([0.0, 0.0, -1.0], &ego(19.0, 30.0), D)[2] > -0.5);
         assert!((b.apply([0.0, 0.0, 1.0], &ego(19.0, 30.0), D)[2] - 1.0).abs() < 1e-6);
@@ -220,7 +222,7 @@ mod tests {
 
     #[test]
     fn a_near_neighbour_ahead_is_kept_apart_and_an_invalid_token_is_not_one() {
-        let b = PolicyBrake::new(&card(true), RAYS).unwrap();
+        let b = PolicyBrake::new(&trained_card(true), RAYS).unwrap();
         let mut step = ego(10.0, 30.0);
         let mut other = vec![0.0; D];
         other[TokenLayout::VALID] = 1.0;
@@ -235,13 +237,13 @@ mod tests {
 
     #[test]
     fn a_card_without_the_speed_limits_is_refused_by_name() {
-        let mut c = card(false);
+        let mut c = trained_card(false);
         c.max_speed_v = None;
         assert_eq!(
             PolicyBrake::new(&c, RAYS).unwrap_err(),
             "[brake] lacks max_speed_v"
         );
-        c = card(true);
+        c = trained_card(true);
         c.lead = None;
         assert!(
             PolicyBrake::new(&c, RAYS)

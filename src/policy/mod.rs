@@ -18,6 +18,8 @@ mod card;
 mod split;
 mod step;
 pub use brake::PolicyBrake;
+#[cfg(test)]
+pub(crate) use brake::trained_card;
 pub use card::{CardBrake, CardIo, CardSplit, CardStep, ModelCard};
 
 use swarmpilot_sitl::task::{RUNS_VERSIONS, TASK_VERSION, TaskConfig};

@@ -290,20 +290,7 @@ fn with_the_shields_off_only_the_clamps_and_nan_repair_remain() {
 
 /// The layer the shipped models were trained through, as their cards state it.
 fn trained_layer() -> crate::policy::PolicyBrake {
-    let card = crate::policy::CardBrake {
-        keep: 0.9,
-        accel: 3.0,
-        reaction: 0.4,
-        response: 0.45,
-        horizon: 1.0,
-        floor: 2.0,
-        ceiling: 20.0,
-        separation: None,
-        lead: None,
-        max_speed_h: Some(5.0),
-        max_speed_v: Some(2.0),
-    };
-    crate::policy::PolicyBrake::new(&card, 16).unwrap()
+    crate::policy::PolicyBrake::new(&crate::policy::trained_card(false), 16).unwrap()
 }
 
 #[test]

@@ -2,6 +2,7 @@
 //! whole list, one read by name or index, and a set (answered with the value in force).
 
 use mavlink::dialects::common::{PARAM_REQUEST_READ_DATA, PARAM_SET_DATA};
+use mavlink::types::CharArray;
 
 use super::super::params;
 use super::{Drone, Outbox};
@@ -17,12 +18,7 @@ impl Drone {
 
     /// PARAM_REQUEST_READ: one parameter, by its index, or by name when that is negative.
     pub(super) fn param_read(&self, r: &PARAM_REQUEST_READ_DATA, out: &mut Outbox) {
-        let name = r
-            .param_id
-            .to_str()
-            .unwrap_or("")
-            .trim_end_matches('\0')
-            .to_string();
+        let name = param_name(&r.param_id);
         let i = if r.param_index >= 0 {
             Some(r.param_index as usize)
         } else {
@@ -34,12 +30,7 @@ impl Drone {
 
     /// PARAM_SET: the parameter set where we honour it, its value told to every link.
     pub(super) fn param_set(&mut self, r: &PARAM_SET_DATA, out: &mut Outbox) {
-        let name = r
-            .param_id
-            .to_str()
-            .unwrap_or("")
-            .trim_end_matches('\0')
-            .to_string();
+        let name = param_name(&r.param_id);
         // The reply carries the value now in force, accepted or not.
         if let Some(i) = params::set(
             self.flavour,
@@ -52,4 +43,9 @@ impl Drone {
                 .extend(params::value(self.flavour, &self.cfg, self.sysid, i));
         }
     }
+}
+
+/// A request's 16-byte parameter id as text, without its NUL padding.
+fn param_name(id: &CharArray<16>) -> String {
+    id.to_str().unwrap_or("").trim_end_matches('\0').to_string()
 }
