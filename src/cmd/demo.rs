@@ -9,7 +9,7 @@ use swarmpilot_sitl::scene::SceneKind;
 
 use super::args::parse_density;
 use super::run::parse_rerun;
-use crate::daemon::config::{RerunMode, RerunSection};
+use crate::daemon::config::{DaemonSection, RerunMode, RerunSection};
 use crate::daemon::demo::{self, DemoSpec};
 
 /// `swarmpilot demo` flags.
@@ -36,6 +36,10 @@ pub struct DemoArgs {
     /// Model folder.
     #[arg(long, default_value = "models/dtppo")]
     pub model: PathBuf,
+    /// `daemon.cruise_headroom` (m): how far above the higher of its start and its goal the
+    /// policy may climb a drone; `inf` for the whole band.
+    #[arg(long, default_value_t = DaemonSection::default().cruise_headroom)]
+    pub cruise_headroom: f32,
     /// Output folder (demo.rrd, demo.tlog, demo-scene.toml, demo-summary.json).
     #[arg(long, default_value = "runs")]
     pub out: PathBuf,
@@ -63,6 +67,7 @@ pub fn run(a: &DemoArgs) -> anyhow::Result<()> {
         seed: a.seed,
         flavour: a.flavour,
         model: a.model.clone(),
+        cruise_headroom: a.cruise_headroom,
         out_dir: a.out.clone(),
         rerun,
         signing_key: None,

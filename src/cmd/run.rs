@@ -30,6 +30,9 @@ pub struct RunArgs {
     /// `daemon.takeoff_alt` (m).
     #[arg(long)]
     pub takeoff_alt: Option<f32>,
+    /// `daemon.cruise_headroom` (m; `inf` for the whole band).
+    #[arg(long)]
+    pub cruise_headroom: Option<f32>,
     /// `daemon.tlog`: record all MAVLink traffic here.
     #[arg(long)]
     pub tlog: Option<PathBuf>,
@@ -83,6 +86,9 @@ pub fn config(a: &RunArgs) -> anyhow::Result<Config> {
     }
     if let Some(t) = a.takeoff_alt {
         d.takeoff_alt = t;
+    }
+    if let Some(h) = a.cruise_headroom {
+        d.cruise_headroom = h;
     }
     if a.tlog.is_some() {
         d.tlog = a.tlog.clone();

@@ -37,6 +37,8 @@ pub struct DemoSpec {
     pub flavour: Flavour,
     /// Model folder.
     pub model: PathBuf,
+    /// `daemon.cruise_headroom` (m; `f32::INFINITY`: the whole band).
+    pub cruise_headroom: f32,
     /// Where the run's files go (`demo.rrd`, `demo.tlog`, `demo-scene.toml`, `demo-summary.json`).
     pub out_dir: PathBuf,
     /// Rerun sink (default: save `out_dir/demo.rrd`).
@@ -113,6 +115,7 @@ pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> any
             tlog: Some(spec.out_dir.join("demo.tlog")),
             summary: Some(spec.out_dir.join("demo-summary.json")),
             mission_timeout_s: 120.0,
+            cruise_headroom: spec.cruise_headroom,
             ..DaemonSection::default()
         },
         safety: SafetyConfig::default(),

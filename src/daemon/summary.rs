@@ -43,6 +43,17 @@ impl ShieldRates {
     }
 }
 
+/// The altitudes (m above the shared frame's origin) a drone flew at under the policy.
+#[derive(Clone, Copy, Debug, Default, Serialize, PartialEq)]
+pub struct AltitudeRange {
+    /// Lowest.
+    pub min: f32,
+    /// Mean over the policy's ticks.
+    pub mean: f32,
+    /// Highest.
+    pub max: f32,
+}
+
 /// One drone's run.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct DroneSummary {
@@ -62,6 +73,10 @@ pub struct DroneSummary {
     pub path_length_m: f32,
     /// Straight line from where the policy took over to the goal (m).
     pub straight_line_m: Option<f32>,
+    /// The altitudes it flew at under the policy.
+    pub policy_altitude_m: Option<AltitudeRange>,
+    /// The altitude the policy could climb it to (`daemon.cruise_headroom`), where finite.
+    pub cruise_ceiling_m: Option<f32>,
     /// Closest approach to another airborne drone, centre to centre (m).
     pub min_separation_m: Option<f32>,
     /// Closest approach to an obstacle surface (m).

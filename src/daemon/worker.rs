@@ -51,11 +51,13 @@ impl std::fmt::Debug for Worker {
 
 impl Worker {
     /// Loads the model (card checked) for `batch` drones, its braking layer holding them
-    /// within the altitudes `band` (see [`Policy::hold_within`]), and starts the thread.
+    /// within the altitudes `band` and drone i below `tops[i]` (see
+    /// [`Policy::hold_within`], [`Policy::cruise_under`]), and starts the thread.
     pub fn start(
         dir: &std::path::Path,
         batch: usize,
         band: (f32, f32),
+        tops: &[f32],
     ) -> Result<Self, PolicyError> {
         let mut policy = Policy::load(dir, batch)?;
         if policy.hold_within(band.0, band.1) {
@@ -63,6 +65,14 @@ impl Worker {
                 lo = band.0,
                 hi = band.1,
                 "the policy's braking layer holds the shield's altitude band"
+            );
+        }
+        let capped = tops.iter().any(|t| t.is_finite());
+        if !policy.cruise_under(tops) && capped {
+            tracing::warn!(
+                "{}: the model brakes inside its graph, so daemon.cruise_headroom cannot hold \
+                 it; it may cruise anywhere in the band",
+                dir.display()
             );
         }
         let model = policy.card.name.clone();

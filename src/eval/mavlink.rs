@@ -88,6 +88,8 @@ fn fly_episode(
         seed: seeds.env,
         flavour: Flavour::Px4,
         model: dir.to_path_buf(),
+        // The simulator's episodes fly the task's whole band: no cruise ceiling.
+        cruise_headroom: f32::INFINITY,
         out_dir: tmp.join(format!("c{c}-e{e}")),
         rerun: Some(RerunSection {
             mode: RerunMode::Off,

@@ -74,6 +74,12 @@ impl PolicyBrake {
     /// brake.py's `Brake.forward` for one drone: `action` (any range) and the step's raw
     /// tokens (`[1 + n][d]`, ego first) -> the braked action in [-1, 1].
     pub fn apply(&self, action: [f32; 3], step: &[f32], d: usize) -> [f32; 3] {
+        self.apply_under(action, step, d, f32::INFINITY)
+    }
+
+    /// As [`PolicyBrake::apply`], the drone also stopped at altitude `top` (its cruise
+    /// ceiling) as at the band's.
+    pub fn apply_under(&self, action: [f32; 3], step: &[f32], d: usize, top: f32) -> [f32; 3] {
         let a = action.map(|x| x.clamp(-1.0, 1.0));
         let ego = &step[..d];
         // Cap first, so what is braked is what would be flown.
@@ -96,7 +102,8 @@ impl PolicyBrake {
             v = [v[0] - excess * dir[0], v[1] - excess * dir[1]];
         }
         // NED: z is down. Toward the ceiling is -z, toward the floor +z.
-        let up = self.rule.allowed(self.ceiling - alt - self.keep, -vel[2]);
+        let ceiling = self.ceiling.min(top + self.keep);
+        let up = self.rule.allowed(ceiling - alt - self.keep, -vel[2]);
         let down = self.rule.allowed(alt - self.floor - self.keep, vel[2]);
         vz = vz.max(-up).min(down);
         [
@@ -220,6 +227,24 @@ mod tests {
         assert!(b.apply([0.0, 0.0, 1.0], &ego(3.0, 30.0), D)[2] < 0.5);
     }
 
+    #[test]
+    fn a_cruise_ceiling_stops_the_climb_there_and_brings_a_drone_above_it_down() {
+        let b = PolicyBrake::new(&trained_card(false), RAYS).unwrap();
+        let climb =
+            |alt: f32, top: f32| b.apply_under([0.0, 0.0, -1.0], &ego(alt, 30.0), D, top)[2];
+        // Far below its ceiling the climb is the band's business alone.
+        assert!((climb(3.0, 6.0) + 1.0).abs() < 1e-6);
+        // At the ceiling, as at the band's: no climb; above it, a descent.
+        assert!(climb(6.0, 6.0).abs() < 1e-6, "{}", climb(6.0, 6.0));
+        assert!(climb(7.0, 6.0) > 0.0);
+        // Without a ceiling the same drone climbs on toward the band's top.
+        assert!((climb(7.0, f32::INFINITY) + 1.0).abs() < 1e-6);
+        // A ceiling above the band's changes nothing.
+        assert_eq!(
+            climb(19.0, 40.0),
+            b.apply([0.0, 0.0, -1.0], &ego(19.0, 30.0), D)[2]
+        );
+    }
     #[test]
     fn a_near_neighbour_ahead_is_kept_apart_and_an_invalid_token_is_not_one() {
         let b = PolicyBrake::new(&trained_card(true), RAYS).unwrap();

@@ -66,6 +66,8 @@ pub struct Policy {
     window: [usize; 3],
     engine: Engine,
     path: PathBuf,
+    /// Each batch slot's cruise ceiling (m), held by the runtime braking layer.
+    tops: Vec<f32>,
 }
 
 /// Each plan's run state is kept between calls: a fresh one per call (`plan.run`) costs a
@@ -175,6 +177,7 @@ impl Policy {
             window,
             engine,
             path,
+            tops: vec![f32::INFINITY; batch],
         })
     }
 
@@ -222,6 +225,20 @@ impl Policy {
             Engine::Full(..) => None,
         };
         brake.map(|b| b.hold_within(lo, hi)).is_some()
+    }
+
+    /// Stops the drone in batch slot i at altitude `tops[i]` (its cruise ceiling) where the
+    /// runtime applies the braking layer; false when the model has none to set.
+    pub fn cruise_under(&mut self, tops: &[f32]) -> bool {
+        let held = match &self.engine {
+            Engine::Split(sp) => sp.brake.is_some(),
+            Engine::Step(st) => st.brake.is_some(),
+            Engine::Full(..) => false,
+        };
+        for (slot, &top) in self.tops.iter_mut().zip(tops) {
+            *slot = top;
+        }
+        held
     }
 
     /// Runs one batch: `obs` is `[B][L][1 + n][D]` raw tokens, `mask` `[B][L]`; returns
@@ -273,7 +290,8 @@ impl Policy {
             let step = t * d;
             for (i, a) in action.chunks_exact_mut(3).enumerate() {
                 let at = (i * l + l - 1) * step;
-                let braked = brake.apply([a[0], a[1], a[2]], &obs[at..at + step], d);
+                let braked =
+                    brake.apply_under([a[0], a[1], a[2]], &obs[at..at + step], d, self.tops[i]);
                 a.copy_from_slice(&braked);
             }
         }

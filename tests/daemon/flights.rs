@@ -308,6 +308,12 @@ fn check_example(name: &str, flavour: Flavour) {
             "{}: a wall in an empty field",
             d.name
         );
+        // Every take-off and goal of the examples is at 5 m and the default headroom is
+        // 1 m: the policy flies there, not near the top of its trained band and of the
+        // fence (20 m), where it cruised before.
+        let (alt, top) = (d.policy_altitude_m.unwrap(), d.cruise_ceiling_m);
+        assert_eq!(top, Some(6.0), "{}", d.name);
+        assert!(alt.max < 6.5 && alt.mean > 4.0, "{}: {alt:?}", d.name);
         assert_eq!(d.failsafe_reaction_s, Some(after), "{d:?}");
         // The shares the summary reports of the safety layer's work: the examples cap the
         // speed below the task's, so it cuts most of the policy's setpoints.
@@ -384,6 +390,8 @@ fn under_a_low_ceiling_the_policy_stops_where_the_shield_would() {
     let f = fly_rig(r, |f| {
         f.safety.geofence.alt_max = Some(top + 2.5);
         f.safety.geofence.margin = 1.0;
+        // The whole band: no cruise ceiling below the fence's.
+        f.daemon.cruise_headroom = f32::INFINITY;
     });
     let summary = f.daemon.join().unwrap().unwrap();
     check_clean_flight(&summary, &f.rig.sitl);

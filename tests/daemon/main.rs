@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::*;
-use swarmpilot::daemon::config::{CompanionLoss, RerunMode, RerunSection};
+use swarmpilot::daemon::config::{CompanionLoss, DaemonSection, RerunMode, RerunSection};
 use swarmpilot::daemon::demo::{DemoSpec, Rig, rig, rig_for};
 use swarmpilot::daemon::{Bound, Config, Control, FileConfig, RunSummary, run_blocking};
 use swarmpilot_sitl::Vec3;
@@ -58,6 +58,7 @@ fn spec(
         seed,
         flavour,
         model: model(),
+        cruise_headroom: DaemonSection::default().cruise_headroom,
         out_dir: out_dir(name),
         rerun: Some(RerunSection {
             mode: RerunMode::Off,

@@ -155,7 +155,7 @@ pub fn signing_key(s: &SigningSection, key: &str, p: &mut Problems) -> Option<[u
     }
 }
 
-/// `[daemon]`: the policy folder, the take-off altitude and the rates.
+/// `[daemon]`: the policy folder, the take-off altitude, the cruise headroom and the rates.
 pub fn daemon(d: &DaemonSection, p: &mut Problems) {
     if !d.policy.join("model.toml").is_file() {
         p.push((
@@ -169,6 +169,15 @@ pub fn daemon(d: &DaemonSection, p: &mut Problems) {
         }
     };
     pos("daemon.takeoff_alt", d.takeoff_alt, p);
+    if d.cruise_headroom.is_nan() || d.cruise_headroom < 0.0 {
+        p.push((
+            "daemon.cruise_headroom".into(),
+            format!(
+                "must be 0 or more (inf for none), got {}",
+                d.cruise_headroom
+            ),
+        ));
+    }
     if !(1.0..=200.0).contains(&d.position_hz) {
         p.push((
             "daemon.position_hz".into(),

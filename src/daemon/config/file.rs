@@ -66,6 +66,11 @@ pub struct DaemonSection {
     pub area: Option<[f32; 2]>,
     /// Take-off altitude above each vehicle's home (m).
     pub takeoff_alt: f32,
+    /// How far (m) above the higher of its take-off altitude and its goal the policy may
+    /// climb a drone: its braking layer stops it there, as at the fence's ceiling. `inf`
+    /// leaves it the whole band, where a policy trained to overfly the obstacles lower
+    /// than the band's top cruises near that top.
+    pub cruise_headroom: f32,
     /// Control (policy) rate (Hz); must match the model's policy step.
     pub rate_hz: f32,
     /// Rate asked of each vehicle's position streams (Hz).
@@ -99,6 +104,7 @@ impl Default for DaemonSection {
             origin: None,
             area: None,
             takeoff_alt: 5.0,
+            cruise_headroom: 1.0,
             rate_hz: 10.0,
             position_hz: 20.0,
             on_arrival: OnArrival::Land,

@@ -70,6 +70,9 @@ pub struct VehicleConfig {
     pub commanded: bool,
     /// Take-off altitude above home (m).
     pub takeoff_alt: f32,
+    /// The altitude (m) the policy may climb it to: `daemon.cruise_headroom` above the
+    /// higher of its take-off altitude and its goal (`f32::INFINITY`: no ceiling).
+    pub cruise_ceiling: f32,
     /// MAVLink 2 signing key of its link (`[signing]` or the vehicle's own `signing`).
     pub signing_key: Option<[u8; 32]>,
     /// The companion-loss failsafe set on it at start (`None`: left as it is).

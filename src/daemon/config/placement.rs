@@ -57,6 +57,8 @@ impl Placement<'_> {
             goal,
             commanded,
             takeoff_alt,
+            // Homes on the shared frame's ground: take-off altitudes are altitudes there.
+            cruise_ceiling: takeoff_alt.max(-goal.z) + d.cruise_headroom,
             signing_key,
             failsafe: Some(FailsafePlan {
                 on_loss: file.failsafe.on_companion_loss,

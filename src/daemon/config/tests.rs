@@ -365,3 +365,36 @@ fn an_explicit_area_bounds_a_mapless_flight_and_is_refused_beside_a_polygon() {
     .unwrap();
     assert_eq!((cfg.map.arena.size_x, cfg.map.arena.size_y), (60.0, 30.0));
 }
+
+#[test]
+fn the_cruise_ceiling_sits_its_headroom_above_the_take_off_or_the_goal() {
+    let resolve = |daemon: &str| {
+        let text = format!(
+            "[daemon]\npolicy = {:?}\ntakeoff_alt = 5.0\n{daemon}\n\
+             [[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\ngoal = {{ ned = [10.0, 10.0, -3.0] }}\n\
+             [[vehicle]]\nendpoint = \"udpin:127.0.0.1:1\"\nsysid = 2\ngoal = {{ ned = [10.0, 20.0, -12.0] }}\n",
+            policy_dir()
+        );
+        Config::resolve(
+            FileConfig::parse(&text, Path::new("s.toml")).unwrap(),
+            Path::new("s.toml"),
+        )
+        .map(|c| {
+            c.vehicles
+                .iter()
+                .map(|v| v.cruise_ceiling)
+                .collect::<Vec<_>>()
+        })
+    };
+    assert_eq!(resolve("").unwrap(), [6.0, 13.0]);
+    assert_eq!(resolve("cruise_headroom = 2.5").unwrap(), [7.5, 14.5]);
+    assert_eq!(
+        resolve("cruise_headroom = inf").unwrap(),
+        [f32::INFINITY; 2]
+    );
+    for bad in ["-1.0", "nan"] {
+        let p = problems_with(&format!("cruise_headroom = {bad}"), "");
+        assert_eq!(p.len(), 1, "{bad}: {p:?}");
+        assert_eq!(p[0].0, "daemon.cruise_headroom", "{p:?}");
+    }
+}

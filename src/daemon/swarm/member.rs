@@ -8,6 +8,7 @@ use swarmpilot_sitl::rules::Ledger;
 
 use crate::daemon::link::LinkHandle;
 use crate::daemon::safety::Interventions;
+use crate::daemon::summary::AltitudeRange;
 use crate::daemon::vehicle::Vehicle;
 
 /// One vehicle of the swarm.
@@ -40,6 +41,8 @@ impl Member {
 #[derive(Default)]
 pub(super) struct Track {
     pub path: f32,
+    /// Altitudes under the policy: lowest, sum, count, highest.
+    pub alt: Option<(f32, f64, u32, f32)>,
     pub last: Option<Vec3>,
     pub start: Option<Vec3>,
     pub min_sep: Option<f32>,
@@ -56,4 +59,21 @@ pub(super) struct Track {
     /// This tick's distances to the nearest other drone and the nearest obstacle.
     pub separation_now: Option<f32>,
     pub clearance_now: Option<f32>,
+}
+
+impl Track {
+    /// Counts one policy tick flown at altitude `alt`.
+    pub fn fly_at(&mut self, alt: f32) {
+        let (lo, sum, n, hi) = self.alt.unwrap_or((alt, 0.0, 0, alt));
+        self.alt = Some((lo.min(alt), sum + f64::from(alt), n + 1, hi.max(alt)));
+    }
+
+    /// The altitudes counted by [`Track::fly_at`].
+    pub fn altitudes(&self) -> Option<AltitudeRange> {
+        self.alt.map(|(min, sum, n, max)| AltitudeRange {
+            min,
+            mean: (sum / f64::from(n)) as f32,
+            max,
+        })
+    }
 }

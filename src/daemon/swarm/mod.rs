@@ -15,7 +15,7 @@ mod setpoints;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64};
 
 use mavlink::dialects::common::MavMessage;
 use swarmpilot_sitl::geometry::World;
@@ -128,13 +128,7 @@ pub async fn run(
                 None => break,
             },
             _ = tick.tick() => {
-                if let Ok(mut a) = bound.addrs.lock() {
-                    *a = s.members.iter().map(|m| *m.link.local.borrow()).collect();
-                }
-                if control.stop.load(Ordering::Relaxed) {
-                    s.begin_stop("stop requested");
-                }
-                s.worker.set_stall_ms(control.stall_policy_ms.load(Ordering::Relaxed));
+                s.heed(&control, &bound);
                 health_tx.send_replace(Instant::now());
                 while let Ok(f) = in_rx.try_recv() {
                     s.on_inbound(f);
@@ -146,12 +140,7 @@ pub async fn run(
                 {
                     link::flush_tlog(t);
                 }
-                if let Ok(mut p) = bound.phases.lock() {
-                    *p = s.vehicles().map(|v| v.phase.name().to_string()).collect();
-                }
-                if let Ok(mut c) = bound.commanding.lock() {
-                    *c = s.members.iter().map(|m| m.commanding).collect();
-                }
+                s.publish(&bound);
                 if s.done() {
                     break;
                 }

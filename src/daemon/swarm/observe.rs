@@ -137,6 +137,9 @@ impl Swarm {
             {
                 t.path += last.distance(s.pos);
             }
+            if v.phase == Phase::Flying {
+                t.fly_at(-s.pos.z);
+            }
             t.last = Some(s.pos);
             // Clearances beyond 10 m are not interesting, and the search grows with the radius.
             let clear = self.world.clearance_fast(s.pos, 10.0);

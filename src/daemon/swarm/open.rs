@@ -55,7 +55,11 @@ pub(super) async fn open(cfg: Config) -> Result<(Swarm, Io), DaemonError> {
     let n = cfg.vehicles.len();
     let commanded: Vec<usize> = (0..n).filter(|&i| cfg.vehicles[i].commanded).collect();
     let shield = Shield::new(cfg.safety.clone(), &cfg.map.arena);
-    let worker = Worker::start(&cfg.daemon.policy, commanded.len().max(1), shield.band())?;
+    let tops: Vec<f32> = commanded
+        .iter()
+        .map(|&i| cfg.vehicles[i].cruise_ceiling)
+        .collect();
+    let worker = Worker::start(&cfg.daemon.policy, tops.len().max(1), shield.band(), &tops)?;
     let viz = Viz::open(&cfg.rerun).map_err(DaemonError::Viz)?;
     let tlog: Option<Tlog> = match &cfg.daemon.tlog {
         Some(p) => Some(link::open_tlog(p).map_err(|source| DaemonError::Output {

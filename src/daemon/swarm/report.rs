@@ -1,11 +1,13 @@
-//! What is shown and summarised: state transitions and drones to Rerun, the stop rule, and
-//! the run summary.
+//! What is shown and summarised: state transitions and drones to Rerun, the caller's
+//! requests and view of the run, the stop rule, and the run summary.
+
+use std::sync::atomic::Ordering;
 
 use swarmpilot_sitl::Vec3;
 use tokio::time::{Duration, Instant};
 
-use super::Swarm;
 use super::member::Member;
+use super::{Bound, Control, Swarm};
 use crate::daemon::config::OnArrival;
 use crate::daemon::summary::{DroneSummary, Latency, RunSummary, ShieldRates};
 use crate::daemon::vehicle::{CLEARING_TIMEOUT, Phase};
@@ -17,6 +19,36 @@ const STOP_GRACE: Duration = Duration::from_secs(5);
 const LAND_GRACE: Duration = Duration::from_secs(60);
 
 impl Swarm {
+    /// What the caller asked before this tick (a stop, a policy stall), the links' local
+    /// addresses told back.
+    pub(super) fn heed(&mut self, control: &Control, bound: &Bound) {
+        if let Ok(mut a) = bound.addrs.lock() {
+            *a = self
+                .members
+                .iter()
+                .map(|m| *m.link.local.borrow())
+                .collect();
+        }
+        if control.stop.load(Ordering::Relaxed) {
+            self.begin_stop("stop requested");
+        }
+        self.worker
+            .set_stall_ms(control.stall_policy_ms.load(Ordering::Relaxed));
+    }
+
+    /// Each vehicle's phase and whether it was commanded this tick, for the caller.
+    pub(super) fn publish(&self, bound: &Bound) {
+        if let Ok(mut p) = bound.phases.lock() {
+            *p = self
+                .vehicles()
+                .map(|v| v.phase.name().to_string())
+                .collect();
+        }
+        if let Ok(mut c) = bound.commanding.lock() {
+            *c = self.members.iter().map(|m| m.commanding).collect();
+        }
+    }
+
     pub(super) fn report_transitions(&mut self) {
         let t = self.t();
         for v in self.members.iter_mut().map(|m| &mut m.vehicle) {
@@ -137,6 +169,8 @@ impl Swarm {
                         .map(|(a, s)| a.saturating_duration_since(s).as_secs_f32()),
                     path_length_m: t.path,
                     straight_line_m: t.start.map(|s| s.distance(v.cfg.goal)),
+                    policy_altitude_m: t.altitudes(),
+                    cruise_ceiling_m: Some(v.cfg.cruise_ceiling).filter(|c| c.is_finite()),
                     min_separation_m: t.min_sep,
                     min_clearance_m: t.min_clear,
                     contacts: t.ledger.acc.collisions_obstacle + t.ledger.acc.collisions_drone,

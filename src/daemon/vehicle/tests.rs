@@ -121,6 +121,7 @@ fn vehicle() -> Vehicle {
             goal: Vec3::new(30.0, 10.0, -5.0),
             commanded: true,
             takeoff_alt: 5.0,
+            cruise_ceiling: f32::INFINITY,
             signing_key: None,
             failsafe: None,
         },
