@@ -245,6 +245,7 @@ mod tests {
             b.apply([0.0, 0.0, -1.0], &ego(19.0, 30.0), D)[2]
         );
     }
+
     #[test]
     fn a_near_neighbour_ahead_is_kept_apart_and_an_invalid_token_is_not_one() {
         let b = PolicyBrake::new(&trained_card(true), RAYS).unwrap();
