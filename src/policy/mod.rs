@@ -230,15 +230,19 @@ impl Policy {
     /// Stops the drone in batch slot i at altitude `tops[i]` (its cruise ceiling) where the
     /// runtime applies the braking layer; false when the model has none to set.
     pub fn cruise_under(&mut self, tops: &[f32]) -> bool {
-        let held = match &self.engine {
-            Engine::Split(sp) => sp.brake.is_some(),
-            Engine::Step(st) => st.brake.is_some(),
-            Engine::Full(..) => false,
-        };
         for (slot, &top) in self.tops.iter_mut().zip(tops) {
             *slot = top;
         }
-        held
+        self.brake().is_some()
+    }
+
+    /// The braking layer the runtime applies after the model, if it does.
+    fn brake(&self) -> Option<&PolicyBrake> {
+        match &self.engine {
+            Engine::Split(sp) => sp.brake.as_ref(),
+            Engine::Step(st) => st.brake.as_ref(),
+            Engine::Full(..) => None,
+        }
     }
 
     /// Runs one batch: `obs` is `[B][L][1 + n][D]` raw tokens, `mask` `[B][L]`; returns
@@ -281,12 +285,7 @@ impl Policy {
             }
             Engine::Split(sp) => sp.run(obs, mask, [b, l, t, d]).map_err(fail)?,
         };
-        let brake = match &self.engine {
-            Engine::Split(sp) => sp.brake.as_ref(),
-            Engine::Step(st) => st.brake.as_ref(),
-            Engine::Full(..) => None,
-        };
-        if let Some(brake) = brake {
+        if let Some(brake) = self.brake() {
             let step = t * d;
             for (i, a) in action.chunks_exact_mut(3).enumerate() {
                 let at = (i * l + l - 1) * step;
