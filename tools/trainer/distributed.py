@@ -7,7 +7,7 @@ Each rank steps its own environments (its own seeds) and computes its own miniba
 gradients; the gradients are averaged across ranks before every optimiser step, and the
 statistics the networks normalise with are reduced across ranks, so every rank holds the
 same weights after every update. Rank 0 alone writes the run folder (log, checkpoint,
-progress bar). gloo on CPU, nccl with CUDA. Without torchrun there is one rank and every
+progress bar). gloo with `--device cpu`, nccl with cuda. Without torchrun there is one rank and every
 call here is the identity."""
 from __future__ import annotations
 
@@ -21,11 +21,11 @@ from torch import nn
 class Ranks:
     """This process's place among the training processes."""
 
-    def __init__(self):
+    def __init__(self, device: torch.device = torch.device("cpu")):
         self.world = int(os.environ.get("WORLD_SIZE", "1"))
         self.rank = int(os.environ.get("RANK", "0"))
         if self.world > 1 and not dist.is_initialized():
-            dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
 
     @property
     def main(self) -> bool:
@@ -63,7 +63,8 @@ class Ranks:
         if self.world == 1:
             return 0.0
         flat = torch.cat([t.detach().reshape(-1).double() for t in [*net.parameters(), *net.buffers()]])
-        probe = torch.randn(flat.numel(), generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+        probe = torch.randn(flat.numel(), generator=torch.Generator().manual_seed(0), dtype=torch.float64,
+                            device="cpu").to(flat.device)
         sig = (flat * probe).sum().reshape(1)
         hi, lo = sig.clone(), -sig.clone()
         dist.all_reduce(hi, op=dist.ReduceOp.MAX)

@@ -147,7 +147,7 @@ class DeployedMAPPO(nn.Module):
 
 def deployed(checkpoint: str) -> tuple[nn.Module, dict]:
     """The export graph of any algorithm's checkpoint, in eval mode, and the checkpoint."""
-    ck = torch.load(checkpoint, weights_only=False)
+    ck = torch.load(checkpoint, weights_only=False, map_location="cpu")
     net, algo = network(ck, checkpoint), ck["args"]["algo"]
     if algo in ("maddpg", "mardpg"):
         return dpg.deployed(net, brake_of(ck) or unbraked).eval(), ck
@@ -182,8 +182,9 @@ def brake_of(ck: dict) -> Optional[Brake]:
 
 
 def load(checkpoint: str) -> tuple[nn.Module, dict]:
-    """A checkpoint's network, in eval mode, and the checkpoint."""
-    ck = torch.load(checkpoint, weights_only=False)
+    """A checkpoint's network, in eval mode, and the checkpoint (on CPU, wherever it was
+    trained)."""
+    ck = torch.load(checkpoint, weights_only=False, map_location="cpu")
     return network(ck, checkpoint), ck
 
 

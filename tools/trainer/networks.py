@@ -48,7 +48,7 @@ class Normaliser(nn.Module):
         """`x`: [..., width] rows to include; `total` sums a tensor over the training
         processes in place (distributed.Ranks.sum), so every process moves the same way."""
         x = x.reshape(-1, x.shape[-1]).double()
-        moments = torch.cat([torch.tensor([float(x.shape[0])], dtype=torch.float64), x.sum(0), (x * x).sum(0)])
+        moments = torch.cat([x.new_tensor([float(x.shape[0])]), x.sum(0), (x * x).sum(0)])
         if total is not None:
             moments = total(moments)
         w = x.shape[-1]
@@ -346,11 +346,11 @@ class DTPPO(nn.Module):
                 # Flattened tokens: each token's block of columns gains its own.
                 t = want.shape[1] // (self.norm.mean.shape[0] + GOAL_FEATURES)
                 w3 = w.reshape(w.shape[0], t, -1)
-                state[k] = torch.cat([w3, torch.zeros(w.shape[0], t, GOAL_FEATURES)], 2).reshape(want.shape)
+                state[k] = torch.cat([w3, w.new_zeros(w.shape[0], t, GOAL_FEATURES)], 2).reshape(want.shape)
             else:
                 # The goal features come last: after the normalised token, and after the
                 # hidden state and the ego's features in the heads.
-                state[k] = torch.cat([w, torch.zeros(w.shape[0], want.shape[1] - w.shape[1])], 1)
+                state[k] = torch.cat([w, w.new_zeros(w.shape[0], want.shape[1] - w.shape[1])], 1)
         return state
 
     def predict_next(self, hidden: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

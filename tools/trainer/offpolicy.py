@@ -60,7 +60,7 @@ from .brake import unbraked
 from .dpg import MADDPG, MARDPG, build
 from .networks import step_masks
 from .replay import Replay, sequences
-from .runs import Progress, episode_stats, parse_args, priced
+from .runs import Progress, device_of, episode_stats, parse_args, priced
 
 
 @dataclass
@@ -131,6 +131,9 @@ class Args:
     """seed of the environments and the networks"""
     threads: int = 0
     """torch threads (0: all cores)"""
+    device: str = "cpu"
+    """torch device of the networks, their updates and the replay: cpu, cuda or cuda:N; the
+    simulator steps on CPU either way"""
     run_dir: str = "runs"
     """where run folders go"""
     resume: str = ""
@@ -244,6 +247,7 @@ def main(argv=None) -> dict:
     if args.algo == "mardpg" and args.burn_in + args.seq_len > 20:
         print("note: burn_in + seq_len exceeds the deployed window (L = 20)", file=sys.stderr)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    device = device_of(args.device)
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
     run = Path(args.run_dir) / args.run_name()
@@ -272,7 +276,7 @@ def main(argv=None) -> dict:
     # --- replay, the policy's window, logs -----------------------------------------------
     rb = Replay(M, N, max(4 * (args.burn_in + args.seq_len + 2), args.buffer_size // A), TOK, D)
     sampling = Sampling.of(args, N)
-    obs = torch.from_numpy(env.reset().copy())
+    obs = torch.from_numpy(env.reset().copy()).to(device)
     rb.push(obs.view(M, N, TOK, D), torch.arange(M), torch.ones(M, dtype=torch.bool))
     age = torch.zeros(A, dtype=torch.long)  # steps since episode start
     hist = obs.unsqueeze(1).repeat(1, L, 1, 1)  # [A, L, 1+n, D], masked by step_masks(age)
@@ -325,7 +329,7 @@ def main(argv=None) -> dict:
 def resume(path: str, net: nn.Module, actor_opt, critic_opt) -> tuple:
     """Loads a checkpoint into the networks and optimisers -> (iterations, agent-steps and
     gradient updates done). The replay is not in it: the resumed policy refills it."""
-    ck = torch.load(path, weights_only=False)
+    ck = torch.load(path, weights_only=False, map_location="cpu")
     net.load_state_dict(ck["net"])
     actor_opt.load_state_dict(ck["actor_opt"])
     critic_opt.load_state_dict(ck["critic_opt"])
@@ -336,8 +340,13 @@ def collect(env, rb: Replay, net, obs, hist, age, brake, args: Args, global_step
     """One rollout of every environment into replay, from `global_step` agent-steps: the
     policy's action on its window plus Gaussian noise (uniform random actions before
     learning starts, unless resumed), flown through `brake`. Returns the observation, window
-    and ages after it, and the observations it saw."""
+    and ages after it, and the observations it saw, on the device of `obs`."""
     M, N, A = args.num_envs, args.drones, env.num_agents
+    dev = obs.device
+
+    def tensor(x):  # the simulator's array (a view it reuses) on the trainer's device
+        return torch.from_numpy(x.copy()).to(dev)
+
     tokens, width, length = *env.obs_shape, hist.shape[1]
     seen = []
     for _ in range(args.rollout):
@@ -346,15 +355,15 @@ def collect(env, rb: Replay, net, obs, hist, age, brake, args: Args, global_step
         else:
             a = net.act_window(hist, step_masks(age.unsqueeze(0), length)[0])
             a = (a + torch.randn_like(a) * args.exploration_noise).clamp(-1, 1)
-        o, rew, terms, term, _, active, done = env.step(brake(a, obs).clamp(-1, 1).numpy().astype(np.float32))
-        rb.record(a.view(M, N, 3), torch.from_numpy(priced(rew, terms, args.contact_penalty)).view(M, N),
-                  torch.from_numpy(term.copy()).view(M, N), torch.from_numpy(active.copy()).view(M, N))
-        done_t = torch.from_numpy(done.copy())
+        o, rew, terms, term, _, active, done = env.step(brake(a, obs).clamp(-1, 1).cpu().numpy().astype(np.float32))
+        rb.record(a.view(M, N, 3), tensor(priced(rew, terms, args.contact_penalty)).view(M, N),
+                  tensor(term).view(M, N), tensor(active).view(M, N))
+        done_t = tensor(done)
         if done_t.any():
             ended = done_t.nonzero().squeeze(1)
-            final = torch.from_numpy(env.final_obs.copy()).view(M, N, tokens, width)[ended]
+            final = tensor(env.final_obs).view(M, N, tokens, width)[ended]
             rb.push(final, ended, torch.zeros(len(ended), dtype=torch.bool), final=True)
-        obs = torch.from_numpy(o.copy())
+        obs = tensor(o)
         rb.push(obs.view(M, N, tokens, width), torch.arange(M), done_t)
         age = torch.where(done_t.repeat_interleave(N), torch.zeros_like(age), age + 1)
         hist = torch.cat([hist[:, 1:], obs.unsqueeze(1)], 1)

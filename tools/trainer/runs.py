@@ -1,5 +1,6 @@
 """What both trainers (train.py, offpolicy.py) share around their loops: flags from a
-dataclass, the contact price, episode statistics, and the run folder's progress log."""
+dataclass, the torch device, the contact price, episode statistics, and the run folder's
+progress log."""
 from __future__ import annotations
 
 import argparse
@@ -8,6 +9,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+import torch
 
 import swarmpilot_sitl as sim
 
@@ -29,6 +31,36 @@ def parse_args(argv, cls, description: str):
         else:
             p.add_argument(flag, type=type(default), default=default)
     return cls(**vars(p.parse_args(argv)))
+
+
+def device_of(name: str, local_rank: int = 0) -> torch.device:
+    """`--device` -> the device the networks, their updates and the samples they train on
+    live on, made torch's default so every tensor the trainer creates lands there; the
+    simulator steps on CPU whatever it is, and the loops move its arrays across. Under
+    torchrun a bare 'cuda' is the rank's own GPU (LOCAL_RANK). Refuses a device this
+    torch cannot use, before any environment is built."""
+    try:
+        device = torch.device(name)
+    except RuntimeError as e:
+        raise SystemExit(f"--device {name}: {e}")
+    if device.type == "cpu":
+        # No default-device mode on CPU (it would wrap every torch call for nothing), nor one
+        # left by an earlier run in this process.
+        torch.set_default_device(None)
+        return device
+    if device.type != "cuda":
+        raise SystemExit(f"--device {name}: the trainers run on cpu or cuda")
+    if not torch.cuda.is_available():
+        raise SystemExit(f"--device {name}: this torch sees no CUDA device "
+                         f"(torch {torch.__version__}, built for CUDA {torch.version.cuda or 'none'})")
+    if device.index is None:
+        device = torch.device("cuda", local_rank)
+    if device.index >= torch.cuda.device_count():
+        raise SystemExit(f"--device {name}: cuda:{device.index} does not exist "
+                         f"({torch.cuda.device_count()} CUDA devices)")
+    torch.cuda.set_device(device)
+    torch.set_default_device(device)
+    return device
 
 
 def priced(reward: np.ndarray, terms: np.ndarray, contact_penalty: float) -> np.ndarray:

@@ -42,7 +42,7 @@ from .distributed import Ranks
 from .lineage import command_of, extended, stage_key, stages_of
 from .networks import DTPPO, MAPPO, gaussian_entropy, gaussian_logprob, temporal_kind
 from .ppo import DTPPOAgent, MAPPOAgent, Rollout
-from .runs import Progress, episode_stats, parse_args, priced
+from .runs import Progress, device_of, episode_stats, parse_args, priced
 
 
 @dataclass
@@ -127,6 +127,9 @@ class Args:
     """seed of the environments and the networks"""
     threads: int = 0
     """torch threads (0: all cores)"""
+    device: str = "cpu"
+    """torch device of the networks and their updates: cpu, cuda or cuda:N (under torchrun
+    a bare cuda is each rank's own GPU); the simulator steps on CPU either way"""
     run_dir: str = "runs"
     """where run folders go"""
     resume: str = ""
@@ -173,8 +176,9 @@ COLUMNS = ["iteration", "global_step", "episodic_return", "success_rate", "colli
 def main(argv=None) -> dict:
     args = parse_args(argv, Args, __doc__.split("\n")[0])
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
+    device = device_of(args.device, int(os.environ.get("LOCAL_RANK", "0")))
     # Under torchrun every rank is one of `ranks.world` (distributed.py); alone, the only one.
-    ranks = Ranks()
+    ranks = Ranks(device)
     torch.manual_seed(args.seed)
     np.random.seed(args.seed + 7919 * ranks.rank)
     run = Path(args.run_dir) / args.run_name()
@@ -207,7 +211,7 @@ def main(argv=None) -> dict:
     command, key, first_step = command_of(dataclasses.asdict(args)), stage_key(dataclasses.asdict(args)), global_step
 
     # --- storage, logs ------------------------------------------------------------------
-    obs = torch.from_numpy(env.reset().copy())
+    obs = torch.from_numpy(env.reset().copy()).to(device)
     age = torch.zeros(A, dtype=torch.long)
     ro = Rollout(agent.prefix, T, obs, L)
     # One iteration collects A * T agent-steps on every rank.
@@ -291,7 +295,7 @@ def save(run: Path, net: nn.Module, opt, iteration: int, global_step: int, args:
 def resume(args: Args, agent, opt) -> tuple:
     """Loads --resume into the agent's network and the optimiser -> (iterations done,
     agent-steps done, the checkpoint's stages)."""
-    ck = torch.load(args.resume, weights_only=False)
+    ck = torch.load(args.resume, weights_only=False, map_location="cpu")
     agent.check_resume(args.resume, ck["args"], args.temporal)
     if ck["args"].get("goal_features") and not args.goal_features:
         raise SystemExit(f"--resume {args.resume}: trained with --goal-features; pass it again")
@@ -393,16 +397,17 @@ def update(agent, opt, ro: Rollout, adv: torch.Tensor, returns: torch.Tensor, ar
 
 def env_step(env, a, t, rewards, ends, actives, truncs, age, contact_penalty=0.0):
     """One environment step of the action (clamped to [-1, 1]); fills the rollout rows for
-    step `t` (the reward priced by `contact_penalty`: runs.priced), returns (obs, age)."""
-    obs, rew, terms, term, trunc, active, done = env.step(a.clamp(-1, 1).numpy().astype(np.float32))
+    step `t` (the reward priced by `contact_penalty`: runs.priced), returns (obs, age) on
+    the device of `age`."""
+    obs, rew, terms, term, trunc, active, done = env.step(a.clamp(-1, 1).cpu().numpy().astype(np.float32))
     env_end = np.repeat(done, env.drones)
     rewards[t] = torch.from_numpy(priced(rew, terms, contact_penalty))
     actives[t] = torch.from_numpy(active.astype(np.float32))
     # The trajectory ends at a goal or crash, and wherever the environment reset.
     ends[t] = torch.from_numpy((term | env_end).astype(np.float32))
     truncs[t] = torch.from_numpy((trunc & ~term).astype(np.float32))
-    new_age = torch.where(torch.from_numpy(env_end), torch.zeros_like(age), age + 1)
-    return torch.from_numpy(obs.copy()), new_age
+    new_age = torch.where(torch.from_numpy(env_end).to(age.device), torch.zeros_like(age), age + 1)
+    return torch.from_numpy(obs.copy()).to(age.device), new_age
 
 
 if __name__ == "__main__":
