@@ -1,14 +1,14 @@
 """The policy's braking layer: the daemon's braking rule applied along the policy's own range
 rays, a fixed (not learned) last layer that a policy is trained and exported with.
 
-A Gaussian policy that steers well still flies into what its rays see 2-4 m ahead at full
-speed: contact penalties, crash mode, a time-to-contact cost and a lower discount all left
-about a quarter of drone-episodes touching something (models/dtppo-window/README.md). This layer
-makes the speed toward each echo one the airframe can still stop from, and the policy learns
-to steer on top of it (`train --brake`), so what it was trained with is what flies: the
-layer is part of model.onnx, and a split model's runtime applies its twin in Rust after the
-heads (src/policy/brake.rs: as ~300 graph nodes run one after another it cost tract more than
-the transformer), which the golden fixture checks against this file.
+A Gaussian policy that steers well still flew at full speed into what its rays had seen
+ahead: contact penalties, crash mode, a time-to-contact cost and a lower discount all left
+many drone-episodes touching something (models/dtppo-window/README.md). This layer makes the
+speed toward each echo one the airframe can still stop from, and the policy learns to steer
+on top of it (`train --brake`), so what it was trained with is what flies: the layer is part
+of model.onnx, and a split model's runtime applies its twin in Rust after the heads
+(src/policy/brake.rs: as graph nodes it is many small ones run one after another, each
+paying tract's per-node cost), which the golden fixture checks against this file.
 
 The rule is the daemon's obstacle shield's (`Brake` in sitl/src/rules/brake.rs, with its
 default `SafetyConfig`): toward a surface `gap` metres beyond the keep-out distance the
@@ -20,7 +20,8 @@ degrees clockwise from north), so it needs no map and runs wherever the policy r
 
 The rays are horizontal, so the same rule also holds the vertical speed off the floor and
 the ceiling of the altitude band the policy was trained in (the generated scenes' 2-20 m,
-the ego token's altitude): a third of a braked policy's contacts in forest were the ceiling.
+the ego token's altitude): a policy braked along its rays alone still touched the ceiling in
+forest.
 That band is an assumption the exported graph carries; the daemon's geofence should be no
 wider (docs/daemon.md).
 
@@ -28,7 +29,7 @@ With `separation` (`train --brake-drones`) it also applies the shield's rule for
 drones first, read from the step's neighbour tokens: judged from where both will be one
 autopilot lag (`lead` s) ahead, neither closes on the other faster than half the gap beyond
 `separation` per `horizon` (every drone runs the same layer, so each takes half). The rays
-do not see drones, and drone contacts were what the ray brake left (models/dtppo-window/README.md).
+do not see drones, so the ray brake alone leaves drone contacts to the policy.
 """
 from __future__ import annotations
 
