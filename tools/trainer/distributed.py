@@ -63,7 +63,7 @@ class Ranks:
         if self.world == 1:
             return 0.0
         flat = torch.cat([t.detach().reshape(-1).double() for t in [*net.parameters(), *net.buffers()]])
-        probe = torch.randn(flat.numel(), generator=torch.Generator().manual_seed(0), dtype=torch.float64,
+        probe = torch.randn(flat.numel(), generator=torch.Generator("cpu").manual_seed(0), dtype=torch.float64,
                             device="cpu").to(flat.device)
         sig = (flat * probe).sum().reshape(1)
         hi, lo = sig.clone(), -sig.clone()
