@@ -10,9 +10,10 @@ import torch
 
 import swarmpilot_sitl as sim
 
-# What a recorded command leaves out: where the run folder goes, the progress bar, and
-# where it resumed from.
-UNRECORDED = ("quiet", "resume", "run_dir")
+# What a recorded command leaves out: where the run folder goes, the progress bar, where
+# it resumed from, and the device it ran on (a stage resumed on another device goes on as
+# the same stage, and checkpoints from before --device still match their stage).
+UNRECORDED = ("quiet", "resume", "run_dir", "device")
 # Shaping the PPO trainer tried and did not ship (a proximity cost and a time-to-contact
 # cost: models/dtppo-window/README.md), each penalty with the reach it was measured over.
 # Checkpoints from before their removal still hold them; with the penalty at 0 they did nothing.

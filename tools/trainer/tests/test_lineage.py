@@ -11,7 +11,7 @@ TINY = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", 
 def test_a_recorded_command_keeps_explicit_zeros():
     a = {"algo": "dtppo", "scenes": ["forest"], "scene_files": [], "densities": [25.0], "task": "",
          "entropy_coef": 0.0, "threads": 0, "brake": False, "goal_features": True,
-         "quiet": True, "resume": "ck.pt", "run_dir": "runs"}
+         "quiet": True, "resume": "ck.pt", "run_dir": "runs", "device": "cuda"}
     command = lineage.command_of(a)
     assert command == ("python -m tools.trainer.train --algo dtppo --scenes forest --densities 25 "
                        "--entropy-coef 0.0 --threads 0 --goal-features")
