@@ -72,5 +72,9 @@ class Ranks:
         return float(hi + lo)
 
     def close(self) -> None:
+        """Leaves the group once every rank is done: a rank that tore its group down while
+        rank 0 still wrote its checkpoint died in gloo's teardown now and then (SIGABRT,
+        "terminate called without an active exception"), failing the run."""
         if self.world > 1 and dist.is_initialized():
+            dist.barrier()
             dist.destroy_process_group()
