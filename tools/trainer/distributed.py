@@ -7,8 +7,8 @@ Each rank steps its own environments (its own seeds) and computes its own miniba
 gradients; the gradients are averaged across ranks before every optimiser step, and the
 statistics the networks normalise with are reduced across ranks, so every rank holds the
 same weights after every update. Rank 0 alone writes the run folder (log, checkpoint,
-progress bar). gloo with `--device cpu`, nccl with cuda. Without torchrun there is one rank and every
-call here is the identity."""
+progress bar). gloo with `--device cpu`, nccl with cuda. Without torchrun there is one rank
+and every call here is the identity."""
 from __future__ import annotations
 
 import os
