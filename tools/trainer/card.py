@@ -4,7 +4,6 @@ tests/models.rs checks it against the Rust side (the braking constants, the spli
 layout). export.py writes it beside the graphs."""
 from __future__ import annotations
 
-import csv
 import json
 import math
 import subprocess
@@ -16,6 +15,7 @@ from . import brake as braking
 from . import halves
 from .lineage import stage_version, stages_of
 from .networks import temporal_kind
+from .runs import progress_rows
 
 
 def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | None = None, ev: dict | None = None,
@@ -60,7 +60,7 @@ def write_card(out: Path, ck: dict, layout: dict, obs_shape, progress: Path | No
         f"num_envs = {a['num_envs']}",
         f"command = {json.dumps(stages[-1]['command'])}",
         *(stage_lines(stages) if len(stages) > 1 else []),
-        *(curve_summary(progress) if progress else []),
+        *(curve_summary(progress, ck["global_step"]) if progress else []),
         *(evaluation_lines(ev, str(out)) if ev else []),
     ]
     (out / "model.toml").write_text("\n".join(lines) + "\n")
@@ -175,9 +175,10 @@ def stage_lines(stages: list) -> list:
     return out
 
 
-def curve_summary(progress: Path) -> list:
-    """The card's [curve] lines: where the training curve started, peaked and ended."""
-    rows = [r for r in csv.DictReader(progress.open()) if not math.isnan(float(r["success_rate"]))]
+def curve_summary(progress: Path, upto: int) -> list:
+    """The card's [curve] lines: where the training curve of a checkpoint at `upto`
+    agent-steps started, peaked and ended."""
+    rows = [r for r in progress_rows(progress, upto) if not math.isnan(float(r["success_rate"]))]
     if not rows:
         return []
     f = lambda r, k: float(r[k])

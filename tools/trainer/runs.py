@@ -81,6 +81,20 @@ def episode_stats(records: list) -> tuple:
     return ret, succ, coll
 
 
+def progress_rows(path: Path, upto: int | None = None) -> list:
+    """A run's progress.csv rows, one per iteration, of the training behind its checkpoint at
+    `upto` agent-steps (None: the last row's). A run stopped between checkpoints wrote rows
+    that its resumed run trained again: the later row of an iteration wins, and rows past
+    `upto` are training the checkpoint does not hold."""
+    rows = {}
+    with path.open() as f:
+        for r in csv.DictReader(f):
+            step = int(r["global_step"])
+            if upto is None or step <= upto:
+                rows[step] = r
+    return [rows[k] for k in sorted(rows)]
+
+
 class Progress:
     """A run folder's log: progress.csv (appended to, so a resumed run continues it),
     TensorBoard events where it is installed, and a progress bar unless `quiet`."""

@@ -336,3 +336,22 @@ def test_a_checkpoint_resumed_in_place_is_one_stage(tmp_path):
     ck = {"args": {"algo": "dtppo", "resume": str(path), "total_steps": 10}, "global_step": 100}
     torch.save(ck, path)
     assert [(s["from"], s["to"]) for s in lineage.stages_of(ck)] == [(0, 100)]
+
+
+def test_a_curve_holds_one_row_per_iteration_up_to_its_checkpoint(tmp_path):
+    """A run stopped between checkpoints wrote rows that its resumed run wrote again: the
+    card's [curve] reads the resumed rows, and none past the checkpoint."""
+    from tools.trainer.card import curve_summary
+
+    path = tmp_path / "progress.csv"
+    lines = ["iteration,global_step,episodic_return,success_rate"]
+    lines += [f"{i},{64 * i},{i}.0,0.{i}" for i in range(1, 6)]  # stopped after 5, checkpoint at 3
+    lines += [f"{i},{64 * i},{i}.5,0.0" for i in range(4, 7)]  # resumed from 3, checkpoint at 6
+    path.write_text("\n".join(lines) + "\n")
+    rows = runs.progress_rows(path, 320)
+    assert [r["global_step"] for r in rows] == ["64", "128", "192", "256", "320"]
+    assert [r["episodic_return"] for r in rows[3:]] == ["4.5", "5.5"], "the resumed run's rows win"
+    assert len(runs.progress_rows(path)) == 6
+    curve = "\n".join(curve_summary(path, 320))
+    assert "best = { agent_steps = 192, success_rate = 0.300" in curve, curve
+    assert "last = { agent_steps = 320, success_rate = 0.000, episodic_return = 5.5 }" in curve, curve
