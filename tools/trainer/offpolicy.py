@@ -60,7 +60,7 @@ from .brake import unbraked
 from .dpg import MADDPG, MARDPG, build
 from .networks import step_masks
 from .replay import Replay, sequences
-from .runs import Progress, device_of, episode_stats, parse_args, priced
+from .runs import Progress, episode_stats, on_device, parse_args, priced
 
 
 @dataclass
@@ -247,7 +247,12 @@ def main(argv=None) -> dict:
     if args.algo == "mardpg" and args.burn_in + args.seq_len > 20:
         print("note: burn_in + seq_len exceeds the deployed window (L = 20)", file=sys.stderr)
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
-    device = device_of(args.device)
+    with on_device(args.device) as device:
+        return train(args, device)
+
+
+def train(args: Args, device: torch.device) -> dict:
+    """The run `args` describes, its networks on `device` -> its last iteration's statistics."""
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
     run = Path(args.run_dir) / args.run_name()

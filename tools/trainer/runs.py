@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import os
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +52,9 @@ def device_of(name: str, local_rank: int = 0) -> torch.device:
         return device
     if device.type != "cuda":
         raise SystemExit(f"--device {name}: the trainers run on cpu or cuda")
+    if device.index is not None and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        raise SystemExit(f"--device {name}: under torchrun give a bare 'cuda' (each rank takes "
+                         "its LOCAL_RANK's GPU); one index for every rank puts them all on one GPU")
     if not torch.cuda.is_available():
         raise SystemExit(f"--device {name}: this torch sees no CUDA device "
                          f"(torch {torch.__version__}, built for CUDA {torch.version.cuda or 'none'})")
@@ -61,6 +66,17 @@ def device_of(name: str, local_rank: int = 0) -> torch.device:
     torch.cuda.set_device(device)
     torch.set_default_device(device)
     return device
+
+
+@contextmanager
+def on_device(name: str, local_rank: int = 0):
+    """device_of(name) as the default device of the torch calls inside the block, and not
+    after it: an export or a CPU run later in the same process builds on CPU."""
+    device = device_of(name, local_rank)
+    try:
+        yield device
+    finally:
+        torch.set_default_device(None)
 
 
 def priced(reward: np.ndarray, terms: np.ndarray, contact_penalty: float) -> np.ndarray:
@@ -84,15 +100,19 @@ def episode_stats(records: list) -> tuple:
 def progress_rows(path: Path, upto: int | None = None) -> list:
     """A run's progress.csv rows, one per iteration, of the training behind its checkpoint at
     `upto` agent-steps (None: the last row's). A run stopped between checkpoints wrote rows
-    that its resumed run trained again: the later row of an iteration wins, and rows past
-    `upto` are training the checkpoint does not hold."""
-    rows = {}
+    that its resumed run trained again: a row whose iteration is not past the row before it
+    starts a resumed run, whose rows replace every earlier one from that iteration on (its
+    steps per iteration may differ). Rows past `upto` are training the checkpoint does not
+    hold; a row cut short by a killed process is skipped."""
+    kept: list = []
     with path.open() as f:
         for r in csv.DictReader(f):
-            step = int(r["global_step"])
-            if upto is None or step <= upto:
-                rows[step] = r
-    return [rows[k] for k in sorted(rows)]
+            if None in r or None in r.values() or not (r["iteration"].isdigit() and r["global_step"].isdigit()):
+                continue
+            while kept and int(kept[-1]["iteration"]) >= int(r["iteration"]):
+                kept.pop()
+            kept.append(r)
+    return [r for r in kept if upto is None or int(r["global_step"]) <= upto]
 
 
 class Progress:

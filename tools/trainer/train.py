@@ -42,7 +42,7 @@ from .distributed import Ranks
 from .lineage import command_of, extended, stage_key, stages_of
 from .networks import DTPPO, MAPPO, gaussian_entropy, gaussian_logprob, temporal_kind
 from .ppo import DTPPOAgent, MAPPOAgent, Rollout
-from .runs import Progress, device_of, episode_stats, parse_args, priced
+from .runs import Progress, episode_stats, on_device, parse_args, priced
 
 
 @dataclass
@@ -176,7 +176,12 @@ COLUMNS = ["iteration", "global_step", "episodic_return", "success_rate", "colli
 def main(argv=None) -> dict:
     args = parse_args(argv, Args, __doc__.split("\n")[0])
     torch.set_num_threads(args.threads or os.cpu_count() or 1)
-    device = device_of(args.device, int(os.environ.get("LOCAL_RANK", "0")))
+    with on_device(args.device, int(os.environ.get("LOCAL_RANK", "0"))) as device:
+        return train(args, device)
+
+
+def train(args: Args, device: torch.device) -> dict:
+    """The run `args` describes, its networks on `device` -> its last iteration's statistics."""
     # Under torchrun every rank is one of `ranks.world` (distributed.py); alone, the only one.
     ranks = Ranks(device)
     torch.manual_seed(args.seed)

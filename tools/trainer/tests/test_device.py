@@ -30,6 +30,14 @@ def test_a_device_this_torch_cannot_use_is_refused_before_a_run_starts(tmp_path,
     assert not list(tmp_path.iterdir()), "refused before any run folder"
 
 
+
+@pytest.mark.parametrize("main, flags", [(train.main, PPO), (offpolicy.main, OFFPOLICY)])
+def test_one_gpu_index_for_every_torchrun_rank_is_refused(tmp_path, monkeypatch, main, flags):
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    with pytest.raises(SystemExit, match="bare 'cuda'"):
+        main([*flags, "--device", "cuda:0", "--run-dir", str(tmp_path)])
+    assert not list(tmp_path.iterdir()), "refused before any run folder"
+
 @pytest.mark.skipif(not CUDA, reason="no CUDA device here")
 @pytest.mark.parametrize("main, flags", [
     (train.main, [*PPO, "--temporal", "causal", "--goal-features", "--brake", "--brake-drones"]),
@@ -40,13 +48,11 @@ def test_a_device_this_torch_cannot_use_is_refused_before_a_run_starts(tmp_path,
 ])
 def test_training_on_cuda_keeps_its_weights_there_and_exports_on_cpu(tmp_path, main, flags):
     stats = main([*flags, "--device", "cuda", "--run-dir", str(tmp_path)])
-    try:
-        ck = torch.load(f"{stats['run_dir']}/checkpoint.pt", weights_only=False)
-        assert all(t.is_cuda for t in ck["net"].values()), "trained on the GPU"
-        model, _ = export.deployed(f"{stats['run_dir']}/checkpoint.pt")
-        assert all(not p.is_cuda for p in model.parameters())
-        # A second run resumes the GPU checkpoint on the CPU.
-        main([*flags, "--run-dir", str(tmp_path / "cpu"), "--resume", f"{stats['run_dir']}/checkpoint.pt",
-              "--total-steps", str(2 * int(flags[flags.index("--total-steps") + 1]))])
-    finally:
-        torch.set_default_device(None)
+    ck = torch.load(f"{stats['run_dir']}/checkpoint.pt", weights_only=False)
+    assert all(t.is_cuda for t in ck["net"].values()), "trained on the GPU"
+    # The run leaves no default device behind: the export in the same process is on CPU.
+    model, _ = export.deployed(f"{stats['run_dir']}/checkpoint.pt")
+    assert all(not p.is_cuda for p in model.parameters())
+    # A second run resumes the GPU checkpoint on the CPU.
+    main([*flags, "--run-dir", str(tmp_path / "cpu"), "--resume", f"{stats['run_dir']}/checkpoint.pt",
+          "--total-steps", str(2 * int(flags[flags.index("--total-steps") + 1]))])

@@ -355,3 +355,18 @@ def test_a_curve_holds_one_row_per_iteration_up_to_its_checkpoint(tmp_path):
     curve = "\n".join(curve_summary(path, 320))
     assert "best = { agent_steps = 192, success_rate = 0.300" in curve, curve
     assert "last = { agent_steps = 320, success_rate = 0.000, episodic_return = 5.5 }" in curve, curve
+
+
+def test_a_resumed_run_with_other_steps_per_iteration_replaces_every_row_after_its_start(tmp_path):
+    """Rows from the resumed run's first step on are its own, even where its steps per
+    iteration differ; a row cut short by a killed process is skipped."""
+    path = tmp_path / "progress.csv"
+    lines = ["iteration,global_step,episodic_return,success_rate"]
+    lines += [f"{i},{64 * i},{i}.0,0.1" for i in range(1, 6)]  # checkpoint at 3, stopped after 5
+    lines += ["6,3"]  # the killed process's last, torn row
+    lines += [f"{i},{192 + 128 * (i - 3)},{i}.5,0.2" for i in range(4, 6)]  # resumed: 128 per iteration
+    path.write_text("\n".join(lines) + "\n")
+    rows = runs.progress_rows(path)
+    assert [r["global_step"] for r in rows] == ["64", "128", "192", "320", "448"]
+    assert [r["episodic_return"] for r in rows[3:]] == ["4.5", "5.5"]
+    assert [r["global_step"] for r in runs.progress_rows(path, 320)] == ["64", "128", "192", "320"]
