@@ -31,7 +31,7 @@ statistics frozen within an iteration), so the exported graph takes raw tokens. 
 `python -m tools.trainer.export runs/<run>/checkpoint.pt models/<name>`: the same ONNX
 interface as DTPPO (obs [B, 20, 5, 31], step_mask [B, 20] -> action [B, 3], value [B]).
 The replay buffer is not checkpointed (hundreds of MB): a resumed run refills it with the
-resumed policy's actions before updating again.
+resumed policy's actions, `learning_starts` agent-steps of them, before updating again.
 
 Defaults are CleanRL's DDPG where the paper is silent, except tau = 0.01 (the MADDPG paper),
 exploration noise 0.2 and update ratio 32. A check on an open 20 m arena (1 drone, 8
@@ -91,7 +91,8 @@ class Args:
     buffer_size: int = 500_000
     """agent-steps kept in replay (about 620 bytes each), split evenly over the environments"""
     learning_starts: int = 10_000
-    """agent-steps of uniform random actions before the first update"""
+    """agent-steps of uniform random actions before the first update (a resumed run
+    collects as many with its policy before updating again)"""
     batch_size: int = 1024
     """agent-steps per gradient update (MADDPG: batch_size / drones joint transitions;
     MARDPG: batch_size / seq_len sequences)"""
@@ -301,7 +302,9 @@ def train(args: Args, device: torch.device) -> dict:
 
         t_upd = time.time()
         c_losses, a_losses, q_values, sampled = [], [], [], 0
-        if rb.agent_steps() >= max(args.learning_starts if not args.resume else 0, args.batch_size):
+        # A resumed run's replay starts empty: it refills with the resumed policy's actions
+        # first, or the first updates would fit a few thousand samples many times over.
+        if rb.agent_steps() >= max(args.learning_starts, args.batch_size):
             n_updates = round(args.update_ratio * A * args.rollout / (sampling.per_update * sampling.steps))
             c_losses, a_losses, q_values, updates = learn(net, rb, sampling, actor_opt, critic_opt, updates,
                                                           n_updates, args)

@@ -47,6 +47,7 @@ def test_resume_continues_from_the_checkpoint(tmp_path):
     log = rows(first["run_dir"])
     assert [int(r["iteration"]) for r in log] == [1, 2, 3, 4]
     assert int(log[-1]["global_step"]) == 384
+    assert math.isnan(float(log[2]["critic_loss"])), "no update before the replay refills to learning_starts"
     assert math.isfinite(float(log[-1]["critic_loss"])), "the refilled replay is trained on"
 
 
