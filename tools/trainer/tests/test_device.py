@@ -30,13 +30,13 @@ def test_a_device_this_torch_cannot_use_is_refused_before_a_run_starts(tmp_path,
     assert not list(tmp_path.iterdir()), "refused before any run folder"
 
 
-
 @pytest.mark.parametrize("main, flags", [(train.main, PPO), (offpolicy.main, OFFPOLICY)])
 def test_one_gpu_index_for_every_torchrun_rank_is_refused(tmp_path, monkeypatch, main, flags):
     monkeypatch.setenv("WORLD_SIZE", "2")
     with pytest.raises(SystemExit, match="bare 'cuda'"):
         main([*flags, "--device", "cuda:0", "--run-dir", str(tmp_path)])
     assert not list(tmp_path.iterdir()), "refused before any run folder"
+
 
 @pytest.mark.skipif(not CUDA, reason="no CUDA device here")
 @pytest.mark.parametrize("main, flags", [

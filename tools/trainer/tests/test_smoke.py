@@ -358,7 +358,7 @@ def test_a_curve_holds_one_row_per_iteration_up_to_its_checkpoint(tmp_path):
 
 
 def test_a_resumed_run_with_other_steps_per_iteration_replaces_every_row_after_its_start(tmp_path):
-    """Rows from the resumed run's first step on are its own, even where its steps per
+    """Rows from the resumed run's first iteration on are its own, even where its steps per
     iteration differ; a row cut short by a killed process is skipped."""
     path = tmp_path / "progress.csv"
     lines = ["iteration,global_step,episodic_return,success_rate"]
