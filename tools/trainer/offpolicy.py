@@ -60,7 +60,7 @@ from .brake import unbraked
 from .dpg import MADDPG, MARDPG, build
 from .networks import step_masks
 from .replay import Replay, sequences
-from .runs import Progress, episode_stats, on_device, parse_args, priced
+from .runs import Progress, episode_stats, on_device, parse_args, priced, save_checkpoint
 
 
 @dataclass
@@ -325,9 +325,10 @@ def train(args: Args, device: torch.device) -> dict:
                        global_step, sps=f"{A * args.rollout / (time.time() - t_iter):.0f}", ret=f"{ret:.1f}",
                        succ=f"{succ:.2f}")
         if (it + 1) % args.checkpoint_every == 0 or it + 1 == iterations:
-            torch.save({"net": net.state_dict(), "actor_opt": actor_opt.state_dict(), "critic_opt": critic_opt.state_dict(),
-                        "iteration": it + 1, "global_step": global_step, "updates": updates,
-                        "args": dataclasses.asdict(args), "task_version": sim.TASK_VERSION}, run / "checkpoint.pt")
+            save_checkpoint({"net": net.state_dict(), "actor_opt": actor_opt.state_dict(),
+                             "critic_opt": critic_opt.state_dict(), "iteration": it + 1, "global_step": global_step,
+                             "updates": updates, "args": dataclasses.asdict(args), "task_version": sim.TASK_VERSION},
+                            run / "checkpoint.pt")
     progress.close()
     stats["wall_s"] = time.time() - t_start
     stats["run_dir"] = str(run)

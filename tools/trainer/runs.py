@@ -79,6 +79,14 @@ def on_device(name: str, local_rank: int = 0):
         torch.set_default_device(None)
 
 
+def save_checkpoint(state: dict, path: Path) -> None:
+    """torch.save to a temporary file, then renamed over `path`: a process killed while
+    saving leaves the last checkpoint whole, so the run still resumes."""
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
 def priced(reward: np.ndarray, terms: np.ndarray, contact_penalty: float) -> np.ndarray:
     """The reward the trainers optimise: the contract's, plus `contact_penalty` times its
     collision term (-1 per new contact). The contract's price is one a policy happily pays

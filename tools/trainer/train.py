@@ -42,7 +42,7 @@ from .distributed import Ranks
 from .lineage import command_of, extended, stage_key, stages_of
 from .networks import DTPPO, MAPPO, gaussian_entropy, gaussian_logprob, temporal_kind
 from .ppo import DTPPOAgent, MAPPOAgent, Rollout
-from .runs import Progress, episode_stats, on_device, parse_args, priced
+from .runs import Progress, episode_stats, on_device, parse_args, priced, save_checkpoint
 
 
 @dataclass
@@ -291,8 +291,9 @@ def spread_log(run: Path, ranks: Ranks):
 
 def save(run: Path, net: nn.Module, opt, iteration: int, global_step: int, args: Args, stages: list) -> None:
     """checkpoint.pt, and every `keep_every`-th checkpoint also as ck-<agent-steps>.pt."""
-    torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "iteration": iteration,
-                "global_step": global_step, "args": dataclasses.asdict(args), "stages": stages}, run / "checkpoint.pt")
+    save_checkpoint({"net": net.state_dict(), "opt": opt.state_dict(), "iteration": iteration,
+                     "global_step": global_step, "args": dataclasses.asdict(args), "stages": stages},
+                    run / "checkpoint.pt")
     if args.keep_every and iteration % (args.checkpoint_every * args.keep_every) == 0:
         shutil.copyfile(run / "checkpoint.pt", run / f"ck-{global_step}.pt")
 

@@ -370,3 +370,15 @@ def test_a_resumed_run_with_other_steps_per_iteration_replaces_every_row_after_i
     assert [r["global_step"] for r in rows] == ["64", "128", "192", "320", "448"]
     assert [r["episodic_return"] for r in rows[3:]] == ["4.5", "5.5"]
     assert [r["global_step"] for r in runs.progress_rows(path, 320)] == ["64", "128", "192", "320"]
+
+
+def test_a_checkpoint_save_that_fails_leaves_the_last_one_whole(tmp_path):
+    """A save cut short (here: an object pickle refuses) must not cost the run its last
+    checkpoint: it is written aside and renamed over it only once whole."""
+    import torch
+
+    path = tmp_path / "checkpoint.pt"
+    runs.save_checkpoint({"iteration": 1, "w": torch.ones(3)}, path)
+    with pytest.raises(Exception):
+        runs.save_checkpoint({"iteration": 2, "w": torch.ones(3), "bad": lambda: 0}, path)
+    assert torch.load(path, weights_only=False)["iteration"] == 1
