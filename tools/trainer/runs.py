@@ -46,9 +46,7 @@ def device_of(name: str, local_rank: int = 0) -> torch.device:
     except RuntimeError as e:
         raise SystemExit(f"--device {name}: {e}")
     if device.type == "cpu":
-        # No default-device mode on CPU (it would wrap every torch call for nothing), nor one
-        # left by an earlier run in this process.
-        torch.set_default_device(None)
+        # No default-device mode on CPU: it would wrap every torch call for nothing.
         return device
     if device.type != "cuda":
         raise SystemExit(f"--device {name}: the trainers run on cpu or cuda")
