@@ -12,6 +12,7 @@ and every call here is the identity."""
 from __future__ import annotations
 
 import os
+import sys
 
 import torch
 import torch.distributed as dist
@@ -78,3 +79,14 @@ class Ranks:
         if self.world > 1 and dist.is_initialized():
             dist.barrier()
             dist.destroy_process_group()
+
+
+def exit_rank() -> None:
+    """Ends a torchrun rank whose run is complete (files written and closed) without the
+    interpreter's teardown: gloo's worker threads, torn down there, still aborted a rank now
+    and then after destroy_process_group (SIGABRT, "terminate called without an active
+    exception"; pytorch/pytorch#179291), failing a run that had finished. Alone, a no-op."""
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)

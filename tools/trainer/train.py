@@ -38,7 +38,7 @@ from torch import nn
 import swarmpilot_sitl as sim
 
 from . import brake as braking
-from .distributed import Ranks
+from .distributed import Ranks, exit_rank
 from .lineage import command_of, extended, stage_key, stages_of
 from .networks import DTPPO, MAPPO, gaussian_entropy, gaussian_logprob, temporal_kind
 from .ppo import DTPPOAgent, MAPPOAgent, Rollout
@@ -418,3 +418,4 @@ def env_step(env, a, t, rewards, ends, actives, truncs, age, contact_penalty=0.0
 
 if __name__ == "__main__":
     print(json.dumps(main(), indent=2))
+    exit_rank()
