@@ -286,7 +286,10 @@ def causal_step(layer, x: torch.Tensor, keys: torch.Tensor, values: torch.Tensor
     this episode, the new step last) -> (output [B, E], the new step's key and value [B, E]).
     As `attend`'s one-query path: the query replicated by concatenation, the heads' sums as
     matmuls with the head indicator, exp of the bounded scores (no per-head matmuls of one
-    row, which cost a runtime per batch entry and head)."""
+    row, which cost a runtime per batch entry and head). Unlike it, the sums over the L
+    slots are reductions and the offsets' bias a full-shape copy: tract packs a ones-matmul's
+    [B, L, E] operand, and at 64 drones that and the broadcast add cost a tenth of the tick
+    (the same at 8)."""
     e, h = layer.out.out_features, layer.heads
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
@@ -297,11 +300,10 @@ def causal_step(layer, x: torch.Tensor, keys: torch.Tensor, values: torch.Tensor
     heads = (torch.arange(e).unsqueeze(1) // hd == torch.arange(h).unsqueeze(0)).to(x.dtype)  # [E, H]
     # Slot j is offset L-1-j back from the new step: the layer's bias of that offset, [L, H].
     bias = layer.rel_bias.flip(-1).transpose(0, 1)
-    scores = (torch.cat([q.unsqueeze(1)] * (slots + 1), 1) * keys) @ heads + bias  # [B, L, H]
-    weights = torch.exp(_bounded(scores)) * keep
-    ones = torch.ones(1, slots + 1)
-    att = (ones @ ((weights @ heads.T) * values)) / ((ones @ weights) @ heads.T)  # [B, 1, E]
-    y = layer_norm(layer.norm1, x + layer.out(att[:, 0]))
+    scores = (torch.cat([q.unsqueeze(1)] * (slots + 1), 1) * keys) @ heads  # [B, L, H]
+    weights = torch.exp(_bounded(scores + bias.expand_as(scores))) * keep
+    att = ((weights @ heads.T) * values).sum(1) / (weights.sum(1) @ heads.T)  # [B, E]
+    y = layer_norm(layer.norm1, x + layer.out(att))
     return layer_norm(layer.norm2, y + layer.ff2(torch.relu(layer.ff1(y)))), k, v
 
 
