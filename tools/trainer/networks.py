@@ -4,6 +4,7 @@ is exported with them."""
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import torch
 from torch import nn
@@ -172,16 +173,19 @@ class CausalLayer(nn.Module):
         x = self.norm1(x + self.out(att.transpose(1, 2).reshape(b, s, -1)))
         return self.norm2(x + self.ff2(torch.relu(self.ff1(x))))
 
-    def forward(self, x: torch.Tensor, allowed: torch.Tensor) -> tuple:
-        """Sequence [B, S, E], band mask [B, S, S] -> (output [B, S, E], k, v [B, H, S, E/H])."""
+    def forward(self, x: torch.Tensor, allowed: torch.Tensor, cache: Optional[tuple] = None) -> tuple:
+        """Sequence [B, S, E] after the cached keys and values (k, v [B, H, C, E/H]) of the C
+        steps before it (none: C = 0), band mask [B, S, C + S] -> (output [B, S, E], the
+        sequence's own k, v [B, H, S, E/H])."""
         q, k, v = self.project(x)
-        s = x.shape[1]
-        back = (torch.arange(s).view(-1, 1) - torch.arange(s).view(1, -1)).clamp(0, self.length - 1)
+        keys, values = (torch.cat([cache[0], k], 2), torch.cat([cache[1], v], 2)) if cache else (k, v)
+        s, n = x.shape[1], keys.shape[2]
+        back = (torch.arange(n - s, n).view(-1, 1) - torch.arange(n).view(1, -1)).clamp(0, self.length - 1)
         # Written out: PyTorch's fused attention, given the bias as a mask that needs its
         # gradient, falls back to a path slower than this, forward and backward.
-        bias = self.rel_bias[:, back]  # [H, S, S]: the offset's bias (out-of-band entries are masked)
-        scores = (q @ k.transpose(-1, -2) + bias).masked_fill(~allowed.unsqueeze(1), float("-inf"))
-        return self.finish(x, scores.softmax(-1) @ v), k, v
+        bias = self.rel_bias[:, back]  # [H, S, C + S]: the offset's bias (out-of-band entries are masked)
+        scores = (q @ keys.transpose(-1, -2) + bias).masked_fill(~allowed.unsqueeze(1), float("-inf"))
+        return self.finish(x, scores.softmax(-1) @ values), k, v
 
     def step(self, x: torch.Tensor, cache: tuple, step_mask: torch.Tensor) -> tuple:
         """One new step [B, E] with the cached keys and values of the L-1 steps before it
@@ -221,6 +225,16 @@ class CausalTemporal(nn.Module):
             x, k, v = layer(x, allowed)
             cache.append((k[:, :, -(self.length - 1):], v[:, :, -(self.length - 1):]))
         return x, cache
+
+    def segment(self, x: torch.Tensor, cache: list, age: torch.Tensor) -> torch.Tensor:
+        """Codes [B, T, E] of T new steps after the L-1 steps whose per-layer keys and values
+        `cache` holds (as `forward` or `step` left them), steps since episode start [B, L-1+T]
+        of those and the new steps -> outputs [B, T, E]: `forward`'s outputs at the new steps
+        of the whole sequence, computed only there."""
+        allowed = band_mask(age, self.length)[:, self.length - 1:]
+        for layer, c in zip(self.layers, cache):
+            x = layer(x, allowed, c)[0]
+        return x
 
     def empty_cache(self, batch: int) -> list:
         """Caches for `batch` agents before any step (zeros: masked until filled)."""

@@ -68,24 +68,40 @@ def windows(codes: torch.Tensor, length: int) -> torch.Tensor:
     return codes.unfold(0, length, 1).permute(0, 1, 3, 2)
 
 
-def read_rollout(net: DTPPO, obs: torch.Tensor, age: torch.Tensor, prefix: int) -> tuple:
+def read_rollout(net: DTPPO, obs: torch.Tensor, age: torch.Tensor, prefix: int, detach_prefix: bool = False) -> tuple:
     """Agents' steps obs [P + T, B, 1+n, D] at ages [P + T, B], the first P a prefix that
     `Memory.after` would take -> (mean actions [T, B, 3], normalised values [T, B], hidden
     [T B, width]) at the last T steps, each step encoded once: a causal reading takes each
-    agent's steps as one sequence (banded, episodes masked), the others cut windows from
-    the codes by indexing."""
+    agent's steps as one sequence (banded, episodes masked; `causal_rollout`), the others
+    cut windows from the codes by indexing."""
     s, b = age.shape
     t = s - prefix
-    codes = net.encode_step(obs.reshape(s * b, *obs.shape[2:])).reshape(s, b, -1)
     if net.temporal_kind == "causal":
-        h = net.causal(codes.transpose(0, 1), age.T)[0][:, prefix:].transpose(0, 1)
-        mean, value, hidden = net.readout(h, obs[prefix:, :, 0])
+        mean, value, hidden = net.readout(causal_rollout(net, obs, age, prefix, detach_prefix), obs[prefix:, :, 0])
     else:
+        codes = net.encode_step(obs.reshape(s * b, *obs.shape[2:])).reshape(s, b, -1)
         length = net.history
         win = windows(codes, length).reshape(t * b, length, -1)
         mask = step_masks(age[prefix:], length).reshape(t * b, length)
         mean, value, hidden = net.heads(win, mask, obs[prefix:, :, 0].reshape(t * b, -1))
     return mean.reshape(t, b, 3), value.reshape(t, b), hidden.reshape(t * b, -1)
+
+
+def causal_rollout(net: DTPPO, obs: torch.Tensor, age: torch.Tensor, prefix: int, detach_prefix: bool) -> torch.Tensor:
+    """`read_rollout`'s causal temporal outputs [T, B, width] at the last T steps. With
+    `detach_prefix` the prefix is read as the rollout's `Memory.after` read it, without
+    gradient, and only the T steps against its caches: the same numbers, the gradient
+    stopped at the prefix (Transformer-XL's stop-gradient on its memory), in about two
+    thirds of the time forward and backward."""
+    s, b = age.shape
+    if detach_prefix:
+        with torch.no_grad():
+            cache = Memory.after(net, obs[:prefix], age[:prefix]).state
+        t = s - prefix
+        codes = net.encode_step(obs[prefix:].reshape(t * b, *obs.shape[2:])).reshape(t, b, -1)
+        return net.causal.segment(codes.transpose(0, 1), cache, age[prefix - net.history + 1:].T).transpose(0, 1)
+    codes = net.encode_step(obs.reshape(s * b, *obs.shape[2:])).reshape(s, b, -1)
+    return net.causal(codes.transpose(0, 1), age.T)[0][:, prefix:].transpose(0, 1)
 
 
 def read_window(net: DTPPO, obs: torch.Tensor, step_mask: torch.Tensor) -> tuple:

@@ -50,8 +50,8 @@ class DTPPOAgent:
     """DTPPO: acts one step at a time from each agent's memory; trains on whole trajectories,
     each step encoded once."""
 
-    def __init__(self, net: DTPPO):
-        self.net, self.memory = net, None
+    def __init__(self, net: DTPPO, detach_prefix: bool = False):
+        self.net, self.memory, self.detach_prefix = net, None, detach_prefix
         # A window reads L-1 steps back. The causal reading's K layers, each banded to L,
         # read K(L-1) back: with that prefix, training recomputes exactly what the rollout's
         # cached steps computed.
@@ -82,7 +82,7 @@ class DTPPOAgent:
     def evaluate(self, ro: Rollout, idx: torch.Tensor) -> tuple:
         net, t, n = self.net, ro.steps, len(idx)
         ob = ro.obs[:, idx]
-        mean, value, hidden = read_rollout(net, ob, ro.age[:, idx], ro.prefix)
+        mean, value, hidden = read_rollout(net, ob, ro.age[:, idx], ro.prefix, self.detach_prefix)
         # Dynamic predictor: next ego rel_pos/vel, within the same episode.
         pred = net.predict_next(hidden, ro.actions[:, idx].reshape(-1, 3)).view(t, n, -1)
         nxt = net.norm(torch.cat([ob[ro.prefix + 1:, :, 0], ro.last.unsqueeze(0)[:, idx, 0]], 0))[..., PRED_SLICE]

@@ -9,11 +9,12 @@ for speed on CPUs:
 
 - Each step's spatial encoding is computed once per step. With `--temporal causal` (the
   default) the temporal transformer reads each agent's prefix + rollout as one sequence
-  (banded to L per layer, episodes masked), and the rollout acts one step at a time from
-  per-layer caches of keys and values. With `--temporal window` (the paper's reading) the
-  codes are shared by the L = 20 windows that contain them: rollouts keep a ring of codes
-  per agent, and PPO minibatches are sets of whole agent trajectories, encoded once per
-  minibatch and cut into windows by indexing (policy.py).
+  (banded to L per layer, episodes masked; with `--detach-prefix` the prefix without
+  gradient), and the rollout acts one step at a time from per-layer caches of keys and
+  values. With `--temporal window` (the paper's reading) the codes are shared by the L = 20
+  windows that contain them: rollouts keep a ring of codes per agent, and PPO minibatches
+  are sets of whole agent trajectories, encoded once per minibatch and cut into windows by
+  indexing (policy.py).
 - Observation normalisation statistics are frozen within an iteration (updated after it),
   so the policy that acted and the policy being updated see the same inputs.
 """
@@ -117,6 +118,12 @@ class Args:
     keys and values; the default since it beat the window reading on held-out episodes:
     models/dtppo/select.md), 'window' (the paper's: the temporal transformer re-reads the
     whole window at every step; 'transformer' in older runs), or 'gru' (ablation)"""
+    detach_prefix: bool = False
+    """causal only: PPO's updates read each agent's prefix (the steps before the rollout) as
+    the rollout did, without gradient, and only the rollout's steps against its cached keys
+    and values: the same numbers, the gradient stopped at the prefix (Transformer-XL's
+    stop-gradient on its memory), faster updates. Off by default until runs show it learns
+    as the full gradient does (docs/data/detach-prefix/)"""
     no_residual: bool = False
     """ablation: no residual link of the raw ego token into the heads"""
     goal_features: bool = False
@@ -270,8 +277,11 @@ def agent_of(args: Args, layout: dict):
     """The agent `--algo` names, its network built for the task contract's `layout`."""
     d, tokens, history = layout["token_width"], layout["tokens"], layout["history"]
     if args.algo == "dtppo":
+        if args.detach_prefix and args.temporal != "causal":
+            raise SystemExit("--detach-prefix: only with --temporal causal")
         return DTPPOAgent(DTPPO(d, tokens, history, args.width, args.heads, args.layers, spatial=not args.no_spatial,
-                                temporal=args.temporal, residual=not args.no_residual, goal=args.goal_features))
+                                temporal=args.temporal, residual=not args.no_residual, goal=args.goal_features),
+                          args.detach_prefix)
     if args.algo == "mappo":
         return MAPPOAgent(MAPPO(d, tokens, args.drones, goal=args.goal_features))
     raise SystemExit(f"--algo: unknown algorithm {args.algo!r} (dtppo or mappo)")

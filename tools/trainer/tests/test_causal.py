@@ -77,6 +77,42 @@ def test_a_prefix_of_k_times_l_minus_1_steps_hands_over_exact_caches():
     assert (short[:, 0] - truth[:, start]).abs().max() > 1e-3, "an L-1 prefix is not enough for two layers"
 
 
+def test_a_segment_after_caches_equals_the_full_pass_there():
+    """`segment`: new steps read against the caches a pass over the K(L-1) steps before
+    them left give the full pass's outputs at those steps."""
+    net = model()
+    s, p = 110, 2 * (L - 1)
+    age = torch.stack([ages([7, 50, 3], s), ages([60], s), ages([19, 20, 21, 1, 2], s)])
+    codes = torch.randn(3, s, 48) * 2.0
+    with torch.no_grad():
+        full = net(codes, age)[0][:, p:]
+        seg = net.segment(codes[:, p:], net(codes[:, :p], age[:, :p])[1], age[:, p - (L - 1):])
+    assert (full - seg).abs().max() <= 1e-5, (full - seg).abs().max()
+
+
+@pytest.mark.parametrize("detach", [False, True])
+def test_detach_prefix_reads_the_same_and_stops_the_gradient_at_the_prefix(detach):
+    """The trainer's --detach-prefix: a rollout's outputs are the full pass's, and only
+    the rollout's own steps get gradient (without it, the prefix's steps do too)."""
+    from tools.trainer.policy import causal_rollout
+
+    torch.manual_seed(0)
+    net = DTPPO(31, 5, L, 24, 2, 2, temporal="causal")
+    s, p = 80, 2 * (L - 1)
+    age = torch.stack([ages([7, 50, 3], s), ages([60], s), ages([19, 20, 21, 1, 2], s)]).T
+    obs = torch.randn(s, 3, 5, 31)
+    obs[..., 0] = 1.0
+    obs.requires_grad_()
+    h = causal_rollout(net, obs, age, p, detach)
+    with torch.no_grad():
+        full = causal_rollout(net, obs, age, p, not detach)
+    assert (h - full).abs().max() <= 1e-5
+    h.square().sum().backward()
+    prefix_grad = obs.grad[:p].abs().flatten(1).max(-1).values
+    assert (prefix_grad[p - (L - 1):] == 0.0).all() == detach, prefix_grad
+    assert obs.grad[p:].abs().flatten(1).max(-1).values.min() > 0.0
+
+
 @pytest.mark.parametrize("layers", [1, 2])
 def test_each_layer_reads_only_the_last_l_steps(layers):
     """Step t's output moves with the code K(L-1) steps back and not with the one before:
@@ -197,8 +233,8 @@ def test_old_checkpoints_transformer_is_the_window_reading():
 TINY = ["--width", "24", "--heads", "2", "--layers", "2", "--quiet"]
 
 
-@pytest.mark.parametrize("temporal", ["causal", "window"])
-def test_training_recomputes_exactly_what_the_rollout_acted_with(tmp_path, monkeypatch, temporal):
+@pytest.mark.parametrize("temporal,extra", [("causal", []), ("causal", ["--detach-prefix"]), ("window", [])])
+def test_training_recomputes_exactly_what_the_rollout_acted_with(tmp_path, monkeypatch, temporal, extra):
     """The first minibatch of every iteration (weights not yet updated) gives each agent the
     same action means the rollout computed step by step from its caches, and for a causal
     model those are what a runtime computes with caches kept since each episode's start: the
@@ -250,7 +286,7 @@ def test_training_recomputes_exactly_what_the_rollout_acted_with(tmp_path, monke
     monkeypatch.setattr(braking, "unbraked", unbraked)
     train.main(["--scenes", "forest", "--densities", "25", "--drones", "3", "--num-envs", "2", "--rollout", "16",
                 "--task", "max_steps = 50", "--total-steps", "480", "--minibatches", "2", "--temporal", temporal,
-                "--run-dir", str(tmp_path), *TINY])
+                "--run-dir", str(tmp_path), *TINY, *extra])
     assert max(age.max() for _, age in seen) >= 48, "iterations start deep into episodes"
     assert len(checked) == 5 * 3 * (2 if temporal == "causal" else 1), "five iterations, three agents each"
     assert max(checked) <= 1e-5, checked
@@ -258,7 +294,7 @@ def test_training_recomputes_exactly_what_the_rollout_acted_with(tmp_path, monke
 
 @pytest.mark.parametrize("extra", [[], ["--no-spatial", "--no-residual"],
                                    ["--goal-features", "--contact-penalty", "10", "--brake", "--brake-drones",
-                                    "--task", 'collision = "crash"']])
+                                    "--task", 'collision = "crash"', "--detach-prefix"]])
 def test_causal_trains_with_the_recipe_switches(tmp_path, extra):
     import csv
 
