@@ -53,6 +53,8 @@ pub(super) fn load_split(
         &[
             ("codes", vec![batch, l, sp.code_width]),
             ("step_mask", vec![batch, l]),
+            ("ego", vec![batch, d]),
+            ("neighbours", vec![batch, t - 1, d]),
         ],
         keep,
     )?;
@@ -89,7 +91,27 @@ impl Split {
         self.refresh(obs, mask, [b, l, t, d])?;
         let codes = self.codes.clone();
         let mask = Tensor::from_shape(&[b, l], mask)?;
-        let inputs = vec![("codes", codes), ("step_mask", mask.into())];
+        let mut inputs = vec![("codes", codes), ("step_mask", mask.into())];
+        // Heads exported before the ego's terms moved into the encoder read the current
+        // step's tokens too.
+        let step = t * d;
+        let current = |tokens: std::ops::Range<usize>| -> Vec<f32> {
+            (0..b)
+                .flat_map(|i| {
+                    let at = (i * l + l - 1) * step;
+                    obs[at + tokens.start * d..at + tokens.end * d]
+                        .iter()
+                        .copied()
+                })
+                .collect()
+        };
+        if self.heads_inputs.iter().any(|n| n == "ego") {
+            inputs.push(("ego", Tensor::from_shape(&[b, d], &current(0..1))?.into()));
+        }
+        if self.heads_inputs.iter().any(|n| n == "neighbours") {
+            let others = Tensor::from_shape(&[b, t - 1, d], &current(1..t))?;
+            inputs.push(("neighbours", others.into()));
+        }
         let out = self.heads.run(feed(&self.heads_inputs, inputs))?;
         action_and_values(&out)
     }
