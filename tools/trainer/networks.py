@@ -178,7 +178,7 @@ class CausalLayer(nn.Module):
         steps before it (none: C = 0), band mask [B, S, C + S] -> (output [B, S, E], the
         sequence's own k, v [B, H, S, E/H])."""
         q, k, v = self.project(x)
-        keys, values = (torch.cat([cache[0], k], 2), torch.cat([cache[1], v], 2)) if cache else (k, v)
+        keys, values = (torch.cat([cache[0], k], 2), torch.cat([cache[1], v], 2)) if cache is not None else (k, v)
         s, n = x.shape[1], keys.shape[2]
         back = (torch.arange(n - s, n).view(-1, 1) - torch.arange(n).view(1, -1)).clamp(0, self.length - 1)
         # Written out: PyTorch's fused attention, given the bias as a mask that needs its
