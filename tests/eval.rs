@@ -33,6 +33,7 @@ fn settings(
         drones,
         seed: 7,
         threads: 2,
+        batch_episodes: 1,
         task: TaskConfig::default(),
     }
 }
@@ -284,7 +285,7 @@ fn fingerprint(r: &EvalReport) -> (String, String) {
 }
 
 #[test]
-fn results_depend_on_the_seed_not_the_thread_count() {
+fn results_depend_on_the_seed_not_the_thread_count_or_the_batch() {
     let cells = vec![
         Cell::generated(SceneKind::Forest, 0.25, Arena::default()),
         Cell::generated(SceneKind::Urban, 0.5, Arena::default()),
@@ -299,6 +300,11 @@ fn results_depend_on_the_seed_not_the_thread_count() {
         s.threads = 2;
         let two = run(&s);
         assert_eq!(fingerprint(&one), fingerprint(&two));
+        // Episodes of different lengths in lockstep: a slot refills while the other flies.
+        s.batch_episodes = 2;
+        let paired = run(&s);
+        assert_eq!(fingerprint(&one), fingerprint(&paired));
+        assert_eq!(paired.throughput.batch_episodes, 2);
         assert_eq!(one.cells[0].records.len(), 12);
         s.seed += 1;
         assert_ne!(
@@ -340,6 +346,11 @@ fn the_tiny_model_flies_end_to_end_through_tract_deterministically() {
     s.threads = 2;
     let two = run(&s);
     assert_eq!(fingerprint(&one), fingerprint(&two));
+    s.threads = 1;
+    s.batch_episodes = 2;
+    let paired = run(&s);
+    assert_eq!(paired.throughput.batch_episodes, 2);
+    assert_eq!(fingerprint(&one), fingerprint(&paired));
     assert_eq!(
         one.card.as_ref().map(|c| c.name.as_str()),
         Some("tiny-dtppo")
@@ -371,6 +382,36 @@ fn the_tiny_model_flies_end_to_end_through_tract_deterministically() {
     );
     assert!(c.records.iter().all(|e| e.repaired_actions == 0));
     assert!(c.agent_steps > 0 && one.throughput.agent_steps_per_s > 0.0);
+}
+
+#[test]
+fn a_cached_step_model_flies_the_same_episodes_in_lockstep() {
+    // Each drone's key/value cache is its own: an episode starting in one slot while the
+    // other's flies on resets only that slot's drones. The first cell's drones start on
+    // their goals, so its episodes end at once and the slots go out of step.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/tiny-dtppo-causal");
+    let at: Vec<Vec3> = (0..4)
+        .map(|i| Vec3::new(20.0 + 10.0 * i as f32, 50.0, -8.0))
+        .collect();
+    let cells = vec![
+        Cell::fixed("arrived", scene(vec![], at.clone(), at)),
+        Cell::generated(SceneKind::Urban, 0.5, Arena::default()),
+    ];
+    let mut s = settings(Controller::Model(dir), cells, 3, 4);
+    s.task.max_steps = 40;
+    s.threads = 1;
+    let alone = run(&s);
+    let steps = |c: usize| {
+        alone.cells[c]
+            .records
+            .iter()
+            .map(|r| r.steps)
+            .max()
+            .unwrap()
+    };
+    assert!(steps(0) < 5 && steps(1) > 20, "{} {}", steps(0), steps(1));
+    s.batch_episodes = 2;
+    assert_eq!(fingerprint(&alone), fingerprint(&run(&s)));
 }
 
 fn swarmpilot(args: &[&str]) -> std::process::Output {

@@ -57,6 +57,10 @@ pub struct EvalArgs {
     /// not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Episodes each worker flies in lockstep, their drones in one policy batch (a bigger
+    /// batch costs less per drone). Results do not depend on it.
+    #[arg(long, default_value_t = 8)]
+    pub batch_episodes: usize,
     /// Output folder for eval.json, summary.csv, episodes.csv and eval.md
     /// (default: runs/eval/<model>/).
     #[arg(long)]
@@ -178,6 +182,11 @@ impl EvalSettings {
             Some(t) => t,
             None => std::thread::available_parallelism().map_or(1, usize::from),
         };
+        if a.batch_episodes == 0 {
+            return Err(EvalError::Settings(
+                "--batch-episodes must be at least 1".into(),
+            ));
+        }
         let arena = Arena::square(a.arena);
         arena.validate().map_err(|(field, problem)| {
             EvalError::Settings(format!("--arena ({field}): {problem}"))
@@ -205,6 +214,7 @@ impl EvalSettings {
             drones,
             seed: a.seed,
             threads,
+            batch_episodes: a.batch_episodes,
             task: TaskConfig {
                 collision: if a.crash {
                     CollisionMode::Crash

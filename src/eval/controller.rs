@@ -73,16 +73,17 @@ fn model_label(dir: &Path) -> String {
         .unwrap_or_else(|| "model".into())
 }
 
-/// One worker's instance of a controller, for a swarm of a fixed size.
+/// One worker's instance of a controller, for `slots` swarms of a fixed size flown in
+/// lockstep: slot j's drones are rows j N .. (j + 1) N of every batch.
 pub enum Actor {
-    /// A tract plan at batch = drones, with each drone's observation history.
+    /// A tract plan at batch = slots x drones, with each drone's observation history.
     Model(Box<ModelActor>),
     /// The potential field.
     PotentialField(PotentialField),
     /// Hover.
     Zero,
-    /// Random actions from a per-episode stream.
-    Random(SimRng),
+    /// Random actions from a per-episode stream, one per slot.
+    Random(Vec<SimRng>),
 }
 
 /// The state a model needs between steps: its plan and the drones' L-step windows.
@@ -95,8 +96,14 @@ pub struct ModelActor {
 }
 
 impl Actor {
-    /// Builds the instance (loads and optimises the model for `drones`).
-    pub fn new(c: &Controller, task: &TaskConfig, drones: usize) -> Result<Self, EvalError> {
+    /// Builds the instance (loads and optimises the model for `slots` x `drones`).
+    pub fn new(
+        c: &Controller,
+        task: &TaskConfig,
+        drones: usize,
+        slots: usize,
+    ) -> Result<Self, EvalError> {
+        let drones = drones * slots;
         Ok(match c {
             Controller::Model(dir) => {
                 let policy = Policy::load(dir, drones)?;
@@ -111,7 +118,7 @@ impl Actor {
             }
             Controller::PotentialField(pf) => Self::PotentialField(*pf),
             Controller::Zero => Self::Zero,
-            Controller::Random => Self::Random(rng::stream(0, 0)),
+            Controller::Random => Self::Random((0..slots).map(|_| rng::stream(0, 0)).collect()),
         })
     }
 
@@ -123,15 +130,16 @@ impl Actor {
         }
     }
 
-    /// Starts a new episode: forgets every drone's history, reseeds a random controller.
-    pub fn begin(&mut self, policy_seed: u64) {
+    /// Starts a new episode in `slot` (of `slots` swarms of `drones`): forgets its drones'
+    /// histories, reseeds its random stream.
+    pub fn begin(&mut self, slot: usize, drones: usize, policy_seed: u64) {
         match self {
             Self::Model(m) => {
-                for a in 0..m.policy.batch() {
+                for a in slot * drones..(slot + 1) * drones {
                     m.history.reset_agent(a);
                 }
             }
-            Self::Random(r) => *r = rng::stream(policy_seed, 0x7261_6e64),
+            Self::Random(r) => r[slot] = rng::stream(policy_seed, 0x7261_6e64),
             Self::PotentialField(_) | Self::Zero => {}
         }
     }
@@ -177,9 +185,13 @@ impl Actor {
                 }
             }
             Self::Zero => actions.fill(0.0),
-            Self::Random(r) => actions
-                .iter_mut()
-                .for_each(|x| *x = r.random_range(-1.0..=1.0)),
+            Self::Random(streams) => {
+                let per = actions.len() / streams.len();
+                for (r, slot) in streams.iter_mut().zip(actions.chunks_exact_mut(per)) {
+                    slot.iter_mut()
+                        .for_each(|x| *x = r.random_range(-1.0..=1.0));
+                }
+            }
         }
         Ok(())
     }
@@ -210,16 +222,24 @@ mod tests {
     fn random_actions_are_in_range_and_reproducible_per_episode() {
         let task = TaskConfig::default();
         let obs = vec![0.0; 2 * task.step_obs_len()];
-        let mut a = Actor::new(&Controller::Random, &task, 2).unwrap();
+        let mut a = Actor::new(&Controller::Random, &task, 2, 1).unwrap();
         let (mut x, mut y, mut z) = ([0.0f32; 6], [0.0f32; 6], [0.0f32; 6]);
-        a.begin(7);
+        a.begin(0, 2, 7);
         a.act(&task, &obs, &mut x).unwrap();
-        a.begin(7);
+        a.begin(0, 2, 7);
         a.act(&task, &obs, &mut y).unwrap();
-        a.begin(8);
+        a.begin(0, 2, 8);
         a.act(&task, &obs, &mut z).unwrap();
         assert_eq!(x, y);
         assert_ne!(x, z);
         assert!(x.iter().all(|v| (-1.0..=1.0).contains(v)));
+        // Two slots: each draws its own episode's stream.
+        let mut two = Actor::new(&Controller::Random, &task, 2, 2).unwrap();
+        let mut both = [0.0f32; 12];
+        two.begin(0, 2, 8);
+        two.begin(1, 2, 7);
+        two.act(&task, &vec![0.0; 4 * task.step_obs_len()], &mut both)
+            .unwrap();
+        assert_eq!((&both[..6], &both[6..]), (&z[..], &x[..]));
     }
 }

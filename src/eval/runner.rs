@@ -1,5 +1,6 @@
 //! The parallel episode runner: every (cell, episode) is one job with its own seeds, flown by
-//! whichever worker takes it, so the results depend on the settings alone.
+//! whichever worker takes it, several at a time in lockstep (their drones one policy batch,
+//! whose rows do not touch each other), so the results depend on the settings alone.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -44,6 +45,8 @@ pub fn run(s: &EvalSettings, progress: &ProgressBar) -> Result<EvalReport, EvalE
         .collect();
     // More workers than episodes would only load models nobody uses.
     let threads = s.threads.min(jobs.len());
+    // Slots that no job would fill only widen every batch.
+    let k = s.batch_episodes.clamp(1, jobs.len().div_ceil(threads));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .thread_name(|i| format!("eval-{i}"))
@@ -60,7 +63,7 @@ pub fn run(s: &EvalSettings, progress: &ProgressBar) -> Result<EvalReport, EvalE
     // One long-lived worker per pool thread, each with its own policy instance, taking
     // jobs from a shared counter until none are left.
     let outputs = pool.broadcast(|_| {
-        let out = worker(s, &task, &jobs, &next, &abort, progress);
+        let out = worker(s, k, &task, &jobs, &next, &abort, progress);
         if out.is_err() {
             abort.store(true, Ordering::Relaxed);
         }
@@ -97,69 +100,120 @@ pub fn run(s: &EvalSettings, progress: &ProgressBar) -> Result<EvalReport, EvalE
             jobs.len(),
             agent_steps,
             policy_time.as_secs_f64(),
-            threads,
+            [threads, k],
         ),
     ))
 }
 
+/// Flies jobs from `next` until none are left, `k` at a time in lockstep.
 fn worker(
     s: &EvalSettings,
+    k: usize,
     task: &Arc<TaskConfig>,
     jobs: &[(usize, usize)],
     next: &AtomicUsize,
     abort: &AtomicBool,
     progress: &ProgressBar,
 ) -> Result<WorkerOutput, EvalError> {
-    let mut actor = Actor::new(&s.controller, task, s.drones)?;
-    let mut bufs = Buffers::new(task, s.drones);
+    let n = s.drones;
+    let mut actor = Actor::new(&s.controller, task, n, k)?;
+    let mut slots: Vec<Option<Flight>> = (0..k).map(|_| None).collect();
+    let step = task.step_obs_len();
+    let (mut obs, mut actions) = (vec![0.0; k * n * step], vec![0.0; k * n * 3]);
     let mut out = WorkerOutput {
         runs: Vec::new(),
         card: actor.card().cloned(),
         policy_time: Duration::ZERO,
     };
-    while !abort.load(Ordering::Relaxed) {
-        let i = next.fetch_add(1, Ordering::Relaxed);
-        let Some(&(c, e)) = jobs.get(i) else { break };
-        let run = fly_episode(s, task, c, e, &mut actor, &mut bufs, &mut out.policy_time)?;
-        out.runs.push((i, run));
-        progress.inc(1);
+    loop {
+        for (j, slot) in slots.iter_mut().enumerate() {
+            if slot.is_some() || abort.load(Ordering::Relaxed) {
+                continue;
+            }
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if let Some(&(c, e)) = jobs.get(i) {
+                let flight = Flight::start(s, task, i, c, e)?;
+                actor.begin(j, n, flight.policy_seed);
+                *slot = Some(flight);
+            }
+        }
+        if slots.iter().all(Option::is_none) {
+            break;
+        }
+        // An idle slot's rows keep their last observation: the policy's rows are
+        // independent, so what it computes there changes no other slot's actions.
+        for (f, o) in slots.iter().zip(obs.chunks_exact_mut(n * step)) {
+            if let Some(f) = f {
+                o.copy_from_slice(&f.b.obs);
+            }
+        }
+        let t = Instant::now();
+        actor.act(task, &obs, &mut actions)?;
+        out.policy_time += t.elapsed();
+        for (slot, a) in slots.iter_mut().zip(actions.chunks_exact(n * 3)) {
+            let Some(f) = slot else { continue };
+            if f.step(a)? {
+                let done = slot.take().map(Flight::finish);
+                out.runs.extend(done);
+                progress.inc(1);
+            }
+        }
     }
     Ok(out)
 }
 
-/// Flies episode `e` of cell `c` on the simulator core.
+/// Episode `e` of cell `c` (job `job`) being flown on the simulator core.
 //
 // The same episodes flown end to end through the SITL and the daemon are in `mavlink.rs`;
 // this core backend is the reference they are compared with.
-fn fly_episode(
-    s: &EvalSettings,
-    task: &Arc<TaskConfig>,
-    c: usize,
-    e: usize,
-    actor: &mut Actor,
-    b: &mut Buffers,
-    policy_time: &mut Duration,
-) -> Result<EpisodeRun, EvalError> {
-    let cell = &s.cells[c];
-    let seeds = cell.seeds(s.seed, e);
-    let scene = cell.scene_for(&seeds, s.drones)?;
-    // A fixed source: the environment's automatic reset after the episode reuses this
-    // scene instead of generating one nobody flies.
-    let mut env = SwarmEnv::new(
-        task.clone(),
-        s.drones,
-        SceneSource::Fixed(scene),
-        seeds.env,
-        c as u32,
-    )?;
-    actor.begin(seeds.policy);
-    env.write_obs(&mut b.obs);
-    let mut agent_steps = 0u64;
-    loop {
-        let t = Instant::now();
-        actor.act(task, &b.obs, &mut b.actions)?;
-        *policy_time += t.elapsed();
-        let ended = env.step(
+struct Flight {
+    job: usize,
+    cell: usize,
+    episode: usize,
+    policy_seed: u64,
+    env: SwarmEnv,
+    b: Buffers,
+    agent_steps: u64,
+}
+
+impl Flight {
+    fn start(
+        s: &EvalSettings,
+        task: &Arc<TaskConfig>,
+        job: usize,
+        c: usize,
+        e: usize,
+    ) -> Result<Self, EvalError> {
+        let cell = &s.cells[c];
+        let seeds = cell.seeds(s.seed, e);
+        let scene = cell.scene_for(&seeds, s.drones)?;
+        // A fixed source: the environment's automatic reset after the episode reuses this
+        // scene instead of generating one nobody flies.
+        let mut env = SwarmEnv::new(
+            task.clone(),
+            s.drones,
+            SceneSource::Fixed(scene),
+            seeds.env,
+            c as u32,
+        )?;
+        let mut b = Buffers::new(task, s.drones);
+        env.write_obs(&mut b.obs);
+        Ok(Self {
+            job,
+            cell: c,
+            episode: e,
+            policy_seed: seeds.policy,
+            env,
+            b,
+            agent_steps: 0,
+        })
+    }
+
+    /// Flies one step of `actions`; true when the episode has ended.
+    fn step(&mut self, actions: &[f32]) -> Result<bool, EvalError> {
+        let b = &mut self.b;
+        b.actions.copy_from_slice(actions);
+        let ended = self.env.step(
             &b.actions,
             StepOut {
                 obs: &mut b.obs,
@@ -171,22 +225,25 @@ fn fly_episode(
                 final_obs: &mut b.final_obs,
             },
         )?;
-        agent_steps += b.active.iter().map(|&x| u64::from(x)).sum::<u64>();
-        if ended {
-            break;
+        self.agent_steps += b.active.iter().map(|&x| u64::from(x)).sum::<u64>();
+        Ok(ended)
+    }
+
+    /// The finished episode's records, named by its cell and episode, under its job.
+    fn finish(mut self) -> (usize, EpisodeRun) {
+        let mut records = Vec::with_capacity(self.b.active.len());
+        self.env.drain_episodes(&mut records);
+        for r in &mut records {
+            // Records name their cell (`env`) and their episode within it.
+            r.env = self.cell as u32;
+            r.episode = self.episode as u64;
         }
+        let run = EpisodeRun {
+            records,
+            agent_steps: self.agent_steps,
+        };
+        (self.job, run)
     }
-    let mut records = Vec::with_capacity(s.drones);
-    env.drain_episodes(&mut records);
-    for r in &mut records {
-        // Records name their cell (`env`) and their episode within it.
-        r.env = c as u32;
-        r.episode = e as u64;
-    }
-    Ok(EpisodeRun {
-        records,
-        agent_steps,
-    })
 }
 
 /// One worker's step buffers, reused across its episodes.

@@ -20,6 +20,8 @@ pub struct EvalSettings {
     pub seed: u64,
     /// Worker threads (each loads its own policy instance).
     pub threads: usize,
+    /// Episodes each worker flies in lockstep, their drones in one policy batch.
+    pub batch_episodes: usize,
     /// The task contract's parameters (a model checks its shapes against them).
     pub task: TaskConfig,
 }

@@ -81,6 +81,8 @@ pub struct Throughput {
     pub seconds: f64,
     /// Worker threads.
     pub threads: usize,
+    /// Episodes each worker flew in lockstep (the policy's batch is this times the drones).
+    pub batch_episodes: usize,
     /// Episodes flown.
     pub episodes: usize,
     /// Agent-steps flown.
@@ -100,12 +102,13 @@ impl Throughput {
         episodes: usize,
         agent_steps: u64,
         policy_seconds: f64,
-        threads: usize,
+        [threads, batch_episodes]: [usize; 2],
     ) -> Self {
         let s = seconds.max(1e-9);
         Self {
             seconds,
             threads,
+            batch_episodes,
             episodes,
             agent_steps,
             episodes_per_s: episodes as f64 / s,
@@ -274,12 +277,14 @@ impl EvalReport {
         let t = &self.throughput;
         let _ = writeln!(
             o,
-            "\n{} episodes, {} agent-steps in {:.1} s on {} threads: {:.2} episodes/s, {:.0} \
-             agent-steps/s (computing actions: {:.0}% of worker time).",
+            "\n{} episodes, {} agent-steps in {:.1} s on {} threads, {} episodes each in \
+             lockstep: {:.2} episodes/s, {:.0} agent-steps/s (computing actions: {:.0}% of \
+             worker time).",
             t.episodes,
             t.agent_steps,
             t.seconds,
             t.threads,
+            t.batch_episodes,
             t.episodes_per_s,
             t.agent_steps_per_s,
             t.policy_share * 100.0
