@@ -148,3 +148,29 @@ def test_the_papers_claims_are_judged_from_the_data():
     assert drop.split(" | ")[1:5] == ["", "", "", ""] and "**reproduced**" in drop
     assert "ours 1.50, 1.50" in lines and "the paper's 1.52" in lines
     assert "Transfer drop of DTPPO on Scene-III 25% / 50%" in lines and "+11.8% / +11.8%" in lines
+
+
+def test_an_unfinished_row_carries_on_from_its_parked_checkpoint_on_a_new_machine(tmp_path):
+    env = {**os.environ, "REPRODUCE_OUT": str(tmp_path / "out"), "REPRODUCE_DOCS": str(tmp_path / "docs")}
+
+    def run(*args):
+        return subprocess.run([sys.executable, str(ROOT / "tools" / "reproduce"), "--only", "maddpg", *args],
+                              cwd=ROOT, env=env, check=True, capture_output=True, text=True).stdout
+
+    iteration = 16 * 8 * 16  # the off-policy trainer's environments x drones x rollout
+    run("--train-only", "--budget", str(iteration))
+    parked = tmp_path / "docs" / "results" / "resume" / "maddpg-s1.pt"
+    run("--park", "--budget", str(2 * iteration))
+    assert parked.exists(), "a run short of the budget is parked"
+    import shutil
+    import torch
+
+    assert torch.load(parked, weights_only=False)["global_step"] == iteration
+    shutil.rmtree(tmp_path / "out")  # a new machine: nothing of runs/ survives
+    out = run("--train-only", "--budget", str(2 * iteration))
+    ck = next((tmp_path / "out" / "train" / "maddpg-s1").glob("*/checkpoint.pt"))
+    assert torch.load(ck, weights_only=False)["global_step"] == 2 * iteration
+    progress = next((tmp_path / "out" / "train" / "maddpg-s1").glob("*/progress.csv")).read_text().splitlines()
+    assert [ln.split(",")[0] for ln in progress[1:]] == ["2"], "it carried on from iteration 1"
+    assert not parked.exists() and "removed" in out
+    assert "parked" not in run("--park", "--budget", str(2 * iteration)), "a finished row is not parked"
