@@ -103,6 +103,7 @@ impl Actor {
         drones: usize,
         slots: usize,
     ) -> Result<Self, EvalError> {
+        let slots = slots.max(1);
         let drones = drones * slots;
         Ok(match c {
             Controller::Model(dir) => {
@@ -187,7 +188,7 @@ impl Actor {
             Self::Zero => actions.fill(0.0),
             Self::Random(streams) => {
                 let per = actions.len() / streams.len();
-                for (r, slot) in streams.iter_mut().zip(actions.chunks_exact_mut(per)) {
+                for (r, slot) in streams.iter_mut().zip(actions.chunks_mut(per.max(1))) {
                     slot.iter_mut()
                         .for_each(|x| *x = r.random_range(-1.0..=1.0));
                 }

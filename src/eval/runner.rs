@@ -246,7 +246,7 @@ impl Flight {
     }
 }
 
-/// One worker's step buffers, reused across its episodes.
+/// One episode's step buffers.
 struct Buffers {
     obs: Vec<f32>,
     actions: Vec<f32>,

@@ -16,8 +16,10 @@ def rows(run_dir):
 
 
 def test_dtppo_learns_to_reach_the_goal_on_an_open_arena(tmp_path):
+    # 40k steps: at 20k seeds 1-3 stood at 0.21-0.67 on one CPU (torch's kernels, and so the
+    # run, differ between CPUs); at 40k seeds 1-4 reached 0.58-0.82.
     stats = train.main(["--scenes", "empty", "--densities", "0", "--drones", "1", "--num-envs", "8",
-                        "--arena", "20", "--total-steps", "20000", "--rollout", "32", "--seed", "1",
+                        "--arena", "20", "--total-steps", "40000", "--rollout", "32", "--seed", "1",
                         "--run-dir", str(tmp_path), *TINY])
     log = rows(stats["run_dir"])
     for k in ["policy_loss", "value_loss", "predictor_loss", "entropy", "approx_kl"]:
