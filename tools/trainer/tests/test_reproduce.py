@@ -174,3 +174,9 @@ def test_an_unfinished_row_carries_on_from_its_parked_checkpoint_on_a_new_machin
     assert [ln.split(",")[0] for ln in progress[1:]] == ["2"], "it carried on from iteration 1"
     assert not parked.exists() and "removed" in out
     assert "parked" not in run("--park", "--budget", str(2 * iteration)), "a finished row is not parked"
+    # A machine that kept an older run than the one parked since carries on from the parked.
+    older = ck.read_bytes()
+    run("--train-only", "--budget", str(3 * iteration))
+    run("--park", "--budget", str(4 * iteration))
+    ck.write_bytes(older)
+    assert f"--resume {parked}" in run("--train-only", "--budget", str(4 * iteration))
