@@ -132,15 +132,20 @@ impl Actor {
     }
 
     /// Starts a new episode in `slot` (of `slots` swarms of `drones`): forgets its drones'
-    /// histories, reseeds its random stream.
+    /// histories, reseeds its random stream. A slot past the last is ignored.
     pub fn begin(&mut self, slot: usize, drones: usize, policy_seed: u64) {
         match self {
             Self::Model(m) => {
-                for a in slot * drones..(slot + 1) * drones {
+                let end = ((slot + 1) * drones).min(m.policy.batch());
+                for a in slot * drones..end {
                     m.history.reset_agent(a);
                 }
             }
-            Self::Random(r) => r[slot] = rng::stream(policy_seed, 0x7261_6e64),
+            Self::Random(r) => {
+                if let Some(r) = r.get_mut(slot) {
+                    *r = rng::stream(policy_seed, 0x7261_6e64);
+                }
+            }
             Self::PotentialField(_) | Self::Zero => {}
         }
     }
@@ -242,5 +247,6 @@ mod tests {
         two.act(&task, &vec![0.0; 4 * task.step_obs_len()], &mut both)
             .unwrap();
         assert_eq!((&both[..6], &both[6..]), (&z[..], &x[..]));
+        two.begin(2, 2, 9); // past the last slot: ignored, not a panic
     }
 }
