@@ -212,9 +212,8 @@ impl Flight {
     /// Flies one step of `actions`; true when the episode has ended.
     fn step(&mut self, actions: &[f32]) -> Result<bool, EvalError> {
         let b = &mut self.b;
-        b.actions.copy_from_slice(actions);
         let ended = self.env.step(
-            &b.actions,
+            actions,
             StepOut {
                 obs: &mut b.obs,
                 reward: &mut b.reward,
@@ -249,7 +248,6 @@ impl Flight {
 /// One episode's step buffers.
 struct Buffers {
     obs: Vec<f32>,
-    actions: Vec<f32>,
     reward: Vec<f32>,
     terms: Vec<f32>,
     terminated: Vec<u8>,
@@ -263,7 +261,6 @@ impl Buffers {
         let s = task.step_obs_len();
         Self {
             obs: vec![0.0; n * s],
-            actions: vec![0.0; n * 3],
             reward: vec![0.0; n],
             terms: vec![0.0; n * RewardTerms::COUNT],
             terminated: vec![0; n],
