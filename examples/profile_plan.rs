@@ -66,7 +66,12 @@ fn main() -> anyhow::Result<()> {
             let out = eval(ctx, st, node, input);
             if r >= 20 {
                 let key = match by.as_str() {
-                    "node" => format!("{} [{}]", node.name, node.op().name()),
+                    "node" => format!(
+                        "{} [{}] {:?}",
+                        node.name,
+                        node.op().name(),
+                        node.outputs[0].fact.shape
+                    ),
                     "scope" => node
                         .name
                         .trim_start_matches('/')
@@ -85,7 +90,7 @@ fn main() -> anyhow::Result<()> {
     let mut rows: Vec<_> = cost.into_iter().collect();
     rows.sort_by(|a, b| b.1.0.total_cmp(&a.1.0));
     for (k, (us, n)) in rows.iter().take(top) {
-        println!("  {k:60} {:8.1} us  {} nodes", us / runs as f64, n / runs);
+        println!("  {k:80} {:8.1} us  {} nodes", us / runs as f64, n / runs);
     }
     Ok(())
 }

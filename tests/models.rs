@@ -165,6 +165,29 @@ fn a_card_for_another_contract_version_is_refused_clearly() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A step graph exported with the earlier drone-major cache (`[-1, K, 2, L - 1, E]`) is
+/// refused by name, not fed a cache laid out the other way.
+#[test]
+fn a_step_card_with_the_drone_major_cache_is_refused_clearly() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/tiny-dtppo-causal");
+    let dir = std::env::temp_dir().join(format!("swarmpilot-step-{}", std::process::id()));
+    copy_dir(&src, &dir);
+    let card = std::fs::read_to_string(dir.join("model.toml")).unwrap();
+    assert!(Policy::load(&dir, 4).unwrap().is_stepped());
+    let old = card.replace(
+        "cache_shape = [2, 2, 19, -1, 24]",
+        "cache_shape = [-1, 2, 2, 19, 24]",
+    );
+    assert_ne!(old, card, "the fixture's card states its cache_shape");
+    std::fs::write(dir.join("model.toml"), old).unwrap();
+    let e = Policy::load(&dir, 4).unwrap_err().to_string();
+    assert!(
+        e.contains("cache_shape [-1, 2, 2, 19, 24]") && e.contains("slot-major"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn a_split_card_that_leaves_the_brake_to_the_runtime_must_state_it() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/tiny-dtppo-brake");

@@ -90,10 +90,10 @@ pub struct CardSplit {
 /// `[step]`: the causal model's step graph (tools/trainer/halves.py `Step`).
 #[derive(Debug, Clone, Deserialize)]
 pub struct CardStep {
-    /// `step [B, 1 + n, D], cache [B, K, 2, L - 1, E], cache_mask [B, L - 1] -> action
-    /// [B, 3], value [B], entries [B, K, 2, E]`.
+    /// `step [B, 1 + n, D], cache [K, 2, L - 1, B, E], cache_mask [L - 1, B] -> action
+    /// [B, 3], value [B], entries [K, 2, B, E]`.
     pub graph: String,
-    /// `[-1, K, 2, L - 1, E]`.
+    /// `[K, 2, L - 1, -1, E]`: slot-major.
     pub cache_shape: Vec<i64>,
     /// As [`CardSplit::brake`].
     pub brake: Option<String>,

@@ -25,13 +25,15 @@ pub(super) struct Stepper {
     plan: TypedSimpleState,
     /// Where `action`, `value` (if kept) and `entries` are among the plan's outputs.
     outputs: StepOutputs,
-    /// Layers K, slots S = L - 1, width E.
+    /// Layers K, slots S = L - 1, drones B, width E.
     layers: usize,
     slots: usize,
+    batch: usize,
     width: usize,
-    /// `[B][K][2][S][E]`, oldest slot first.
+    /// `[K][2][S][B][E]`, oldest slot first: slot-major, so the graph sums over slots
+    /// along a leading axis (tools/trainer/halves.py `causal_step`).
     cache: Vec<f32>,
-    /// `[B][S]`: 1 where a slot holds a step of the drone's episode.
+    /// `[S][B]`: 1 where a slot holds a step of the drone's episode.
     cache_mask: Vec<f32>,
     /// The previous call's windows and masks (empty before the first call).
     last_obs: Vec<f32>,
@@ -86,9 +88,9 @@ impl Stepper {
             }
             let got = self.plan.run(tvec!(
                 Tensor::from_shape(&[b, t, d], &input)?.into(),
-                Tensor::from_shape(&[b, self.layers, 2, self.slots, self.width], &self.cache)?
+                Tensor::from_shape(&[self.layers, 2, self.slots, b, self.width], &self.cache)?
                     .into(),
-                Tensor::from_shape(&[b, self.slots], &self.cache_mask)?.into(),
+                Tensor::from_shape(&[self.slots, b], &self.cache_mask)?.into(),
             ))?;
             let entries: Vec<f32> = got[self.outputs.entries]
                 .to_plain_array_view::<f32>()?
@@ -96,7 +98,7 @@ impl Stepper {
                 .copied()
                 .collect();
             for i in (0..b).filter(|&i| j >= first[i]) {
-                self.append(i, &entries[i * self.layers * 2 * self.width..]);
+                self.append(i, &entries);
                 self.stepped += 1;
             }
             out = Some(got);
@@ -122,25 +124,37 @@ impl Stepper {
     /// Clears drone `i`'s cache; returns the window position to feed from (its oldest real
     /// step, or the newest where none is marked real).
     fn reset(&mut self, i: usize, now: &Window) -> usize {
-        let per = self.layers * 2 * self.slots * self.width;
-        self.cache[i * per..(i + 1) * per].fill(0.0);
-        self.cache_mask[i * self.slots..(i + 1) * self.slots].fill(0.0);
+        let e = self.width;
+        for row in 0..self.layers * 2 * self.slots {
+            let at = (row * self.batch + i) * e;
+            self.cache[at..at + e].fill(0.0);
+        }
+        for s in 0..self.slots {
+            self.cache_mask[s * self.batch + i] = 0.0;
+        }
         let l = now.mask.len();
         now.mask.iter().position(|&m| m > 0.5).unwrap_or(l - 1)
     }
 
-    /// Appends one step's entries `[K][2][E]` to drone `i`'s cache, dropping the oldest slot.
+    /// Appends drone `i`'s entries (of the graph's `[K][2][B][E]`) to its cache, dropping
+    /// its oldest slot.
     fn append(&mut self, i: usize, entries: &[f32]) {
-        let (s, e) = (self.slots, self.width);
+        let (s, b, e) = (self.slots, self.batch, self.width);
+        // Element (kv, slot) of drone i.
+        let at = |kv: usize, slot: usize| ((kv * s + slot) * b + i) * e;
         for kv in 0..self.layers * 2 {
-            let at = (i * self.layers * 2 + kv) * s * e;
-            let row = &mut self.cache[at..at + s * e];
-            row.copy_within(e.., 0);
-            row[(s - 1) * e..].copy_from_slice(&entries[kv * e..(kv + 1) * e]);
+            for slot in 1..s {
+                self.cache
+                    .copy_within(at(kv, slot)..at(kv, slot) + e, at(kv, slot - 1));
+            }
+            let new = (kv * b + i) * e;
+            let last = at(kv, s - 1);
+            self.cache[last..last + e].copy_from_slice(&entries[new..new + e]);
         }
-        let m = &mut self.cache_mask[i * s..(i + 1) * s];
-        m.copy_within(1.., 0);
-        m[s - 1] = 1.0;
+        for slot in 1..s {
+            self.cache_mask[(slot - 1) * b + i] = self.cache_mask[slot * b + i];
+        }
+        self.cache_mask[(s - 1) * b + i] = 1.0;
     }
 }
 
@@ -179,20 +193,22 @@ pub(super) fn load_step(
 ) -> Result<Stepper, PolicyError> {
     let shape = &st.cache_shape;
     let fits = shape.len() == 5
-        && shape[2] == 2
-        && shape[3] == l as i64 - 1
-        && shape[1] > 0
+        && shape[0] > 0
+        && shape[1] == 2
+        && shape[2] == l as i64 - 1
+        && shape[3] == -1
         && shape[4] > 0;
     if !fits {
         return Err(PolicyError::Model {
             path: path.to_path_buf(),
             problem: format!(
-                "[step] cache_shape {shape:?} is not [-1, K, 2, {}, E]",
+                "[step] cache_shape {shape:?} is not [K, 2, {}, -1, E] (slot-major; a step graph \
+                 exported before that layout needs `python -m tools.trainer.export` again)",
                 l - 1
             ),
         });
     }
-    let (layers, slots, width) = (shape[1] as usize, l - 1, shape[4] as usize);
+    let (layers, slots, width) = (shape[0] as usize, l - 1, shape[4] as usize);
     let keep = if values {
         None
     } else {
@@ -202,8 +218,8 @@ pub(super) fn load_step(
         path,
         &[
             ("step", vec![batch, t, d]),
-            ("cache", vec![batch, layers, 2, slots, width]),
-            ("cache_mask", vec![batch, slots]),
+            ("cache", vec![layers, 2, slots, batch, width]),
+            ("cache_mask", vec![slots, batch]),
         ],
         keep,
     )?;
@@ -231,6 +247,7 @@ pub(super) fn load_step(
         outputs,
         layers,
         slots,
+        batch,
         width,
         cache: vec![0.0; batch * layers * 2 * slots * width],
         cache_mask: vec![0.0; batch * slots],

@@ -146,17 +146,18 @@ def step_lines(facts: dict, brake: bool) -> list:
     """The card's [step] section: the causal model's step graph and its cache layout."""
     k, slots, e = facts["layers"], facts["slots"], facts["width"]
     return ["", "[step]", 'graph = "step.onnx"', 'fixture = "step_fixture.json"',
-            'inputs = ["step", "cache", "cache_mask"]', f"cache_shape = [-1, {k}, 2, {slots}, {e}]",
-            f"cache_mask_shape = [-1, {slots}]", 'outputs = ["action", "value", "entries"]',
-            f"entries_shape = [-1, {k}, 2, {e}]",
+            'inputs = ["step", "cache", "cache_mask"]', f"cache_shape = [{k}, 2, {slots}, -1, {e}]",
+            f"cache_mask_shape = [{slots}, -1]", 'outputs = ["action", "value", "entries"]',
+            f"entries_shape = [{k}, 2, -1, {e}]",
             f"score_bound = {halves.SCORE_BOUND:g}",
             f"largest_score = {facts['largest_score']:.2f}",
             *(['brake = "runtime"'] if brake else []),
             'note = "the causal temporal transformer one step at a time: step is the new step\'s raw tokens '
             '[B, 1+n, D]; cache holds, per layer, the keys then the values of the episode\'s previous '
-            f'{slots} steps (oldest first; each {e} wide, {facts["heads"]} heads of {e // facts["heads"]}, head-major); '
-            'cache_mask is 1 where a slot holds a step of this episode (all 0 at an episode start: the reset). '
-            'entries are the new step\'s keys and values per layer: append them and drop the oldest slot. '
+            f'{slots} steps, slot-major (slot oldest first, then drone; each {e} wide, {facts["heads"]} heads of '
+            f'{e // facts["heads"]}, head-major); cache_mask [slot, drone] is 1 where a slot holds a step of the '
+            'drone\'s episode (all 0 at an episode start: the reset). entries are the new step\'s keys and values '
+            'per layer [layer, 2, drone, E]: append them as each drone\'s newest slot and drop its oldest. '
             'The spatial attention clamps its scores to +-score_bound before exp, as the split graphs do; '
             'largest_score is the largest the export measured on a simulator trajectory. '
             'model.onnx reads a window as if the episode began at its first step, which equals the step graph '

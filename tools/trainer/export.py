@@ -91,8 +91,8 @@ def step_trajectory(net: DTPPO, layout: dict) -> dict:
         mean, value, _ = net.readout(net.causal(codes, ag)[0], ob[:, :, 0])
         value = net.unnormalised(value)
     layers, e = len(net.causal.layers), codes.shape[-1]
-    cache = torch.zeros(b, layers, 2, layout["history"] - 1, e)
-    mask = torch.zeros(b, layout["history"] - 1)
+    cache = torch.zeros(layers, 2, layout["history"] - 1, b, e)
+    mask = torch.zeros(layout["history"] - 1, b)
     # The graph's module stepped over the trajectory as a runtime would (its own entries fed
     # back, the mask cleared at resets) must give the full-sequence outputs; the spatial
     # attention's clamp must keep its margin (halves.SCORE_BOUND).
@@ -100,12 +100,12 @@ def step_trajectory(net: DTPPO, layout: dict) -> dict:
     try:
         worst, c, m = 0.0, cache.clone(), mask.clone()
         for i in range(s):
-            m[ag[:, i] == 0] = 0.0
+            m[:, ag[:, i] == 0] = 0.0
             with torch.no_grad():
                 a_i, _, entries = Step(net)(ob[:, i], c, m)
             worst = max(worst, float((a_i - mean[:, i]).abs().max()))
-            c = torch.cat([c[:, :, :, 1:], entries.unsqueeze(3)], 3)
-            m = torch.cat([m[:, 1:], torch.ones(b, 1)], 1)
+            c = torch.cat([c[:, :, 1:], entries.unsqueeze(2)], 2)
+            m = torch.cat([m[1:], torch.ones(1, b)], 0)
         score = max(halves._seen)
     finally:
         halves._seen = None
@@ -124,8 +124,9 @@ def export_step(net: DTPPO, traj: dict, out: Path) -> dict:
     ob = torch.from_numpy(obs)
     torch.onnx.export(Step(net).eval(), (ob[:, 0], traj["cache"], traj["mask"]), str(out / "step.onnx"),
                       input_names=["step", "cache", "cache_mask"], output_names=["action", "value", "entries"],
-                      opset_version=17, dynamic_axes={k: {0: "batch"} for k in
-                                                      ("step", "cache", "cache_mask", "action", "value", "entries")},
+                      opset_version=17, dynamic_axes={"step": {0: "batch"}, "cache": {3: "batch"},
+                                                      "cache_mask": {1: "batch"}, "action": {0: "batch"},
+                                                      "value": {0: "batch"}, "entries": {2: "batch"}},
                       dynamo=False)
     fixture = {"obs": _floats(obs), "obs_shape": list(obs.shape), "age": age.ravel().tolist(),
                "action": _floats(mean.numpy()), "action_shape": list(mean.shape), "value": _floats(value.numpy())}

@@ -60,6 +60,7 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         hd, sq, s = e // h, int(q.shape[1]), int(x.shape[1])
     w, b = _in_proj_of(mha)
+    b = _without_key_bias(b, e)
     if qkv is not None:
         qp, kp, vp = qkv
     elif q is x:
@@ -85,10 +86,13 @@ def attend(mha: nn.MultiheadAttention, q: torch.Tensor, x: torch.Tensor, pad: to
         # Few queries and keys (the spatial layer's 5 x 5): every (query, key) pair's products
         # at once, replicated by concatenation (same-shape products, no broadcasts), the
         # heads' sums by the indicator matmul; cheaper than B * H matmuls of 5 x 8 x 5.
-        pairs = torch.cat([qp.unsqueeze(2)] * s, 2) * torch.cat([kp.unsqueeze(1)] * sq, 1)  # [B, Sq, S, E]
-        weights = torch.exp(_bounded(pairs @ heads)) * torch.cat([keep.unsqueeze(1)] * sq, 1)
-        values = torch.cat([(vp * keep).unsqueeze(1)] * sq, 1)
-        out = ((weights @ heads.T) * values).sum(2) / (weights.sum(2) @ heads.T)
+        # Keys lead ([S, B, Sq, .]): tract sums over a leading axis fast, over a middle one
+        # slowly and with strides that send the next product down its generic path.
+        kt, vt, kept = kp.transpose(0, 1), (vp * keep).transpose(0, 1), keep.transpose(0, 1)  # [S, B, .]
+        pairs = torch.cat([qp.unsqueeze(0)] * s, 0) * torch.cat([kt.unsqueeze(2)] * sq, 2)  # [S, B, Sq, E]
+        weights = torch.exp(_bounded(pairs @ heads)) * torch.cat([kept.unsqueeze(2)] * sq, 2)
+        values = torch.cat([vt.unsqueeze(2)] * sq, 2)
+        out = ((weights @ heads.T) * values).sum(0) / (weights.sum(0) @ heads.T)
         return mha.out_proj(out)
     qh = qp.reshape(-1, sq, h, hd).transpose(1, 2)
     kh = kp.reshape(-1, s, h, hd).permute(0, 2, 3, 1)
@@ -190,6 +194,13 @@ def _code_width(net: DTPPO) -> int:
     return net.embed.out_features if net.spatial_kind else net.flat[-1].out_features
 
 
+def _without_key_bias(b: torch.Tensor, e: int) -> torch.Tensor:
+    """A q/k/v bias with its key part zeroed: q . b_k is the same for every key of a query,
+    and softmax is shift-invariant, so it changes no output (tract runs the key bias as a
+    broadcast add where the keys are replicated)."""
+    return torch.cat([b[:e], torch.zeros_like(b[e:2 * e]), b[2 * e:]])
+
+
 def _in_proj_of(mha: nn.MultiheadAttention) -> tuple[torch.Tensor, torch.Tensor]:
     """An attention's q/k/v in-projection (weight, bias) with the 1/sqrt(head width) scale
     folded into q."""
@@ -282,39 +293,42 @@ def largest_score(net: DTPPO, obs: np.ndarray, mask: np.ndarray) -> float:
 
 def causal_step(layer, x: torch.Tensor, keys: torch.Tensor, values: torch.Tensor, keep: torch.Tensor) -> tuple:
     """`CausalLayer.step` written for tract, the same numbers: one new step [B, E] against
-    the cached keys and values [B, L-1, E] (head-major) and keep [B, L, 1] (1 = a slot of
-    this episode, the new step last) -> (output [B, E], the new step's key and value [B, E]).
-    As `attend`'s one-query path: the query replicated by concatenation, the heads' sums as
-    matmuls with the head indicator, exp of the bounded scores (no per-head matmuls of one
-    row, which cost a runtime per batch entry and head). Unlike it, the sums over the L
-    slots are reductions and the offsets' bias a full-shape copy: tract packs a ones-matmul's
-    [B, L, E] operand, and at 64 drones that and the broadcast add cost a tenth of the tick
-    (the same at 8)."""
+    the cached keys and values [L-1, B, E] (slot-major, head-major) and keep [L, B, 1] (1 =
+    a slot of this episode, the new step last) -> (output [B, E], the new step's key and
+    value [B, E]). As `attend`'s one-query path: the query replicated by concatenation, the
+    heads' sums as matmuls with the head indicator, exp of the bounded scores (no per-head
+    matmuls of one row, which cost a runtime per batch entry and head). Unlike it, the sums
+    over the L slots are reductions over the leading axis (tract's fast one: over a middle
+    axis it is slow and leaves strides that send the next product down its generic path)
+    and the offsets' bias a full-shape copy: tract packs a ones-matmul's operand, and the
+    broadcast add costs more than the copy."""
     e, h = layer.out.out_features, layer.heads
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
-        hd, slots = e // h, int(keys.shape[1])
+        hd, slots = e // h, int(keys.shape[0])
     q, k, v = layer.qkv(x).split(e, -1)
     q = q / math.sqrt(hd)
-    keys, values = torch.cat([keys, k.unsqueeze(1)], 1), torch.cat([values, v.unsqueeze(1)], 1)  # [B, L, E]
+    keys, values = torch.cat([keys, k.unsqueeze(0)], 0), torch.cat([values, v.unsqueeze(0)], 0)  # [L, B, E]
     heads = (torch.arange(e).unsqueeze(1) // hd == torch.arange(h).unsqueeze(0)).to(x.dtype)  # [E, H]
-    # Slot j is offset L-1-j back from the new step: the layer's bias of that offset, [L, H].
-    bias = layer.rel_bias.flip(-1).transpose(0, 1)
-    scores = (torch.cat([q.unsqueeze(1)] * (slots + 1), 1) * keys) @ heads  # [B, L, H]
+    # Slot j is offset L-1-j back from the new step: the layer's bias of that offset, [L, 1, H].
+    bias = layer.rel_bias.flip(-1).transpose(0, 1).unsqueeze(1)
+    scores = (torch.cat([q.unsqueeze(0)] * (slots + 1), 0) * keys) @ heads  # [L, B, H]
     weights = torch.exp(_bounded(scores + bias.expand_as(scores))) * keep
-    att = ((weights @ heads.T) * values).sum(1) / (weights.sum(1) @ heads.T)  # [B, E]
+    att = ((weights @ heads.T) * values).sum(0) / (weights.sum(0) @ heads.T)  # [B, E]
     y = layer_norm(layer.norm1, x + layer.out(att))
     return layer_norm(layer.norm2, y + layer.ff2(torch.relu(layer.ff1(y)))), k, v
 
 
 class Step(nn.Module):
     """A causal DTPPO's step graph (step.onnx): one new step's raw tokens [B, 1+n, D], each
-    layer's cached keys and values of the L-1 steps before it, cache [B, K, 2, L-1, E]
-    (layer, keys then values, oldest first; E = heads x head width, head-major, as the
-    layer's in-projection lays them out), and cache_mask [B, L-1] (1 = a slot holding a step
-    of this episode) -> action [B, 3] (before a braking layer, as the split heads), value [B]
-    and the new step's entries [B, K, 2, E], which the runtime appends to its cache, dropping
-    the oldest. At an episode start the mask is all zeros: that is the reset."""
+    layer's cached keys and values of the L-1 steps before it, cache [K, 2, L-1, B, E]
+    (layer, keys then values, slot oldest first, drone; E = heads x head width, head-major,
+    as the layer's in-projection lays them out; slot-major because the sums over slots are
+    then over a leading axis: `causal_step`), and cache_mask [L-1, B] (1 = a slot holding a
+    step of this episode) -> action [B, 3] (before a braking layer, as the split heads),
+    value [B] and the new step's entries [K, 2, B, E], which the runtime appends to its
+    cache, dropping the oldest slot. At an episode start the drone's mask is all zeros: that
+    is the reset."""
 
     def __init__(self, net: DTPPO):
         super().__init__()
@@ -323,17 +337,16 @@ class Step(nn.Module):
 
     def forward(self, step: torch.Tensor, cache: torch.Tensor, cache_mask: torch.Tensor):
         net = self.net
-        b, layers, _, slots, e = cache.shape
         f = features(net, step)
         if net.spatial_kind:
             pad = torch.cat([torch.zeros_like(step[:, :1, 0], dtype=torch.bool), step[:, 1:, 0] < 0.5], 1)
             x = last_query(net.spatial, net.embed(f), pad, 0)
         else:
             x = net.flat(f.flatten(1))
-        keep = torch.cat([cache_mask, torch.ones_like(cache_mask[:, :1])], 1).unsqueeze(-1)  # [B, L, 1]
+        keep = torch.cat([cache_mask, torch.ones_like(cache_mask[:1])], 0).unsqueeze(-1)  # [L, B, 1]
         entries = []
         for i, layer in enumerate(net.causal.layers):
-            x, k, v = causal_step(layer, x, cache[:, i, 0], cache[:, i, 1], keep)
-            entries.append(torch.stack([k, v], 1))
+            x, k, v = causal_step(layer, x, cache[i, 0], cache[i, 1], keep)
+            entries.append(torch.stack([k, v], 0))
         mean, value, _ = net.readout(x, step[:, 0])
-        return mean, net.unnormalised(value), torch.stack(entries, 1)
+        return mean, net.unnormalised(value), torch.stack(entries, 0)

@@ -207,15 +207,15 @@ def test_the_step_graph_module_equals_the_full_sequence_forward():
         codes = net.encode_step(obs.reshape(b * s, 5, 31)).reshape(b, s, -1)
         want, want_v, _ = net.readout(net.causal(codes, age)[0], obs[:, :, 0])
         step = halves.Step(net)
-        cache, slots = torch.zeros(b, 2, 2, L - 1, 48), torch.zeros(b, L - 1)
+        cache, slots = torch.zeros(2, 2, L - 1, b, 48), torch.zeros(L - 1, b)
         for t in range(s):
             fresh = age[:, t] == 0
-            slots[fresh] = 0.0
+            slots[:, fresh] = 0.0
             a, v, entries = step(obs[:, t], cache, slots)
             assert (a - want[:, t]).abs().max() <= 1e-5, t
             assert (v - (want_v[:, t] * net.ret_var.sqrt() + net.ret_mean)).abs().max() <= 1e-4, t
-            cache = torch.cat([cache[:, :, :, 1:], entries.unsqueeze(3)], 3)
-            slots = torch.cat([slots[:, 1:], torch.ones(b, 1)], 1)
+            cache = torch.cat([cache[:, :, 1:], entries.unsqueeze(2)], 2)
+            slots = torch.cat([slots[1:], torch.ones(1, b)], 0)
 
 
 def test_old_checkpoints_transformer_is_the_window_reading():
@@ -355,7 +355,7 @@ def test_a_causal_export_steps_in_onnxruntime_as_pytorch_reads_the_trajectory(tm
     export.main([f"{stats['run_dir']}/checkpoint.pt", str(out)])
     card = tomllib.loads((out / "model.toml").read_text())
     assert card["architecture"]["temporal"] == "causal" and "split" not in card
-    assert card["step"]["cache_shape"] == [-1, 2, 2, L - 1, 24]
+    assert card["step"]["cache_shape"] == [2, 2, L - 1, -1, 24]
     f = json.loads((out / "step_fixture.json").read_text())
     obs = np.array(f["obs"], np.float32).reshape(f["obs_shape"])
     age = np.array(f["age"]).reshape(obs.shape[:2])
@@ -365,13 +365,14 @@ def test_a_causal_export_steps_in_onnxruntime_as_pytorch_reads_the_trajectory(tm
     b, s = obs.shape[:2]
 
     def run(seq, ages):
-        cache, mask, acts = np.zeros((seq.shape[0], 2, 2, L - 1, 24), np.float32), np.zeros((seq.shape[0], L - 1), np.float32), []
+        n = seq.shape[0]
+        cache, mask, acts = np.zeros((2, 2, L - 1, n, 24), np.float32), np.zeros((L - 1, n), np.float32), []
         for t in range(seq.shape[1]):
-            mask[ages[:, t] == 0] = 0.0
+            mask[:, ages[:, t] == 0] = 0.0
             a, _, entries = step.run(None, {"step": seq[:, t], "cache": cache, "cache_mask": mask})
             acts.append(a)
-            cache = np.concatenate([cache[:, :, :, 1:], entries[:, :, :, None]], 3)
-            mask = np.concatenate([mask[:, 1:], np.ones((seq.shape[0], 1), np.float32)], 1)
+            cache = np.concatenate([cache[:, :, 1:], entries[:, :, None]], 2)
+            mask = np.concatenate([mask[1:], np.ones((1, n), np.float32)], 0)
         return np.stack(acts, 1)
 
     assert np.abs(run(obs, age) - want).max() <= 1e-4
