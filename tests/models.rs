@@ -383,12 +383,17 @@ impl Trajectory {
     /// Every drone's window `[B][L][step]` and mask ending at step `s`, as the task's
     /// history holds it: the episode's last L steps, zeros before its start.
     fn windows(&self, s: usize, l: usize) -> (Vec<f32>, Vec<f32>) {
+        self.windows_at(&vec![s; self.agents], l)
+    }
+
+    /// As [`Self::windows`], drone `i`'s window ending at its own step `at[i]`.
+    fn windows_at(&self, at: &[usize], l: usize) -> (Vec<f32>, Vec<f32>) {
         let step = self.obs.len() / (self.agents * self.steps);
         let (mut obs, mut mask) = (
             vec![0.0; self.agents * l * step],
             vec![0.0; self.agents * l],
         );
-        for i in 0..self.agents {
+        for (i, &s) in at.iter().enumerate() {
             let age = self.age[i * self.steps + s];
             for j in 0..l.min(age + 1) {
                 let (slot, from) = (i * l + l - 1 - j, i * self.steps + s - j);
@@ -410,6 +415,51 @@ impl Trajectory {
         let a = &self.action[(i * self.steps + s) * 3..][..3];
         brake.apply([a[0], a[1], a[2]], &self.obs[at..at + step], d)
     }
+}
+
+/// Drones out of step with each other (drone i runs 7i steps ahead, wrapping to the
+/// trajectory's start): their caches start, reset and run past L at different calls, and
+/// the first call feeds each a different number of steps, so every drone's slots of the
+/// shared cache must move alone. Each drone whose cache has seen its episode from the
+/// start gets PyTorch's action at its own step (one first met older than L reads its
+/// window alone, as model.onnx does, until its next episode).
+#[test]
+fn drones_out_of_step_keep_their_own_caches() {
+    use swarmpilot_sitl::task::TaskConfig;
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/tiny-dtppo-causal");
+    let f = trajectory(&dir);
+    let (b, l) = (f.agents, TaskConfig::default().history);
+    let mut stepped = Policy::load_with_values(&dir, b, true).unwrap();
+    let card = stepped.card.brake.clone().expect("the fixture is braked");
+    let brake = PolicyBrake::new(&card, TaskConfig::default().layout().rays()).unwrap();
+    let (mut resets, mut beyond, mut checked) = (0, 0, 0);
+    let mut whole = vec![false; b];
+    for k in 0..2 * f.steps {
+        let at: Vec<usize> = (0..b).map(|i| (k + 7 * i) % f.steps).collect();
+        let ages: Vec<usize> = (0..b).map(|i| f.age[i * f.steps + at[i]]).collect();
+        if k > 0 {
+            // Some drones start an episode while others go on.
+            resets += usize::from(ages.iter().any(|&a| a == 0) && ages.iter().any(|&a| a > 0));
+        }
+        for (w, &a) in whole.iter_mut().zip(&ages) {
+            *w |= if k == 0 { a < l } else { a == 0 };
+        }
+        let (obs, mask) = f.windows_at(&at, l);
+        let (action, _) = stepped.run(&obs, &mask).unwrap();
+        for (i, &s) in at.iter().enumerate().filter(|&(i, _)| whole[i]) {
+            checked += 1;
+            beyond += usize::from(ages[i] >= l);
+            let want = f.braked(&brake, i, s);
+            let worst = (0..3)
+                .map(|c| (action[i * 3 + c] - want[c]).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-4, "call {k}, drone {i} at step {s}: {worst}");
+        }
+    }
+    assert!(
+        resets > 0 && beyond > 0 && checked > b * f.steps,
+        "resets {resets}, past L {beyond}, checked {checked}"
+    );
 }
 
 /// The causal fixture and any shipped causal model: the runtime's step engine (cache kept
