@@ -439,7 +439,7 @@ fn drones_out_of_step_keep_their_own_caches() {
         let ages: Vec<usize> = (0..b).map(|i| f.age[i * f.steps + at[i]]).collect();
         if k > 0 {
             // Some drones start an episode while others go on.
-            resets += usize::from(ages.iter().any(|&a| a == 0) && ages.iter().any(|&a| a > 0));
+            resets += usize::from(ages.contains(&0) && ages.iter().any(|&a| a > 0));
         }
         for (w, &a) in whole.iter_mut().zip(&ages) {
             *w |= if k == 0 { a < l } else { a == 0 };
