@@ -226,6 +226,20 @@ class CausalTemporal(nn.Module):
             cache.append((k[:, :, -(self.length - 1):], v[:, :, -(self.length - 1):]))
         return x, cache
 
+    def tail(self, x: torch.Tensor, age: torch.Tensor, start: int) -> torch.Tensor:
+        """`forward(x, age)[0][:, start:]`, each layer computed only at the positions a later
+        one reads: the last at start.., the one before from L-1 earlier, and so on. The
+        positions before a layer's first query still give it keys and values (with their
+        gradient). The same numbers, fewer queries (training's prefix is read, not trained)."""
+        allowed = band_mask(age, self.length)
+        lo, depth = 0, len(self.layers)
+        for i, layer in enumerate(self.layers):
+            first = max(start - (depth - 1 - i) * (self.length - 1), lo)
+            _, k, v = layer.project(x[:, : first - lo])
+            x = layer(x[:, first - lo:], allowed[:, first:, lo:], (k, v))[0]
+            lo = first
+        return x
+
     def segment(self, x: torch.Tensor, cache: list, age: torch.Tensor) -> torch.Tensor:
         """Codes [B, T, E] of T new steps after the L-1 steps whose per-layer keys and values
         `cache` holds (as `forward` or `step` left them), steps since episode start [B, L-1+T]

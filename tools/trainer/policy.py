@@ -101,7 +101,7 @@ def causal_rollout(net: DTPPO, obs: torch.Tensor, age: torch.Tensor, prefix: int
         codes = net.encode_step(obs[prefix:].reshape(t * b, *obs.shape[2:])).reshape(t, b, -1)
         return net.causal.segment(codes.transpose(0, 1), cache, age[prefix - net.history + 1:].T).transpose(0, 1)
     codes = net.encode_step(obs.reshape(s * b, *obs.shape[2:])).reshape(s, b, -1)
-    return net.causal(codes.transpose(0, 1), age.T)[0][:, prefix:].transpose(0, 1)
+    return net.causal.tail(codes.transpose(0, 1), age.T, prefix).transpose(0, 1)
 
 
 def read_window(net: DTPPO, obs: torch.Tensor, step_mask: torch.Tensor) -> tuple:

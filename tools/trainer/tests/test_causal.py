@@ -90,6 +90,28 @@ def test_a_segment_after_caches_equals_the_full_pass_there():
     assert (full - seg).abs().max() <= 1e-5, (full - seg).abs().max()
 
 
+@pytest.mark.parametrize("layers", [1, 2, 3])
+def test_the_tail_computes_the_full_pass_there_and_its_gradient(layers):
+    """`tail` (training's read of a prefixed rollout) gives the full pass's outputs from
+    `start` on and the same gradient into every code, the prefix's included, at starts
+    inside the first layer's reach, past it, and at 0."""
+    net = model(layers)
+    s = 110
+    age = torch.stack([ages([7, 50, 3], s), ages([60], s), ages([19, 20, 21, 1, 2], s)])
+    for start in (0, 5, L - 1, 2 * (L - 1), 70):
+        codes = (torch.randn(3, s, 48) * 2.0).requires_grad_()
+        weight = torch.randn(3, s - start, 48)
+        full = net(codes, age)[0][:, start:]
+        (full * weight).sum().backward()
+        want = codes.grad.clone()
+        codes.grad = None
+        tail = net.tail(codes, age, start)
+        (tail * weight).sum().backward()
+        assert tail.shape == full.shape
+        assert (full - tail).abs().max() <= 1e-5, (start, (full - tail).abs().max())
+        assert (want - codes.grad).abs().max() <= 1e-4, (start, (want - codes.grad).abs().max())
+
+
 @pytest.mark.parametrize("detach", [False, True])
 def test_detach_prefix_reads_the_same_and_stops_the_gradient_at_the_prefix(detach):
     """The trainer's --detach-prefix: a rollout's outputs are the full pass's, and only
