@@ -173,6 +173,8 @@ def test_an_unfinished_row_carries_on_from_its_parked_checkpoint_on_a_new_machin
     progress = next((tmp_path / "out" / "train" / "maddpg-s1").glob("*/progress.csv")).read_text().splitlines()
     assert [ln.split(",")[0] for ln in progress[1:]] == ["2"], "it carried on from iteration 1"
     assert not parked.exists() and "removed" in out
+    kept = tmp_path / "docs" / "results" / "models" / "maddpg-s1"
+    assert {f.name for f in kept.iterdir()} == {"model.toml", "model.onnx"}, "a finished row's card and ONNX are kept"
     assert "parked" not in run("--park", "--budget", str(2 * iteration)), "a finished row is not parked"
     # A machine that kept an older run than the one parked since carries on from the parked.
     older = ck.read_bytes()
@@ -180,3 +182,9 @@ def test_an_unfinished_row_carries_on_from_its_parked_checkpoint_on_a_new_machin
     run("--park", "--budget", str(4 * iteration))
     ck.write_bytes(older)
     assert f"--resume {parked}" in run("--train-only", "--budget", str(4 * iteration))
+    # A new machine without the runs evaluates the finished row from its kept card and ONNX.
+    shutil.rmtree(tmp_path / "out")
+    out = run("--skip-training", "--episodes", "1", "--budget", str(4 * iteration))
+    assert f"eval --model {kept}" in out
+    data = json.loads((tmp_path / "docs" / "results" / "data" / "maddpg-s1.json").read_text())
+    assert data["agent_steps"] == 4 * iteration and len(data["report"]["cells"]) == 6
