@@ -31,6 +31,15 @@ const TOLERANCES: [(&str, std::ops::Range<usize>, f32); 10] = [
 ];
 const RANGES: usize = TOLERANCES.len() - 1;
 
+/// The tolerance of the field `name`.
+fn tolerance(name: &str) -> f32 {
+    TOLERANCES
+        .iter()
+        .find(|t| t.0 == name)
+        .expect("a field of TOLERANCES")
+        .2
+}
+
 /// The core's bookkeeping of one drone between ticks (sitl/src/env.rs's, from the truth).
 #[derive(Clone, Copy, Default)]
 struct Core {
@@ -93,7 +102,7 @@ fn flight_tokens_are_the_tokens_training_would_see() {
     let mut core = vec![Core::default(); n];
     let mut worst = [0.0f32; TOLERANCES.len()];
     let (mut compared, mut skipped) = (0usize, 0usize);
-    let (mut nearer, mut flipped) = (Vec::new(), 0usize);
+    let (mut nearer, mut flipped, mut at_radius) = (Vec::new(), 0usize, 0usize);
     let mut prev: Option<serde_json::Value> = None;
     for line in std::fs::read_to_string(&log).unwrap().lines() {
         let tick: serde_json::Value = serde_json::from_str(line).unwrap();
@@ -191,6 +200,20 @@ fn flight_tokens_are_the_tokens_training_would_see() {
             let tokens: Vec<&[f32]> = want.chunks(d).collect();
             for (t, g) in got.chunks(d).enumerate() {
                 let e = matching(g, t, &tokens);
+                // A neighbour within the distance tolerance of the radius is in range for
+                // one side and out for the other (the daemon's positions are the truth to a
+                // few centimetres): no token to compare.
+                let at_edge = |tok: &[f32]| {
+                    tok[TokenLayout::VALID] == 1.0
+                        && tok[TokenLayout::DIST] > task.neighbour_radius - tolerance("dist")
+                };
+                let other = g[TokenLayout::VALID] != e[TokenLayout::VALID]
+                    || (TokenLayout::REL_POS..TokenLayout::REL_POS + 3)
+                        .any(|x| (g[x] - e[x]).abs() > tolerance("rel_pos"));
+                if t > 0 && other && (at_edge(g) || at_edge(e)) {
+                    at_radius += 1;
+                    continue;
+                }
                 for (f, (name, range, tol)) in TOLERANCES.iter().enumerate() {
                     let fields = range.clone().filter(|&x| t == 0 || x < TokenLayout::RANGES);
                     for x in fields {
@@ -237,6 +260,7 @@ fn flight_tokens_are_the_tokens_training_would_see() {
         nearer.last().copied().unwrap_or(0.0)
     );
     println!("  rays that read as from the daemon's quantised position, not the truth: {flipped}");
+    println!("  neighbour tokens skipped at the radius's edge: {at_radius}");
     assert!(compared > 200, "only {compared} drone-ticks compared");
     assert!(
         core.iter().all(|c| c.arrived),
