@@ -101,19 +101,23 @@ fn every_model_reproduces_its_pytorch_fixture_with_tract() {
     }
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
+/// A scratch copy of the fixture model `name` (to edit its card) and the card's text.
+fn scratch_fixture(name: &str) -> (PathBuf, String) {
+    let from = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/models")
+        .join(name);
+    let to = std::env::temp_dir().join(format!("swarmpilot-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&to).unwrap();
     for e in std::fs::read_dir(from).unwrap().flatten() {
         std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
     }
+    let card = std::fs::read_to_string(to.join("model.toml")).unwrap();
+    (to, card)
 }
 
 #[test]
 fn a_card_for_another_contract_version_is_refused_clearly() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/tiny-dtppo");
-    let dir = std::env::temp_dir().join(format!("swarmpilot-model-{}", std::process::id()));
-    copy_dir(&src, &dir);
-    let card = std::fs::read_to_string(dir.join("model.toml")).unwrap();
+    let (dir, card) = scratch_fixture("tiny-dtppo");
     // The card's own contract version (its first `task_version` line) set to `v`.
     let with_version = |v: u32| -> String {
         let line = card
@@ -169,10 +173,7 @@ fn a_card_for_another_contract_version_is_refused_clearly() {
 /// refused by name, not fed a cache laid out the other way.
 #[test]
 fn a_step_card_with_the_drone_major_cache_is_refused_clearly() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/tiny-dtppo-causal");
-    let dir = std::env::temp_dir().join(format!("swarmpilot-step-{}", std::process::id()));
-    copy_dir(&src, &dir);
-    let card = std::fs::read_to_string(dir.join("model.toml")).unwrap();
+    let (dir, card) = scratch_fixture("tiny-dtppo-causal");
     assert!(Policy::load(&dir, 4).unwrap().is_stepped());
     let old = card.replace(
         "cache_shape = [2, 2, 19, -1, 24]",
@@ -190,10 +191,7 @@ fn a_step_card_with_the_drone_major_cache_is_refused_clearly() {
 
 #[test]
 fn a_split_card_that_leaves_the_brake_to_the_runtime_must_state_it() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/tiny-dtppo-brake");
-    let dir = std::env::temp_dir().join(format!("swarmpilot-brake-{}", std::process::id()));
-    copy_dir(&src, &dir);
-    let card = std::fs::read_to_string(dir.join("model.toml")).unwrap();
+    let (dir, card) = scratch_fixture("tiny-dtppo-brake");
     assert!(
         card.contains("brake = \"runtime\""),
         "the fixture's heads end before the layer"
