@@ -414,6 +414,39 @@ fn a_cached_step_model_flies_the_same_episodes_in_lockstep() {
     assert_eq!(fingerprint(&alone), fingerprint(&run(&s)));
 }
 
+#[test]
+fn a_drone_that_stops_flying_gives_its_row_to_the_next_episode() {
+    // Three of four drones start on their goals and arrive at once; the fourth hovers until
+    // the step limit. Six episodes in a batch of four episodes' rows: the rows the arrivals
+    // give back start the last two at once, so all six fly in one episode's time, where
+    // slots held by whole episodes would need two.
+    let at: Vec<Vec3> = (0..4)
+        .map(|i| Vec3::new(20.0 + 10.0 * i as f32, 50.0, -8.0))
+        .collect();
+    let mut goals = at.clone();
+    goals[3].y += 40.0;
+    let cells = vec![Cell::fixed("stragglers", scene(vec![], at, goals))];
+    let mut s = settings(Controller::Zero, cells, 6, 4);
+    s.task.max_steps = 40;
+    s.threads = 1;
+    let alone = run(&s);
+    s.batch_episodes = 4;
+    let shared = run(&s);
+    assert_eq!(fingerprint(&alone), fingerprint(&shared));
+    let c = &shared.cells[0];
+    assert_eq!(
+        c.records
+            .iter()
+            .filter(|r| r.outcome == Outcome::TimedOut)
+            .count(),
+        6
+    );
+    let rows = shared.throughput.policy_rows;
+    // 40 steps of the stragglers, the few the arrivals take, 16 rows each.
+    assert!(rows <= 45 * 16, "{rows} rows computed");
+    assert_eq!(alone.throughput.policy_rows, 6 * 40 * 4);
+}
+
 fn swarmpilot(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
         .args(args)

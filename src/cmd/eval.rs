@@ -57,8 +57,9 @@ pub struct EvalArgs {
     /// not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Episodes each worker flies in lockstep, their drones in one policy batch (a bigger
-    /// batch costs less per drone). Results do not depend on it.
+    /// Each worker's policy batch, in episodes' worth of rows (times `--drones`): a flying
+    /// drone holds a row, and an episode starts once it finds one for each of its drones (a
+    /// bigger batch costs less per drone). Results do not depend on it.
     #[arg(long, default_value_t = 8)]
     pub batch_episodes: usize,
     /// Output folder for eval.json, summary.csv, episodes.csv and eval.md

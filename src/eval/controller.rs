@@ -20,7 +20,7 @@ pub enum Controller {
     PotentialField(PotentialField),
     /// Zero action: every drone hovers where it is.
     Zero,
-    /// Uniform random actions in [-1, 1]^3, seeded per episode.
+    /// Uniform random actions in [-1, 1]^3, seeded per drone and episode.
     Random,
 }
 
@@ -73,16 +73,16 @@ fn model_label(dir: &Path) -> String {
         .unwrap_or_else(|| "model".into())
 }
 
-/// One worker's instance of a controller, for `slots` swarms of a fixed size flown in
-/// lockstep: slot j's drones are rows j N .. (j + 1) N of every batch.
+/// One worker's instance of a controller for a batch of rows, each row a drone of some
+/// episode (the runner says which, [`Actor::begin`]).
 pub enum Actor {
-    /// A tract plan at batch = slots x drones, with each drone's observation history.
+    /// A tract plan at batch = rows, with each row's observation history.
     Model(Box<ModelActor>),
     /// The potential field.
     PotentialField(PotentialField),
     /// Hover.
     Zero,
-    /// Random actions from a per-episode stream, one per slot.
+    /// Random actions, each row from its drone's stream of the episode.
     Random(Vec<SimRng>),
 }
 
@@ -96,15 +96,9 @@ pub struct ModelActor {
 }
 
 impl Actor {
-    /// Builds the instance (loads and optimises the model for `slots` x `drones`).
-    pub fn new(
-        c: &Controller,
-        task: &TaskConfig,
-        drones: usize,
-        slots: usize,
-    ) -> Result<Self, EvalError> {
-        let slots = slots.max(1);
-        let drones = drones * slots;
+    /// Builds the instance (loads and optimises the model for a batch of `rows`).
+    pub fn new(c: &Controller, task: &TaskConfig, rows: usize) -> Result<Self, EvalError> {
+        let drones = rows.max(1);
         Ok(match c {
             Controller::Model(dir) => {
                 let policy = Policy::load(dir, drones)?;
@@ -119,7 +113,7 @@ impl Actor {
             }
             Controller::PotentialField(pf) => Self::PotentialField(*pf),
             Controller::Zero => Self::Zero,
-            Controller::Random => Self::Random((0..slots).map(|_| rng::stream(0, 0)).collect()),
+            Controller::Random => Self::Random((0..drones).map(|_| rng::stream(0, 0)).collect()),
         })
     }
 
@@ -131,19 +125,18 @@ impl Actor {
         }
     }
 
-    /// Starts a new episode in `slot` (of `slots` swarms of `drones`): forgets its drones'
-    /// histories, reseeds its random stream. A slot past the last is ignored.
-    pub fn begin(&mut self, slot: usize, drones: usize, policy_seed: u64) {
+    /// Gives `row` to drone `drone` of the episode with `policy_seed`: forgets the row's
+    /// history, seeds its random stream from the drone's. A row past the last is ignored.
+    pub fn begin(&mut self, row: usize, drone: usize, policy_seed: u64) {
         match self {
             Self::Model(m) => {
-                let end = ((slot + 1) * drones).min(m.policy.batch());
-                for a in slot * drones..end {
-                    m.history.reset_agent(a);
+                if row < m.policy.batch() {
+                    m.history.reset_agent(row);
                 }
             }
             Self::Random(r) => {
-                if let Some(r) = r.get_mut(slot) {
-                    *r = rng::stream(policy_seed, 0x7261_6e64);
+                if let Some(r) = r.get_mut(row) {
+                    *r = rng::stream(policy_seed, 0x7261_6e64 + drone as u64);
                 }
             }
             Self::PotentialField(_) | Self::Zero => {}
@@ -192,10 +185,8 @@ impl Actor {
             }
             Self::Zero => actions.fill(0.0),
             Self::Random(streams) => {
-                let per = actions.len() / streams.len();
-                for (r, slot) in streams.iter_mut().zip(actions.chunks_mut(per.max(1))) {
-                    slot.iter_mut()
-                        .for_each(|x| *x = r.random_range(-1.0..=1.0));
+                for (r, act) in streams.iter_mut().zip(actions.chunks_exact_mut(3)) {
+                    act.iter_mut().for_each(|x| *x = r.random_range(-1.0..=1.0));
                 }
             }
         }
@@ -225,28 +216,31 @@ mod tests {
     }
 
     #[test]
-    fn random_actions_are_in_range_and_reproducible_per_episode() {
+    fn random_actions_are_in_range_and_reproducible_per_drone_episode() {
         let task = TaskConfig::default();
         let obs = vec![0.0; 2 * task.step_obs_len()];
-        let mut a = Actor::new(&Controller::Random, &task, 2, 1).unwrap();
+        let mut a = Actor::new(&Controller::Random, &task, 2).unwrap();
         let (mut x, mut y, mut z) = ([0.0f32; 6], [0.0f32; 6], [0.0f32; 6]);
-        a.begin(0, 2, 7);
+        let begin = |a: &mut Actor, seed| (0..2).for_each(|d| a.begin(d, d, seed));
+        begin(&mut a, 7);
         a.act(&task, &obs, &mut x).unwrap();
-        a.begin(0, 2, 7);
+        begin(&mut a, 7);
         a.act(&task, &obs, &mut y).unwrap();
-        a.begin(0, 2, 8);
+        begin(&mut a, 8);
         a.act(&task, &obs, &mut z).unwrap();
         assert_eq!(x, y);
         assert_ne!(x, z);
+        assert_ne!(x[..3], x[3..], "each drone its own stream");
         assert!(x.iter().all(|v| (-1.0..=1.0).contains(v)));
-        // Two slots: each draws its own episode's stream.
-        let mut two = Actor::new(&Controller::Random, &task, 2, 2).unwrap();
-        let mut both = [0.0f32; 12];
-        two.begin(0, 2, 8);
-        two.begin(1, 2, 7);
-        two.act(&task, &vec![0.0; 4 * task.step_obs_len()], &mut both)
+        // A drone draws its stream whichever row it holds.
+        let mut moved = Actor::new(&Controller::Random, &task, 4).unwrap();
+        let mut w = [0.0f32; 12];
+        moved.begin(3, 0, 7);
+        moved.begin(1, 1, 7);
+        moved
+            .act(&task, &vec![0.0; 4 * task.step_obs_len()], &mut w)
             .unwrap();
-        assert_eq!((&both[..6], &both[6..]), (&z[..], &x[..]));
-        two.begin(2, 2, 9); // past the last slot: ignored, not a panic
+        assert_eq!((&w[9..], &w[3..6]), (&x[..3], &x[3..]));
+        moved.begin(4, 0, 9); // past the last row: ignored, not a panic
     }
 }

@@ -63,7 +63,7 @@ pub fn run(
         Some(&card),
         &per_cell,
         &cell_steps,
-        Throughput::new(seconds, s.cells.len() * n, agent_steps, 0.0, [1, 1]),
+        Throughput::new(seconds, s.cells.len() * n, agent_steps, 0.0, 0, [1, 1]),
     ))
 }
 

@@ -1,6 +1,6 @@
 //! The parallel episode runner: every (cell, episode) is one job with its own seeds, flown by
-//! whichever worker takes it, several at a time in lockstep (their drones one policy batch,
-//! whose rows do not touch each other), so the results depend on the settings alone.
+//! whichever worker takes it, several at a time in lockstep (their flying drones rows of one
+//! policy batch, which do not touch each other), so the results depend on the settings alone.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -27,6 +27,7 @@ struct WorkerOutput {
     runs: Vec<(usize, EpisodeRun)>,
     card: Option<ModelCard>,
     policy_time: Duration,
+    policy_rows: u64,
 }
 
 /// Flies every episode of every cell and summarises them. `progress` advances once per
@@ -73,10 +74,12 @@ pub fn run(s: &EvalSettings, progress: &ProgressBar) -> Result<EvalReport, EvalE
     let mut slots: Vec<Option<EpisodeRun>> = jobs.iter().map(|_| None).collect();
     let mut card = None;
     let mut policy_time = Duration::ZERO;
+    let mut policy_rows = 0;
     for out in outputs {
         let out = out?;
         card = card.or(out.card);
         policy_time += out.policy_time;
+        policy_rows += out.policy_rows;
         for (i, run) in out.runs {
             slots[i] = Some(run);
         }
@@ -100,12 +103,15 @@ pub fn run(s: &EvalSettings, progress: &ProgressBar) -> Result<EvalReport, EvalE
             jobs.len(),
             agent_steps,
             policy_time.as_secs_f64(),
+            policy_rows,
             [threads, k],
         ),
     ))
 }
 
-/// Flies jobs from `next` until none are left, `k` at a time in lockstep.
+/// Flies jobs from `next` until none are left, in a batch of `k` x drones rows: each flying
+/// drone holds a row, a drone that stops flying gives its row back, and the next episode
+/// starts as soon as it finds a row for each of its drones.
 fn worker(
     s: &EvalSettings,
     k: usize,
@@ -116,48 +122,66 @@ fn worker(
     progress: &ProgressBar,
 ) -> Result<WorkerOutput, EvalError> {
     let n = s.drones;
-    let mut actor = Actor::new(&s.controller, task, n, k)?;
-    let mut slots: Vec<Option<Flight>> = (0..k).map(|_| None).collect();
+    let rows = k * n;
+    let mut actor = Actor::new(&s.controller, task, rows)?;
     let step = task.step_obs_len();
-    let (mut obs, mut actions) = (vec![0.0; k * n * step], vec![0.0; k * n * 3]);
+    let (mut obs, mut actions) = (vec![0.0; rows * step], vec![0.0; rows * 3]);
+    // Free rows, the highest last: the lowest is taken first.
+    let mut free: Vec<usize> = (0..rows).rev().collect();
+    let mut flights: Vec<Flight> = Vec::new();
+    let mut jobs_left = true;
     let mut out = WorkerOutput {
         runs: Vec::new(),
         card: actor.card().cloned(),
         policy_time: Duration::ZERO,
+        policy_rows: 0,
     };
     loop {
-        for (j, slot) in slots.iter_mut().enumerate() {
-            if slot.is_some() || abort.load(Ordering::Relaxed) {
-                continue;
-            }
+        while jobs_left && free.len() >= n && !abort.load(Ordering::Relaxed) {
             let i = next.fetch_add(1, Ordering::Relaxed);
-            if let Some(&(c, e)) = jobs.get(i) {
-                let flight = Flight::start(s, task, i, c, e)?;
-                actor.begin(j, n, flight.policy_seed);
-                *slot = Some(flight);
+            let Some(&(c, e)) = jobs.get(i) else {
+                jobs_left = false;
+                break;
+            };
+            let mut flight = Flight::start(s, task, i, c, e)?;
+            for (drone, row) in flight.rows.iter_mut().enumerate() {
+                let r = free.pop().expect("n rows are free");
+                actor.begin(r, drone, flight.policy_seed);
+                *row = Some(r);
             }
+            flights.push(flight);
         }
-        if slots.iter().all(Option::is_none) {
+        if flights.is_empty() {
             break;
         }
-        // An idle slot's rows keep their last observation: the policy's rows are
-        // independent, so what it computes there changes no other slot's actions.
-        for (f, o) in slots.iter().zip(obs.chunks_exact_mut(n * step)) {
-            if let Some(f) = f {
-                o.copy_from_slice(&f.b.obs);
+        // A free row keeps its last observation: the policy's rows are independent, so
+        // what it computes there changes no flying drone's action.
+        for f in &flights {
+            for (drone, row) in f.rows.iter().enumerate() {
+                if let Some(r) = *row {
+                    obs[r * step..(r + 1) * step]
+                        .copy_from_slice(&f.b.obs[drone * step..(drone + 1) * step]);
+                }
             }
         }
         let t = Instant::now();
         actor.act(task, &obs, &mut actions)?;
         out.policy_time += t.elapsed();
-        for (slot, a) in slots.iter_mut().zip(actions.chunks_exact(n * 3)) {
-            let Some(f) = slot else { continue };
-            if f.step(a)? {
-                let done = slot.take().map(Flight::finish);
-                out.runs.extend(done);
+        out.policy_rows += rows as u64;
+        let mut j = 0;
+        while j < flights.len() {
+            let f = &mut flights[j];
+            if f.step(&actions)? {
+                free.extend(f.rows.iter().flatten());
+                out.runs.push(flights.swap_remove(j).finish());
                 progress.inc(1);
+                continue;
             }
+            free.extend(f.release_stopped());
+            j += 1;
         }
+        // Lowest first, whatever order the flights gave their rows back in.
+        free.sort_unstable_by(|a, b| b.cmp(a));
     }
     Ok(out)
 }
@@ -174,6 +198,10 @@ struct Flight {
     env: SwarmEnv,
     b: Buffers,
     agent_steps: u64,
+    /// The batch row each drone holds while it flies.
+    rows: Vec<Option<usize>>,
+    /// This step's actions, gathered from the batch (zero for a drone that holds no row).
+    actions: Vec<f32>,
 }
 
 impl Flight {
@@ -206,14 +234,24 @@ impl Flight {
             env,
             b,
             agent_steps: 0,
+            rows: vec![None; s.drones],
+            actions: vec![0.0; s.drones * 3],
         })
     }
 
-    /// Flies one step of `actions`; true when the episode has ended.
+    /// Flies one step of each drone's row of the batch `actions`; true when the episode
+    /// has ended.
     fn step(&mut self, actions: &[f32]) -> Result<bool, EvalError> {
+        for (a, row) in self.actions.chunks_exact_mut(3).zip(&self.rows) {
+            match *row {
+                Some(r) => a.copy_from_slice(&actions[r * 3..r * 3 + 3]),
+                // Only flying drones act on their commands (the environment holds the rest).
+                None => a.fill(0.0),
+            }
+        }
         let b = &mut self.b;
         let ended = self.env.step(
-            actions,
+            &self.actions,
             StepOut {
                 obs: &mut b.obs,
                 reward: &mut b.reward,
@@ -226,6 +264,17 @@ impl Flight {
         )?;
         self.agent_steps += b.active.iter().map(|&x| u64::from(x)).sum::<u64>();
         Ok(ended)
+    }
+
+    /// Takes the rows of the drones that stopped flying this step (arrived or crashed).
+    fn release_stopped(&mut self) -> Vec<usize> {
+        let b = &self.b;
+        self.rows
+            .iter_mut()
+            .enumerate()
+            .filter(|(i, _)| b.active[*i] == 0 || b.terminated[*i] != 0)
+            .filter_map(|(_, row)| row.take())
+            .collect()
     }
 
     /// The finished episode's records, named by its cell and episode, under its job.

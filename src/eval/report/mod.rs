@@ -81,7 +81,7 @@ pub struct Throughput {
     pub seconds: f64,
     /// Worker threads.
     pub threads: usize,
-    /// Episodes each worker flew in lockstep (the policy's batch is this times the drones).
+    /// Episodes' worth of rows in each worker's policy batch (this times the drones).
     pub batch_episodes: usize,
     /// Episodes flown.
     pub episodes: usize,
@@ -93,6 +93,9 @@ pub struct Throughput {
     pub agent_steps_per_s: f64,
     /// Share of the workers' time spent computing actions (policy inference and history).
     pub policy_share: f64,
+    /// Batch rows the policy computed, a flying drone's or a free row's: agent-steps per
+    /// row is how full the batch ran.
+    pub policy_rows: u64,
 }
 
 impl Throughput {
@@ -102,6 +105,7 @@ impl Throughput {
         episodes: usize,
         agent_steps: u64,
         policy_seconds: f64,
+        policy_rows: u64,
         [threads, batch_episodes]: [usize; 2],
     ) -> Self {
         let s = seconds.max(1e-9);
@@ -114,6 +118,7 @@ impl Throughput {
             episodes_per_s: episodes as f64 / s,
             agent_steps_per_s: agent_steps as f64 / s,
             policy_share: policy_seconds / (s * threads as f64),
+            policy_rows,
         }
     }
 }
@@ -277,14 +282,15 @@ impl EvalReport {
         let t = &self.throughput;
         let _ = writeln!(
             o,
-            "\n{} episodes, {} agent-steps in {:.1} s on {} threads, {} episodes each in \
-             lockstep: {:.2} episodes/s, {:.0} agent-steps/s (computing actions: {:.0}% of \
-             worker time).",
+            "\n{} episodes, {} agent-steps in {:.1} s on {} threads, each with {} episodes' \
+             rows in its batch ({:.0}% of the rows computed flew a drone): {:.2} episodes/s, \
+             {:.0} agent-steps/s (computing actions: {:.0}% of worker time).",
             t.episodes,
             t.agent_steps,
             t.seconds,
             t.threads,
             t.batch_episodes,
+            t.agent_steps as f64 * 100.0 / t.policy_rows.max(1) as f64,
             t.episodes_per_s,
             t.agent_steps_per_s,
             t.policy_share * 100.0
