@@ -92,14 +92,19 @@ impl Stepper {
                     .into(),
                 Tensor::from_shape(&[self.slots, b], &self.cache_mask)?.into(),
             ))?;
-            let entries: Vec<f32> = got[self.outputs.entries]
-                .to_plain_array_view::<f32>()?
-                .iter()
-                .copied()
-                .collect();
-            for i in (0..b).filter(|&i| j >= first[i]) {
-                self.append(i, &entries);
-                self.stepped += 1;
+            let view = got[self.outputs.entries].to_plain_array_view::<f32>()?;
+            // A tract output is laid out in order; a graph that left it otherwise is refused.
+            let entries = view
+                .as_slice()
+                .ok_or_else(|| anyhow::anyhow!("step graph: `entries` is not contiguous"))?;
+            if first.iter().all(|&f| j >= f) {
+                self.append_all(entries);
+                self.stepped += b as u64;
+            } else {
+                for i in (0..b).filter(|&i| j >= first[i]) {
+                    self.append(i, entries);
+                    self.stepped += 1;
+                }
             }
             out = Some(got);
         }
@@ -156,6 +161,21 @@ impl Stepper {
         }
         self.cache_mask[(s - 1) * b + i] = 1.0;
     }
+
+    /// [`Stepper::append`] for every drone at once: one move per layer's keys or values
+    /// rather than one per drone and slot (a tick of a whole swarm's new steps).
+    fn append_all(&mut self, entries: &[f32]) {
+        let (s, b, e) = (self.slots, self.batch, self.width);
+        let block = b * e; // one slot of every drone
+        for kv in 0..self.layers * 2 {
+            let at = kv * s * block;
+            self.cache.copy_within(at + block..at + s * block, at);
+            self.cache[at + (s - 1) * block..at + s * block]
+                .copy_from_slice(&entries[kv * block..(kv + 1) * block]);
+        }
+        self.cache_mask.copy_within(b..s * b, 0);
+        self.cache_mask[(s - 1) * b..].fill(1.0);
+    }
 }
 
 /// Drone `i`'s window in the batch `obs`, `mask`.
@@ -176,10 +196,25 @@ fn slid_by(now: &Window, last: &Window, step: usize) -> Option<usize> {
                 let (m, was) = (now.mask[j] > 0.5, last.mask[j + k] > 0.5);
                 m == was
                     && (!m
-                        || now.obs[j * step..(j + 1) * step]
-                            == last.obs[(j + k) * step..(j + k + 1) * step])
+                        || same_bits(
+                            &now.obs[j * step..(j + 1) * step],
+                            &last.obs[(j + k) * step..(j + k + 1) * step],
+                        ))
             })
     })
+}
+
+/// Whether two steps hold the same bits. Without an early exit per float, so it runs as
+/// vector code: `==` on float slices compares one pair at a time, a tenth of a tick for a
+/// swarm's windows.
+fn same_bits(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len()
+        && a.chunks(16).zip(b.chunks(16)).all(|(x, y)| {
+            x.iter()
+                .zip(y)
+                .fold(0, |acc, (p, q)| acc | (p.to_bits() ^ q.to_bits()))
+                == 0
+        })
 }
 
 /// The step engine for the graph at `path`, its cache shaped as the card says.
