@@ -144,8 +144,8 @@ fn worker(
                 break;
             };
             let mut flight = Flight::start(s, task, i, c, e)?;
-            for (drone, row) in flight.rows.iter_mut().enumerate() {
-                let r = free.pop().expect("n rows are free");
+            let taken = free.split_off(free.len() - n);
+            for (drone, (row, &r)) in flight.rows.iter_mut().zip(taken.iter().rev()).enumerate() {
                 actor.begin(r, drone, flight.policy_seed);
                 *row = Some(r);
             }
