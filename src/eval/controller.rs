@@ -98,22 +98,22 @@ pub struct ModelActor {
 impl Actor {
     /// Builds the instance (loads and optimises the model for a batch of `rows`).
     pub fn new(c: &Controller, task: &TaskConfig, rows: usize) -> Result<Self, EvalError> {
-        let drones = rows.max(1);
+        let rows = rows.max(1);
         Ok(match c {
             Controller::Model(dir) => {
-                let policy = Policy::load(dir, drones)?;
+                let policy = Policy::load(dir, rows)?;
                 let (l, s) = (task.history, task.step_obs_len());
                 Self::Model(Box::new(ModelActor {
                     policy,
                     label: c.label(),
-                    history: History::new(l, drones, s),
-                    window: vec![0.0; drones * l * s],
-                    mask: vec![0.0; drones * l],
+                    history: History::new(l, rows, s),
+                    window: vec![0.0; rows * l * s],
+                    mask: vec![0.0; rows * l],
                 }))
             }
             Controller::PotentialField(pf) => Self::PotentialField(*pf),
             Controller::Zero => Self::Zero,
-            Controller::Random => Self::Random((0..drones).map(|_| rng::stream(0, 0)).collect()),
+            Controller::Random => Self::Random((0..rows).map(|_| rng::stream(0, 0)).collect()),
         })
     }
 

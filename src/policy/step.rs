@@ -204,9 +204,8 @@ fn slid_by(now: &Window, last: &Window, step: usize) -> Option<usize> {
     })
 }
 
-/// Whether two steps hold the same bits. Without an early exit per float, so it runs as
-/// vector code: `==` on float slices compares one pair at a time, a tenth of a tick for a
-/// swarm's windows.
+/// Whether two steps hold the same bits, 16 floats at a time without an exit between them,
+/// so it runs as vector code (`==` on float slices tests one pair at a time).
 fn same_bits(a: &[f32], b: &[f32]) -> bool {
     a.len() == b.len()
         && a.chunks(16).zip(b.chunks(16)).all(|(x, y)| {
