@@ -68,6 +68,13 @@ fn scene(obstacles: Vec<Obstacle>, starts: Vec<Vec3>, goals: Vec<Vec3>) -> Arc<S
     })
 }
 
+/// Four points 10 m apart on a line, 8 m up.
+fn four_in_a_row() -> Vec<Vec3> {
+    (0..4)
+        .map(|i| Vec3::new(20.0 + 10.0 * i as f32, 50.0, -8.0))
+        .collect()
+}
+
 fn episode(outcome: Outcome, ret: f32, obstacle: u32, drone: u32, steps: u32) -> DroneEpisode {
     DroneEpisode {
         env: 0,
@@ -390,9 +397,7 @@ fn a_cached_step_model_flies_the_same_episodes_in_lockstep() {
     // other's flies on resets only that slot's drones. The first cell's drones start on
     // their goals, so its episodes end at once and the slots go out of step.
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/tiny-dtppo-causal");
-    let at: Vec<Vec3> = (0..4)
-        .map(|i| Vec3::new(20.0 + 10.0 * i as f32, 50.0, -8.0))
-        .collect();
+    let at = four_in_a_row();
     let cells = vec![
         Cell::fixed("arrived", scene(vec![], at.clone(), at)),
         Cell::generated(SceneKind::Urban, 0.5, Arena::default()),
@@ -420,9 +425,7 @@ fn a_drone_that_stops_flying_gives_its_row_to_the_next_episode() {
     // the step limit. Six episodes in a batch of four episodes' rows: the rows the arrivals
     // give back start the last two at once, so all six fly in one episode's time, where
     // slots held by whole episodes would need two.
-    let at: Vec<Vec3> = (0..4)
-        .map(|i| Vec3::new(20.0 + 10.0 * i as f32, 50.0, -8.0))
-        .collect();
+    let at = four_in_a_row();
     let mut goals = at.clone();
     goals[3].y += 40.0;
     let cells = vec![Cell::fixed("stragglers", scene(vec![], at, goals))];

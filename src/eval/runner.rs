@@ -126,8 +126,7 @@ fn worker(
     let mut actor = Actor::new(&s.controller, task, rows)?;
     let step = task.step_obs_len();
     let (mut obs, mut actions) = (vec![0.0; rows * step], vec![0.0; rows * 3]);
-    // Free rows, the highest last: the lowest is taken first.
-    let mut free: Vec<usize> = (0..rows).rev().collect();
+    let mut free: Vec<usize> = (0..rows).collect();
     let mut flights: Vec<Flight> = Vec::new();
     let mut jobs_left = true;
     let mut out = WorkerOutput {
@@ -144,10 +143,9 @@ fn worker(
                 break;
             };
             let mut flight = Flight::start(s, task, i, c, e)?;
-            let taken = free.split_off(free.len() - n);
-            for (drone, (row, &r)) in flight.rows.iter_mut().zip(taken.iter().rev()).enumerate() {
+            for (drone, r) in free.drain(free.len() - n..).enumerate() {
                 actor.begin(r, drone, flight.policy_seed);
-                *row = Some(r);
+                flight.rows[drone] = Some(r);
             }
             flights.push(flight);
         }
@@ -177,11 +175,9 @@ fn worker(
                 progress.inc(1);
                 continue;
             }
-            free.extend(f.release_stopped());
+            f.release_stopped(&mut free);
             j += 1;
         }
-        // Lowest first, whatever order the flights gave their rows back in.
-        free.sort_unstable_by(|a, b| b.cmp(a));
     }
     Ok(out)
 }
@@ -266,15 +262,15 @@ impl Flight {
         Ok(ended)
     }
 
-    /// Takes the rows of the drones that stopped flying this step (arrived or crashed).
-    fn release_stopped(&mut self) -> Vec<usize> {
+    /// Gives `free` the rows of the drones that stopped flying this step (arrived or crashed).
+    fn release_stopped(&mut self, free: &mut Vec<usize>) {
         let b = &self.b;
-        self.rows
-            .iter_mut()
-            .enumerate()
-            .filter(|(i, _)| b.active[*i] == 0 || b.terminated[*i] != 0)
-            .filter_map(|(_, row)| row.take())
-            .collect()
+        let stopped = |i: usize| b.active[i] == 0 || b.terminated[i] != 0;
+        for (i, row) in self.rows.iter_mut().enumerate() {
+            if stopped(i) {
+                free.extend(row.take());
+            }
+        }
     }
 
     /// The finished episode's records, named by its cell and episode, under its job.

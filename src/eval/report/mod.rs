@@ -280,17 +280,25 @@ impl EvalReport {
         paper_table(&mut o, &rows);
         metrics_table(&mut o, &rows);
         let t = &self.throughput;
+        // A run through the SITL and the daemon computes no batch here.
+        let flying = if t.policy_rows > 0 {
+            format!(
+                " ({:.0}% of the rows computed flew a drone)",
+                t.agent_steps as f64 * 100.0 / t.policy_rows as f64
+            )
+        } else {
+            String::new()
+        };
         let _ = writeln!(
             o,
             "\n{} episodes, {} agent-steps in {:.1} s on {} threads, each with {} episodes' \
-             rows in its batch ({:.0}% of the rows computed flew a drone): {:.2} episodes/s, \
-             {:.0} agent-steps/s (computing actions: {:.0}% of worker time).",
+             rows in its batch{flying}: {:.2} episodes/s, {:.0} agent-steps/s (computing \
+             actions: {:.0}% of worker time).",
             t.episodes,
             t.agent_steps,
             t.seconds,
             t.threads,
             t.batch_episodes,
-            t.agent_steps as f64 * 100.0 / t.policy_rows.max(1) as f64,
             t.episodes_per_s,
             t.agent_steps_per_s,
             t.policy_share * 100.0
