@@ -44,10 +44,11 @@ impl FakeAutopilot {
     }
 }
 
-/// Starts the daemon on `cfg` (two `udpin` vehicles); returns it, what it shows, and the
-/// addresses its links listen on.
+/// Starts the daemon on `cfg` (two `udpin` vehicles) under `control`; returns it, what it
+/// shows, and the addresses its links listen on.
 fn listening_daemon(
     cfg: Config,
+    control: Arc<Control>,
 ) -> (
     std::thread::JoinHandle<anyhow::Result<RunSummary>>,
     Arc<Bound>,
@@ -55,7 +56,7 @@ fn listening_daemon(
 ) {
     let bound = Arc::new(Bound::default());
     let b = bound.clone();
-    let daemon = std::thread::spawn(move || run_blocking(cfg, Arc::new(Control::default()), b));
+    let daemon = std::thread::spawn(move || run_blocking(cfg, control, b));
     let listening = || bound.addrs.lock().unwrap().iter().flatten().count() == 2;
     assert!(wait_for(10.0, listening), "the links did not bind");
     let addrs = bound
@@ -69,9 +70,8 @@ fn listening_daemon(
     (daemon, bound, addrs)
 }
 
-#[test]
-fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
-    let dir = out_dir("hostile");
+/// Two `udpin` vehicles (sysids 1 and 2) flying models/mappo, resolved from a file in `dir`.
+fn two_listening_vehicles(dir: &Path) -> Config {
     let text = format!(
         r#"
         [daemon]
@@ -88,12 +88,14 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
         "#,
         model().display()
     );
-    let cfg = Config::resolve(
-        FileConfig::parse(&text, &dir.join("h.toml")).unwrap(),
-        &dir.join("h.toml"),
-    )
-    .unwrap();
-    let (daemon, bound, addrs) = listening_daemon(cfg);
+    let path = dir.join("h.toml");
+    Config::resolve(FileConfig::parse(&text, &path).unwrap(), &path).unwrap()
+}
+
+#[test]
+fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
+    let cfg = two_listening_vehicles(&out_dir("hostile"));
+    let (daemon, bound, addrs) = listening_daemon(cfg, Arc::new(Control::default()));
     let frame = swarmpilot::daemon::frame::GeoFrame::new(GeoOrigin::default());
     // Vehicle 1: garbage, a corrupted frame, then NaN positions.
     let mut a = FakeAutopilot::new(1);
@@ -196,14 +198,72 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
 
 /// A frame of `sysid` (compid 1) carrying `msg`.
 fn frame_of(sysid: u8, msg: &MavMessage) -> Vec<u8> {
+    frame_from(sysid, 1, msg)
+}
+
+/// A frame of `sysid` and `compid` carrying `msg`.
+fn frame_from(sysid: u8, compid: u8, msg: &MavMessage) -> Vec<u8> {
     let mut buf = Vec::new();
     let h = MavHeader {
         system_id: sysid.into(),
-        component_id: 1,
+        component_id: compid,
         sequence: 0,
     };
     wire::encode(&mut buf, h, msg, None);
     buf
+}
+
+#[test]
+fn a_vehicles_sysid_from_a_second_address_is_never_answered_and_quarantines_it() {
+    let control = Arc::new(Control::default());
+    let (daemon, bound, addrs) = listening_daemon(
+        two_listening_vehicles(&out_dir("impostor")),
+        control.clone(),
+    );
+    let (mut a, mut b) = (FakeAutopilot::new(1), FakeAutopilot::new(2));
+    a.heartbeat(addrs[0]);
+    b.heartbeat(addrs[1]);
+    let taken = |i| !matches!(phase_of(&bound, i).as_str(), "" | "connecting");
+    assert!(
+        wait_for(20.0, || taken(0) && taken(1)),
+        "the first sources were not taken"
+    );
+    // Vehicle 1: its autopilot's telemetry (no heartbeat) from a second address. Vehicle 2:
+    // another component of its system (a camera, say) at a second address.
+    let mut impostor = FakeAutopilot::new(1);
+    let camera = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let attitude = MavMessage::ATTITUDE(ATTITUDE_DATA::default());
+    // Long enough for the links' 1 Hz heartbeat to go out twice to whoever they answer.
+    for _ in 0..50 {
+        impostor.send(addrs[0], &attitude);
+        camera
+            .send_to(&frame_from(2, 42, &attitude), addrs[1])
+            .unwrap();
+        a.heartbeat(addrs[0]);
+        b.heartbeat(addrs[1]);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(wait_for(20.0, || phase_of(&bound, 0) == "quarantined"));
+    assert_ne!(phase_of(&bound, 1), "quarantined");
+    control.stop.store(true, Ordering::Relaxed);
+    let summary = daemon.join().unwrap().unwrap();
+    print!("{}", summary.render());
+    let reason = summary.drones[0].reason.as_deref().unwrap_or_default();
+    assert!(reason.contains("two sources"), "{:?}", summary.drones[0]);
+    assert_ne!(summary.drones[1].final_phase, "quarantined");
+    let received = |sock: &UdpSocket| {
+        sock.set_nonblocking(true).unwrap();
+        sock.recv_from(&mut [0u8; 512]).is_ok()
+    };
+    assert!(!received(&impostor.sock), "the impostor was answered");
+    assert!(
+        !received(&camera),
+        "the second component's address was answered"
+    );
+    assert!(
+        received(&a.sock) && received(&b.sock),
+        "the first sources went unanswered"
+    );
 }
 
 #[test]
@@ -219,7 +279,7 @@ fn stray_datagrams_and_borrowed_sysids_steer_no_setpoints_on_udpin_links() {
         v.endpoint = "udpin:127.0.0.1:0".into();
     }
     let cfg = Config::resolve(file, Path::new("<test>")).unwrap();
-    let (daemon, bound, addrs) = listening_daemon(cfg);
+    let (daemon, bound, addrs) = listening_daemon(cfg, Arc::new(Control::default()));
     let endpoints = addrs
         .iter()
         .map(|&remote| SitlEndpoint::Udp {

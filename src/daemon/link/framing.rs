@@ -51,7 +51,7 @@ impl Io {
 
     /// Takes received bytes and forwards every good frame of the vehicle's; other
     /// systems' frames are counted and dropped. `Some(true)` when one of the vehicle's
-    /// frames was among them, `None` when the daemon is gone.
+    /// autopilot's (component 1) frames was among them, `None` when the daemon is gone.
     pub(super) async fn take(
         &mut self,
         bytes: &[u8],
@@ -60,7 +60,7 @@ impl Io {
     ) -> Option<bool> {
         self.scanner.push(bytes);
         let at = Instant::now();
-        let mut own = false;
+        let mut autopilot = false;
         while let Some(s) = self.scanner.next_frame() {
             let Scanned::Frame(f) = s else { continue };
             if let Some(t) = &self.tlog
@@ -73,7 +73,7 @@ impl Io {
                 self.on_foreign(sysid, peer);
                 continue;
             }
-            own = true;
+            autopilot |= f.header.component_id == 1;
             let msg = Inbound {
                 vehicle: self.vehicle,
                 header: f.header,
@@ -89,7 +89,7 @@ impl Io {
             self.scanner.end_datagram();
         }
         self.publish();
-        Some(own)
+        Some(autopilot)
     }
 
     /// A valid frame from another system: that link's problem, never another vehicle's.

@@ -2,9 +2,10 @@
 //! the vehicle's; messages out with our ids, signed when the vehicle's link has a key; the
 //! companion heartbeat, sent only while the daemon is healthy.
 //!
-//! A `udpin` link replies to its vehicle's address, learned only from a valid (and, with a
-//! key, correctly signed) frame carrying the vehicle's own sysid: a stray datagram or
-//! another system's frame cannot move where the setpoints go.
+//! A `udpin` link replies to its vehicle's address, learned from the first valid (and, with
+//! a key, correctly signed) frame of the vehicle's autopilot (its sysid, component 1) and
+//! then kept: a stray datagram, another system's frame or the vehicle's sysid spoken from
+//! a second address cannot move where the setpoints go (the swarm quarantines the latter).
 
 use std::io::Write;
 use std::net::SocketAddr;

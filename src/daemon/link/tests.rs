@@ -95,7 +95,7 @@ async fn who_receives(link: &LinkHandle, socks: &[&UdpSocket]) -> Vec<bool> {
 }
 
 #[tokio::test]
-async fn a_udpin_peer_is_learned_only_from_the_vehicles_own_frames() {
+async fn a_udpin_peer_is_learned_from_the_vehicles_first_frame_and_kept() {
     let (in_tx, mut in_rx) = mpsc::channel(64);
     let (_health, health_rx) = stale_health();
     let link = spawn(
@@ -136,16 +136,17 @@ async fn a_udpin_peer_is_learned_only_from_the_vehicles_own_frames() {
     );
     let st = *link.stats.lock().unwrap();
     assert_eq!((st.foreign, st.garbage_bytes), (2, 1), "{st:?}");
-    // The vehicle itself moving (an autopilot restart on a new port) is followed.
-    let moved = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    moved
+    // The vehicle's sysid from a second address is passed on (the swarm quarantines the
+    // vehicle for it) but never answered: replies stay with the first source.
+    let second = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    second
         .send_to(&frame(1, None, &autopilot_beat()), addr)
         .await
         .unwrap();
     assert!(in_rx.recv().await.is_some());
     assert_eq!(
-        who_receives(&link, &[&vehicle, &moved]).await,
-        [false, true]
+        who_receives(&link, &[&vehicle, &second]).await,
+        [true, false]
     );
 }
 

@@ -91,22 +91,35 @@ async fn udp(
     mut rx: mpsc::Receiver<MavMessage>,
 ) -> std::io::Result<()> {
     let mut peer = fixed;
+    // The last other address the vehicle's sysid was heard from (warned once in a row).
+    let mut other = None;
     let mut buf = vec![0u8; 65536];
     let mut beat = tokio::time::interval(Duration::from_secs(1));
     loop {
         tokio::select! {
             r = sock.recv_from(&mut buf) => match r {
                 Ok((n, from)) => {
-                    let Some(own) = io.take(&buf[..n], true, Some(from)).await else {
+                    let Some(autopilot) = io.take(&buf[..n], true, Some(from)).await else {
                         return Ok(());
                     };
-                    // udpin: reply to where the vehicle itself last spoke from.
-                    if fixed.is_none() && own && peer != Some(from) {
+                    // udpin: reply to where the vehicle's autopilot first spoke from. Its
+                    // sysid heard from elsewhere never moves that: the swarm quarantines
+                    // the vehicle instead, so nothing is ever sent to a second source.
+                    if fixed.is_none() && autopilot {
                         match peer {
-                            None => tracing::info!("link of sysid {}: vehicle at {from}", io.vehicle_sysid),
-                            Some(p) => tracing::warn!("link of sysid {}: vehicle moved from {p} to {from}", io.vehicle_sysid),
+                            None => {
+                                tracing::info!("link of sysid {}: vehicle at {from}", io.vehicle_sysid);
+                                peer = Some(from);
+                            }
+                            Some(p) if p != from && other != Some(from) => {
+                                tracing::warn!(
+                                    "link of sysid {}: its sysid also heard from {from}; replies stay with {p}",
+                                    io.vehicle_sysid
+                                );
+                                other = Some(from);
+                            }
+                            Some(_) => {}
                         }
-                        peer = Some(from);
                     }
                 }
                 // ICMP port-unreachable after a send surfaces here on some systems.

@@ -239,14 +239,14 @@ impl Swarm {
     fn on_inbound(&mut self, f: Inbound) {
         let i = f.vehicle;
         let sysid = f.header.system_id as u8;
-        let is_autopilot_beat = matches!(&f.msg, MavMessage::HEARTBEAT(h)
-            if h.autopilot != mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_INVALID);
         // The link passes on its own vehicle's frames only (it counts the others): a sysid
         // claimed on a link that is not its own never touches the vehicle that owns it.
         if sysid != self.members[i].vehicle.cfg.sysid || f.header.component_id != 1 {
             return;
         }
-        if is_autopilot_beat && let Some(peer) = f.peer {
+        // Any autopilot frame from a second address (not only a heartbeat: telemetry from
+        // elsewhere would be flown on too) makes the vehicle's identity doubtful.
+        if let Some(peer) = f.peer {
             match self.members[i].peer {
                 None => self.members[i].peer = Some(peer),
                 Some(p) if p != peer => {
