@@ -106,13 +106,45 @@ fn scratch_fixture(name: &str) -> (PathBuf, String) {
     let from = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures/models")
         .join(name);
-    let to = std::env::temp_dir().join(format!("swarmpilot-{name}-{}", std::process::id()));
+    // Tests run in parallel threads: each copy gets a directory of its own.
+    static COPIES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let copy = COPIES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let to = std::env::temp_dir().join(format!("swarmpilot-{name}-{}-{copy}", std::process::id()));
     std::fs::create_dir_all(&to).unwrap();
     for e in std::fs::read_dir(from).unwrap().flatten() {
         std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
     }
     let card = std::fs::read_to_string(to.join("model.toml")).unwrap();
     (to, card)
+}
+
+#[test]
+fn a_graph_with_misshapen_outputs_is_refused_at_load() {
+    // Made by tests/fixtures/broken/make.py from the fixtures they replace.
+    let broken = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/broken");
+    let cases = [
+        (
+            "tiny-maddpg",
+            "model.onnx",
+            "action-2-wide.onnx",
+            "`action`",
+        ),
+        (
+            "tiny-dtppo-causal",
+            "step.onnx",
+            "entries-23-wide.onnx",
+            "`entries`",
+        ),
+    ];
+    for (fixture, graph, bad, output) in cases {
+        let (dir, _) = scratch_fixture(fixture);
+        std::fs::copy(broken.join(bad), dir.join(graph)).unwrap();
+        let err = Policy::load(&dir, 8)
+            .err()
+            .expect("a misshapen graph loaded");
+        let msg = err.to_string();
+        assert!(msg.contains(graph) && msg.contains(output), "{msg}");
+    }
 }
 
 #[test]

@@ -168,6 +168,7 @@ impl Policy {
                     &[("obs", vec![batch, l, t, d]), ("step_mask", vec![batch, l])],
                     keep,
                 )?;
+                check_outputs(&full, &heads_outputs(batch, values), &path)?;
                 (Engine::Full(Box::new(full), names), path)
             }
         };
@@ -311,6 +312,15 @@ fn action_and_values(out: &TVec<TValue>) -> TractResult<(Vec<f32>, Option<Vec<f3
     Ok((flat(0)?, values))
 }
 
+/// What a model's action (and, when kept, value) outputs must be, in order.
+fn heads_outputs(batch: usize, values: bool) -> Vec<(&'static str, Vec<usize>)> {
+    let mut out = vec![("action", vec![batch, 3])];
+    if values {
+        out.push(("value", vec![batch]));
+    }
+    out
+}
+
 /// The braking layer a `[split]` or `[step]` section leaves to the runtime, if it does.
 fn runtime_brake(
     card: &ModelCard,
@@ -396,6 +406,29 @@ fn plan(
         .into_runnable()
         .map_err(fail)?;
     Ok((TypedSimpleState::new(&plan).map_err(fail)?, names))
+}
+
+/// Refuses a plan whose first outputs are not of the `expected` names' shapes: an action
+/// of another width would be read out of bounds, or flown as the wrong axes, on the
+/// first tick.
+fn check_outputs(
+    state: &TypedSimpleState,
+    expected: &[(&str, Vec<usize>)],
+    path: &Path,
+) -> Result<(), PolicyError> {
+    let model = state.model();
+    for (i, (name, want)) in expected.iter().enumerate() {
+        let problem = match model.output_fact(i) {
+            Ok(f) if f.shape.as_concrete() == Some(want.as_slice()) => continue,
+            Ok(f) => format!("output `{name}` is {:?}, expected {want:?}", f.shape),
+            Err(_) => format!("no output `{name}` (expected {want:?})"),
+        };
+        return Err(PolicyError::Model {
+            path: path.to_path_buf(),
+            problem,
+        });
+    }
+    Ok(())
 }
 
 /// The tensors in `by_name` that the model takes, in its input order.

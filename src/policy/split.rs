@@ -5,7 +5,10 @@ use std::path::{Path, PathBuf};
 
 use tract_onnx::prelude::*;
 
-use super::{CardSplit, Engine, PolicyBrake, PolicyError, action_and_values, feed, plan};
+use super::{
+    CardSplit, Engine, PolicyBrake, PolicyError, action_and_values, check_outputs, feed,
+    heads_outputs, plan,
+};
 
 /// The two plans and the codes kept between calls.
 pub(super) struct Split {
@@ -42,6 +45,11 @@ pub(super) fn load_split(
 ) -> Result<(Engine, PathBuf), PolicyError> {
     let enc_path = dir.join(&sp.encoder);
     let (encoder, _) = plan(&enc_path, &[("step", vec![batch, t, d])], None)?;
+    check_outputs(
+        &encoder,
+        &[("codes", vec![batch, sp.code_width])],
+        &enc_path,
+    )?;
     let heads_path = dir.join(&sp.heads);
     let keep = if values {
         None
@@ -58,6 +66,7 @@ pub(super) fn load_split(
         ],
         keep,
     )?;
+    check_outputs(&heads, &heads_outputs(batch, values), &heads_path)?;
     let codes =
         Tensor::zero::<f32>(&[batch, l, sp.code_width]).map_err(|e| PolicyError::Model {
             path: heads_path.clone(),

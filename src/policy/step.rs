@@ -11,7 +11,7 @@ use tract_onnx::prelude::*;
 
 use std::path::Path;
 
-use super::{CardStep, PolicyBrake, PolicyError, plan};
+use super::{CardStep, PolicyBrake, PolicyError, check_outputs, heads_outputs, plan};
 
 /// One drone's window `[L][T * D]` and mask `[L]`.
 struct Window<'a> {
@@ -257,6 +257,9 @@ pub(super) fn load_step(
         ],
         keep,
     )?;
+    let mut outputs = heads_outputs(batch, values);
+    outputs.push(("entries", vec![layers, 2, batch, width]));
+    check_outputs(&plan, &outputs, path)?;
     if inputs != ["step", "cache", "cache_mask"] {
         return Err(PolicyError::Model {
             path: path.to_path_buf(),

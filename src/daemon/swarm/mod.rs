@@ -17,7 +17,6 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64};
 
-use mavlink::dialects::common::MavMessage;
 use swarmpilot_sitl::geometry::World;
 use swarmpilot_sitl::task::{Encoder, History, TaskConfig};
 use tokio::sync::{mpsc, watch};
