@@ -83,6 +83,9 @@ pub enum Scanned {
 /// Incremental scanner: push bytes in, take frames out.
 pub struct Scanner {
     buf: Vec<u8>,
+    /// Where the unread bytes of `buf` begin: consumed bytes are only dropped once per push,
+    /// so a datagram of false starts costs a pass, not a shift of the buffer per byte.
+    at: usize,
     /// Shared by every link of a drone, so a replay on a new connection is still a replay.
     signing: Option<std::sync::Arc<(SigningData, [u8; 32])>>,
     /// What it has seen.
@@ -105,6 +108,7 @@ impl Scanner {
     pub fn with_signing(signing: Option<std::sync::Arc<(SigningData, [u8; 32])>>) -> Self {
         Self {
             buf: Vec::with_capacity(4096),
+            at: 0,
             signing,
             stats: LinkStats::default(),
         }
@@ -112,54 +116,64 @@ impl Scanner {
 
     /// Appends received bytes.
     pub fn push(&mut self, bytes: &[u8]) {
+        self.buf.drain(..self.at);
+        self.at = 0;
         self.buf.extend_from_slice(bytes);
+    }
+
+    /// The bytes not yet scanned.
+    fn rest(&self) -> &[u8] {
+        &self.buf[self.at..]
+    }
+
+    fn clear(&mut self) {
+        self.buf.clear();
+        self.at = 0;
     }
 
     /// Ends a datagram: whatever is left is a truncated frame or garbage.
     pub fn end_datagram(&mut self) {
-        if !self.buf.is_empty() {
-            if self.buf[0] == STX_V2 || self.buf[0] == STX_V1 {
-                self.stats.truncated += 1;
-            } else {
-                self.stats.garbage_bytes += self.buf.len() as u64;
-            }
-            self.buf.clear();
+        match self.rest().first() {
+            None => {}
+            Some(&b) if b == STX_V2 || b == STX_V1 => self.stats.truncated += 1,
+            Some(_) => self.stats.garbage_bytes += self.rest().len() as u64,
         }
+        self.clear();
     }
 
     /// The next frame, or `None` when more bytes are needed.
     pub fn next_frame(&mut self) -> Option<Scanned> {
         loop {
-            let start = self.buf.iter().position(|&b| b == STX_V2 || b == STX_V1);
+            let start = self.rest().iter().position(|&b| b == STX_V2 || b == STX_V1);
             match start {
                 None => {
-                    self.stats.garbage_bytes += self.buf.len() as u64;
-                    self.buf.clear();
+                    self.stats.garbage_bytes += self.rest().len() as u64;
+                    self.clear();
                     return None;
                 }
-                Some(s) if s > 0 => {
+                Some(s) => {
                     self.stats.garbage_bytes += s as u64;
-                    self.buf.drain(..s);
+                    self.at += s;
                 }
-                Some(_) => {}
             }
-            if self.buf.len() < 3 {
+            let head = self.rest();
+            if head.len() < 3 {
                 return None;
             }
-            let v2 = self.buf[0] == STX_V2;
-            let payload_len = usize::from(self.buf[1]);
+            let v2 = head[0] == STX_V2;
+            let payload_len = usize::from(head[1]);
             let len = if v2 {
-                let flags = self.buf[2];
+                let flags = head[2];
                 if flags & !IFLAG_SIGNED != 0 {
                     self.stats.bad_flags += 1;
-                    self.buf.drain(..1);
+                    self.at += 1;
                     continue;
                 }
                 10 + payload_len + 2 + if flags & IFLAG_SIGNED != 0 { 13 } else { 0 }
             } else {
                 6 + payload_len + 2
             };
-            if self.buf.len() < len {
+            if head.len() < len {
                 return None;
             }
             let outcome = if v2 {
@@ -169,24 +183,20 @@ impl Scanner {
             };
             match outcome {
                 Ok(s) => {
-                    self.buf.drain(..len);
+                    self.at += len;
                     self.stats.frames += u64::from(matches!(s, Scanned::Frame(_)));
                     return Some(s);
                 }
-                Err(Skip::Frame) => {
-                    self.buf.drain(..len);
-                }
-                Err(Skip::Byte) => {
-                    // A false start (or a corrupt frame): resynchronise one byte later.
-                    self.buf.drain(..1);
-                }
+                Err(Skip::Frame) => self.at += len,
+                // A false start (or a corrupt frame): resynchronise one byte later.
+                Err(Skip::Byte) => self.at += 1,
             }
         }
     }
 
     fn decode_v2(&mut self, len: usize) -> Result<Scanned, Skip> {
         let mut raw = MAVLinkV2MessageRaw::new();
-        raw.as_mut_slice()[..len].copy_from_slice(&self.buf[..len]);
+        raw.as_mut_slice()[..len].copy_from_slice(&self.rest()[..len]);
         let id = raw.message_id();
         let known = MavMessage::default_message_from_id(id).is_some();
         if !known {
@@ -227,7 +237,7 @@ impl Scanner {
             Ok(message) => Ok(Scanned::Frame(Box::new(Frame {
                 header,
                 message,
-                bytes: self.buf[..len].to_vec(),
+                bytes: self.rest()[..len].to_vec(),
             }))),
             Err(_) => self.undecodable(header, id, payload),
         }
@@ -235,7 +245,7 @@ impl Scanner {
 
     fn decode_v1(&mut self, len: usize) -> Result<Scanned, Skip> {
         let mut raw = MAVLinkV1MessageRaw::new();
-        raw.as_mut_slice()[..len].copy_from_slice(&self.buf[..len]);
+        raw.as_mut_slice()[..len].copy_from_slice(&self.rest()[..len]);
         let id = u32::from(raw.message_id());
         if MavMessage::default_message_from_id(id).is_none() {
             self.stats.unknown_id += 1;
@@ -260,7 +270,7 @@ impl Scanner {
             Ok(message) => Ok(Scanned::Frame(Box::new(Frame {
                 header,
                 message,
-                bytes: self.buf[..len].to_vec(),
+                bytes: self.rest()[..len].to_vec(),
             }))),
             Err(_) => self.undecodable(header, id, payload),
         }
@@ -422,6 +432,26 @@ mod tests {
         assert_eq!(frames, 2);
         assert!(s.stats.bad_crc >= 1, "{:?}", s.stats);
         assert!(s.stats.garbage_bytes >= 8, "{:?}", s.stats);
+    }
+
+    #[test]
+    fn a_datagram_of_false_starts_is_counted_byte_by_byte_and_the_next_frame_kept() {
+        // The largest UDP datagram, every byte a MAVLink 2 start with impossible flags.
+        let junk = vec![STX_V2; 65_507];
+        let mut good = Vec::new();
+        encode(&mut good, header(), &heartbeat(), None);
+        let mut s = Scanner::new(None);
+        s.push(&junk);
+        assert!(s.next_frame().is_none());
+        s.end_datagram();
+        // Each start but the last two (too short to read flags from) is one false start.
+        assert_eq!(s.stats.bad_flags, junk.len() as u64 - 2, "{:?}", s.stats);
+        assert_eq!(s.stats.truncated, 1, "{:?}", s.stats);
+        // As a stream: junk straight before a frame hides nothing.
+        s.push(&junk[..1000]);
+        s.push(&good);
+        assert!(matches!(s.next_frame(), Some(Scanned::Frame(f)) if f.message == heartbeat()));
+        assert_eq!(s.stats.frames, 1);
     }
 
     #[test]
