@@ -14,20 +14,29 @@ pub struct Grid {
     items: Vec<u32>,
 }
 
+/// The most obstacle-cell entries a grid may hold (4 bytes each): far above any generated
+/// scene's, low enough that a hostile scene file cannot make it allocate gigabytes (or
+/// overflow its `u32` offsets).
+pub const MAX_GRID_ENTRIES: usize = 1 << 24;
+
 impl Grid {
-    /// Buckets `obstacles` into cells of `cell` metres covering `[0, size_x] x [0, size_y]`.
-    /// Obstacles outside are clamped into the border cells, so no query misses them.
-    pub fn build(obstacles: &[Obstacle], size_x: f32, size_y: f32, cell: f32) -> Self {
-        let nx = ((size_x / cell).ceil() as usize).max(1);
-        let ny = ((size_y / cell).ceil() as usize).max(1);
-        let mut counts = vec![0u32; nx * ny + 1];
-        let mut grid = Self {
+    /// A grid of `cell` metres over `[0, size_x] x [0, size_y]` with nothing in it.
+    fn empty(size_x: f32, size_y: f32, cell: f32) -> Self {
+        Self {
             cell,
-            nx,
-            ny,
+            nx: ((size_x / cell).ceil() as usize).max(1),
+            ny: ((size_y / cell).ceil() as usize).max(1),
             starts: Vec::new(),
             items: Vec::new(),
-        };
+        }
+    }
+
+    /// Buckets `obstacles` into cells of `cell` metres covering `[0, size_x] x [0, size_y]`.
+    /// Obstacles outside are clamped into the border cells, so no query misses them. The
+    /// entries must stay within [`MAX_GRID_ENTRIES`] (see [`Grid::first_past_bound`]).
+    pub fn build(obstacles: &[Obstacle], size_x: f32, size_y: f32, cell: f32) -> Self {
+        let mut grid = Self::empty(size_x, size_y, cell);
+        let mut counts = vec![0u32; grid.nx * grid.ny + 1];
         for o in obstacles {
             grid.for_cells_of(o, |c| counts[c] += 1);
         }
@@ -48,6 +57,35 @@ impl Grid {
         grid.starts = starts;
         grid.items = items;
         grid
+    }
+
+    /// The index of the first obstacle with which the grid's entries would pass
+    /// [`MAX_GRID_ENTRIES`], and its own count of cells; `None` when they all fit.
+    pub fn first_past_bound(
+        obstacles: &[Obstacle],
+        size_x: f32,
+        size_y: f32,
+        cell: f32,
+    ) -> Option<(usize, usize)> {
+        let grid = Self::empty(size_x, size_y, cell);
+        let mut total = 0usize;
+        for (i, o) in obstacles.iter().enumerate() {
+            let cells = grid.cells_under(o);
+            total += cells;
+            if total > MAX_GRID_ENTRIES {
+                return Some((i, cells));
+            }
+        }
+        None
+    }
+
+    /// How many cells an obstacle's bounding box touches.
+    fn cells_under(&self, o: &Obstacle) -> usize {
+        let (x, y) = o.centre();
+        let (hx, hy) = o.half_extents();
+        let (ix0, iy0) = self.cell_of(x - hx, y - hy);
+        let (ix1, iy1) = self.cell_of(x + hx, y + hy);
+        (ix1 - ix0 + 1) * (iy1 - iy0 + 1)
     }
 
     fn for_cells_of(&self, o: &Obstacle, mut f: impl FnMut(usize)) {

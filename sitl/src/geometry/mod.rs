@@ -13,7 +13,7 @@ mod sensor;
 mod world;
 
 pub use arena::{Arena, MAX_CEILING, MAX_SIDE};
-pub use grid::Grid;
+pub use grid::{Grid, MAX_GRID_ENTRIES};
 pub use obstacle::{Obstacle, Proximity};
 pub use sensor::{DEFAULT_BAND, RangeSensor};
 pub use world::World;

@@ -36,7 +36,13 @@ impl std::fmt::Debug for World {
 }
 
 impl World {
-    /// Builds the grid and the BVH over `obstacles`.
+    /// The first obstacle with which `obstacles` would fill the world's grid past
+    /// [`super::MAX_GRID_ENTRIES`], and the cells it covers: a world to refuse.
+    pub fn overfull(arena: &Arena, obstacles: &[Obstacle]) -> Option<(usize, usize)> {
+        Grid::first_past_bound(obstacles, arena.size_x, arena.size_y, GRID_CELL)
+    }
+
+    /// Builds the grid and the BVH over `obstacles` (within [`World::overfull`]'s bound).
     pub fn new(arena: Arena, obstacles: Vec<Obstacle>) -> Self {
         let grid = Grid::build(&obstacles, arena.size_x, arena.size_y, GRID_CELL);
         let shapes: Vec<(SharedShape, Pose)> =

@@ -307,6 +307,17 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneFileError> {
                 .map_err(|(field, problem)| invalid(format!("obstacles[{i}].{field}"), problem))
         })
         .collect::<Result<Vec<_>, _>>()?;
+    if let Some((i, cells)) = crate::geometry::World::overfull(&f.arena, &obstacles) {
+        return Err(invalid(
+            format!("obstacles[{i}]"),
+            format!(
+                "with it the obstacles' footprints cover more than {} cells of the arena's \
+                 broad-phase grid (this one {cells}): obstacles far larger than the arena, or \
+                 too many",
+                crate::geometry::MAX_GRID_ENTRIES
+            ),
+        ));
+    }
     let world = crate::geometry::World::new(f.arena, obstacles);
     check_drones(&f.drones, &world).map_err(|(field, problem)| invalid(field, problem))?;
     Ok(Scene {
@@ -454,6 +465,22 @@ goal = [45.0, 45.0, 5.0]
         }
         let e = err("format = 1\nname = \"x\"\n[arena\n");
         assert!(e.to_string().contains("maps/bad.toml:3"), "{e}");
+    }
+
+    #[test]
+    fn obstacles_that_would_fill_the_grid_past_its_bound_are_refused() {
+        // A 2 km arena is 400 x 400 cells of 5 m: each of these covers all 160,000.
+        let mut text = GOOD
+            .replace("size_x = 50.0", "size_x = 2000.0")
+            .replace("size_y = 50.0", "size_y = 2000.0");
+        for _ in 0..200 {
+            text += "[[obstacles]]\nshape = \"cylinder\"\nx = 1000.0\ny = 1000.0\n\
+                     radius = 1e9\nheight = 10.0\n";
+        }
+        let e = err(&text);
+        // The file's two small obstacles, then 104 of these fit under 2^24 entries.
+        assert_eq!(e.field(), Some("obstacles[106]"), "{e}");
+        assert!(e.to_string().contains("160000"), "{e}");
     }
 
     #[test]
