@@ -283,10 +283,35 @@ fn ctrl_c_and_sigterm_hold_then_land_and_exit() {
 
 #[test]
 fn a_hung_policy_sends_nothing_stale() {
-    let mut s = spec("hung", Flavour::Px4, SceneKind::Empty, 0.0, 2, 7);
+    // Its answers come after the deadline and are dropped.
+    hung_policy("hung", None, 2000, |d| d.interventions.policy_stale > 0);
+}
+
+#[test]
+fn a_slow_answer_in_time_is_not_flown_on_telemetry_it_outlived() {
+    // Its answers come within a long deadline, but no frame is read while the policy runs:
+    // the telemetry they would be flown on is older than safety.telemetry_timeout_s.
+    hung_policy("slow", Some(5.0), 1000, |d| {
+        d.interventions.telemetry_stale > 0
+    });
+}
+
+/// Two drones fly under the policy until it takes `stall_ms` per batch (the deadline
+/// `policy_timeout_s`, or the default): not one setpoint more goes out, the autopilots'
+/// offboard-loss failsafe takes over, and every drone's summary shows `why`.
+fn hung_policy(
+    name: &str,
+    policy_timeout_s: Option<f32>,
+    stall_ms: u64,
+    why: impl Fn(&swarmpilot::daemon::summary::DroneSummary) -> bool,
+) {
+    let mut s = spec(name, Flavour::Px4, SceneKind::Empty, 0.0, 2, 7);
     s.arena = 100.0; // long enough that nobody arrives before the stall
     let f = fly(&s, AutopilotConfig::default(), |f| {
-        f.failsafe.on_companion_loss = CompanionLoss::Hold
+        f.failsafe.on_companion_loss = CompanionLoss::Hold;
+        if let Some(t) = policy_timeout_s {
+            f.safety.policy_timeout_s = t;
+        }
     });
     let sitl = &f.rig.sitl;
     let phase = |i: usize| phase_of(&f.bound, i);
@@ -299,7 +324,7 @@ fn a_hung_policy_sends_nothing_stale() {
         wait_for(20.0, || sitl.report()[0].counters.setpoints > sp0 + 2),
         "setpoints were not flowing"
     );
-    f.control.stall_policy_ms.store(2000, Ordering::Relaxed);
+    f.control.stall_policy_ms.store(stall_ms, Ordering::Relaxed);
     // No fresh output, no setpoint: PX4's offboard-loss failsafe takes over.
     assert!(
         wait_for(20.0, || sitl
@@ -326,12 +351,7 @@ fn a_hung_policy_sends_nothing_stale() {
     f.control.stop.store(true, Ordering::Relaxed);
     let summary = f.daemon.join().unwrap().unwrap();
     print!("{}", summary.render());
-    assert!(
-        summary
-            .drones
-            .iter()
-            .all(|d| d.interventions.policy_stale > 0)
-    );
+    assert!(summary.drones.iter().all(why), "{:?}", summary.drones);
     assert!(
         sitl.report()
             .iter()

@@ -333,7 +333,9 @@ impl Swarm {
         self.report_transitions();
         self.observe(start);
         let (actions, infer_s) = self.infer(&intents).await;
-        let (sent_vel, policy_vel) = self.command(&intents, actions.as_deref(), start);
+        // Freshness is judged when the setpoints go out: no frame was read while the policy
+        // ran, so a slow answer can leave telemetry too old to fly on.
+        let (sent_vel, policy_vel) = self.command(&intents, actions.as_deref(), Instant::now());
         self.flush_outboxes();
         let total = Instant::now()
             .saturating_duration_since(start)
