@@ -37,7 +37,10 @@ async fn open_links(
                 vehicle: v.name.clone(),
                 source,
             })?;
-        members.push(Member::new(Vehicle::new(v.clone(), t0), link));
+        members.push(Member::new(
+            Vehicle::new(v.clone(), cfg.daemon.sysid, t0),
+            link,
+        ));
     }
     Ok((members, in_rx))
 }

@@ -6,6 +6,8 @@ use mavlink::dialects::common::{
 };
 use tokio::time::{Duration, Instant};
 
+use crate::daemon::link::COMPID;
+
 /// Wait this long for an ack before resending (MAVSDK's value).
 pub const RETRY_AFTER: Duration = Duration::from_millis(500);
 /// Sends in all before giving up.
@@ -59,6 +61,9 @@ pub struct CommandStats {
 #[derive(Clone, Debug)]
 pub struct Commander {
     target: u8,
+    /// Our sysid: acks addressed to another system (a GCS commanding the same vehicle)
+    /// are not ours.
+    us: u8,
     pending: Option<Pending>,
     done: Option<Outcome>,
     /// Counters.
@@ -66,10 +71,12 @@ pub struct Commander {
 }
 
 impl Commander {
-    /// Commands for system `target` (component 1, the autopilot).
-    pub fn new(target: u8) -> Self {
+    /// Commands from system `us` (component [`COMPID`]) for system `target` (component 1,
+    /// the autopilot).
+    pub fn new(target: u8, us: u8) -> Self {
         Self {
             target,
+            us,
             pending: None,
             done: None,
             stats: CommandStats::default(),
@@ -135,12 +142,18 @@ impl Commander {
         });
     }
 
-    /// Takes an ack addressed to us. Acks for other commands are ignored.
+    /// Takes an ack addressed to us. Acks for other commands, or addressed to another
+    /// system or component, are ignored; 0 (a MAVLink 1 ack, or one from before the targets
+    /// were added) is taken as ours.
     pub fn on_ack(&mut self, ack: &COMMAND_ACK_DATA, now: Instant) {
         let Some(p) = &mut self.pending else {
             return;
         };
-        if ack.command != p.msg.command {
+        let ours = |target: u8, us: u8| target == 0 || target == us;
+        if ack.command != p.msg.command
+            || !ours(ack.target_system, self.us)
+            || !ours(ack.target_component, COMPID)
+        {
             return;
         }
         match ack.result {
@@ -199,7 +212,7 @@ mod tests {
 
     #[tokio::test(start_paused = true)]
     async fn resends_with_rising_confirmation_then_gives_up() {
-        let mut c = Commander::new(3);
+        let mut c = Commander::new(3, 245);
         let mut out = Vec::new();
         let t0 = Instant::now();
         c.send(
@@ -235,9 +248,38 @@ mod tests {
         assert!(!c.busy());
     }
 
+    #[test]
+    fn an_ack_addressed_to_another_system_or_component_is_not_ours() {
+        let mut c = Commander::new(1, 245);
+        let cmd = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
+        c.send(
+            cmd,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            Instant::now(),
+            &mut Vec::new(),
+        );
+        let to = |system, component| COMMAND_ACK_DATA {
+            target_system: system,
+            target_component: component,
+            ..ack(cmd, MavResult::MAV_RESULT_ACCEPTED)
+        };
+        // A ground station's (PX4 addresses acks to the sender, on every link) and another
+        // component's of our system.
+        for other in [to(255, 190), to(245, 1)] {
+            c.on_ack(&other, Instant::now());
+            assert!(c.busy(), "took {other:?}");
+        }
+        c.on_ack(&to(245, COMPID), Instant::now());
+        assert!(!c.busy(), "our own ack");
+        // Unaddressed (MAVLink 1, or before the fields existed): ours.
+        c.send(cmd, [0.0; 7], Instant::now(), &mut Vec::new());
+        c.on_ack(&to(0, 0), Instant::now());
+        assert!(!c.busy());
+    }
+
     #[tokio::test(start_paused = true)]
     async fn in_progress_extends_the_wait_and_refusals_are_reported() {
-        let mut c = Commander::new(1);
+        let mut c = Commander::new(1, 245);
         let mut out = Vec::new();
         let cmd = MavCmd::MAV_CMD_NAV_TAKEOFF;
         c.send(cmd, [0.0; 7], Instant::now(), &mut out);

@@ -91,10 +91,10 @@ pub struct Vehicle {
 }
 
 impl Vehicle {
-    /// A vehicle, connecting.
-    pub fn new(cfg: VehicleConfig, now: Instant) -> Self {
+    /// A vehicle, connecting, commanded by the daemon's system `us`.
+    pub fn new(cfg: VehicleConfig, us: u8, now: Instant) -> Self {
         Self {
-            cmd: Commander::new(cfg.sysid),
+            cmd: Commander::new(cfg.sysid, us),
             cfg,
             phase: Phase::Connecting,
             tel: Telemetry::default(),

@@ -125,6 +125,7 @@ fn vehicle() -> Vehicle {
             signing_key: None,
             failsafe: None,
         },
+        245,
         Instant::now(),
     )
 }
