@@ -270,13 +270,18 @@ pub fn to_toml(scene: &Scene) -> String {
     toml::to_string(&f).expect("a scene always serialises: it holds only numbers and strings")
 }
 
-/// Writes `scene` to `path`.
+/// Writes `scene` to `path`, making its folder if need be.
 pub fn save(scene: &Scene, path: &Path) -> Result<(), SceneFileError> {
-    std::fs::write(path, to_toml(scene)).map_err(|source| SceneFileError::Io {
+    let fail = |source| SceneFileError::Io {
         path: path.to_owned(),
         action: "cannot write",
         source,
-    })
+    };
+    // `scene generate -o maps/x.toml` on a fresh checkout, where maps/ does not exist.
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(fail)?;
+    }
+    std::fs::write(path, to_toml(scene)).map_err(fail)
 }
 
 /// Reads and validates the scene file at `path`.
@@ -372,8 +377,8 @@ mod tests {
     fn save_and_load_through_a_file() {
         let s = generate(&SceneSpec::new(SceneKind::Cluttered, 0.25, 4, 9)).unwrap();
         let dir = std::env::temp_dir().join(format!("swarmpilot-scene-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("s.toml");
+        // A folder that does not exist yet: saving makes it.
+        let path = dir.join("maps/s.toml");
         save(&s, &path).unwrap();
         assert_eq!(load(&path).unwrap(), s);
         std::fs::remove_dir_all(&dir).unwrap();
