@@ -2,7 +2,7 @@
 
 #![allow(clippy::unwrap_used)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn swarmpilot(args: &[&str]) -> Output {
@@ -119,11 +119,21 @@ fn bad_inputs_fail_with_a_clear_message() {
     let (_, err) = text(&o);
     assert!(!o.status.success());
     assert!(
-        err.contains("bad.toml")
+        err.contains("bad.toml:13:")
             && err.contains("obstacles[0].radius")
             && err.contains("must be > 0"),
         "{err}"
     );
+    // The daemon's file: a refused value names its line, unless a flag set it.
+    let swarm = tmp("bad-swarm.toml");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/mappo");
+    std::fs::write(&swarm, format!("[daemon]\npolicy = {:?}\ntakeoff_alt = 5.0\n[safety]\npolicy_timeout_s = 99.0\n[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\ngoal = {{ ned = [50.0, 50.0, -5.0] }}\n", model.display())).unwrap();
+    let cfg = swarm.to_str().unwrap();
+    let o = swarmpilot(&["run", "--config", cfg, "--takeoff-alt", "nan"]);
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(err.contains("line 5, `safety.policy_timeout_s`"), "{err}");
+    assert!(err.contains("\n  `daemon.takeoff_alt`"), "{err}");
     let o = swarmpilot(&["sim", "--density", "70"]);
     assert!(!o.status.success());
     assert!(text(&o).1.contains("holds at most"), "{}", text(&o).1);

@@ -13,7 +13,8 @@
 //!   braking and separation rules, the per-drone episode ledger);
 //! - [`env`] and [`vec_env`]: one swarm episode, and M of them stepped as a batch into flat
 //!   buffers;
-//! - [`baseline`]: a classical potential-field policy that reads the same observation.
+//! - [`baseline`]: a classical potential-field policy that reads the same observation;
+//! - [`toml_line`]: where a field lies in TOML text, for errors that name its line.
 //!
 //! Frames: world NED with its origin on the ground at the arena's south-west corner
 //! (x north, y east, z down, so altitude is `-z`).
@@ -27,6 +28,7 @@ pub mod rng;
 pub mod rules;
 pub mod scene;
 pub mod task;
+pub mod toml_line;
 pub mod vec_env;
 
 /// The vector type used throughout the simulator (glam's `Vec3`, as parry3d uses it).

@@ -6,7 +6,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::Args;
 
-use crate::daemon::config::{ControlMode, RerunMode};
+use crate::daemon::config::{ConfigError, ControlMode, RerunMode};
 use crate::daemon::{Bound, Config, Control, FileConfig};
 
 /// `swarmpilot run` flags; each overrides its key in the file.
@@ -68,47 +68,64 @@ pub(super) fn parse_rerun(s: &str) -> Result<RerunMode, String> {
     }
 }
 
-/// The file with the flags applied, validated.
+/// The file with the flags applied, validated; a problem names its line in the file
+/// unless a flag set the value.
 pub fn config(a: &RunArgs) -> anyhow::Result<Config> {
-    let mut f = FileConfig::read(&a.config)?;
+    let text = std::fs::read_to_string(&a.config).map_err(|source| ConfigError::Io {
+        path: a.config.clone(),
+        source,
+    })?;
+    let mut f = FileConfig::parse(&text, &a.config)?;
+    let mut set = Vec::new();
     let d = &mut f.daemon;
     if let Some(p) = &a.policy {
         d.policy = p.clone();
+        set.push("daemon.policy");
     }
     if let Some(m) = &a.map {
         d.map = Some(m.clone());
+        set.push("daemon.map");
     }
     if let Some(c) = a.control {
         d.control = c;
+        set.push("daemon.control");
     }
     if a.own.is_some() {
         d.own = a.own;
+        set.push("daemon.own");
     }
     if let Some(t) = a.takeoff_alt {
         d.takeoff_alt = t;
+        set.push("daemon.takeoff_alt");
     }
     if let Some(h) = a.cruise_headroom {
         d.cruise_headroom = h;
+        set.push("daemon.cruise_headroom");
     }
     if a.tlog.is_some() {
         d.tlog = a.tlog.clone();
+        set.push("daemon.tlog");
     }
     if a.summary.is_some() {
         d.summary = a.summary.clone();
+        set.push("daemon.summary");
     }
     if let Some(m) = a.rerun {
         f.rerun.mode = m;
+        set.push("rerun.mode");
     }
     if a.rerun_url.is_some() {
         f.rerun.url = a.rerun_url.clone();
+        set.push("rerun.url");
     }
     if a.rrd.is_some() {
         f.rerun.path = a.rrd.clone();
+        set.push("rerun.path");
         if a.rerun.is_none() {
             f.rerun.mode = RerunMode::Save;
         }
     }
-    Ok(Config::resolve(f, &a.config)?)
+    Ok(Config::resolve(f, &a.config).map_err(|e| e.with_lines(&text, &set))?)
 }
 
 /// Runs the daemon and prints the summary.

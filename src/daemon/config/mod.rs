@@ -46,13 +46,57 @@ pub enum ConfigError {
         message: String,
     },
     /// Values are individually well formed but do not make a usable swarm.
-    #[error("{path}: {} problem(s):\n{}", .problems.len(), .problems.iter().map(|(k, m)| format!("  `{k}`: {m}")).collect::<Vec<_>>().join("\n"))]
+    #[error("{}: {} problem(s):\n{}", path.display(), .problems.len(), listed(problems, lines))]
     Invalid {
         /// The file (or `<flags>`).
         path: PathBuf,
         /// `(key, problem)` pairs, in file order.
         problems: Vec<(String, String)>,
+        /// Each problem's line in the file, where known (see [`ConfigError::with_lines`]).
+        lines: Vec<Option<usize>>,
     },
+}
+
+/// The problems one per line, each with its line where known.
+fn listed(problems: &[(String, String)], lines: &[Option<usize>]) -> String {
+    let line = |i: usize| match lines.get(i).copied().flatten() {
+        Some(l) => format!("line {l}, "),
+        None => String::new(),
+    };
+    problems
+        .iter()
+        .enumerate()
+        .map(|(i, (k, m))| format!("  {}`{k}`: {m}", line(i)))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+impl ConfigError {
+    /// The error with each problem's line in `text` (the file it was read from) filled
+    /// in, except for the keys in `from_flags`, whose values came from the command line.
+    pub fn with_lines(self, text: &str, from_flags: &[&str]) -> Self {
+        match self {
+            ConfigError::Invalid { path, problems, .. } => {
+                let lines = problems
+                    .iter()
+                    .map(|(k, _)| {
+                        let flag = from_flags
+                            .iter()
+                            .any(|f| k == f || k.starts_with(&format!("{f}.")));
+                        (!flag)
+                            .then(|| swarmpilot_sitl::toml_line::line_of(text, k))
+                            .flatten()
+                    })
+                    .collect();
+                ConfigError::Invalid {
+                    path,
+                    problems,
+                    lines,
+                }
+            }
+            e => e,
+        }
+    }
 }
 
 /// One vehicle, resolved.
@@ -148,6 +192,7 @@ impl Config {
         if !p.is_empty() {
             return Err(ConfigError::Invalid {
                 path: path.into(),
+                lines: vec![None; p.len()],
                 problems: p,
             });
         }

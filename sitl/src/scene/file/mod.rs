@@ -84,15 +84,27 @@ pub enum SceneFileError {
         problem: String,
     },
     /// The file parses, but a value is unacceptable.
-    #[error("{path}: field `{field}`: {problem}")]
+    #[error("{}{}: field `{field}`: {problem}", path.display(), at_line(*line))]
     Invalid {
         /// File.
         path: PathBuf,
+        /// 1-based line of the field (or of the deepest part of its path the file has; 0
+        /// if none).
+        line: usize,
         /// Field path.
         field: String,
         /// What is wrong.
         problem: String,
     },
+}
+
+/// `:LINE`, or nothing for line 0 (unknown).
+fn at_line(line: usize) -> String {
+    if line == 0 {
+        String::new()
+    } else {
+        format!(":{line}")
+    }
 }
 
 impl SceneFileError {
@@ -299,6 +311,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneFileError> {
     let f = deserialize(text, path)?;
     let invalid = |field: String, problem: String| SceneFileError::Invalid {
         path: path.to_owned(),
+        line: crate::toml_line::line_of(text, &field).unwrap_or(0),
         field,
         problem,
     };
@@ -341,9 +354,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneFileError> {
 /// The text as a file's fields: a TOML or type error names its line and field.
 fn deserialize(text: &str, path: &Path) -> Result<FileScene, SceneFileError> {
     let line_of = |span: Option<std::ops::Range<usize>>| {
-        span.map_or(0, |s| {
-            text[..s.start.min(text.len())].matches('\n').count() + 1
-        })
+        span.map_or(0, |s| crate::toml_line::line_at(text, s.start))
     };
     let de = toml::Deserializer::parse(text).map_err(|e| SceneFileError::Syntax {
         path: path.to_owned(),
@@ -460,9 +471,15 @@ goal = [45.0, 45.0, 5.0]
         ];
         for (from, to, field) in cases {
             assert!(GOOD.contains(from));
-            let e = err(&GOOD.replacen(from, to, 1));
+            let text = GOOD.replacen(from, to, 1);
+            let e = err(&text);
             let msg = e.to_string();
-            assert!(msg.starts_with("maps/bad.toml"), "{msg}");
+            // The changed line, or its table's header (a key missing from the table).
+            let lines: Vec<&str> = GOOD.lines().collect();
+            let changed = lines.iter().position(|l| l == from).unwrap();
+            let header = lines[..changed].iter().rposition(|l| l.starts_with('['));
+            let named = |l: usize| msg.starts_with(&format!("maps/bad.toml:{}:", l + 1));
+            assert!(named(changed) || header.is_some_and(named), "{msg}");
             assert!(
                 e.field().is_some_and(|f| f.starts_with(field)),
                 "wanted field {field}, got: {msg}"
