@@ -213,6 +213,16 @@ fn absurd_flags_and_huge_arenas_are_refused_naming_the_flag_or_field() {
     ] {
         refused(&args, says);
     }
+    // A swarm size is refused by the flag's parser (clap's usage error), before a buffer
+    // sized by it is allocated: 4e9 drones used to abort on a 48 GB allocation.
+    for cmd in ["sim", "demo", "eval", "sitl", "bench-policy"] {
+        for n in ["0", "4097", "4000000000"] {
+            let o = swarmpilot(&[cmd, "--drones", n]);
+            let (_, err) = text(&o);
+            assert_eq!(o.status.code(), Some(2), "{cmd} --drones {n}: {err}");
+            assert!(err.contains("drones: use 1 to 4096"), "{cmd}: {err}");
+        }
+    }
     for size in ["3e38", "1e5"] {
         let path = tmp(&format!("huge-{size}.toml"));
         std::fs::write(&path, format!("format = 1\nname = \"x\"\n[arena]\nsize_x = {size}\nsize_y = 50.0\nfloor = 2.0\nceiling = 20.0\n")).unwrap();

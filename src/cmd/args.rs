@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
+use swarmpilot_sitl::env::MAX_DRONES;
 use swarmpilot_sitl::scene::SceneKind;
 
 /// Where the scene comes from: a generator spec or a file.
@@ -18,7 +19,7 @@ pub struct SceneArgs {
     #[arg(long, default_value_t = 100.0)]
     pub arena: f32,
     /// Drones in the swarm.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = parse_drones)]
     pub drones: usize,
     /// Seed of the scene, starts and goals.
     #[arg(long, default_value_t = 1)]
@@ -26,6 +27,14 @@ pub struct SceneArgs {
     /// Load the scene from this file instead (its drones' starts and goals are used).
     #[arg(long, conflicts_with_all = ["scene", "density", "arena"])]
     pub scene_file: Option<PathBuf>,
+}
+
+/// Parses a swarm size: 1 to the environment's [`MAX_DRONES`].
+pub fn parse_drones(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if (1..=MAX_DRONES).contains(&n) => Ok(n),
+        _ => Err(format!("`{s}` drones: use 1 to {MAX_DRONES}")),
+    }
 }
 
 /// Parses a scene family name (ours or the paper's).

@@ -16,7 +16,7 @@ pub struct BenchArgs {
     #[arg(long, required = true)]
     pub model: Vec<PathBuf>,
     /// Drones per tick (the batch).
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = super::args::parse_drones)]
     pub drones: usize,
     /// Timed ticks.
     #[arg(long, default_value_t = 300)]

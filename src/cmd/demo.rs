@@ -16,7 +16,7 @@ use crate::daemon::demo::{self, DemoSpec};
 #[derive(Debug, Args)]
 pub struct DemoArgs {
     /// Drones in the swarm.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = super::args::parse_drones)]
     pub drones: usize,
     /// Scene family (default Scene-II, urban).
     #[arg(long, default_value = "urban", value_parser = |s: &str| s.parse::<SceneKind>())]

@@ -42,7 +42,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 200)]
     pub episodes: usize,
     /// Drones per episode (the policy's batch) [default: 8, or the scene files' own count].
-    #[arg(long)]
+    #[arg(long, value_parser = super::args::parse_drones)]
     pub drones: Option<usize>,
     /// Seed: the same seed flies the same episodes for every policy.
     #[arg(long, default_value_t = 1)]

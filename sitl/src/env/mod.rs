@@ -76,7 +76,14 @@ pub enum EnvError {
     /// No drones.
     #[error("an environment needs at least one drone")]
     NoDrones,
+    /// More drones than an environment holds.
+    #[error("an environment holds at most {MAX_DRONES} drones, got {0}")]
+    TooManyDrones(usize),
 }
+
+/// The most drones one environment holds: far above any swarm flown here. Its buffers are
+/// sized by the count before a scene is drawn, so an absurd count is refused first.
+pub const MAX_DRONES: usize = 4096;
 
 /// Where a drone is in its episode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -157,6 +164,9 @@ impl SwarmEnv {
         if drones == 0 {
             return Err(EnvError::NoDrones);
         }
+        if drones > MAX_DRONES {
+            return Err(EnvError::TooManyDrones(drones));
+        }
         if let SceneSource::Fixed(s) = &source
             && s.drones() != drones
         {
@@ -189,7 +199,9 @@ impl SwarmEnv {
             drones: Vec::with_capacity(drones),
             rng: rng::stream(seed, 0x5157),
             ranges: vec![0.0; drones * k],
-            pairs: Vec::with_capacity(drones * drones.saturating_sub(1) / 2),
+            // Only pairs within reach are kept: sized by use, not by the n^2 / 2 of all
+            // pairs (40 GB at 100,000 drones, before the spawn check could refuse them).
+            pairs: Vec::new(),
             touched_obstacle: vec![false; drones],
             touched_drone: vec![false; drones],
             encoder: Encoder::new(&task),

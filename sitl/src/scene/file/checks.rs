@@ -54,6 +54,16 @@ pub(super) fn check_header(f: &FileScene) -> Result<(), (String, String)> {
 /// Every drone's start and goal checked against `world`: finite, inside the arena's
 /// flight band, clear of obstacles. The first `(field, problem)` found.
 pub(super) fn check_drones(drones: &[FileDrone], world: &World) -> Result<(), (String, String)> {
+    if drones.len() > crate::env::MAX_DRONES {
+        return Err((
+            "drones".into(),
+            format!(
+                "{} drones: a scene places at most {}",
+                drones.len(),
+                crate::env::MAX_DRONES
+            ),
+        ));
+    }
     for (i, d) in drones.iter().enumerate() {
         for (what, p) in [("start", d.start), ("goal", d.goal)] {
             let field = format!("drones[{i}].{what}");

@@ -506,6 +506,13 @@ goal = [45.0, 45.0, 5.0]
     }
 
     #[test]
+    fn more_drones_than_an_environment_holds_are_refused() {
+        let drone = "[[drones]]\nstart = [3.0, 3.0, 5.0]\ngoal = [45.0, 45.0, 5.0]\n";
+        let text = GOOD.to_string() + &drone.repeat(crate::env::MAX_DRONES);
+        assert_eq!(err(&text).field(), Some("drones"));
+    }
+
+    #[test]
     fn missing_file_names_the_path() {
         let e = load(Path::new("/nonexistent/scene.toml")).unwrap_err();
         assert!(
