@@ -139,9 +139,9 @@ fn a_graph_with_misshapen_outputs_is_refused_at_load() {
     for (fixture, graph, bad, output) in cases {
         let (dir, _) = scratch_fixture(fixture);
         std::fs::copy(broken.join(bad), dir.join(graph)).unwrap();
-        let err = Policy::load(&dir, 8)
-            .err()
-            .expect("a misshapen graph loaded");
+        let Err(err) = Policy::load(&dir, 8) else {
+            panic!("{bad}: a misshapen graph loaded");
+        };
         let msg = err.to_string();
         assert!(msg.contains(graph) && msg.contains(output), "{msg}");
     }
