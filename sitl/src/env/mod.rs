@@ -199,9 +199,10 @@ impl SwarmEnv {
             drones: Vec::with_capacity(drones),
             rng: rng::stream(seed, 0x5157),
             ranges: vec![0.0; drones * k],
-            // Only pairs within reach are kept: sized by use, not by the n^2 / 2 of all
-            // pairs (40 GB at 100,000 drones, before the spawn check could refuse them).
-            pairs: Vec::new(),
+            // Only pairs within reach are kept: every pair for a small swarm (so a step
+            // never allocates), 16 per drone for a big one, where all n^2 / 2 would be
+            // 67 MB at MAX_DRONES; it grows past that only in a pile-up.
+            pairs: Vec::with_capacity((drones * drones.saturating_sub(1) / 2).min(16 * drones)),
             touched_obstacle: vec![false; drones],
             touched_drone: vec![false; drones],
             encoder: Encoder::new(&task),
