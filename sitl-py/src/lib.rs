@@ -58,7 +58,12 @@ fn to_py(py: Python<'_>, v: &serde_json::Value) -> PyResult<Py<PyAny>> {
 fn parse_task(task: Option<&str>) -> PyResult<TaskConfig> {
     match task {
         None => Ok(TaskConfig::default()),
-        Some(t) => toml::from_str(t).map_err(|e| err(format!("task: {e}"))),
+        Some(t) => {
+            let task: TaskConfig = toml::from_str(t).map_err(|e| err(format!("task: {e}")))?;
+            task.validate()
+                .map_err(|(field, problem)| err(format!("task: {field}: {problem}")))?;
+            Ok(task)
+        }
     }
 }
 
@@ -186,6 +191,7 @@ impl VecEnv {
                 });
             }
         }
+        ::swarmpilot_sitl::vec_env::check_size(num_envs, drones).map_err(err)?;
         let sources = (0..num_envs)
             .map(|i| combos[i % combos.len()].clone())
             .collect();

@@ -36,6 +36,19 @@ type EnvSlices<'a> = (
     &'a mut u8,
 );
 
+/// The most agents (environments x drones) one batch holds: 512 times a training run's,
+/// and a bound on the buffers sized by it (about 40 MB of observations).
+pub const MAX_AGENTS: usize = 1 << 16;
+
+/// Refuses a batch of `envs` environments of `drones` drones bigger than [`MAX_AGENTS`],
+/// before anything is sized by it.
+pub fn check_size(envs: usize, drones: usize) -> Result<(), EnvError> {
+    if envs.saturating_mul(drones) > MAX_AGENTS {
+        return Err(EnvError::TooManyAgents { envs, drones });
+    }
+    Ok(())
+}
+
 /// A batch of environments and the buffers they write.
 pub struct VecEnv {
     envs: Vec<SwarmEnv>,
@@ -71,6 +84,7 @@ impl VecEnv {
         seed: u64,
         parallel: bool,
     ) -> Result<Self, EnvError> {
+        check_size(sources.len(), drones)?;
         let task = Arc::new(task);
         let build = |(i, s): (usize, SceneSource)| {
             SwarmEnv::new(

@@ -464,3 +464,31 @@ fn auto_reset_writes_final_obs_and_starts_a_new_episode() {
     );
     let _ = RewardTerms::NAMES;
 }
+
+#[test]
+fn absurd_sizes_are_refused_before_anything_is_sized_by_them() {
+    // A task file's sizes, each far past any trained task: the field is named.
+    for (text, field) in [
+        ("neighbours = 18446744073709551615", "neighbours"),
+        ("neighbours = 4096", "neighbours"),
+        ("history = 1000000", "history"),
+        ("substeps = 1000000000000", "substeps"),
+    ] {
+        let task: TaskConfig = toml::from_str(text).unwrap();
+        assert_eq!(task.validate().unwrap_err().0, field, "{text}");
+    }
+    // The sensor refuses its ray count as it is read (its rays are laid out then).
+    let rays = "[sensor]\nrays = 1099511627776\nmax_range = 20.0\nwalls = false";
+    let e = toml::from_str::<TaskConfig>(rays).unwrap_err();
+    assert!(e.to_string().contains("rays: must be 1 to 1024"), "{e}");
+    // A batch of environments: refused by its size, before a source is built for each.
+    let e = swarmpilot_sitl::vec_env::check_size(1 << 40, 8).unwrap_err();
+    assert!(e.to_string().contains("at most 65536 agents"), "{e}");
+    let e = VecEnv::new(quiet_task(), 8, mixed_sources(8193), 0, false)
+        .err()
+        .unwrap();
+    assert!(
+        e.to_string().contains("8193 environments x 8 drones"),
+        "{e}"
+    );
+}

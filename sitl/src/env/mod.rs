@@ -79,6 +79,17 @@ pub enum EnvError {
     /// More drones than an environment holds.
     #[error("an environment holds at most {MAX_DRONES} drones, got {0}")]
     TooManyDrones(usize),
+    /// More agents than a batch of environments holds.
+    #[error(
+        "{envs} environments x {drones} drones: a batch holds at most {} agents",
+        crate::vec_env::MAX_AGENTS
+    )]
+    TooManyAgents {
+        /// Environments asked for.
+        envs: usize,
+        /// Drones in each.
+        drones: usize,
+    },
 }
 
 /// The most drones one environment holds: far above any swarm flown here. Its buffers are

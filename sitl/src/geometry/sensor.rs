@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 /// decimetres below, which the airframe still hits flying level: most of a braked policy's
 /// contacts in forest were such tops (models/dtppo/README.md).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(from = "SensorSpec", into = "SensorSpec")]
+#[serde(try_from = "SensorSpec", into = "SensorSpec")]
 pub struct RangeSensor {
     rays: usize,
     max_range: f32,
@@ -44,9 +44,18 @@ fn default_band() -> f32 {
     DEFAULT_BAND
 }
 
-impl From<SensorSpec> for RangeSensor {
-    fn from(s: SensorSpec) -> Self {
-        Self::new(s.rays, s.max_range, s.walls).with_band(s.band)
+/// The most rays a sensor casts: ten times the contract's 16, and a bound on what a task
+/// file can make every drone allocate and scan.
+pub const MAX_RAYS: usize = 1024;
+
+impl TryFrom<SensorSpec> for RangeSensor {
+    type Error = String;
+
+    fn try_from(s: SensorSpec) -> Result<Self, String> {
+        if !(1..=MAX_RAYS).contains(&s.rays) {
+            return Err(format!("rays: must be 1 to {MAX_RAYS}, got {}", s.rays));
+        }
+        Ok(Self::new(s.rays, s.max_range, s.walls).with_band(s.band))
     }
 }
 

@@ -110,7 +110,7 @@ impl TaskConfig {
 
     /// Tokens per observation step (1 ego + n neighbours).
     pub fn tokens(&self) -> usize {
-        1 + self.neighbours
+        self.neighbours.saturating_add(1)
     }
 
     /// Floats in one agent's observation of one step.
@@ -149,6 +149,17 @@ impl TaskConfig {
         let band = self.sensor.band();
         if !(band.is_finite() && band >= 0.0) {
             return Err(("sensor.band", format!("must be a number >= 0, got {band}")));
+        }
+        // Upper bounds far above any task trained here: each sizes what every drone
+        // allocates, or how long a step takes.
+        for (name, v, max) in [
+            ("neighbours", self.neighbours, crate::env::MAX_DRONES - 1),
+            ("history", self.history, 1000),
+            ("substeps", self.substeps, 1000),
+        ] {
+            if v > max {
+                return Err((name, format!("must be at most {max}, got {v}")));
+            }
         }
         if self.history == 0 {
             return Err(("history", "must be at least 1".into()));
