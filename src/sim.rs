@@ -68,6 +68,7 @@ pub struct SimReport {
 /// Runs the settings to completion. Episode `e` is environment `e % envs`'s episode
 /// `e / envs`, so the result depends only on the settings, not on timing.
 pub fn run(s: &SimSettings) -> anyhow::Result<SimReport> {
+    swarmpilot_sitl::vec_env::check_size(s.envs, s.drones)?;
     let sources = vec![s.source.clone(); s.envs];
     let mut v = VecEnv::new(s.task.clone(), s.drones, sources, s.seed, true)
         .context("cannot build the environments")?;

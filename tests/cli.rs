@@ -223,6 +223,34 @@ fn absurd_flags_and_huge_arenas_are_refused_naming_the_flag_or_field() {
             assert!(err.contains("drones: use 1 to 4096"), "{cmd}: {err}");
         }
     }
+    for (args, says) in [
+        (
+            ["eval", "--episodes", "10000000000"],
+            "episodes: use 1 to 1000000",
+        ),
+        (["eval", "--threads", "100000"], "threads: use 1 to 256"),
+        (
+            ["sim", "--episodes", "2305843009213693952"],
+            "episodes: use 1 to",
+        ),
+    ] {
+        let o = swarmpilot(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o).1);
+        assert!(text(&o).1.contains(says), "{args:?}: {}", text(&o).1);
+    }
+    // 1000 environments of 4096 drones: past a batch's agents, refused before it is built.
+    refused(
+        &[
+            "sim",
+            "--episodes",
+            "1000",
+            "--envs",
+            "1000",
+            "--drones",
+            "4096",
+        ],
+        "a batch holds at most 65536 agents",
+    );
     for size in ["3e38", "1e5"] {
         let path = tmp(&format!("huge-{size}.toml"));
         std::fs::write(&path, format!("format = 1\nname = \"x\"\n[arena]\nsize_x = {size}\nsize_y = 50.0\nfloor = 2.0\nceiling = 20.0\n")).unwrap();

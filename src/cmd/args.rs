@@ -37,6 +37,26 @@ pub fn parse_drones(s: &str) -> Result<usize, String> {
     }
 }
 
+/// The most episodes a command flies (per cell for `eval`): far above a table's 64, and a
+/// bound on the job lists sized by it.
+pub const MAX_EPISODES: usize = 1_000_000;
+
+/// Parses an episode count: 1 to [`MAX_EPISODES`].
+pub fn parse_episodes(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if (1..=MAX_EPISODES).contains(&n) => Ok(n),
+        _ => Err(format!("`{s}` episodes: use 1 to {MAX_EPISODES}")),
+    }
+}
+
+/// Parses a worker thread count: 1 to 256 (each worker loads its own policy).
+pub fn parse_threads(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if (1..=256).contains(&n) => Ok(n),
+        _ => Err(format!("`{s}` threads: use 1 to 256")),
+    }
+}
+
 /// Parses a scene family name (ours or the paper's).
 pub fn parse_kind(s: &str) -> Result<SceneKind, String> {
     s.parse()

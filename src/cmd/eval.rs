@@ -39,7 +39,7 @@ pub struct EvalArgs {
     #[arg(long, default_value = "25,50", value_delimiter = ',', value_parser = parse_density)]
     pub densities: Vec<f32>,
     /// Episodes per scene and density.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = super::args::parse_episodes)]
     pub episodes: usize,
     /// Drones per episode (the policy's batch) [default: 8, or the scene files' own count].
     #[arg(long, value_parser = super::args::parse_drones)]
@@ -55,7 +55,7 @@ pub struct EvalArgs {
     pub crash: bool,
     /// Worker threads, each with its own policy instance (default: every core). Results do
     /// not depend on it.
-    #[arg(long)]
+    #[arg(long, value_parser = super::args::parse_threads)]
     pub threads: Option<usize>,
     /// Each worker's policy batch, in episodes' worth of rows (times `--drones`): a flying
     /// drone holds a row, and an episode starts once it finds one for each of its drones (a

@@ -20,7 +20,7 @@ pub struct SimArgs {
     #[command(flatten)]
     pub scene: SceneArgs,
     /// Episodes to run.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = super::args::parse_episodes)]
     pub episodes: usize,
     /// Environments stepped in parallel.
     #[arg(long, default_value_t = 4)]

@@ -46,8 +46,12 @@ pub fn run(s: &EvalSettings, progress: &ProgressBar) -> Result<EvalReport, EvalE
         .collect();
     // More workers than episodes would only load models nobody uses.
     let threads = s.threads.min(jobs.len());
-    // Slots that no job would fill only widen every batch.
-    let k = s.batch_episodes.clamp(1, jobs.len().div_ceil(threads));
+    // Slots that no job would fill only widen every batch; a batch past a VecEnv's worth of
+    // agents only costs memory.
+    let most = (swarmpilot_sitl::vec_env::MAX_AGENTS / s.drones).max(1);
+    let k = s
+        .batch_episodes
+        .clamp(1, jobs.len().div_ceil(threads).min(most));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .thread_name(|i| format!("eval-{i}"))
