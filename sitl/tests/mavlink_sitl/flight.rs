@@ -90,6 +90,29 @@ fn stream_rates_and_set_message_interval() {
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
     assert_eq!(count(30, 1.0), 0.0, "disabled");
+    // No message has a NaN id; an interval of 1e-30 us runs at the 200 Hz ceiling (5 ms).
+    let interval = |id: f32, us: f32| {
+        let p = [id, us, 0.0, 0.0, 0.0, 0.0, 0.0];
+        g.command(1, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p)
+    };
+    assert_eq!(
+        interval(f32::NAN, 1e5),
+        Some(MavResult::MAV_RESULT_UNSUPPORTED)
+    );
+    assert_eq!(interval(30.0, 1e-30), Some(MavResult::MAV_RESULT_ACCEPTED));
+    g.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: 30.0,
+        command: MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    }));
+    let got = g.wait(10.0, |_, m| match m {
+        MavMessage::MESSAGE_INTERVAL(r) if r.message_id == 30 => Some(r.interval_us),
+        _ => None,
+    });
+    assert_eq!(got, Some(5000));
+    assert_eq!(interval(30.0, -1.0), Some(MavResult::MAV_RESULT_ACCEPTED));
     // A one-off request: the message, then the ack.
     g.drain();
     g.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
@@ -147,6 +170,15 @@ fn px4_arming_takeoff_offboard_failsafe_and_landing() {
             .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
     );
     let amsl = home_amsl(&g, 1);
+    // A target below the ground would be "reached" where it stands: refused.
+    assert_eq!(
+        g.command(
+            1,
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, -1e30]
+        ),
+        Some(MavResult::MAV_RESULT_DENIED)
+    );
     assert_eq!(
         g.command(
             1,

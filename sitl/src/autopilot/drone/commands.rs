@@ -277,7 +277,8 @@ impl Drone {
                 }
             }
         };
-        if !target.is_finite() || target > 1000.0 {
+        // Below the ground would be "reached" on the ground: refused, as one above 1 km.
+        if !(0.0..=1000.0).contains(&target) {
             return MavResult::MAV_RESULT_DENIED;
         }
         if self.crashed() {

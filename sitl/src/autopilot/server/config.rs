@@ -66,7 +66,7 @@ impl SitlConfig {
     /// The conventional endpoints for `n` drones of `flavour` on `host`: PX4 instance i
     /// listens on `listen_base + i` and sends to `remote_base + i`
     /// (14580 + i and 14540 + i by default); ArduPilot instance i serves TCP on
-    /// `remote_base + 10 i` (5760 + 10 i).
+    /// `remote_base + 10 i` (5760 + 10 i). A base of 0 leaves each of those ports to the OS.
     pub fn conventional_endpoints(
         flavour: Flavour,
         n: usize,
@@ -74,14 +74,16 @@ impl SitlConfig {
         remote_base: u16,
         listen_base: u16,
     ) -> Vec<Endpoint> {
+        // A base of 0 lets the OS pick every drone's port, not ports 0, 1, 2...
+        let port = |base: u16, offset: u16| if base == 0 { 0 } else { base + offset };
         (0..n as u16)
             .map(|i| match flavour {
                 Flavour::Px4 => Endpoint::Udp {
-                    bind: SocketAddr::new(host, listen_base + i),
+                    bind: SocketAddr::new(host, port(listen_base, i)),
                     remote: SocketAddr::new(host, remote_base + i),
                 },
                 Flavour::ArduPilot => Endpoint::TcpServer {
-                    bind: SocketAddr::new(host, remote_base + 10 * i),
+                    bind: SocketAddr::new(host, port(remote_base, 10 * i)),
                 },
             })
             .collect()
@@ -124,4 +126,24 @@ pub enum SitlError {
     /// A sysid would exceed 255.
     #[error("sysid base {base} with {n} drones exceeds 255")]
     Sysid { base: u8, n: usize },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_base_port_of_0_lets_the_os_pick_every_drones_port() {
+        let host = "127.0.0.1".parse().unwrap();
+        for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+            let base = if flavour == Flavour::Px4 { 14540 } else { 0 };
+            for e in SitlConfig::conventional_endpoints(flavour, 3, host, base, 0) {
+                let bind = match e {
+                    Endpoint::Udp { bind, .. } | Endpoint::TcpServer { bind } => bind,
+                    other => panic!("{other:?}"),
+                };
+                assert_eq!(bind.port(), 0, "{flavour:?}");
+            }
+        }
+    }
 }

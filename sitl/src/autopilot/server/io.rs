@@ -15,6 +15,15 @@ use std::sync::atomic::Ordering;
 use super::Sitl;
 use super::links::{Link, LinkIo, PRODUCIBLE, add_stats, default_streams};
 
+/// The fastest any stream runs, however short the interval asked (PX4 likewise sends no
+/// faster than its link allows).
+const MAX_RATE_HZ: f64 = 200.0;
+
+/// A command's message-id parameter, when it is one (a whole number within u32).
+fn message_id(p: f32) -> Option<u32> {
+    (p.is_finite() && p >= 0.0 && p.fract() == 0.0 && p <= u32::MAX as f32).then_some(p as u32)
+}
+
 impl Sitl {
     /// Reads everything available on every endpoint and handles it.
     pub(super) fn poll(&mut self, now: f64) {
@@ -192,7 +201,7 @@ impl Sitl {
                     Some(self.set_interval(i, l, param1, param2, now))
                 }
                 MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
-                    let id = param1 as u32;
+                    let id = message_id(param1).unwrap_or(u32::MAX);
                     let interval = self.io[i].links[l]
                         .streams
                         .iter()
@@ -214,7 +223,7 @@ impl Sitl {
                 MavCmd::MAV_CMD_REQUEST_MESSAGE
                 | MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                     let id = if command == MavCmd::MAV_CMD_REQUEST_MESSAGE {
-                        param1 as u32
+                        message_id(param1).unwrap_or(u32::MAX)
                     } else {
                         msg::AUTOPILOT_VERSION
                     };
@@ -241,9 +250,11 @@ impl Sitl {
     }
 
     fn set_interval(&mut self, i: usize, l: usize, id: f32, us: f32, now: f64) -> MavResult {
-        let id = id as u32;
-        if !PRODUCIBLE.contains(&id) || !us.is_finite() {
+        let Some(id) = message_id(id).filter(|id| PRODUCIBLE.contains(id)) else {
             return MavResult::MAV_RESULT_UNSUPPORTED;
+        };
+        if !us.is_finite() {
+            return MavResult::MAV_RESULT_DENIED;
         }
         let default = default_streams(self.cfg.flavour)
             .iter()
@@ -254,7 +265,8 @@ impl Sitl {
         } else if us == 0.0 {
             default
         } else {
-            f64::from(us) / 1e6
+            // An autopilot may send slower than asked: no stream runs above MAX_RATE_HZ.
+            (f64::from(us) / 1e6).max(1.0 / MAX_RATE_HZ)
         };
         let streams = &mut self.io[i].links[l].streams;
         match streams.iter_mut().find(|s| s.0 == id) {
