@@ -100,9 +100,12 @@ fn stream_rates_and_set_message_interval() {
         Some(MavResult::MAV_RESULT_UNSUPPORTED)
     );
     assert_eq!(interval(30.0, 1e-30), Some(MavResult::MAV_RESULT_ACCEPTED));
+    // Deprecated for REQUEST_MESSAGE, but what ground stations still send (and PX4 answers).
+    #[allow(deprecated)]
+    let get = MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL;
     g.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
         param1: 30.0,
-        command: MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL,
+        command: get,
         target_system: 1,
         target_component: 1,
         ..Default::default()

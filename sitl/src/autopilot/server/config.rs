@@ -138,10 +138,7 @@ mod tests {
         for flavour in [Flavour::Px4, Flavour::ArduPilot] {
             let base = if flavour == Flavour::Px4 { 14540 } else { 0 };
             for e in SitlConfig::conventional_endpoints(flavour, 3, host, base, 0) {
-                let bind = match e {
-                    Endpoint::Udp { bind, .. } | Endpoint::TcpServer { bind } => bind,
-                    other => panic!("{other:?}"),
-                };
+                let (Endpoint::Udp { bind, .. } | Endpoint::TcpServer { bind }) = e;
                 assert_eq!(bind.port(), 0, "{flavour:?}");
             }
         }
