@@ -31,10 +31,7 @@ pub struct SceneArgs {
 
 /// Parses a swarm size: 1 to the environment's [`MAX_DRONES`].
 pub fn parse_drones(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(n) if (1..=MAX_DRONES).contains(&n) => Ok(n),
-        _ => Err(format!("`{s}` drones: use 1 to {MAX_DRONES}")),
-    }
+    count(s, "drones", MAX_DRONES)
 }
 
 /// The most episodes a command flies (per cell for `eval`): far above a table's 64, and a
@@ -43,17 +40,19 @@ pub const MAX_EPISODES: usize = 1_000_000;
 
 /// Parses an episode count: 1 to [`MAX_EPISODES`].
 pub fn parse_episodes(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(n) if (1..=MAX_EPISODES).contains(&n) => Ok(n),
-        _ => Err(format!("`{s}` episodes: use 1 to {MAX_EPISODES}")),
-    }
+    count(s, "episodes", MAX_EPISODES)
 }
 
 /// Parses a worker thread count: 1 to 256 (each worker loads its own policy).
 pub fn parse_threads(s: &str) -> Result<usize, String> {
+    count(s, "threads", 256)
+}
+
+/// A count of `what` from 1 to `max`.
+fn count(s: &str, what: &str, max: usize) -> Result<usize, String> {
     match s.parse::<usize>() {
-        Ok(n) if (1..=256).contains(&n) => Ok(n),
-        _ => Err(format!("`{s}` threads: use 1 to 256")),
+        Ok(n) if (1..=max).contains(&n) => Ok(n),
+        _ => Err(format!("`{s}` {what}: use 1 to {max}")),
     }
 }
 
