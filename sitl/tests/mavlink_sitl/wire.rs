@@ -152,6 +152,29 @@ fn tlog_records_traffic_in_both_directions() {
 }
 
 #[test]
+fn clients_past_the_limit_are_closed_and_the_others_served() {
+    use std::io::Read;
+    use swarmpilot_sitl::autopilot::server::MAX_CLIENTS;
+    let s = sitl(Flavour::ArduPilot, 1, 1.0, None, |_| {});
+    let Endpoint::TcpServer { bind } = s.endpoints()[0] else {
+        panic!("ArduPilot serves TCP")
+    };
+    let clients: Vec<std::net::TcpStream> = (0..=MAX_CLIENTS)
+        .map(|_| {
+            let c = std::net::TcpStream::connect(bind).unwrap();
+            c.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            c
+        })
+        .collect();
+    // Each of the first MAX_CLIENTS hears the drone; the one past them reads end of stream.
+    let mut buf = [0u8; 512];
+    for (k, mut c) in clients.iter().enumerate() {
+        let n = c.read(&mut buf).unwrap();
+        assert_eq!(n == 0, k == MAX_CLIENTS, "client {k} read {n} bytes");
+    }
+}
+
+#[test]
 fn a_port_in_use_is_a_clear_error_naming_drone_and_port() {
     let taken = UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = taken.local_addr().unwrap();

@@ -19,6 +19,14 @@ use super::links::{Link, LinkIo, PRODUCIBLE, add_stats, default_streams};
 /// faster than its link allows).
 const MAX_RATE_HZ: f64 = 200.0;
 
+/// TCP clients one drone serves at once.
+pub const MAX_CLIENTS: usize = 16;
+
+/// What one poll reads from one link at most (UDP datagrams, TCP bytes): a sender faster
+/// than the loop cannot hold it in a read.
+const READ_DATAGRAMS: usize = 64;
+const READ_BYTES: usize = 64 * 1024;
+
 /// A command's message-id parameter, when it is one (a whole number within u32).
 fn message_id(p: f32) -> Option<u32> {
     (p.is_finite() && p >= 0.0 && p.fract() == 0.0 && p <= u32::MAX as f32).then_some(p as u32)
@@ -36,14 +44,28 @@ impl Sitl {
         }
     }
 
-    /// Drone `i`'s new TCP clients, each a link of its own.
+    /// Drone `i`'s new TCP clients, each a link of its own, up to [`MAX_CLIENTS`]: the
+    /// ones past it are closed at once (every link streams telemetry on the one thread).
     fn accept_clients(&mut self, i: usize) {
         let mut accepted = Vec::new();
+        let mut open = self.io[i]
+            .links
+            .iter()
+            .filter(|l| matches!(l.io, LinkIo::Tcp(_)))
+            .count();
         if let Some(l) = &self.io[i].tcp {
-            while let Ok((stream, _)) = l.accept() {
+            while let Ok((stream, from)) = l.accept() {
+                if open >= MAX_CLIENTS {
+                    tracing::warn!(
+                        drone = i,
+                        "client {from} refused: {MAX_CLIENTS} already connected"
+                    );
+                    continue;
+                }
                 let _ = stream.set_nonblocking(true);
                 let _ = stream.set_nodelay(true);
                 accepted.push(stream);
+                open += 1;
             }
         }
         for stream in accepted {
@@ -60,7 +82,7 @@ impl Sitl {
     fn read_udp(&mut self, i: usize, now: f64, datagram: &mut [u8]) {
         let mut datagrams = Vec::new();
         if let Some(sock) = &self.io[i].udp {
-            loop {
+            while datagrams.len() < READ_DATAGRAMS {
                 match sock.recv_from(datagram) {
                     Ok((len, from)) => datagrams.push((datagram[..len].to_vec(), from)),
                     Err(e) if e.kind() == ErrorKind::WouldBlock => break,
@@ -90,13 +112,17 @@ impl Sitl {
         for l in 0..self.io[i].links.len() {
             let mut chunks = Vec::new();
             if let LinkIo::Tcp(stream) = &mut self.io[i].links[l].io {
-                loop {
+                let mut read = 0;
+                while read < READ_BYTES {
                     match stream.read(buf) {
                         Ok(0) => {
                             self.io[i].links[l].closed = true;
                             break;
                         }
-                        Ok(len) => chunks.push(buf[..len].to_vec()),
+                        Ok(len) => {
+                            chunks.push(buf[..len].to_vec());
+                            read += len;
+                        }
                         Err(e) if e.kind() == ErrorKind::WouldBlock => break,
                         Err(_) => {
                             self.io[i].links[l].closed = true;

@@ -18,6 +18,7 @@ use serde::Serialize;
 
 pub use config::{Endpoint, SitlConfig, SitlError};
 pub use handle::SitlHandle;
+pub use io::MAX_CLIENTS;
 use links::{DroneIo, add_stats};
 use truth::Truth;
 pub use truth::TruthSample;
