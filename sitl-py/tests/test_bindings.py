@@ -84,6 +84,15 @@ def test_errors_carry_the_simulators_message():
         make(scenes=["urban"], densities=[60])
     with pytest.raises(ValueError, match="max_stepz"):
         make(task="max_stepz = 3")
+    # Sizes far past any task are refused before anything is sized by them (these aborted
+    # the interpreter or hung a step).
+    for task, says in [("[sensor]\nrays = 1099511627776\nmax_range = 20.0\nwalls = false", "rays: must be 1 to 1024"),
+                       ("neighbours = 18446744073709551615", "neighbours: must be at most"),
+                       ("substeps = 1000000000000", "substeps: must be at most")]:
+        with pytest.raises(ValueError, match=says):
+            sim.task_layout(task)
+    with pytest.raises(ValueError, match="a batch holds at most 65536 agents"):
+        make(num_envs=2**40, drones=8)
     env = make()
     with pytest.raises(ValueError, match=r"expected shape \(24, 3\)"):
         env.step(np.zeros((24, 2), np.float32))
