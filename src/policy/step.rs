@@ -10,6 +10,7 @@
 use tract_onnx::prelude::*;
 
 use std::path::Path;
+use std::sync::Arc;
 
 use super::{CardStep, PolicyBrake, PolicyError, check_outputs, heads_outputs, plan};
 
@@ -31,10 +32,11 @@ pub(super) struct Stepper {
     batch: usize,
     width: usize,
     /// `[K][2][S][B][E]`, oldest slot first: slot-major, so the graph sums over slots
-    /// along a leading axis (tools/trainer/halves.py `causal_step`).
-    cache: Vec<f32>,
+    /// along a leading axis (tools/trainer/halves.py `causal_step`). Tensors the plan
+    /// shares while it runs and drops after, so a tick edits them in place, uncopied.
+    cache: Arc<Tensor>,
     /// `[S][B]`: 1 where a slot holds a step of the drone's episode.
-    cache_mask: Vec<f32>,
+    cache_mask: Arc<Tensor>,
     /// The previous call's windows and masks (empty before the first call).
     last_obs: Vec<f32>,
     last_mask: Vec<f32>,
@@ -88,9 +90,8 @@ impl Stepper {
             }
             let got = self.plan.run(tvec!(
                 Tensor::from_shape(&[b, t, d], &input)?.into(),
-                Tensor::from_shape(&[self.layers, 2, self.slots, b, self.width], &self.cache)?
-                    .into(),
-                Tensor::from_shape(&[self.slots, b], &self.cache_mask)?.into(),
+                self.cache.clone().into_tvalue(),
+                self.cache_mask.clone().into_tvalue(),
             ))?;
             let view = got[self.outputs.entries].to_plain_array_view::<f32>()?;
             // A tract output is laid out in order; a graph that left it otherwise is refused.
@@ -129,13 +130,15 @@ impl Stepper {
     /// Clears drone `i`'s cache; returns the window position to feed from (its oldest real
     /// step, or the newest where none is marked real).
     fn reset(&mut self, i: usize, now: &Window) -> usize {
-        let e = self.width;
+        let (e, b) = (self.width, self.batch);
+        let cache = floats(&mut self.cache);
         for row in 0..self.layers * 2 * self.slots {
-            let at = (row * self.batch + i) * e;
-            self.cache[at..at + e].fill(0.0);
+            let at = (row * b + i) * e;
+            cache[at..at + e].fill(0.0);
         }
+        let cache_mask = floats(&mut self.cache_mask);
         for s in 0..self.slots {
-            self.cache_mask[s * self.batch + i] = 0.0;
+            cache_mask[s * b + i] = 0.0;
         }
         let l = now.mask.len();
         now.mask.iter().position(|&m| m > 0.5).unwrap_or(l - 1)
@@ -147,19 +150,20 @@ impl Stepper {
         let (s, b, e) = (self.slots, self.batch, self.width);
         // Element (kv, slot) of drone i.
         let at = |kv: usize, slot: usize| ((kv * s + slot) * b + i) * e;
+        let cache = floats(&mut self.cache);
         for kv in 0..self.layers * 2 {
             for slot in 1..s {
-                self.cache
-                    .copy_within(at(kv, slot)..at(kv, slot) + e, at(kv, slot - 1));
+                cache.copy_within(at(kv, slot)..at(kv, slot) + e, at(kv, slot - 1));
             }
             let new = (kv * b + i) * e;
             let last = at(kv, s - 1);
-            self.cache[last..last + e].copy_from_slice(&entries[new..new + e]);
+            cache[last..last + e].copy_from_slice(&entries[new..new + e]);
         }
+        let cache_mask = floats(&mut self.cache_mask);
         for slot in 1..s {
-            self.cache_mask[(slot - 1) * b + i] = self.cache_mask[slot * b + i];
+            cache_mask[(slot - 1) * b + i] = cache_mask[slot * b + i];
         }
-        self.cache_mask[(s - 1) * b + i] = 1.0;
+        cache_mask[(s - 1) * b + i] = 1.0;
     }
 
     /// [`Stepper::append`] for every drone at once: one move per layer's keys or values
@@ -167,15 +171,37 @@ impl Stepper {
     fn append_all(&mut self, entries: &[f32]) {
         let (s, b, e) = (self.slots, self.batch, self.width);
         let block = b * e; // one slot of every drone
+        let cache = floats(&mut self.cache);
         for kv in 0..self.layers * 2 {
             let at = kv * s * block;
-            self.cache.copy_within(at + block..at + s * block, at);
-            self.cache[at + (s - 1) * block..at + s * block]
+            cache.copy_within(at + block..at + s * block, at);
+            cache[at + (s - 1) * block..at + s * block]
                 .copy_from_slice(&entries[kv * block..(kv + 1) * block]);
         }
-        self.cache_mask.copy_within(b..s * b, 0);
-        self.cache_mask[(s - 1) * b..].fill(1.0);
+        let cache_mask = floats(&mut self.cache_mask);
+        cache_mask.copy_within(b..s * b, 0);
+        cache_mask[(s - 1) * b..].fill(1.0);
     }
+}
+
+/// A zeroed f32 tensor (an empty cache) of `shape`.
+fn zeros(shape: &[usize], path: &Path) -> Result<Arc<Tensor>, PolicyError> {
+    Tensor::zero::<f32>(shape)
+        .map(Arc::new)
+        .map_err(|e| PolicyError::Model {
+            path: path.to_path_buf(),
+            problem: format!("cache {shape:?}: {e:#}"),
+        })
+}
+
+/// The floats of a cache tensor, to edit in place: the plan has dropped its share by the
+/// time a call edits them (were one kept, `make_mut` would copy rather than alias it).
+fn floats(t: &mut Arc<Tensor>) -> &mut [f32] {
+    Arc::make_mut(t)
+        .to_plain_array_view_mut::<f32>()
+        .ok()
+        .and_then(|v| v.into_slice())
+        .expect("a cache tensor is f32, plain and contiguous")
 }
 
 /// Drone `i`'s window in the batch `obs`, `mask`.
@@ -286,8 +312,8 @@ pub(super) fn load_step(
         slots,
         batch,
         width,
-        cache: vec![0.0; batch * layers * 2 * slots * width],
-        cache_mask: vec![0.0; batch * slots],
+        cache: zeros(&[layers, 2, slots, batch, width], path)?,
+        cache_mask: zeros(&[slots, batch], path)?,
         last_obs: Vec::new(),
         last_mask: Vec::new(),
         stepped: 0,
