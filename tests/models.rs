@@ -147,6 +147,14 @@ fn a_graph_with_misshapen_outputs_is_refused_at_load() {
     }
 }
 
+/// The 1-based line of `text` that starts with `start`.
+fn line_with(text: &str, start: &str) -> usize {
+    1 + text
+        .lines()
+        .position(|l| l.starts_with(start))
+        .unwrap_or_else(|| panic!("no line starts with {start:?}"))
+}
+
 #[test]
 fn a_card_for_another_contract_version_is_refused_clearly() {
     let (dir, card) = scratch_fixture("tiny-dtppo");
@@ -189,8 +197,9 @@ fn a_card_for_another_contract_version_is_refused_clearly() {
         card.replace("obs_shape = [-1, 20, 5, 31]", "obs_shape = [-1, 10, 5, 31]"),
     )
     .unwrap();
-    let e = Policy::load(&dir, 8).unwrap_err();
-    assert!(e.to_string().contains("io.obs_shape"), "{e}");
+    let e = Policy::load(&dir, 8).unwrap_err().to_string();
+    let at = line_with(&card, "obs_shape = ");
+    assert!(e.contains(&format!("line {at}, `io.obs_shape`")), "{e}");
     std::fs::remove_file(dir.join("model.toml")).unwrap();
     assert!(
         Policy::load(&dir, 8)
@@ -214,8 +223,11 @@ fn a_step_card_with_the_drone_major_cache_is_refused_clearly() {
     assert_ne!(old, card, "the fixture's card states its cache_shape");
     std::fs::write(dir.join("model.toml"), old).unwrap();
     let e = Policy::load(&dir, 4).unwrap_err().to_string();
+    let at = line_with(&card, "cache_shape = ");
     assert!(
-        e.contains("cache_shape [-1, 2, 2, 19, 24]") && e.contains("slot-major"),
+        e.contains(&format!(
+            "line {at}, `step.cache_shape`: [-1, 2, 2, 19, 24]"
+        )) && e.contains("slot-major"),
         "{e}"
     );
     std::fs::remove_dir_all(&dir).unwrap();
@@ -238,9 +250,19 @@ fn a_split_card_that_leaves_the_brake_to_the_runtime_must_state_it() {
     let e = refusal(format!("{}{}", &card[..start], &card[end..]));
     assert!(e.contains("model.toml") && e.contains("no [brake]"), "{e}");
     let e = refusal(card.replace("max_speed_v = 2.0\n", ""));
-    assert!(e.contains("[brake] lacks max_speed_v"), "{e}");
+    assert!(e.contains("`brake.max_speed_v`: missing"), "{e}");
     let e = refusal(card.replace("brake = \"runtime\"", "brake = \"graph\""));
-    assert!(e.contains("only \"runtime\" is known"), "{e}");
+    let at = line_with(&card, "brake = \"runtime\"");
+    assert!(
+        e.contains(&format!(
+            "line {at}, `split.brake`: \"graph\": only \"runtime\" is known"
+        )),
+        "{e}"
+    );
+    // A value the rule cannot use (a NaN would reach the setpoints) names its line.
+    let e = refusal(card.replace("accel = 3.0\n", "accel = nan\n"));
+    let at = line_with(&card, "accel = 3.0");
+    assert!(e.contains(&format!("line {at}, `brake.accel`: NaN")), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -31,13 +31,26 @@ pub struct PolicyBrake {
 }
 
 impl PolicyBrake {
-    /// The layer `b` states; an error names the missing key.
-    pub fn new(b: &CardBrake, rays: usize) -> Result<Self, String> {
-        let need = |v: Option<f32>, k: &str| v.ok_or_else(|| format!("[brake] lacks {k}"));
+    /// The layer `b` states; an error is the refused key (`brake.accel`) and why.
+    pub fn new(b: &CardBrake, rays: usize) -> Result<Self, (String, String)> {
+        check(b)?;
+        let need = |v: Option<f32>, k: &str| {
+            v.ok_or_else(|| (format!("brake.{k}"), "missing from [brake]".to_string()))
+        };
         let apart = match (b.separation, b.lead) {
             (Some(s), Some(l)) => Some((s, l)),
             (None, None) => None,
-            _ => return Err("[brake] has one of separation and lead without the other".into()),
+            (s, _) => {
+                let (has, lacks) = if s.is_some() {
+                    ("separation", "lead")
+                } else {
+                    ("lead", "separation")
+                };
+                return Err((
+                    format!("brake.{has}"),
+                    format!("given without brake.{lacks}: the layer needs both or neither"),
+                ));
+            }
         };
         // As brake.py: the angles in f64, the unit vectors rounded to f32.
         let dirs = (0..rays)
@@ -161,6 +174,47 @@ impl PolicyBrake {
     }
 }
 
+/// Refuses a `[brake]` whose values the rule cannot use: each finite, the rates and limits
+/// positive, the band a band (a NaN would reach the setpoints; a zero accel, a division).
+fn check(b: &CardBrake) -> Result<(), (String, String)> {
+    let positive = [
+        ("accel", Some(b.accel)),
+        ("horizon", Some(b.horizon)),
+        ("separation", b.separation),
+        ("max_speed_h", b.max_speed_h),
+        ("max_speed_v", b.max_speed_v),
+    ];
+    let non_negative = [
+        ("keep", Some(b.keep)),
+        ("reaction", Some(b.reaction)),
+        ("response", Some(b.response)),
+        ("lead", b.lead),
+    ];
+    let bad =
+        |k: &str, v: f32, want: &str| Err((format!("brake.{k}"), format!("{v} must be {want}")));
+    for (k, v) in positive.into_iter().filter_map(|(k, v)| Some((k, v?))) {
+        if !(v.is_finite() && v > 0.0) {
+            return bad(k, v, "finite and > 0");
+        }
+    }
+    for (k, v) in non_negative.into_iter().filter_map(|(k, v)| Some((k, v?))) {
+        if !(v.is_finite() && v >= 0.0) {
+            return bad(k, v, "finite and >= 0");
+        }
+    }
+    if !b.floor.is_finite() {
+        return bad("floor", b.floor, "finite");
+    }
+    if !(b.ceiling.is_finite() && b.ceiling > b.floor) {
+        return bad(
+            "ceiling",
+            b.ceiling,
+            &format!("finite and above floor = {}", b.floor),
+        );
+    }
+    Ok(())
+}
+
 /// The `[brake]` table the shipped models were trained with (`apart`: with `--brake-drones`).
 #[cfg(test)]
 pub(crate) fn trained_card(apart: bool) -> CardBrake {
@@ -266,15 +320,29 @@ mod tests {
         let mut c = trained_card(false);
         c.max_speed_v = None;
         assert_eq!(
-            PolicyBrake::new(&c, RAYS).unwrap_err(),
-            "[brake] lacks max_speed_v"
+            PolicyBrake::new(&c, RAYS).unwrap_err().0,
+            "brake.max_speed_v"
         );
         c = trained_card(true);
         c.lead = None;
-        assert!(
-            PolicyBrake::new(&c, RAYS)
-                .unwrap_err()
-                .contains("separation and lead")
-        );
+        let (key, why) = PolicyBrake::new(&c, RAYS).unwrap_err();
+        assert_eq!(key, "brake.separation");
+        assert!(why.contains("brake.lead"), "{why}");
+    }
+
+    #[test]
+    fn a_card_with_values_the_rule_cannot_use_is_refused_by_name() {
+        let refused = |edit: fn(&mut CardBrake)| {
+            let mut c = trained_card(true);
+            edit(&mut c);
+            PolicyBrake::new(&c, RAYS).unwrap_err().0
+        };
+        assert_eq!(refused(|c| c.accel = 0.0), "brake.accel");
+        assert_eq!(refused(|c| c.horizon = f32::NAN), "brake.horizon");
+        assert_eq!(refused(|c| c.keep = -0.1), "brake.keep");
+        assert_eq!(refused(|c| c.lead = Some(f32::INFINITY)), "brake.lead");
+        assert_eq!(refused(|c| c.ceiling = c.floor), "brake.ceiling");
+        assert_eq!(refused(|c| c.max_speed_h = Some(-5.0)), "brake.max_speed_h");
+        assert!(PolicyBrake::new(&trained_card(true), RAYS).is_ok());
     }
 }

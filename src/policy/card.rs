@@ -1,6 +1,7 @@
 //! The model card (`model.toml`): what the runtime reads of it.
 
-use std::path::Path;
+use std::fmt::Display;
+use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
@@ -23,6 +24,11 @@ pub struct ModelCard {
     pub step: Option<CardStep>,
     /// The braking layer's constants, when the policy was trained through it.
     pub brake: Option<CardBrake>,
+    /// The file and its text, for errors that name a refused value's line.
+    #[serde(skip)]
+    path: PathBuf,
+    #[serde(skip)]
+    text: String,
 }
 
 /// `[brake]`: the constants of the braking layer (tools/trainer/brake.py) the policy was
@@ -62,10 +68,23 @@ impl ModelCard {
             path: path.clone(),
             problem: format!("cannot read: {e}"),
         })?;
-        toml::from_str(&text).map_err(|e| PolicyError::Card {
-            path,
+        let mut card: Self = toml::from_str(&text).map_err(|e| PolicyError::Card {
+            path: path.clone(),
             problem: e.to_string(),
-        })
+        })?;
+        (card.path, card.text) = (path, text);
+        Ok(card)
+    }
+
+    /// The card's refusal of its `field` (dotted: `brake.accel`, `io.obs_shape`), naming
+    /// the field's line where the card has it.
+    pub(super) fn refuse(&self, field: &str, problem: impl Display) -> PolicyError {
+        let line = swarmpilot_sitl::toml_line::line_of(&self.text, field)
+            .map_or_else(String::new, |l| format!("line {l}, "));
+        PolicyError::Card {
+            path: self.path.clone(),
+            problem: format!("{line}`{field}`: {problem}"),
+        }
     }
 }
 

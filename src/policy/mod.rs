@@ -134,26 +134,26 @@ impl Policy {
             task.layout().width() as i64,
         ];
         if card.io.obs_shape.len() != 4 || card.io.obs_shape[1..] != expect {
-            return Err(PolicyError::Card {
-                path: card_path,
-                problem: format!(
-                    "io.obs_shape {:?} does not match the task contract [-1, {}, {}, {}]",
+            return Err(card.refuse(
+                "io.obs_shape",
+                format!(
+                    "{:?} does not match the task contract [-1, {}, {}, {}]",
                     card.io.obs_shape, expect[0], expect[1], expect[2]
                 ),
-            });
+            ));
         }
         let window = [expect[0] as usize, expect[1] as usize, expect[2] as usize];
         let [l, t, d] = window;
         let rays = task.layout().rays();
         let (engine, path) = match (card.step.clone(), card.split.clone()) {
             (Some(st), _) if split => {
-                let brake = runtime_brake(&card, st.brake.as_deref(), "step", &card_path, rays)?;
+                let brake = runtime_brake(&card, st.brake.as_deref(), "step", rays)?;
                 let path = dir.join(&st.graph);
-                let stepper = step::load_step(&path, &st, batch, window, values, brake)?;
+                let stepper = step::load_step(&path, &card, &st, batch, window, values, brake)?;
                 (Engine::Step(Box::new(stepper)), path)
             }
             (_, Some(sp)) if split => {
-                let brake = runtime_brake(&card, sp.brake.as_deref(), "split", &card_path, rays)?;
+                let brake = runtime_brake(&card, sp.brake.as_deref(), "split", rays)?;
                 split::load_split(dir, &sp, batch, window, values, brake)?
             }
             _ => {
@@ -326,24 +326,19 @@ fn runtime_brake(
     card: &ModelCard,
     which: Option<&str>,
     section: &str,
-    card_path: &Path,
     rays: usize,
 ) -> Result<Option<PolicyBrake>, PolicyError> {
-    let problem = match which {
-        None => return Ok(None),
+    let field = format!("{section}.brake");
+    match which {
+        None => Ok(None),
         Some("runtime") => match &card.brake {
-            Some(b) => match PolicyBrake::new(b, rays) {
-                Ok(layer) => return Ok(Some(layer)),
-                Err(problem) => problem,
-            },
-            None => format!("[{section}] brake = \"runtime\" but the card has no [brake]"),
+            Some(b) => PolicyBrake::new(b, rays)
+                .map(Some)
+                .map_err(|(key, problem)| card.refuse(&key, problem)),
+            None => Err(card.refuse(&field, "\"runtime\" but the card has no [brake]")),
         },
-        Some(other) => format!("[{section}] brake = {other:?}: only \"runtime\" is known"),
-    };
-    Err(PolicyError::Card {
-        path: card_path.to_path_buf(),
-        problem,
-    })
+        Some(other) => Err(card.refuse(&field, format!("{other:?}: only \"runtime\" is known"))),
+    }
 }
 
 /// A run state of the tract plan for the ONNX file at `path`, each input fixed to the shape

@@ -12,7 +12,7 @@ use tract_onnx::prelude::*;
 use std::path::Path;
 use std::sync::Arc;
 
-use super::{CardStep, PolicyBrake, PolicyError, check_outputs, heads_outputs, plan};
+use super::{CardStep, ModelCard, PolicyBrake, PolicyError, check_outputs, heads_outputs, plan};
 
 /// One drone's window `[L][T * D]` and mask `[L]`.
 struct Window<'a> {
@@ -245,6 +245,7 @@ fn same_bits(a: &[f32], b: &[f32]) -> bool {
 /// The step engine for the graph at `path`, its cache shaped as the card says.
 pub(super) fn load_step(
     path: &Path,
+    card: &ModelCard,
     st: &CardStep,
     batch: usize,
     [l, t, d]: [usize; 3],
@@ -259,14 +260,14 @@ pub(super) fn load_step(
         && shape[3] == -1
         && shape[4] > 0;
     if !fits {
-        return Err(PolicyError::Model {
-            path: path.to_path_buf(),
-            problem: format!(
-                "[step] cache_shape {shape:?} is not [K, 2, {}, -1, E] (slot-major; a step graph \
-                 exported before that layout needs `python -m tools.trainer.export` again)",
+        return Err(card.refuse(
+            "step.cache_shape",
+            format!(
+                "{shape:?} is not [K, 2, {}, -1, E] (slot-major; a step graph exported before \
+                 that layout needs `python -m tools.trainer.export` again)",
                 l - 1
             ),
-        });
+        ));
     }
     let (layers, slots, width) = (shape[0] as usize, l - 1, shape[4] as usize);
     let keep = if values {
