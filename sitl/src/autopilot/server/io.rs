@@ -56,6 +56,7 @@ impl Sitl {
         if let Some(l) = &self.io[i].tcp {
             while let Ok((stream, from)) = l.accept() {
                 if open >= MAX_CLIENTS {
+                    self.drones[i].counters.refused_clients += 1;
                     tracing::warn!(
                         drone = i,
                         "client {from} refused: {MAX_CLIENTS} already connected"
