@@ -4,6 +4,7 @@ use mavlink::dialects::common::{
     GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MavAutopilot, MavFrame,
     MavLandedState, MavMessage, MavModeFlag, OBSTACLE_DISTANCE_DATA,
 };
+use std::time::Duration;
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::autopilot::Flavour;
 use tokio::time::Instant;
@@ -19,6 +20,41 @@ pub const MAX_SPEED: f32 = 60.0;
 pub const SPEED_WINDOW_S: f32 = 1.0;
 /// What a receiver's position may jump besides MAX_SPEED (m): GNSS noise and re-locks.
 pub const POSITION_NOISE_M: f32 = 5.0;
+
+/// How fast the boot clock's base pair is let age (s per s): more than two clocks drift.
+const CLOCK_CREEP: f64 = 1e-3;
+
+/// The autopilot's clock read on the daemon's, for judging how fast a vehicle moved: when
+/// a position was measured, from its `time_boot_ms` and the (arrival, boot time) pair of
+/// least latency seen. A backlog that arrives in one read after a link stall keeps its
+/// samples' spacing (by arrival they are all one instant). A stamp is never later than
+/// its arrival, and a clock that stands still or goes back (a reboot, an autopilot that
+/// leaves it 0) gives the arrival itself, so a sender cannot loosen the check with it.
+#[derive(Clone, Copy, Debug, Default)]
+struct BootClock {
+    base: Option<(Instant, u32)>,
+    last: Option<u32>,
+}
+
+impl BootClock {
+    /// When the sample with `boot_ms` that arrived `now` was measured.
+    fn stamp(&mut self, now: Instant, boot_ms: u32) -> Instant {
+        let advancing = self.last.is_none_or(|l| boot_ms > l);
+        self.last = Some(boot_ms);
+        if let Some((at, boot)) = self.base
+            && advancing
+            && boot_ms >= boot
+        {
+            let creep = now.saturating_duration_since(at).mul_f64(CLOCK_CREEP);
+            let measured = at + Duration::from_millis(u64::from(boot_ms - boot)) + creep;
+            if measured < now {
+                return measured;
+            }
+        }
+        self.base = Some((now, boot_ms));
+        now
+    }
+}
 
 /// A timestamped position and velocity.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -110,8 +146,10 @@ pub struct Telemetry {
     pub last_text: Option<String>,
     /// A chunked STATUSTEXT being put back together.
     chunks: Chunks,
-    /// Shared-frame positions of the last SPEED_WINDOW_S, oldest first.
+    /// Shared-frame positions of the last SPEED_WINDOW_S, oldest first, each stamped
+    /// when it was measured ([`BootClock`]).
     recent: std::collections::VecDeque<(Instant, Vec3)>,
+    clock: BootClock,
 }
 
 /// Reassembles STATUSTEXT's chunked form: chunks of one id in sequence, the last one
@@ -166,8 +204,9 @@ fn check(what: &str, v: Vec3, limit: f32) -> Result<Vec3, Absurd> {
 }
 
 impl Telemetry {
-    /// Refuses a position reached faster than MAX_SPEED (beyond POSITION_NOISE_M) from
-    /// any position of the last SPEED_WINDOW_S: a glitch, a spoofer or an impostor.
+    /// Refuses a position measured at `now` reached faster than MAX_SPEED (beyond
+    /// POSITION_NOISE_M) from any position of the last SPEED_WINDOW_S: a glitch, a spoofer
+    /// or an impostor.
     fn check_speed(&mut self, now: Instant, pos: Vec3) -> Result<(), Absurd> {
         while let Some(&(at, _)) = self.recent.front()
             && now.saturating_duration_since(at).as_secs_f32() > SPEED_WINDOW_S
@@ -268,7 +307,9 @@ impl Telemetry {
         let pos = check("GLOBAL_POSITION_INT position", pos, MAX_RANGE_M)?;
         let vel = Vec3::new(f32::from(g.vx), f32::from(g.vy), f32::from(g.vz)) * 0.01;
         let vel = check("GLOBAL_POSITION_INT velocity", vel, MAX_SPEED)?;
-        self.check_speed(now, pos)?;
+        let mut clock = self.clock;
+        self.check_speed(clock.stamp(now, g.time_boot_ms), pos)?;
+        self.clock = clock;
         self.global = Some(Sample {
             at: now,
             pos,
@@ -456,6 +497,48 @@ mod tests {
             tokio::time::advance(std::time::Duration::from_millis(50)).await;
         }
         None
+    }
+
+    /// GLOBAL_POSITION_INT `north` m north of the origin, measured at `boot_ms`.
+    fn north_at(north: f64, boot_ms: u32) -> MavMessage {
+        let MavMessage::GLOBAL_POSITION_INT(mut g) = north_of_origin(north) else {
+            unreachable!()
+        };
+        g.time_boot_ms = boot_ms;
+        MavMessage::GLOBAL_POSITION_INT(g)
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn a_backlog_after_a_link_stall_is_judged_by_when_it_was_measured() {
+        let frame = GeoFrame::new(GeoOrigin::default());
+        let mut t = Telemetry::default();
+        // 10 m/s north at 50 Hz, 1 s as it comes, then a 2 s stall whose 100 samples
+        // arrive in one read: 20 m apart at one arrival instant.
+        let (mut north, mut boot) = (0.0, 10_000);
+        for _ in 0..50 {
+            t.update(&north_at(north, boot), Instant::now(), &frame)
+                .unwrap();
+            tokio::time::advance(Duration::from_millis(20)).await;
+            (north, boot) = (north + 0.2, boot + 20);
+        }
+        tokio::time::advance(Duration::from_secs(2)).await;
+        for k in 0..100 {
+            t.update(&north_at(north, boot), Instant::now(), &frame)
+                .unwrap_or_else(|e| panic!("backlog sample {k}: {e}"));
+            (north, boot) = (north + 0.2, boot + 20);
+        }
+        // A jump within the backlog is still one: 100 m in its 20 ms.
+        let e = t.update(&north_at(north + 100.0, boot), Instant::now(), &frame);
+        assert!(e.is_err(), "{e:?}");
+        // A clock that stands still is no clock: the same backlog is judged by arrival.
+        let mut t = Telemetry::default();
+        t.update(&north_at(0.0, 5), Instant::now(), &frame).unwrap();
+        tokio::time::advance(Duration::from_secs(2)).await;
+        let refused = (1..100).find(|&k| {
+            t.update(&north_at(0.2 * f64::from(k), 5), Instant::now(), &frame)
+                .is_err()
+        });
+        assert!(refused.is_some_and(|k| k > 25), "{refused:?}");
     }
 
     #[tokio::test(start_paused = true)]
