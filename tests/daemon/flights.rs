@@ -378,6 +378,28 @@ fn a_vehicle_standing_outside_the_geofence_is_not_flown() {
     assert!(!f.rig.sitl.report()[0].armed, "never armed");
 }
 
+/// An origin altitude in another datum than GLOBAL_POSITION_INT's (48 m: a geoid height)
+/// puts the landed drones 48 m up in the shared frame, where the band and the obstacles
+/// would be measured from the wrong ground: refused before arming.
+#[test]
+fn a_vehicle_off_the_frames_ground_is_not_flown() {
+    let s = spec("off-ground", Flavour::Px4, SceneKind::Empty, 0.0, 1, 21);
+    let r = rig(&s, AutopilotConfig::default()).unwrap();
+    let o = r.scene.origin;
+    let f = fly_rig(r, |f| f.daemon.origin = Some([o.lat, o.lon, o.alt - 48.0]));
+    let summary = f.daemon.join().unwrap().unwrap();
+    let d = &summary.drones[0];
+    assert_eq!(d.final_phase, "aborted", "{d:?}");
+    assert!(
+        d.reason
+            .as_deref()
+            .unwrap_or("")
+            .contains("stands 48.0 m above the shared frame's ground"),
+        "{d:?}"
+    );
+    assert!(!f.rig.sitl.report()[0].armed, "never armed");
+}
+
 /// A policy that climbs toward the top of its trained 2-20 m band, flown under a geofence
 /// whose ceiling is lower: its braking layer stops it where the shield would, so the
 /// shield has nothing to bend there (without that, it bends every cruising setpoint).

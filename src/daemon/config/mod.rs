@@ -183,6 +183,10 @@ impl Config {
             arena: &arena,
             signing,
         };
+        // Its other problems (NaN, <= 0) are checked with the daemon's section.
+        if d.takeoff_alt.is_finite() && d.takeoff_alt > 0.0 {
+            place.takeoff("daemon.takeoff_alt", d.takeoff_alt, &mut p);
+        }
         for i in 0..file.vehicles.len() {
             if let Some(v) = place.vehicle(&file, i, &mut p) {
                 vehicles.push(v);

@@ -11,6 +11,7 @@ use super::{
 };
 use crate::daemon::endpoint::Endpoint;
 use crate::daemon::frame::GeoFrame;
+use crate::daemon::safety::Fence;
 
 /// Where the vehicles are placed: the frame their goals resolve in and what bounds them.
 pub(super) struct Placement<'a> {
@@ -23,6 +24,22 @@ pub(super) struct Placement<'a> {
 }
 
 impl Placement<'_> {
+    /// Refuses a take-off altitude at `key` that is not above 0.5 m, or is above the
+    /// fence's ceiling less its margin: the climb is not shielded, so the fence's ceiling
+    /// must bound it here.
+    pub(super) fn takeoff(&self, key: &str, alt: f32, p: &mut Problems) {
+        let fence = Fence::new(self.safety, self.arena);
+        let top = fence.alt_max - fence.margin;
+        if !(alt.is_finite() && alt > 0.5 && alt <= top) {
+            p.push((
+                key.into(),
+                format!(
+                    "{alt} m: must be above 0.5 m and at most {top} m (the fence's alt_max less its margin)"
+                ),
+            ));
+        }
+    }
+
     /// `[[vehicle]]` `i` of `file`, its goal resolved and checked; `None` when its endpoint
     /// does not parse (the problem is in `p`).
     pub(super) fn vehicle(
@@ -40,11 +57,9 @@ impl Placement<'_> {
             None => self.signing,
         };
         let takeoff_alt = v.takeoff_alt.unwrap_or(d.takeoff_alt);
-        if !(takeoff_alt.is_finite() && takeoff_alt > 0.5) {
-            p.push((
-                key("takeoff_alt"),
-                format!("{takeoff_alt} m: must be above 0.5 m"),
-            ));
+        // The daemon's own value is checked once, by `Placement::takeoff`.
+        if let Some(alt) = v.takeoff_alt {
+            self.takeoff(&key("takeoff_alt"), alt, p);
         }
         let commanded = match d.control {
             ControlMode::Centralised => true,

@@ -398,3 +398,30 @@ fn the_cruise_ceiling_sits_its_headroom_above_the_take_off_or_the_goal() {
         assert_eq!(p[0].0, "daemon.cruise_headroom", "{p:?}");
     }
 }
+
+#[test]
+fn a_take_off_above_the_fences_ceiling_is_refused_once_with_its_key() {
+    // The default fence: 2-20 m, margin 1 m.
+    let p = problems_with("takeoff_alt = 500.0", "");
+    assert_eq!(p.len(), 1, "{p:?}");
+    assert_eq!(p[0].0, "daemon.takeoff_alt", "{p:?}");
+    assert!(p[0].1.contains("at most 19 m"), "{p:?}");
+    assert!(problems_with("takeoff_alt = 19.0", "").is_empty());
+    // A lower ceiling bounds it too, and a vehicle's own value is its own key.
+    let p = problems_with("takeoff_alt = 8.0", "[safety.geofence]\nalt_max = 8.0");
+    assert_eq!(p.len(), 1, "{p:?}");
+    assert_eq!(p[0].0, "daemon.takeoff_alt", "{p:?}");
+    let text = format!(
+        "[daemon]\npolicy = {:?}\n[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\n\
+         goal = {{ ned = [10.0, 10.0, -5.0] }}\ntakeoff_alt = 25.0\n",
+        policy_dir()
+    );
+    let Err(ConfigError::Invalid { problems, .. }) = Config::resolve(
+        FileConfig::parse(&text, Path::new("s.toml")).unwrap(),
+        Path::new("s.toml"),
+    ) else {
+        panic!("a 25 m take-off under a 20 m fence resolved")
+    };
+    assert_eq!(problems.len(), 1, "{problems:?}");
+    assert_eq!(problems[0].0, "vehicle[0].takeoff_alt", "{problems:?}");
+}

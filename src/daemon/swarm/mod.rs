@@ -69,6 +69,10 @@ pub enum DaemonError {
 /// The tlog is flushed every this many ticks (a second at 10 Hz).
 const TLOG_FLUSH_TICKS: u32 = 10;
 
+/// How far (m) a landed vehicle may stand above or below the shared frame's ground at the
+/// start: GNSS altitude error and uneven ground, not an origin altitude in another datum.
+pub const GROUND_TOLERANCE_M: f32 = 5.0;
+
 /// Knobs for the caller (tests, the demo): stop the run, stall the policy.
 #[derive(Debug, Default)]
 pub struct Control {
@@ -293,8 +297,11 @@ impl Swarm {
     }
 
     /// Refuses (aborts, on the ground) every ready vehicle that stands outside the flight
-    /// area or on its boundary: the geofence's polygon, or the arena's box.
-    fn refuse_starts_outside(&mut self, now: Instant) {
+    /// area or on its boundary (the geofence's polygon, or the arena's box), and every one
+    /// on the ground more than [`GROUND_TOLERANCE_M`] off the shared frame's ground: the
+    /// band, the obstacles and the take-off are measured from that ground, so a wrong
+    /// origin altitude would fly them that far off.
+    fn refuse_bad_starts(&mut self, now: Instant) {
         for &i in &self.commanded {
             let v = &mut self.members[i].vehicle;
             let Some(s) = v.tel.global.filter(|_| matches!(v.phase, Phase::Ready)) else {
@@ -305,6 +312,13 @@ impl Swarm {
                 let why = format!(
                     "starts outside the flight area (safety.geofence, or the map's arena): at {:.1} m north, {:.1} m east, {:.1} m beyond its edge",
                     s.pos.x, s.pos.y, -inset
+                );
+                v.refuse(now, why);
+            } else if !v.tel.airborne() && s.pos.z.abs() > GROUND_TOLERANCE_M {
+                let why = format!(
+                    "stands {:.1} m {} the shared frame's ground (daemon.origin's altitude, or the map's), more than {GROUND_TOLERANCE_M} m: is the origin's altitude AMSL, as GLOBAL_POSITION_INT's?",
+                    s.pos.z.abs(),
+                    if s.pos.z < 0.0 { "above" } else { "below" }
                 );
                 v.refuse(now, why);
             }
@@ -372,7 +386,7 @@ impl Swarm {
                 v.quarantine(now, why);
             }
         }
-        self.refuse_starts_outside(now);
+        self.refuse_bad_starts(now);
         self.viz.event(self.t(), "swarm", Level::Info, "start");
     }
 
