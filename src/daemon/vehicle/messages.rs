@@ -8,6 +8,12 @@ use tokio::time::Instant;
 use super::{Phase, Vehicle};
 use crate::daemon::frame::GeoFrame;
 
+/// An offset this far (m) from the kept one is a jump of the local frame, not noise.
+const OFFSET_JUMP_M: f32 = 2.0;
+/// Consecutive agreeing pairs that confirm a jump. Each message pairs with the other
+/// kind's latest, so one bad sample makes at most two.
+const OFFSET_JUMP_PAIRS: u8 = 5;
+
 impl Vehicle {
     /// Takes one message from the vehicle's autopilot.
     pub fn on_message(&mut self, msg: &MavMessage, now: Instant, frame: &GeoFrame) {
@@ -57,10 +63,25 @@ impl Vehicle {
             (g.pos + g.vel * dt, l.pos)
         };
         let off = gp - lp;
-        self.local_offset = Some(match self.local_offset {
-            Some(o) if (o - off).length() < 2.0 => o + (off - o) * 0.05,
-            _ => off,
-        });
+        match self.local_offset {
+            Some(o) if (o - off).length() < OFFSET_JUMP_M => {
+                self.local_offset = Some(o + (off - o) * 0.05);
+                self.offset_jump = None;
+            }
+            // A jump (an EKF reset) is taken once that many pairs in a row agree on it:
+            // one bad sample cannot move every position setpoint.
+            Some(_) => {
+                let seen = match self.offset_jump {
+                    Some((j, n)) if (j - off).length() < OFFSET_JUMP_M => n + 1,
+                    _ => 1,
+                };
+                self.offset_jump = Some((off, seen));
+                if seen >= OFFSET_JUMP_PAIRS {
+                    (self.local_offset, self.offset_jump) = (Some(off), None);
+                }
+            }
+            None => self.local_offset = Some(off),
+        }
     }
 
     /// A shared-frame point in the vehicle's own LOCAL_NED frame.

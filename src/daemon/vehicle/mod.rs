@@ -76,6 +76,9 @@ pub struct Vehicle {
     resume_airborne: bool,
     /// Shared frame minus the vehicle's local frame (for position setpoints).
     pub local_offset: Option<Vec3>,
+    /// A new offset that pairs of samples agree on, and how many in a row, before it
+    /// replaces `local_offset`.
+    offset_jump: Option<(Vec3, u8)>,
     /// When it started flying under the policy.
     pub flight_start: Option<Instant>,
     /// When it reached its goal.
@@ -110,6 +113,7 @@ impl Vehicle {
             armed_at: None,
             resume_airborne: false,
             local_offset: None,
+            offset_jump: None,
             flight_start: None,
             arrived_at: None,
             recoveries: 0,

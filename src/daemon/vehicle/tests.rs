@@ -664,3 +664,52 @@ async fn a_link_back_after_the_failsafe_landed_it_ends_landed_not_flown_again() 
     }
     assert!(sent_command(&mut v).is_none(), "not armed again");
 }
+
+/// One bad LOCAL_POSITION_NED does not move the local frame's offset (every position
+/// setpoint would follow it); a jump that the next pairs confirm (an EKF reset) does.
+#[tokio::test(start_paused = true)]
+async fn one_bad_local_sample_does_not_move_the_offset_an_ekf_reset_does() {
+    let (mut v, f) = configured().await;
+    let kept = v
+        .local_offset
+        .expect("configured vehicles know their offset");
+    let local = |x: f32| {
+        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            x,
+            y: f.pos.y,
+            z: f.pos.z,
+            ..Default::default()
+        })
+    };
+    v.on_message(&local(9000.0), Instant::now(), &f.frame);
+    assert_eq!(
+        v.local_offset,
+        Some(kept),
+        "one bad sample moved the offset"
+    );
+    f.telemetry(&mut v);
+    assert!((v.local_offset.unwrap() - kept).length() < 0.05);
+    // The EKF origin moves 30 m south: the local x reads 30 m more, pair after pair.
+    let (lat, lon, alt) = f.frame.to_geodetic(f.pos);
+    let global = MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+        lat: (lat * 1e7).round() as i32,
+        lon: (lon * 1e7).round() as i32,
+        alt: (alt * 1e3).round() as i32,
+        ..Default::default()
+    });
+    // Each message makes a pair with the other kind's latest: 2 per sample, 5 to confirm.
+    for k in 0..3 {
+        assert!(
+            (v.local_offset.unwrap() - kept).length() < 0.05,
+            "sample {k}"
+        );
+        advance(Duration::from_millis(20)).await;
+        v.on_message(&global, Instant::now(), &f.frame);
+        v.on_message(&local(f.pos.x - 10.0 + 30.0), Instant::now(), &f.frame);
+    }
+    let moved = v.local_offset.unwrap();
+    assert!(
+        (moved - (kept - Vec3::new(30.0, 0.0, 0.0))).length() < 0.05,
+        "offset {moved}, was {kept}"
+    );
+}
