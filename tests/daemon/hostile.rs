@@ -337,3 +337,82 @@ fn stray_datagrams_and_borrowed_sysids_steer_no_setpoints_on_udpin_links() {
         );
     }
 }
+
+/// A `tcpin` client connected from `ip` (any port).
+fn tcp_client_from(ip: &str, to: std::net::SocketAddr) -> std::net::TcpStream {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let s = rt.block_on(async {
+        let s = tokio::net::TcpSocket::new_v4().unwrap();
+        s.bind(format!("{ip}:0").parse().unwrap()).unwrap();
+        s.connect(to).await.unwrap().into_std().unwrap()
+    });
+    s.set_nonblocking(false).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    s
+}
+
+#[test]
+fn a_tcpin_client_from_another_host_never_takes_over_the_vehicles_link() {
+    use std::io::{Read, Write};
+    let text = format!(
+        "[daemon]\npolicy = \"{}\"\nstart_timeout_s = 60.0\n\
+         [[vehicle]]\nendpoint = \"tcpin:127.0.0.1:0\"\nsysid = 1\ngoal = {{ ned = [50.0, 50.0, -5.0] }}\n",
+        model().display()
+    );
+    let path = out_dir("tcpin-host").join("t.toml");
+    let cfg = Config::resolve(FileConfig::parse(&text, &path).unwrap(), &path).unwrap();
+    let control = Arc::new(Control::default());
+    let bound = Arc::new(Bound::default());
+    let (c, b) = (control.clone(), bound.clone());
+    let daemon = std::thread::spawn(move || run_blocking(cfg, c, b));
+    assert!(wait_for(10.0, || bound
+        .addrs
+        .lock()
+        .unwrap()
+        .iter()
+        .flatten()
+        .count()
+        == 1));
+    let addr = bound.addrs.lock().unwrap()[0].unwrap();
+    let beat = frame_of(
+        1,
+        &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            ..Default::default()
+        }),
+    );
+    // The vehicle connects from 127.0.0.1 and is heard, then its connection drops.
+    let mut vehicle = tcp_client_from("127.0.0.1", addr);
+    vehicle.write_all(&beat).unwrap();
+    assert!(wait_for(10.0, || phase_of(&bound, 0) != "connecting"));
+    drop(vehicle);
+    // A stranger on 127.0.0.2 is closed unheard: it reads end of stream, no heartbeat.
+    let mut stranger = tcp_client_from("127.0.0.2", addr);
+    stranger.write_all(&beat).unwrap_or_default();
+    let mut buf = [0u8; 512];
+    assert_eq!(
+        stranger.read(&mut buf).unwrap_or(0),
+        0,
+        "the stranger was answered"
+    );
+    // The vehicle, back from a new port of its host, is served again.
+    let mut back = tcp_client_from("127.0.0.1", addr);
+    back.write_all(&beat).unwrap();
+    assert!(
+        back.read(&mut buf).unwrap() > 0,
+        "the vehicle was not answered"
+    );
+    control.stop.store(true, Ordering::Relaxed);
+    let summary = daemon.join().unwrap().unwrap();
+    assert_eq!(
+        summary.drones[0].link.refused_clients, 1,
+        "{:?}",
+        summary.drones[0].link
+    );
+    assert_ne!(summary.drones[0].final_phase, "quarantined");
+}

@@ -172,7 +172,7 @@ fn clients_past_the_limit_are_closed_and_the_others_served() {
         let n = c.read(&mut buf).unwrap();
         assert_eq!(n == 0, k == MAX_CLIENTS, "client {k} read {n} bytes");
     }
-    assert_eq!(s.stop()[0].counters.refused_clients, 1);
+    assert_eq!(s.stop()[0].link.refused_clients, 1);
 }
 
 #[test]

@@ -107,12 +107,17 @@ impl Io {
 
     pub(super) fn publish(&self) {
         if let Ok(mut s) = self.stats.lock() {
-            let sent = s.sent;
-            let failed = s.send_failed;
+            let (sent, failed, refused) = (s.sent, s.send_failed, s.refused_clients);
             *s = self.scanner.stats;
-            s.sent = sent;
-            s.send_failed = failed;
+            (s.sent, s.send_failed, s.refused_clients) = (sent, failed, refused);
             s.foreign = self.foreign_frames;
+        }
+    }
+
+    /// Counts a `tcpin` client closed unheard.
+    pub(super) fn refused_client(&self) {
+        if let Ok(mut s) = self.stats.lock() {
+            s.refused_clients += 1;
         }
     }
 

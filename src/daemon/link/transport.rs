@@ -30,7 +30,7 @@ pub(super) async fn run(
                         let _ = s.set_nodelay(true);
                         local.send_replace(s.local_addr().ok());
                         tracing::info!("link tcpout:{addr}: connected");
-                        if !stream(s, &mut io, &mut rx).await {
+                        if !stream(s, &mut io, &mut rx).await.0 {
                             return Ok(());
                         }
                         tracing::warn!("link tcpout:{addr}: connection closed; reconnecting");
@@ -51,14 +51,43 @@ pub(super) async fn run(
                 }
             }
         }
-        Opened::TcpIn(l) => loop {
-            let (s, peer) = l.accept().await?;
-            let _ = s.set_nodelay(true);
-            tracing::info!("link tcpin: client {peer}");
-            if !stream(s, &mut io, &mut rx).await {
-                return Ok(());
+        Opened::TcpIn(l) => {
+            // The host the vehicle's autopilot first spoke from is the vehicle's: a client
+            // from another host is closed unheard (as a udpin link never answers a second
+            // address), so one waiting in the backlog cannot take over when the vehicle's
+            // connection drops. It reconnects from a new port of the same host.
+            let mut host = None;
+            loop {
+                let (s, peer) = match l.accept().await {
+                    Ok(c) => c,
+                    // Out of descriptors, and the like: try again, not give the link up.
+                    Err(e) => {
+                        tracing::warn!("link tcpin: accept: {e}");
+                        if !idle(Duration::from_secs(1), &mut io, &mut rx).await {
+                            return Ok(());
+                        }
+                        continue;
+                    }
+                };
+                if let Some(h) = host.filter(|&h| h != peer.ip()) {
+                    io.refused_client();
+                    tracing::warn!(
+                        "link tcpin: client {peer} refused: sysid {}'s autopilot spoke from {h}",
+                        io.vehicle_sysid
+                    );
+                    continue;
+                }
+                let _ = s.set_nodelay(true);
+                tracing::info!("link tcpin: client {peer}");
+                let (alive, spoke) = stream(s, &mut io, &mut rx).await;
+                if spoke {
+                    host.get_or_insert(peer.ip());
+                }
+                if !alive {
+                    return Ok(());
+                }
             }
-        },
+        }
         Opened::Serial(port) => {
             stream(port, &mut io, &mut rx).await;
             Ok(())
@@ -148,32 +177,33 @@ async fn udp(
     }
 }
 
-/// Runs a byte stream (TCP, serial) until it closes; false when the daemon is gone.
+/// Runs a byte stream (TCP, serial) until it closes -> (false when the daemon is gone,
+/// whether the vehicle's autopilot spoke on it).
 async fn stream<S: AsyncRead + AsyncWrite + Unpin>(
     s: S,
     io: &mut Io,
     rx: &mut mpsc::Receiver<MavMessage>,
-) -> bool {
+) -> (bool, bool) {
     let (mut r, mut w) = tokio::io::split(s);
     let mut buf = vec![0u8; 8192];
     let mut beat = tokio::time::interval(Duration::from_secs(1));
+    let mut spoke = false;
     loop {
         tokio::select! {
             n = r.read(&mut buf) => match n {
-                Ok(0) | Err(_) => return true,
-                Ok(n) => {
-                    if io.take(&buf[..n], false, None).await.is_none() {
-                        return false;
-                    }
-                }
+                Ok(0) | Err(_) => return (true, spoke),
+                Ok(n) => match io.take(&buf[..n], false, None).await {
+                    Some(autopilot) => spoke |= autopilot,
+                    None => return (false, spoke),
+                },
             },
             m = rx.recv() => {
-                let Some(m) = m else { return false };
+                let Some(m) = m else { return (false, spoke) };
                 let bytes = io.encode(&m).to_vec();
                 let ok = w.write_all(&bytes).await.is_ok();
                 io.sent(ok);
                 if !ok {
-                    return true;
+                    return (true, spoke);
                 }
             }
             _ = beat.tick() => {

@@ -40,9 +40,6 @@ pub struct DroneCounters {
     pub drone_collisions: u64,
     /// Failsafes triggered.
     pub failsafes: u64,
-    /// TCP clients closed at connect because [`crate::autopilot::server::MAX_CLIENTS`]
-    /// were already served.
-    pub refused_clients: u64,
 }
 
 /// What a drone collided with.

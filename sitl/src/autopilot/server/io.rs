@@ -47,7 +47,7 @@ impl Sitl {
     /// Drone `i`'s new TCP clients, each a link of its own, up to [`MAX_CLIENTS`]: the
     /// ones past it are closed at once (every link streams telemetry on the one thread).
     fn accept_clients(&mut self, i: usize) {
-        let mut accepted = Vec::new();
+        let (mut accepted, mut refused) = (Vec::new(), 0);
         let mut open = self.io[i]
             .links
             .iter()
@@ -56,7 +56,7 @@ impl Sitl {
         if let Some(l) = &self.io[i].tcp {
             while let Ok((stream, from)) = l.accept() {
                 if open >= MAX_CLIENTS {
-                    self.drones[i].counters.refused_clients += 1;
+                    refused += 1;
                     tracing::warn!(
                         drone = i,
                         "client {from} refused: {MAX_CLIENTS} already connected"
@@ -69,6 +69,7 @@ impl Sitl {
                 open += 1;
             }
         }
+        self.io[i].retired.refused_clients += refused;
         for stream in accepted {
             let link = Link::new(
                 self.cfg.flavour,

@@ -115,4 +115,5 @@ pub(super) fn add_stats(into: &mut LinkStats, s: &LinkStats) {
     into.replayed += s.replayed;
     into.sent += s.sent;
     into.send_failed += s.send_failed;
+    into.refused_clients += s.refused_clients;
 }

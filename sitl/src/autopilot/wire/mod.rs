@@ -45,6 +45,10 @@ pub struct LinkStats {
     pub sent: u64,
     /// Frames that could not be sent (socket full or closed).
     pub send_failed: u64,
+    /// TCP clients closed at connect: a SITL drone's past its
+    /// [`crate::autopilot::server::MAX_CLIENTS`], a daemon `tcpin` link's from a host
+    /// other than its vehicle's.
+    pub refused_clients: u64,
 }
 
 /// One decoded frame.
