@@ -206,9 +206,15 @@ impl Vehicle {
     /// How the shields of the other drones treat this one: fresh, trusted telemetry makes
     /// a moving neighbour (cooperative when it is flying under the policy too); stale,
     /// lost or quarantined ones are a static ball of `stale_radius` at the last known
-    /// position, since nothing says where they are going. None on the ground or unseen.
+    /// position, since nothing says where they are going. None when unseen, or landed:
+    /// on the ground, disarmed and within a metre of its ground (a land detector's "on
+    /// the ground" alone does not hide a drone that is still armed, or up in the air).
     pub fn as_neighbour(&self, now: Instant, safety: &SafetyConfig) -> Option<Neighbour> {
-        let last = self.tel.global.filter(|_| self.tel.airborne())?;
+        let up = |z: f32| z < self.ground_z.unwrap_or(0.0) - 1.0;
+        let last = self
+            .tel
+            .global
+            .filter(|s| self.tel.airborne() || self.tel.armed || up(s.pos.z))?;
         let trusted = !matches!(self.phase, Phase::Quarantined(_) | Phase::LinkLost);
         Some(match self.tel.fresh(now, safety.telemetry_timeout_s) {
             Some(f) if trusted => Neighbour {

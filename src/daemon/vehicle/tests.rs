@@ -640,6 +640,17 @@ async fn stale_or_lost_vehicles_are_inflated_static_obstacles() {
         v.as_neighbour(Instant::now(), &safety).unwrap().keep_out,
         safety.stale_radius
     );
+    // A land detector's false "on the ground" at 3 m up, armed or not, hides nothing.
+    v.phase = Phase::Flying;
+    f.landed = MavLandedState::MAV_LANDED_STATE_ON_GROUND;
+    f.telemetry(&mut v);
+    assert!(v.as_neighbour(Instant::now(), &safety).is_some(), "armed");
+    f.armed = false;
+    f.telemetry(&mut v);
+    assert!(v.as_neighbour(Instant::now(), &safety).is_some(), "3 m up");
+    f.pos.z = -0.3;
+    f.telemetry(&mut v);
+    assert_eq!(v.as_neighbour(Instant::now(), &safety), None, "landed");
 }
 
 #[tokio::test(start_paused = true)]
