@@ -33,7 +33,8 @@ pub fn passphrase_key(passphrase: &str) -> [u8; 32] {
 
 /// Reads a key file: 64 hex digits, optionally followed by a newline.
 pub fn read_key_file(path: &Path) -> Result<[u8; 32], String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let text = swarmpilot_sitl::text_file::read(path, 4096)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
     parse_key_hex(&text).map_err(|e| format!("{}: {e}", path.display()))
 }
 

@@ -137,6 +137,15 @@ fn bad_inputs_fail_with_a_clear_message() {
     let o = swarmpilot(&["sim", "--density", "70"]);
     assert!(!o.status.success());
     assert!(text(&o).1.contains("holds at most"), "{}", text(&o).1);
+    for ticks in ["0", "18446744073709551615"] {
+        let o = swarmpilot(&["bench-policy", "--model", "models/mappo", "--ticks", ticks]);
+        assert!(!o.status.success());
+        assert!(
+            text(&o).1.contains("ticks: use 1 to 1000000"),
+            "{}",
+            text(&o).1
+        );
+    }
     let o = swarmpilot(&["sim", "--scene", "moon"]);
     assert!(!o.status.success());
     assert!(text(&o).1.contains("unknown scene `moon`"));

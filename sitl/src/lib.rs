@@ -14,6 +14,7 @@
 //! - [`env`] and [`vec_env`]: one swarm episode, and M of them stepped as a batch into flat
 //!   buffers;
 //! - [`baseline`]: a classical potential-field policy that reads the same observation;
+//! - [`text_file`]: a person's text file read with a size bound.
 //! - [`toml_line`]: where a field lies in TOML text, for errors that name its line.
 //!
 //! Frames: world NED with its origin on the ground at the arena's south-west corner
@@ -28,6 +29,7 @@ pub mod rng;
 pub mod rules;
 pub mod scene;
 pub mod task;
+pub mod text_file;
 pub mod toml_line;
 pub mod vec_env;
 

@@ -48,6 +48,11 @@ pub fn parse_threads(s: &str) -> Result<usize, String> {
     count(s, "threads", 256)
 }
 
+/// Parses a count of timed ticks: 1 to a million (each is kept to take the median).
+pub fn parse_ticks(s: &str) -> Result<usize, String> {
+    count(s, "ticks", 1_000_000)
+}
+
 /// A count of `what` from 1 to `max`.
 fn count(s: &str, what: &str, max: usize) -> Result<usize, String> {
     match s.parse::<usize>() {

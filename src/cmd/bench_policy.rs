@@ -19,7 +19,7 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 8, value_parser = super::args::parse_drones)]
     pub drones: usize,
     /// Timed ticks.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, default_value_t = 300, value_parser = super::args::parse_ticks)]
     pub ticks: usize,
     /// Time only the runtime's own way of running each model, not also the one-graph
     /// `model.onnx` (its `full_*` fields are then absent).

@@ -71,10 +71,13 @@ pub(super) fn parse_rerun(s: &str) -> Result<RerunMode, String> {
 /// The file with the flags applied, validated; a problem names its line in the file
 /// unless a flag set the value.
 pub fn config(a: &RunArgs) -> anyhow::Result<Config> {
-    let text = std::fs::read_to_string(&a.config).map_err(|source| ConfigError::Io {
-        path: a.config.clone(),
-        source,
-    })?;
+    let text =
+        swarmpilot_sitl::text_file::read(&a.config, FileConfig::MAX_BYTES).map_err(|source| {
+            ConfigError::Io {
+                path: a.config.clone(),
+                source,
+            }
+        })?;
     let mut f = FileConfig::parse(&text, &a.config)?;
     let mut set = Vec::new();
     let d = &mut f.daemon;

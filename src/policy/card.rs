@@ -64,10 +64,12 @@ impl ModelCard {
     /// Reads and parses `dir/model.toml` (no contract check: see [`Policy::load`]).
     pub fn read(dir: &Path) -> Result<Self, PolicyError> {
         let path = dir.join("model.toml");
-        let text = std::fs::read_to_string(&path).map_err(|e| PolicyError::Card {
-            path: path.clone(),
-            problem: format!("cannot read: {e}"),
-        })?;
+        // A card is a page of TOML; its graphs are files of their own.
+        let text =
+            swarmpilot_sitl::text_file::read(&path, 1 << 20).map_err(|e| PolicyError::Card {
+                path: path.clone(),
+                problem: format!("cannot read: {e}"),
+            })?;
         let mut card: Self = toml::from_str(&text).map_err(|e| PolicyError::Card {
             path: path.clone(),
             problem: e.to_string(),

@@ -248,11 +248,16 @@ pub struct FileConfig {
 }
 
 impl FileConfig {
+    /// The largest daemon file read (bytes): thousands of vehicles' sections.
+    pub const MAX_BYTES: u64 = 16 << 20;
+
     /// Reads and parses `path`; type errors name the key.
     pub fn read(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.into(),
-            source,
+        let text = swarmpilot_sitl::text_file::read(path, Self::MAX_BYTES).map_err(|source| {
+            ConfigError::Io {
+                path: path.into(),
+                source,
+            }
         })?;
         Self::parse(&text, path)
     }

@@ -425,3 +425,17 @@ fn a_take_off_above_the_fences_ceiling_is_refused_once_with_its_key() {
     assert_eq!(problems.len(), 1, "{problems:?}");
     assert_eq!(problems[0].0, "vehicle[0].takeoff_alt", "{problems:?}");
 }
+
+#[test]
+fn a_device_given_as_a_key_file_or_a_map_is_refused_not_read_forever() {
+    let p = problems_with("map = \"/dev/zero\"", "[signing]\nkey_file = \"/dev/zero\"");
+    let of = |k: &str| {
+        p.iter()
+            .find(|(key, _)| key.starts_with(k))
+            .map(|(_, m)| m.clone())
+    };
+    let map = of("daemon.map").expect("the map is refused");
+    assert!(map.contains("not a regular file"), "{p:?}");
+    let key = of("signing").expect("the key file is refused");
+    assert!(key.contains("not a regular file"), "{p:?}");
+}

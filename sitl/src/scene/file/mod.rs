@@ -58,18 +58,23 @@ use crate::geometry::{Arena, Obstacle};
 /// The file format version this build reads and writes.
 pub const FORMAT: u32 = 1;
 
+/// The largest scene file read (bytes): far more obstacles than the grid bound lets fly.
+pub const MAX_FILE_BYTES: u64 = 256 << 20;
+
 /// A scene file could not be read, parsed or accepted.
 #[derive(Debug, thiserror::Error)]
 pub enum SceneFileError {
     /// The file could not be read or written.
-    #[error("{path}: {action}")]
+    /// (The cause is in the message, not a `source`: a daemon lists its problems as
+    /// messages alone.)
+    #[error("{path}: {action}: {error}")]
     Io {
         /// File.
         path: PathBuf,
         /// "cannot read" or "cannot write".
         action: &'static str,
         /// Cause.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file is not valid TOML, or a field has the wrong type or is missing or unknown.
     #[error("{path}:{line}: field `{field}`: {problem}")]
@@ -284,10 +289,10 @@ pub fn to_toml(scene: &Scene) -> String {
 
 /// Writes `scene` to `path`, making its folder if need be.
 pub fn save(scene: &Scene, path: &Path) -> Result<(), SceneFileError> {
-    let fail = |source| SceneFileError::Io {
+    let fail = |error| SceneFileError::Io {
         path: path.to_owned(),
         action: "cannot write",
-        source,
+        error,
     };
     // `scene generate -o maps/x.toml` on a fresh checkout, where maps/ does not exist.
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -298,11 +303,12 @@ pub fn save(scene: &Scene, path: &Path) -> Result<(), SceneFileError> {
 
 /// Reads and validates the scene file at `path`.
 pub fn load(path: &Path) -> Result<Scene, SceneFileError> {
-    let text = std::fs::read_to_string(path).map_err(|source| SceneFileError::Io {
-        path: path.to_owned(),
-        action: "cannot read",
-        source,
-    })?;
+    let text =
+        crate::text_file::read(path, MAX_FILE_BYTES).map_err(|error| SceneFileError::Io {
+            path: path.to_owned(),
+            action: "cannot read",
+            error,
+        })?;
     parse(&text, path)
 }
 
