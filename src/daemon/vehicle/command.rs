@@ -14,6 +14,9 @@ pub const RETRY_AFTER: Duration = Duration::from_millis(500);
 pub const TRIES: u8 = 3;
 /// After IN_PROGRESS, wait this long for the final ack.
 pub const IN_PROGRESS_WAIT: Duration = Duration::from_secs(5);
+/// IN_PROGRESS acks extend the wait no further than this after the first: an autopilot
+/// that answers nothing else cannot hold a vehicle in one phase for ever.
+pub const MAX_IN_PROGRESS: Duration = Duration::from_secs(30);
 
 /// How a command ended.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -40,6 +43,8 @@ struct Pending {
     msg: COMMAND_LONG_DATA,
     deadline: Instant,
     tries: u8,
+    /// The first IN_PROGRESS ack's time plus [`MAX_IN_PROGRESS`].
+    in_progress_until: Option<Instant>,
     /// A refusal is an answer, not a problem: not counted.
     optional: bool,
 }
@@ -138,6 +143,7 @@ impl Commander {
             msg,
             deadline: now + RETRY_AFTER,
             tries: 1,
+            in_progress_until: None,
             optional,
         });
     }
@@ -157,7 +163,10 @@ impl Commander {
             return;
         }
         match ack.result {
-            MavResult::MAV_RESULT_IN_PROGRESS => p.deadline = now + IN_PROGRESS_WAIT,
+            MavResult::MAV_RESULT_IN_PROGRESS => {
+                let until = *p.in_progress_until.get_or_insert(now + MAX_IN_PROGRESS);
+                p.deadline = (now + IN_PROGRESS_WAIT).min(until);
+            }
             MavResult::MAV_RESULT_ACCEPTED => {
                 self.done = Some(Outcome::Accepted(p.msg.command));
                 self.pending = None;
@@ -312,5 +321,31 @@ mod tests {
             "an optional request's refusal is still reported"
         );
         assert_eq!(c.stats.refused, 1, "but not counted");
+    }
+
+    #[tokio::test(start_paused = true)]
+    async fn in_progress_for_ever_ends_as_no_answer() {
+        let mut c = Commander::new(1, 245);
+        let mut out = Vec::new();
+        let cmd = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
+        c.send(
+            cmd,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            Instant::now(),
+            &mut out,
+        );
+        // IN_PROGRESS every second, and nothing else.
+        let mut outcome = None;
+        for s in 0..120 {
+            c.on_ack(&ack(cmd, MavResult::MAV_RESULT_IN_PROGRESS), Instant::now());
+            tokio::time::advance(Duration::from_secs(1)).await;
+            if let Some(o) = c.poll(Instant::now(), &mut out) {
+                outcome = Some((o, s));
+                break;
+            }
+        }
+        let (o, s) = outcome.expect("still waiting after 2 minutes of IN_PROGRESS");
+        assert_eq!(o, Outcome::NoAnswer(cmd));
+        assert!((30..35).contains(&s), "gave up after {s} s");
     }
 }
