@@ -1,9 +1,10 @@
-"""Prints docs/data/cruise's table from its summaries: per scene and cruise headroom, drones
+"""Prints docs/data/cruise's tables from its summaries: per scene and cruise headroom, drones
 arrived, how high above the higher of its start and goal a drone flew (mean over the
 policy's ticks, then the range over drones), how far past its cruise ceiling the highest
-went, and the shares of setpoints the shield changed.
+went, and the shares of setpoints the shield changed; then the unseen cluttered 50% over
+five scene seeds (cluttered50/), drones arrived per seed and headroom.
 
-    python docs/data/cruise/table.py
+    python docs/data/cruise/table.py > docs/data/cruise/table.md
 """
 import json
 from pathlib import Path
@@ -37,3 +38,21 @@ for scene in ["urban25", "urban50", "forest50", "cluttered50"]:
         past = [d["policy_altitude_m"]["max"] - d["cruise_ceiling_m"] for d in dr if d["cruise_ceiling_m"]]
         print(f"| {scene} | {h} | {sum(d['reached_goal'] for d in dr)}/{len(dr)} | {span(above)} "
               f"| {f'{max(past):.2f}' if past else '-'} | {shares(dr, 'changed')} | {shares(dr, 'geofence')} |")
+
+
+SEEDS = [1, 2, 3, 4, 5]
+SWEEP = ["inf", "5", "3", "1"]
+
+
+def arrived(seed: int, h: str) -> tuple:
+    dr = json.loads((HERE / "cluttered50" / f"s{seed}-headroom-{h}.json").read_text())["drones"]
+    return sum(d["reached_goal"] for d in dr), len(dr)
+
+
+print()
+print("| cluttered 50%, headroom | " + " | ".join(f"seed {s}" for s in SEEDS) + " | all seeds |")
+print("|---|" + "---:|" * (len(SEEDS) + 1))
+for h in SWEEP:
+    got = [arrived(s, h) for s in SEEDS]
+    total = (sum(a for a, _ in got), sum(n for _, n in got))
+    print(f"| {h} | " + " | ".join(f"{a}/{n}" for a, n in got) + f" | {total[0]}/{total[1]} |")
