@@ -412,6 +412,11 @@ fn under_a_low_ceiling_the_policy_stops_where_the_shield_would() {
     let f = fly_rig(r, |f| {
         f.safety.geofence.alt_max = Some(top + 2.5);
         f.safety.geofence.margin = 1.0;
+        // The rig takes off to each start's altitude, above this fence's ceiling for
+        // some: 5 m, as the examples do, and the policy climbs from there.
+        for v in &mut f.vehicles {
+            v.takeoff_alt = Some(5.0);
+        }
         // The whole band: no cruise ceiling below the fence's.
         f.daemon.cruise_headroom = f32::INFINITY;
     });
@@ -419,6 +424,10 @@ fn under_a_low_ceiling_the_policy_stops_where_the_shield_would() {
     check_clean_flight(&summary, &f.rig.sitl);
     for d in &summary.drones {
         assert!(d.reached_goal, "{d:?}");
-        assert!(d.shield.geofence < 0.05, "{}: {:?}", d.name, d.shield);
+        // Climbing into the ceiling from the take-off (not, as before take-offs were
+        // bounded by it, starting above it), one drone's setpoints were bent on 7% of
+        // ticks (2026-12-25); without the layer's band at the shield's, most cruising
+        // ticks are.
+        assert!(d.shield.geofence < 0.1, "{}: {:?}", d.name, d.shield);
     }
 }
