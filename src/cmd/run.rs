@@ -72,10 +72,10 @@ pub(super) fn parse_rerun(s: &str) -> Result<RerunMode, String> {
 /// unless a flag set the value.
 pub fn config(a: &RunArgs) -> anyhow::Result<Config> {
     let text =
-        swarmpilot_sitl::text_file::read(&a.config, FileConfig::MAX_BYTES).map_err(|source| {
+        swarmpilot_sitl::text_file::read(&a.config, FileConfig::MAX_BYTES).map_err(|error| {
             ConfigError::Io {
                 path: a.config.clone(),
-                source,
+                error,
             }
         })?;
     let mut f = FileConfig::parse(&text, &a.config)?;

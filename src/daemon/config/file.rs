@@ -253,10 +253,10 @@ impl FileConfig {
 
     /// Reads and parses `path`; type errors name the key.
     pub fn read(path: &Path) -> Result<Self, ConfigError> {
-        let text = swarmpilot_sitl::text_file::read(path, Self::MAX_BYTES).map_err(|source| {
+        let text = swarmpilot_sitl::text_file::read(path, Self::MAX_BYTES).map_err(|error| {
             ConfigError::Io {
                 path: path.into(),
-                source,
+                error,
             }
         })?;
         Self::parse(&text, path)

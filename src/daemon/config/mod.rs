@@ -25,13 +25,14 @@ use placement::Placement;
 /// Why a configuration cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    /// The file cannot be read.
-    #[error("{path}: {source}")]
+    /// The file cannot be read (the cause in the message, not a `source`, so it is
+    /// printed once).
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The cause.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file is not valid TOML or a value has the wrong type.
     #[error("{}{at}: {}{message}", path.display(), if key.is_empty() { String::new() } else { format!("`{key}`: ") })]
