@@ -347,6 +347,15 @@ fn the_ardupilot_example_flies_as_written_with_no_wall_where_none_was_put() {
     check_example("ardupilot-sitl.toml", Flavour::ArduPilot);
 }
 
+/// The flight's one vehicle ended aborted for `why`, never armed.
+fn refused_on_the_ground(f: Flight, why: &str) {
+    let summary = f.daemon.join().unwrap().unwrap();
+    let d = &summary.drones[0];
+    assert_eq!(d.final_phase, "aborted", "{d:?}");
+    assert!(d.reason.as_deref().unwrap_or("").contains(why), "{d:?}");
+    assert!(!f.rig.sitl.report()[0].armed, "never armed");
+}
+
 #[test]
 fn a_vehicle_standing_outside_the_geofence_is_not_flown() {
     let s = spec("start-outside", Flavour::Px4, SceneKind::Empty, 0.0, 1, 21);
@@ -365,17 +374,7 @@ fn a_vehicle_standing_outside_the_geofence_is_not_flown() {
         ];
         f.safety.geofence.margin = 1.0;
     });
-    let summary = f.daemon.join().unwrap().unwrap();
-    let d = &summary.drones[0];
-    assert_eq!(d.final_phase, "aborted", "{d:?}");
-    assert!(
-        d.reason
-            .as_deref()
-            .unwrap_or("")
-            .contains("starts outside the flight area"),
-        "{d:?}"
-    );
-    assert!(!f.rig.sitl.report()[0].armed, "never armed");
+    refused_on_the_ground(f, "starts outside the flight area");
 }
 
 /// An origin altitude in another datum than GLOBAL_POSITION_INT's (48 m: a geoid height)
@@ -387,17 +386,7 @@ fn a_vehicle_off_the_frames_ground_is_not_flown() {
     let r = rig(&s, AutopilotConfig::default()).unwrap();
     let o = r.scene.origin;
     let f = fly_rig(r, |f| f.daemon.origin = Some([o.lat, o.lon, o.alt - 48.0]));
-    let summary = f.daemon.join().unwrap().unwrap();
-    let d = &summary.drones[0];
-    assert_eq!(d.final_phase, "aborted", "{d:?}");
-    assert!(
-        d.reason
-            .as_deref()
-            .unwrap_or("")
-            .contains("stands 48.0 m above the shared frame's ground"),
-        "{d:?}"
-    );
-    assert!(!f.rig.sitl.report()[0].armed, "never armed");
+    refused_on_the_ground(f, "stands 48.0 m above the shared frame's ground");
 }
 
 /// A policy that climbs toward the top of its trained 2-20 m band, flown under a geofence

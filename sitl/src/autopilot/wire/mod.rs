@@ -236,15 +236,7 @@ impl Scanner {
             component_id: raw.component_id(),
             sequence: raw.sequence(),
         };
-        let payload = raw.payload();
-        match MavMessage::parse(MavlinkVersion::V2, id, payload) {
-            Ok(message) => Ok(Scanned::Frame(Box::new(Frame {
-                header,
-                message,
-                bytes: self.rest()[..len].to_vec(),
-            }))),
-            Err(_) => self.undecodable(header, id, payload),
-        }
+        self.parsed(MavlinkVersion::V2, header, id, raw.payload(), len)
     }
 
     fn decode_v1(&mut self, len: usize) -> Result<Scanned, Skip> {
@@ -269,8 +261,21 @@ impl Scanner {
             component_id: raw.component_id(),
             sequence: raw.sequence(),
         };
-        let payload = raw.payload();
-        match MavMessage::parse(MavlinkVersion::V1, id, payload) {
+        self.parsed(MavlinkVersion::V1, header, id, raw.payload(), len)
+    }
+
+    /// A frame that passed its checksum but did not decode. Commands are decoded by hand so
+    /// an unknown MAV_CMD still gets its UNSUPPORTED.
+    /// The frame of the `len` bytes at the read offset, its payload parsed as `id`.
+    fn parsed(
+        &mut self,
+        version: MavlinkVersion,
+        header: MavHeader,
+        id: u32,
+        payload: &[u8],
+        len: usize,
+    ) -> Result<Scanned, Skip> {
+        match MavMessage::parse(version, id, payload) {
             Ok(message) => Ok(Scanned::Frame(Box::new(Frame {
                 header,
                 message,
@@ -280,8 +285,6 @@ impl Scanner {
         }
     }
 
-    /// A frame that passed its checksum but did not decode. Commands are decoded by hand so
-    /// an unknown MAV_CMD still gets its UNSUPPORTED.
     fn undecodable(&mut self, header: MavHeader, id: u32, payload: &[u8]) -> Result<Scanned, Skip> {
         // MAVLink 2 trims trailing zeros from payloads; pad back.
         let mut p = [0u8; 64];
