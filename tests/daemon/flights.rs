@@ -390,8 +390,9 @@ fn a_vehicle_off_the_frames_ground_is_not_flown() {
 }
 
 /// A policy that climbs toward the top of its trained 2-20 m band, flown under a geofence
-/// whose ceiling is lower: its braking layer stops it where the shield would, so the
-/// shield has nothing to bend there (without that, it bends every cruising setpoint).
+/// whose ceiling is lower, to goals near the fence's edge: its braking layer stops it where
+/// the shield would, below the ceiling and before the edge, so the shield has nothing to
+/// bend there.
 #[test]
 fn under_a_low_ceiling_the_policy_stops_where_the_shield_would() {
     let mut s = spec("low-ceiling", Flavour::Px4, SceneKind::Empty, 0.0, 2, 4);
@@ -413,10 +414,9 @@ fn under_a_low_ceiling_the_policy_stops_where_the_shield_would() {
     check_clean_flight(&summary, &f.rig.sitl);
     for d in &summary.drones {
         assert!(d.reached_goal, "{d:?}");
-        // Climbing into the ceiling from the take-off (not, as before take-offs were
-        // bounded by it, starting above it), one drone's setpoints were bent on 7% of
-        // ticks (2026-12-25); without the layer's band at the shield's, most cruising
-        // ticks are.
-        assert!(d.shield.geofence < 0.1, "{}: {:?}", d.name, d.shield);
+        // Without the layer's band at the shield's, most cruising ticks are bent. Flying
+        // to its goal near the fence's edge, one drone was bent on 7% of ticks while the
+        // layer's rays read only the arena's wall, 0.1 m beyond where the fence stops it.
+        assert!(d.shield.geofence < 0.02, "{}: {:?}", d.name, d.shield);
     }
 }

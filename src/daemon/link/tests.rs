@@ -1,5 +1,5 @@
 //! Links over real loopback sockets: the peer a udpin link learns, signing, a port in
-//! use, the heartbeat tied to the loop's health.
+//! use, the heartbeat tied to the loop's health, nothing sent late after a reconnection.
 
 use super::*;
 use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavType};
@@ -247,4 +247,54 @@ async fn heartbeat_stops_while_the_loop_hangs_and_resumes_after() {
     let back = heartbeats(&sock, &health, true, s(3)).await;
     assert!(back >= 2, "{back} heartbeats after the loop came back");
     link.task.abort();
+}
+
+/// A COMMAND_LONG whose `param1` tells it apart.
+fn numbered(i: u16) -> MavMessage {
+    MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+        param1: f32::from(i),
+        ..Default::default()
+    })
+}
+
+#[tokio::test]
+async fn what_queued_while_no_client_was_connected_is_dropped_not_sent_late() {
+    let (in_tx, _in_rx) = mpsc::channel(16);
+    let (_health, health_rx) = stale_health();
+    let ep = Endpoint::TcpIn("127.0.0.1:0".parse().unwrap());
+    let link = spawn(0, spec(ep), in_tx, health_rx, None).await.unwrap();
+    let addr = link.local.borrow().expect("bound");
+    // The swarm's setpoints while the vehicle's connection is down.
+    for i in 0..20 {
+        link.tx.try_send(numbered(i)).unwrap();
+    }
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let mut client = tokio::net::TcpStream::connect(addr).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    link.tx.send(numbered(1000)).await.unwrap();
+    // Everything the client reads up to the fresh one.
+    let (mut scanner, mut buf, mut got) = (Scanner::new(None), [0u8; 4096], Vec::new());
+    let fresh = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            let n = tokio::io::AsyncReadExt::read(&mut client, &mut buf)
+                .await
+                .unwrap();
+            assert!(n > 0, "closed after {got:?}");
+            scanner.push(&buf[..n]);
+            while let Some(s) = scanner.next_frame() {
+                if let Scanned::Frame(f) = s
+                    && let MavMessage::COMMAND_LONG(c) = &f.message
+                {
+                    got.push(c.param1);
+                    if c.param1 == 1000.0 {
+                        return;
+                    }
+                }
+            }
+        }
+    })
+    .await;
+    assert!(fresh.is_ok(), "the fresh message never came: {got:?}");
+    assert_eq!(got, [1000.0], "sent before it");
+    assert!(link.stats.lock().unwrap().send_failed >= 20);
 }

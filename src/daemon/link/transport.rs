@@ -24,7 +24,11 @@ pub(super) async fn run(
         Opened::TcpOut(addr) => {
             let mut refusals = 0u32;
             loop {
-                match TcpStream::connect(addr).await {
+                let Some(connected) = drained(TcpStream::connect(addr), &mut io, &mut rx).await
+                else {
+                    return Ok(());
+                };
+                match connected {
                     Ok(s) => {
                         refusals = 0;
                         let _ = s.set_nodelay(true);
@@ -58,7 +62,10 @@ pub(super) async fn run(
             // connection drops. It reconnects from a new port of the same host.
             let mut host = None;
             loop {
-                let (s, peer) = match l.accept().await {
+                let Some(accepted) = drained(l.accept(), &mut io, &mut rx).await else {
+                    return Ok(());
+                };
+                let (s, peer) = match accepted {
                     Ok(c) => c,
                     // Out of descriptors, and the like: try again, not give the link up.
                     Err(e) => {
@@ -100,14 +107,25 @@ const RETRY_WARN_EVERY: u32 = 10;
 
 /// Waits `d`, draining (and dropping) outgoing messages; false when the daemon is gone.
 async fn idle(d: Duration, io: &mut Io, rx: &mut mpsc::Receiver<MavMessage>) -> bool {
-    let end = tokio::time::sleep(d);
-    tokio::pin!(end);
+    drained(tokio::time::sleep(d), io, rx).await.is_some()
+}
+
+/// `f`'s output, outgoing messages dropped (counted as failed sends) while it runs; none
+/// when the daemon is gone. Without a connection nothing can be sent, and what queued
+/// while waiting for one would reach the vehicle stale when it came: the setpoints of
+/// seconds ago, and commands the swarm has since given up on.
+async fn drained<F: std::future::Future>(
+    f: F,
+    io: &mut Io,
+    rx: &mut mpsc::Receiver<MavMessage>,
+) -> Option<F::Output> {
+    tokio::pin!(f);
     loop {
         tokio::select! {
-            _ = &mut end => return true,
+            r = &mut f => return Some(r),
             m = rx.recv() => match m {
                 Some(_) => io.sent(false),
-                None => return false,
+                None => return None,
             },
         }
     }

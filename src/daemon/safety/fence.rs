@@ -85,6 +85,21 @@ impl Fence {
             .fold(f32::INFINITY, f32::min)
     }
 
+    /// Distance (m) along the horizontal unit direction `dir` (north, east) from `p` to the
+    /// first edge of this fence moved `inward` metres in, as a range ray reads a wall
+    /// standing there: 0 toward an edge `p` is already past, infinite where none lies ahead.
+    pub fn ray_distance(&self, p: Vec3, dir: (f32, f32), inward: f32) -> f32 {
+        let flat = Vec3::new(p.x, p.y, 0.0);
+        // Convex: the ray leaves through the nearest of the edges it heads out across.
+        self.edges
+            .iter()
+            .filter_map(|(a, n)| {
+                let outward = -(dir.0 * n.x + dir.1 * n.y);
+                (outward > 1e-6).then(|| (((flat - *a).dot(*n) - inward) / outward).max(0.0))
+            })
+            .fold(f32::INFINITY, f32::min)
+    }
+
     /// Limits `v` so that a drone at `p` can always stop `margin` inside (see [`Brake`]);
     /// true when it changed.
     pub(super) fn limit(&self, p: Vec3, v_now: Vec3, v: &mut Vec3, brake: &Brake) -> bool {

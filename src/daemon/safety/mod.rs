@@ -4,7 +4,7 @@
 use serde::Serialize;
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::dynamics::clamp_hv;
-use swarmpilot_sitl::geometry::{Arena, World};
+use swarmpilot_sitl::geometry::{Arena, RangeSensor, World};
 use swarmpilot_sitl::rules::{Brake, DRONE_RADIUS, Separation};
 
 mod fence;
@@ -140,6 +140,22 @@ impl Shield {
         Self {
             fence: Fence::new(&cfg, arena),
             cfg,
+        }
+    }
+
+    /// Folds the fence into `ranges` (`sensor`'s rays from `p`) as the walls a policy knows:
+    /// each edge read where this shield stops a drone from it, `margin` inside, less the
+    /// distance it keeps from a wall. A braking layer along those rays then stops where the
+    /// fence would (the arena's own walls, `margin` farther, read beyond the fence's by that
+    /// much less the keep), and a policy routes along a fence as along a wall instead of
+    /// pressing against one it cannot see. A sensor blind to walls is left as it is.
+    pub fn scan_fence(&self, sensor: &RangeSensor, p: Vec3, ranges: &mut [f32]) {
+        if !sensor.sees_walls() {
+            return;
+        }
+        let inward = self.fence.margin - (DRONE_RADIUS + self.cfg.obstacle_margin);
+        for (k, r) in ranges.iter_mut().take(sensor.rays()).enumerate() {
+            *r = r.min(self.fence.ray_distance(p, sensor.dir(k), inward));
         }
     }
 

@@ -343,3 +343,69 @@ fn a_layer_holding_the_shields_band_leaves_the_fence_nothing_to_bend() {
         "held under 19.1 m"
     );
 }
+
+/// A drone near the fence's east edge and the policy asking to fly on into it: the layer
+/// reads its rays, `ranges`, and what the fence rule then still bends is counted.
+fn bent_at_the_east_edge(s: &Shield, world: &World, with_fence: bool) -> usize {
+    use swarmpilot_sitl::task::{TaskConfig, TokenLayout};
+    let sensor = TaskConfig::default().sensor;
+    let layer = trained_layer();
+    let brake = s.brake();
+    let mut bent = 0;
+    for i in 0..=80 {
+        let p = Vec3::new(50.0, 92.0 + i as f32 * 0.1, -10.0);
+        for vy in [0.0, 1.0, 2.5, 4.0] {
+            let mut tok = vec![0.0; 31];
+            tok[TokenLayout::ALTITUDE] = 10.0;
+            tok[TokenLayout::VEL + 1] = vy;
+            let rays = &mut tok[TokenLayout::RANGES..TokenLayout::RANGES + 16];
+            world.scan(&sensor, p, rays);
+            if with_fence {
+                s.scan_fence(&sensor, p, rays);
+            }
+            // East, and east-north-east: a ray's own direction and one between two rays.
+            for ask in [[0.0, 1.0], [0.4, 1.0]] {
+                let a = layer.apply([ask[0], ask[1], 0.0], &tok, 31);
+                let mut v = Vec3::new(a[0] * 5.0, a[1] * 5.0, 0.0);
+                let before = v;
+                s.fence.limit(p, Vec3::new(0.0, vy, 0.0), &mut v, &brake);
+                bent += usize::from((v - before).length() > 1e-4);
+            }
+        }
+    }
+    bent
+}
+
+#[test]
+fn a_layer_reading_the_fence_as_walls_leaves_the_fence_nothing_to_bend() {
+    let s = shield();
+    // The arena's walls alone: the layer keeps 0.9 m from them, the fence's margin is 1 m.
+    assert!(bent_at_the_east_edge(&s, &empty(), false) > 50);
+    assert_eq!(bent_at_the_east_edge(&s, &empty(), true), 0);
+    // A fence inside the arena, with no wall at all where it stands.
+    let mut cfg = SafetyConfig::default();
+    cfg.geofence.polygon = vec![[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [0.0, 100.0]];
+    let wide = World::new(Arena::square(200.0), Vec::new());
+    let inner = Shield::new(cfg, &Arena::square(200.0));
+    assert!(bent_at_the_east_edge(&inner, &wide, false) > 100);
+    assert_eq!(bent_at_the_east_edge(&inner, &wide, true), 0);
+}
+
+#[test]
+fn fence_rays_stop_at_the_first_edge_ahead() {
+    let mut cfg = SafetyConfig::default();
+    // A triangle: south edge along north = 0, west edge along east = 0, and a diagonal.
+    cfg.geofence.polygon = vec![[0.0, 0.0], [40.0, 0.0], [0.0, 40.0]];
+    let f = Shield::new(cfg, &Arena::square(100.0)).fence;
+    let p = Vec3::new(10.0, 10.0, -5.0);
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    assert!((f.ray_distance(p, (-1.0, 0.0), 0.0) - 10.0).abs() < 1e-4);
+    assert!((f.ray_distance(p, (0.0, -1.0), 1.0) - 9.0).abs() < 1e-4);
+    // Along the diagonal's normal: (40 - 20) / sqrt 2 away.
+    assert!((f.ray_distance(p, (h, h), 0.0) - 20.0 * h).abs() < 1e-3);
+    // Along the diagonal itself, it leaves through the west edge, never the diagonal.
+    assert!((f.ray_distance(p, (h, -h), 0.0) - 10.0 / h).abs() < 1e-3);
+    // Past an edge (moved in 12 m): 0 toward it, and away from it the next edge ahead.
+    assert_eq!(f.ray_distance(p, (-1.0, 0.0), 12.0), 0.0);
+    assert!((f.ray_distance(p, (1.0, 0.0), 12.0) - (20.0 - 12.0 * 2f32.sqrt())).abs() < 1e-3);
+}

@@ -58,12 +58,14 @@ impl Swarm {
         views
     }
 
-    /// Each drone's range rays on the map, fused with its own sensor where it has one.
+    /// Each drone's range rays on the map and the geofence, fused with its own sensor where
+    /// it has one.
     fn scan(&mut self, now: Instant, views: &[DroneView]) {
         let k = self.task.sensor.rays();
         for (i, m) in self.members.iter().enumerate() {
             let r = &mut self.tokens.ranges[i * k..(i + 1) * k];
             self.world.scan(&self.task.sensor, views[i].pos, r);
+            self.shield.scan_fence(&self.task.sensor, views[i].pos, r);
             if let Some(o) = &m.vehicle.tel.obstacles {
                 o.fuse(
                     now,
