@@ -115,15 +115,65 @@ impl PolicyBrake {
             v = [v[0] - excess * dir[0], v[1] - excess * dir[1]];
         }
         // NED: z is down. Toward the ceiling is -z, toward the floor +z.
-        let ceiling = self.ceiling.min(top + self.keep);
-        let up = self.rule.allowed(ceiling - alt - self.keep, -vel[2]);
+        let up = self.rule.allowed(self.ceiling - alt - self.keep, -vel[2]);
         let down = self.rule.allowed(alt - self.floor - self.keep, vel[2]);
-        vz = vz.max(-up).min(down);
+        vz = vz.max(-up);
+        if top + self.keep < self.ceiling {
+            let cruise = vz.max(-self.rule.allowed(top - alt, -vel[2]));
+            vz = self.yield_below([v[0], v[1], vz], cruise, &step[d..], d);
+        }
+        vz = vz.min(down);
         [
             (v[0] / self.vmax_h).clamp(-1.0, 1.0),
             (v[1] / self.vmax_h).clamp(-1.0, 1.0),
             (vz / self.vmax_v).clamp(-1.0, 1.0),
         ]
+    }
+
+    /// The cruise ceiling's vertical speed `cruise` for the setpoint `v` (`cruise` >= its
+    /// `v[2]`: less climb, or a descent), as far as it closes on no neighbour below faster
+    /// than the separation rule allows (no further than `v[2]` where `v` already does). The
+    /// ceiling is where to fly, not a limit of safety: a drone above it with another below
+    /// comes down only as fast as the rule lets it, where pushing it down anyway had the
+    /// shield push it back up on most ticks.
+    fn yield_below(&self, v: [f32; 3], cruise: f32, neighbours: &[f32], d: usize) -> f32 {
+        let Some((separation, lead)) = self.apart else {
+            return cruise;
+        };
+        let rule = Separation {
+            keep_out: separation,
+            horizon: self.rule.horizon,
+        };
+        let mut vz = cruise;
+        for (n, allowed) in self.near(neighbours, d, &rule, lead) {
+            if n[2] > 1e-3 {
+                let most = (allowed - v[0] * n[0] - v[1] * n[1]) / n[2];
+                vz = vz.min(most.max(v[2]));
+            }
+        }
+        vz
+    }
+
+    /// The neighbour tokens of `neighbours` (`[n][d]`) that `rule` binds, judged `lead`
+    /// seconds on: (unit vector toward it, the approach speed allowed: each drone takes
+    /// half).
+    fn near<'a>(
+        &self,
+        neighbours: &'a [f32],
+        d: usize,
+        rule: &'a Separation,
+        lead: f32,
+    ) -> impl Iterator<Item = ([f32; 3], f32)> + 'a {
+        let vmax = self.vmax_h;
+        neighbours.chunks_exact(d).filter_map(move |tok| {
+            let p = &tok[TokenLayout::REL_POS..TokenLayout::REL_POS + 3];
+            let u = &tok[TokenLayout::VEL..TokenLayout::VEL + 3];
+            let rel = [p[0] + u[0] * lead, p[1] + u[1] * lead, p[2] + u[2] * lead];
+            let dist = (rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]).sqrt();
+            let valid = tok[TokenLayout::VALID] > 0.5;
+            (valid && rule.applies(dist, vmax))
+                .then(|| (rel.map(|x| x / dist.max(1e-3)), rule.allowed(dist, 0.5)))
+        })
     }
 
     /// The environment caps the horizontal norm (diagonals no faster than straight moves).
@@ -151,18 +201,8 @@ impl PolicyBrake {
             keep_out: sep,
             horizon: self.rule.horizon,
         };
-        for tok in neighbours.chunks_exact(d) {
-            let p = &tok[TokenLayout::REL_POS..TokenLayout::REL_POS + 3];
-            let u = &tok[TokenLayout::VEL..TokenLayout::VEL + 3];
-            let rel = [p[0] + u[0] * lead, p[1] + u[1] * lead, p[2] + u[2] * lead];
-            let dist = (rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]).sqrt();
-            let valid = tok[TokenLayout::VALID] > 0.5;
-            if !(valid && rule.applies(dist, self.vmax_h)) {
-                continue;
-            }
-            let n = rel.map(|x| x / dist.max(1e-3));
-            // Every drone runs the layer: each takes half.
-            let allowed = rule.allowed(dist, 0.5);
+        // Every drone runs the layer: each takes half.
+        for (n, allowed) in self.near(neighbours, d, &rule, lead) {
             let excess = (v[0] * n[0] + v[1] * n[1] + v[2] * n[2] - allowed).max(0.0);
             v = [
                 v[0] - excess * n[0],
@@ -298,6 +338,35 @@ mod tests {
             climb(19.0, 40.0),
             b.apply([0.0, 0.0, -1.0], &ego(19.0, 30.0), D)[2]
         );
+    }
+
+    #[test]
+    fn a_cruise_ceiling_brings_a_drone_down_no_faster_than_a_drone_below_allows() {
+        let b = PolicyBrake::new(&trained_card(true), RAYS).unwrap();
+        // 0.7 m above its ceiling, climbing ahead at full speed, another drone 3.4 m
+        // below and 2.5 m ahead, keeping pace (as the demo's followers fly).
+        let mut step = ego(13.4, 30.0);
+        let mut other = vec![0.0; D];
+        other[TokenLayout::VALID] = 1.0;
+        other[TokenLayout::REL_POS] = 2.5;
+        other[TokenLayout::REL_POS + 2] = 3.4;
+        step.extend_from_slice(&other);
+        let a = b.apply_under([0.7, 0.0, -1.0], &step, D, 12.7);
+        let v = [a[0] * 5.0, a[1] * 5.0, a[2] * 2.0];
+        let (p, n) = ([2.5f32, 0.0, 3.4], 4.22f32);
+        let approach = (v[0] * p[0] + v[1] * p[1] + v[2] * p[2]) / n;
+        let rule = Separation {
+            keep_out: 1.5,
+            horizon: 1.0,
+        };
+        // What the shield allows (each takes half), to rounding; pushing it down to the
+        // ceiling closed at 2.6 m/s.
+        assert!(approach <= rule.allowed(n, 0.5) + 1e-3, "{a:?}: {approach}");
+        // Alone, it comes down to its ceiling as before; with nothing above it to yield
+        // to, the ceiling is unchanged.
+        let alone = b.apply_under([0.7, 0.0, -1.0], &ego(13.4, 30.0), D, 12.7);
+        assert!(alone[2] > 0.0, "{alone:?}");
+        assert!(a[2] < alone[2]);
     }
 
     #[test]

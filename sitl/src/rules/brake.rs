@@ -2,6 +2,12 @@
 
 use crate::Vec3;
 
+/// A correction smaller than this (m/s) is float rounding between two computations of one
+/// rule (a policy's braking layer put the setpoint on the limit, the shield recomputes
+/// it): applied, but not reported as a change. Without it most of the separation bends
+/// counted for a demo drone were a few micrometres per second.
+pub const ROUNDING: f32 = 1e-3;
+
 /// The braking rule toward a surface, judged from where the drone is and how fast it
 /// already closes (not from a predicted point: a point predicted ahead can lie beyond a
 /// thin obstacle, whose nearest face then points the wrong way).
@@ -52,16 +58,14 @@ impl Brake {
 
     /// Removes from `v` whatever approach toward a surface with outward normal `n`, `gap`
     /// metres beyond the keep-out distance, exceeds [`Self::allowed`] for a drone moving at
-    /// `v_now`; true when it did.
+    /// `v_now`; true when that was more than [`ROUNDING`].
     pub fn limit(&self, v: &mut Vec3, v_now: Vec3, n: Vec3, gap: f32) -> bool {
         let approach = -v.dot(n);
         let allowed = self.allowed(gap, -v_now.dot(n));
         if approach > allowed {
             *v += n * (approach - allowed);
-            true
-        } else {
-            false
         }
+        approach - allowed > ROUNDING
     }
 }
 
@@ -107,6 +111,23 @@ mod tests {
         assert!(b.safe_speed(-0.5) < 0.0);
         // Already closing fast, the setpoint must lead below the safe speed.
         assert!(b.allowed(4.0, u) < u && b.allowed(4.0, 0.0) == u);
+    }
+
+    #[test]
+    fn a_correction_within_rounding_is_made_but_not_reported() {
+        let b = Brake {
+            accel: 3.0,
+            reaction: 0.4,
+            response: 0.45,
+            horizon: 1.0,
+        };
+        let n = Vec3::NEG_X;
+        let on_limit = b.allowed(2.0, 0.0);
+        for (over, reported) in [(1e-5, false), (0.01, true), (-0.1, false)] {
+            let mut v = Vec3::new(on_limit + over, 0.0, 0.0);
+            assert_eq!(b.limit(&mut v, Vec3::ZERO, n, 2.0), reported, "{over}");
+            assert!(v.x <= on_limit + 1e-6, "{over}: {v}");
+        }
     }
 
     #[test]

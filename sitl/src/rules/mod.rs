@@ -7,7 +7,7 @@
 mod brake;
 mod ledger;
 
-pub use brake::{Brake, Separation};
+pub use brake::{Brake, ROUNDING, Separation};
 pub use ledger::{Ledger, nearest_share};
 
 /// Airframe radius of every drone (m): contacts, keep-outs and scene clearances.

@@ -5,7 +5,7 @@ use serde::Serialize;
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::dynamics::clamp_hv;
 use swarmpilot_sitl::geometry::{Arena, RangeSensor, World};
-use swarmpilot_sitl::rules::{Brake, DRONE_RADIUS, Separation};
+use swarmpilot_sitl::rules::{Brake, DRONE_RADIUS, ROUNDING, Separation};
 
 mod fence;
 pub mod landing;
@@ -166,7 +166,8 @@ impl Shield {
     }
 
     /// Limits `v`'s approach to neighbour `o` (judged from `lead`, where the drone will be
-    /// when the setpoint bites) to its share of the gap over `horizon`; true when it did.
+    /// when the setpoint bites) to its share of the gap over `horizon`; true when that
+    /// took more than [`ROUNDING`].
     fn keep_apart(v: &mut Vec3, lead: Vec3, o: &Neighbour, horizon: f32, max_speed: f32) -> bool {
         let rel = (o.pos + o.vel * LAG_S) - lead;
         let dist = rel.length();
@@ -188,10 +189,8 @@ impl Shield {
         };
         if closing > allowed {
             *v -= n * (closing - allowed);
-            true
-        } else {
-            false
         }
+        closing - allowed > ROUNDING
     }
 
     /// Makes the velocity setpoint `v` safe for a drone at `p` flying at `v_now`: bounded,

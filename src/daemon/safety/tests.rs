@@ -409,3 +409,29 @@ fn fence_rays_stop_at_the_first_edge_ahead() {
     assert_eq!(f.ray_distance(p, (-1.0, 0.0), 12.0), 0.0);
     assert!((f.ray_distance(p, (1.0, 0.0), 12.0) - (20.0 - 12.0 * 2f32.sqrt())).abs() < 1e-3);
 }
+
+#[test]
+fn a_separation_correction_within_rounding_is_made_but_not_counted() {
+    let s = shield();
+    let p = Vec3::new(50.0, 50.0, -10.0);
+    // A cooperative neighbour 4 m north, both still: each may close at (4 - 1.5) / 2.
+    let o = [Neighbour {
+        pos: p + Vec3::new(4.0, 0.0, 0.0),
+        vel: Vec3::ZERO,
+        keep_out: 1.5,
+        cooperative: true,
+    }];
+    for (over, counted) in [(1e-5, 0), (0.01, 1)] {
+        let mut c = Interventions::default();
+        let v = s.filter(
+            p,
+            Vec3::ZERO,
+            Vec3::new(1.25 + over, 0.0, 0.0),
+            &o,
+            &empty(),
+            &mut c,
+        );
+        assert_eq!(c.separation, counted, "{over}");
+        assert!(v.x <= 1.25 + 1e-6, "{over}: {v}");
+    }
+}
