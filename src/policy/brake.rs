@@ -117,41 +117,25 @@ impl PolicyBrake {
         // NED: z is down. Toward the ceiling is -z, toward the floor +z.
         let up = self.rule.allowed(self.ceiling - alt - self.keep, -vel[2]);
         let down = self.rule.allowed(alt - self.floor - self.keep, vel[2]);
-        vz = vz.max(-up);
+        vz = vz.max(-up).min(down);
         if top + self.keep < self.ceiling {
             let cruise = vz.max(-self.rule.allowed(top - alt, -vel[2]));
-            vz = self.yield_below([v[0], v[1], vz], cruise, &step[d..], d);
+            // The cruise ceiling is where to fly, not a limit of safety: what it changes
+            // must still keep the neighbours apart. A drone above it with another below,
+            // pushed down regardless, was pushed back up by the shield on most ticks.
+            if let (Some((separation, lead)), true) = (self.apart, cruise != vz) {
+                let v3 = self.keep_apart([v[0], v[1], cruise], &step[d..], d, separation, lead);
+                v = self.cap([v3[0], v3[1]]);
+                vz = v3[2].clamp(-self.vmax_v, self.vmax_v).max(-up).min(down);
+            } else {
+                vz = cruise.min(down);
+            }
         }
-        vz = vz.min(down);
         [
             (v[0] / self.vmax_h).clamp(-1.0, 1.0),
             (v[1] / self.vmax_h).clamp(-1.0, 1.0),
             (vz / self.vmax_v).clamp(-1.0, 1.0),
         ]
-    }
-
-    /// The cruise ceiling's vertical speed `cruise` for the setpoint `v` (`cruise` >= its
-    /// `v[2]`: less climb, or a descent), as far as it closes on no neighbour below faster
-    /// than the separation rule allows (no further than `v[2]` where `v` already does). The
-    /// ceiling is where to fly, not a limit of safety: a drone above it with another below
-    /// comes down only as fast as the rule lets it, where pushing it down anyway had the
-    /// shield push it back up on most ticks.
-    fn yield_below(&self, v: [f32; 3], cruise: f32, neighbours: &[f32], d: usize) -> f32 {
-        let Some((separation, lead)) = self.apart else {
-            return cruise;
-        };
-        let rule = Separation {
-            keep_out: separation,
-            horizon: self.rule.horizon,
-        };
-        let mut vz = cruise;
-        for (n, allowed) in self.near(neighbours, d, &rule, lead) {
-            if n[2] > 1e-3 {
-                let most = (allowed - v[0] * n[0] - v[1] * n[1]) / n[2];
-                vz = vz.min(most.max(v[2]));
-            }
-        }
-        vz
     }
 
     /// The neighbour tokens of `neighbours` (`[n][d]`) that `rule` binds, judged `lead`
