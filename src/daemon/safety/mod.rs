@@ -148,9 +148,10 @@ impl Shield {
     /// distance it keeps from a wall. A braking layer along those rays then stops where the
     /// fence would (the arena's own walls, `margin` farther, read beyond the fence's by that
     /// much less the keep), and a policy routes along a fence as along a wall instead of
-    /// pressing against one it cannot see. A sensor blind to walls is left as it is.
+    /// pressing against one it cannot see. A sensor blind to walls, and a flight with the
+    /// shields off (nothing stops a drone there), are left as they are.
     pub fn scan_fence(&self, sensor: &RangeSensor, p: Vec3, ranges: &mut [f32]) {
-        if !sensor.sees_walls() {
+        if !(sensor.sees_walls() && self.cfg.shields) {
             return;
         }
         let inward = self.fence.margin - (DRONE_RADIUS + self.cfg.obstacle_margin);

@@ -386,9 +386,22 @@ fn a_layer_reading_the_fence_as_walls_leaves_the_fence_nothing_to_bend() {
     let mut cfg = SafetyConfig::default();
     cfg.geofence.polygon = vec![[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [0.0, 100.0]];
     let wide = World::new(Arena::square(200.0), Vec::new());
-    let inner = Shield::new(cfg, &Arena::square(200.0));
+    let inner = Shield::new(cfg.clone(), &Arena::square(200.0));
     assert!(bent_at_the_east_edge(&inner, &wide, false) > 100);
     assert_eq!(bent_at_the_east_edge(&inner, &wide, true), 0);
+    // With the shields off nothing stops a drone at the fence: no wall is read there.
+    let off = SafetyConfig {
+        shields: false,
+        ..cfg
+    };
+    let sensor = swarmpilot_sitl::task::TaskConfig::default().sensor;
+    let mut rays = vec![30.0; 16];
+    let p = Vec3::new(50.0, 98.0, -10.0);
+    inner.scan_fence(&sensor, p, &mut rays);
+    assert!(rays[4] < 2.0, "east: {}", rays[4]);
+    rays.fill(30.0);
+    Shield::new(off, &Arena::square(200.0)).scan_fence(&sensor, p, &mut rays);
+    assert_eq!(rays, vec![30.0; 16]);
 }
 
 #[test]
