@@ -143,13 +143,12 @@ impl Shield {
         }
     }
 
-    /// Folds the fence into `ranges` (`sensor`'s rays from `p`) as the walls a policy knows:
-    /// each edge read where this shield stops a drone from it, `margin` inside, less the
-    /// distance it keeps from a wall. A braking layer along those rays then stops where the
-    /// fence would (the arena's own walls, `margin` farther, read beyond the fence's by that
-    /// much less the keep), and a policy routes along a fence as along a wall instead of
-    /// pressing against one it cannot see. A sensor blind to walls, and a flight with the
-    /// shields off (nothing stops a drone there), are left as they are.
+    /// Folds the fence into `ranges` (`sensor`'s rays from `p`) as walls: each edge read
+    /// where this shield stops a drone from it (`margin` inside, less what it keeps from a
+    /// wall), so a braking layer along the rays stops where the fence rule would, and a
+    /// policy routes along a fence as along a wall instead of pressing on one it cannot
+    /// see. Left as they are: a sensor blind to walls, and a flight with the shields off
+    /// (nothing stops a drone there).
     pub fn scan_fence(&self, sensor: &RangeSensor, p: Vec3, ranges: &mut [f32]) {
         if !(sensor.sees_walls() && self.cfg.shields) {
             return;
