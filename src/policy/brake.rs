@@ -123,12 +123,13 @@ impl PolicyBrake {
             // The cruise ceiling is where to fly, not a limit of safety: what it changes
             // must still keep the neighbours apart. A drone above it with another below,
             // pushed down regardless, was pushed back up by the shield on most ticks.
-            if let (Some((separation, lead)), true) = (self.apart, cruise != vz) {
-                let v3 = self.keep_apart([v[0], v[1], cruise], &step[d..], d, separation, lead);
-                v = self.cap([v3[0], v3[1]]);
-                vz = v3[2].clamp(-self.vmax_v, self.vmax_v).max(-up).min(down);
-            } else {
-                vz = cruise.min(down);
+            match self.apart {
+                Some((separation, lead)) if cruise != vz => {
+                    let v3 = self.keep_apart([v[0], v[1], cruise], &step[d..], d, separation, lead);
+                    v = self.cap([v3[0], v3[1]]);
+                    vz = v3[2].clamp(-self.vmax_v, self.vmax_v).max(-up).min(down);
+                }
+                _ => vz = cruise.min(down),
             }
         }
         [
@@ -136,28 +137,6 @@ impl PolicyBrake {
             (v[1] / self.vmax_h).clamp(-1.0, 1.0),
             (vz / self.vmax_v).clamp(-1.0, 1.0),
         ]
-    }
-
-    /// The neighbour tokens of `neighbours` (`[n][d]`) that `rule` binds, judged `lead`
-    /// seconds on: (unit vector toward it, the approach speed allowed: each drone takes
-    /// half).
-    fn near<'a>(
-        &self,
-        neighbours: &'a [f32],
-        d: usize,
-        rule: &'a Separation,
-        lead: f32,
-    ) -> impl Iterator<Item = ([f32; 3], f32)> + 'a {
-        let vmax = self.vmax_h;
-        neighbours.chunks_exact(d).filter_map(move |tok| {
-            let p = &tok[TokenLayout::REL_POS..TokenLayout::REL_POS + 3];
-            let u = &tok[TokenLayout::VEL..TokenLayout::VEL + 3];
-            let rel = [p[0] + u[0] * lead, p[1] + u[1] * lead, p[2] + u[2] * lead];
-            let dist = (rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]).sqrt();
-            let valid = tok[TokenLayout::VALID] > 0.5;
-            (valid && rule.applies(dist, vmax))
-                .then(|| (rel.map(|x| x / dist.max(1e-3)), rule.allowed(dist, 0.5)))
-        })
     }
 
     /// The environment caps the horizontal norm (diagonals no faster than straight moves).
@@ -185,8 +164,18 @@ impl PolicyBrake {
             keep_out: sep,
             horizon: self.rule.horizon,
         };
-        // Every drone runs the layer: each takes half.
-        for (n, allowed) in self.near(neighbours, d, &rule, lead) {
+        for tok in neighbours.chunks_exact(d) {
+            let p = &tok[TokenLayout::REL_POS..TokenLayout::REL_POS + 3];
+            let u = &tok[TokenLayout::VEL..TokenLayout::VEL + 3];
+            let rel = [p[0] + u[0] * lead, p[1] + u[1] * lead, p[2] + u[2] * lead];
+            let dist = (rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]).sqrt();
+            let valid = tok[TokenLayout::VALID] > 0.5;
+            if !(valid && rule.applies(dist, self.vmax_h)) {
+                continue;
+            }
+            let n = rel.map(|x| x / dist.max(1e-3));
+            // Every drone runs the layer: each takes half.
+            let allowed = rule.allowed(dist, 0.5);
             let excess = (v[0] * n[0] + v[1] * n[1] + v[2] * n[2] - allowed).max(0.0);
             v = [
                 v[0] - excess * n[0],
@@ -275,6 +264,15 @@ mod tests {
         t
     }
 
+    /// `step` with a still neighbour token at `rel` (NED, m) appended.
+    fn with_neighbour(mut step: Vec<f32>, rel: [f32; 3]) -> Vec<f32> {
+        let mut other = vec![0.0; D];
+        other[TokenLayout::VALID] = 1.0;
+        other[TokenLayout::REL_POS..TokenLayout::REL_POS + 3].copy_from_slice(&rel);
+        step.extend_from_slice(&other);
+        step
+    }
+
     #[test]
     fn an_echo_ahead_slows_the_approach_and_nothing_else_changes() {
         let b = PolicyBrake::new(&trained_card(false), RAYS).unwrap();
@@ -329,12 +327,7 @@ mod tests {
         let b = PolicyBrake::new(&trained_card(true), RAYS).unwrap();
         // 0.7 m above its ceiling, climbing ahead at full speed, another drone 3.4 m
         // below and 2.5 m ahead, keeping pace (as the demo's followers fly).
-        let mut step = ego(13.4, 30.0);
-        let mut other = vec![0.0; D];
-        other[TokenLayout::VALID] = 1.0;
-        other[TokenLayout::REL_POS] = 2.5;
-        other[TokenLayout::REL_POS + 2] = 3.4;
-        step.extend_from_slice(&other);
+        let step = with_neighbour(ego(13.4, 30.0), [2.5, 0.0, 3.4]);
         let a = b.apply_under([0.7, 0.0, -1.0], &step, D, 12.7);
         let v = [a[0] * 5.0, a[1] * 5.0, a[2] * 2.0];
         let (p, n) = ([2.5f32, 0.0, 3.4], 4.22f32);
@@ -346,8 +339,7 @@ mod tests {
         // What the shield allows (each takes half), to rounding; pushing it down to the
         // ceiling closed at 2.6 m/s.
         assert!(approach <= rule.allowed(n, 0.5) + 1e-3, "{a:?}: {approach}");
-        // Alone, it comes down to its ceiling as before; with nothing above it to yield
-        // to, the ceiling is unchanged.
+        // Alone, it comes down to its ceiling as before.
         let alone = b.apply_under([0.7, 0.0, -1.0], &ego(13.4, 30.0), D, 12.7);
         assert!(alone[2] > 0.0, "{alone:?}");
         assert!(a[2] < alone[2]);
@@ -356,11 +348,7 @@ mod tests {
     #[test]
     fn a_near_neighbour_ahead_is_kept_apart_and_an_invalid_token_is_not_one() {
         let b = PolicyBrake::new(&trained_card(true), RAYS).unwrap();
-        let mut step = ego(10.0, 30.0);
-        let mut other = vec![0.0; D];
-        other[TokenLayout::VALID] = 1.0;
-        other[TokenLayout::REL_POS] = 2.0; // 2 m north, still
-        step.extend_from_slice(&other);
+        let mut step = with_neighbour(ego(10.0, 30.0), [2.0, 0.0, 0.0]); // 2 m north
         let cut = b.apply([1.0, 0.0, 0.0], &step, D);
         // Half the gap beyond 1.5 m per horizon: 0.25 m/s of the 5 m/s limit.
         assert!((cut[0] - 0.25 / 5.0).abs() < 1e-6, "{cut:?}");
