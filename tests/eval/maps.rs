@@ -1,0 +1,229 @@
+//! A user's scene files: flown by eval (their drones or drones it places), the demo, the stack.
+
+use super::*;
+
+/// A 60 m map with a row of pillars across the middle, and `drones` start/goal pairs (none:
+/// a map for `eval` to place drones on).
+fn map_file(dir: &Path, name: &str, drones: &[([f32; 3], [f32; 3])]) -> PathBuf {
+    let mut t = String::from(
+        "format = 1\nname = \"site\"\n\n[arena]\nsize_x = 60.0\nsize_y = 60.0\nfloor = 2.0\nceiling = 20.0\n",
+    );
+    for e in [10.0, 25.0, 40.0] {
+        t += &format!(
+            "\n[[obstacles]]\nshape = \"cylinder\"\nx = 30.0\ny = {e}\nradius = 1.5\nheight = 25.0\n"
+        );
+    }
+    for (s, g) in drones {
+        t += &format!("\n[[drones]]\nstart = {s:?}\ngoal = {g:?}\n");
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, t).unwrap();
+    path
+}
+
+fn cells(out: &Path) -> Vec<serde_json::Value> {
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
+    r["cells"].as_array().unwrap().clone()
+}
+
+/// Every row of OUT/episodes.csv with its value in column `name`.
+fn episode_column(out: &Path, name: &str) -> Vec<(String, String)> {
+    let csv = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let at = head.iter().position(|h| *h == name).unwrap();
+    csv.lines()
+        .skip(1)
+        .map(|l| (l.to_string(), l.split(',').nth(at).unwrap().to_string()))
+        .collect()
+}
+
+#[test]
+fn eval_flies_a_users_scene_files_with_their_drones_or_drones_it_places() {
+    let dir = std::env::temp_dir().join(format!("swarmpilot-eval-files-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let own = map_file(
+        &dir,
+        "yard.toml",
+        &[
+            ([5.0, 20.0, 6.0], [55.0, 20.0, 6.0]),
+            ([5.0, 35.0, 6.0], [55.0, 35.0, 6.0]),
+        ],
+    );
+    let bare = map_file(&dir, "field.toml", &[]);
+    let out = dir.join("own");
+    let run = |args: &[&str]| {
+        let o = swarmpilot(args);
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        (o.status.success(), text)
+    };
+    let own_s = own.to_str().unwrap();
+    let (ok, text) = run(&[
+        "eval",
+        "--model",
+        "potential-field",
+        "--scene-file",
+        own_s,
+        "--episodes",
+        "3",
+        "--threads",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{text}");
+    // The file's own two drones (no --drones needed), as the only row: no generated cells.
+    let c = cells(&out);
+    assert_eq!(c.len(), 1, "{c:?}");
+    assert_eq!(c[0]["scene"], "yard");
+    assert_eq!(c[0]["summary"]["drone_episodes"], 6);
+    assert_eq!(c[0]["summary"]["success_rate"]["mean"], 1.0, "{text}");
+    // The same starts every episode: every episode's straight line is the file's.
+    for (l, d) in episode_column(&out, "straight_line") {
+        let d: f32 = d.parse().unwrap();
+        assert!(
+            (d - 49.0).abs() < 0.01,
+            "50 m less the 1 m goal radius: {l}"
+        );
+    }
+
+    // A folder: the map without drones gets three placed per episode, different each
+    // episode, beside the generated forest row asked for.
+    let out = dir.join("folder");
+    std::fs::remove_file(&own).unwrap();
+    let (ok, text) = run(&[
+        "eval",
+        "--model",
+        "potential-field",
+        "--scene-file",
+        dir.to_str().unwrap(),
+        "--scenes",
+        "forest",
+        "--densities",
+        "25",
+        "--drones",
+        "3",
+        "--episodes",
+        "3",
+        "--threads",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{text}");
+    let c = cells(&out);
+    let labels: Vec<&str> = c.iter().map(|c| c["scene"].as_str().unwrap()).collect();
+    assert_eq!(labels, ["forest 25%", "field"], "{c:?}");
+    assert_eq!(c[1]["summary"]["drone_episodes"], 9);
+    let lines: std::collections::HashSet<String> = episode_column(&out, "straight_line")
+        .into_iter()
+        .filter(|(l, _)| l.contains("field"))
+        .map(|(_, d)| d)
+        .collect();
+    assert!(
+        lines.len() > 3,
+        "placed starts and goals differ between episodes: {lines:?}"
+    );
+
+    // Bad input: a drone count that disagrees, and a malformed file named with its line.
+    let own = map_file(&dir, "yard.toml", &[([5.0, 20.0, 6.0], [55.0, 20.0, 6.0])]);
+    let (ok, text) = run(&[
+        "eval",
+        "--model",
+        "zero",
+        "--scene-file",
+        own.to_str().unwrap(),
+        "--drones",
+        "4",
+    ]);
+    assert!(
+        !ok && text.contains("yard.toml: the scene places 1 drones, but --drones is 4"),
+        "{text}"
+    );
+    std::fs::write(&bare, "format = 1\n[arena]\nsize_x = \"wide\"\n").unwrap();
+    let (ok, text) = run(&[
+        "eval",
+        "--model",
+        "zero",
+        "--scene-file",
+        bare.to_str().unwrap(),
+    ]);
+    assert!(
+        !ok && text.contains("field.toml") && text.contains("size_x"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn demo_flies_a_users_map_placing_drones_on_it() {
+    let dir = std::env::temp_dir().join(format!("swarmpilot-demo-file-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let map = map_file(&dir, "site.toml", &[]);
+    let out = dir.join("out");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/mappo");
+    let o = swarmpilot(&[
+        "demo",
+        "--scene-file",
+        map.to_str().unwrap(),
+        "--drones",
+        "2",
+        "--model",
+        model.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success(), "{text}");
+    assert!(text.contains("2 of 2 drones reached their goal"), "{text}");
+    // It flew the user's map: its pillars, with the two drones placed on it.
+    let flown = swarmpilot_sitl::scene::file::load(&out.join("demo-scene.toml")).unwrap();
+    assert_eq!(flown.obstacles.len(), 3);
+    assert_eq!(flown.drones(), 2);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn via_mavlink_flies_a_scene_file_through_the_stack() {
+    let dir = std::env::temp_dir().join(format!("swarmpilot-eval-file-mav-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let yard = map_file(
+        &dir,
+        "yard.toml",
+        &[
+            ([5.0, 18.0, 6.0], [55.0, 18.0, 6.0]),
+            ([5.0, 33.0, 6.0], [55.0, 33.0, 6.0]),
+        ],
+    );
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/mappo");
+    let out = dir.join("out");
+    let o = swarmpilot(&[
+        "eval",
+        "--model",
+        model.to_str().unwrap(),
+        "--scene-file",
+        yard.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--via-mavlink",
+        "1",
+        "--threads",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let c = cells(&out.join("via-mavlink"));
+    assert_eq!(c[0]["scene"], "yard");
+    assert_eq!(c[0]["summary"]["drone_episodes"], 2);
+    assert_eq!(c[0]["summary"]["success_rate"]["mean"], 1.0, "{c:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
