@@ -299,6 +299,12 @@ impl Telemetry {
         now: Instant,
         frame: &GeoFrame,
     ) -> Result<(), Absurd> {
+        // ArduPilot streams its default location, lat = lon = 0, until it has a fix or an EKF
+        // origin (the normal case when it starts alongside the daemon): no position at all,
+        // not one 5,000 km away to quarantine the vehicle for.
+        if g.lat == 0 && g.lon == 0 {
+            return Ok(());
+        }
         let (lat, lon) = (f64::from(g.lat) * 1e-7, f64::from(g.lon) * 1e-7);
         if lat.abs() > 90.0 || lon.abs() > 180.0 {
             return Err(Absurd(format!("GLOBAL_POSITION_INT lat/lon {lat}, {lon}")));

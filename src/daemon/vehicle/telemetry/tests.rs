@@ -72,6 +72,28 @@ async fn a_position_beyond_10_km_or_a_velocity_over_60_m_s_is_refused() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn a_position_of_0_0_before_a_fix_is_no_position_not_an_absurd_one() {
+    let frame = GeoFrame::new(GeoOrigin::default());
+    let mut t = Telemetry::default();
+    let unfixed = MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA::default());
+    t.update(&unfixed, Instant::now(), &frame).unwrap();
+    assert!(t.global.is_none());
+    let o = GeoOrigin::default();
+    let fixed = MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+        lat: (o.lat * 1e7) as i32,
+        lon: (o.lon * 1e7) as i32,
+        alt: (o.alt * 1e3) as i32,
+        ..Default::default()
+    });
+    t.update(&fixed, Instant::now(), &frame).unwrap();
+    assert!(t.global.unwrap().pos.length() < 0.05);
+    // Once fixed, a report of no fix keeps the last real sample rather than replacing it.
+    tokio::time::advance(std::time::Duration::from_millis(100)).await;
+    t.update(&unfixed, Instant::now(), &frame).unwrap();
+    assert!(t.global.unwrap().pos.length() < 0.05);
+}
+
+#[tokio::test(start_paused = true)]
 async fn a_long_status_text_arrives_whole_from_its_chunks() {
     use swarmpilot_sitl::autopilot::drone::statustexts;
     let frame = GeoFrame::new(GeoOrigin::default());
