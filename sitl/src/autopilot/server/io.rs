@@ -103,7 +103,7 @@ impl Sitl {
             // The partner follows a sender only once it has sent a valid (and, with
             // signing, verified) frame: garbage or forgeries cannot steal telemetry.
             let before = self.io[i].links[0].scanner.stats.frames;
-            self.io[i].links[0].scanner.push(&bytes);
+            self.io[i].links[0].scanner.push_datagram(&bytes);
             self.drain_from(i, 0, now, Some(from), before);
             self.io[i].links[0].scanner.end_datagram();
         }

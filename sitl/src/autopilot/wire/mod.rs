@@ -90,6 +90,12 @@ pub struct Scanner {
     /// Where the unread bytes of `buf` begin: consumed bytes are only dropped once per push,
     /// so a datagram of false starts costs a pass, not a shift of the buffer per byte.
     at: usize,
+    /// Whether `buf` holds one whole datagram ([`Scanner::push_datagram`]): a frame start
+    /// it cannot complete is then a false start, since no more bytes will come.
+    whole: bool,
+    /// In a whole datagram, the first start it could not complete: the bytes from there to
+    /// the next frame are garbage, and to the end, a truncated frame.
+    cut: Option<usize>,
     /// Shared by every link of a drone, so a replay on a new connection is still a replay.
     signing: Option<std::sync::Arc<(SigningData, [u8; 32])>>,
     /// What it has seen.
@@ -113,6 +119,8 @@ impl Scanner {
         Self {
             buf: Vec::with_capacity(4096),
             at: 0,
+            whole: false,
+            cut: None,
             signing,
             stats: LinkStats::default(),
         }
@@ -123,6 +131,15 @@ impl Scanner {
         self.buf.drain(..self.at);
         self.at = 0;
         self.buf.extend_from_slice(bytes);
+    }
+
+    /// Takes one whole datagram (UDP): a start inside it that cannot complete (a false
+    /// start in an unknown message's payload, a cut frame) hides none of the frames after
+    /// it. End it with [`Scanner::end_datagram`].
+    pub fn push_datagram(&mut self, bytes: &[u8]) {
+        self.push(bytes);
+        self.whole = true;
+        self.cut = None;
     }
 
     /// The bytes not yet scanned.
@@ -137,6 +154,12 @@ impl Scanner {
 
     /// Ends a datagram: whatever is left is a truncated frame or garbage.
     pub fn end_datagram(&mut self) {
+        self.whole = false;
+        if self.cut.take().is_some() {
+            self.stats.truncated += 1;
+            self.clear();
+            return;
+        }
         match self.rest().first() {
             None => {}
             Some(&b) if b == STX_V2 || b == STX_V1 => self.stats.truncated += 1,
@@ -151,17 +174,24 @@ impl Scanner {
             let start = self.rest().iter().position(|&b| b == STX_V2 || b == STX_V1);
             match start {
                 None => {
-                    self.stats.garbage_bytes += self.rest().len() as u64;
+                    if self.cut.is_none() {
+                        self.stats.garbage_bytes += self.rest().len() as u64;
+                    }
                     self.clear();
                     return None;
                 }
                 Some(s) => {
-                    self.stats.garbage_bytes += s as u64;
+                    if self.cut.is_none() {
+                        self.stats.garbage_bytes += s as u64;
+                    }
                     self.at += s;
                 }
             }
             let head = self.rest();
             if head.len() < 3 {
+                if self.short() {
+                    continue;
+                }
                 return None;
             }
             let v2 = head[0] == STX_V2;
@@ -178,6 +208,9 @@ impl Scanner {
                 6 + payload_len + 2
             };
             if head.len() < len {
+                if self.short() {
+                    continue;
+                }
                 return None;
             }
             let outcome = if v2 {
@@ -187,6 +220,9 @@ impl Scanner {
             };
             match outcome {
                 Ok(s) => {
+                    if let Some(c) = self.cut.take() {
+                        self.stats.garbage_bytes += (self.at - c) as u64;
+                    }
                     self.at += len;
                     self.stats.frames += u64::from(matches!(s, Scanned::Frame(_)));
                     return Some(s);
@@ -196,6 +232,16 @@ impl Scanner {
                 Err(Skip::Byte) => self.at += 1,
             }
         }
+    }
+
+    /// A start too short to complete: in a whole datagram, passed over (true); in a
+    /// stream, waited on (false).
+    fn short(&mut self) -> bool {
+        if self.whole {
+            self.cut.get_or_insert(self.at);
+            self.at += 1;
+        }
+        self.whole
     }
 
     fn decode_v2(&mut self, len: usize) -> Result<Scanned, Skip> {

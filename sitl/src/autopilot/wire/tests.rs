@@ -57,7 +57,7 @@ fn a_datagram_of_false_starts_is_counted_byte_by_byte_and_the_next_frame_kept() 
     let mut good = Vec::new();
     encode(&mut good, header(), &heartbeat(), None);
     let mut s = Scanner::new(None);
-    s.push(&junk);
+    s.push_datagram(&junk);
     assert!(s.next_frame().is_none());
     s.end_datagram();
     // Each start but the last two (too short to read flags from) is one false start.
@@ -71,11 +71,37 @@ fn a_datagram_of_false_starts_is_counted_byte_by_byte_and_the_next_frame_kept() 
 }
 
 #[test]
+fn a_false_start_in_an_unknown_message_hides_no_frame_after_it_in_the_datagram() {
+    let mut good = Vec::new();
+    encode(&mut good, header(), &heartbeat(), None);
+    // A well-formed frame of an id our dialect lacks (ArduPilot's own messages): read byte
+    // by byte, its payload holds a MAVLink 1 start claiming 200 bytes the datagram lacks.
+    let mut unknown = good.clone();
+    unknown[7] = 0x99;
+    unknown[8] = 0x99;
+    unknown[10] = STX_V1;
+    unknown[11] = 200;
+    let mut datagram = unknown.clone();
+    datagram.extend_from_slice(&good);
+    datagram.extend_from_slice(&good[..good.len() - 3]);
+    let mut s = Scanner::new(None);
+    s.push_datagram(&datagram);
+    assert!(matches!(s.next_frame(), Some(Scanned::Frame(f)) if f.message == heartbeat()));
+    assert!(s.next_frame().is_none());
+    s.end_datagram();
+    assert_eq!((s.stats.frames, s.stats.truncated), (1, 1), "{:?}", s.stats);
+    // The same bytes as a stream: the start waits for the 200 bytes it claims.
+    let mut t = Scanner::new(None);
+    t.push(&datagram);
+    assert!(t.next_frame().is_none());
+}
+
+#[test]
 fn truncated_datagrams_and_unknown_ids_are_counted() {
     let mut good = Vec::new();
     encode(&mut good, header(), &heartbeat(), None);
     let mut s = Scanner::new(None);
-    s.push(&good[..good.len() - 3]);
+    s.push_datagram(&good[..good.len() - 3]);
     assert!(s.next_frame().is_none());
     s.end_datagram();
     assert_eq!(s.stats.truncated, 1);
