@@ -32,24 +32,25 @@ fn px4_action(a: FailsafeAction) -> f32 {
 fn table(f: Flavour) -> &'static [Param] {
     match f {
         Flavour::Px4 => &[
+            // 0 or less switches the timer off; -1 is the value PX4's users set.
             Param {
                 name: "COM_DISARM_LAND",
-                range: (0.0, 20.0),
+                range: (-1.0, 20.0),
                 int: false,
                 get: |c, _| c.disarm_after_land,
                 set: |c, v| {
                     c.disarm_after_land = v;
-                    v >= 0.0
+                    true
                 },
             },
             Param {
                 name: "COM_DISARM_PRFLT",
-                range: (0.0, 20.0),
+                range: (-1.0, 20.0),
                 int: false,
                 get: |c, _| c.disarm_preflight,
                 set: |c, v| {
                     c.disarm_preflight = v;
-                    v >= 0.0
+                    true
                 },
             },
             Param {
@@ -128,6 +129,8 @@ fn table(f: Flavour) -> &'static [Param] {
             },
         ],
         Flavour::ArduPilot => &[
+            // ArduCopter's one timer (auto_disarm_check): landed, before a take-off or
+            // after a landing alike; 0 switches it off.
             Param {
                 name: "DISARM_DELAY",
                 range: (0.0, 127.0),
@@ -135,7 +138,8 @@ fn table(f: Flavour) -> &'static [Param] {
                 get: |c, _| c.disarm_after_land,
                 set: |c, v| {
                     c.disarm_after_land = v;
-                    v >= 0.0
+                    c.disarm_preflight = v;
+                    true
                 },
             },
             Param {
@@ -358,6 +362,7 @@ mod tests {
             (Flavour::Px4, "MIS_TAKEOFF_ALT", 1e30, 80.0),
             (Flavour::Px4, "COM_OF_LOSS_T", 1e9, 60.0),
             (Flavour::Px4, "COM_OF_LOSS_T", 1e-30, 0.01),
+            (Flavour::Px4, "COM_DISARM_PRFLT", -5.0, -1.0),
             (Flavour::ArduPilot, "GUID_TIMEOUT", 1e-30, 0.1),
             (Flavour::ArduPilot, "RTL_ALT", 2e9, 300_000.0),
         ] {

@@ -153,8 +153,8 @@ impl Gcs {
         while self.rx.try_recv().is_ok() {}
     }
 
-    fn command(&self, sysid: u8, cmd: MavCmd, p: [f32; 7]) -> Option<MavResult> {
-        self.drain();
+    /// Sends `cmd` as a COMMAND_LONG to `target` (system, component), reading nothing.
+    fn send_command(&self, target: (u8, u8), cmd: MavCmd, p: [f32; 7]) {
         self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             param1: p[0],
             param2: p[1],
@@ -164,10 +164,15 @@ impl Gcs {
             param6: p[5],
             param7: p[6],
             command: cmd,
-            target_system: sysid,
-            target_component: 1,
+            target_system: target.0,
+            target_component: target.1,
             confirmation: 0,
         }));
+    }
+
+    fn command(&self, sysid: u8, cmd: MavCmd, p: [f32; 7]) -> Option<MavResult> {
+        self.drain();
+        self.send_command((sysid, 1), cmd, p);
         // The ack comes from the SITL's next loop; the signing tests read none in 3 s as
         // "ignored".
         self.wait(3.0, |h, m| match m {
@@ -297,6 +302,40 @@ impl Gcs {
         )
     }
 
+    /// PARAM_SET of a REAL32 parameter; the value the PARAM_VALUE reply says is in force.
+    fn param_set(&self, sysid: u8, name: &str, value: f32) -> Option<f32> {
+        self.drain();
+        self.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: sysid,
+            target_component: 1,
+            param_id: name.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }));
+        self.wait(5.0, |h, m| match m {
+            MavMessage::PARAM_VALUE(v)
+                if h.system_id == u32::from(sysid)
+                    && v.param_id.to_str().map(|s| s.trim_end_matches('\0')) == Ok(name) =>
+            {
+                Some(v.param_value)
+            }
+            _ => None,
+        })
+    }
+
+    /// Whether `sysid`'s heartbeat says it is armed.
+    fn armed(&self, sysid: u8) -> bool {
+        self.heartbeat_of(sysid)
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)
+    }
+
+    /// Waits until `sysid`'s clock has run `ms` further (its LOCAL_POSITION_NED stamps).
+    fn sleep_clock(&self, sysid: u8, ms: u32) {
+        let t = self.local(sysid).time_boot_ms;
+        self.local_at(sysid, t + ms);
+    }
+
     fn statustext(&self, secs: f64, needle: &str) -> Option<String> {
         self.wait(secs, |_, m| text_of(m).filter(|s| s.contains(needle)))
     }
@@ -385,5 +424,6 @@ fn home_amsl(g: &Gcs, sysid: u8) -> f32 {
 
 mod failsafes;
 mod flight;
+mod protocol;
 mod wire;
 mod world;

@@ -22,7 +22,9 @@ impl Drone {
     ) {
         match msg {
             MavMessage::COMMAND_LONG(c) => {
-                if !self.for_me(c.target_system, c.target_component) {
+                let ours =
+                    self.takes_command(c.command as u16, c.target_system, c.target_component);
+                if !self.count_foreign(ours) {
                     return;
                 }
                 let p = [
@@ -31,7 +33,9 @@ impl Drone {
                 self.command(from, c.command, p, None, now, frame, out);
             }
             MavMessage::COMMAND_INT(c) => {
-                if !self.for_me(c.target_system, c.target_component) {
+                let ours =
+                    self.takes_command(c.command as u16, c.target_system, c.target_component);
+                if !self.count_foreign(ours) {
                     return;
                 }
                 let p = [
@@ -62,21 +66,57 @@ impl Drone {
                 self.param_set(r, out)
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
-                if !self.for_me(s.target_system, s.target_component) {
+                if !self.setpoint_for_me(s.target_system, s.target_component) {
                     return;
                 }
                 self.position_target(s, now);
             }
-            _ => {}
+            m => self.mission_message(from, m, out),
         }
     }
 
-    fn for_me(&mut self, system: u8, component: u8) -> bool {
-        let ok = (system == 0 || system == self.sysid) && (component == 0 || component == 1);
-        if !ok {
+    /// Whether a command to `system`/`component` is ours to execute. PX4 executes only what
+    /// names its sysid and component 1 or 0, except two discovery requests it takes
+    /// broadcast to any component (MavlinkReceiver::evaluate_target_ok).
+    pub fn takes_command(&self, command: u16, system: u8, component: u8) -> bool {
+        #[allow(deprecated)]
+        let discovery = [
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES as u16,
+            MavCmd::MAV_CMD_REQUEST_PROTOCOL_VERSION as u16,
+        ];
+        if self.flavour == Flavour::Px4 && discovery.contains(&command) {
+            return system == 0 || system == self.sysid;
+        }
+        self.addressed(system, component)
+    }
+
+    /// Whether a message to `system`/`component` is ours: component 1 or 0, and our sysid
+    /// or, on ArduPilot, whose routing takes it, 0. PX4's parameter manager wants its own
+    /// sysid too (mavlink_parameters.cpp).
+    fn addressed(&self, system: u8, component: u8) -> bool {
+        let broadcast = system == 0 && self.flavour == Flavour::ArduPilot;
+        (system == self.sysid || broadcast) && component <= 1
+    }
+
+    /// As [`Drone::addressed`], counting a message that is not ours.
+    pub(super) fn for_me(&mut self, system: u8, component: u8) -> bool {
+        let ours = self.addressed(system, component);
+        self.count_foreign(ours)
+    }
+
+    /// Whether a setpoint to `system`/`component` is ours, counting it if not: broadcast
+    /// too, on both flavours (PX4's handle_message_set_position_target_local_ned takes its
+    /// sysid or 0).
+    fn setpoint_for_me(&mut self, system: u8, component: u8) -> bool {
+        self.count_foreign((system == 0 || system == self.sysid) && component <= 1)
+    }
+
+    /// `ours`, counting a message that is not.
+    pub(super) fn count_foreign(&mut self, ours: bool) -> bool {
+        if !ours {
             self.counters.foreign += 1;
         }
-        ok
+        ours
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -92,9 +132,10 @@ impl Drone {
     ) {
         let _ = int;
         let result = match cmd {
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                self.arm_disarm(p[0] > 0.5, p[1] == 21196.0, now, out)
-            }
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => match self.arming_action(p[0]) {
+                Some(arm) => self.arm_disarm(arm, p[1] == 21196.0, now, out),
+                None => self.unsupported_arming(p[0], out),
+            },
             MavCmd::MAV_CMD_DO_SET_MODE => self.set_mode(p, now, out),
             MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(p[6], int.map(|i| i.0), now, frame, out),
             MavCmd::MAV_CMD_NAV_LAND => self.enter_auto(Behaviour::Land, now),
@@ -115,6 +156,35 @@ impl Drone {
         }
         self.set_behaviour(b, self.flavour.mode_for(b), now);
         MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// What ARM_DISARM's param1 asks: to arm (`true`), to disarm, or neither. PX4 rounds it
+    /// (lroundf) to 1 or 0; ArduPilot takes exactly 1 or 0 (is_equal, is_zero). A NaN is
+    /// neither.
+    fn arming_action(&self, param1: f32) -> Option<bool> {
+        let p = match self.flavour {
+            Flavour::Px4 => param1.round(),
+            Flavour::ArduPilot => param1,
+        };
+        if (p - 1.0).abs() < f32::EPSILON {
+            Some(true)
+        } else if p.abs() < f32::EPSILON {
+            Some(false)
+        } else {
+            None
+        }
+    }
+
+    /// An ARM_DISARM whose param1 is neither: UNSUPPORTED, which PX4 also tells in a text.
+    fn unsupported_arming(&mut self, param1: f32, out: &mut Outbox) -> MavResult {
+        if self.flavour == Flavour::Px4 {
+            self.text(
+                out,
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                &format!("Unsupported ARM_DISARM param: {param1:.3}"),
+            );
+        }
+        MavResult::MAV_RESULT_UNSUPPORTED
     }
 
     fn arm_disarm(&mut self, arm: bool, force: bool, now: f64, out: &mut Outbox) -> MavResult {

@@ -42,9 +42,11 @@ pub struct AutopilotConfig {
     pub rtl_altitude: f32,
     /// A collision crashes the drone (disarm, fall); otherwise it is only counted.
     pub crash_on_collision: bool,
-    /// Auto-disarm this long after landing, s (COM_DISARM_LAND).
+    /// Auto-disarm this long after landing, s; 0 or less never (COM_DISARM_LAND; ArduPilot's
+    /// DISARM_DELAY sets this and the next).
     pub disarm_after_land: f32,
-    /// Auto-disarm when armed on the ground without taking off, s (COM_DISARM_PRFLT).
+    /// Auto-disarm when armed on the ground without taking off, s; 0 or less never
+    /// (COM_DISARM_PRFLT).
     pub disarm_preflight: f32,
     /// Setpoint speeds above this (m/s) are refused as absurd.
     pub max_setpoint_speed: f32,

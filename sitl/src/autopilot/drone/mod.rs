@@ -26,7 +26,8 @@ pub struct DroneCounters {
     pub commands: u64,
     /// Commands refused (denied, temporarily rejected, unsupported).
     pub refused_commands: u64,
-    /// Messages addressed to another system, ignored.
+    /// Messages not addressed to us (another system or component; on PX4 a broadcast),
+    /// ignored.
     pub foreign: u64,
     /// Setpoints accepted.
     pub setpoints: u64,
@@ -230,44 +231,64 @@ impl Drone {
                         );
                     }
                 }
-                Flavour::ArduPilot
-                    if matches!(self.setpoint, Some(Setpoint::Velocity(_)))
-                        && age > f64::from(self.cfg.guided_timeout) =>
-                {
-                    // GUID_TIMEOUT: stop, stay in GUIDED.
-                    self.setpoint = None;
-                    self.hold_point = self.vehicle.pos;
-                    self.counters.failsafes += 1;
-                    self.text(
-                        out,
-                        MavSeverity::MAV_SEVERITY_WARNING,
-                        "Guided velocity target timed out: stopping",
-                    );
+                Flavour::ArduPilot if age > f64::from(self.cfg.guided_timeout) => {
+                    self.guided_timeout(out)
                 }
                 _ => {}
             }
         }
         self.gcs_failsafe(now, on_ground, out);
-        // Auto-disarm on the ground.
-        if self.armed && on_ground {
-            let since = *self.grounded_since.get_or_insert(now);
-            if self.airborne_once && now - since >= f64::from(self.cfg.disarm_after_land) {
-                self.disarm(out, "Disarmed by auto disarm on land");
-                self.airborne_once = false;
-            } else if !self.airborne_once
-                && now - self.armed_at >= f64::from(self.cfg.disarm_preflight)
-                && self.behaviour != Behaviour::Takeoff
-            {
-                self.disarm(out, "Disarmed by auto preflight disarming");
-            }
-        } else {
-            self.grounded_since = None;
-        }
+        self.auto_disarm(now, on_ground, out);
         let cmd = self.vehicle_command(out, now);
         if self.last_cmd != Some(cmd) {
             // Finite by construction: setpoints were checked on arrival.
             let _ = self.vehicle.command(cmd);
             self.last_cmd = Some(cmd);
+        }
+    }
+
+    /// GUID_TIMEOUT passed without a target: a velocity target stops the drone; a position
+    /// target keeps its position and loses its feed-forward, as ArduCopter's
+    /// ModeGuided::posvelaccel_control_run zeroes the velocity and acceleration it was fed.
+    /// Either way it stays in GUIDED.
+    fn guided_timeout(&mut self, out: &mut Outbox) {
+        match self.setpoint {
+            Some(Setpoint::Velocity(_)) => {
+                self.setpoint = None;
+                self.hold_point = self.vehicle.pos;
+                self.counters.failsafes += 1;
+                self.text(
+                    out,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "Guided velocity target timed out: stopping",
+                );
+            }
+            Some(Setpoint::PositionVelocity(p, _)) => self.setpoint = Some(Setpoint::Position(p)),
+            _ => {}
+        }
+    }
+
+    /// Auto-disarm on the ground: COM_DISARM_LAND after a landing, COM_DISARM_PRFLT after
+    /// an arming not followed by a take-off. A timer of 0 or less is off, as on PX4 (it acts
+    /// only on a value > 0) and ArduPilot (DISARM_DELAY 0).
+    fn auto_disarm(&mut self, now: f64, on_ground: bool, out: &mut Outbox) {
+        if !(self.armed && on_ground) {
+            self.grounded_since = None;
+            return;
+        }
+        let since = *self.grounded_since.get_or_insert(now);
+        let after_land = f64::from(self.cfg.disarm_after_land);
+        let preflight = f64::from(self.cfg.disarm_preflight);
+        if self.airborne_once {
+            if after_land > 0.0 && now - since >= after_land {
+                self.disarm(out, "Disarmed by auto disarm on land");
+                self.airborne_once = false;
+            }
+        } else if preflight > 0.0
+            && now - self.armed_at >= preflight
+            && self.behaviour != Behaviour::Takeoff
+        {
+            self.disarm(out, "Disarmed by auto preflight disarming");
         }
     }
 
@@ -306,6 +327,7 @@ mod commands;
 mod config;
 mod failsafe;
 mod flight;
+mod missions;
 mod param_requests;
 mod telemetry;
 pub use config::{AutopilotConfig, FailsafeAction};

@@ -7,6 +7,7 @@ use mavlink::MavHeader;
 use mavlink::dialects::common::{MESSAGE_INTERVAL_DATA, MavCmd, MavMessage, MavResult};
 
 use super::super::drone::{Outbox, ack};
+use super::super::flavour::Flavour;
 use super::super::protocol::msg;
 use super::super::wire::{self, Scanned, encode, encode_unknown_ack};
 use std::net::SocketAddr;
@@ -180,9 +181,7 @@ impl Sitl {
                     self.dispatch(i, l, f.header, &f.message, now);
                 }
                 Scanned::UnknownCommand(u) => {
-                    let d = &self.drones[i];
-                    if (u.target_system == 0 || u.target_system == d.sysid)
-                        && u.target_component <= 1
+                    if self.drones[i].takes_command(u.command, u.target_system, u.target_component)
                     {
                         let header = self.next_header(i);
                         let mut buf = std::mem::take(&mut self.buf);
@@ -201,7 +200,6 @@ impl Sitl {
     // by ground stations and older MAVSDK releases.
     #[allow(deprecated)]
     fn dispatch(&mut self, i: usize, l: usize, from: MavHeader, msg: &MavMessage, now: f64) {
-        let sysid = self.drones[i].sysid;
         let mut out = Outbox::default();
         let link_cmd = match msg {
             MavMessage::COMMAND_LONG(c) => Some((
@@ -221,8 +219,7 @@ impl Sitl {
             _ => None,
         };
         if let Some((command, target_system, target_component, param1, param2)) = link_cmd
-            && (target_system == sysid || target_system == 0)
-            && target_component <= 1
+            && self.drones[i].takes_command(command as u16, target_system, target_component)
         {
             let handled = match command {
                 MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
@@ -281,6 +278,10 @@ impl Sitl {
         let Some(id) = message_id(id).filter(|id| PRODUCIBLE.contains(id)) else {
             return MavResult::MAV_RESULT_UNSUPPORTED;
         };
+        // PX4's set_message_interval refuses the heartbeat's, whatever the interval.
+        if id == msg::HEARTBEAT && self.cfg.flavour == Flavour::Px4 {
+            return MavResult::MAV_RESULT_FAILED;
+        }
         if !us.is_finite() {
             return MavResult::MAV_RESULT_DENIED;
         }
