@@ -8,7 +8,7 @@ pub mod file;
 mod generate;
 
 pub use feasibility::FreeSpace;
-pub use generate::{GenerateError, SceneSpec, generate, place_drones};
+pub use generate::{GenerateError, MIN_SEPARATION, SceneSpec, generate, place_drones};
 
 use serde::{Deserialize, Serialize};
 
@@ -133,4 +133,14 @@ impl Scene {
     pub fn drones(&self) -> usize {
         self.starts.len()
     }
+}
+
+/// The obstacle (its index) that a drone taking off for `start` touches, if any: the SITL
+/// spawns each drone on the ground below its start and climbs to it, and every obstacle
+/// stands on the ground, so the climb's column touches one exactly where its foot does.
+pub(crate) fn takeoff_obstacle(world: &World, start: Vec3) -> Option<usize> {
+    let ground = Vec3::new(start.x, start.y, 0.0);
+    world
+        .obstacle_contact(ground, crate::rules::DRONE_RADIUS)
+        .map(|(o, _)| o)
 }

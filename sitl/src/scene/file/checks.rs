@@ -1,9 +1,11 @@
 //! A parsed scene file's checks: the header's fields, then every drone's start and goal
-//! against the world, each failure as the `(field, problem)` its error names.
+//! against the world and the other drones', each failure as the `(field, problem)` its
+//! error names.
 
 use super::{FORMAT, FileDrone, FileScene, to_ned};
 use crate::geometry::World;
 use crate::rules::DRONE_RADIUS;
+use crate::scene::{MIN_SEPARATION, takeoff_obstacle};
 
 /// The format, arena, origin and density checked: the first `(field, problem)` found.
 pub(super) fn check_header(f: &FileScene) -> Result<(), (String, String)> {
@@ -51,8 +53,9 @@ pub(super) fn check_header(f: &FileScene) -> Result<(), (String, String)> {
     Ok(())
 }
 
-/// Every drone's start and goal checked against `world`: finite, inside the arena's
-/// flight band, clear of obstacles. The first `(field, problem)` found.
+/// Every drone's start and goal checked against `world`: finite, at least a drone's
+/// radius inside the arena and its flight band, clear of obstacles (a start's take-off
+/// column too), and apart from the other drones'. The first `(field, problem)` found.
 pub(super) fn check_drones(drones: &[FileDrone], world: &World) -> Result<(), (String, String)> {
     if drones.len() > crate::env::MAX_DRONES {
         return Err((
@@ -66,21 +69,58 @@ pub(super) fn check_drones(drones: &[FileDrone], world: &World) -> Result<(), (S
     }
     for (i, d) in drones.iter().enumerate() {
         for (what, p) in [("start", d.start), ("goal", d.goal)] {
-            let field = format!("drones[{i}].{what}");
-            if p.iter().any(|v| !v.is_finite()) {
-                return Err((field, format!("must be three finite numbers, got {p:?}")));
-            }
-            let q = to_ned(p);
-            if world.arena().inner_distance(q).0 < 0.0 {
+            check_point(p, what == "start", world)
+                .map_err(|problem| (format!("drones[{i}].{what}"), problem))?;
+        }
+    }
+    check_apart(drones, "start", |d| d.start)?;
+    check_apart(drones, "goal", |d| d.goal)
+}
+
+/// One start (`start`) or goal `p` against `world`: what is wrong with it, if anything.
+fn check_point(p: [f32; 3], start: bool, world: &World) -> Result<(), String> {
+    if p.iter().any(|v| !v.is_finite()) {
+        return Err(format!("must be three finite numbers, got {p:?}"));
+    }
+    let q = to_ned(p);
+    // A drone there would touch the floor, the ceiling or a wall at step 0.
+    if world.arena().inner_distance(q).0 < DRONE_RADIUS {
+        return Err(format!(
+            "{p:?} is not {DRONE_RADIUS} m (a drone's radius) inside the arena and its flight band"
+        ));
+    }
+    if let Some((o, _)) = world.obstacle_contact(q, DRONE_RADIUS) {
+        return Err(format!("{p:?} lies within {DRONE_RADIUS} m of obstacles[{o}]"));
+    }
+    if start && let Some(o) = takeoff_obstacle(world, q) {
+        return Err(format!(
+            "{p:?} stands over obstacles[{o}]: its drone takes off from the ground below it, \
+             within {DRONE_RADIUS} m of that obstacle"
+        ));
+    }
+    Ok(())
+}
+
+/// Every two drones' `what` (`start` or `goal`, read by `at`) at least [`MIN_SEPARATION`]
+/// apart horizontally, as the generators place them: drones take off from the ground
+/// below their starts and land below their goals, so stacked ones would collide there.
+fn check_apart(
+    drones: &[FileDrone],
+    what: &str,
+    at: impl Fn(&FileDrone) -> [f32; 3],
+) -> Result<(), (String, String)> {
+    for (j, b) in drones.iter().enumerate() {
+        let pb = at(b);
+        for (i, a) in drones[..j].iter().enumerate() {
+            let pa = at(a);
+            let apart = (pa[0] - pb[0]).hypot(pa[1] - pb[1]);
+            if apart < MIN_SEPARATION {
                 return Err((
-                    field,
-                    format!("{p:?} lies outside the arena or its flight band"),
-                ));
-            }
-            if let Some((o, _)) = world.obstacle_contact(q, DRONE_RADIUS) {
-                return Err((
-                    field,
-                    format!("{p:?} lies within {DRONE_RADIUS} m of obstacles[{o}]"),
+                    format!("drones[{j}].{what}"),
+                    format!(
+                        "{pb:?} is {apart:.2} m from drones[{i}].{what} across the ground: \
+                         drones' {what}s must be at least {MIN_SEPARATION} m apart"
+                    ),
                 ));
             }
         }

@@ -41,7 +41,11 @@
 //! ```
 //!
 //! Loading refuses a malformed file with an error that names the file, the field (as a path
-//! such as `obstacles[3].radius`) and the problem.
+//! such as `obstacles[3].radius`) and the problem. A drone's start and goal must each lie at
+//! least a drone's radius (0.3 m) inside the arena and its flight band and clear of every
+//! obstacle; a start must not stand over an obstacle (the SITL's drone takes off from the
+//! ground below it); two starts, or two goals, must be at least 3 m
+//! ([`MIN_SEPARATION`](crate::scene::MIN_SEPARATION)) apart across the ground.
 
 use std::path::{Path, PathBuf};
 

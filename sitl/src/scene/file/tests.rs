@@ -96,6 +96,33 @@ fn malformed_files_name_file_field_and_problem() {
             "drones[0].start",
         ),
         (r#"size_y = 50.0"#, r#""#, "arena"),
+        // On the floor, on a wall, a hair under the ceiling: a drone there touches it.
+        (
+            r#"start = [3.0, 3.0, 5.0]"#,
+            r#"start = [3.0, 3.0, 2.0]"#,
+            "drones[0].start",
+        ),
+        (
+            r#"start = [3.0, 3.0, 5.0]"#,
+            r#"start = [0.0, 3.0, 5.0]"#,
+            "drones[0].start",
+        ),
+        (
+            r#"goal = [45.0, 45.0, 5.0]"#,
+            r#"goal = [45.0, 49.9, 5.0]"#,
+            "drones[0].goal",
+        ),
+        (
+            r#"goal = [45.0, 45.0, 5.0]"#,
+            r#"goal = [45.0, 45.0, 19.9]"#,
+            "drones[0].goal",
+        ),
+        // 5 m above the 10 m cylinder: clear of it, but the drone takes off inside it.
+        (
+            r#"start = [3.0, 3.0, 5.0]"#,
+            r#"start = [10.0, 10.0, 15.0]"#,
+            "drones[0].start",
+        ),
     ];
     for (from, to, field) in cases {
         assert!(GOOD.contains(from));
@@ -138,6 +165,36 @@ fn more_drones_than_an_environment_holds_are_refused() {
     let drone = "[[drones]]\nstart = [3.0, 3.0, 5.0]\ngoal = [45.0, 45.0, 5.0]\n";
     let text = GOOD.to_string() + &drone.repeat(crate::env::MAX_DRONES);
     assert_eq!(err(&text).field(), Some("drones"));
+}
+
+#[test]
+fn drones_closer_than_the_generators_spacing_are_refused_at_their_line() {
+    let drone = |start: [f32; 3], goal: [f32; 3]| {
+        format!("[[drones]]\nstart = {start:?}\ngoal = {goal:?}\n")
+    };
+    let base_lines = GOOD.lines().count();
+    // 2 m from drones[0]'s start across the ground, though 7 m from it in the air.
+    let text = GOOD.to_string() + &drone([3.0, 5.0, 12.0], [45.0, 30.0, 5.0]);
+    let e = err(&text);
+    assert_eq!(e.field(), Some("drones[1].start"), "{e}");
+    let msg = e.to_string();
+    assert!(
+        msg.starts_with(&format!("maps/bad.toml:{}:", base_lines + 2))
+            && msg.contains("drones[0].start")
+            && msg.contains("3 m apart"),
+        "{msg}"
+    );
+    let text = GOOD.to_string() + &drone([3.0, 20.0, 5.0], [44.0, 43.0, 9.0]);
+    let e = err(&text);
+    assert_eq!(e.field(), Some("drones[1].goal"), "{e}");
+    assert!(
+        e.to_string()
+            .starts_with(&format!("maps/bad.toml:{}:", base_lines + 3)),
+        "{e}"
+    );
+    // Exactly the spacing apart is fine.
+    let text = GOOD.to_string() + &drone([3.0, 6.0, 5.0], [45.0, 42.0, 5.0]);
+    assert_eq!(parse(&text, Path::new("ok.toml")).unwrap().drones(), 2);
 }
 
 #[test]

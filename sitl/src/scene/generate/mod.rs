@@ -21,6 +21,9 @@ use placement::draw_pairs;
 
 /// Side of a density cell (m), as the paper's density is defined on a 5 m grid.
 pub const CELL: f32 = 5.0;
+/// The least horizontal distance (m) between two starts, or two goals, that
+/// [`SceneSpec::new`] asks for; a scene file's drones are held to it too.
+pub const MIN_SEPARATION: f32 = 3.0;
 /// Redraws allowed before a spec is declared infeasible.
 const ATTEMPTS: u64 = 64;
 
@@ -54,7 +57,7 @@ impl SceneSpec {
             density,
             arena: Arena::default(),
             drones,
-            min_separation: 3.0,
+            min_separation: MIN_SEPARATION,
             drone_radius: crate::rules::DRONE_RADIUS,
             seed,
         }
@@ -100,7 +103,7 @@ pub enum GenerateError {
     /// A map has no room for the drones: no draw put every start and goal clear of its
     /// obstacles, apart, and each goal reachable from its start.
     #[error(
-        "no placement of {drones} drones on this map (starts on one edge, goals on the opposite, 3 m apart, 1 m clear, each goal reachable) after {attempts} draws"
+        "no placement of {drones} drones on this map (starts on one edge, goals on the opposite, {MIN_SEPARATION} m apart, 1 m clear, each goal reachable) after {attempts} draws"
     )]
     NoPlacement {
         /// Requested drones.

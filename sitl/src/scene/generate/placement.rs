@@ -8,7 +8,7 @@ use super::{CELL, GenerateError, SceneSpec, Travel};
 use crate::Vec3;
 use crate::geometry::World;
 use crate::rng::SimRng;
-use crate::scene::FreeSpace;
+use crate::scene::{FreeSpace, takeoff_obstacle};
 
 /// Clearance of starts and goals from obstacles (m).
 const SPAWN_CLEARANCE: f32 = 1.0;
@@ -85,6 +85,9 @@ fn spawn(
         }
         if world.clearance_fast(p, SPAWN_CLEARANCE) < SPAWN_CLEARANCE
             || free.component(p.x, p.y).is_none()
+            // A scene file refuses such a start: the SITL's drone takes off from the
+            // ground below it.
+            || (start && takeoff_obstacle(world, p).is_some())
         {
             continue;
         }
