@@ -296,6 +296,54 @@ fn a_slow_answer_in_time_is_not_flown_on_telemetry_it_outlived() {
     });
 }
 
+#[test]
+fn a_hold_is_not_sent_on_telemetry_a_slow_policy_outlived() {
+    // Vehicle 1's goal is where its take-off ends: it arrives at once and holds there while
+    // vehicle 0 flies on. Then each answer takes 1 s of a 5 s deadline and no frame is read
+    // meanwhile, so vehicle 1's telemetry is 1 s old when its hold would go out. Its
+    // autopilot waits 5 s for setpoints, so holds sent each second would keep it in OFFBOARD.
+    let mut s = spec("slow-hold", Flavour::Px4, SceneKind::Empty, 0.0, 2, 7);
+    s.arena = 100.0;
+    let ap = AutopilotConfig {
+        offboard_loss_timeout: 5.0,
+        ..AutopilotConfig::default()
+    };
+    let rig = rig(&s, ap).unwrap();
+    let start = rig.scene.starts[1];
+    let f = fly_rig(rig, |f| {
+        f.failsafe.on_companion_loss = CompanionLoss::Hold;
+        f.safety.policy_timeout_s = 5.0;
+        f.daemon.on_arrival = OnArrival::Hold;
+        f.vehicles[1].goal = GoalSpec::Ned {
+            ned: start.to_array(),
+        };
+    });
+    let sitl = &f.rig.sitl;
+    let phase = |i: usize| phase_of(&f.bound, i);
+    assert!(
+        wait_for(40.0, || phase(0) == "flying" && phase(1) == "arrived"),
+        "{:?}",
+        f.bound.phases.lock().unwrap()
+    );
+    let held = sitl.report()[1].counters.setpoints;
+    assert!(
+        wait_for(20.0, || sitl.report()[1].counters.setpoints > held + 2),
+        "holds were not flowing"
+    );
+    f.control.stall_policy_ms.store(1000, Ordering::Relaxed);
+    // The tick already past its inference may still send one.
+    std::thread::sleep(Duration::from_millis(200));
+    let before = sitl.report()[1].counters.setpoints;
+    std::thread::sleep(Duration::from_secs(3));
+    let during = sitl.report()[1].counters.setpoints - before;
+    assert!(during <= 1, "{during} holds sent on telemetry a second old");
+    f.control.stall_policy_ms.store(0, Ordering::Relaxed);
+    f.control.stop.store(true, Ordering::Relaxed);
+    let summary = f.daemon.join().unwrap().unwrap();
+    print!("{}", summary.render());
+    assert!(summary.drones[1].interventions.telemetry_stale > 0);
+}
+
 /// Two drones fly under the policy until it takes `stall_ms` per batch (the deadline
 /// `policy_timeout_s`, or the default): not one setpoint more goes out, the autopilots'
 /// offboard-loss failsafe takes over, and every drone's summary shows `why`.

@@ -134,11 +134,12 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
             ..Default::default()
         }),
     );
-    // From the moment vehicle 1 is quarantined, it is sent heartbeats only. What the link
-    // had queued before may still be on its way: it is skipped up to the first heartbeat
-    // after the quarantine, which the link sends after it; from there, over the next two
-    // heartbeats (1 Hz), nothing else. Vehicle 2 keeps the daemon running meanwhile.
+    // From the moment vehicle 1 is quarantined, it is sent nothing, heartbeats included (they
+    // would hold off an ArduPilot's GCS failsafe): what the link had queued before may still
+    // be on its way for a moment, then silence for 3 s (three heartbeat periods). Vehicle 2
+    // keeps the daemon running meanwhile.
     assert!(wait_for(20.0, || phase_of(&bound, 0) == "quarantined"));
+    std::thread::sleep(Duration::from_millis(300));
     let mut buf = [0u8; 512];
     a.sock.set_nonblocking(true).unwrap();
     while a.sock.recv_from(&mut buf).is_ok() {}
@@ -147,25 +148,17 @@ fn hostile_input_is_counted_and_bad_vehicles_quarantined() {
         .set_read_timeout(Some(Duration::from_millis(500)))
         .unwrap();
     let mut scanner = wire::Scanner::new(None);
-    let mut beats = 0;
-    let end = Instant::now() + Duration::from_secs(30);
-    while beats < 3 && Instant::now() < end {
+    let end = Instant::now() + Duration::from_secs(3);
+    while Instant::now() < end {
         let Ok((n, _)) = a.sock.recv_from(&mut buf) else {
             continue;
         };
         scanner.push(&buf[..n]);
-        while let Some(wire::Scanned::Frame(f)) = scanner.next_frame() {
-            let beat = matches!(f.message, MavMessage::HEARTBEAT(_));
-            assert!(
-                beat || beats == 0,
-                "sent {:?} to a quarantined vehicle",
-                f.message
-            );
-            beats += usize::from(beat);
+        if let Some(wire::Scanned::Frame(f)) = scanner.next_frame() {
+            panic!("sent {:?} to a quarantined vehicle", f.message);
         }
         scanner.end_datagram();
     }
-    assert!(beats >= 3, "the quarantined vehicle's link went quiet");
     // Vehicle 2: two sources claim sysid 2, the second once the daemon has taken the first.
     let mut b1 = FakeAutopilot::new(2);
     let mut b2 = FakeAutopilot::new(2);

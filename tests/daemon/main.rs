@@ -12,7 +12,9 @@ use std::time::{Duration, Instant};
 
 use mavlink::MavHeader;
 use mavlink::dialects::common::*;
-use swarmpilot::daemon::config::{CompanionLoss, DaemonSection, RerunMode, RerunSection};
+use swarmpilot::daemon::config::{
+    CompanionLoss, DaemonSection, GoalSpec, OnArrival, RerunMode, RerunSection,
+};
 use swarmpilot::daemon::demo::{DemoSpec, Rig, rig, rig_for};
 use swarmpilot::daemon::{Bound, Config, Control, FileConfig, RunSummary, run_blocking};
 use swarmpilot_sitl::Vec3;

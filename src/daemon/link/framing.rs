@@ -1,8 +1,9 @@
 //! One link's framing: our ids and sequence on what goes out, the scanner and its
 //! counters on what comes in (other systems' frames counted and dropped), the tlog, and
-//! the health the heartbeat follows.
+//! what the heartbeat follows: the daemon's health and whether it is in charge of the vehicle.
 
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
 use mavlink::MavHeader;
@@ -27,6 +28,10 @@ pub(super) struct Io {
     pub(super) scanner: Scanner,
     pub(super) inbound: mpsc::Sender<Inbound>,
     pub(super) health: watch::Receiver<Instant>,
+    /// Set by the swarm: whether the daemon commands the vehicle (see [`Io::beats`]).
+    pub(super) in_charge: Arc<AtomicBool>,
+    /// Whether the vehicle's autopilot has spoken on this link.
+    pub(super) heard: bool,
     pub(super) stats: Arc<Mutex<LinkStats>>,
     pub(super) tlog: Option<Tlog>,
     pub(super) buf: Vec<u8>,
@@ -58,7 +63,11 @@ impl Io {
         datagram: bool,
         peer: Option<SocketAddr>,
     ) -> Option<bool> {
-        self.scanner.push(bytes);
+        if datagram {
+            self.scanner.push_datagram(bytes);
+        } else {
+            self.scanner.push(bytes);
+        }
         let at = Instant::now();
         let mut autopilot = false;
         while let Some(s) = self.scanner.next_frame() {
@@ -89,6 +98,7 @@ impl Io {
             self.scanner.end_datagram();
         }
         self.publish();
+        self.heard |= autopilot;
         Some(autopilot)
     }
 
@@ -131,8 +141,14 @@ impl Io {
         }
     }
 
-    pub(super) fn healthy(&self) -> bool {
+    /// Whether a heartbeat goes out now: while the daemon is healthy and in charge of the
+    /// vehicle. ArduPilot's GCS failsafe watches our sysid's heartbeats alone, so one sent
+    /// to a vehicle nobody commands (quarantined, its telemetry lost, another process's)
+    /// would keep it hovering in GUIDED for ever. Until its autopilot first speaks, the
+    /// heartbeat is also what opens a `udpout` path for its telemetry.
+    pub(super) fn beats(&self) -> bool {
         self.health.borrow().elapsed() < HEALTH_TIMEOUT
+            && (self.in_charge.load(Ordering::Relaxed) || !self.heard)
     }
 }
 

@@ -1,6 +1,6 @@
 //! One MAVLink connection per vehicle endpoint (tokio): frames in, counted when bad or not
 //! the vehicle's; messages out with our ids, signed when the vehicle's link has a key; the
-//! companion heartbeat, sent only while the daemon is healthy.
+//! companion heartbeat, sent only while the daemon is healthy and in charge of the vehicle.
 //!
 //! A `udpin` link replies to its vehicle's address, learned from the first valid (and, with
 //! a key, correctly signed) frame of the vehicle's autopilot (its sysid, component 1) and
@@ -9,6 +9,7 @@
 
 use std::io::Write;
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -77,7 +78,14 @@ enum Opened {
     Udp(UdpSocket, Option<SocketAddr>),
     TcpOut(SocketAddr),
     TcpIn(TcpListener),
-    Serial(tokio_serial::SerialStream),
+    /// The device and what reopens it after it drops out.
+    Serial(tokio_serial::SerialStream, std::path::PathBuf, u32),
+}
+
+/// Opens a serial device at `baud`.
+fn open_serial(path: &std::path::Path, baud: u32) -> std::io::Result<tokio_serial::SerialStream> {
+    tokio_serial::SerialStream::open(&tokio_serial::new(path.to_string_lossy(), baud))
+        .map_err(std::io::Error::other)
 }
 
 /// Binds the endpoint's socket or opens its device, so that a port in use or a missing
@@ -95,10 +103,9 @@ async fn open(endpoint: &Endpoint) -> std::io::Result<Opened> {
         }
         Endpoint::TcpOut(addr) => Opened::TcpOut(*addr),
         Endpoint::TcpIn(addr) => Opened::TcpIn(TcpListener::bind(addr).await?),
-        Endpoint::Serial { path, baud } => Opened::Serial(
-            tokio_serial::SerialStream::open(&tokio_serial::new(path.to_string_lossy(), *baud))
-                .map_err(std::io::Error::other)?,
-        ),
+        Endpoint::Serial { path, baud } => {
+            Opened::Serial(open_serial(path, *baud)?, path.clone(), *baud)
+        }
     })
 }
 
@@ -111,7 +118,15 @@ pub struct LinkHandle {
     pub stats: Arc<Mutex<LinkStats>>,
     /// The local address once bound (UDP and TCP listeners).
     pub local: watch::Receiver<Option<SocketAddr>>,
+    in_charge: Arc<AtomicBool>,
     task: tokio::task::JoinHandle<()>,
+}
+
+impl LinkHandle {
+    /// Says whether the daemon commands the vehicle: its heartbeat stops when not.
+    pub fn set_in_charge(&self, yes: bool) {
+        self.in_charge.store(yes, Ordering::Relaxed);
+    }
 }
 
 impl Drop for LinkHandle {
@@ -138,9 +153,10 @@ pub async fn spawn(
     let bound = match &opened {
         Opened::Udp(sock, _) => sock.local_addr().ok(),
         Opened::TcpIn(l) => l.local_addr().ok(),
-        Opened::TcpOut(_) | Opened::Serial(_) => None,
+        Opened::TcpOut(_) | Opened::Serial(..) => None,
     };
     let (local_tx, local) = watch::channel(bound);
+    let in_charge = Arc::new(AtomicBool::new(true));
     let io = Io {
         vehicle,
         vehicle_sysid: spec.vehicle_sysid,
@@ -151,6 +167,8 @@ pub async fn spawn(
         scanner: Scanner::new(spec.key),
         inbound,
         health,
+        in_charge: in_charge.clone(),
+        heard: false,
         stats: stats.clone(),
         tlog,
         buf: Vec::with_capacity(300),
@@ -165,6 +183,7 @@ pub async fn spawn(
         tx,
         stats,
         local,
+        in_charge,
         task,
     })
 }

@@ -1,5 +1,6 @@
 //! Links over real loopback sockets: the peer a udpin link learns, signing, a port in
-//! use, the heartbeat tied to the loop's health, nothing sent late after a reconnection.
+//! use, the heartbeat tied to the loop's health and to commanding the vehicle, nothing sent
+//! late after a reconnection.
 
 use super::*;
 use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavType};
@@ -249,6 +250,46 @@ async fn heartbeat_stops_while_the_loop_hangs_and_resumes_after() {
     link.task.abort();
 }
 
+#[tokio::test]
+async fn heartbeat_stops_for_a_vehicle_the_daemon_no_longer_commands() {
+    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let (in_tx, mut in_rx) = mpsc::channel(16);
+    let (health, health_rx) = watch::channel(Instant::now());
+    let link = spawn(
+        0,
+        spec(Endpoint::UdpOut(sock.local_addr().unwrap())),
+        in_tx,
+        health_rx,
+        None,
+    )
+    .await
+    .unwrap();
+    let s = Duration::from_secs;
+    link.set_in_charge(false);
+    // Unheard, the vehicle still gets them: they open the path for its telemetry.
+    let unheard = heartbeats(&sock, &health, true, s(3)).await;
+    assert!(
+        unheard >= 2,
+        "{unheard} heartbeats before the vehicle spoke"
+    );
+    let port = link.local.borrow().unwrap().port();
+    sock.send_to(&frame(1, None, &autopilot_beat()), ("127.0.0.1", port))
+        .await
+        .unwrap();
+    assert!(in_rx.recv().await.is_some());
+    // At most the beat already on its way, then silence while nobody commands it.
+    let heard = heartbeats(&sock, &health, true, s(3)).await;
+    assert!(
+        heard <= 1,
+        "{heard} heartbeats to a vehicle not in our charge"
+    );
+    let silent = heartbeats(&sock, &health, true, s(2)).await;
+    assert_eq!(silent, 0, "heartbeats to a vehicle not in our charge");
+    link.set_in_charge(true);
+    let back = heartbeats(&sock, &health, true, s(3)).await;
+    assert!(back >= 2, "{back} heartbeats once in charge again");
+}
+
 /// A COMMAND_LONG whose `param1` tells it apart.
 fn numbered(i: u16) -> MavMessage {
     MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
@@ -297,4 +338,77 @@ async fn what_queued_while_no_client_was_connected_is_dropped_not_sent_late() {
     assert!(fresh.is_ok(), "the fresh message never came: {got:?}");
     assert_eq!(got, [1000.0], "sent before it");
     assert!(link.stats.lock().unwrap().send_failed >= 20);
+}
+
+#[tokio::test]
+async fn a_serial_device_that_drops_out_is_reopened_when_it_comes_back() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio_serial::SerialPort;
+    // A pseudo-terminal behind a symlink stands for a USB adapter under /dev/serial/by-id:
+    // unplugged, the device goes; plugged back, a new one appears under the same name.
+    let dir = std::env::temp_dir().join(format!("swarmpilot-serial-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let tty = dir.join("ttyACM");
+    let plug = |name: &str| {
+        let _ = std::fs::remove_file(&tty);
+        std::os::unix::fs::symlink(name, &tty).unwrap();
+    };
+    let (mut master, slave) = tokio_serial::SerialStream::pair().unwrap();
+    plug(&slave.name().unwrap());
+    let (in_tx, mut in_rx) = mpsc::channel(16);
+    let (_health, health_rx) = stale_health();
+    let endpoint = Endpoint::Serial {
+        path: tty.clone(),
+        baud: 57_600,
+    };
+    let link = spawn(0, spec(endpoint), in_tx, health_rx, None)
+        .await
+        .unwrap();
+    drop(slave);
+    AsyncWriteExt::write_all(&mut master, &frame(1, None, &autopilot_beat()))
+        .await
+        .unwrap();
+    assert!(
+        tokio::time::timeout(Duration::from_secs(5), in_rx.recv())
+            .await
+            .unwrap()
+            .is_some(),
+        "heard before the drop-out"
+    );
+    drop(master);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let (mut master, slave) = tokio_serial::SerialStream::pair().unwrap();
+    plug(&slave.name().unwrap());
+    // It hears the vehicle again, and reaches it.
+    let mut heard = false;
+    for _ in 0..10 {
+        AsyncWriteExt::write_all(&mut master, &frame(1, None, &autopilot_beat()))
+            .await
+            .unwrap();
+        if tokio::time::timeout(Duration::from_secs(1), in_rx.recv())
+            .await
+            .is_ok_and(|m| m.is_some())
+        {
+            heard = true;
+            break;
+        }
+    }
+    assert!(heard, "the link did not reopen the device");
+    link.tx.send(numbered(7)).await.unwrap();
+    let mut scanner = Scanner::new(None);
+    let mut buf = [0u8; 512];
+    let got = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            let n = master.read(&mut buf).await.unwrap();
+            scanner.push(&buf[..n]);
+            if let Some(Scanned::Frame(f)) = scanner.next_frame() {
+                return f.message;
+            }
+        }
+    })
+    .await
+    .unwrap();
+    assert_eq!(got, numbered(7));
+    drop(slave);
+    let _ = std::fs::remove_dir_all(&dir);
 }

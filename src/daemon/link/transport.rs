@@ -1,6 +1,7 @@
 //! Each kind of endpoint's loop: UDP (a `udpin` peer learned from the vehicle's own
-//! frames), a TCP stream (`tcpout` reconnecting, `tcpin` accepting), a serial device; all
-//! send the heartbeat while the daemon is healthy.
+//! frames), a TCP stream (`tcpout` reconnecting, `tcpin` accepting), a serial device
+//! (reopened when it drops out); all send the heartbeat while the daemon is healthy and in
+//! charge of the vehicle.
 
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -95,9 +96,38 @@ pub(super) async fn run(
                 }
             }
         }
-        Opened::Serial(port) => {
-            stream(port, &mut io, &mut rx).await;
-            Ok(())
+        Opened::Serial(port, path, baud) => {
+            let mut port = Some(port);
+            let mut failures = 0u32;
+            loop {
+                if let Some(p) = port.take() {
+                    failures = 0;
+                    if !stream(p, &mut io, &mut rx).await.0 {
+                        return Ok(());
+                    }
+                    tracing::warn!("link serial:{}: device closed; reopening", path.display());
+                }
+                // A USB adapter that drops out, an autopilot that reboots and enumerates
+                // again: the device comes back under its path, and the link with it.
+                if !idle(Duration::from_secs(1), &mut io, &mut rx).await {
+                    return Ok(());
+                }
+                match super::open_serial(&path, baud) {
+                    Ok(p) => {
+                        tracing::info!("link serial:{}: reopened", path.display());
+                        port = Some(p);
+                    }
+                    Err(e) => {
+                        if failures.is_multiple_of(RETRY_WARN_EVERY) {
+                            tracing::warn!(
+                                "link serial:{}: {e}; retrying every second ({failures} so far)",
+                                path.display()
+                            );
+                        }
+                        failures += 1;
+                    }
+                }
+            }
         }
     }
 }
@@ -185,7 +215,7 @@ async fn udp(
                 io.sent(ok);
             }
             _ = beat.tick() => {
-                if io.healthy() && let Some(p) = peer {
+                if io.beats() && let Some(p) = peer {
                     let bytes = io.encode(&heartbeat()).to_vec();
                     let ok = sock.send_to(&bytes, p).await.is_ok();
                     io.sent(ok);
@@ -225,7 +255,7 @@ async fn stream<S: AsyncRead + AsyncWrite + Unpin>(
                 }
             }
             _ = beat.tick() => {
-                if io.healthy() {
+                if io.beats() {
                     let bytes = io.encode(&heartbeat()).to_vec();
                     let ok = w.write_all(&bytes).await.is_ok();
                     io.sent(ok);

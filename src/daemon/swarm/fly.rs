@@ -83,7 +83,13 @@ impl Swarm {
                     }
                 }
                 Intent::Hold(p) => {
-                    if let Some(local) = self.members[i].vehicle.to_local(p) {
+                    let v = &self.members[i].vehicle;
+                    if v.tel
+                        .fresh(now, self.cfg.safety.telemetry_timeout_s)
+                        .is_none()
+                    {
+                        self.members[i].track.interventions.telemetry_stale += 1;
+                    } else if let Some(local) = v.to_local(p) {
                         self.members[i].commanding = self.send_setpoint(i, Some(local), None);
                     }
                 }

@@ -255,6 +255,7 @@ impl Swarm {
                 Some(p) if p != peer => {
                     let why = format!("sysid {sysid} claimed by two sources: {p} and {peer}");
                     self.members[i].vehicle.quarantine(f.at, why.clone());
+                    self.members[i].link.set_in_charge(false);
                     self.viz.event(
                         self.t(),
                         &self.members[i].vehicle.cfg.name.clone(),
@@ -270,6 +271,8 @@ impl Swarm {
         self.members[i]
             .vehicle
             .on_message(&f.msg, f.at, &self.cfg.frame);
+        let m = &self.members[i];
+        m.link.set_in_charge(m.vehicle.in_charge());
         if !was && let Phase::Quarantined(why) = &self.members[i].vehicle.phase {
             let why = why.clone();
             self.viz.event(

@@ -7,6 +7,7 @@ use mavlink::dialects::common::{
 use swarmpilot_sitl::Vec3;
 use swarmpilot_sitl::autopilot::protocol::mask;
 use swarmpilot_sitl::rules::DRONE_RADIUS;
+use tokio::sync::mpsc;
 use tokio::time::Instant;
 
 use super::Swarm;
@@ -149,6 +150,8 @@ impl Swarm {
         true
     }
 
+    /// Hands each vehicle's messages to its link, and tells the link whether the daemon is
+    /// in charge of the vehicle (its heartbeat follows).
     pub(super) fn flush_outboxes(&mut self) {
         for Member {
             vehicle: v,
@@ -157,10 +160,17 @@ impl Swarm {
         } in &mut self.members
         {
             for m in v.outbox.drain(..) {
-                if l.tx.try_send(m).is_err() {
-                    tracing::warn!(vehicle = %v.cfg.name, "link queue full: message dropped");
+                match l.tx.try_send(m) {
+                    Ok(()) => {}
+                    Err(mpsc::error::TrySendError::Full(_)) => {
+                        tracing::warn!(vehicle = %v.cfg.name, "link queue full: message dropped");
+                    }
+                    Err(mpsc::error::TrySendError::Closed(_)) => {
+                        tracing::warn!(vehicle = %v.cfg.name, "link ended: message dropped");
+                    }
                 }
             }
+            l.set_in_charge(v.in_charge());
         }
     }
 }

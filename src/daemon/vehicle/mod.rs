@@ -193,6 +193,16 @@ impl Vehicle {
         self.go(Phase::Aborted(why.clone()), now, why);
     }
 
+    /// Whether the daemon commands it: a companion's heartbeat may speak for it (not when
+    /// quarantined, lost or another process's).
+    pub fn in_charge(&self) -> bool {
+        self.cfg.commanded
+            && !matches!(
+                self.phase,
+                Phase::LinkLost | Phase::Quarantined(_) | Phase::Observed
+            )
+    }
+
     /// Quarantines the vehicle: it is never commanded again.
     pub fn quarantine(&mut self, now: Instant, reason: String) {
         if !matches!(self.phase, Phase::Quarantined(_)) {
