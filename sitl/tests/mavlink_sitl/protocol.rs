@@ -21,10 +21,23 @@ fn px4_takes_only_what_names_its_sysid_but_answers_discovery_broadcast() {
     g.heartbeat_of(1);
     g.drain();
     let arm = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-    g.send_command((0, 1), MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm);
-    ignored(&s, &g, 1, "an arm broadcast to system 0");
-    g.send_command((1, 5), MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm);
-    ignored(&s, &g, 2, "an arm for component 5");
+    // Not executed, and answered FAILED (a ground station that forgot the target hears why).
+    for (n, target) in [(1, (0, 1)), (2, (1, 5))] {
+        g.send_command(target, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm);
+        let ack = g.wait(5.0, |_, m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                Some(a.result)
+            }
+            _ => None,
+        });
+        assert_eq!(
+            ack,
+            Some(MavResult::MAV_RESULT_FAILED),
+            "an arm for {target:?}"
+        );
+        let r = report_when(&s, 10.0, |r| r[0].counters.foreign >= n);
+        assert!(r[0].counters.foreign >= n, "{:?}", r[0].counters);
+    }
     assert!(!s.report()[0].armed);
     // PX4's parameter manager wants its own sysid too.
     g.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {

@@ -24,7 +24,7 @@ impl Drone {
             MavMessage::COMMAND_LONG(c) => {
                 let ours =
                     self.takes_command(c.command as u16, c.target_system, c.target_component);
-                if !self.count_foreign(ours) {
+                if !self.command_for_me(ours, from, c.command, out) {
                     return;
                 }
                 let p = [
@@ -35,7 +35,7 @@ impl Drone {
             MavMessage::COMMAND_INT(c) => {
                 let ours =
                     self.takes_command(c.command as u16, c.target_system, c.target_component);
-                if !self.count_foreign(ours) {
+                if !self.command_for_me(ours, from, c.command, out) {
                     return;
                 }
                 let p = [
@@ -109,6 +109,21 @@ impl Drone {
     /// sysid or 0).
     fn setpoint_for_me(&mut self, system: u8, component: u8) -> bool {
         self.count_foreign((system == 0 || system == self.sysid) && component <= 1)
+    }
+
+    /// `ours`, counting a command that is not; PX4 answers that one FAILED to its sender
+    /// (MavlinkReceiver::handle_message_command_both), ArduPilot routes it on unanswered.
+    fn command_for_me(
+        &mut self,
+        ours: bool,
+        from: MavHeader,
+        cmd: MavCmd,
+        out: &mut Outbox,
+    ) -> bool {
+        if !ours && self.flavour == Flavour::Px4 {
+            out.reply.push(ack(from, cmd, MavResult::MAV_RESULT_FAILED));
+        }
+        self.count_foreign(ours)
     }
 
     /// `ours`, counting a message that is not.
