@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .lineage import RETIRED
+
 import swarmpilot_sitl as sim
 
 COLLISION_TERM = sim.task_layout()["reward_terms"].index("collision")
@@ -32,7 +34,12 @@ def parse_args(argv, cls, description: str):
             p.add_argument(flag, nargs="*", type=inner, default=default)
         else:
             p.add_argument(flag, type=type(default), default=default)
-    return cls(**vars(p.parse_args(argv)))
+    # Commands recorded before the shaping was retired name its reaches with the penalty
+    # off (the model cards' stages): they still run, and the reach, as then, does nothing.
+    for reach in RETIRED.values():
+        p.add_argument("--" + reach.replace("_", "-"), type=float, help=argparse.SUPPRESS)
+    given = vars(p.parse_args(argv))
+    return cls(**{k: v for k, v in given.items() if k not in RETIRED.values()})
 
 
 def device_of(name: str, local_rank: int = 0) -> torch.device:

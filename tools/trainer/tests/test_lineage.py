@@ -62,3 +62,26 @@ def test_a_mappo_run_records_no_dtppo_flag_and_its_older_stages_still_match():
     assert not lineage.same_stage({"flags": old.replace("10.0", "5.0"), "task_version": 2}, key)
     # DTPPO's own commands keep them.
     assert "--width 150 --heads 6 --layers 3 --temporal causal" in lineage.command_of({**a, "algo": "dtppo"})
+
+
+def test_every_command_a_model_card_records_still_parses():
+    """A card's commands are how its model is reproduced (README, the model READMEs)."""
+    import shlex
+    import tomllib
+    from pathlib import Path
+
+    from tools.trainer import offpolicy, runs
+    root = Path(__file__).resolve().parents[3]
+    cards = [*root.glob("models/*/model.toml"), *root.glob("docs/results/models/*/model.toml"),
+             *root.glob("tests/fixtures/models/*/model.toml")]
+    checked = 0
+    for card in cards:
+        t = tomllib.loads(card.read_text()).get("training", {})
+        for command in [t.get("command"), *(s["command"] for s in t.get("stages", []))]:
+            if not command or not command.startswith("python -m tools.trainer."):
+                continue
+            words = shlex.split(command)
+            script = {"tools.trainer.train": train, "tools.trainer.offpolicy": offpolicy}[words[2]]
+            runs.parse_args(words[3:], script.Args, "")  # argparse exits on a flag it lacks
+            checked += 1
+    assert checked > 10, checked
