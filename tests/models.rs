@@ -147,6 +147,44 @@ fn a_graph_with_misshapen_outputs_is_refused_at_load() {
     }
 }
 
+#[cfg(unix)]
+#[test]
+fn a_graph_that_is_a_fifo_or_a_folder_is_refused_not_waited_on() {
+    for (fixture, graph) in [
+        ("tiny-maddpg", "model.onnx"),
+        ("tiny-dtppo-causal", "step.onnx"),
+    ] {
+        for kind in ["fifo", "folder"] {
+            let (dir, _) = scratch_fixture(fixture);
+            let path = dir.join(graph);
+            std::fs::remove_file(&path).unwrap();
+            if kind == "fifo" {
+                let made = std::process::Command::new("mkfifo")
+                    .arg(&path)
+                    .status()
+                    .unwrap();
+                assert!(made.success());
+            } else {
+                std::fs::create_dir(&path).unwrap();
+            }
+            // On another thread: a load that blocks on the FIFO fails the test, not hangs it.
+            let (tx, rx) = std::sync::mpsc::channel();
+            let load = dir.clone();
+            std::thread::spawn(move || tx.send(Policy::load(&load, 8).map(|_| ())));
+            let got = rx.recv_timeout(std::time::Duration::from_secs(20));
+            let Ok(Err(err)) = got else {
+                panic!("{fixture} with {graph} a {kind}: {got:?}");
+            };
+            let msg = err.to_string();
+            assert!(
+                msg.contains(graph) && msg.contains("not a regular file"),
+                "{kind}: {msg}"
+            );
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+    }
+}
+
 /// The 1-based line of `text` that starts with `start`.
 fn line_with(text: &str, start: &str) -> usize {
     1 + text

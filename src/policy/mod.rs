@@ -356,6 +356,12 @@ fn plan(
         path: path.to_path_buf(),
         problem: format!("{e:#}"),
     };
+    // tract opens the file as it finds it: a FIFO would block the load for ever, and a
+    // folder fails as "No such device".
+    swarmpilot_sitl::text_file::check_regular(path).map_err(|e| PolicyError::Model {
+        path: path.to_path_buf(),
+        problem: e.to_string(),
+    })?;
     let mut model = tract_onnx::onnx().model_for_path(path).map_err(fail)?;
     let names: Vec<String> = model
         .input_outlets()
