@@ -109,6 +109,41 @@ fn scene_generate_check_and_fly_from_a_file() {
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     assert!(out.contains("3 drones"), "{out}");
+    // A map without drones: `--drones` placed on it, by `sim` and `sitl` alike (one drone
+    // for the SITL: it sends to the port after `--base-port` for each more).
+    let map = tmp("field.toml");
+    std::fs::write(&map, "format = 1\nname = \"field\"\n[arena]\nsize_x = 60.0\nsize_y = 60.0\nfloor = 2.0\nceiling = 20.0\n[[obstacles]]\nshape = \"cylinder\"\nx = 30.0\ny = 30.0\nradius = 2.0\nheight = 25.0\n").unwrap();
+    let map = map.to_str().unwrap();
+    let o = swarmpilot(&[
+        "sim",
+        "--scene-file",
+        map,
+        "--drones",
+        "3",
+        "--episodes",
+        "1",
+        "--policy",
+        "zero",
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    assert!(text(&o).0.contains("1800 agent-steps"), "{}", text(&o).0);
+    let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let port = gcs.local_addr().unwrap().port().to_string();
+    let o = swarmpilot(&[
+        "sitl",
+        "--scene-file",
+        map,
+        "--drones",
+        "1",
+        "--listen-port",
+        "0",
+        "--base-port",
+        &port,
+        "--duration",
+        "0.3",
+    ]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    assert!(text(&o).0.contains("sysid   1"), "{}", text(&o).0);
 }
 
 #[test]
@@ -213,6 +248,21 @@ fn absurd_flags_and_huge_arenas_are_refused_naming_the_flag_or_field() {
                 "2",
             ],
             "--base-port 65530",
+        ),
+        (
+            vec!["sitl", "--offboard-loss-timeout", "0"],
+            "must be above 0",
+        ),
+        (
+            vec![
+                "scene",
+                "generate",
+                "--scene-file",
+                "a.toml",
+                "-o",
+                "/dev/null",
+            ],
+            "`scene check` reads a file",
         ),
         (vec!["sitl", "--arena", "1e9"], "size_x"),
         (

@@ -24,7 +24,8 @@ pub struct SceneArgs {
     /// Seed of the scene, starts and goals.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Load the scene from this file instead (its drones' starts and goals are used).
+    /// Load the scene from this file instead: its drones' starts and goals, or `--drones`
+    /// placed on it (from `--seed`) when it has none.
     #[arg(long, conflicts_with_all = ["scene", "density", "arena"])]
     pub scene_file: Option<PathBuf>,
 }

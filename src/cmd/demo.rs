@@ -43,9 +43,13 @@ pub struct DemoArgs {
     /// Output folder (demo.rrd, demo.tlog, demo-scene.toml, demo-summary.json).
     #[arg(long, default_value = "runs")]
     pub out: PathBuf,
-    /// Stream to a viewer instead of saving: spawn or connect.
+    /// Where the run goes: `save` (the default, OUT/demo.rrd), `spawn` a viewer, `connect`
+    /// to one (at `--rerun-url`), or `off` (nothing recorded).
     #[arg(long, value_parser = parse_rerun)]
     pub rerun: Option<RerunMode>,
+    /// The viewer `--rerun connect` streams to (default: Rerun's local viewer).
+    #[arg(long, requires = "rerun")]
+    pub rerun_url: Option<String>,
     /// Fly this scene file (the `sitl` format) instead of a generated scene: its own drones,
     /// or `--drones` placed on it (from `--seed`) when it has none.
     #[arg(long, conflicts_with_all = ["scene", "density", "arena"])]
@@ -56,7 +60,7 @@ pub struct DemoArgs {
 pub fn run(a: &DemoArgs) -> anyhow::Result<()> {
     let rerun = a.rerun.map(|mode| RerunSection {
         mode,
-        url: None,
+        url: a.rerun_url.clone(),
         path: Some(a.out.join("demo.rrd")),
     });
     let spec = DemoSpec {

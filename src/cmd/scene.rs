@@ -13,6 +13,13 @@ use super::args::SceneArgs;
 
 /// Generates the scene of `a` and writes it to `out`.
 pub fn generate_to_file(a: &SceneArgs, out: &Path) -> anyhow::Result<()> {
+    if let Some(p) = &a.scene_file {
+        anyhow::bail!(
+            "--scene-file {}: `scene generate` writes a scene it generates (--scene, --density, \
+             --drones, --seed); `scene check` reads a file",
+            p.display()
+        );
+    }
     let spec = SceneSpec {
         arena: Arena::square(a.arena),
         ..SceneSpec::new(a.scene, a.density, a.drones, a.seed)

@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use swarmpilot_sitl::env::SceneSource;
 use swarmpilot_sitl::geometry::Arena;
-use swarmpilot_sitl::scene::file;
+use swarmpilot_sitl::scene::{file, place_drones};
 use swarmpilot_sitl::task::{CollisionMode, TaskConfig};
 
 use super::args::SceneArgs;
@@ -49,17 +49,17 @@ fn settings(a: &SimArgs) -> anyhow::Result<SimSettings> {
     let (source, label, drones) = match &a.scene.scene_file {
         Some(path) => {
             let scene = file::load(path)?;
-            anyhow::ensure!(
-                scene.drones() > 0,
-                "{}: the scene places no drones (add [[drones]] with start and goal)",
-                path.display()
-            );
-            let n = scene.drones();
-            (
-                SceneSource::Fixed(Arc::new(scene)),
-                path.display().to_string(),
-                n,
-            )
+            let label = path.display().to_string();
+            if scene.drones() > 0 {
+                let n = scene.drones();
+                (SceneSource::Fixed(Arc::new(scene)), label, n)
+            } else {
+                // A map: `--drones` placed on it each episode, as the trainer and eval do;
+                // one placement now, so a map with no room says so before anything flies.
+                let n = a.scene.drones;
+                place_drones(&scene, n, a.scene.seed).with_context(|| label.clone())?;
+                (SceneSource::Placed(Arc::new(scene)), label, n)
+            }
         }
         None => (
             SceneSource::Generated {

@@ -10,7 +10,7 @@ use clap::Args;
 use swarmpilot_sitl::autopilot::{AutopilotConfig, FailsafeAction, Flavour, Sitl, SitlConfig};
 use swarmpilot_sitl::dynamics::ParamRanges;
 use swarmpilot_sitl::geometry::Arena;
-use swarmpilot_sitl::scene::{GeoOrigin, SceneSpec, file, generate};
+use swarmpilot_sitl::scene::{GeoOrigin, SceneSpec, file, generate, place_drones};
 
 use super::args::SceneArgs;
 use crate::signing::{parse_key_hex, passphrase_key};
@@ -139,12 +139,20 @@ pub fn config(a: &SitlArgs) -> anyhow::Result<SitlConfig> {
     }
     if !(a.offboard_loss_timeout > 0.0 && a.offboard_loss_timeout <= 60.0) {
         bail!(
-            "--offboard-loss-timeout: must be 0-60 s (PX4's COM_OF_LOSS_T range), got {}",
+            "--offboard-loss-timeout: must be above 0 and at most 60 s (PX4's COM_OF_LOSS_T range), got {}",
             a.offboard_loss_timeout
         );
     }
     let mut scene = match &a.scene.scene_file {
-        Some(p) => file::load(p)?,
+        Some(p) => {
+            let scene = file::load(p)?;
+            if scene.drones() > 0 {
+                scene
+            } else {
+                place_drones(&scene, a.scene.drones, a.scene.seed)
+                    .with_context(|| p.display().to_string())?
+            }
+        }
         None => generate(&SceneSpec {
             arena: Arena::square(a.scene.arena),
             ..SceneSpec::new(a.scene.scene, a.scene.density, a.scene.drones, a.scene.seed)
@@ -153,14 +161,7 @@ pub fn config(a: &SitlArgs) -> anyhow::Result<SitlConfig> {
     if let Some(o) = a.origin {
         scene.origin = o;
     }
-    let n = if a.scene.scene_file.is_some() {
-        scene.drones()
-    } else {
-        a.scene.drones
-    };
-    if n == 0 {
-        bail!("no drones: the scene file places none (add [[drones]])");
-    }
+    let n = scene.drones();
     let base = a.base_port.unwrap_or(match a.flavour {
         Flavour::Px4 => 14540,
         Flavour::ArduPilot => 5760,
