@@ -248,6 +248,22 @@ pub fn value(f: Flavour, cfg: &AutopilotConfig, sysid: u8, i: usize) -> Option<M
     }))
 }
 
+/// Whether a PARAM_SET of type `ty` may write parameter `name`: PX4 takes only its own type
+/// (INT32 for an integer, REAL32 for a float; "param types mismatch" otherwise, and nothing
+/// written: mavlink_parameters.cpp), ArduPilot casts whatever comes. Unknown names pass (they
+/// are refused as unknown).
+pub fn type_fits(f: Flavour, name: &str, ty: MavParamType) -> bool {
+    let Some(i) = index_of(f, name) else {
+        return true;
+    };
+    let want = if table(f)[i].int {
+        MavParamType::MAV_PARAM_TYPE_INT32
+    } else {
+        MavParamType::MAV_PARAM_TYPE_REAL32
+    };
+    f == Flavour::ArduPilot || ty == want
+}
+
 /// Sets parameter `name` from a PARAM_SET value; returns its index if it exists and the
 /// value was acceptable (on refusal the old value stays).
 pub fn set(

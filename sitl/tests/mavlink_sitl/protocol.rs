@@ -1,5 +1,6 @@
 //! The protocol as each autopilot speaks it: whom a message must name, the mission
-//! protocol of a vehicle without missions, ARM_DISARM's param1, the heartbeat's interval.
+//! protocol of a vehicle without missions, ARM_DISARM's param1, the heartbeat's interval,
+//! a parameter's type.
 
 use super::*;
 
@@ -52,11 +53,16 @@ fn px4_takes_only_what_names_its_sysid_but_answers_discovery_broadcast() {
     let caps = MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES;
     g.send_command((0, 0), caps, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
     let got = g.wait(5.0, |_, m| match m {
-        MavMessage::AUTOPILOT_VERSION(_) => Some("version"),
-        MavMessage::COMMAND_ACK(a) if a.command == caps => Some("ack first"),
+        MavMessage::AUTOPILOT_VERSION(v) => Some(Ok(v.capabilities)),
+        MavMessage::COMMAND_ACK(a) if a.command == caps => Some(Err("ack first")),
         _ => None,
     });
-    assert_eq!(got, Some("version"));
+    // PX4 says its integer parameters travel bytewise, not as cast floats.
+    let bytewise = MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE;
+    assert!(
+        got.is_some_and(|c| c.is_ok_and(|c| c.contains(bytewise))),
+        "{got:?}"
+    );
     // Addressed properly, the same arm is taken.
     assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
 }
@@ -229,4 +235,48 @@ fn px4_refuses_to_change_the_heartbeat_interval_and_ardupilot_does_not() {
         let on = flavour == Flavour::Px4;
         assert_eq!(beats >= 2, on, "{flavour:?}: {beats} heartbeats in 3 s");
     }
+}
+
+#[test]
+fn px4_writes_a_parameter_only_in_its_own_type_and_integers_bytewise() {
+    let s = sitl(Flavour::Px4, 1, 1.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    g.heartbeat_of(1);
+    g.drain();
+    let set = |value: f32, ty: MavParamType| {
+        g.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: "COM_OBL_RC_ACT".into(),
+            param_type: ty,
+        }));
+        g.wait(3.0, |_, m| match m {
+            MavMessage::PARAM_VALUE(v) => Some(Ok(v.param_value.to_bits())),
+            MavMessage::STATUSTEXT(t) => t
+                .text
+                .to_str()
+                .ok()
+                .filter(|t| t.contains("param types mismatch"))
+                .map(|t| Err(t.to_string())),
+            _ => None,
+        })
+    };
+    // An integer written as a float (pymavlink's default type): refused, nothing written.
+    let refused = set(4.0, MavParamType::MAV_PARAM_TYPE_REAL32);
+    assert!(matches!(refused, Some(Err(_))), "{refused:?}");
+    g.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: 1,
+        target_component: 1,
+        param_id: "COM_OBL_RC_ACT".into(),
+    }));
+    let now = g.wait(3.0, |_, m| match m {
+        MavMessage::PARAM_VALUE(v) => Some(v.param_value.to_bits()),
+        _ => None,
+    });
+    assert_eq!(now, Some(0), "PX4's default (Position) still in force");
+    // In its own type, its bits are the integer.
+    let taken = set(f32::from_bits(4), MavParamType::MAV_PARAM_TYPE_INT32);
+    assert_eq!(taken, Some(Ok(4)));
 }

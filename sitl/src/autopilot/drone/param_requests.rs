@@ -1,7 +1,7 @@
 //! The parameter protocol's requests answered from the autopilot's configuration: the
 //! whole list, one read by name or index, and a set (answered with the value in force).
 
-use mavlink::dialects::common::{PARAM_REQUEST_READ_DATA, PARAM_SET_DATA};
+use mavlink::dialects::common::{MavSeverity, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA};
 use mavlink::types::CharArray;
 
 use super::super::params;
@@ -31,6 +31,11 @@ impl Drone {
     /// PARAM_SET: the parameter set where we honour it, its value told to every link.
     pub(super) fn param_set(&mut self, r: &PARAM_SET_DATA, out: &mut Outbox) {
         let name = param_name(&r.param_id);
+        if !params::type_fits(self.flavour, &name, r.param_type) {
+            let text = format!("[pm] param types mismatch param: {name}");
+            self.text(out, MavSeverity::MAV_SEVERITY_INFO, &text);
+            return;
+        }
         // The reply carries the value now in force, accepted or not.
         if let Some(i) = params::set(
             self.flavour,

@@ -118,9 +118,18 @@ impl Drone {
                 })
             }
             msg::AUTOPILOT_VERSION => MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+                // MISSION_FLOAT | MISSION_INT | COMMAND_INT | SET_POSITION_TARGET_LOCAL_NED |
+                // MAVLINK2, and how integer parameters travel: PX4 bytewise (16,
+                // PARAM_ENCODE_BYTEWISE), ArduPilot cast (131072, PARAM_ENCODE_C_CAST).
                 capabilities: MavProtocolCapability::from_bits_truncate(
-                    // MISSION_FLOAT | PARAM_FLOAT | MISSION_INT | COMMAND_INT | SET_POSITION_TARGET_LOCAL_NED | MAVLINK2
-                    1 | 2 | 4 | 8 | 128 | 8192,
+                    1 | 4
+                        | 8
+                        | 128
+                        | 8192
+                        | match self.flavour {
+                            Flavour::Px4 => 16,
+                            Flavour::ArduPilot => 131_072,
+                        },
                 ),
                 uid: 0x5357_4152_4d00_0000 | u64::from(self.sysid),
                 flight_sw_version: match self.flavour {
