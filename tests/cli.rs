@@ -366,3 +366,34 @@ fn sigterm_stops_the_sitl_and_its_tlog_is_written() {
     // A tlog entry is an 8-byte timestamp and a frame of at least 12 bytes.
     assert!(written >= 20, "tlog holds {written} bytes");
 }
+
+#[test]
+fn a_summary_path_is_made_or_refused_before_the_mission_not_lost_after_it() {
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/tiny-dtppo");
+    // No vehicle answers: the run ends after its 1 s start timeout, with a summary.
+    let swarm = |name: &str, summary: &Path| {
+        let path = tmp(name);
+        std::fs::write(&path, format!("[daemon]\npolicy = {:?}\nstart_timeout_s = 1.0\nsummary = {:?}\n[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\ngoal = {{ ned = [20.0, 20.0, -6.0] }}\n", model.display(), summary.display())).unwrap();
+        path
+    };
+    let summary = tmp("made/for/it/summary.json");
+    let _ = std::fs::remove_dir_all(tmp("made"));
+    let cfg = swarm("summary-made.toml", &summary);
+    let o = swarmpilot(&["run", "--config", cfg.to_str().unwrap()]);
+    let written = std::fs::read_to_string(&summary).unwrap_or_else(|e| {
+        panic!("{}: {e}; {}", summary.display(), text(&o).1);
+    });
+    let json: serde_json::Value = serde_json::from_str(&written).unwrap();
+    assert_eq!(json["drones"].as_array().map(Vec::len), Some(1), "{json}");
+    // Under a regular file no folder can be made: refused before anything connects.
+    let blocker = tmp("summary-blocker");
+    std::fs::write(&blocker, "").unwrap();
+    let cfg = swarm("summary-refused.toml", &blocker.join("summary.json"));
+    let o = swarmpilot(&["run", "--config", cfg.to_str().unwrap()]);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("line 4, `daemon.summary`: cannot make its folder") && out.is_empty(),
+        "{out}{err}"
+    );
+}

@@ -68,8 +68,8 @@ pub(super) fn parse_rerun(s: &str) -> Result<RerunMode, String> {
     }
 }
 
-/// The file with the flags applied, validated; a problem names its line in the file
-/// unless a flag set the value.
+/// The file with the flags applied, validated, and the summary's folder made; a problem
+/// names its line in the file unless a flag set the value.
 pub fn config(a: &RunArgs) -> anyhow::Result<Config> {
     let text =
         swarmpilot_sitl::text_file::read(&a.config, FileConfig::MAX_BYTES).map_err(|error| {
@@ -128,7 +128,44 @@ pub fn config(a: &RunArgs) -> anyhow::Result<Config> {
             f.rerun.mode = RerunMode::Save;
         }
     }
-    Ok(Config::resolve(f, &a.config).map_err(|e| e.with_lines(&text, &set))?)
+    let cfg = Config::resolve(f, &a.config).map_err(|e| e.with_lines(&text, &set))?;
+    if let Some(p) = &cfg.daemon.summary
+        && let Err(problem) = prepare_summary(p)
+    {
+        let e = ConfigError::Invalid {
+            path: a.config.clone(),
+            problems: vec![("daemon.summary".into(), problem)],
+            lines: vec![None],
+        };
+        return Err(e.with_lines(&text, &set).into());
+    }
+    Ok(cfg)
+}
+
+/// Makes the folder of the summary file `p` (as the tlog's is made) and checks the file can
+/// be written, before the mission rather than after it, when the summary would be lost.
+/// The file is left as it was: a run that fails leaves none, or the last run's.
+fn prepare_summary(p: &Path) -> Result<(), String> {
+    if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("cannot make its folder {}: {e}", dir.display()))?;
+    }
+    let existed = match std::fs::metadata(p) {
+        // A folder cannot be written, and a FIFO would block the write.
+        Ok(m) if !m.is_file() => return Err(format!("{} is not a regular file", p.display())),
+        Ok(_) => true,
+        Err(_) => false,
+    };
+    // Opened to append, so that an earlier run's summary stays until this one's is written.
+    std::fs::OpenOptions::new()
+        .append(true)
+        .create(true)
+        .open(p)
+        .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+    if !existed {
+        std::fs::remove_file(p).map_err(|e| format!("{}: {e}", p.display()))?;
+    }
+    Ok(())
 }
 
 /// Runs the daemon and prints the summary.
