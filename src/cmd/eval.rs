@@ -1,7 +1,7 @@
 //! `swarmpilot eval` on the command line: the flags, their validation into [`EvalSettings`],
 //! and the command (progress bar, output files, the markdown printed).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::Context;
@@ -101,9 +101,12 @@ fn parse_scenes(s: &str) -> Result<SceneList, String> {
 /// The first scene file that places drones of its own, and how many.
 type OwnDrones = Option<(PathBuf, usize)>;
 
+/// The cells of `--scene-file` arguments, each with its file.
+type FileCells = Vec<(PathBuf, Cell)>;
+
 /// The cells of `--scene-file` arguments (folders expanded to their .toml files, sorted),
 /// and the first file that places drones with its count (all that do must agree).
-fn scene_files(args: &[PathBuf]) -> Result<(Vec<Cell>, OwnDrones), EvalError> {
+fn scene_files(args: &[PathBuf]) -> Result<(FileCells, OwnDrones), EvalError> {
     let mut paths = Vec::new();
     for a in args {
         if a.is_dir() {
@@ -134,7 +137,7 @@ fn scene_files(args: &[PathBuf]) -> Result<(Vec<Cell>, OwnDrones), EvalError> {
         );
         let n = scene.drones();
         if n == 0 {
-            cells.push(Cell::placed(label, Arc::new(scene)));
+            cells.push((p, Cell::placed(label, Arc::new(scene))));
             continue;
         }
         match &placed {
@@ -148,9 +151,37 @@ fn scene_files(args: &[PathBuf]) -> Result<(Vec<Cell>, OwnDrones), EvalError> {
             None => placed = Some((p.clone(), n)),
             Some(_) => {}
         }
-        cells.push(Cell::fixed(label, Arc::new(scene)));
+        cells.push((p, Cell::fixed(label, Arc::new(scene))));
     }
     Ok((cells, placed))
+}
+
+/// Refuses a scene file's cell whose first episode cannot be set up for `drones` (a map
+/// with no room to place them), naming the file, before anything flies.
+fn check_first_episode(
+    path: &Path,
+    cell: &Cell,
+    drones: usize,
+    seed: u64,
+) -> Result<(), EvalError> {
+    cell.scene_for(&cell.seeds(seed, 0), drones)
+        .map(|_| ())
+        .map_err(|e| EvalError::Settings(format!("{}: {e}", path.display())))
+}
+
+/// Makes the output folder `out` and writes a file in it, before anything flies: an
+/// unwritable `--out` found after the episodes would lose them.
+fn prepare_out(out: &Path) -> Result<(), EvalError> {
+    let refuse = |e: std::io::Error| {
+        EvalError::Settings(format!(
+            "--out {}: not a folder this run can write to: {e}",
+            out.display()
+        ))
+    };
+    std::fs::create_dir_all(out).map_err(refuse)?;
+    let probe = out.join(format!(".swarmpilot-write-check-{}", std::process::id()));
+    std::fs::write(&probe, b"").map_err(refuse)?;
+    std::fs::remove_file(&probe).map_err(refuse)
 }
 
 impl EvalSettings {
@@ -207,7 +238,10 @@ impl EvalSettings {
             .iter()
             .flat_map(|&k| densities.iter().map(move |&d| Cell::generated(k, d, arena)))
             .collect();
-        cells.extend(files);
+        for (path, cell) in &files {
+            check_first_episode(path, cell, drones, a.seed)?;
+        }
+        cells.extend(files.into_iter().map(|(_, c)| c));
         Ok(Self {
             controller: Controller::parse(&a.model)?,
             cells,
@@ -228,14 +262,15 @@ impl EvalSettings {
     }
 }
 
-/// Runs `swarmpilot eval`: flies the episodes with a progress bar, writes the results and
-/// prints the markdown table.
+/// Runs `swarmpilot eval`: flies the episodes with a progress bar, prints the markdown
+/// table and writes the results.
 pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
     let s = EvalSettings::from_args(a)?;
     let out = a
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs/eval").join(s.controller.label()));
+    prepare_out(&out)?;
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template(
@@ -251,8 +286,9 @@ pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
     ));
     let report = crate::eval::run(&s, &bar).context("evaluation failed")?;
     bar.finish_and_clear();
-    let mut written = report.write_to(&out)?;
+    // Printed first: should the files fail to write after all, the table is not lost.
     print!("{}", report.markdown());
+    let mut written = report.write_to(&out)?;
     if let Some(n) = a.via_mavlink {
         eprintln!(
             "flying {n} episode(s) per cell through the MAVLink SITL and the daemon (real time)"
@@ -262,13 +298,13 @@ pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
             .context("evaluation via MAVLink failed")?;
         bar.finish_and_clear();
         let dir = out.join("via-mavlink");
-        written.extend(mav.write_to(&dir)?);
         let table = crate::eval::mavlink::comparison(&report, &mav);
+        print!("{table}");
+        written.extend(mav.write_to(&dir)?);
         let path = dir.join("comparison.md");
         std::fs::write(&path, &table)
             .with_context(|| format!("cannot write {}", path.display()))?;
         written.push(path);
-        print!("{table}");
     }
     let names: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
     eprintln!("wrote {}", names.join(", "));

@@ -56,6 +56,45 @@ fn the_command_writes_json_csv_and_markdown_and_refuses_bad_models() {
 }
 
 #[test]
+fn an_unwritable_out_is_refused_before_any_episode_flies() {
+    let dir = std::env::temp_dir().join(format!("swarmpilot-eval-out-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // A regular file where the folder should be: no folder can be made there.
+    let file = dir.join("taken");
+    std::fs::write(&file, "").unwrap();
+    for out in [file.clone(), file.join("deeper")] {
+        let o = swarmpilot(&[
+            "eval",
+            "--model",
+            "zero",
+            "--scenes",
+            "forest",
+            "--densities",
+            "25",
+            "--episodes",
+            "1",
+            "--drones",
+            "1",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let (stdout, stderr) = (
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr),
+        );
+        assert!(!o.status.success(), "{stdout}");
+        let says = format!(
+            "--out {}: not a folder this run can write to",
+            out.display()
+        );
+        assert!(stderr.contains(&says), "{stderr}");
+        // Refused up front: no table, as no episode was flown.
+        assert!(stdout.is_empty(), "{stdout}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn via_mavlink_flies_the_same_episode_through_the_sitl_and_the_daemon() {
     // One episode of 2 drones in a small forest, on the core and end to end over loopback.
     let dir = std::env::temp_dir().join(format!("swarmpilot-eval-mav-{}", std::process::id()));

@@ -160,6 +160,48 @@ fn eval_flies_a_users_scene_files_with_their_drones_or_drones_it_places() {
 }
 
 #[test]
+fn a_map_with_no_room_for_the_drones_is_refused_naming_it_before_anything_flies() {
+    let dir = std::env::temp_dir().join(format!("swarmpilot-eval-full-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // One box over the whole 60 m arena: nowhere to start or land.
+    let full = dir.join("full.toml");
+    std::fs::write(
+        &full,
+        "format = 1\nname = \"full\"\n[arena]\nsize_x = 60.0\nsize_y = 60.0\nfloor = 2.0\n\
+         ceiling = 20.0\n[[obstacles]]\nshape = \"box\"\nx = 30.0\ny = 30.0\nhalf_x = 35.0\n\
+         half_y = 35.0\nheight = 25.0\n",
+    )
+    .unwrap();
+    let o = swarmpilot(&[
+        "eval",
+        "--model",
+        "zero",
+        "--scenes",
+        "forest",
+        "--densities",
+        "25",
+        "--scene-file",
+        full.to_str().unwrap(),
+        "--drones",
+        "2",
+        "--episodes",
+        "1",
+        "--out",
+        dir.join("out").to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(!o.status.success(), "{stdout}");
+    let says = format!("{}: no placement of 2 drones", full.display());
+    assert!(stderr.contains(&says), "{stderr}");
+    // Nothing flew: not even the forest row before it.
+    assert!(stdout.is_empty() && !dir.join("out").exists(), "{stdout}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn demo_flies_a_users_map_placing_drones_on_it() {
     let dir = std::env::temp_dir().join(format!("swarmpilot-demo-file-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
