@@ -195,8 +195,30 @@ pub fn daemon(d: &DaemonSection, p: &mut Problems) {
     }
 }
 
+/// The least area (m^2) a geofence polygon may enclose.
+const MIN_FENCE_AREA: f32 = 1.0;
+
+/// The signed area (m^2, positive counter-clockwise) of the polygon `pts` (shoelace).
+fn signed_area(pts: &[[f32; 2]]) -> f32 {
+    // In f64 and from the first vertex: vertices km from the origin would otherwise lose
+    // square metres to rounding.
+    let o = pts[0].map(f64::from);
+    let at = |i: usize| {
+        let v = pts[i % pts.len()];
+        (f64::from(v[0]) - o[0], f64::from(v[1]) - o[1])
+    };
+    let twice: f64 = (0..pts.len())
+        .map(|i| {
+            let ((ax, ay), (bx, by)) = (at(i), at(i + 1));
+            ax * by - bx * ay
+        })
+        .sum();
+    (twice / 2.0) as f32
+}
+
 /// `[safety.geofence]` and the landing search it bounds: a convex polygon of at least 3
-/// distinct vertices, room to clear to a landing spot, an ordered altitude band.
+/// distinct vertices enclosing at least 1 m^2, room to clear to a landing spot, an ordered
+/// altitude band.
 pub fn geofence(s: &SafetyConfig, p: &mut Problems) {
     let g = &s.geofence;
     if !g.polygon.is_empty() && g.polygon.len() < 3 {
@@ -227,6 +249,13 @@ pub fn geofence(s: &SafetyConfig, p: &mut Problems) {
             p.push((
                 "safety.geofence.polygon".into(),
                 "needs at least 3 distinct vertices".into(),
+            ));
+        } else if signed_area(&pts).abs() < MIN_FENCE_AREA {
+            // Collinear vertices turn neither way, so they pass as convex, and then
+            // every goal lies outside the fence.
+            p.push((
+                "safety.geofence.polygon".into(),
+                "has no area (its vertices are collinear)".into(),
             ));
         } else if turns.iter().any(|&t| t > 1e-6) && turns.iter().any(|&t| t < -1e-6) {
             // The fence shield keeps the drone inside every edge's line.

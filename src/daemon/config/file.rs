@@ -262,7 +262,12 @@ impl FileConfig {
         Self::parse(&text, path)
     }
 
-    /// Parses `text` (read from `path`).
+    /// The most `[[vehicle]]` sections a file may hold: each needs a sysid of its own in
+    /// 1-255 that is not `daemon.sysid`'s.
+    pub const MAX_VEHICLES: usize = 254;
+
+    /// Parses `text` (read from `path`); more than [`Self::MAX_VEHICLES`] vehicles are
+    /// refused here, before anything is checked per vehicle.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let de = toml::Deserializer::parse(text).map_err(|e| ConfigError::Parse {
             path: path.into(),
@@ -270,12 +275,30 @@ impl FileConfig {
             key: String::new(),
             message: e.message().to_string(),
         })?;
-        serde_path_to_error::deserialize(de).map_err(|e| ConfigError::Parse {
+        let f: Self = serde_path_to_error::deserialize(de).map_err(|e| ConfigError::Parse {
             path: path.into(),
             at: at(text, e.inner().span()),
             key: e.path().to_string(),
             message: e.inner().message().to_string(),
-        })
+        })?;
+        if f.vehicles.len() > Self::MAX_VEHICLES {
+            let key = format!("vehicle[{}]", Self::MAX_VEHICLES);
+            let line = swarmpilot_sitl::toml_line::line_of(text, &key);
+            return Err(ConfigError::Invalid {
+                path: path.into(),
+                problems: vec![(
+                    key,
+                    format!(
+                        "{} [[vehicle]] sections: a swarm has at most {} (each needs its own \
+                         sysid in 1-255, not daemon.sysid); this is the first one too many",
+                        f.vehicles.len(),
+                        Self::MAX_VEHICLES
+                    ),
+                )],
+                lines: vec![line],
+            });
+        }
+        Ok(f)
     }
 }
 

@@ -78,15 +78,16 @@ impl ConfigError {
     pub fn with_lines(self, text: &str, from_flags: &[&str]) -> Self {
         match self {
             ConfigError::Invalid { path, problems, .. } => {
+                // Parsed once for all the problems: a parse per problem took minutes for a
+                // file of thousands of vehicles.
+                let found = swarmpilot_sitl::toml_line::Lines::new(text);
                 let lines = problems
                     .iter()
                     .map(|(k, _)| {
                         let flag = from_flags
                             .iter()
                             .any(|f| k == f || k.starts_with(&format!("{f}.")));
-                        (!flag)
-                            .then(|| swarmpilot_sitl::toml_line::line_of(text, k))
-                            .flatten()
+                        (!flag).then(|| found.of(k)).flatten()
                     })
                     .collect();
                 ConfigError::Invalid {
@@ -176,10 +177,13 @@ impl Config {
         }
         let frame = GeoFrame::new(area.as_ref().map_or(origin, |a| a.origin));
         let mut vehicles = Vec::new();
+        let world = map.as_ref().map(Scene::world);
         let place = Placement {
             corner,
             frame: &frame,
             map: map.as_ref(),
+            world: world.as_ref(),
+            fence_refused: p.iter().any(|(k, _)| k == "safety.geofence.polygon"),
             safety: &safety,
             arena: &arena,
             signing,

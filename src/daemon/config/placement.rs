@@ -2,7 +2,8 @@
 //! ones before it, its goal resolved and kept inside the map and the fence.
 
 use swarmpilot_sitl::Vec3;
-use swarmpilot_sitl::geometry::Arena;
+use swarmpilot_sitl::geometry::{Arena, World};
+use swarmpilot_sitl::rules::DRONE_RADIUS;
 use swarmpilot_sitl::scene::Scene;
 
 use super::checks::{self, Problems};
@@ -18,6 +19,11 @@ pub(super) struct Placement<'a> {
     pub(super) corner: Vec3,
     pub(super) frame: &'a GeoFrame,
     pub(super) map: Option<&'a Scene>,
+    /// The map's obstacles, built once for every goal's check.
+    pub(super) world: Option<&'a World>,
+    /// The fence's polygon is refused: goals are not checked against it, or each would
+    /// be blamed for the fence's fault.
+    pub(super) fence_refused: bool,
     pub(super) safety: &'a SafetyConfig,
     pub(super) arena: &'a Arena,
     pub(super) signing: Option<[u8; 32]>,
@@ -114,7 +120,7 @@ impl Placement<'_> {
     }
 
     /// Vehicle `v`'s (the `i`th) goal in the shared frame, checked: finite, near the
-    /// origin, inside the map's arena and the fence.
+    /// origin, inside the map's arena and the fence, clear of the map's obstacles.
     fn goal(&self, v: &VehicleSection, i: usize, p: &mut Problems) -> Vec3 {
         let (corner, frame) = (self.corner, self.frame);
         let key = |f: &str| format!("vehicle[{i}].{f}");
@@ -155,10 +161,38 @@ impl Placement<'_> {
             }
         }
         if goal.is_finite()
+            && !self.fence_refused
             && let Some(why) = checks::goal_in_fence(goal, self.safety, self.arena)
         {
             p.push((key("goal"), why));
         }
+        if goal.is_finite()
+            && let Some(why) = self.goal_in_obstacle(goal)
+        {
+            p.push((key("goal"), why));
+        }
         goal
+    }
+
+    /// Why `goal` cannot be flown to among the map's obstacles: the obstacle shield holds
+    /// a drone's centre its radius plus `safety.obstacle_margin` off every surface, so a
+    /// goal nearer one than that (or inside it) is never reached.
+    fn goal_in_obstacle(&self, goal: Vec3) -> Option<String> {
+        let world = self.world?;
+        // A margin that is not a positive number is its own problem, reported elsewhere.
+        let m = self.safety.obstacle_margin;
+        let margin = if m.is_finite() && m > 0.0 { m } else { 0.0 };
+        let reach = DRONE_RADIUS + margin;
+        let (o, prox) = world.obstacle_contact(goal, reach)?;
+        let where_ = if prox.distance <= 0.0 {
+            "lies inside".to_string()
+        } else {
+            format!("lies {:.2} m from", prox.distance)
+        };
+        Some(format!(
+            "({:.1}, {:.1}, {:.1}) {where_} the map's obstacles[{o}]: the shield keeps a drone \
+             {reach:.2} m (its radius and safety.obstacle_margin) off it",
+            goal.x, goal.y, goal.z
+        ))
     }
 }

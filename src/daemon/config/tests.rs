@@ -143,6 +143,44 @@ fn the_geofence_must_be_convex_and_a_closing_vertex_is_fine() {
 }
 
 #[test]
+fn a_geofence_with_no_area_is_refused_at_its_line_not_blamed_on_the_goals() {
+    // Collinear vertices turn neither way, so they passed as convex.
+    for polygon in [
+        "[[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]]",
+        "[[0.0, 0.0], [20.0, 20.0], [10.0, 10.0], [0.0, 0.0]]",
+        // A sliver: 0.5 m^2.
+        "[[0.0, 0.0], [100.0, 0.0], [100.0, 0.01]]",
+    ] {
+        let text = format!(
+            "[daemon]\npolicy = {:?}\n[safety.geofence]\npolygon = {polygon}\n[[vehicle]]\n\
+             endpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\ngoal = {{ ned = [5.0, 0.0, -6.0] }}\n",
+            policy_dir()
+        );
+        let e = Config::resolve(
+            FileConfig::parse(&text, Path::new("s.toml")).unwrap(),
+            Path::new("s.toml"),
+        )
+        .unwrap_err()
+        .with_lines(&text, &[])
+        .to_string();
+        assert!(
+            e.contains(
+                "line 4, `safety.geofence.polygon`: has no area (its vertices are collinear)"
+            ),
+            "{polygon}: {e}"
+        );
+        assert!(!e.contains("vehicle[0].goal"), "{polygon}: {e}");
+    }
+    // A thin fence that still has room is a fence.
+    assert!(
+        safety_problems(
+            "[safety.geofence]\npolygon = [[0.0, 0.0], [50.0, 0.0], [50.0, 15.0], [0.0, 15.0]]"
+        )
+        .is_empty()
+    );
+}
+
+#[test]
 fn a_landing_clearance_the_shield_would_not_let_a_drone_reach_is_refused() {
     let p = safety_problems("[safety]\nlanding_clearance = 1.0");
     assert!(
@@ -438,4 +476,76 @@ fn a_device_given_as_a_key_file_or_a_map_is_refused_not_read_forever() {
     assert!(map.contains("not a regular file"), "{p:?}");
     let key = of("signing").expect("the key file is refused");
     assert!(key.contains("not a regular file"), "{p:?}");
+}
+
+#[test]
+fn a_goal_inside_or_too_near_a_map_obstacle_is_refused_at_its_line() {
+    let dir = std::env::temp_dir().join(format!("swarmpilot-goal-map-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // A pillar of radius 1 m at (10, `east`); the goal is (10, 10) at 5 m up.
+    let with_pillar_at = |east: f32| {
+        let map = dir.join(format!("map-{east}.toml"));
+        std::fs::write(
+            &map,
+            format!(
+                "format = 1\nname = \"m\"\n[arena]\nsize_x = 50.0\nsize_y = 50.0\nfloor = 2.0\n\
+                 ceiling = 20.0\n[[obstacles]]\nshape = \"cylinder\"\nx = 10.0\ny = {east:?}\n\
+                 radius = 1.0\nheight = 10.0\n"
+            ),
+        )
+        .unwrap();
+        let text = format!(
+            "[daemon]\npolicy = {:?}\nmap = {map:?}\n[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\n\
+             sysid = 1\ngoal = {{ ned = [10.0, 10.0, -5.0] }}\n",
+            policy_dir()
+        );
+        Config::resolve(
+            FileConfig::parse(&text, Path::new("s.toml")).unwrap(),
+            Path::new("s.toml"),
+        )
+        .map_err(|e| e.with_lines(&text, &[]).to_string())
+    };
+    // Inside it, and 0.5 m off it: nearer than the 0.3 m radius and 0.6 m margin.
+    for (east, says) in [(10.0, "lies inside"), (11.5, "lies 0.50 m from")] {
+        let e = with_pillar_at(east).unwrap_err();
+        assert!(
+            e.contains("line 7, `vehicle[0].goal`")
+                && e.contains(says)
+                && e.contains("obstacles[0]"),
+            "{east}: {e}"
+        );
+    }
+    // 1 m off it is fine.
+    assert!(with_pillar_at(12.0).is_ok());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn more_vehicles_than_sysids_can_address_are_refused_after_parsing() {
+    let vehicle = |i: usize| {
+        format!(
+            "[[vehicle]]\nendpoint = \"udpin:127.0.0.1:{}\"\nsysid = {}\ngoal = {{ ned = [10.0, 10.0, -5.0] }}\n",
+            20_000 + i,
+            i % 255 + 1
+        )
+    };
+    let text = |n: usize| {
+        format!("[daemon]\npolicy = {:?}\n", policy_dir())
+            + &(0..n).map(vehicle).collect::<String>()
+    };
+    let e = FileConfig::parse(&text(2000), Path::new("s.toml"))
+        .unwrap_err()
+        .to_string();
+    // vehicle[254] starts 2 + 254 * 4 lines down.
+    assert!(
+        e.starts_with("s.toml: 1 problem(s):\n  line 1019, `vehicle[254]`: 2000 [[vehicle]] sections: a swarm has at most 254"),
+        "{e}"
+    );
+    assert_eq!(
+        FileConfig::parse(&text(254), Path::new("s.toml"))
+            .unwrap()
+            .vehicles
+            .len(),
+        254
+    );
 }
