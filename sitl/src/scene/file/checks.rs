@@ -90,7 +90,9 @@ fn check_point(p: [f32; 3], start: bool, world: &World) -> Result<(), String> {
         ));
     }
     if let Some((o, _)) = world.obstacle_contact(q, DRONE_RADIUS) {
-        return Err(format!("{p:?} lies within {DRONE_RADIUS} m of obstacles[{o}]"));
+        return Err(format!(
+            "{p:?} lies within {DRONE_RADIUS} m of obstacles[{o}]"
+        ));
     }
     if start && let Some(o) = takeoff_obstacle(world, q) {
         return Err(format!(
