@@ -274,6 +274,22 @@ mod tests {
     }
 
     #[test]
+    fn a_map_with_a_thin_flight_band_gets_drones_mid_band_not_a_panic() {
+        let map = Scene {
+            arena: Arena {
+                floor: 2.0,
+                ceiling: 3.0,
+                ..Arena::default()
+            },
+            ..generate(&SceneSpec::new(SceneKind::Empty, 0.0, 1, 1)).unwrap()
+        };
+        let placed = place_drones(&map, 2, 7).unwrap();
+        for p in placed.starts.iter().chain(&placed.goals) {
+            assert_eq!(-p.z, 2.5, "{p}");
+        }
+    }
+
+    #[test]
     fn too_dense_is_an_error_not_a_hang() {
         let e = generate(&SceneSpec::new(SceneKind::Urban, 0.6, 8, 1)).unwrap_err();
         assert!(matches!(e, GenerateError::TooDense { .. }), "{e}");

@@ -61,7 +61,10 @@ fn spawn(
     } else {
         (len_along - CELL + 1.0, len_along - 1.0)
     };
-    let alt = (a.floor + 2.0).min(a.ceiling)..=(a.ceiling - 2.0).max(a.floor);
+    // 2 m inside the band, or its middle where it is thinner than 4 m (an empty range
+    // panics).
+    let inset = (0.5 * (a.ceiling - a.floor)).min(2.0);
+    let alt = a.floor + inset..=a.ceiling - inset;
     let mut out: Vec<Vec3> = Vec::with_capacity(spec.drones);
     let mut tries = 0;
     while out.len() < spec.drones {
