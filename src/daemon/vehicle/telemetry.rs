@@ -208,7 +208,11 @@ impl Telemetry {
     /// POSITION_NOISE_M) from any position of the last SPEED_WINDOW_S: a glitch, a spoofer
     /// or an impostor.
     fn check_speed(&mut self, now: Instant, pos: Vec3) -> Result<(), Absurd> {
-        while let Some(&(at, _)) = self.recent.front()
+        // The newest sample stays however old: a jump is always judged against where the
+        // vehicle last was, never against an empty window (stamps a sender bunched up
+        // with a slow time_boot_ms, then skipped past with a true one).
+        while self.recent.len() > 1
+            && let Some(&(at, _)) = self.recent.front()
             && now.saturating_duration_since(at).as_secs_f32() > SPEED_WINDOW_S
         {
             self.recent.pop_front();

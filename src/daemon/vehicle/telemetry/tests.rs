@@ -189,6 +189,26 @@ async fn a_backlog_after_a_link_stall_is_judged_by_when_it_was_measured() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn a_clock_that_crawls_then_leaps_cannot_empty_the_speed_window() {
+    let frame = GeoFrame::new(GeoOrigin::default());
+    let mut t = Telemetry::default();
+    // Samples 50 ms apart whose time_boot_ms creeps 1 ms each: their stamps bunch up at
+    // the first arrival, a second and more behind the present.
+    for k in 0..30 {
+        t.update(&north_at(0.0, 10_000 + k), Instant::now(), &frame)
+            .unwrap();
+        tokio::time::advance(Duration::from_millis(50)).await;
+    }
+    // Then the true clock and a kilometre away: judged against where it last was.
+    let e = t.update(&north_at(1_000.0, 11_500), Instant::now(), &frame);
+    assert!(e.is_err(), "{e:?}");
+    // A vehicle heard again after a long silence may have moved far: as far as it could fly.
+    tokio::time::advance(Duration::from_secs(30)).await;
+    t.update(&north_at(900.0, 41_500), Instant::now(), &frame)
+        .unwrap();
+}
+
+#[tokio::test(start_paused = true)]
 async fn a_fast_drift_is_refused_however_finely_it_is_sampled() {
     // 120 m/s in 6 m steps: each step alone is within MAX_SPEED * dt + the noise allowance.
     assert!(matches!(samples_until_refused(6.0).await, Some(k) if k <= 3));
