@@ -107,6 +107,92 @@ impl ParamRanges {
         }
     }
 
+    /// Checks every bound, naming the field: finite, low <= high, within what an airframe
+    /// can be (a NaN or a huge gust would reach every observation and reward).
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        let b = &self.base;
+        // (field, value, least, most, whether it must be above its least): a time constant,
+        // speed, acceleration, gain or radius must; a latency, drag or gust may be 0.
+        let ranges = [
+            ("dynamics.tau", self.tau, 0.0, 60.0, true),
+            ("dynamics.latency", self.latency, 0.0, 10.0, false),
+            ("dynamics.max_accel_h", self.max_accel_h, 0.0, 1000.0, true),
+            ("dynamics.max_speed_h", self.max_speed_h, 0.0, 1000.0, true),
+            ("dynamics.noise_accel", self.noise_accel, 0.0, 100.0, false),
+        ];
+        for (name, (lo, hi), least, most, above) in ranges {
+            if !(lo <= hi && within(lo, least, most, above) && within(hi, least, most, above)) {
+                let low = if above { "<" } else { "<=" };
+                return Err((
+                    name,
+                    format!(
+                        "must be [low, high] with {least} {low} low <= high <= {most}, got [{lo}, {hi}]"
+                    ),
+                ));
+            }
+        }
+        let values = [
+            ("dynamics.base.tau", b.tau, 0.0, 60.0, true),
+            ("dynamics.base.latency", b.latency, 0.0, 10.0, false),
+            (
+                "dynamics.base.max_speed_h",
+                b.max_speed_h,
+                0.0,
+                1000.0,
+                true,
+            ),
+            (
+                "dynamics.base.max_speed_v",
+                b.max_speed_v,
+                0.0,
+                1000.0,
+                true,
+            ),
+            (
+                "dynamics.base.max_accel_h",
+                b.max_accel_h,
+                0.0,
+                1000.0,
+                true,
+            ),
+            (
+                "dynamics.base.max_accel_v",
+                b.max_accel_v,
+                0.0,
+                1000.0,
+                true,
+            ),
+            ("dynamics.base.drag", b.drag, 0.0, 100.0, false),
+            (
+                "dynamics.base.noise_accel",
+                b.noise_accel,
+                0.0,
+                100.0,
+                false,
+            ),
+            ("dynamics.base.pos_gain", b.pos_gain, 0.0, 100.0, true),
+            (
+                "dynamics.base.takeoff_speed",
+                b.takeoff_speed,
+                0.0,
+                100.0,
+                true,
+            ),
+            ("dynamics.base.land_speed", b.land_speed, 0.0, 100.0, true),
+            ("dynamics.base.radius", b.radius, 0.0, 10.0, true),
+        ];
+        for (name, v, least, most, above) in values {
+            if !within(v, least, most, above) {
+                let low = if above { "above" } else { "at least" };
+                return Err((
+                    name,
+                    format!("must be {low} {least} and at most {most}, got {v}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Draws one vehicle's parameters.
     pub fn sample(&self, rng: &mut SimRng) -> VehicleParams {
         let mut draw = |(lo, hi): (f32, f32)| {
@@ -125,6 +211,11 @@ impl ParamRanges {
             ..self.base
         }
     }
+}
+
+/// Whether `v` is a number in `least..=most` (above `least` when `above`).
+fn within(v: f32, least: f32, most: f32, above: bool) -> bool {
+    v.is_finite() && v <= most && if above { v > least } else { v >= least }
 }
 
 /// What the autopilot is asked to do.

@@ -473,6 +473,11 @@ fn absurd_sizes_are_refused_before_anything_is_sized_by_them() {
         ("neighbours = 4096", "neighbours"),
         ("history = 1000000", "history"),
         ("substeps = 1000000000000", "substeps"),
+        // 4096 tokens of 1,000-odd floats each: a gigabyte a batch and more per rollout.
+        (
+            "neighbours = 4095\n[sensor]\nrays = 1024\nmax_range = 20.0\nwalls = false",
+            "neighbours",
+        ),
     ] {
         let task: TaskConfig = toml::from_str(text).unwrap();
         assert_eq!(task.validate().unwrap_err().0, field, "{text}");
@@ -491,4 +496,36 @@ fn absurd_sizes_are_refused_before_anything_is_sized_by_them() {
         e.to_string().contains("8193 environments x 8 drones"),
         "{e}"
     );
+}
+
+#[test]
+fn dynamics_and_rewards_no_drone_could_fly_are_refused_naming_the_field() {
+    let refused = |f: &dyn Fn(&mut TaskConfig), field: &str| {
+        let mut t = TaskConfig::default();
+        f(&mut t);
+        assert_eq!(t.validate().map_err(|e| e.0), Err(field));
+    };
+    // An infinite bound panicked the draw; a NaN or a gust of 1e30 reached every
+    // observation and reward, and a trainer on them finished with NaN losses.
+    refused(&|t| t.dynamics.tau = (0.1, f32::INFINITY), "dynamics.tau");
+    refused(&|t| t.dynamics.tau = (0.0, 0.0), "dynamics.tau");
+    refused(&|t| t.dynamics.tau = (0.5, 0.1), "dynamics.tau");
+    refused(
+        &|t| t.dynamics.latency = (f32::NAN, f32::NAN),
+        "dynamics.latency",
+    );
+    refused(
+        &|t| t.dynamics.noise_accel = (1e30, 1e30),
+        "dynamics.noise_accel",
+    );
+    refused(&|t| t.dynamics.base.drag = f32::NAN, "dynamics.base.drag");
+    refused(
+        &|t| t.dynamics.base.pos_gain = f32::INFINITY,
+        "dynamics.base.pos_gain",
+    );
+    refused(&|t| t.reward.progress = f32::NAN, "reward.progress");
+    refused(&|t| t.reward.goal = f32::INFINITY, "reward.goal");
+    // What the contract flies is within all of it.
+    assert!(TaskConfig::default().validate().is_ok());
+    assert!(quiet_task().validate().is_ok());
 }

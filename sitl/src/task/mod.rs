@@ -40,6 +40,10 @@ pub const RUNS_VERSIONS: [u32; 2] = [1, 2];
 // The newest version it runs is the one it speaks: bumping one without the other fails here.
 const _: () = assert!(RUNS_VERSIONS[RUNS_VERSIONS.len() - 1] == TASK_VERSION);
 
+/// The most floats one agent's observation step holds (256 KB): 400 times the default's,
+/// and a bound on the buffers a batch and a trainer's rollouts size by it.
+pub const MAX_STEP_FLOATS: usize = 1 << 16;
+
 /// What happens when a drone touches an obstacle, the arena boundary or another drone.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -175,6 +179,31 @@ impl TaskConfig {
         }
         if self.max_steps == 0 {
             return Err(("max_steps", "must be at least 1".into()));
+        }
+        // One agent's step sizes every observation buffer, the trainer's rollouts too.
+        let step = self.step_obs_len();
+        if step > MAX_STEP_FLOATS {
+            return Err((
+                "neighbours",
+                format!(
+                    "{} tokens of {} floats: a step holds at most {MAX_STEP_FLOATS}, got {step}",
+                    self.tokens(),
+                    self.layout().width()
+                ),
+            ));
+        }
+        self.dynamics.check()?;
+        let r = &self.reward;
+        for (name, w) in [
+            ("reward.progress", r.progress),
+            ("reward.goal", r.goal),
+            ("reward.collision", r.collision),
+            ("reward.free_space", r.free_space),
+            ("reward.time", r.time),
+        ] {
+            if !(w.is_finite() && w.abs() <= 1e6) {
+                return Err((name, format!("must be a number within +-1e6, got {w}")));
+            }
         }
         Ok(())
     }
