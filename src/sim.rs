@@ -145,20 +145,21 @@ impl SimReport {
             let seed = chunk[0]
                 .scene_seed
                 .map_or("-".to_string(), |x| format!("{:x}", x & 0xffff));
+            let min_sep = chunk
+                .iter()
+                .map(|e| e.min_separation)
+                .fold(f32::INFINITY, f32::min);
             let _ = writeln!(
                 o,
-                "{:>4} {:>6.0}% {:>9.2} {:>9.2} {:>8.2} {:>8.1} {:>7.2} {:>7.2} {:>7}",
+                "{:>4} {:>6.0}% {:>9.2} {:>9.2} {:>8.2} {:>8} {:>7} {:>7} {:>7}",
                 ep,
                 s.success_rate.mean * 100.0,
                 s.episode_return.mean,
                 s.collision_penalty.mean,
                 s.free_space.mean,
-                s.time_to_goal.mean,
-                s.path_ratio.mean,
-                chunk
-                    .iter()
-                    .map(|e| e.min_separation)
-                    .fold(f32::INFINITY, f32::min),
+                number(s.time_to_goal.mean, 1),
+                number(s.path_ratio.mean, 2),
+                number(f64::from(min_sep), 2),
                 seed
             );
         }
@@ -195,5 +196,15 @@ impl SimReport {
     /// The report as JSON.
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).expect("the report holds only numbers and strings")
+    }
+}
+
+/// `x` to `precision` decimals, `-` where there is no number (no drone arrived, a lone drone's
+/// separation).
+fn number(x: f64, precision: usize) -> String {
+    if x.is_finite() {
+        format!("{x:.precision$}")
+    } else {
+        "-".into()
     }
 }

@@ -127,6 +127,8 @@ fn scene_generate_check_and_fly_from_a_file() {
     ]);
     assert!(o.status.success(), "{}", text(&o).1);
     assert!(text(&o).0.contains("1800 agent-steps"), "{}", text(&o).0);
+    // Nobody arrives: no time to goal or path ratio to print, and none printed as NaN.
+    assert!(!text(&o).0.contains("NaN"), "{}", text(&o).0);
     let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = gcs.local_addr().unwrap().port().to_string();
     let o = swarmpilot(&[

@@ -289,6 +289,13 @@ fn a_split_card_that_leaves_the_brake_to_the_runtime_must_state_it() {
     assert!(e.contains("model.toml") && e.contains("no [brake]"), "{e}");
     let e = refusal(card.replace("max_speed_v = 2.0\n", ""));
     assert!(e.contains("`brake.max_speed_v`: missing"), "{e}");
+    // Speed limits other than the ones the task maps actions to would brake another velocity
+    // than the one flown (a card from `train --task "max_speed_h = 3.0"`).
+    let e = refusal(card.replace("max_speed_h = 5.0\n", "max_speed_h = 0.5\n"));
+    assert!(
+        e.contains("`brake.max_speed_h`: 0.5, but the task maps actions to 5 m/s"),
+        "{e}"
+    );
     let e = refusal(card.replace("brake = \"runtime\"", "brake = \"graph\""));
     let at = line_with(&card, "brake = \"runtime\"");
     assert!(

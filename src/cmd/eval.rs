@@ -192,6 +192,14 @@ impl EvalSettings {
                 "--via-mavlink N needs N >= 1 episodes per cell".into(),
             ));
         }
+        let controller = Controller::parse(&a.model)?;
+        // Refused now, not after the core's episodes have flown.
+        if a.via_mavlink.is_some() && !matches!(controller, Controller::Model(_)) {
+            return Err(EvalError::Settings(format!(
+                "--via-mavlink flies a model folder through the daemon; {} runs on the core only",
+                a.model
+            )));
+        }
         let (files, placed_by_file) = scene_files(&a.scene_file)?;
         let drones = match (a.drones, placed_by_file) {
             (Some(n), Some((file, m))) if n != m => {
@@ -243,7 +251,7 @@ impl EvalSettings {
         }
         cells.extend(files.into_iter().map(|(_, c)| c));
         Ok(Self {
-            controller: Controller::parse(&a.model)?,
+            controller,
             cells,
             episodes: a.episodes,
             drones,

@@ -210,9 +210,7 @@ pub fn comparison(core: &EvalReport, mav: &EvalReport) -> String {
         let groups: Vec<&[DroneEpisode]> = eps.iter().map(Vec::as_slice).collect();
         let core_n = swarmpilot_sitl::task::Summary::of_episodes(&groups);
         for (label, sm) in [("core", &core_n), ("MAVLink", &m.summary)] {
-            let f = |e: &swarmpilot_sitl::task::Estimate, p: usize| {
-                format!("{:.p$} ± {:.p$}", e.mean, e.ci95, p = p)
-            };
+            let f = |e: &swarmpilot_sitl::task::Estimate, p: usize| format!("{e:.p$}");
             out += &format!(
                 "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
                 c.scene,

@@ -187,32 +187,42 @@ impl PolicyBrake {
     }
 }
 
-/// Refuses a `[brake]` whose values the rule cannot use: each finite, the rates and limits
-/// positive, the band a band (a NaN would reach the setpoints; a zero accel, a division).
+/// Refuses a `[brake]` whose values the rule cannot use: each within what an airframe and a
+/// shield can be, the band a band (a NaN would reach the setpoints; a zero accel or a
+/// horizon of 1e-40, a division that overflows).
 fn check(b: &CardBrake) -> Result<(), (String, String)> {
+    // (key, value, least, most): least excluded for the rates and limits, a time or
+    // distance may be 0.
     let positive = [
-        ("accel", Some(b.accel)),
-        ("horizon", Some(b.horizon)),
-        ("separation", b.separation),
-        ("max_speed_h", b.max_speed_h),
-        ("max_speed_v", b.max_speed_v),
+        ("accel", Some(b.accel), 100.0),
+        ("horizon", Some(b.horizon), 60.0),
+        ("separation", b.separation, 100.0),
+        ("max_speed_h", b.max_speed_h, 100.0),
+        ("max_speed_v", b.max_speed_v, 100.0),
     ];
     let non_negative = [
-        ("keep", Some(b.keep)),
-        ("reaction", Some(b.reaction)),
-        ("response", Some(b.response)),
-        ("lead", b.lead),
+        ("keep", Some(b.keep), 100.0),
+        ("reaction", Some(b.reaction), 10.0),
+        ("response", Some(b.response), 10.0),
+        ("lead", b.lead, 10.0),
     ];
     let bad =
         |k: &str, v: f32, want: &str| Err((format!("brake.{k}"), format!("{v} must be {want}")));
-    for (k, v) in positive.into_iter().filter_map(|(k, v)| Some((k, v?))) {
-        if !(v.is_finite() && v > 0.0) {
-            return bad(k, v, "finite and > 0");
+    for (k, v, most) in positive
+        .into_iter()
+        .filter_map(|(k, v, m)| Some((k, v?, m)))
+    {
+        // Rates below a thousandth of the trained ones are no rate but a division's overflow.
+        if !(v.is_finite() && v >= 1e-3 && v <= most) {
+            return bad(k, v, &format!("within 0.001-{most}"));
         }
     }
-    for (k, v) in non_negative.into_iter().filter_map(|(k, v)| Some((k, v?))) {
-        if !(v.is_finite() && v >= 0.0) {
-            return bad(k, v, "finite and >= 0");
+    for (k, v, most) in non_negative
+        .into_iter()
+        .filter_map(|(k, v, m)| Some((k, v?, m)))
+    {
+        if !(v.is_finite() && v >= 0.0 && v <= most) {
+            return bad(k, v, &format!("within 0-{most}"));
         }
     }
     if !b.floor.is_finite() {
@@ -384,6 +394,9 @@ mod tests {
         assert_eq!(refused(|c| c.lead = Some(f32::INFINITY)), "brake.lead");
         assert_eq!(refused(|c| c.ceiling = c.floor), "brake.ceiling");
         assert_eq!(refused(|c| c.max_speed_h = Some(-5.0)), "brake.max_speed_h");
+        // Positive and finite, yet an overflow: these made NaN actions.
+        assert_eq!(refused(|c| c.horizon = 1e-40), "brake.horizon");
+        assert_eq!(refused(|c| c.response = 1e38), "brake.response");
         assert!(PolicyBrake::new(&trained_card(true), RAYS).is_ok());
     }
 }

@@ -144,16 +144,15 @@ impl Policy {
         }
         let window = [expect[0] as usize, expect[1] as usize, expect[2] as usize];
         let [l, t, d] = window;
-        let rays = task.layout().rays();
         let (engine, path) = match (card.step.clone(), card.split.clone()) {
             (Some(st), _) if split => {
-                let brake = runtime_brake(&card, st.brake.as_deref(), "step", rays)?;
+                let brake = runtime_brake(&card, st.brake.as_deref(), "step", &task)?;
                 let path = dir.join(&st.graph);
                 let stepper = step::load_step(&path, &card, &st, batch, window, values, brake)?;
                 (Engine::Step(Box::new(stepper)), path)
             }
             (_, Some(sp)) if split => {
-                let brake = runtime_brake(&card, sp.brake.as_deref(), "split", rays)?;
+                let brake = runtime_brake(&card, sp.brake.as_deref(), "split", &task)?;
                 split::load_split(dir, &sp, batch, window, values, brake)?
             }
             _ => {
@@ -321,20 +320,35 @@ fn heads_outputs(batch: usize, values: bool) -> Vec<(&'static str, Vec<usize>)> 
     out
 }
 
-/// The braking layer a `[split]` or `[step]` section leaves to the runtime, if it does.
+/// The braking layer a `[split]` or `[step]` section leaves to the runtime, if it does. Its
+/// speed limits must be the ones `task` maps actions to: with others it would brake a
+/// velocity other than the one flown.
 fn runtime_brake(
     card: &ModelCard,
     which: Option<&str>,
     section: &str,
-    rays: usize,
+    task: &TaskConfig,
 ) -> Result<Option<PolicyBrake>, PolicyError> {
     let field = format!("{section}.brake");
     match which {
         None => Ok(None),
         Some("runtime") => match &card.brake {
-            Some(b) => PolicyBrake::new(b, rays)
-                .map(Some)
-                .map_err(|(key, problem)| card.refuse(&key, problem)),
+            Some(b) => {
+                for (key, card_v, task_v) in [
+                    ("brake.max_speed_h", b.max_speed_h, task.max_speed_h),
+                    ("brake.max_speed_v", b.max_speed_v, task.max_speed_v),
+                ] {
+                    if let Some(v) = card_v
+                        && (v - task_v).abs() > 1e-6 * task_v
+                    {
+                        let why = format!("{v}, but the task maps actions to {task_v} m/s");
+                        return Err(card.refuse(key, why));
+                    }
+                }
+                PolicyBrake::new(b, task.layout().rays())
+                    .map(Some)
+                    .map_err(|(key, problem)| card.refuse(&key, problem))
+            }
             None => Err(card.refuse(&field, "\"runtime\" but the card has no [brake]")),
         },
         Some(other) => Err(card.refuse(&field, format!("{other:?}: only \"runtime\" is known"))),

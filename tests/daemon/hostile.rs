@@ -253,10 +253,10 @@ fn a_vehicles_sysid_from_a_second_address_is_never_answered_and_quarantines_it()
         !received(&camera),
         "the second component's address was answered"
     );
-    assert!(
-        received(&a.sock) && received(&b.sock),
-        "the first sources went unanswered"
-    );
+    // Vehicle 1, quarantined, is sent nothing from then on (not even heartbeats: see
+    // hostile_input_is_counted_and_bad_vehicles_quarantined); vehicle 2's first source is
+    // still the one answered.
+    assert!(received(&b.sock), "the first source went unanswered");
 }
 
 #[test]

@@ -48,10 +48,15 @@ fn the_command_writes_json_csv_and_markdown_and_refuses_bad_models() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("neither a model folder"), "{err}");
+    // Refused before the core's episodes fly (their table would come first on stdout).
     let out = swarmpilot(&["eval", "--model", "zero", "--via-mavlink", "1"]);
     assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("zero runs on the core only"), "{err}");
     assert!(
-        String::from_utf8_lossy(&out.stderr).contains("built-in controllers run on the core only")
+        out.stdout.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
     );
 }
 

@@ -121,9 +121,13 @@ pub fn t_975(df: usize) -> f64 {
 }
 
 impl std::fmt::Display for Estimate {
+    /// `mean ± ci95`, the mean alone when there is no interval, `-` when there is nothing
+    /// to estimate (a time to goal where none arrived).
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let p = f.precision().unwrap_or(2);
-        if self.ci95.is_finite() {
+        if !self.mean.is_finite() {
+            write!(f, "-")
+        } else if self.ci95.is_finite() {
             write!(f, "{:.p$} ± {:.p$}", self.mean, self.ci95)
         } else {
             write!(f, "{:.p$}", self.mean)
