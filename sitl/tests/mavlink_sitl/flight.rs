@@ -289,7 +289,8 @@ fn several_drones_fly_independently() {
         gs[2].global(3).relative_alt.abs() < 50,
         "drone 3 stayed on the ground"
     );
-    // A command for drone 2 sent to drone 1's endpoint is not drone 1's business.
+    // A command for drone 2 sent to drone 1's endpoint is not drone 1's to execute: PX4
+    // answers it FAILED from its own sysid (a sender matching acks by system ignores it).
     gs[0].drain();
     gs[0].send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
         command: MavCmd::MAV_CMD_NAV_LAND,
@@ -297,15 +298,14 @@ fn several_drones_fly_independently() {
         target_component: 1,
         ..Default::default()
     }));
+    let ack = gs[0].wait(5.0, |h, m| match m {
+        MavMessage::COMMAND_ACK(a) => Some((h.system_id, a.result)),
+        _ => None,
+    });
+    assert_eq!(ack, Some((1, MavResult::MAV_RESULT_FAILED)));
     let r = report_when(&s, 10.0, |r| r[0].counters.foreign >= 1);
     assert!(r[0].counters.foreign >= 1, "{:?}", r[0].counters);
-    // Drone 1 has read it: an ack would have gone out already; 1 s for the socket.
-    assert!(
-        gs[0]
-            .wait(1.0, |_, m| matches!(m, MavMessage::COMMAND_ACK(_))
-                .then_some(()))
-            .is_none()
-    );
+    assert!(r.iter().take(2).all(|d| d.mode != "AUTO.LAND"), "{r:?}");
 }
 
 #[test]
@@ -317,14 +317,14 @@ fn ardupilot_over_tcp_guided_takeoff_and_velocity_timeout() {
     let hb = g.heartbeat_of(1);
     assert_eq!(hb.autopilot, MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA);
     assert_eq!(hb.custom_mode, 0, "boots in STABILIZE");
-    // Takeoff outside GUIDED is refused.
+    // Takeoff outside GUIDED is refused: FAILED, as do_user_takeoff declining is answered.
     assert_eq!(
         g.command(
             1,
             MavCmd::MAV_CMD_NAV_TAKEOFF,
             [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0]
         ),
-        Some(MavResult::MAV_RESULT_DENIED)
+        Some(MavResult::MAV_RESULT_FAILED)
     );
     assert_eq!(
         g.set_mode(1, 4.0, 0.0),

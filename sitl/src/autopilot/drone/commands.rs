@@ -157,10 +157,23 @@ impl Drone {
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.enter_auto(Behaviour::Return, now),
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         };
+        let result = self.flavour_result(result);
         out.reply.push(ack(from, cmd, result));
         self.counters.commands += 1;
         if result != MavResult::MAV_RESULT_ACCEPTED {
             self.counters.refused_commands += 1;
+        }
+    }
+
+    /// A refusal as the flavour words it: ArduPilot answers FAILED whatever stood in the way
+    /// (an arm or disarm refused, a mode it would not enter, do_user_takeoff declining).
+    fn flavour_result(&self, r: MavResult) -> MavResult {
+        use MavResult::*;
+        match (self.flavour, r) {
+            (Flavour::ArduPilot, MAV_RESULT_DENIED | MAV_RESULT_TEMPORARILY_REJECTED) => {
+                MAV_RESULT_FAILED
+            }
+            _ => r,
         }
     }
 
