@@ -109,6 +109,13 @@ fn scene_generate_check_and_fly_from_a_file() {
     let (out, err) = text(&o);
     assert!(o.status.success(), "{err}");
     assert!(out.contains("3 drones"), "{out}");
+    // A --drones the file's own drones contradict is refused, not silently ignored.
+    for cmd in ["sim", "sitl"] {
+        refused(
+            &[cmd, "--scene-file", path.to_str().unwrap(), "--drones", "5"],
+            "the scene places 3 drones, but --drones is 5",
+        );
+    }
     // A map without drones: `--drones` placed on it, by `sim` and `sitl` alike (one drone
     // for the SITL: it sends to the port after `--base-port` for each more).
     let map = tmp("field.toml");

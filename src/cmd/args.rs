@@ -1,10 +1,11 @@
 //! Flags several commands share: where a scene comes from, scene families and densities.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
+use anyhow::Context;
 use clap::Args;
 use swarmpilot_sitl::env::MAX_DRONES;
-use swarmpilot_sitl::scene::SceneKind;
+use swarmpilot_sitl::scene::{Scene, SceneKind, place_drones};
 
 /// Where the scene comes from: a generator spec or a file.
 #[derive(Debug, Args, Clone)]
@@ -18,9 +19,9 @@ pub struct SceneArgs {
     /// Arena side length (m).
     #[arg(long, default_value_t = 100.0)]
     pub arena: f32,
-    /// Drones in the swarm.
-    #[arg(long, default_value_t = 8, value_parser = parse_drones)]
-    pub drones: usize,
+    /// Drones in the swarm [default: 8]; with a scene file that places its own, their count.
+    #[arg(long, value_parser = parse_drones)]
+    pub drones: Option<usize>,
     /// Seed of the scene, starts and goals.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -28,6 +29,28 @@ pub struct SceneArgs {
     /// placed on it (from `--seed`) when it has none.
     #[arg(long, conflicts_with_all = ["scene", "density", "arena"])]
     pub scene_file: Option<PathBuf>,
+}
+
+impl SceneArgs {
+    /// `--drones`, or the default swarm of 8.
+    pub fn drones(&self) -> usize {
+        self.drones.unwrap_or(8)
+    }
+
+    /// The drones of a scene file's `scene` (from `path`): its own, which a `--drones`
+    /// given must agree with, or `--drones` placed on it from `--seed` when it has none.
+    pub fn file_drones(&self, scene: Scene, path: &Path) -> anyhow::Result<Scene> {
+        let m = scene.drones();
+        match self.drones {
+            Some(n) if m > 0 && n != m => anyhow::bail!(
+                "{}: the scene places {m} drones, but --drones is {n}",
+                path.display()
+            ),
+            _ if m > 0 => Ok(scene),
+            _ => place_drones(&scene, self.drones(), self.seed)
+                .with_context(|| path.display().to_string()),
+        }
+    }
 }
 
 /// Parses a swarm size: 1 to the environment's [`MAX_DRONES`].

@@ -22,7 +22,7 @@ pub fn generate_to_file(a: &SceneArgs, out: &Path) -> anyhow::Result<()> {
     }
     let spec = SceneSpec {
         arena: Arena::square(a.arena),
-        ..SceneSpec::new(a.scene, a.density, a.drones, a.seed)
+        ..SceneSpec::new(a.scene, a.density, a.drones(), a.seed)
     };
     let scene = generate(&spec)?;
     file::save(&scene, out)?;

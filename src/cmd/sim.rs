@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use swarmpilot_sitl::env::SceneSource;
 use swarmpilot_sitl::geometry::Arena;
-use swarmpilot_sitl::scene::{file, place_drones};
+use swarmpilot_sitl::scene::file;
 use swarmpilot_sitl::task::{CollisionMode, TaskConfig};
 
 use super::args::SceneArgs;
@@ -50,14 +50,13 @@ fn settings(a: &SimArgs) -> anyhow::Result<SimSettings> {
         Some(path) => {
             let scene = file::load(path)?;
             let label = path.display().to_string();
+            // One placement now (or the file's own drones, checked against `--drones`), so
+            // a map with no room says so before anything flies.
+            let n = a.scene.file_drones(scene.clone(), path)?.drones();
             if scene.drones() > 0 {
-                let n = scene.drones();
                 (SceneSource::Fixed(Arc::new(scene)), label, n)
             } else {
-                // A map: `--drones` placed on it each episode, as the trainer and eval do;
-                // one placement now, so a map with no room says so before anything flies.
-                let n = a.scene.drones;
-                place_drones(&scene, n, a.scene.seed).with_context(|| label.clone())?;
+                // A map: `--drones` placed on it each episode, as the trainer and eval do.
                 (SceneSource::Placed(Arc::new(scene)), label, n)
             }
         }
@@ -74,7 +73,7 @@ fn settings(a: &SimArgs) -> anyhow::Result<SimSettings> {
                 a.scene.scene.paper_label(),
                 a.scene.density * 100.0
             ),
-            a.scene.drones,
+            a.scene.drones(),
         ),
     };
     Ok(SimSettings {

@@ -10,7 +10,7 @@ use clap::Args;
 use swarmpilot_sitl::autopilot::{AutopilotConfig, FailsafeAction, Flavour, Sitl, SitlConfig};
 use swarmpilot_sitl::dynamics::ParamRanges;
 use swarmpilot_sitl::geometry::Arena;
-use swarmpilot_sitl::scene::{GeoOrigin, SceneSpec, file, generate, place_drones};
+use swarmpilot_sitl::scene::{GeoOrigin, SceneSpec, file, generate};
 
 use super::args::SceneArgs;
 use crate::signing::{parse_key_hex, passphrase_key};
@@ -144,18 +144,15 @@ pub fn config(a: &SitlArgs) -> anyhow::Result<SitlConfig> {
         );
     }
     let mut scene = match &a.scene.scene_file {
-        Some(p) => {
-            let scene = file::load(p)?;
-            if scene.drones() > 0 {
-                scene
-            } else {
-                place_drones(&scene, a.scene.drones, a.scene.seed)
-                    .with_context(|| p.display().to_string())?
-            }
-        }
+        Some(p) => a.scene.file_drones(file::load(p)?, p)?,
         None => generate(&SceneSpec {
             arena: Arena::square(a.scene.arena),
-            ..SceneSpec::new(a.scene.scene, a.scene.density, a.scene.drones, a.scene.seed)
+            ..SceneSpec::new(
+                a.scene.scene,
+                a.scene.density,
+                a.scene.drones(),
+                a.scene.seed,
+            )
         })?,
     };
     if let Some(o) = a.origin {
