@@ -143,8 +143,8 @@ impl Io {
 
     /// Whether a heartbeat goes out now: while the daemon is healthy and in charge of the
     /// vehicle. ArduPilot's GCS failsafe watches our sysid's heartbeats alone, so one sent
-    /// to a vehicle nobody commands (quarantined, its telemetry lost, another process's)
-    /// would keep it hovering in GUIDED for ever. Until its autopilot first speaks, the
+    /// to a vehicle nobody commands (quarantined, another process's) would keep it hovering
+    /// in GUIDED for ever. Until its autopilot first speaks, the
     /// heartbeat is also what opens a `udpout` path for its telemetry.
     pub(super) fn beats(&self) -> bool {
         self.health.borrow().elapsed() < HEALTH_TIMEOUT

@@ -194,13 +194,10 @@ impl Vehicle {
     }
 
     /// Whether the daemon commands it: a companion's heartbeat may speak for it (not when
-    /// quarantined, lost or another process's).
+    /// quarantined or another process's). A lost one still gets it: on `udpout` the heartbeat
+    /// is what shows a restarted autopilot where to send, so the vehicle can be recovered.
     pub fn in_charge(&self) -> bool {
-        self.cfg.commanded
-            && !matches!(
-                self.phase,
-                Phase::LinkLost | Phase::Quarantined(_) | Phase::Observed
-            )
+        self.cfg.commanded && !matches!(self.phase, Phase::Quarantined(_) | Phase::Observed)
     }
 
     /// Quarantines the vehicle: it is never commanded again.
