@@ -219,10 +219,16 @@ async fn a_port_in_use_fails_the_open_naming_the_endpoint() {
     assert!(e.to_string().contains("no-such-device"), "{e}");
 }
 
-#[tokio::test]
-async fn heartbeat_stops_while_the_loop_hangs_and_resumes_after() {
+/// A `udpout` link to a vehicle socket of our own, its loop ticking now: the socket, the
+/// health stamp, the link and what it passes on.
+async fn udpout_link() -> (
+    UdpSocket,
+    watch::Sender<Instant>,
+    LinkHandle,
+    mpsc::Receiver<Inbound>,
+) {
     let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    let (in_tx, _in_rx) = mpsc::channel(16);
+    let (in_tx, in_rx) = mpsc::channel(16);
     let (health, health_rx) = watch::channel(Instant::now());
     let link = spawn(
         0,
@@ -233,6 +239,12 @@ async fn heartbeat_stops_while_the_loop_hangs_and_resumes_after() {
     )
     .await
     .unwrap();
+    (sock, health, link, in_rx)
+}
+
+#[tokio::test]
+async fn heartbeat_stops_while_the_loop_hangs_and_resumes_after() {
+    let (sock, health, link, _in_rx) = udpout_link().await;
     let s = Duration::from_secs;
     let alive = heartbeats(&sock, &health, true, s(3)).await;
     assert!(
@@ -252,18 +264,7 @@ async fn heartbeat_stops_while_the_loop_hangs_and_resumes_after() {
 
 #[tokio::test]
 async fn heartbeat_stops_for_a_vehicle_the_daemon_no_longer_commands() {
-    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    let (in_tx, mut in_rx) = mpsc::channel(16);
-    let (health, health_rx) = watch::channel(Instant::now());
-    let link = spawn(
-        0,
-        spec(Endpoint::UdpOut(sock.local_addr().unwrap())),
-        in_tx,
-        health_rx,
-        None,
-    )
-    .await
-    .unwrap();
+    let (sock, health, link, mut in_rx) = udpout_link().await;
     let s = Duration::from_secs;
     link.set_in_charge(false);
     // Unheard, the vehicle still gets them: they open the path for its telemetry.
