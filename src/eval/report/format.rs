@@ -6,15 +6,12 @@ use swarmpilot_sitl::task::{Estimate, Summary};
 
 /// `mean ± ci` scaled and rounded; `-` when there is nothing to estimate.
 pub(super) fn est(e: &Estimate, scale: f64, precision: usize) -> String {
-    if !e.mean.is_finite() {
-        return "-".into();
-    }
-    let m = e.mean * scale;
-    if e.ci95.is_finite() {
-        format!("{m:.precision$} ± {:.precision$}", e.ci95 * scale)
-    } else {
-        format!("{m:.precision$}")
-    }
+    let scaled = Estimate {
+        mean: e.mean * scale,
+        ci95: e.ci95 * scale,
+        ..*e
+    };
+    format!("{scaled:.precision$}")
 }
 
 /// A CSV number: empty when not finite, so spreadsheet and pandas readers see a gap.
