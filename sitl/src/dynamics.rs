@@ -13,6 +13,9 @@ use serde::{Deserialize, Serialize};
 use crate::Vec3;
 use crate::rng::SimRng;
 
+mod axes;
+pub use axes::Axes;
+
 /// Physical and controller parameters of one vehicle.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -227,6 +230,8 @@ pub enum Command {
     Position(Vec3),
     /// Fly to a position with a velocity feed-forward.
     PositionVelocity(Vec3, Vec3),
+    /// Per-axis targets (an offboard setpoint that mixes kinds or carries accelerations).
+    Axes(Axes),
     /// Hold the position where the command takes effect.
     Hold,
     /// Climb vertically to this altitude above ground (m), then hold.
@@ -244,6 +249,8 @@ pub enum Active {
     Velocity(Vec3),
     /// Tracking a position with a feed-forward velocity.
     Position(Vec3, Vec3),
+    /// Tracking per-axis targets.
+    Axes(Axes),
     /// Climbing to a target position.
     Takeoff(Vec3),
     /// Descending above a horizontal position.
@@ -317,6 +324,7 @@ impl Vehicle {
         let finite = match cmd {
             Command::Velocity(v) | Command::Position(v) => v.is_finite(),
             Command::PositionVelocity(p, v) => p.is_finite() && v.is_finite(),
+            Command::Axes(t) => t.is_valid(),
             Command::Takeoff(a) => a.is_finite(),
             Command::Hold | Command::Land | Command::Idle => true,
         };
@@ -340,6 +348,7 @@ impl Vehicle {
             Command::Velocity(v) => Active::Velocity(v),
             Command::Position(p) => Active::Position(p, Vec3::ZERO),
             Command::PositionVelocity(p, v) => Active::Position(p, v),
+            Command::Axes(t) => Active::Axes(t),
             Command::Hold => Active::Position(here, Vec3::ZERO),
             Command::Takeoff(alt) => Active::Takeoff(Vec3::new(here.x, here.y, -alt)),
             Command::Land => Active::Land(here),
@@ -366,8 +375,14 @@ impl Vehicle {
             self.queued -= 1;
         }
         let p = &self.params;
+        let mut acc_ff = None;
         let v_des = match self.active {
             Active::Velocity(v) => Some(v),
+            Active::Axes(t) => {
+                let (v, ff) = t.demand(self.pos, self.vel, p.pos_gain);
+                acc_ff = Some(ff);
+                Some(v)
+            }
             Active::Position(target, ff) => Some((target - self.pos) * p.pos_gain + ff),
             Active::Takeoff(target) => {
                 let mut v = (target - self.pos) * p.pos_gain;
@@ -387,7 +402,8 @@ impl Vehicle {
         let mut a = match v_des {
             Some(v) => {
                 let v = clamp_hv(v, p.max_speed_h, p.max_speed_v);
-                clamp_hv((v - self.vel) / p.tau, p.max_accel_h, p.max_accel_v)
+                let a = (v - self.vel) / p.tau;
+                clamp_hv(acc_ff.map_or(a, |ff| a + ff), p.max_accel_h, p.max_accel_v)
             }
             // Motors off: gravity.
             None => Vec3::new(0.0, 0.0, 9.81),

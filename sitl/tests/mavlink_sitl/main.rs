@@ -6,7 +6,7 @@
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, mpsc};
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::*;
@@ -397,19 +397,23 @@ fn velocity_setpoint(sysid: u8, v: [f32; 3]) -> MavMessage {
 
 /// Streams a velocity setpoint at 25 Hz (wall clock) until the flag drops.
 fn stream(conn: Arc<Conn>, sysid: u8, v: [f32; 3]) -> Arc<AtomicBool> {
+    stream_of(conn, Arc::new(Mutex::new(velocity_setpoint(sysid, v))))
+}
+
+/// Streams whatever message `m` holds at the time at 25 Hz until the flag drops.
+fn stream_of(conn: Arc<Conn>, m: Arc<Mutex<MavMessage>>) -> Arc<AtomicBool> {
     let on = Arc::new(AtomicBool::new(true));
     let flag = on.clone();
     std::thread::spawn(move || {
         let mut seq = 100u8;
         while flag.load(Ordering::Relaxed) {
-            let _ = conn.send(
-                &MavHeader {
-                    system_id: 255,
-                    component_id: 190,
-                    sequence: seq,
-                },
-                &velocity_setpoint(sysid, v),
-            );
+            let msg = m.lock().unwrap().clone();
+            let header = MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: seq,
+            };
+            let _ = conn.send(&header, &msg);
             seq = seq.wrapping_add(1);
             // Paces the sender (25 Hz); nothing is read here.
             std::thread::sleep(Duration::from_millis(40));
@@ -425,5 +429,6 @@ fn home_amsl(g: &Gcs, sysid: u8) -> f32 {
 mod failsafes;
 mod flight;
 mod protocol;
+mod setpoints;
 mod wire;
 mod world;

@@ -74,11 +74,12 @@ fn malformed_and_absurd_input_is_counted_and_survived() {
         d.yaw = 1e30;
     }
     g.send(&absurd_yaw);
-    let mut accel_only = velocity_setpoint(1, [0.0; 3]);
-    if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut accel_only {
-        d.type_mask = PositionTargetTypemask::from_bits_truncate(0b110_0011_1111);
+    // An acceleration that is a force (bit 10): PX4 logs "force not supported".
+    let mut force = velocity_setpoint(1, [0.0; 3]);
+    if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut force {
+        d.type_mask = PositionTargetTypemask::from_bits_truncate(0b110_0011_1111 | 1 << 9);
     }
-    g.send(&accel_only);
+    g.send(&force);
     let mut bad_frame = velocity_setpoint(1, [1.0, 0.0, 0.0]);
     if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut bad_frame {
         d.coordinate_frame = MavFrame::MAV_FRAME_GLOBAL;

@@ -6,9 +6,7 @@ use mavlink::dialects::common::*;
 
 use super::super::flavour::{Behaviour, Flavour, ModeRefusal};
 use super::super::geo::LocalFrame;
-use super::super::protocol::mask as bits;
-use super::{Drone, Outbox, Setpoint, ack};
-use crate::Vec3;
+use super::{Drone, Outbox, ack};
 
 impl Drone {
     /// Handles one message from `from`. Returns nothing; replies land in `out`.
@@ -394,106 +392,5 @@ impl Drone {
         self.set_behaviour(Behaviour::Takeoff, custom, now);
         self.takeoff_target = target;
         MavResult::MAV_RESULT_ACCEPTED
-    }
-
-    // BODY_NED and BODY_OFFSET_NED are deprecated in the spec but are what PX4 and
-    // ArduPilot accept.
-    #[allow(deprecated)]
-    fn position_target(&mut self, s: &SET_POSITION_TARGET_LOCAL_NED_DATA, now: f64) {
-        let mask = s.type_mask.bits();
-        let pos_ignored = mask & bits::POSITION == bits::POSITION;
-        let pos_used = mask & bits::POSITION == 0;
-        let vel_ignored = mask & bits::VELOCITY == bits::VELOCITY;
-        let vel_used = mask & bits::VELOCITY == 0;
-        let acc_ignored = mask & bits::ACCELERATION == bits::ACCELERATION;
-        let shape_ok = acc_ignored
-            && (pos_used || pos_ignored)
-            && (vel_used || vel_ignored)
-            && (pos_used || vel_used);
-        use mavlink::dialects::common::MavFrame::*;
-        let frame_ok = match self.flavour {
-            Flavour::Px4 => matches!(s.coordinate_frame, MAV_FRAME_LOCAL_NED | MAV_FRAME_BODY_NED),
-            Flavour::ArduPilot => {
-                matches!(
-                    s.coordinate_frame,
-                    MAV_FRAME_LOCAL_NED
-                        | MAV_FRAME_LOCAL_OFFSET_NED
-                        | MAV_FRAME_BODY_NED
-                        | MAV_FRAME_BODY_OFFSET_NED
-                )
-            }
-        };
-        if !shape_ok || !frame_ok {
-            self.counters.unsupported_setpoints += 1;
-            tracing::warn!(sysid = self.sysid, mask, frame = ?s.coordinate_frame, "unsupported setpoint ignored");
-            return;
-        }
-        let p = Vec3::new(s.x, s.y, s.z);
-        let v = Vec3::new(s.vx, s.vy, s.vz);
-        let yaw_used = mask & 1024 == 0;
-        if (pos_used && !p.is_finite())
-            || (vel_used && !v.is_finite())
-            || (vel_used && v.length() > self.cfg.max_setpoint_speed)
-            || (pos_used && p.length() > 10_000.0)
-            || (yaw_used && s.yaw.abs() > MAX_YAW)
-        {
-            self.counters.absurd_setpoints += 1;
-            tracing::warn!(sysid = self.sysid, ?p, ?v, "absurd setpoint refused");
-            return;
-        }
-        // Into world NED. Body frames turn by the heading; offsets are from where we are.
-        let (sy, cy) = self.yaw.sin_cos();
-        let rot = |x: Vec3| Vec3::new(cy * x.x - sy * x.y, sy * x.x + cy * x.y, x.z);
-        let (pw, vw) = match s.coordinate_frame {
-            MAV_FRAME_LOCAL_NED => (p + self.home, v),
-            MAV_FRAME_LOCAL_OFFSET_NED => (p + self.vehicle.pos, v),
-            _ => (rot(p) + self.vehicle.pos, rot(v)),
-        };
-        let sp = match (pos_used, vel_used) {
-            (true, true) => Setpoint::PositionVelocity(pw, vw),
-            (true, false) => Setpoint::Position(pw),
-            _ => Setpoint::Velocity(vw),
-        };
-        if yaw_used && s.yaw.is_finite() {
-            self.yaw = wrap_pi(s.yaw);
-        }
-        self.last_setpoint = now;
-        self.counters.setpoints += 1;
-        // ArduPilot acts on targets only in GUIDED; PX4 buffers them for OFFBOARD.
-        if self.flavour == Flavour::Px4 || self.behaviour == Behaviour::External {
-            self.setpoint = Some(sp);
-        }
-    }
-}
-
-/// A yaw beyond two turns either way is no heading a sender meant (rad).
-const MAX_YAW: f32 = 4.0 * std::f32::consts::PI;
-
-/// The angle in (-pi, pi].
-fn wrap_pi(a: f32) -> f32 {
-    let w = (a + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
-    if w <= -std::f32::consts::PI {
-        w + std::f32::consts::TAU
-    } else {
-        w
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::wrap_pi;
-    use std::f32::consts::PI;
-
-    #[test]
-    fn yaw_wraps_into_one_turn() {
-        for (a, want) in [
-            (0.0, 0.0),
-            (PI, PI),
-            (-PI, PI),
-            (3.0 * PI, PI),
-            (7.0, 7.0 - 2.0 * PI),
-        ] {
-            assert!((wrap_pi(a) - want).abs() < 1e-5, "{a} -> {}", wrap_pi(a));
-        }
     }
 }

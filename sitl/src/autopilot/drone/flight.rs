@@ -4,7 +4,7 @@
 use mavlink::dialects::common::MavSeverity;
 
 use super::super::flavour::{Behaviour, DESCEND_SPEED, Flavour};
-use super::{Drone, Outbox, Setpoint};
+use super::{Drone, Outbox};
 use crate::Vec3;
 use crate::dynamics::Command;
 
@@ -53,9 +53,7 @@ impl Drone {
                 Command::Velocity(Vec3::ZERO)
             }
             Behaviour::External => match self.setpoint {
-                Some(Setpoint::Velocity(v)) => Command::Velocity(v),
-                Some(Setpoint::Position(p)) => Command::Position(p),
-                Some(Setpoint::PositionVelocity(p, v)) => Command::PositionVelocity(p, v),
+                Some(t) => Command::Axes(t),
                 None => Command::Position(self.hold_point),
             },
             Behaviour::Takeoff => {

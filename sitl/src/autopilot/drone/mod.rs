@@ -6,18 +6,7 @@ use serde::Serialize;
 
 use super::flavour::{Behaviour, Flavour};
 use crate::Vec3;
-use crate::dynamics::{Command, Vehicle};
-
-/// A setpoint in world NED.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Setpoint {
-    /// Velocity (m/s).
-    Velocity(Vec3),
-    /// Position (m).
-    Position(Vec3),
-    /// Position with velocity feed-forward.
-    PositionVelocity(Vec3, Vec3),
-}
+use crate::dynamics::{Axes, Command, Vehicle};
 
 /// Per-drone counters beyond the link's framing counters.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -86,7 +75,8 @@ pub struct Drone {
     return_alt: f32,
     /// RTL has climbed and is flying home.
     return_cruising: bool,
-    setpoint: Option<Setpoint>,
+    /// The offboard/guided target in force (world NED).
+    setpoint: Option<Axes>,
     last_setpoint: f64,
     last_cmd: Option<Command>,
     airborne_once: bool,
@@ -173,11 +163,6 @@ impl Drone {
         self.flavour.mode_name(self.custom_mode)
     }
 
-    /// The setpoint in force, if any.
-    pub fn setpoint(&self) -> Option<Setpoint> {
-        self.setpoint
-    }
-
     /// Whether setpoints prove life: one arrived within the last 0.5 s, i.e. the stream
     /// runs at 2 Hz or more. This is PX4's actual check (its offboard control mode must be
     /// fresher than 0.5 s), and MAVSDK relies on it: it sends one setpoint, starts its 20 Hz
@@ -247,13 +232,15 @@ impl Drone {
         }
     }
 
-    /// GUID_TIMEOUT passed without a target: a velocity target stops the drone; a position
-    /// target keeps its position and loses its feed-forward, as ArduCopter's
+    /// GUID_TIMEOUT passed without a target: a velocity or acceleration target stops the
+    /// drone; a position target keeps its position and loses its feed-forwards, as ArduCopter's
     /// ModeGuided::posvelaccel_control_run zeroes the velocity and acceleration it was fed.
     /// Either way it stays in GUIDED.
     fn guided_timeout(&mut self, out: &mut Outbox) {
-        match self.setpoint {
-            Some(Setpoint::Velocity(_)) => {
+        let Some(sp) = self.setpoint else { return };
+        match sp.position_part() {
+            Some(p) => self.setpoint = Some(p),
+            None => {
                 self.setpoint = None;
                 self.hold_point = self.vehicle.pos;
                 self.counters.failsafes += 1;
@@ -263,8 +250,6 @@ impl Drone {
                     "Guided velocity target timed out: stopping",
                 );
             }
-            Some(Setpoint::PositionVelocity(p, _)) => self.setpoint = Some(Setpoint::Position(p)),
-            _ => {}
         }
     }
 
@@ -329,6 +314,7 @@ mod failsafe;
 mod flight;
 mod missions;
 mod param_requests;
+mod setpoints;
 mod telemetry;
 pub use config::{AutopilotConfig, FailsafeAction};
 pub use telemetry::{ack, statustext, statustexts};

@@ -6,8 +6,9 @@ use mavlink::dialects::common::*;
 use super::super::flavour::{Behaviour, Flavour, px4};
 use super::super::geo::LocalFrame;
 use super::super::protocol::{mask, msg};
-use super::{Drone, Setpoint};
+use super::Drone;
 use crate::Vec3;
+use crate::dynamics::Axes;
 use crate::geometry::{RangeSensor, World};
 
 impl Drone {
@@ -91,18 +92,11 @@ impl Drone {
                 })
             }
             msg::POSITION_TARGET_LOCAL_NED => {
-                let (bits, p, vel) = match (self.behaviour, self.setpoint) {
-                    (Behaviour::External, Some(Setpoint::Velocity(vv))) => {
-                        (mask::VELOCITY_ONLY, Vec3::ZERO, vv)
-                    }
-                    (Behaviour::External, Some(Setpoint::PositionVelocity(pp, vv))) => {
-                        (mask::POSITION_VELOCITY, pp - self.home, vv)
-                    }
-                    (Behaviour::External, Some(Setpoint::Position(pp))) => {
-                        (mask::POSITION_ONLY, pp - self.home, Vec3::ZERO)
-                    }
-                    _ => (mask::POSITION_ONLY, self.hold_point - self.home, Vec3::ZERO),
+                let target = match (self.behaviour, self.setpoint) {
+                    (Behaviour::External, Some(t)) => t,
+                    _ => Axes::position(self.hold_point),
                 };
+                let (bits, [p, vel, acc]) = reported_target(&target, self.home);
                 MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
                     time_boot_ms: boot_ms,
                     x: p.x,
@@ -111,6 +105,9 @@ impl Drone {
                     vx: vel.x,
                     vy: vel.y,
                     vz: vel.z,
+                    afx: acc.x,
+                    afy: acc.y,
+                    afz: acc.z,
                     yaw: self.yaw,
                     type_mask: PositionTargetTypemask::from_bits_truncate(bits),
                     coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
@@ -310,4 +307,21 @@ fn cut(s: &str, n: usize) -> (&str, &str) {
         end -= 1;
     }
     s.split_at(end)
+}
+
+/// POSITION_TARGET_LOCAL_NED's type mask (yaw ignored) and its position (from `home`),
+/// velocity and acceleration for `t`: an axis without a target is a set bit and a zero.
+fn reported_target(t: &Axes, home: Vec3) -> (u16, [Vec3; 3]) {
+    let mut bits = mask::YAW;
+    let mut out = [Vec3::ZERO; 3];
+    let groups = [(t.pos, home), (t.vel, Vec3::ZERO), (t.acc, Vec3::ZERO)];
+    for (g, (axes, origin)) in groups.into_iter().enumerate() {
+        for (i, x) in axes.into_iter().enumerate() {
+            match x {
+                Some(x) => out[g][i] = x - origin[i],
+                None => bits |= 1 << (3 * g + i),
+            }
+        }
+    }
+    (bits, out)
 }

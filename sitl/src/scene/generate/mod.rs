@@ -65,6 +65,11 @@ impl SceneSpec {
 }
 
 /// Why a spec cannot give a scene.
+/// A density share as the CLI takes it: 0.6 -> "60%" (f32 noise rounded away).
+fn percent(share: f32) -> String {
+    format!("{}%", (f64::from(share) * 1e6).round() / 1e4)
+}
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 // Each variant's #[error] message says what its fields are.
 #[allow(missing_docs)]
@@ -79,7 +84,8 @@ pub enum GenerateError {
     },
     /// The density asks for more obstacle cells than the layout can hold.
     #[error(
-        "density {density}: the {kind} layout of this arena holds at most {max} of {cells} cells ({share:.0}%)"
+        "density {}: the {kind} layout of this arena holds at most {max} of {cells} cells ({share:.0}%)",
+        percent(*.density)
     )]
     TooDense {
         kind: SceneKind,
@@ -112,7 +118,7 @@ pub enum GenerateError {
         attempts: u64,
     },
     /// No feasible draw was found.
-    #[error("no feasible {kind} scene at density {density} for seed {seed} after {attempts} draws")]
+    #[error("no feasible {kind} scene at density {} for seed {seed} after {attempts} draws", percent(*.density))]
     Infeasible {
         kind: SceneKind,
         density: f32,
@@ -293,6 +299,7 @@ mod tests {
     fn too_dense_is_an_error_not_a_hang() {
         let e = generate(&SceneSpec::new(SceneKind::Urban, 0.6, 8, 1)).unwrap_err();
         assert!(matches!(e, GenerateError::TooDense { .. }), "{e}");
+        assert!(e.to_string().starts_with("density 60%: "), "{e}");
         let e = generate(&SceneSpec::new(SceneKind::Forest, 0.25, 5000, 1)).unwrap_err();
         assert!(matches!(e, GenerateError::TooManyDrones { .. }), "{e}");
     }

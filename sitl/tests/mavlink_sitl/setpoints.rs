@@ -1,0 +1,144 @@
+//! Setpoints beyond plain position and velocity: PX4's per-axis reading (velocity with a
+//! held altitude, acceleration alone, an axis left without a target) and ArduPilot's
+//! groups, flown over UDP and TCP.
+
+use super::*;
+
+/// yaw and yaw rate ignored.
+const YAW: u16 = 0b1100_0000_0000;
+/// Acceleration ignored.
+const NO_ACC: u16 = 0b1_1100_0000;
+
+/// A LOCAL_NED setpoint to `sysid` with `mask` and position, velocity, acceleration.
+fn setpoint(sysid: u8, mask: u16, p: [f32; 3], v: [f32; 3], a: [f32; 3]) -> MavMessage {
+    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+        x: p[0],
+        y: p[1],
+        z: p[2],
+        vx: v[0],
+        vy: v[1],
+        vz: v[2],
+        afx: a[0],
+        afy: a[1],
+        afz: a[2],
+        type_mask: PositionTargetTypemask::from_bits_truncate(mask),
+        target_system: sysid,
+        target_component: 1,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+        ..Default::default()
+    })
+}
+
+/// The autopilot's clock (ms) at its latest LOCAL_POSITION_NED.
+fn clock(g: &Gcs) -> u32 {
+    g.local(1).time_boot_ms
+}
+
+#[test]
+fn px4_flies_each_axis_its_mask_keeps() {
+    let s = sitl(Flavour::Px4, 1, 2.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+    let amsl = home_amsl(&g, 1);
+    let takeoff = [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, amsl + 5.0];
+    assert_eq!(
+        g.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    g.wait_altitude(1, 4.9, 10.0);
+    // North at 2 m/s in x and y, 8 m up by position in z.
+    let mixed = 0b11 | 0b10_0000 | NO_ACC | YAW;
+    let msg = Arc::new(Mutex::new(setpoint(
+        1,
+        mixed,
+        [0.0, 0.0, -8.0],
+        [2.0, 0.0, 0.0],
+        [0.0; 3],
+    )));
+    let on = stream_of(g.conn.clone(), msg.clone());
+    assert_eq!(
+        g.offboard_when_streaming(1, 10.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    let l = g.local_at(1, clock(&g) + 5000);
+    assert!(
+        (l.vx - 2.0).abs() < 0.3 && (l.z + 8.0).abs() < 0.5,
+        "north at 8 m: {l:?}"
+    );
+    let echoed = g.wait(10.0, |_, m| match m {
+        MavMessage::POSITION_TARGET_LOCAL_NED(p) => Some((p.type_mask.bits(), p.vx, p.z)),
+        _ => None,
+    });
+    assert_eq!(
+        echoed,
+        Some((mixed, 2.0, -8.0)),
+        "the target echoed as taken"
+    );
+    // Acceleration alone: -1 m/s^2 north slows it, then flies it south.
+    *msg.lock().unwrap() = setpoint(1, 0b11_1111 | YAW, [0.0; 3], [0.0; 3], [-1.0, 0.0, 0.0]);
+    let t = clock(&g);
+    let l = g.local_at(1, t + 2000);
+    assert!(l.vx < 0.8, "slowed by the acceleration: {l:?}");
+    let l = g.local_at(1, t + 3500);
+    assert!(l.vx < -0.4, "an acceleration, not a stop: {l:?}");
+    // x without y: the position controller cannot fly it and stops the drone.
+    let before = s.report()[0].counters.unsupported_setpoints;
+    *msg.lock().unwrap() = setpoint(
+        1,
+        0b11_0111 | NO_ACC | YAW,
+        [0.0; 3],
+        [2.0, 0.0, 0.0],
+        [0.0; 3],
+    );
+    let l = g.local_at(1, clock(&g) + 2500);
+    let speed = (l.vx * l.vx + l.vy * l.vy + l.vz * l.vz).sqrt();
+    assert!(speed < 0.3, "stopped: {l:?}");
+    assert!(s.report()[0].counters.unsupported_setpoints > before);
+    on.store(false, Ordering::Relaxed);
+}
+
+#[test]
+fn ardupilot_takes_groups_whole_and_stops_on_a_partial_one() {
+    let s = sitl(Flavour::ArduPilot, 1, 2.0, None, |c| {
+        c.autopilot.guided_timeout = 60.0
+    });
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    assert_eq!(
+        g.set_mode(1, 4.0, 0.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(
+        g.command(
+            1,
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0]
+        ),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    g.wait_altitude(1, 3.9, 10.0);
+    // Acceleration alone: 1 m/s^2 east.
+    let msg = Arc::new(Mutex::new(setpoint(
+        1,
+        0b11_1111 | YAW,
+        [0.0; 3],
+        [0.0; 3],
+        [0.0, 1.0, 0.0],
+    )));
+    let on = stream_of(g.conn.clone(), msg.clone());
+    let l = g.local_at(1, clock(&g) + 2500);
+    assert!(l.vy > 1.0, "accelerated east: {l:?}");
+    // A velocity with vz ignored is no velocity to ArduPilot, and nothing else is left.
+    *msg.lock().unwrap() = setpoint(
+        1,
+        0b111 | 0b10_0000 | NO_ACC | YAW,
+        [0.0; 3],
+        [0.0, 2.0, 0.0],
+        [0.0; 3],
+    );
+    let l = g.local_at(1, clock(&g) + 3000);
+    assert!(l.vy.abs() < 0.3, "stopped, long before GUID_TIMEOUT: {l:?}");
+    assert!(s.report()[0].counters.unsupported_setpoints > 0);
+    assert_eq!(g.heartbeat_of(1).custom_mode, 4, "still GUIDED");
+    on.store(false, Ordering::Relaxed);
+}
