@@ -185,6 +185,7 @@ impl Config {
             world: world.as_ref(),
             fence_refused: p.iter().any(|(k, _)| k == "safety.geofence.polygon"),
             safety: &safety,
+            lands_at_goal: d.on_arrival == OnArrival::Land,
             arena: &arena,
             signing,
         };

@@ -25,6 +25,8 @@ pub(super) struct Placement<'a> {
     /// be blamed for the fence's fault.
     pub(super) fence_refused: bool,
     pub(super) safety: &'a SafetyConfig,
+    /// Drones land where they arrive (`daemon.on_arrival = "land"`), straight down.
+    pub(super) lands_at_goal: bool,
     pub(super) arena: &'a Arena,
     pub(super) signing: Option<[u8; 32]>,
 }
@@ -167,11 +169,35 @@ impl Placement<'_> {
             p.push((key("goal"), why));
         }
         if goal.is_finite()
-            && let Some(why) = self.goal_in_obstacle(goal)
+            && let Some(why) = self
+                .goal_in_obstacle(goal)
+                .or_else(|| self.goal_over_obstacle(goal))
         {
             p.push((key("goal"), why));
         }
         goal
+    }
+
+    /// The shield's standoff: a drone's radius plus a positive `safety.obstacle_margin` (a
+    /// margin that is no positive number is its own problem, reported elsewhere).
+    fn standoff(&self) -> f32 {
+        let m = self.safety.obstacle_margin;
+        DRONE_RADIUS + if m.is_finite() && m > 0.0 { m } else { 0.0 }
+    }
+
+    /// Why a drone landing at `goal` would come down on an obstacle: it descends straight
+    /// down, unshielded, and every obstacle stands on the ground, so the column below the
+    /// goal keeps the standoff only if the ground below it does.
+    fn goal_over_obstacle(&self, goal: Vec3) -> Option<String> {
+        let world = self.world.filter(|_| self.lands_at_goal)?;
+        let reach = self.standoff();
+        let (o, _) = world.obstacle_contact(Vec3::new(goal.x, goal.y, 0.0), reach)?;
+        Some(format!(
+            "({:.1}, {:.1}, {:.1}) is over the map's obstacles[{o}] (within {reach:.2} m across \
+             the ground): a drone lands straight down at its goal (daemon.on_arrival = \"land\"); \
+             move the goal or set on_arrival = \"hold\"",
+            goal.x, goal.y, goal.z
+        ))
     }
 
     /// Why `goal` cannot be flown to among the map's obstacles: the obstacle shield holds
@@ -179,10 +205,7 @@ impl Placement<'_> {
     /// goal nearer one than that (or inside it) is never reached.
     fn goal_in_obstacle(&self, goal: Vec3) -> Option<String> {
         let world = self.world?;
-        // A margin that is not a positive number is its own problem, reported elsewhere.
-        let m = self.safety.obstacle_margin;
-        let margin = if m.is_finite() && m > 0.0 { m } else { 0.0 };
-        let reach = DRONE_RADIUS + margin;
+        let reach = self.standoff();
         let (o, prox) = world.obstacle_contact(goal, reach)?;
         let where_ = if prox.distance <= 0.0 {
             "lies inside".to_string()

@@ -2,7 +2,7 @@
 
 use super::*;
 
-fn policy_dir() -> String {
+pub(super) fn policy_dir() -> String {
     format!(
         "{}/tests/fixtures/models/tiny-dtppo",
         env!("CARGO_MANIFEST_DIR")
@@ -479,48 +479,6 @@ fn a_device_given_as_a_key_file_or_a_map_is_refused_not_read_forever() {
 }
 
 #[test]
-fn a_goal_inside_or_too_near_a_map_obstacle_is_refused_at_its_line() {
-    let dir = std::env::temp_dir().join(format!("swarmpilot-goal-map-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    // A pillar of radius 1 m at (10, `east`); the goal is (10, 10) at 5 m up.
-    let with_pillar_at = |east: f32| {
-        let map = dir.join(format!("map-{east}.toml"));
-        std::fs::write(
-            &map,
-            format!(
-                "format = 1\nname = \"m\"\n[arena]\nsize_x = 50.0\nsize_y = 50.0\nfloor = 2.0\n\
-                 ceiling = 20.0\n[[obstacles]]\nshape = \"cylinder\"\nx = 10.0\ny = {east:?}\n\
-                 radius = 1.0\nheight = 10.0\n"
-            ),
-        )
-        .unwrap();
-        let text = format!(
-            "[daemon]\npolicy = {:?}\nmap = {map:?}\n[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\n\
-             sysid = 1\ngoal = {{ ned = [10.0, 10.0, -5.0] }}\n",
-            policy_dir()
-        );
-        Config::resolve(
-            FileConfig::parse(&text, Path::new("s.toml")).unwrap(),
-            Path::new("s.toml"),
-        )
-        .map_err(|e| e.with_lines(&text, &[]).to_string())
-    };
-    // Inside it, and 0.5 m off it: nearer than the 0.3 m radius and 0.6 m margin.
-    for (east, says) in [(10.0, "lies inside"), (11.5, "lies 0.50 m from")] {
-        let e = with_pillar_at(east).unwrap_err();
-        assert!(
-            e.contains("line 7, `vehicle[0].goal`")
-                && e.contains(says)
-                && e.contains("obstacles[0]"),
-            "{east}: {e}"
-        );
-    }
-    // 1 m off it is fine.
-    assert!(with_pillar_at(12.0).is_ok());
-    let _ = std::fs::remove_dir_all(&dir);
-}
-
-#[test]
 fn more_vehicles_than_sysids_can_address_are_refused_after_parsing() {
     let vehicle = |i: usize| {
         format!(
@@ -549,3 +507,5 @@ fn more_vehicles_than_sysids_can_address_are_refused_after_parsing() {
         254
     );
 }
+
+mod map;
