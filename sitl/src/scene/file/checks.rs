@@ -3,6 +3,7 @@
 //! error names.
 
 use super::{FORMAT, FileDrone, FileScene, to_ned};
+use crate::Vec3;
 use crate::geometry::World;
 use crate::rules::DRONE_RADIUS;
 use crate::scene::{MIN_SEPARATION, takeoff_obstacle};
@@ -71,6 +72,17 @@ pub(super) fn check_drones(drones: &[FileDrone], world: &World) -> Result<(), (S
         for (what, p) in [("start", d.start), ("goal", d.goal)] {
             check_point(p, what == "start", world)
                 .map_err(|problem| (format!("drones[{i}].{what}"), problem))?;
+        }
+        let trip = Vec3::from_array(d.start).distance(Vec3::from_array(d.goal));
+        if trip < MIN_SEPARATION {
+            return Err((
+                format!("drones[{i}].goal"),
+                format!(
+                    "{:?} is {trip:.2} m from its start: a goal must be at least \
+                     {MIN_SEPARATION} m from it, or its episode is over before it flies",
+                    d.goal
+                ),
+            ));
         }
     }
     check_apart(drones, "start", |d| d.start)?;

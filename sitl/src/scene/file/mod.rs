@@ -45,7 +45,8 @@
 //! least a drone's radius (0.3 m) inside the arena and its flight band and clear of every
 //! obstacle; a start must not stand over an obstacle (the SITL's drone takes off from the
 //! ground below it); two starts, or two goals, must be at least 3 m
-//! ([`MIN_SEPARATION`](crate::scene::MIN_SEPARATION)) apart across the ground.
+//! ([`MIN_SEPARATION`](crate::scene::MIN_SEPARATION)) apart across the ground, and a goal as
+//! far from its own start.
 
 use std::path::{Path, PathBuf};
 

@@ -112,6 +112,17 @@ fn malformed_files_name_file_field_and_problem() {
             r#"goal = [45.0, 49.9, 5.0]"#,
             "drones[0].goal",
         ),
+        // Where it starts, or 2 m away: its episode would be over before it flies.
+        (
+            r#"goal = [45.0, 45.0, 5.0]"#,
+            r#"goal = [3.0, 3.0, 5.0]"#,
+            "drones[0].goal",
+        ),
+        (
+            r#"goal = [45.0, 45.0, 5.0]"#,
+            r#"goal = [3.0, 3.0, 7.0]"#,
+            "drones[0].goal",
+        ),
         (
             r#"goal = [45.0, 45.0, 5.0]"#,
             r#"goal = [45.0, 45.0, 19.9]"#,
