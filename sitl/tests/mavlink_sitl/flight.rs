@@ -6,8 +6,13 @@ use super::*;
 #[test]
 fn heartbeat_identity_and_px4_mode_encoding() {
     let s = sitl(Flavour::Px4, 2, 1.0, None, |_| {});
-    for (i, ep) in s.endpoints().iter().enumerate() {
-        let g = Gcs::connect(ep, None);
+    // One client per drone for the whole test: PX4 keeps its first sender as partner.
+    let gcs: Vec<Gcs> = s
+        .endpoints()
+        .iter()
+        .map(|ep| Gcs::connect(ep, None))
+        .collect();
+    for (i, g) in gcs.iter().enumerate() {
         let hb = g.heartbeat_of(i as u8 + 1);
         assert_eq!(hb.autopilot, MavAutopilot::MAV_AUTOPILOT_PX4);
         assert_eq!(hb.mavtype, MavType::MAV_TYPE_QUADROTOR);
@@ -29,9 +34,7 @@ fn heartbeat_identity_and_px4_mode_encoding() {
             Some(MavResult::MAV_RESULT_UNSUPPORTED)
         );
     }
-    let g0 = Gcs::connect(&s.endpoints()[0], None);
-    let g1 = Gcs::connect(&s.endpoints()[1], None);
-    let (a, b) = (g0.global(1), g1.global(2));
+    let (a, b) = (gcs[0].global(1), gcs[1].global(2));
     assert_ne!(
         (a.lat, a.lon),
         (b.lat, b.lon),

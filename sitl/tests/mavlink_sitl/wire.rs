@@ -34,6 +34,9 @@ fn malformed_and_absurd_input_is_counted_and_survived() {
     let Endpoint::Udp { bind, .. } = s.endpoints()[0] else {
         unreachable!()
     };
+    // The client first: PX4 takes its first sender as partner for good, and the garbage
+    // below then comes from another socket, as an attacker's would.
+    let g = Gcs::connect(&s.endpoints()[0], None);
     let raw = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut good = Vec::new();
     let hdr = MavHeader {
@@ -65,7 +68,6 @@ fn malformed_and_absurd_input_is_counted_and_survived() {
         raw.send_to(&d, bind).unwrap();
     }
     // NaN, huge, and unsupported setpoints over a proper client.
-    let g = Gcs::connect(&s.endpoints()[0], None);
     g.send(&velocity_setpoint(1, [f32::NAN, 0.0, 0.0]));
     g.send(&velocity_setpoint(1, [900.0, 0.0, 0.0]));
     let mut absurd_yaw = velocity_setpoint(1, [1.0, 0.0, 0.0]);
@@ -318,4 +320,28 @@ fn garbage_from_a_stranger_does_not_steal_telemetry() {
             .is_some(),
         "telemetry still comes to the client"
     );
+}
+
+#[test]
+fn px4_keeps_its_first_udp_sender_as_partner() {
+    let s = sitl(Flavour::Px4, 1, 1.0, None, |_| {});
+    let first = Gcs::connect(&s.endpoints()[0], None);
+    first.heartbeat_of(1);
+    // A second client is heard (PX4 reads every datagram) but never answered.
+    let second = Gcs::connect(&s.endpoints()[0], None);
+    assert_eq!(
+        second.arm(1, true),
+        None,
+        "the ack goes to the first client"
+    );
+    assert!(first.armed(1), "the second client's arm was executed");
+    second.drain();
+    assert!(
+        second
+            .wait(2.0, |_, m| matches!(m, MavMessage::HEARTBEAT(_))
+                .then_some(()))
+            .is_none(),
+        "no telemetry to the second client"
+    );
+    assert_eq!(first.arm(1, false), Some(MavResult::MAV_RESULT_ACCEPTED));
 }

@@ -111,7 +111,10 @@ impl Sitl {
                 let link = Link::new(
                     cfg.flavour,
                     rx_signing.clone(),
-                    LinkIo::Udp { partner: remote },
+                    LinkIo::Udp {
+                        partner: remote,
+                        locked: false,
+                    },
                 );
                 (
                     Endpoint::Udp {

@@ -14,7 +14,8 @@ use crate::scene::Scene;
 /// How a drone is reached.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 pub enum Endpoint {
-    /// PX4 style: listen on `bind`, send to `remote` until a peer speaks, then to that peer.
+    /// PX4 style: listen on `bind`, send to `remote` until a peer speaks, then to that peer
+    /// (PX4: the first for good; ArduPilot: the latest).
     Udp {
         /// Local address.
         bind: SocketAddr,

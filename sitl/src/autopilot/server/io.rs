@@ -14,6 +14,9 @@ use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
 
 use super::Sitl;
+
+/// Seconds PX4 waits before it takes a partner other than its loopback default.
+const PX4_PARTNER_WAIT: f64 = 3.0;
 use super::links::{Link, LinkIo, PRODUCIBLE, add_stats, default_streams};
 
 /// The fastest any stream runs, however short the interval asked (PX4 likewise sends no
@@ -81,7 +84,8 @@ impl Sitl {
         }
     }
 
-    /// Drone `i`'s UDP datagrams, on its one link; the partner follows whoever spoke last.
+    /// Drone `i`'s UDP datagrams, on its one link: PX4 keeps its first sender as partner,
+    /// ArduPilot follows whoever last sent a valid frame.
     fn read_udp(&mut self, i: usize, now: f64, datagram: &mut [u8]) {
         let mut datagrams = Vec::new();
         if let Some(sock) = &self.io[i].udp {
@@ -101,13 +105,38 @@ impl Sitl {
             datagrams.clear();
         }
         for (bytes, from) in datagrams {
-            // The partner follows a sender only once it has sent a valid (and, with
-            // signing, verified) frame: garbage or forgeries cannot steal telemetry.
+            let flavour = self.cfg.flavour;
+            let follow = match flavour {
+                Flavour::Px4 if !self.px4_partner(i, now, from) => continue,
+                Flavour::Px4 => None,
+                // ArduPilot's follows a sender only once it has sent a valid (and, with
+                // signing, verified) frame: garbage or forgeries cannot steal telemetry.
+                Flavour::ArduPilot => Some(from),
+            };
             let before = self.io[i].links[0].scanner.stats.frames;
             self.io[i].links[0].scanner.push_datagram(&bytes);
-            self.drain_from(i, 0, now, Some(from), before);
+            self.drain_from(i, 0, now, follow, before);
             self.io[i].links[0].scanner.end_datagram();
         }
+    }
+
+    /// PX4's partner rule (MavlinkReceiver::run): the first datagram's sender becomes the
+    /// partner for good, at once where the default partner is loopback, else only after
+    /// the link's first 3 s, and until then datagrams are dropped unread. Whether drone
+    /// `i`'s datagram from `from` at `now` is read.
+    fn px4_partner(&mut self, i: usize, now: f64, from: SocketAddr) -> bool {
+        let LinkIo::Udp { partner, locked } = &mut self.io[i].links[0].io else {
+            return true;
+        };
+        if !*locked {
+            if !partner.ip().is_loopback() && now <= PX4_PARTNER_WAIT {
+                tracing::debug!(drone = i, %from, "datagram before PX4 takes a partner: dropped");
+                return false;
+            }
+            (*partner, *locked) = (from, true);
+            tracing::info!(drone = i, %from, "partner address locked");
+        }
+        true
     }
 
     /// What drone `i`'s TCP clients sent; a client that hung up or failed is marked closed.
@@ -172,7 +201,10 @@ impl Sitl {
             if let Some(addr) = from
                 && self.io[i].links[l].scanner.stats.frames > seen
             {
-                self.io[i].links[l].io = LinkIo::Udp { partner: addr };
+                self.io[i].links[l].io = LinkIo::Udp {
+                    partner: addr,
+                    locked: false,
+                };
                 seen = u64::MAX;
             }
             match s {
@@ -371,7 +403,7 @@ impl Sitl {
                 continue;
             };
             let ok = match &mut lk.io {
-                LinkIo::Udp { partner } => io
+                LinkIo::Udp { partner, .. } => io
                     .udp
                     .as_ref()
                     .is_some_and(|s| s.send_to(bytes, *partner).is_ok()),

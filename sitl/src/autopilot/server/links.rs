@@ -22,7 +22,11 @@ pub(super) struct Link {
 
 /// Where a link's frames go.
 pub(super) enum LinkIo {
-    Udp { partner: SocketAddr },
+    /// To `partner`; `locked` once a PX4 link has taken its first sender for good.
+    Udp {
+        partner: SocketAddr,
+        locked: bool,
+    },
     Tcp(TcpStream),
 }
 
