@@ -32,7 +32,7 @@ pub struct ModelCard {
 }
 
 /// `[brake]`: the constants of the braking layer (tools/trainer/brake.py) the policy was
-/// trained through; tests/models.rs checks them against the daemon's braking rule.
+/// trained through; tests/models/ checks them against the daemon's braking rule.
 #[derive(Debug, Clone, Deserialize)]
 pub struct CardBrake {
     /// Keep-out distance from a surface (m).

@@ -1,6 +1,6 @@
 """A model folder's card, model.toml: what the policy is, what it reads and returns, how it
 was trained (each stage's command) and evaluated. The daemon reads it (src/policy), and
-tests/models.rs checks it against the Rust side (the braking constants, the split graphs'
+tests/models/ checks it against the Rust side (the braking constants, the split graphs'
 layout). export.py writes it beside the graphs."""
 from __future__ import annotations
 
@@ -98,7 +98,7 @@ def architecture(a: dict, layout: dict) -> list:
 
 def brake_lines(a: dict) -> list:
     """The card's [brake] table when the graph ends in the braking layer: its constants,
-    which tests/models.rs checks against the daemon's braking rule."""
+    which tests/models/ checks against the daemon's braking rule."""
     if not a.get("brake"):
         return []
     layout = sim.task_layout(a["task"] or None)

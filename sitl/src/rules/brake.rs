@@ -18,7 +18,7 @@ pub const ROUNDING: f32 = 1e-3;
 /// tracks a setpoint with a first-order lag of `response` seconds, so the setpoint must
 /// lead: it is the safe speed minus what the lag would otherwise carry past the curve (a
 /// control barrier on the first-order response). tools/trainer/brake.py is this rule in
-/// torch, for the exported graphs; tests/models.rs checks the two agree.
+/// torch, for the exported graphs; tests/models/ checks the two agree.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Brake {
     /// Deceleration (m/s^2).

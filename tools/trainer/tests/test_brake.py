@@ -193,7 +193,7 @@ def test_a_braked_policy_exports_its_brake_and_the_fixture_exercises_it(tmp_path
             rays, _ = export.Deployed(net, Brake(LAYOUT))(torch.from_numpy(obs), torch.from_numpy(mask))
         assert np.abs(rays.numpy() - action).max() > 1e-3, "the fixture's windows meet the separation rule"
     # The split heads end before the layer, which the runtime applies (src/policy/brake.rs;
-    # tests/models.rs replays tiny-dtppo-brake through it): brake.py on their action and
+    # tests/models/ replays tiny-dtppo-brake through it): brake.py on their action and
     # the current step gives the fixture's.
     enc, heads = (ort.InferenceSession(str(out / n)) for n in ("encoder.onnx", "heads.onnx"))
     b, l, t, d = obs.shape

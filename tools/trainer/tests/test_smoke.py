@@ -221,7 +221,7 @@ def test_export_round_trip_matches_onnxruntime_and_writes_the_card(tmp_path, mon
     # A different batch size through the dynamic axis.
     a3, _ = sess.run(None, {"obs": obs[:3], "step_mask": mask[:3]})
     assert np.abs(a3 - action[:3]).max() < 1e-5
-    # The Rust side parses the card (tests/models.rs); here check what it will read.
+    # The Rust side parses the card (tests/models/); here check what it will read.
     card = (out / "model.toml").read_text()
     assert "task_version = 2\n" in card and "obs_shape = [-1, 20, 5, 31]" in card
     assert 'command = "python -m tools.trainer.train' in card
