@@ -5,10 +5,8 @@ use std::path::{Path, PathBuf};
 
 use tract_onnx::prelude::*;
 
-use super::{
-    CardSplit, Engine, PolicyBrake, PolicyError, action_and_values, check_outputs, feed,
-    heads_outputs, plan,
-};
+use super::graph::{check_outputs, feed, plan};
+use super::{CardSplit, Engine, PolicyBrake, PolicyError, action_and_values, heads_outputs};
 
 /// The two plans and the codes kept between calls.
 pub(super) struct Split {

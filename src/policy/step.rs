@@ -12,7 +12,8 @@ use tract_onnx::prelude::*;
 use std::path::Path;
 use std::sync::Arc;
 
-use super::{CardStep, ModelCard, PolicyBrake, PolicyError, check_outputs, heads_outputs, plan};
+use super::graph::{check_outputs, plan};
+use super::{CardStep, ModelCard, PolicyBrake, PolicyError, heads_outputs};
 
 /// One drone's window `[L][T * D]` and mask `[L]`.
 struct Window<'a> {
