@@ -1,6 +1,6 @@
-//! Setpoints beyond plain position and velocity: PX4's per-axis reading (velocity with a
-//! held altitude, acceleration alone, an axis left without a target) and ArduPilot's
-//! groups, flown over UDP and TCP.
+//! Setpoints beyond plain velocity: PX4's per-axis reading (velocity with a held
+//! altitude, acceleration alone, an axis left without a target), ArduPilot's groups, and
+//! position targets from COMMAND_INT against the geodetic frame, flown over UDP and TCP.
 
 use super::*;
 
@@ -141,4 +141,112 @@ fn ardupilot_takes_groups_whole_and_stops_on_a_partial_one() {
     assert!(s.report()[0].counters.unsupported_setpoints > 0);
     assert_eq!(g.heartbeat_of(1).custom_mode, 4, "still GUIDED");
     on.store(false, Ordering::Relaxed);
+}
+
+#[test]
+fn command_int_position_setpoints_and_geodetic_consistency() {
+    use swarmpilot_sitl::autopilot::geo::LocalFrame;
+    let s = sitl(Flavour::Px4, 1, 2.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    // GLOBAL_POSITION_INT is the start position in the scene's geodetic frame.
+    let scene = generate(&SceneSpec::new(SceneKind::Empty, 0.0, 2, 3)).unwrap();
+    let frame = LocalFrame::new(scene.origin);
+    let st = scene.starts[0];
+    let (lat, lon, alt) = frame.to_geodetic(swarmpilot_sitl::Vec3::new(st.x, st.y, 0.0));
+    let gp = g.global(1);
+    assert!(
+        (f64::from(gp.lat) / 1e7 - lat).abs() < 2e-7
+            && (f64::from(gp.lon) / 1e7 - lon).abs() < 2e-7,
+        "{gp:?} vs {lat} {lon}"
+    );
+    assert!((f64::from(gp.alt) / 1000.0 - alt).abs() < 0.05);
+    // Arm and take off through COMMAND_INT.
+    let send_int = |cmd: MavCmd, p: [f32; 4], z: f32| {
+        g.drain();
+        g.send(&MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            z,
+            command: cmd,
+            target_system: 1,
+            target_component: 1,
+            frame: MavFrame::MAV_FRAME_GLOBAL,
+            ..Default::default()
+        }));
+        g.wait(3.0, |_, m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == cmd => Some(a.result),
+            _ => None,
+        })
+    };
+    assert_eq!(
+        send_int(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0
+        ),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert_eq!(
+        send_int(
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, f32::NAN],
+            gp.alt as f32 / 1000.0 + 3.0
+        ),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert!((g.wait_altitude(1, 2.9, 10.0) - 3.0).abs() < 0.3);
+    // Offboard position setpoints (local frame of this drone's EKF origin): fly there.
+    let target = [6.0f32, -4.0, -5.0];
+    let conn = g.conn.clone();
+    let on = Arc::new(AtomicBool::new(true));
+    let flag = on.clone();
+    std::thread::spawn(move || {
+        let mut seq = 0u8;
+        while flag.load(Ordering::Relaxed) {
+            let sp =
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+                    x: target[0],
+                    y: target[1],
+                    z: target[2],
+                    type_mask: PositionTargetTypemask::from_bits_truncate(3576),
+                    target_system: 1,
+                    target_component: 1,
+                    coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                    ..Default::default()
+                });
+            let _ = conn.send(
+                &MavHeader {
+                    system_id: 255,
+                    component_id: 190,
+                    sequence: seq,
+                },
+                &sp,
+            );
+            seq = seq.wrapping_add(1);
+            // Paces the sender (25 Hz); nothing is read here.
+            std::thread::sleep(Duration::from_millis(40));
+        }
+    });
+    assert_eq!(
+        g.offboard_when_streaming(1, 10.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    let arrived = g.wait(20.0, |_, m| match m {
+        MavMessage::LOCAL_POSITION_NED(l)
+            if (l.x - target[0]).abs() < 0.3
+                && (l.y - target[1]).abs() < 0.3
+                && (l.z - target[2]).abs() < 0.3 =>
+        {
+            Some(())
+        }
+        _ => None,
+    });
+    on.store(false, Ordering::Relaxed);
+    assert!(
+        arrived.is_some(),
+        "reached the position setpoint: {:?}",
+        g.local(1)
+    );
 }
