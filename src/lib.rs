@@ -9,6 +9,7 @@
 pub mod cmd;
 pub mod daemon;
 pub mod eval;
+pub mod outfile;
 pub mod policy;
 pub mod signing;
 pub mod sim;

@@ -113,11 +113,7 @@ fn kind(s: &str) -> PyResult<SceneKind> {
 }
 
 fn share(d: f64) -> PyResult<f32> {
-    let s = if d > 1.0 { d / 100.0 } else { d };
-    if !(0.0..=1.0).contains(&s) {
-        return Err(err(format!("density {d} is outside 0-100%")));
-    }
-    Ok(s as f32)
+    swarmpilot_sitl::scene::density_share(d).map_err(err)
 }
 
 fn copy_f32<D: numpy::ndarray::Dimension>(

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use clap::Args;
 use swarmpilot_sitl::env::MAX_DRONES;
-use swarmpilot_sitl::scene::{Scene, SceneKind, place_drones};
+use swarmpilot_sitl::scene::{Scene, SceneKind, density_share, place_drones};
 
 /// Where the scene comes from: a generator spec or a file.
 #[derive(Debug, Args, Clone)]
@@ -90,21 +90,23 @@ pub fn parse_kind(s: &str) -> Result<SceneKind, String> {
     s.parse()
 }
 
-/// Parses a density given as a percentage ("50", "50%") or a share ("0.5").
+/// Parses a density given as a percentage ("50", "50%", "1" = 1%) or a share below 1
+/// ("0.5"), as [`density_share`] reads a number.
 pub fn parse_density(s: &str) -> Result<f32, String> {
     let t = s.trim().trim_end_matches('%');
-    let v: f32 = t
+    let v: f64 = t
         .parse()
         .map_err(|_| format!("`{s}` is not a density: use 25, 50%, or 0.25"))?;
-    let share = if v > 1.0 || s.contains('%') {
-        v / 100.0
-    } else {
-        v
-    };
-    if !(0.0..=1.0).contains(&share) {
-        return Err(format!("density {s} is outside 0-100%"));
+    if !s.contains('%') {
+        return density_share(v);
     }
-    Ok(share)
+    // "0.5%" is half a percent, not half the cells.
+    let share = v / 100.0;
+    if (0.0..=1.0).contains(&share) {
+        Ok(share as f32)
+    } else {
+        Err(format!("density {s} is outside 0-100%"))
+    }
 }
 
 #[cfg(test)]
@@ -117,6 +119,11 @@ mod tests {
         assert_eq!(parse_density("25%"), Ok(0.25));
         assert_eq!(parse_density("0.25"), Ok(0.25));
         assert_eq!(parse_density("1%"), Ok(0.01));
+        assert_eq!(parse_density("0.5%"), Ok(0.005));
+        // 1 and above are percentages: 1 is 1%, never all the cells.
+        assert_eq!(parse_density("1"), Ok(0.01));
+        assert_eq!(parse_density("0.99"), Ok(0.99));
+        assert_eq!(parse_density("100%"), Ok(1.0));
         assert!(parse_density("150").is_err());
         assert!(parse_density("lots").is_err());
     }

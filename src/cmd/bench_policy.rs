@@ -57,7 +57,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
     let task = TaskConfig::default();
     let (l, step) = (task.history, task.step_obs_len());
     let mask = vec![1.0f32; a.drones * l];
-    let (times, ran) = time(a, (l, step), &mask, &mut policies)?;
+    let (times, encoded) = time(a, (l, step), &mask, &mut policies)?;
     let (full_times, _) = time(a, (l, step), &mask, &mut fulls)?;
     let pct = |t: &[f64], p: f64| t[((t.len() - 1) as f64 * p).round() as usize];
     for (i, m) in a.model.iter().enumerate() {
@@ -73,7 +73,7 @@ pub fn run(a: &BenchArgs) -> anyhow::Result<()> {
             "median_ms": pct(t, 0.5),
             "p95_ms": pct(t, 0.95),
             "mean_ms": t.iter().sum::<f64>() / t.len() as f64,
-            "encoded_steps_per_tick": policies[i].encoded_steps() as f64 / ran[i] as f64,
+            "encoded_steps_per_tick": encoded[i] as f64 / a.ticks as f64,
         });
         if let Some(f) = full_times.get(i) {
             out["full_median_ms"] = pct(f, 0.5).into();
@@ -104,14 +104,15 @@ fn window(drones: usize, (l, step): (usize, usize), steps: &[Vec<f32>]) -> Vec<f
     w
 }
 
-/// Every model's sorted tick times, and the ticks it ran, the models taking turns in
-/// blocks; `dims` is the window's `(steps, step length)`.
+/// Every model's sorted tick times, and the steps it encoded in them (the untimed ticks,
+/// the first window's among them, not counted), the models taking turns in blocks; `dims`
+/// is the window's `(steps, step length)`.
 fn time(
     a: &BenchArgs,
     dims: (usize, usize),
     mask: &[f32],
     ps: &mut [Policy],
-) -> anyhow::Result<(Vec<Vec<f64>>, Vec<usize>)> {
+) -> anyhow::Result<(Vec<Vec<f64>>, Vec<u64>)> {
     let (l, step) = dims;
     let mut steps: Vec<Vec<Vec<f32>>> = ps
         .iter()
@@ -119,6 +120,7 @@ fn time(
         .collect();
     let mut next = vec![l; ps.len()];
     let mut times = vec![Vec::with_capacity(a.ticks); ps.len()];
+    let mut encoded = vec![0u64; ps.len()];
     while times.iter().any(|t| t.len() < a.ticks) {
         for (i, p) in ps.iter_mut().enumerate() {
             for k in 0..BLOCK {
@@ -126,10 +128,11 @@ fn time(
                 steps[i].push(synth(a.drones, step, next[i]));
                 next[i] += 1;
                 let obs = window(a.drones, dims, &steps[i]);
-                let start = Instant::now();
+                let (before, start) = (p.encoded_steps(), Instant::now());
                 p.run(&obs, mask)?;
                 if k >= WARM && times[i].len() < a.ticks {
                     times[i].push(start.elapsed().as_secs_f64() * 1e3);
+                    encoded[i] += p.encoded_steps() - before;
                 }
             }
         }
@@ -137,6 +140,5 @@ fn time(
     for t in &mut times {
         t.sort_by(f64::total_cmp);
     }
-    let ran = next.iter().map(|n| n - l).collect();
-    Ok((times, ran))
+    Ok((times, encoded))
 }

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
+use anyhow::{Context, bail};
 use clap::Args;
 use swarmpilot_sitl::autopilot::Flavour;
 use swarmpilot_sitl::scene::SceneKind;
@@ -15,9 +15,9 @@ use crate::daemon::demo::{self, DemoSpec};
 /// `swarmpilot demo` flags.
 #[derive(Debug, Args)]
 pub struct DemoArgs {
-    /// Drones in the swarm.
-    #[arg(long, default_value_t = 8, value_parser = super::args::parse_drones)]
-    pub drones: usize,
+    /// Drones in the swarm [default: 8, or a scene file's own].
+    #[arg(long, value_parser = super::args::parse_drones)]
+    pub drones: Option<usize>,
     /// Scene family (default Scene-II, urban).
     #[arg(long, default_value = "urban", value_parser = |s: &str| s.parse::<SceneKind>())]
     pub scene: SceneKind,
@@ -48,7 +48,7 @@ pub struct DemoArgs {
     #[arg(long, value_parser = parse_rerun)]
     pub rerun: Option<RerunMode>,
     /// The viewer `--rerun connect` streams to (default: Rerun's local viewer).
-    #[arg(long, requires = "rerun")]
+    #[arg(long)]
     pub rerun_url: Option<String>,
     /// Fly this scene file (the `sitl` format) instead of a generated scene: its own drones,
     /// or `--drones` placed on it (from `--seed`) when it has none.
@@ -58,6 +58,10 @@ pub struct DemoArgs {
 
 /// Runs the demo.
 pub fn run(a: &DemoArgs) -> anyhow::Result<()> {
+    if a.rerun_url.is_some() && a.rerun != Some(RerunMode::Connect) {
+        bail!("--rerun-url is where `--rerun connect` streams; give --rerun connect with it");
+    }
+    let drones = a.drones.unwrap_or(8);
     let rerun = a.rerun.map(|mode| RerunSection {
         mode,
         url: a.rerun_url.clone(),
@@ -66,7 +70,7 @@ pub fn run(a: &DemoArgs) -> anyhow::Result<()> {
     let spec = DemoSpec {
         scene: a.scene,
         density: a.density,
-        drones: a.drones,
+        drones,
         arena: a.arena,
         seed: a.seed,
         flavour: a.flavour,
@@ -79,11 +83,14 @@ pub fn run(a: &DemoArgs) -> anyhow::Result<()> {
     match &a.scene_file {
         Some(path) => {
             let scene = swarmpilot_sitl::scene::file::load(path)?;
-            let scene = if scene.drones() == 0 {
-                swarmpilot_sitl::scene::place_drones(&scene, a.drones, a.seed)
-                    .with_context(|| format!("{}", path.display()))?
-            } else {
-                scene
+            let scene = match (scene.drones(), a.drones) {
+                (0, _) => swarmpilot_sitl::scene::place_drones(&scene, drones, a.seed)
+                    .with_context(|| format!("{}", path.display()))?,
+                (own, Some(n)) if n != own => bail!(
+                    "{}: the scene places {own} drones, but --drones is {n}",
+                    path.display()
+                ),
+                _ => scene,
             };
             demo::run_on(scene, &spec)?
         }

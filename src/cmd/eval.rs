@@ -12,6 +12,7 @@ use swarmpilot_sitl::scene::{SceneKind, file};
 use swarmpilot_sitl::task::{CollisionMode, TaskConfig};
 
 use super::args::{parse_density, parse_kind};
+use crate::eval::report::FILES;
 use crate::eval::{Cell, Controller, EvalError, EvalSettings};
 
 /// Scene families as `--scenes` gives them: `all` or a comma-separated list.
@@ -35,9 +36,10 @@ pub struct EvalArgs {
     /// every episode; a map without them gets starts and goals drawn per episode.
     #[arg(long, value_name = "FILE|DIR")]
     pub scene_file: Vec<PathBuf>,
-    /// Densities, comma-separated ("25,50", "25%", "0.5").
-    #[arg(long, default_value = "25,50", value_delimiter = ',', value_parser = parse_density)]
-    pub densities: Vec<f32>,
+    /// Densities of the generated scenes, comma-separated ("25,50", "25%", "0.5") [default:
+    /// 25,50].
+    #[arg(long, value_delimiter = ',', value_parser = parse_density)]
+    pub densities: Option<Vec<f32>>,
     /// Episodes per scene and density.
     #[arg(long, default_value_t = 200, value_parser = super::args::parse_episodes)]
     pub episodes: usize,
@@ -47,9 +49,9 @@ pub struct EvalArgs {
     /// Seed: the same seed flies the same episodes for every policy.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Arena side length (m).
-    #[arg(long, default_value_t = 100.0)]
-    pub arena: f32,
+    /// Arena side length of the generated scenes (m) [default: 100].
+    #[arg(long)]
+    pub arena: Option<f32>,
     /// Drones are lost on contact instead of bouncing off.
     #[arg(long)]
     pub crash: bool,
@@ -60,7 +62,7 @@ pub struct EvalArgs {
     /// Each worker's policy batch, in episodes' worth of rows (times `--drones`): a flying
     /// drone holds a row, and an episode starts once it finds one for each of its drones (a
     /// bigger batch costs less per drone). Results do not depend on it.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = 8, value_parser = parse_batch_episodes)]
     pub batch_episodes: usize,
     /// Output folder for eval.json, summary.csv, episodes.csv and eval.md
     /// (default: runs/eval/<model>/).
@@ -76,6 +78,14 @@ pub struct EvalArgs {
     /// braking. Simulation only.
     #[arg(long, requires = "via_mavlink")]
     pub unshielded: bool,
+}
+
+/// Parses `--batch-episodes`: 1 to 4096 (rows of every worker's batch are sized by it).
+fn parse_batch_episodes(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if (1..=4096).contains(&n) => Ok(n),
+        _ => Err(format!("`{s}` episodes per batch: use 1 to 4096")),
+    }
 }
 
 fn parse_scenes(s: &str) -> Result<SceneList, String> {
@@ -127,6 +137,14 @@ fn scene_files(args: &[PathBuf]) -> Result<(FileCells, OwnDrones), EvalError> {
             paths.push(a.clone());
         }
     }
+    // A file given twice (by name and in its folder) is one row, as a scene given twice is.
+    let mut seen = Vec::new();
+    paths.retain(|p| {
+        let id = std::fs::canonicalize(p).unwrap_or_else(|_| p.clone());
+        let new = !seen.contains(&id);
+        seen.push(id);
+        new
+    });
     let mut cells = Vec::new();
     let mut placed: Option<(PathBuf, usize)> = None;
     for p in paths {
@@ -169,19 +187,24 @@ fn check_first_episode(
         .map_err(|e| EvalError::Settings(format!("{}: {e}", path.display())))
 }
 
-/// Makes the output folder `out` and writes a file in it, before anything flies: an
-/// unwritable `--out` found after the episodes would lose them.
-fn prepare_out(out: &Path) -> Result<(), EvalError> {
-    let refuse = |e: std::io::Error| {
+/// Checks, before anything flies, that every file the run writes can be: into `out`, and
+/// with `--via-mavlink` into `out/via-mavlink/` (a path in the way found after the
+/// episodes would lose them).
+fn prepare_out(out: &Path, via_mavlink: bool) -> Result<(), EvalError> {
+    let checked = crate::outfile::check_all(out, &FILES).and_then(|()| {
+        if !via_mavlink {
+            return Ok(());
+        }
+        let dir = out.join("via-mavlink");
+        crate::outfile::check_all(&dir, &FILES)?;
+        crate::outfile::check(&dir.join("comparison.md"))
+    });
+    checked.map_err(|e| {
         EvalError::Settings(format!(
             "--out {}: not a folder this run can write to: {e}",
             out.display()
         ))
-    };
-    std::fs::create_dir_all(out).map_err(refuse)?;
-    let probe = out.join(format!(".swarmpilot-write-check-{}", std::process::id()));
-    std::fs::write(&probe, b"").map_err(refuse)?;
-    std::fs::remove_file(&probe).map_err(refuse)
+    })
 }
 
 impl EvalSettings {
@@ -222,17 +245,32 @@ impl EvalSettings {
             Some(t) => t,
             None => std::thread::available_parallelism().map_or(1, usize::from),
         };
-        if a.batch_episodes == 0 {
-            return Err(EvalError::Settings(
-                "--batch-episodes must be at least 1".into(),
-            ));
+        if let Some(n) = a.via_mavlink
+            && n > a.episodes
+        {
+            return Err(EvalError::Settings(format!(
+                "--via-mavlink {n}: a cell has only --episodes {} to fly again",
+                a.episodes
+            )));
         }
-        let arena = Arena::square(a.arena);
+        if a.scenes.is_none() && !files.is_empty() {
+            let given = [
+                ("--densities", a.densities.is_some()),
+                ("--arena", a.arena.is_some()),
+            ];
+            if let Some((flag, _)) = given.iter().find(|(_, g)| *g) {
+                return Err(EvalError::Settings(format!(
+                    "{flag} shapes generated scenes, and with --scene-file alone none are flown: \
+                     give --scenes too, or leave {flag} out"
+                )));
+            }
+        }
+        let arena = Arena::square(a.arena.unwrap_or(100.0));
         arena.validate().map_err(|(field, problem)| {
             EvalError::Settings(format!("--arena ({field}): {problem}"))
         })?;
         let mut densities: Vec<f32> = Vec::new();
-        for &d in &a.densities {
+        for &d in a.densities.as_deref().unwrap_or(&[0.25, 0.5]) {
             if !densities.contains(&d) {
                 densities.push(d);
             }
@@ -278,7 +316,7 @@ pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs/eval").join(s.controller.label()));
-    prepare_out(&out)?;
+    prepare_out(&out, a.via_mavlink.is_some())?;
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template(
@@ -310,8 +348,7 @@ pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
         print!("{table}");
         written.extend(mav.write_to(&dir)?);
         let path = dir.join("comparison.md");
-        std::fs::write(&path, &table)
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        crate::outfile::write(&path, &table)?;
         written.push(path);
     }
     let names: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();

@@ -3,7 +3,6 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::Context;
 use clap::Args;
 
 use crate::daemon::config::{ConfigError, ControlMode, RerunMode};
@@ -130,8 +129,9 @@ pub fn config(a: &RunArgs) -> anyhow::Result<Config> {
     }
     let cfg = Config::resolve(f, &a.config).map_err(|e| e.with_lines(&text, &set))?;
     if let Some(p) = &cfg.daemon.summary
-        && let Err(problem) = prepare_summary(p)
+        && let Err(e) = crate::outfile::check(p)
     {
+        let problem = e.problem;
         let e = ConfigError::Invalid {
             path: a.config.clone(),
             problems: vec![("daemon.summary".into(), problem)],
@@ -140,32 +140,6 @@ pub fn config(a: &RunArgs) -> anyhow::Result<Config> {
         return Err(e.with_lines(&text, &set).into());
     }
     Ok(cfg)
-}
-
-/// Makes the folder of the summary file `p` (as the tlog's is made) and checks the file can
-/// be written, before the mission rather than after it, when the summary would be lost.
-/// The file is left as it was: a run that fails leaves none, or the last run's.
-fn prepare_summary(p: &Path) -> Result<(), String> {
-    if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| format!("cannot make its folder {}: {e}", dir.display()))?;
-    }
-    let existed = match std::fs::metadata(p) {
-        // A folder cannot be written, and a FIFO would block the write.
-        Ok(m) if !m.is_file() => return Err(format!("{} is not a regular file", p.display())),
-        Ok(_) => true,
-        Err(_) => false,
-    };
-    // Opened to append, so that an earlier run's summary stays until this one's is written.
-    std::fs::OpenOptions::new()
-        .append(true)
-        .create(true)
-        .open(p)
-        .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
-    if !existed {
-        std::fs::remove_file(p).map_err(|e| format!("{}: {e}", p.display()))?;
-    }
-    Ok(())
 }
 
 /// Runs the daemon and prints the summary.
@@ -185,6 +159,5 @@ pub fn run(a: &RunArgs) -> anyhow::Result<()> {
 }
 
 fn write_json(p: &Path, s: &crate::daemon::RunSummary) -> anyhow::Result<()> {
-    std::fs::write(p, serde_json::to_string_pretty(s)?)
-        .with_context(|| format!("cannot write {}", p.display()))
+    Ok(crate::outfile::write(p, serde_json::to_string_pretty(s)?)?)
 }

@@ -111,6 +111,8 @@ pub fn task_layout(json: bool) -> String {
 #[derive(Debug, Subcommand)]
 pub enum SceneCommand {
     /// Generate a scene and write it as a scene file.
+    // It generates: the shared scene flags' --scene-file (refused if given) is not its.
+    #[command(mut_arg("scene_file", |a| a.hide(true)))]
     Generate {
         /// The scene.
         #[command(flatten)]

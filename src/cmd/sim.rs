@@ -93,11 +93,15 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
     if args.episodes == 0 || args.envs == 0 {
         bail!("--episodes and --envs must be at least 1");
     }
-    let report = sim::run(&settings(args)?).context("simulation failed")?;
+    let settings = settings(args)?;
+    // Checked before the episodes, which an unwritable path found after them would lose.
+    if let Some(path) = &args.json {
+        crate::outfile::check(path)?;
+    }
+    let report = sim::run(&settings).context("simulation failed")?;
     print!("{}", report.render());
     if let Some(path) = &args.json {
-        std::fs::write(path, report.to_json())
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        crate::outfile::write(path, report.to_json())?;
     }
     Ok(())
 }

@@ -74,6 +74,8 @@ pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> any
     let drones = scene.drones();
     std::fs::create_dir_all(&spec.out_dir)
         .with_context(|| format!("cannot create {}", spec.out_dir.display()))?;
+    // Written after the flight: a path in the way found then would lose its result.
+    crate::outfile::check(&spec.out_dir.join("demo-summary.json"))?;
     let scene_path = spec.out_dir.join("demo-scene.toml");
     file::save(&scene, &scene_path)?;
     let host: std::net::IpAddr = [127, 0, 0, 1].into();
@@ -186,10 +188,7 @@ fn fly(rig: Rig, spec: &DemoSpec) -> anyhow::Result<RunSummary> {
     )?;
     let report = rig.sitl.stop();
     let crashed = report.iter().filter(|r| r.crashed()).count();
-    if let Some(p) = &cfg.daemon.summary {
-        std::fs::write(p, serde_json::to_string_pretty(&summary)?)
-            .with_context(|| format!("cannot write {}", p.display()))?;
-    }
+    // Printed first: should the file fail to write after all, the result is not lost.
     println!("{}", summary.render());
     println!("SITL: {crashed} of {} drones crashed", report.len());
     for r in report.iter().filter(|r| r.crashed()) {
@@ -204,12 +203,20 @@ fn fly(rig: Rig, spec: &DemoSpec) -> anyhow::Result<RunSummary> {
             -r.position[2]
         );
     }
-    if let Some(p) = &cfg.rerun.path {
+    if let Some(p) = cfg
+        .rerun
+        .path
+        .as_ref()
+        .filter(|_| cfg.rerun.mode == RerunMode::Save)
+    {
         println!(
             "Rerun recording: {} (view with `rerun {}`; pip install rerun-sdk==0.36.*)",
             p.display(),
             p.display()
         );
+    }
+    if let Some(p) = &cfg.daemon.summary {
+        crate::outfile::write(p, serde_json::to_string_pretty(&summary)?)?;
     }
     Ok(summary)
 }

@@ -31,8 +31,6 @@ pub use report::{CellReport, EvalReport, Throughput};
 pub use runner::run;
 pub use settings::EvalSettings;
 
-use std::path::PathBuf;
-
 use swarmpilot_sitl::env::EnvError;
 use swarmpilot_sitl::scene::GenerateError;
 
@@ -72,11 +70,6 @@ pub enum EvalError {
         problem: String,
     },
     /// An output file could not be written.
-    #[error("cannot write {path}: {source}")]
-    Write {
-        /// The file.
-        path: PathBuf,
-        /// The I/O error.
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Write(#[from] crate::outfile::OutputError),
 }

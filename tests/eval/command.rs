@@ -58,6 +58,29 @@ fn the_command_writes_json_csv_and_markdown_and_refuses_bad_models() {
         "{}",
         String::from_utf8_lossy(&out.stdout)
     );
+    // More episodes again than a cell flies: it was cut to them without a word.
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/mappo");
+    let m = model.to_str().unwrap();
+    let out = swarmpilot(&[
+        "eval",
+        "--model",
+        m,
+        "--episodes",
+        "1",
+        "--via-mavlink",
+        "5",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("only --episodes 1"),
+        "{err}"
+    );
+    let out = swarmpilot(&["eval", "--model", "zero", "--batch-episodes", "1000000"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("use 1 to 4096"),
+        "{err}"
+    );
 }
 
 #[test]

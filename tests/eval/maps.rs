@@ -269,3 +269,75 @@ fn via_mavlink_flies_a_scene_file_through_the_stack() {
     assert_eq!(c[0]["summary"]["success_rate"]["mean"], 1.0, "{c:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_generated_scene_file_is_its_own_row_once_and_generator_flags_need_scenes() {
+    let dir = std::env::temp_dir().join(format!("swarmpilot-eval-rows-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("maps")).unwrap();
+    let file = dir.join("maps/plot.toml");
+    let o = swarmpilot(&[
+        "scene",
+        "generate",
+        "--scene",
+        "forest",
+        "--density",
+        "25",
+        "--drones",
+        "2",
+        "-o",
+        file.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = dir.join("out");
+    // The file by name and in its folder: one row, named after the file, beside the
+    // generated forest 25% row it was made like.
+    let o = swarmpilot(&[
+        "eval",
+        "--model",
+        "zero",
+        "--scenes",
+        "forest",
+        "--densities",
+        "25",
+        "--drones",
+        "2",
+        "--episodes",
+        "1",
+        "--scene-file",
+        file.to_str().unwrap(),
+        "--scene-file",
+        dir.join("maps").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let c = cells(&out);
+    let names: Vec<&str> = c.iter().map(|c| c["scene"].as_str().unwrap()).collect();
+    assert_eq!(names, ["forest 25%", "plot"]);
+    let md = std::fs::read_to_string(out.join("eval.md")).unwrap();
+    assert!(
+        md.contains("| Scene-I forest | 25% |") && md.contains("| plot | 25% |"),
+        "{md}"
+    );
+    // --densities and --arena shape generated scenes: with files alone they would do nothing.
+    for flag in [["--densities", "50"], ["--arena", "60"]] {
+        let o = swarmpilot(&[
+            "eval",
+            "--model",
+            "zero",
+            "--episodes",
+            "1",
+            "--scene-file",
+            file.to_str().unwrap(),
+            flag[0],
+            flag[1],
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains("give --scenes too"),
+            "{flag:?}: {err}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

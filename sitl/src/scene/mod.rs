@@ -135,6 +135,17 @@ impl Scene {
     }
 }
 
+/// A density as users give it, to the share of cells it names: a number below 1 is a share
+/// (0.25), 1 and above a percentage (25, and 1 is 1%). Outside 0-100% or not a number is
+/// refused. The one reading of the command line's and the bindings' densities.
+pub fn density_share(v: f64) -> Result<f32, String> {
+    let share = if v >= 1.0 { v / 100.0 } else { v };
+    if !(0.0..=1.0).contains(&share) {
+        return Err(format!("density {v} is outside 0-100%"));
+    }
+    Ok(share as f32)
+}
+
 /// The obstacle (its index) that a drone taking off for `start` touches, if any: the SITL
 /// spawns each drone on the ground below its start and climbs to it, and every obstacle
 /// stands on the ground, so the climb's column touches one exactly where its foot does.

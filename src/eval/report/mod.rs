@@ -12,7 +12,11 @@ mod format;
 use format::{Row, csv_text, metrics_table, num, paper_table};
 
 use super::EvalError;
+use super::cell::CellScene;
 use super::settings::EvalSettings;
+
+/// The files [`EvalReport::write_to`] writes, in its order.
+pub const FILES: [&str; 4] = ["eval.json", "summary.csv", "episodes.csv", "eval.md"];
 use crate::policy::ModelCard;
 
 /// Everything an evaluation produced.
@@ -72,6 +76,9 @@ pub struct CellReport {
     /// episode within the cell). Written to `episodes.csv`, not to the JSON.
     #[serde(skip)]
     pub records: Vec<DroneEpisode>,
+    /// Generated per episode, not a scene file (whose row is named after the file).
+    #[serde(skip)]
+    pub generated: bool,
 }
 
 /// Throughput of the run.
@@ -154,6 +161,7 @@ impl EvalReport {
                         .fold(f32::INFINITY, f32::min),
                     agent_steps,
                     records,
+                    generated: matches!(cell.scene, CellScene::Generated { .. }),
                 }
             })
             .collect();
@@ -312,7 +320,7 @@ impl EvalReport {
             .iter()
             .map(|c| {
                 let scene = match c.paper_label {
-                    Some(p) if c.kind != Some(SceneKind::Empty) => {
+                    Some(p) if c.generated && c.kind != Some(SceneKind::Empty) => {
                         format!("{p} {}", c.scene_name())
                     }
                     _ => c.scene_name(),
@@ -333,35 +341,31 @@ impl EvalReport {
             .collect()
     }
 
-    /// Writes `eval.json`, `summary.csv`, `episodes.csv` and `eval.md` into `dir` (created
-    /// if missing); returns the paths written.
+    /// Writes [`FILES`] (`eval.json`, `summary.csv`, `episodes.csv`, `eval.md`) into `dir`
+    /// (created if missing), each whole; returns the paths written.
     pub fn write_to(&self, dir: &Path) -> Result<Vec<PathBuf>, EvalError> {
-        let write = |name: &str, text: &str| {
+        let texts = [
+            self.to_json()?,
+            self.summary_csv(),
+            self.episodes_csv(),
+            self.markdown(),
+        ];
+        let mut written = Vec::new();
+        for (name, text) in FILES.iter().zip(texts) {
             let path = dir.join(name);
-            std::fs::write(&path, text).map_err(|source| EvalError::Write {
-                path: path.clone(),
-                source,
-            })?;
-            Ok::<_, EvalError>(path)
-        };
-        std::fs::create_dir_all(dir).map_err(|source| EvalError::Write {
-            path: dir.to_path_buf(),
-            source,
-        })?;
-        Ok(vec![
-            write("eval.json", &self.to_json()?)?,
-            write("summary.csv", &self.summary_csv())?,
-            write("episodes.csv", &self.episodes_csv())?,
-            write("eval.md", &self.markdown())?,
-        ])
+            crate::outfile::write(&path, text)?;
+            written.push(path);
+        }
+        Ok(written)
     }
 }
 
 impl CellReport {
-    /// The scene's own name (the label without its density).
+    /// The scene's own name: a generated family's (the label without its density), or the
+    /// scene file's.
     fn scene_name(&self) -> String {
         match self.kind {
-            Some(k) if self.density.is_some() => k.name().to_string(),
+            Some(k) if self.generated => k.name().to_string(),
             _ => self.scene.clone(),
         }
     }

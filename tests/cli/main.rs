@@ -406,3 +406,5 @@ fn a_summary_path_is_made_or_refused_before_the_mission_not_lost_after_it() {
         "{out}{err}"
     );
 }
+
+mod outputs;
