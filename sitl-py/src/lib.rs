@@ -17,7 +17,8 @@ use ::swarmpilot_sitl::geometry::Arena;
 use ::swarmpilot_sitl::scene::SceneKind;
 use ::swarmpilot_sitl::task::{DroneEpisode, RewardTerms, TASK_VERSION, TaskConfig};
 use numpy::{
-    PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods,
+    AllowTypeChange, PyArray1, PyArray2, PyArray3, PyArrayLike2, PyArrayMethods,
+    PyUntypedArrayMethods,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -93,7 +94,7 @@ fn task_layout(py: Python<'_>, task: Option<&str>) -> PyResult<Py<PyAny>> {
 }
 
 /// M environments x N drones stepped as one batch.
-#[pyclass(unsendable)]
+#[pyclass]
 struct VecEnv {
     inner: ::swarmpilot_sitl::vec_env::VecEnv,
     task: TaskConfig,
@@ -116,24 +117,90 @@ fn share(d: f64) -> PyResult<f32> {
     swarmpilot_sitl::scene::density_share(d).map_err(err)
 }
 
+/// Why the returned buffer `name` cannot take the next step's values: the caller holds a
+/// view of it (as this step's actions) or made it read-only.
+fn buffer_error(name: &str, e: impl std::fmt::Display) -> PyErr {
+    err(format!(
+        "{name}: the array the environment returned cannot be written ({e}); pass a copy \
+         (e.g. actions.copy()) and keep the returned arrays writeable"
+    ))
+}
+
 fn copy_f32<D: numpy::ndarray::Dimension>(
     py: Python<'_>,
+    name: &str,
     dst: &Py<numpy::PyArray<f32, D>>,
     src: &[f32],
 ) -> PyResult<()> {
     let b = dst.bind(py);
-    let mut w = b.readwrite();
+    let mut w = b.try_readwrite().map_err(|e| buffer_error(name, e))?;
     w.as_slice_mut().map_err(err)?.copy_from_slice(src);
     Ok(())
 }
 
-fn copy_flag(py: Python<'_>, dst: &Py<PyArray1<bool>>, src: &[u8]) -> PyResult<()> {
+fn copy_flag(py: Python<'_>, name: &str, dst: &Py<PyArray1<bool>>, src: &[u8]) -> PyResult<()> {
     let b = dst.bind(py);
-    let mut w = b.readwrite();
+    let mut w = b.try_readwrite().map_err(|e| buffer_error(name, e))?;
     for (d, s) in w.as_slice_mut().map_err(err)?.iter_mut().zip(src) {
         *d = *s != 0;
     }
     Ok(())
+}
+
+impl VecEnv {
+    /// Refuses a step or reset whose results could not be copied out: a returned buffer
+    /// the caller made read-only or holds borrowed.
+    fn writeable(&self, py: Python<'_>) -> PyResult<()> {
+        a_writeable(py, "obs", &self.obs)?;
+        a_writeable(py, "final_obs", &self.final_obs)?;
+        a_writeable(py, "reward", &self.reward)?;
+        a_writeable(py, "terms", &self.terms)?;
+        let flags = [
+            ("terminated", &self.terminated),
+            ("truncated", &self.truncated),
+            ("active", &self.active),
+            ("env_done", &self.env_done),
+        ];
+        for (name, a) in flags {
+            a_writeable(py, name, a)?;
+        }
+        Ok(())
+    }
+}
+
+/// Refuses `a` (named `name`) if it cannot be borrowed for writing.
+fn a_writeable<T: numpy::Element, D: numpy::ndarray::Dimension>(
+    py: Python<'_>,
+    name: &str,
+    a: &Py<numpy::PyArray<T, D>>,
+) -> PyResult<()> {
+    a.bind(py)
+        .try_readwrite()
+        .map(drop)
+        .map_err(|e| buffer_error(name, e))
+}
+
+/// A scene file's source for `drones` drones: its own (which must be as many), or drones
+/// placed on it every episode (refused here, naming the file, where the first cannot be).
+fn scene_file_source(
+    path: &std::path::Path,
+    scene: Arc<::swarmpilot_sitl::scene::Scene>,
+    drones: usize,
+    seed: u64,
+) -> PyResult<SceneSource> {
+    let m = scene.drones();
+    if m == 0 {
+        ::swarmpilot_sitl::scene::place_drones(&scene, drones, seed)
+            .map_err(|e| err(format!("{}: {e}", path.display())))?;
+        return Ok(SceneSource::Placed(scene));
+    }
+    if m != drones {
+        return Err(err(format!(
+            "{}: the scene places {m} drones, the environment has {drones}",
+            path.display()
+        )));
+    }
+    Ok(SceneSource::Fixed(scene))
 }
 
 #[pymethods]
@@ -165,17 +232,16 @@ impl VecEnv {
         if !scenes.is_empty() && densities.is_empty() {
             return Err(err("need at least one density for the generated scenes"));
         }
+        if episodes_per_scene == 0 {
+            return Err(err("episodes_per_scene: use 1 or more"));
+        }
         let task = parse_task(task)?;
         let mut combos = Vec::new();
         // A user's maps, through the core's one loader (its errors name file, line and
         // field): their own drones, or drones placed on them every episode.
         for path in &scene_files {
             let scene = Arc::new(::swarmpilot_sitl::scene::file::load(path).map_err(err)?);
-            combos.push(if scene.drones() == 0 {
-                SceneSource::Placed(scene)
-            } else {
-                SceneSource::Fixed(scene)
-            });
+            combos.push(scene_file_source(path, scene, drones, seed)?);
         }
         for s in &scenes {
             for &d in &densities {
@@ -212,15 +278,16 @@ impl VecEnv {
             inner,
             task,
         };
-        copy_f32(py, &env.obs, &env.inner.obs)?;
+        copy_f32(py, "obs", &env.obs, &env.inner.obs)?;
         Ok(env)
     }
 
     /// Starts new episodes everywhere (no records) and returns the observation.
     fn reset(&mut self, py: Python<'_>) -> PyResult<Py<PyArray3<f32>>> {
+        self.writeable(py)?;
         let inner = &mut self.inner;
         py.detach(|| inner.reset()).map_err(err)?;
-        copy_f32(py, &self.obs, &self.inner.obs)?;
+        copy_f32(py, "obs", &self.obs, &self.inner.obs)?;
         Ok(self.obs.clone_ref(py))
     }
 
@@ -230,7 +297,7 @@ impl VecEnv {
     fn step(
         &mut self,
         py: Python<'_>,
-        actions: PyReadonlyArray2<'_, f32>,
+        actions: PyArrayLike2<'_, f32, AllowTypeChange>,
     ) -> PyResult<(
         Py<PyArray3<f32>>,
         Py<PyArray1<f32>>,
@@ -255,17 +322,21 @@ impl VecEnv {
                 }
             }
         }
+        // Copied: a view of our own buffers (obs[:, 0, :3]) may be written below.
+        drop(actions);
+        // Every buffer checked before the step, so a refusal leaves state and arrays agreeing.
+        self.writeable(py)?;
         let (inner, acts) = (&mut self.inner, &self.actions);
         py.detach(|| inner.step(acts)).map_err(err)?;
-        copy_f32(py, &self.obs, &self.inner.obs)?;
-        copy_f32(py, &self.reward, &self.inner.reward)?;
-        copy_f32(py, &self.terms, &self.inner.terms)?;
-        copy_flag(py, &self.terminated, &self.inner.terminated)?;
-        copy_flag(py, &self.truncated, &self.inner.truncated)?;
-        copy_flag(py, &self.active, &self.inner.active)?;
-        copy_flag(py, &self.env_done, &self.inner.env_done)?;
+        copy_f32(py, "obs", &self.obs, &self.inner.obs)?;
+        copy_f32(py, "reward", &self.reward, &self.inner.reward)?;
+        copy_f32(py, "terms", &self.terms, &self.inner.terms)?;
+        copy_flag(py, "terminated", &self.terminated, &self.inner.terminated)?;
+        copy_flag(py, "truncated", &self.truncated, &self.inner.truncated)?;
+        copy_flag(py, "active", &self.active, &self.inner.active)?;
+        copy_flag(py, "env_done", &self.env_done, &self.inner.env_done)?;
         if self.inner.env_done.iter().any(|&d| d != 0) {
-            copy_f32(py, &self.final_obs, &self.inner.final_obs)?;
+            copy_f32(py, "final_obs", &self.final_obs, &self.inner.final_obs)?;
         }
         Ok((
             self.obs.clone_ref(py),

@@ -99,3 +99,55 @@ def test_errors_carry_the_simulators_message():
     # NaN actions are repaired by the contract, not passed on.
     obs = env.step(np.full((24, 3), np.nan, np.float32))[0]
     assert np.isfinite(obs).all()
+
+
+def test_actions_in_any_array_form_and_views_of_the_returned_buffers():
+    env = make(num_envs=2)
+    obs = env.reset()
+    # A view of the env's own observation as the actions: copied before it is rewritten.
+    want = obs[:, 0, :3].copy()
+    again = make(num_envs=2)
+    again.reset()
+    assert np.array_equal(env.step(obs[:, 0, :3])[0], again.step(want)[0])
+    # float64 arrays and lists are taken as numpy would convert them.
+    env.step(np.zeros((8, 3)))
+    env.step([[0.0, 0.0, 0.0]] * 8)
+
+
+def test_a_read_only_result_is_refused_before_the_step_not_after():
+    env, twin = make(num_envs=2), make(num_envs=2)
+    obs = env.reset()
+    twin.reset()
+    obs.setflags(write=False)
+    with pytest.raises(ValueError, match="obs: the array the environment returned cannot be written"):
+        env.step(np.zeros((8, 3), np.float32))
+    # Nothing stepped: made writeable again, it steps as its twin.
+    obs.setflags(write=True)
+    z = np.zeros((8, 3), np.float32)
+    assert np.array_equal(env.step(z)[0], twin.step(z)[0])
+
+
+def test_an_env_steps_from_another_thread():
+    import threading
+    env = make(num_envs=1)
+    env.reset()
+    got = []
+    t = threading.Thread(target=lambda: got.append(env.step(np.zeros((4, 3), np.float32))[1].shape))
+    t.start()
+    t.join()
+    assert got == [(4,)]
+
+
+def test_densities_one_and_above_are_percent_and_scene_file_errors_name_the_file(tmp_path):
+    assert make(scenes=["forest"], densities=[1], num_envs=1).num_agents == 4
+    with pytest.raises(ValueError, match="episodes_per_scene"):
+        make(episodes_per_scene=0)
+    one = tmp_path / "one.toml"
+    one.write_text('format = 1\nname = "t"\n[arena]\nsize_x = 50.0\nsize_y = 50.0\nfloor = 2.0\n'
+                   'ceiling = 20.0\n[[drones]]\nstart = [3.0, 3.0, 5.0]\ngoal = [45.0, 45.0, 5.0]\n')
+    with pytest.raises(ValueError, match=r"one\.toml: the scene places 1 drones, the environment has 4"):
+        sim.VecEnv([], [], num_envs=1, drones=4, scene_files=[str(one)])
+    tiny = tmp_path / "tiny.toml"
+    tiny.write_text('format = 1\nname = "t"\n[arena]\nsize_x = 12.0\nsize_y = 12.0\nfloor = 2.0\nceiling = 20.0\n')
+    with pytest.raises(ValueError, match=r"tiny\.toml: no placement of 30 drones"):
+        sim.VecEnv([], [], num_envs=1, drones=30, scene_files=[str(tiny)])
