@@ -4,7 +4,7 @@
 
 use super::{FORMAT, FileDrone, FileScene, to_ned};
 use crate::Vec3;
-use crate::geometry::World;
+use crate::geometry::{Arena, Obstacle, World};
 use crate::rules::DRONE_RADIUS;
 use crate::scene::{MIN_SEPARATION, takeoff_obstacle};
 
@@ -52,6 +52,25 @@ pub(super) fn check_header(f: &FileScene) -> Result<(), (String, String)> {
         ));
     }
     Ok(())
+}
+
+/// The first obstacle wholly outside the arena's footprint, and why that is refused: no
+/// drone can meet it, so it is a slip (a coordinate in other units, a sign), not a map.
+pub(super) fn outside_arena(arena: &Arena, obstacles: &[Obstacle]) -> Option<(usize, String)> {
+    obstacles.iter().enumerate().find_map(|(i, o)| {
+        let (x, y) = o.centre();
+        let off = |v: f32, size: f32| (-v).max(v - size).max(0.0);
+        let apart = off(x, arena.size_x).hypot(off(y, arena.size_y));
+        (apart > o.bounding_radius()).then(|| {
+            (
+                i,
+                format!(
+                    "at ({x}, {y}) it lies wholly outside the arena (0-{} m N, 0-{} m E)",
+                    arena.size_x, arena.size_y
+                ),
+            )
+        })
+    })
 }
 
 /// Every drone's start and goal checked against `world`: finite, at least a drone's

@@ -336,6 +336,9 @@ pub fn parse(text: &str, path: &Path) -> Result<Scene, SceneFileError> {
                 .map_err(|(field, problem)| invalid(format!("obstacles[{i}].{field}"), problem))
         })
         .collect::<Result<Vec<_>, _>>()?;
+    if let Some((i, problem)) = checks::outside_arena(&f.arena, &obstacles) {
+        return Err(invalid(format!("obstacles[{i}]"), problem));
+    }
     if let Some((i, cells)) = crate::geometry::World::overfull(&f.arena, &obstacles) {
         return Err(invalid(
             format!("obstacles[{i}]"),

@@ -70,6 +70,9 @@ fn malformed_files_name_file_field_and_problem() {
             "obstacles[0].radius",
         ),
         (r#"radius = 1.0"#, r#"radius = -1.0"#, "obstacles[0].radius"),
+        // Wholly outside the 50 m arena: a slip, not a map.
+        (r#"x = 10.0"#, r#"x = 1e30"#, "obstacles[0]"),
+        (r#"x = 10.0"#, r#"x = -1.5"#, "obstacles[0]"),
         (r#"radius = 1.0"#, r#"radiuss = 1.0"#, "obstacles[0]"),
         (r#"radius = 1.0"#, r#"half_x = 1.0"#, "obstacles[0].half_x"),
         (
