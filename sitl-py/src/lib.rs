@@ -206,8 +206,8 @@ fn scene_file_source(
 #[pymethods]
 impl VecEnv {
     /// `scenes` x `densities` are spread over the `num_envs` environments round-robin, so
-    /// every batch co-trains on all combinations. Densities are shares (0.25) or percents
-    /// (25). `task` is TOML overriding `TaskConfig` fields (e.g. "max_steps = 300").
+    /// every batch co-trains on all combinations. Densities below 1 are shares (0.25), 1 and
+    /// above percents (25). `task` is TOML overriding `TaskConfig` fields (e.g. "max_steps = 300").
     #[new]
     #[pyo3(signature = (scenes, densities, num_envs, drones, seed=0, parallel=true, task=None, arena=100.0, episodes_per_scene=1, scene_files=Vec::new()))]
     #[allow(clippy::too_many_arguments)]
