@@ -3,6 +3,7 @@
 //! a parameter's type.
 
 use super::*;
+use swarmpilot_sitl::autopilot::Behaviour;
 
 /// Until the SITL has counted `n` messages as not for drone 0; then 1 s for an answer that
 /// would already be on its way, which must not come.
@@ -279,4 +280,35 @@ fn px4_writes_a_parameter_only_in_its_own_type_and_integers_bytewise() {
     // In its own type, its bits are the integer.
     let taken = set(f32::from_bits(4), MavParamType::MAV_PARAM_TYPE_INT32);
     assert_eq!(taken, Some(Ok(4)));
+}
+
+#[test]
+fn land_and_rtl_are_taken_disarmed_and_the_mode_then_refuses_to_arm() {
+    for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+        let s = sitl(flavour, 1, 1.0, None, |_| {});
+        let g = Gcs::connect(&s.endpoints()[0], None);
+        for (cmd, mode) in [
+            (MavCmd::MAV_CMD_NAV_LAND, Behaviour::Land),
+            (MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, Behaviour::Return),
+        ] {
+            assert_eq!(
+                g.command(1, cmd, [0.0; 7]),
+                Some(MavResult::MAV_RESULT_ACCEPTED),
+                "{flavour:?} {cmd:?}"
+            );
+            let want = flavour.mode_for(mode);
+            let hb = g.wait(10.0, |_, m| match m {
+                MavMessage::HEARTBEAT(h) if h.custom_mode == want => Some(h.clone()),
+                _ => None,
+            });
+            assert!(hb.is_some(), "{flavour:?}: in the mode {cmd:?} asked for");
+            let refused = g.arm(1, true);
+            assert_ne!(
+                refused,
+                Some(MavResult::MAV_RESULT_ACCEPTED),
+                "{flavour:?} {cmd:?}"
+            );
+            assert!(!g.armed(1));
+        }
+    }
 }

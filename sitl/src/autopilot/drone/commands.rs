@@ -175,11 +175,10 @@ impl Drone {
         }
     }
 
-    /// NAV_LAND / NAV_RETURN_TO_LAUNCH: nothing to do for a disarmed drone on the ground.
+    /// NAV_LAND / NAV_RETURN_TO_LAUNCH: the mode, taken disarmed on the ground too (PX4's
+    /// user mode intention, ArduCopter's set_mode: neither needs the motors), where it then
+    /// refuses to arm, as DO_SET_MODE's does.
     fn enter_auto(&mut self, b: Behaviour, now: f64) -> MavResult {
-        if self.on_ground() && !self.armed {
-            return MavResult::MAV_RESULT_DENIED;
-        }
         self.set_behaviour(b, self.flavour.mode_for(b), now);
         MavResult::MAV_RESULT_ACCEPTED
     }
