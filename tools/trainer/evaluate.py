@@ -1,5 +1,6 @@
-"""Evaluate a DTPPO checkpoint in PyTorch with deterministic actions on given scenes: the
-cross-check of `swarmpilot eval`'s tract runner (docs/eval.md), which is what rates models.
+"""Evaluate a DTPPO (or MAPPO) checkpoint in PyTorch with deterministic actions on given
+scenes, under the task contract it was trained on: the cross-check of `swarmpilot eval`'s
+tract runner (docs/eval.md), which is what rates models.
 
     python -m tools.trainer.evaluate runs/<run>/checkpoint.pt --scenes forest --densities 25 --episodes 32
 """
@@ -15,23 +16,42 @@ import swarmpilot_sitl as sim
 
 from .brake import unbraked
 from .export import brake_of, load
+from .networks import DTPPO, MAPPO
 from .policy import Memory
+from .runs import vec_env
+
+
+def policy_of(net, path: str, agents: int):
+    """(obs, age) -> mean action, as the network acted in training: DTPPO one step per tick
+    from each drone's memory, MAPPO's actor on the step alone."""
+    if isinstance(net, MAPPO):
+        return lambda obs, age: net.act_mean(obs)
+    if isinstance(net, DTPPO):
+        memory = Memory.empty(net, agents)
+        return lambda obs, age: memory.step(obs, age)[0]
+    raise SystemExit(f"{path}: evaluate flies DTPPO and MAPPO checkpoints; export this one and fly it with "
+                     "`swarmpilot eval`")
 
 
 def evaluate(checkpoint: str, scenes, densities, episodes: int, drones: int = 8, seed: int = 1000) -> dict:
+    """The checkpoint's deterministic policy flown for `episodes` episodes of `drones` drones
+    -> its mean outcomes per drone-episode."""
+    for name, value in (("episodes", episodes), ("drones", drones)):
+        if value < 1:
+            raise SystemExit(f"--{name} {value}: must be at least 1")
     net, ck = load(checkpoint)
     brake = brake_of(ck) or unbraked
     envs = min(episodes, 8)
-    env = sim.VecEnv(scenes, densities, num_envs=envs, drones=drones, seed=seed)
+    # The contract it was trained on: another one's observation may not even fit the network.
+    env = vec_env(scenes, densities, num_envs=envs, drones=drones, seed=seed, task=ck["args"].get("task") or None)
     obs = torch.from_numpy(env.reset().copy())
     A = env.num_agents
     age = torch.zeros(A, dtype=torch.long)
     with torch.no_grad():
-        # As the policy acted in training: one step per tick from each drone's memory.
-        memory = Memory.empty(net, A)
+        act = policy_of(net, checkpoint, A)
         records = []
         while len(records) < episodes * drones:
-            mean, _ = memory.step(obs, age)
+            mean = act(obs, age)
             o, _, _, _, _, _, done = env.step(brake(mean, obs).numpy().astype(np.float32))
             obs = torch.from_numpy(o.copy())
             reset = torch.from_numpy(np.repeat(done, drones))

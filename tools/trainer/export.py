@@ -27,10 +27,13 @@ import swarmpilot_sitl as sim
 from . import brake as braking
 from . import dpg, halves
 from .brake import Brake, unbraked
-from .card import write_card
+from .card import curve_summary, evaluation_lines, write_card
 from .halves import Encoder, Heads, Step, largest_score, step_terms
 from .networks import DTPPO, MAPPO, step_masks
 from .policy import read_window
+from .runs import load_checkpoint, non_finite
+
+ALGOS = ("dtppo", "mappo", "maddpg", "mardpg")
 
 
 class Deployed(nn.Module):
@@ -98,18 +101,20 @@ def step_trajectory(net: DTPPO, layout: dict) -> dict:
     # attention's clamp must keep its margin (halves.SCORE_BOUND).
     halves._seen = []
     try:
-        worst, c, m = 0.0, cache.clone(), mask.clone()
+        # torch.maximum, not max(): max(0.0, nan) is 0.0, and a NaN must fail the check.
+        worst, c, m = torch.zeros(()), cache.clone(), mask.clone()
         for i in range(s):
             m[:, ag[:, i] == 0] = 0.0
             with torch.no_grad():
                 a_i, _, entries = Step(net)(ob[:, i], c, m)
-            worst = max(worst, float((a_i - mean[:, i]).abs().max()))
+            worst = torch.maximum(worst, (a_i - mean[:, i]).abs().max())
             c = torch.cat([c[:, :, 1:], entries.unsqueeze(2)], 2)
             m = torch.cat([m[1:], torch.ones(1, b)], 0)
-        score = max(halves._seen)
+        score = float(torch.tensor(halves._seen).max())
     finally:
         halves._seen = None
-    if worst > 1e-4 or score > halves.SCORE_BOUND / 2:
+    worst = float(worst)
+    if not (worst <= 1e-4 and score <= halves.SCORE_BOUND / 2):
         raise SystemExit(f"step graph: stepped actions differ from the full sequence by {worst:.2e} (limit 1e-4), "
                          f"largest spatial score {score:.1f} (limit {halves.SCORE_BOUND / 2:g}); nothing was written")
     facts = {"layers": layers, "slots": layout["history"] - 1, "width": e, "heads": net.causal.layers[0].heads,
@@ -148,7 +153,7 @@ class DeployedMAPPO(nn.Module):
 
 def deployed(checkpoint: str) -> tuple[nn.Module, dict]:
     """The export graph of any algorithm's checkpoint, in eval mode, and the checkpoint."""
-    ck = torch.load(checkpoint, weights_only=False, map_location="cpu")
+    ck = load_checkpoint(checkpoint)
     net, algo = network(ck, checkpoint), ck["args"]["algo"]
     if algo in ("maddpg", "mardpg"):
         return dpg.deployed(net, brake_of(ck) or unbraked).eval(), ck
@@ -158,9 +163,19 @@ def deployed(checkpoint: str) -> tuple[nn.Module, dict]:
 
 def network(ck: dict, path: str) -> nn.Module:
     """The network a checkpoint (read from `path`) holds, whichever algorithm trained it,
-    with its weights, in eval mode."""
+    with its weights, in eval mode. Refuses an algorithm it does not know and weights that
+    are not all finite (a diverged run's)."""
     a = ck["args"]
-    layout = sim.task_layout(a["task"] or None)
+    if a["algo"] not in ALGOS:
+        raise SystemExit(f"{path}: trained by an unknown algorithm {a['algo']!r} (known: {', '.join(ALGOS)})")
+    bad = non_finite(ck["net"])
+    if bad:
+        raise SystemExit(f"{path}: its weights hold NaN or infinite values ({', '.join(bad[:4])}); "
+                         "a diverged run's checkpoint cannot be exported or flown")
+    try:
+        layout = sim.task_layout(a.get("task") or None)
+    except ValueError as e:
+        raise SystemExit(f"{path}: its --task does not parse: {e}")
     if a["algo"] in ("maddpg", "mardpg"):
         net = dpg.build(a, layout)
     elif a["algo"] == "mappo":
@@ -170,9 +185,14 @@ def network(ck: dict, path: str) -> nn.Module:
                     spatial=not a["no_spatial"], temporal=a["temporal"], residual=not a["no_residual"],
                     goal=bool(a.get("goal_features")))
     # Older DTPPO checkpoints predate value normalisation: their critic is raw, i.e. (0, 1).
-    got = net.load_state_dict(ck["net"], strict=False)
-    assert set(got.missing_keys) <= {"ret_mean", "ret_var"}, f"{path} lacks {got.missing_keys}"
-    assert not got.unexpected_keys, f"{path} holds weights the network has no place for: {got.unexpected_keys}"
+    try:
+        got = net.load_state_dict(ck["net"], strict=False)
+    except RuntimeError as e:
+        raise SystemExit(f"{path}: its weights do not fit the network its arguments describe: "
+                         f"{str(e).splitlines()[-1].strip()}")
+    if not set(got.missing_keys) <= {"ret_mean", "ret_var"} or got.unexpected_keys:
+        raise SystemExit(f"{path}: its weights do not fit the network its arguments describe (lacks "
+                         f"{got.missing_keys[:4]}, holds {got.unexpected_keys[:4]} it has no place for)")
     return net.eval()
 
 
@@ -185,7 +205,7 @@ def brake_of(ck: dict) -> Optional[Brake]:
 def load(checkpoint: str) -> tuple[nn.Module, dict]:
     """A checkpoint's network, in eval mode, and the checkpoint (on CPU, wherever it was
     trained)."""
-    ck = torch.load(checkpoint, weights_only=False, map_location="cpu")
+    ck = load_checkpoint(checkpoint)
     return network(ck, checkpoint), ck
 
 
@@ -222,7 +242,15 @@ def main(argv=None) -> None:
     p.add_argument("--eval", dest="eval_json", default="", help="JSON of an evaluation to put in the card, with the command that made it")
     a = p.parse_args(argv if argv is not None else sys.argv[1:])
     checkpoint, out = a.checkpoint, Path(a.out)
+    # Every input is read and checked before anything is written: a refused export leaves
+    # no folder of some files and not others.
+    if a.batch < 2 or a.batch % 2:
+        raise SystemExit(f"--batch {a.batch}: must be even and at least 2 (two environments of batch / 2 drones)")
+    if out.exists() and not out.is_dir():
+        raise SystemExit(f"{out}: exists and is not a folder")
     model, ck = deployed(checkpoint)
+    progress = inputs_progress(a.progress, checkpoint, ck)
+    ev = inputs_eval(a.eval_json, out)
     layout = sim.task_layout(ck["args"]["task"] or None)
     obs, mask = record_inputs(layout, a.batch, 11)
     with torch.no_grad():
@@ -234,8 +262,9 @@ def main(argv=None) -> None:
         # The clamp in the split graphs is exact only while scores stay inside it: measure
         # on the fixture's windows and more of the simulator's, and keep a factor 2 margin.
         more, more_mask = record_inputs(layout, 64, 12)
-        score = max(largest_score(model.net, obs, mask), largest_score(model.net, more, more_mask))
-        if score > halves.SCORE_BOUND / 2:
+        scores = [largest_score(model.net, obs, mask), largest_score(model.net, more, more_mask)]
+        score = float(torch.tensor(scores).max())  # not max(): a NaN must come out as one
+        if not score <= halves.SCORE_BOUND / 2:  # a NaN score fails too
             raise SystemExit(f"{checkpoint}: an attention score reached {score:.1f} on simulator windows, past half "
                              f"the split graphs' clamp (+-{halves.SCORE_BOUND:g}, tools/trainer/halves.py SCORE_BOUND); "
                              "they could differ from the network, so nothing was written. Raise the bound (exp "
@@ -259,11 +288,40 @@ def main(argv=None) -> None:
                "step_mask_shape": list(mask.shape), "action": _floats(action.numpy()), "action_shape": list(action.shape),
                "value": _floats(value.numpy()), "value_shape": list(value.shape)}
     (out / "fixture.json").write_text(json.dumps(fixture))
-    progress = Path(a.progress) if a.progress else Path(checkpoint).with_name("progress.csv")
-    write_card(out, ck, layout, obs.shape, progress if progress.exists() else None,
-               json.loads(Path(a.eval_json).read_text()) if a.eval_json else None,
-               code_parts=step_terms(model.net) if split else None, largest_score=score, step=facts)
+    write_card(out, ck, layout, obs.shape, progress, ev, code_parts=step_terms(model.net) if split else None, largest_score=score, step=facts)
     print(f"exported {checkpoint} -> {out}")
+
+
+def inputs_progress(given: str, checkpoint: str, ck: dict) -> Optional[Path]:
+    """The progress.csv the card's [curve] reads (--progress, else the run's beside the
+    checkpoint where there is one), checked to give a curve."""
+    progress = Path(given) if given else Path(checkpoint).with_name("progress.csv")
+    if not given and not progress.exists():
+        return None
+    if not progress.is_file():
+        raise SystemExit(f"--progress {progress}: not a file")
+    try:
+        curve_summary(progress, ck["global_step"])
+    except (OSError, UnicodeDecodeError, KeyError, ValueError, TypeError) as e:
+        raise SystemExit(f"--progress {progress}: not a run's progress.csv ({type(e).__name__}: {e})")
+    return progress
+
+
+def inputs_eval(given: str, out: Path) -> Optional[dict]:
+    """The evaluation JSON (--eval) the card's [evaluation] holds, checked to give one."""
+    if not given:
+        return None
+    path = Path(given)
+    if not path.is_file():
+        raise SystemExit(f"--eval {given}: not a file")
+    try:
+        ev = json.loads(path.read_text())
+        if not isinstance(ev, dict):
+            raise TypeError(f"a JSON {type(ev).__name__}, not an object")
+        evaluation_lines(ev, str(out))
+    except (OSError, UnicodeDecodeError, KeyError, ValueError, TypeError, AttributeError) as e:
+        raise SystemExit(f"--eval {given}: not an evaluation JSON ({type(e).__name__}: {e})")
+    return ev
 
 
 def _floats(a: np.ndarray) -> list:

@@ -286,7 +286,7 @@ def largest_score(net: DTPPO, obs: np.ndarray, mask: np.ndarray) -> float:
         with torch.no_grad():
             rows = Encoder(net)(torch.from_numpy(obs).reshape(b * l, t, d)).reshape(b, l, -1)
             Heads(net)(rows, torch.from_numpy(mask))
-        return max(_seen)
+        return float(torch.tensor(_seen).max())  # not max(): a NaN must come out as one
     finally:
         _seen = None
 

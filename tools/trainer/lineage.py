@@ -112,10 +112,14 @@ def stages_of(ck: dict) -> list:
     a = ck["args"]
     before = []
     if a.get("resume") and Path(a["resume"]).is_file():
-        prev = torch.load(a["resume"], weights_only=False, map_location="cpu")
+        try:
+            # Tensors and containers only: a file planted at the recorded path runs no code.
+            prev = torch.load(a["resume"], weights_only=True, map_location="cpu")
+        except Exception:  # noqa: BLE001 (no longer a checkpoint: its stages are gone with it)
+            prev = {}
         # Only an earlier checkpoint is a stage before this one: a run resumed in place
         # names its own file, which by now holds this checkpoint.
-        if prev["global_step"] < ck["global_step"]:
+        if isinstance(prev, dict) and "args" in prev and prev.get("global_step", 1 << 62) < ck["global_step"]:
             before = stages_of(prev)
     script = "offpolicy" if a.get("algo") in ("maddpg", "mardpg") else "train"
     start = before[-1]["to"] if before else 0

@@ -60,7 +60,15 @@ from .brake import unbraked
 from .dpg import MADDPG, MARDPG, build
 from .networks import step_masks
 from .replay import Replay, sequences
-from .runs import Progress, episode_stats, on_device, parse_args, priced, save_checkpoint
+from .runs import (AT_LEAST_1, NON_NEGATIVE, POSITIVE, SEED, UNIT, Progress, check_flags, diverged, episode_stats,
+                   fresh_run, iterations_of, load_checkpoint, on_device, parse_args, priced, save_checkpoint, vec_env)
+
+# What each numeric flag may be, besides finite (runs.check_flags).
+RULES = {**{k: AT_LEAST_1 for k in ("drones", "num_envs", "total_steps", "rollout", "buffer_size", "batch_size",
+                                    "policy_frequency", "width", "critic_width", "seq_len", "checkpoint_every")},
+         **{k: POSITIVE for k in ("lr", "update_ratio", "max_grad_norm")},
+         **{k: NON_NEGATIVE for k in ("learning_starts", "burn_in", "exploration_noise", "contact_penalty", "threads")},
+         "gamma": UNIT, "tau": (lambda v: 0 < v <= 1, "in (0, 1]"), "seed": SEED}
 
 
 @dataclass
@@ -143,6 +151,9 @@ class Args:
     """iterations between checkpoints"""
     quiet: bool = False
     """no progress bar"""
+
+    def __post_init__(self):
+        check_flags(self, RULES)
 
     def run_name(self) -> str:
         scenes = "+".join([*self.scenes, *(Path(f).stem for f in self.scene_files)])
@@ -257,13 +268,12 @@ def train(args: Args, device: torch.device) -> dict:
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
     run = Path(args.run_dir) / args.run_name()
-    run.mkdir(parents=True, exist_ok=True)
-    (run / "config.json").write_text(json.dumps({**dataclasses.asdict(args), "command": " ".join(sys.argv)}, indent=2))
+    fresh_run(run, args.resume)
 
     # --- environment -------------------------------------------------------------------
-    env = sim.VecEnv(args.scenes, args.densities, num_envs=args.num_envs, drones=args.drones,
-                     seed=args.seed, task=args.task or None, arena=args.arena,
-                     scene_files=args.scene_files)
+    env = vec_env(args.scenes, args.densities, num_envs=args.num_envs, drones=args.drones,
+                  seed=args.seed, task=args.task or None, arena=args.arena,
+                  scene_files=args.scene_files)
     layout = env.layout()
     assert layout["task_version"] == sim.TASK_VERSION, "bindings and contract disagree"
     M, N, A, (TOK, D), L = args.num_envs, args.drones, env.num_agents, env.obs_shape, layout["history"]
@@ -277,7 +287,11 @@ def train(args: Args, device: torch.device) -> dict:
     net = build(dataclasses.asdict(args), layout)
     actor_opt = torch.optim.Adam(net.actor.parameters(), lr=args.lr)
     critic_opt = torch.optim.Adam(net.critic.parameters(), lr=args.lr)
-    start_iter, global_step, updates = resume(args.resume, net, actor_opt, critic_opt) if args.resume else (0, 0, 0)
+    start_iter, global_step, updates = resume(args, net, actor_opt, critic_opt) if args.resume else (0, 0, 0)
+    iterations = iterations_of(args.total_steps, A * args.rollout, start_iter, global_step, args.resume)
+    # Only a run that starts writes into its folder: a refused one leaves it as it was.
+    run.mkdir(parents=True, exist_ok=True)
+    (run / "config.json").write_text(json.dumps({**dataclasses.asdict(args), "command": " ".join(sys.argv)}, indent=2))
 
     # --- replay, the policy's window, logs -----------------------------------------------
     rb = Replay(M, N, max(4 * (args.burn_in + args.seq_len + 2), args.buffer_size // A), TOK, D)
@@ -286,7 +300,6 @@ def train(args: Args, device: torch.device) -> dict:
     rb.push(obs.view(M, N, TOK, D), torch.arange(M), torch.ones(M, dtype=torch.bool))
     age = torch.zeros(A, dtype=torch.long)  # steps since episode start
     hist = obs.unsqueeze(1).repeat(1, L, 1, 1)  # [A, L, 1+n, D], masked by step_masks(age)
-    iterations = max(1, args.total_steps // (A * args.rollout))
     progress = Progress(run, COLUMNS, iterations, start_iter, args.quiet)
     recent: list = []
     stats = {}
@@ -313,6 +326,12 @@ def train(args: Args, device: torch.device) -> dict:
         # Normalisation statistics move only between iterations.
         valid = torch.stack(seen).reshape(-1, D)
         net.norm.update(valid[valid[:, 0] > 0.5])
+        # A NaN or an infinity never recovers and would be saved, exported and flown.
+        ran = {"actor_loss": a_losses, "critic_loss": c_losses, "q_value": q_values}
+        bad = diverged(net, {k: float(np.mean(v)) for k, v in ran.items() if v})
+        if bad:
+            raise SystemExit(f"iteration {it + 1} ({global_step} agent-steps): not finite: {bad}; stopped before "
+                             f"checkpointing it (the folder's checkpoint.pt, if any, is from before)")
 
         # --- logging, checkpoint -------------------------------------------------------------
         ret, succ, coll = episode_stats(recent)
@@ -335,11 +354,21 @@ def train(args: Args, device: torch.device) -> dict:
     return stats
 
 
-def resume(path: str, net: nn.Module, actor_opt, critic_opt) -> tuple:
-    """Loads a checkpoint into the networks and optimisers -> (iterations, agent-steps and
+def resume(args: Args, net: nn.Module, actor_opt, critic_opt) -> tuple:
+    """Loads --resume into the networks and optimisers -> (iterations, agent-steps and
     gradient updates done). The replay is not in it: the resumed policy refills it."""
-    ck = torch.load(path, weights_only=False, map_location="cpu")
-    net.load_state_dict(ck["net"])
+    path = args.resume
+    ck = load_checkpoint(path)
+    if ck["args"]["algo"] != args.algo:
+        raise SystemExit(f"--resume {path}: a {ck['args']['algo']} checkpoint, not {args.algo}; "
+                         f"pass --algo {ck['args']['algo']}")
+    try:
+        net.load_state_dict(ck["net"])
+    except RuntimeError as e:
+        shaped = ("width", "critic_width", "drones", "goal_features", "task")
+        was = ", ".join(f"--{k.replace('_', '-')} {ck['args'].get(k)!r}" for k in shaped)
+        raise SystemExit(f"--resume {path}: its weights do not fit this network (it was trained with {was}): "
+                         f"{str(e).splitlines()[-1].strip()}")
     actor_opt.load_state_dict(ck["actor_opt"])
     critic_opt.load_state_dict(ck["critic_opt"])
     return ck["iteration"], ck["global_step"], ck["updates"]

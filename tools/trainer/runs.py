@@ -1,12 +1,15 @@
 """What both trainers (train.py, offpolicy.py) share around their loops: flags from a
-dataclass, the torch device, the contact price, episode statistics, and the run folder's
-progress log."""
+dataclass and their checks, the torch device, the environment, the run folder (refused for a
+fresh run where one is already), checkpoints (written aside, read as plain tensors, checked
+for NaNs), the contact price, episode statistics, and the run folder's progress log."""
 from __future__ import annotations
 
 import argparse
 import csv
 import dataclasses
+import math
 import os
+import pickle
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -18,6 +21,14 @@ from .lineage import RETIRED
 import swarmpilot_sitl as sim
 
 COLLISION_TERM = sim.task_layout()["reward_terms"].index("collision")
+
+# What a numeric flag may be (check_flags): a test of its value and the words for it.
+POSITIVE = (lambda v: v > 0, "above 0")
+AT_LEAST_1 = (lambda v: v >= 1, "at least 1")
+NON_NEGATIVE = (lambda v: v >= 0, "0 or more")
+UNIT = (lambda v: 0 <= v <= 1, "in [0, 1]")
+# numpy's seeds are 32-bit.
+SEED = (lambda v: 0 <= v < 2 ** 32, "in 0..4294967295")
 
 
 def parse_args(argv, cls, description: str):
@@ -71,6 +82,94 @@ def device_of(name: str, local_rank: int = 0) -> torch.device:
     torch.cuda.set_device(device)
     torch.set_default_device(device)
     return device
+
+
+def check_flags(args, rules: dict) -> None:
+    """Refuses a flag dataclass whose float flags are not all finite, or a flag outside its
+    rule in `rules` (field -> (test, what it must be)): a NaN learning rate or discount
+    trains a network of NaNs that saves and exports without a word."""
+    for f in dataclasses.fields(args):
+        value = getattr(args, f.name)
+        for v in value if isinstance(value, list) else [value]:
+            if isinstance(v, float) and not math.isfinite(v):
+                raise SystemExit(f"--{f.name.replace('_', '-')} {v}: must be a finite number")
+            if f.name in rules and not rules[f.name][0](v):
+                raise SystemExit(f"--{f.name.replace('_', '-')} {v}: must be {rules[f.name][1]}")
+
+
+def vec_env(scenes: list, densities: list, **kw):
+    """sim.VecEnv, its refusal of a scene, density, arena, task or drone count as the message
+    it gives rather than a traceback."""
+    try:
+        return sim.VecEnv(scenes, densities, **kw)
+    except ValueError as e:
+        raise SystemExit(f"the environment: {e}")
+
+
+def fresh_run(run: Path, resume: str) -> None:
+    """Refuses to start a run afresh in a folder that holds a run's checkpoint: it would be
+    overwritten, and the folder's progress.csv continued by an unrelated run."""
+    if not resume and (run / "checkpoint.pt").exists():
+        raise SystemExit(f"{run} already holds a run (checkpoint.pt): pass --resume {run / 'checkpoint.pt'} to "
+                         "continue it, or another --run-dir")
+
+
+def load_checkpoint(path: str) -> dict:
+    """A checkpoint the user named, on CPU, as plain tensors and containers (weights_only:
+    a crafted file cannot run code); anything else is refused with one message naming it."""
+    p = Path(path)
+    # A FIFO would block torch.load for ever, a folder fail deep inside it.
+    if not p.is_file():
+        raise SystemExit(f"{path}: not a checkpoint file" + ("" if p.exists() else " (no such file)"))
+    try:
+        ck = torch.load(p, weights_only=True, map_location="cpu")
+    except Exception as e:  # noqa: BLE001 (torch raises anything from EOFError to OSError)
+        # A class or function to import and call (a GLOBAL), which weights_only refuses.
+        if isinstance(e, pickle.UnpicklingError) and "GLOBAL" in str(e):
+            raise SystemExit(f"{path}: holds objects besides tensors and plain containers; not loaded, since "
+                             "unpickling them could run any code")
+        # torch's first sentence, without its advice to unpickle with weights_only=False.
+        said = "" if isinstance(e, pickle.UnpicklingError) else (str(e).strip().splitlines() or [""])[0]
+        said = said.split(". ")[0][:200]
+        why = f"{type(e).__name__}: {said}" if said else type(e).__name__
+        raise SystemExit(f"{path}: not a readable checkpoint (empty, cut short, or not written by torch.save; {why})")
+    if not (isinstance(ck, dict) and {"net", "args", "iteration", "global_step"} <= ck.keys()
+            and isinstance(ck["args"], dict) and "algo" in ck["args"]):
+        raise SystemExit(f"{path}: not a trainer checkpoint (no network, arguments and step count in it)")
+    return ck
+
+
+def non_finite(state: dict) -> list:
+    """The names of a state dict's floating-point tensors that hold a NaN or an infinity
+    (one device sync for all)."""
+    names = [k for k, t in state.items() if torch.is_tensor(t) and t.is_floating_point()]
+    if not names:
+        return []
+    ok = torch.stack([torch.isfinite(state[k]).all() for k in names]).cpu()
+    return [k for k, good in zip(names, ok) if not good]
+
+
+def diverged(net, losses: dict) -> str:
+    """What an update left non-finite ("" if nothing): a loss, or the network's weights or
+    statistics, which no checkpoint may hold."""
+    bad = [k for k, v in losses.items() if not math.isfinite(v)]
+    weights = non_finite(net.state_dict())
+    return ", ".join([*(f"{k} {losses[k]}" for k in bad), *([f"weights {', '.join(weights[:4])}"] if weights else [])])
+
+
+def iterations_of(total_steps: int, per_iteration: int, start_iter: int, global_step: int, resume: str) -> int:
+    """The iteration a run ends at: as many more as fit in the agent-steps left. Refuses a
+    --total-steps that leaves not one iteration to do (a resumed run that would exit having
+    done nothing, or a total below one iteration's agent-steps)."""
+    left = total_steps - global_step
+    if left < per_iteration and resume:
+        raise SystemExit(f"--total-steps {total_steps}: {resume} has trained {global_step} agent-steps already and an "
+                         f"iteration is {per_iteration} more (environments x drones x rollout): pass at least "
+                         f"{global_step + per_iteration}")
+    if left < per_iteration:
+        raise SystemExit(f"--total-steps {total_steps}: less than one iteration, {per_iteration} agent-steps "
+                         "(environments x drones x rollout)")
+    return start_iter + left // per_iteration
 
 
 @contextmanager

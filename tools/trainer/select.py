@@ -36,6 +36,9 @@ def checkpoints(paths: list) -> list[Path]:
     for p in map(Path, paths):
         if p.is_dir():
             kept = [c for c in p.glob("ck-*.pt") if re.fullmatch(r"ck-\d+\.pt", c.name)]
+            if not kept:
+                raise SystemExit(f"select: {p}: a folder without kept checkpoints (ck-<agent-steps>.pt, which "
+                                 "a run trained with --keep-every N keeps); name its checkpoint.pt instead")
             out += sorted(kept, key=lambda c: int(c.stem[3:]))
         elif p.is_file():
             out.append(p)
@@ -86,6 +89,8 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=2000, help="held-out episodes (not the bench's seed 1)")
     p.add_argument("--out", default="runs/select")
     a = p.parse_args(argv if argv is not None else sys.argv[1:])
+    # Before any work: a path that names nothing to compare fails now, not after the baselines.
+    kept = checkpoints(a.paths)
     if not BIN.is_file():
         raise SystemExit(f"select: {BIN} not built (cargo build --release --bin swarmpilot)")
     out = Path(a.out)
@@ -95,7 +100,7 @@ def main(argv=None) -> None:
         evaluate(base, out / "eval" / folder.name, a)
         steps = trained_steps(folder) if folder.is_dir() else None
         rows.append(row(base, steps, out / "eval" / folder.name))
-    for ck in checkpoints(a.paths):
+    for ck in kept:
         name = f"{ck.parent.name}-{ck.stem}" if ck.stem == "checkpoint" else ck.stem
         model = out / "models" / name
         export.main([str(ck), str(model), "--batch", "2"])
@@ -110,6 +115,7 @@ def main(argv=None) -> None:
     for r in rows:
         lines.append(f"| {r['model']} | {r['agent_steps'] or '-'} | {r['clean_success']:.1%} | {r['success']:.1%} | "
                      f"{r['obstacle_collision']:.1%} | {r['drone_collision']:.1%} |")
+    out.mkdir(parents=True, exist_ok=True)
     (out / "select.md").write_text("\n".join(lines) + "\n")
     with open(out / "select.csv", "w", newline="") as f:
         w = csv.writer(f)

@@ -40,10 +40,21 @@ import swarmpilot_sitl as sim
 
 from . import brake as braking
 from .distributed import Ranks, exit_rank
-from .lineage import command_of, extended, stage_key, stages_of
+from .lineage import command_of, extended, flag, stage_key, stages_of
 from .networks import DTPPO, MAPPO, gaussian_entropy, gaussian_logprob, temporal_kind
 from .ppo import DTPPOAgent, MAPPOAgent, Rollout
-from .runs import Progress, episode_stats, on_device, parse_args, priced, save_checkpoint
+from .runs import (AT_LEAST_1, NON_NEGATIVE, POSITIVE, SEED, UNIT, Progress, check_flags, diverged, episode_stats,
+                   fresh_run, iterations_of, load_checkpoint, on_device, parse_args, priced, save_checkpoint, vec_env)
+
+# What each numeric flag may be, besides finite (runs.check_flags). A coefficient below 0
+# would train against its own term; --reset-std 0 means "keep the checkpoint's".
+RULES = {**{k: AT_LEAST_1 for k in ("drones", "num_envs", "total_steps", "rollout", "epochs", "minibatches",
+                                    "width", "heads", "layers", "checkpoint_every")},
+         **{k: POSITIVE for k in ("lr", "clip", "max_grad_norm")},
+         **{k: UNIT for k in ("gamma", "gae_lambda")},
+         **{k: NON_NEGATIVE for k in ("actor_coef", "critic_coef", "predictor_coef", "entropy_coef",
+                                      "contact_penalty", "threads", "reset_std", "keep_every")},
+         "seed": SEED}
 
 
 @dataclass
@@ -158,6 +169,9 @@ class Args:
             self.temporal = temporal_kind(self.temporal)
         except ValueError as e:
             raise SystemExit(f"--{e}")
+        check_flags(self, RULES)
+        if self.algo == "dtppo" and self.width % self.heads:
+            raise SystemExit(f"--width {self.width}: must be divisible by --heads {self.heads}")
 
     def run_name(self) -> str:
         variant = self.algo
@@ -192,20 +206,22 @@ def train(args: Args, device: torch.device) -> dict:
     # Under torchrun every rank is one of `ranks.world` (distributed.py); alone, the only one.
     ranks = Ranks(device)
     torch.manual_seed(args.seed)
-    np.random.seed(args.seed + 7919 * ranks.rank)
+    np.random.seed((args.seed + 7919 * ranks.rank) % 2 ** 32)
     run = Path(args.run_dir) / args.run_name()
-    if ranks.main:
-        run.mkdir(parents=True, exist_ok=True)
-        config = {**dataclasses.asdict(args), "command": " ".join(sys.argv), "ranks": ranks.world}
-        (run / "config.json").write_text(json.dumps(config, indent=2))
+    fresh_run(run, args.resume)
+    if args.reset_std and not args.resume:
+        raise SystemExit("--reset-std: only with --resume (it sets a resumed policy's std)")
 
     # --- environment (each rank its own episodes) -----------------------------------------
-    env = sim.VecEnv(args.scenes, args.densities, num_envs=args.num_envs, drones=args.drones,
-                     seed=args.seed + 7919 * ranks.rank, task=args.task or None, arena=args.arena,
-                     scene_files=args.scene_files)
+    env = vec_env(args.scenes, args.densities, num_envs=args.num_envs, drones=args.drones,
+                  seed=args.seed + 7919 * ranks.rank, task=args.task or None, arena=args.arena,
+                  scene_files=args.scene_files)
     layout = env.layout()
     assert layout["task_version"] == sim.TASK_VERSION, "bindings and contract disagree"
     A, D, L, T = env.num_agents, env.obs_shape[1], layout["history"], args.rollout
+    if args.minibatches > A:
+        raise SystemExit(f"--minibatches {args.minibatches}: more than the {A} agents (--num-envs x --drones) "
+                         "the minibatches are cut from")
     # The environment flies the braked action; PPO's ratios are of the policy's own sample
     # (the layer is a fixed function of it and the observation, part of the environment as
     # far as the gradient is concerned).
@@ -219,6 +235,13 @@ def train(args: Args, device: torch.device) -> dict:
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
     # `stages`: the stages before this run's (lineage.py).
     start_iter, global_step, stages = resume(args, agent, opt) if args.resume else (0, 0, [])
+    # One iteration collects A * T agent-steps on every rank.
+    iterations = iterations_of(args.total_steps, A * T * ranks.world, start_iter, global_step, args.resume)
+    # Only a run that starts writes into its folder: a refused one leaves it as it was.
+    if ranks.main:
+        run.mkdir(parents=True, exist_ok=True)
+        config = {**dataclasses.asdict(args), "command": " ".join(sys.argv), "ranks": ranks.world}
+        (run / "config.json").write_text(json.dumps(config, indent=2))
     ranks.broadcast(net)
     command, key, first_step = command_of(dataclasses.asdict(args)), stage_key(dataclasses.asdict(args)), global_step
 
@@ -226,8 +249,6 @@ def train(args: Args, device: torch.device) -> dict:
     obs = torch.from_numpy(env.reset().copy()).to(device)
     age = torch.zeros(A, dtype=torch.long)
     ro = Rollout(agent.prefix, T, obs, L)
-    # One iteration collects A * T agent-steps on every rank.
-    iterations = max(1, args.total_steps // (A * T * ranks.world))
     progress = Progress(run, COLUMNS, iterations, start_iter, args.quiet) if ranks.main else None
     spreads = spread_log(run, ranks) if ranks.main else None
     recent: list = []
@@ -251,6 +272,11 @@ def train(args: Args, device: torch.device) -> dict:
         # Normalisation statistics move only between iterations.
         valid = ro.obs[ro.prefix:].reshape(-1, D)
         net.norm.update(valid[valid[:, 0] > 0.5], ranks.sum)
+        # A NaN or an infinity never recovers and would be saved, exported and flown.
+        bad = diverged(net, losses)
+        if bad:
+            raise SystemExit(f"iteration {it + 1} ({global_step} agent-steps): not finite: {bad}; stopped before "
+                             f"checkpointing it (the folder's checkpoint.pt, if any, is from before)")
 
         # --- logging, checkpoint (rank 0: its own drones' episodes) -------------------------
         spread = ranks.spread(net)
@@ -308,19 +334,39 @@ def save(run: Path, net: nn.Module, opt, iteration: int, global_step: int, args:
         shutil.copyfile(run / "checkpoint.pt", run / f"ck-{global_step}.pt")
 
 
+# The flags that shape each algorithm's network: a checkpoint resumes only into the same.
+SHAPED_BY = {"dtppo": ("width", "heads", "layers", "no_spatial", "no_residual"), "mappo": ("drones",)}
+
+
 def resume(args: Args, agent, opt) -> tuple:
     """Loads --resume into the agent's network and the optimiser -> (iterations done,
     agent-steps done, the checkpoint's stages)."""
-    ck = torch.load(args.resume, weights_only=False, map_location="cpu")
-    agent.check_resume(args.resume, ck["args"], args.temporal)
-    if ck["args"].get("goal_features") and not args.goal_features:
+    ck = load_checkpoint(args.resume)
+    was = ck["args"]
+    if was["algo"] != args.algo:
+        raise SystemExit(f"--resume {args.resume}: a {was['algo']} checkpoint, not {args.algo}; pass --algo {was['algo']}")
+    differ = [k for k in SHAPED_BY.get(args.algo, ()) if k in was and was[k] != getattr(args, k)]
+    if differ:
+        raise SystemExit(f"--resume {args.resume}: its network was trained with "
+                         f"{', '.join(f'{flag(k)} {was[k]}' for k in differ)}; "
+                         "pass the same (this run's differ)")
+    agent.check_resume(args.resume, was, args.temporal)
+    if was.get("goal_features") and not args.goal_features:
         raise SystemExit(f"--resume {args.resume}: trained with --goal-features; pass it again")
-    widen = args.goal_features and not ck["args"].get("goal_features")
+    widen = args.goal_features and not was.get("goal_features")
     state = agent.widened(ck["net"], args.resume) if widen else ck["net"]
     # Checkpoints from before DTPPO normalised its values lack the return statistics;
     # they start at (0, 1), which is what that critic was trained against.
-    missing = agent.net.load_state_dict(state, strict=False).missing_keys
-    assert set(missing) <= {"ret_mean", "ret_var"}, f"checkpoint lacks {missing}"
+    try:
+        got = agent.net.load_state_dict(state, strict=False)
+    except RuntimeError as e:
+        # What is left to differ is the task contract's shapes (its neighbours, its history).
+        raise SystemExit(f"--resume {args.resume}: its weights do not fit this network (trained with --task "
+                         f"{was.get('task', '')!r}, this run's is {args.task!r}): "
+                         f"{str(e).splitlines()[1].strip() if len(str(e).splitlines()) > 1 else e}")
+    if not set(got.missing_keys) <= {"ret_mean", "ret_var"} or got.unexpected_keys:
+        raise SystemExit(f"--resume {args.resume}: not this network's weights (it lacks "
+                         f"{got.missing_keys[:4]}, holds {got.unexpected_keys[:4]} it has no place for)")
     # Adam's moments are per parameter shape: a widened network starts them afresh.
     if not widen:
         opt.load_state_dict(ck["opt"])
@@ -381,11 +427,9 @@ def track_returns(net: nn.Module, returns: torch.Tensor, actives: torch.Tensor, 
 def update(agent, opt, ro: Rollout, adv: torch.Tensor, returns: torch.Tensor, args: Args, ranks: Ranks) -> dict:
     """PPO epochs over minibatches of whole agent trajectories -> the last minibatch's losses."""
     net, agents = agent.net, ro.actions.shape[1]
-    mb_agents = max(1, agents // args.minibatches)
     for _ in range(args.epochs):
-        perm = torch.randperm(agents)
-        for s in range(0, agents, mb_agents):
-            idx = perm[s: s + mb_agents]
+        # Exactly --minibatches of them, as even as the agent count allows.
+        for idx in torch.tensor_split(torch.randperm(agents), args.minibatches):
             act = ro.actives[:, idx]
             n_act = act.sum().clamp(min=1.0)
             mean, value, aux_loss = agent.evaluate(ro, idx)

@@ -335,20 +335,20 @@ def test_causal_trains_with_the_recipe_switches(tmp_path, extra):
 def test_a_run_cannot_resume_the_other_temporal_reading(tmp_path):
     train = pytest.importorskip("tools.trainer.train")
     common = ["--scenes", "empty", "--densities", "0", "--drones", "2", "--num-envs", "2", "--rollout", "16",
-              "--total-steps", "32", "--checkpoint-every", "1", *TINY]
+              "--total-steps", "64", "--checkpoint-every", "1", *TINY]
     window = train.main([*common, "--run-dir", str(tmp_path / "w"), "--temporal", "window"])
     causal = train.main([*common, "--run-dir", str(tmp_path / "c"), "--temporal", "causal"])
     with pytest.raises(SystemExit, match="trained with --temporal window"):
-        train.main([*common, "--run-dir", str(tmp_path / "x"), "--temporal", "causal", "--total-steps", "64",
+        train.main([*common, "--run-dir", str(tmp_path / "x"), "--temporal", "causal", "--total-steps", "128",
                     "--resume", f"{window['run_dir']}/checkpoint.pt"])
     with pytest.raises(SystemExit, match="trained with --temporal causal"):
-        train.main([*common, "--run-dir", str(tmp_path / "y"), "--total-steps", "64", "--temporal", "window",
+        train.main([*common, "--run-dir", str(tmp_path / "y"), "--total-steps", "128", "--temporal", "window",
                     "--resume", f"{causal['run_dir']}/checkpoint.pt"])
     # The same reading resumes, and continues the same stage.
-    again = train.main([*common, "--run-dir", str(tmp_path / "c"), "--temporal", "causal", "--total-steps", "64",
+    again = train.main([*common, "--run-dir", str(tmp_path / "c"), "--temporal", "causal", "--total-steps", "128",
                         "--resume", f"{causal['run_dir']}/checkpoint.pt"])
     ck = torch.load(f"{again['run_dir']}/checkpoint.pt", weights_only=False)
-    assert ck["global_step"] == 64 and [(s["from"], s["to"]) for s in ck["stages"]] == [(0, 64)]
+    assert ck["global_step"] == 128 and [(s["from"], s["to"]) for s in ck["stages"]] == [(0, 128)]
     # A stage recorded before the readings had names continues as the window one.
     old = torch.load(f"{window['run_dir']}/checkpoint.pt", weights_only=False)["stages"][-1]
     assert "--temporal window" in old["flags"]

@@ -27,3 +27,14 @@ def test_select_exports_every_kept_checkpoint_and_ranks_by_clean_success(tmp_pat
     ranked = [float(r["clean_success"]) for r in rows.values()]
     assert ranked == sorted(ranked, reverse=True), "best first"
     assert "| potential-field | - | 100.0% |" in (out / "select.md").read_text()
+
+
+def test_a_run_folder_without_kept_checkpoints_is_refused_before_any_work(tmp_path):
+    import pytest
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "checkpoint.pt").write_bytes(b"")
+    with pytest.raises(SystemExit, match=f"select: {run}: a folder without kept checkpoints"):
+        select.main([str(run), "--out", str(tmp_path / "select")])
+    assert not (tmp_path / "select").exists()
