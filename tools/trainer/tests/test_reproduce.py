@@ -188,3 +188,15 @@ def test_an_unfinished_row_carries_on_from_its_parked_checkpoint_on_a_new_machin
     assert f"eval --model {kept}" in out
     data = json.loads((tmp_path / "docs" / "results" / "data" / "maddpg-s1.json").read_text())
     assert data["agent_steps"] == 4 * iteration and len(data["report"]["cells"]) == 6
+
+
+def test_a_run_within_one_iteration_of_its_budget_is_done(tmp_path):
+    # The trainer stops at the last whole iteration and refuses a resume for less than one:
+    # a budget that is no multiple of an iteration must not send it back to train.
+    import torch
+    r = script()
+    ck = tmp_path / "checkpoint.pt"
+    torch.save({"global_step": 8192 * 3, "args": {"num_envs": 16, "drones": 8, "rollout": 64}}, ck)
+    assert r.reached(ck, 8192 * 3 + 8000)
+    assert not r.reached(ck, 8192 * 4)
+    assert r.checkpoint_steps(ck) == 8192 * 3
