@@ -196,7 +196,8 @@ def test_a_run_within_one_iteration_of_its_budget_is_done(tmp_path):
     import torch
     r = script()
     ck = tmp_path / "checkpoint.pt"
-    torch.save({"global_step": 8192 * 3, "args": {"num_envs": 16, "drones": 8, "rollout": 64}}, ck)
+    args = {"algo": "mappo", "num_envs": 16, "drones": 8, "rollout": 64}
+    torch.save({"net": {}, "iteration": 3, "global_step": 8192 * 3, "args": args}, ck)
     assert r.reached(ck, 8192 * 3 + 8000)
     assert not r.reached(ck, 8192 * 4)
     assert r.checkpoint_steps(ck) == 8192 * 3
