@@ -1,5 +1,5 @@
 """Evaluate a DTPPO (or MAPPO) checkpoint in PyTorch with deterministic actions on given
-scenes, under the task contract it was trained on: the cross-check of `swarmpilot eval`'s
+scenes, under the task contract and in the arena it was trained on: the cross-check of `swarmpilot eval`'s
 tract runner (docs/eval.md), which is what rates models.
 
     python -m tools.trainer.evaluate runs/<run>/checkpoint.pt --scenes forest --densities 25 --episodes 32
@@ -42,8 +42,11 @@ def evaluate(checkpoint: str, scenes, densities, episodes: int, drones: int = 8,
     net, ck = load(checkpoint)
     brake = brake_of(ck) or unbraked
     envs = min(episodes, 8)
-    # The contract it was trained on: another one's observation may not even fit the network.
-    env = vec_env(scenes, densities, num_envs=envs, drones=drones, seed=seed, task=ck["args"].get("task") or None)
+    # The contract and arena it was trained on: another contract's observation may not even
+    # fit the network.
+    arena = ck["args"].get("arena", 100.0)
+    env = vec_env(scenes, densities, num_envs=envs, drones=drones, seed=seed, task=ck["args"].get("task") or None,
+                  arena=arena)
     obs = torch.from_numpy(env.reset().copy())
     A = env.num_agents
     age = torch.zeros(A, dtype=torch.long)
@@ -63,6 +66,7 @@ def evaluate(checkpoint: str, scenes, densities, episodes: int, drones: int = 8,
         "agent_steps_trained": ck["global_step"],
         "scenes": scenes,
         "densities": densities,
+        "arena": arena,
         "drone_episodes": len(records),
         "success_rate": float(np.mean([r["outcome"] == "reached" for r in records])),
         "collision_rate": float(np.mean([(r["collisions_obstacle"] + r["collisions_drone"]) > 0 for r in records])),

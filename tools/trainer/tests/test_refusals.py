@@ -261,12 +261,13 @@ def test_the_step_graph_check_fails_on_nan():
 
 def test_evaluate_flies_the_checkpoint_on_its_own_task_and_flies_mappo(tmp_path, capsys):
     # Two neighbour tokens, not four: MAPPO's actor reads a step of 3 tokens only.
-    run = train.main([*TINY, "--algo", "mappo", "--task", "neighbours = 2", "--run-dir", str(tmp_path),
-                      "--total-steps", "64"])["run_dir"]
+    run = train.main([*TINY, "--algo", "mappo", "--task", "neighbours = 2", "--arena", "40", "--run-dir",
+                      str(tmp_path), "--total-steps", "64"])["run_dir"]
     evaluate.main([f"{run}/checkpoint.pt", "--scenes", "empty", "--densities", "0", "--episodes", "1",
                    "--drones", "2"])
     report = json.loads(capsys.readouterr().out)
     assert report["drone_episodes"] == 2 and 0.0 <= report["success_rate"] <= 1.0
+    assert report["arena"] == 40.0, "flown in the arena it was trained in"
     for flag in ("--episodes", "--drones"):
         for n in ("0", "-3"):
             with pytest.raises(SystemExit, match=f"{flag} {n}: must be at least 1"):
