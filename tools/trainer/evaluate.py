@@ -1,6 +1,6 @@
 """Evaluate a DTPPO (or MAPPO) checkpoint in PyTorch with deterministic actions on given
-scenes, under the task contract and in the arena it was trained on: the cross-check of `swarmpilot eval`'s
-tract runner (docs/eval.md), which is what rates models.
+scenes, under the task contract and in the arena it was trained on: the cross-check of
+`swarmpilot eval`'s tract runner (docs/eval.md), which is what rates models.
 
     python -m tools.trainer.evaluate runs/<run>/checkpoint.pt --scenes forest --densities 25 --episodes 32
 """
