@@ -316,7 +316,23 @@ pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("runs/eval").join(s.controller.label()));
+    // The outermost folder this run makes for its files, if it makes any.
+    let first_made = out
+        .ancestors()
+        .take_while(|p| !p.exists())
+        .last()
+        .map(Path::to_path_buf);
     prepare_out(&out, a.via_mavlink.is_some())?;
+    // A run that fails takes back the folders it made (remove_dir takes only empty ones).
+    let made_here = |e: anyhow::Error| {
+        if let Some(top) = &first_made {
+            let _ = std::fs::remove_dir(out.join("via-mavlink"));
+            for p in out.ancestors().take_while(|p| p.starts_with(top)) {
+                let _ = std::fs::remove_dir(p);
+            }
+        }
+        e
+    };
     let bar = ProgressBar::new(0);
     bar.set_style(
         ProgressStyle::with_template(
@@ -330,7 +346,9 @@ pub fn run(a: &EvalArgs) -> anyhow::Result<()> {
         s.controller.label(),
         s.threads
     ));
-    let report = crate::eval::run(&s, &bar).context("evaluation failed")?;
+    let report = crate::eval::run(&s, &bar)
+        .context("evaluation failed")
+        .map_err(made_here)?;
     bar.finish_and_clear();
     // Printed first: should the files fail to write after all, the table is not lost.
     print!("{}", report.markdown());

@@ -176,3 +176,35 @@ fn bench_policy_counts_the_steps_its_timed_ticks_encode() {
     // A split model encodes the new step of each of the 8 drones per tick.
     assert_eq!(line["encoded_steps_per_tick"], 8.0, "{line}");
 }
+
+#[test]
+fn an_eval_that_fails_takes_back_the_folder_it_made() {
+    let d = scratch("eval-fails");
+    let model = d.join("broken");
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/tiny-maddpg");
+    std::fs::create_dir_all(&model).unwrap();
+    for f in std::fs::read_dir(&fixture).unwrap().flatten() {
+        std::fs::copy(f.path(), model.join(f.file_name())).unwrap();
+    }
+    std::fs::write(model.join("model.onnx"), b"not a graph").unwrap();
+    let out = d.join("out/deep");
+    let o = swarmpilot(&[
+        "eval",
+        "--model",
+        model.to_str().unwrap(),
+        "--scenes",
+        "forest",
+        "--densities",
+        "25",
+        "--episodes",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success(), "{}", text(&o).0);
+    assert!(
+        !d.join("out").exists(),
+        "empty folders left behind: {}",
+        text(&o).1
+    );
+}
