@@ -2,7 +2,6 @@
 //! work, since an unwritable path found after it would lose it, and written whole, so a
 //! failed write never leaves a half file or a mix of two runs' files looking complete.
 
-use std::io;
 use std::path::{Path, PathBuf};
 
 /// Why an output file cannot be written.
@@ -24,9 +23,10 @@ impl OutputError {
     }
 }
 
-/// Makes `path`'s folder and checks that `path` can be written: a regular file there stays
-/// as it was (an earlier run's output stays until this one's replaces it), anything else
-/// there (a folder, a FIFO) is refused.
+/// Makes `path`'s folder and checks that `path` can be written as [`write`] writes it: a
+/// folder there is refused; a regular file (or a link to one) needs its folder writable, for
+/// the file beside it that replaces it; a device or pipe (`/dev/null`, `/dev/stdout`) is
+/// written as it is.
 pub fn check(path: &Path) -> Result<(), OutputError> {
     let dir = folder(path);
     std::fs::create_dir_all(dir).map_err(|e| {
@@ -35,21 +35,15 @@ pub fn check(path: &Path) -> Result<(), OutputError> {
             format!("cannot make its folder {}: {e}", dir.display()),
         )
     })?;
-    match std::fs::metadata(path) {
-        Ok(m) if !m.is_file() => return Err(OutputError::new(path, "it is not a regular file")),
-        // Opened to append: it stays as it is.
-        Ok(_) => {
-            std::fs::OpenOptions::new()
-                .append(true)
-                .open(path)
-                .map_err(|e| OutputError::new(path, e))?;
-        }
-        Err(_) => {
-            let probe = temporary(path, "check");
-            std::fs::write(&probe, b"").map_err(|e| OutputError::new(path, e))?;
-            let _ = std::fs::remove_file(&probe);
-        }
-    }
+    let target = match std::fs::metadata(path) {
+        Ok(m) if m.is_dir() => return Err(OutputError::new(path, "it is a folder")),
+        Ok(m) if !m.is_file() => return Ok(()),
+        Ok(_) => resolved(path),
+        Err(_) => path.to_path_buf(),
+    };
+    let probe = temporary(&target, "check");
+    std::fs::write(&probe, b"").map_err(|e| OutputError::new(path, e))?;
+    let _ = std::fs::remove_file(&probe);
     Ok(())
 }
 
@@ -58,15 +52,56 @@ pub fn check_all(dir: &Path, names: &[&str]) -> Result<(), OutputError> {
     names.iter().try_for_each(|n| check(&dir.join(n)))
 }
 
-/// Writes `bytes` to `path` whole: into a temporary file beside it, then renamed over it.
+/// Writes `bytes` to `path` whole: into a temporary file beside it (beside the file a link
+/// leads to), then renamed over it; a device or pipe is written directly.
 pub fn write(path: &Path, bytes: impl AsRef<[u8]>) -> Result<(), OutputError> {
-    std::fs::create_dir_all(folder(path)).map_err(|e| OutputError::new(path, e))?;
-    let tmp = temporary(path, "partial");
-    let done = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
-    done.map_err(|e: io::Error| {
-        let _ = std::fs::remove_file(&tmp);
-        OutputError::new(path, e)
-    })
+    write_all(&[(path.to_path_buf(), bytes)])
+}
+
+/// [`write`] for several files at once: every one written beside its place before any is
+/// renamed into it, so a failed write leaves all of them as they were.
+pub fn write_all<B: AsRef<[u8]>>(files: &[(PathBuf, B)]) -> Result<(), OutputError> {
+    let mut staged: Vec<(PathBuf, PathBuf)> = Vec::new();
+    let undo = |staged: &[(PathBuf, PathBuf)]| {
+        for (tmp, _) in staged {
+            let _ = std::fs::remove_file(tmp);
+        }
+    };
+    for (path, bytes) in files {
+        match std::fs::metadata(path) {
+            Ok(m) if m.is_dir() => {
+                undo(&staged);
+                return Err(OutputError::new(path, "it is a folder"));
+            }
+            Ok(m) if !m.is_file() => {
+                std::fs::write(path, bytes).map_err(|e| OutputError::new(path, e))?;
+                continue;
+            }
+            _ => {}
+        }
+        let target = resolved(path);
+        let tmp = temporary(&target, "partial");
+        let made =
+            std::fs::create_dir_all(folder(&target)).and_then(|()| std::fs::write(&tmp, bytes));
+        if let Err(e) = made {
+            undo(&staged);
+            let _ = std::fs::remove_file(&tmp);
+            return Err(OutputError::new(path, e));
+        }
+        staged.push((tmp, target));
+    }
+    for (i, (tmp, target)) in staged.iter().enumerate() {
+        if let Err(e) = std::fs::rename(tmp, target) {
+            undo(&staged[i..]);
+            return Err(OutputError::new(target, e));
+        }
+    }
+    Ok(())
+}
+
+/// The file a link at `path` leads to (`path` itself where it is none, or is dangling).
+fn resolved(path: &Path) -> PathBuf {
+    std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf())
 }
 
 /// The folder `path` is in (the working directory for a bare name).
@@ -103,7 +138,7 @@ mod tests {
         assert!(!d.join("deep/er/a.json").exists(), "the file is not");
         std::fs::create_dir_all(d.join("b.json")).unwrap();
         let e = check(&d.join("b.json")).unwrap_err();
-        assert!(e.to_string().contains("not a regular file"), "{e}");
+        assert!(e.to_string().contains("it is a folder"), "{e}");
         std::fs::write(d.join("c.json"), "old").unwrap();
         check(&d.join("c.json")).unwrap();
         assert_eq!(std::fs::read_to_string(d.join("c.json")).unwrap(), "old");
@@ -125,6 +160,41 @@ mod tests {
             .map(|e| e.file_name())
             .collect();
         assert_eq!(left.len(), 2, "only a.json and b.json: {left:?}");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_link_keeps_leading_to_the_file_and_a_device_is_written_as_it_is() {
+        let d = scratch("link");
+        std::fs::create_dir_all(d.join("real")).unwrap();
+        std::fs::write(d.join("real/a.json"), "old").unwrap();
+        std::os::unix::fs::symlink(d.join("real/a.json"), d.join("a.json")).unwrap();
+        check(&d.join("a.json")).unwrap();
+        write(&d.join("a.json"), "new").unwrap();
+        assert!(
+            std::fs::symlink_metadata(d.join("a.json"))
+                .unwrap()
+                .is_symlink()
+        );
+        assert_eq!(
+            std::fs::read_to_string(d.join("real/a.json")).unwrap(),
+            "new"
+        );
+        check(Path::new("/dev/null")).unwrap();
+        write(Path::new("/dev/null"), "x").unwrap();
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn several_files_change_together_or_not_at_all() {
+        let d = scratch("all");
+        write(&d.join("a.json"), "old").unwrap();
+        std::fs::create_dir_all(d.join("b.json")).unwrap();
+        let files = [(d.join("a.json"), "new"), (d.join("b.json"), "new")];
+        assert!(write_all(&files).is_err());
+        assert_eq!(std::fs::read_to_string(d.join("a.json")).unwrap(), "old");
+        let left = std::fs::read_dir(&d).unwrap().count();
+        assert_eq!(left, 2, "no temporary file left beside them");
         let _ = std::fs::remove_dir_all(&d);
     }
 }

@@ -24,9 +24,7 @@ pub enum Command {
     Velocity(Vec3),
     /// Fly to a position (NED, m).
     Position(Vec3),
-    /// Fly to a position with a velocity feed-forward.
-    PositionVelocity(Vec3, Vec3),
-    /// Per-axis targets (an offboard setpoint that mixes kinds or carries accelerations).
+    /// Per-axis targets: what an offboard or guided setpoint asks for.
     Axes(Axes),
     /// Hold the position where the command takes effect.
     Hold,
@@ -119,7 +117,6 @@ impl Vehicle {
     pub fn command(&mut self, cmd: Command) -> Result<(), NonFinite> {
         let finite = match cmd {
             Command::Velocity(v) | Command::Position(v) => v.is_finite(),
-            Command::PositionVelocity(p, v) => p.is_finite() && v.is_finite(),
             Command::Axes(t) => t.is_valid(),
             Command::Takeoff(a) => a.is_finite(),
             Command::Hold | Command::Land | Command::Idle => true,
@@ -143,7 +140,6 @@ impl Vehicle {
         self.active = match cmd {
             Command::Velocity(v) => Active::Velocity(v),
             Command::Position(p) => Active::Position(p, Vec3::ZERO),
-            Command::PositionVelocity(p, v) => Active::Position(p, v),
             Command::Axes(t) => Active::Axes(t),
             Command::Hold => Active::Position(here, Vec3::ZERO),
             Command::Takeoff(alt) => Active::Takeoff(Vec3::new(here.x, here.y, -alt)),

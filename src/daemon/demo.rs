@@ -75,7 +75,8 @@ pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> any
     std::fs::create_dir_all(&spec.out_dir)
         .with_context(|| format!("cannot create {}", spec.out_dir.display()))?;
     // Written after the flight: a path in the way found then would lose its result.
-    crate::outfile::check(&spec.out_dir.join("demo-summary.json"))?;
+    let summary = spec.out_dir.join("demo-summary.json");
+    crate::outfile::check(&summary)?;
     let scene_path = spec.out_dir.join("demo-scene.toml");
     file::save(&scene, &scene_path)?;
     let host: std::net::IpAddr = [127, 0, 0, 1].into();
@@ -115,7 +116,7 @@ pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> any
             policy: spec.model.clone(),
             map: Some(scene_path.clone()),
             tlog: Some(spec.out_dir.join("demo.tlog")),
-            summary: Some(spec.out_dir.join("demo-summary.json")),
+            summary: Some(summary),
             mission_timeout_s: 120.0,
             cruise_headroom: spec.cruise_headroom,
             ..DaemonSection::default()

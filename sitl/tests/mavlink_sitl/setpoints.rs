@@ -81,6 +81,21 @@ fn px4_flies_each_axis_its_mask_keeps() {
     assert!(l.vx < 0.8, "slowed by the acceleration: {l:?}");
     let l = g.local_at(1, t + 3500);
     assert!(l.vx < -0.4, "an acceleration, not a stop: {l:?}");
+    // An acceleration no multirotor flies is refused, as a speed past 30 m/s is.
+    let absurd = s.report()[0].counters.absurd_setpoints;
+    g.send(&setpoint(
+        1,
+        0b11_1111 | YAW,
+        [0.0; 3],
+        [0.0; 3],
+        [1e20, 0.0, 0.0],
+    ));
+    let r = report_when(&s, 10.0, |r| r[0].counters.absurd_setpoints > absurd);
+    assert!(
+        r[0].counters.absurd_setpoints > absurd,
+        "{:?}",
+        r[0].counters
+    );
     // x without y: the position controller cannot fly it and stops the drone.
     let before = s.report()[0].counters.unsupported_setpoints;
     *msg.lock().unwrap() = setpoint(
@@ -98,6 +113,7 @@ fn px4_flies_each_axis_its_mask_keeps() {
 }
 
 #[test]
+#[allow(deprecated)]
 fn ardupilot_takes_groups_whole_and_stops_on_a_partial_one() {
     let s = sitl(Flavour::ArduPilot, 1, 2.0, None, |c| {
         c.autopilot.guided_timeout = 60.0
@@ -128,6 +144,34 @@ fn ardupilot_takes_groups_whole_and_stops_on_a_partial_one() {
     let on = stream_of(g.conn.clone(), msg.clone());
     let l = g.local_at(1, clock(&g) + 2500);
     assert!(l.vy > 1.0, "accelerated east: {l:?}");
+    // A body frame's offset is turned by the heading the drone has (0: north), not by the
+    // relative yaw the same message asks for.
+    let mut body = setpoint(
+        1,
+        0b1_1111_1000 | 1 << 11,
+        [10.0, 0.0, 0.0],
+        [0.0; 3],
+        [0.0; 3],
+    );
+    if let MavMessage::SET_POSITION_TARGET_LOCAL_NED(d) = &mut body {
+        d.coordinate_frame = MavFrame::MAV_FRAME_BODY_OFFSET_NED;
+        d.yaw = std::f32::consts::FRAC_PI_2;
+    }
+    on.store(false, Ordering::Relaxed);
+    let here = g.local(1);
+    g.send(&body);
+    let target = g.wait(10.0, |_, m| match m {
+        MavMessage::POSITION_TARGET_LOCAL_NED(p) if p.type_mask.bits() & 0b111 == 0 => {
+            Some((p.x - here.x, p.y - here.y))
+        }
+        _ => None,
+    });
+    let (dx, dy) = target.expect("a position target echoed");
+    assert!(
+        (dx - 10.0).abs() < 1.5 && dy.abs() < 1.5,
+        "10 m north of it: {dx} {dy}"
+    );
+    let on = stream_of(g.conn.clone(), msg.clone());
     // A velocity with vz ignored is no velocity to ArduPilot, and nothing else is left.
     *msg.lock().unwrap() = setpoint(
         1,

@@ -14,10 +14,10 @@ use format::{Row, csv_text, metrics_table, num, paper_table};
 use super::EvalError;
 use super::cell::CellScene;
 use super::settings::EvalSettings;
+use crate::policy::ModelCard;
 
 /// The files [`EvalReport::write_to`] writes, in its order.
 pub const FILES: [&str; 4] = ["eval.json", "summary.csv", "episodes.csv", "eval.md"];
-use crate::policy::ModelCard;
 
 /// Everything an evaluation produced.
 #[derive(Clone, Debug, Serialize)]
@@ -350,13 +350,9 @@ impl EvalReport {
             self.episodes_csv(),
             self.markdown(),
         ];
-        let mut written = Vec::new();
-        for (name, text) in FILES.iter().zip(texts) {
-            let path = dir.join(name);
-            crate::outfile::write(&path, text)?;
-            written.push(path);
-        }
-        Ok(written)
+        let files: Vec<(PathBuf, String)> = FILES.iter().map(|n| dir.join(n)).zip(texts).collect();
+        crate::outfile::write_all(&files)?;
+        Ok(files.into_iter().map(|(p, _)| p).collect())
     }
 }
 

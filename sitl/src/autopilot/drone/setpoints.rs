@@ -18,6 +18,8 @@ const YAW_IGNORE: u16 = 1 << 10;
 const MAX_YAW: f32 = 4.0 * std::f32::consts::PI;
 /// A position this far from home (m) is no target a sender meant.
 const MAX_DISTANCE: f32 = 10_000.0;
+/// An acceleration beyond 10 g (m/s^2) is none a multirotor flies, nor one a sender meant.
+const MAX_ACCELERATION: f32 = 100.0;
 
 /// What the autopilot makes of a setpoint message.
 enum Reading {
@@ -69,14 +71,16 @@ impl Drone {
             );
             return;
         }
-        if yaw_used && s.yaw.is_finite() {
+        self.counters.setpoints += 1;
+        // Turned by the heading it has now, before the setpoint's own yaw takes effect.
+        let world = self.to_world(raw, s.coordinate_frame);
+        self.follow(world, now);
+        // The heading follows only a setpoint that is flown (OFFBOARD, GUIDED).
+        if yaw_used && s.yaw.is_finite() && self.behaviour == Behaviour::External {
             // ArduPilot takes a body frame's yaw as relative to the heading; PX4 never does.
             let relative = self.flavour == Flavour::ArduPilot && is_body(s.coordinate_frame);
             self.yaw = wrap_pi(if relative { self.yaw + s.yaw } else { s.yaw });
         }
-        self.counters.setpoints += 1;
-        let world = self.to_world(raw, s.coordinate_frame);
-        self.follow(world, now);
     }
 
     /// Makes `t` the target, as far as the mode takes one: ArduPilot only in GUIDED, PX4
@@ -94,6 +98,7 @@ impl Drone {
         t.is_valid()
             && length(&t.pos) <= MAX_DISTANCE
             && length(&t.vel) <= self.cfg.max_setpoint_speed
+            && length(&t.acc) <= MAX_ACCELERATION
     }
 
     /// `t`, read in `frame`, in world NED: positions from home (local), from here
@@ -171,7 +176,8 @@ fn px4_reading(s: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Reading {
 }
 
 /// ArduPilot: a group with any bit set is ignored whole; position with velocity (and any
-/// acceleration), velocity (and any acceleration), acceleration alone or position alone.
+/// acceleration), velocity (and any acceleration), acceleration alone or position alone; an
+/// acceleration that is a force stops it.
 #[allow(deprecated)]
 fn ardupilot_reading(s: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Reading {
     if !matches!(
@@ -188,6 +194,10 @@ fn ardupilot_reading(s: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Reading {
         if a.contains(&None) {
             *a = [None; 3];
         }
+    }
+    // ArduCopter checks this first: a force is no acceleration it can fly.
+    if t.acc[0].is_some() && s.type_mask.bits() & FORCE != 0 {
+        return Reading::Stop;
     }
     let [pos, vel, acc] = [t.pos, t.vel, t.acc].map(|a| a[0].is_some());
     match (pos, vel, acc) {

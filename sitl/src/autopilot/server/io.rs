@@ -14,9 +14,6 @@ use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
 
 use super::Sitl;
-
-/// Seconds PX4 waits before it takes a partner other than its loopback default.
-const PX4_PARTNER_WAIT: f64 = 3.0;
 use super::links::{Link, LinkIo, PRODUCIBLE, add_stats, default_streams};
 
 /// The fastest any stream runs, however short the interval asked (PX4 likewise sends no
@@ -25,6 +22,9 @@ const MAX_RATE_HZ: f64 = 200.0;
 
 /// TCP clients one drone serves at once.
 pub const MAX_CLIENTS: usize = 16;
+
+/// Seconds PX4 waits before it takes a partner other than its loopback default.
+const PX4_PARTNER_WAIT: f64 = 3.0;
 
 /// What one poll reads from one link at most (UDP datagrams, TCP bytes): a sender faster
 /// than the loop cannot hold it in a read.

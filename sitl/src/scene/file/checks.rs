@@ -98,7 +98,8 @@ pub(super) fn check_drones(drones: &[FileDrone], world: &World) -> Result<(), (S
                 format!("drones[{i}].goal"),
                 format!(
                     "{:?} is {trip:.2} m from its start: a goal must be at least \
-                     {MIN_SEPARATION} m from it, or its episode is over before it flies",
+                     {MIN_SEPARATION} m from its own start (a trip shorter than two drones' \
+                     separation is none to learn or rate)",
                     d.goal
                 ),
             ));

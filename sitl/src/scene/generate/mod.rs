@@ -64,12 +64,12 @@ impl SceneSpec {
     }
 }
 
-/// Why a spec cannot give a scene.
 /// A density share as the CLI takes it: 0.6 -> "60%" (f32 noise rounded away).
 fn percent(share: f32) -> String {
     format!("{}%", (f64::from(share) * 1e6).round() / 1e4)
 }
 
+/// Why a spec cannot give a scene.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 // Each variant's #[error] message says what its fields are.
 #[allow(missing_docs)]

@@ -102,9 +102,11 @@ fn ardupilot_takes_groups_whole_and_stops_on_other_combinations() {
         MAV_FRAME_BODY_OFFSET_NED,
     )));
     assert_eq!(t.acc[0], Some(0.1));
-    // Position with acceleration, nothing at all, a global frame: stop.
+    // Position with acceleration, an acceleration that is a force, nothing at all, a global
+    // frame: stop.
     for (mask, frame) in [
         (0b11_1000, MAV_FRAME_LOCAL_NED),
+        (0b11_1111 | FORCE, MAV_FRAME_LOCAL_NED),
         (0b1_1111_1111, MAV_FRAME_LOCAL_NED),
         (0b1_1100_0111, MAV_FRAME_GLOBAL),
     ] {
