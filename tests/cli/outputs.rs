@@ -31,10 +31,7 @@ fn an_eval_output_file_in_the_way_is_refused_before_any_episode() {
     ]);
     let (stdout, err) = text(&o);
     assert!(!o.status.success());
-    assert!(
-        err.contains("episodes.csv: it is not a regular file"),
-        "{err}"
-    );
+    assert!(err.contains("episodes.csv: it is a folder"), "{err}");
     assert!(
         stdout.is_empty() && !out.join("eval.json").exists(),
         "nothing flew: {stdout}"
@@ -76,7 +73,7 @@ fn sim_and_demo_refuse_their_output_paths_before_flying() {
     let o = swarmpilot(&["sim", "--episodes", "2", "--json", d.to_str().unwrap()]);
     let (stdout, err) = text(&o);
     assert!(!o.status.success() && stdout.is_empty(), "{stdout}");
-    assert!(err.contains("not a regular file"), "{err}");
+    assert!(err.contains("it is a folder"), "{err}");
     let out = scratch("demo-summary");
     std::fs::create_dir_all(out.join("demo-summary.json")).unwrap();
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/mappo");
@@ -93,10 +90,7 @@ fn sim_and_demo_refuse_their_output_paths_before_flying() {
     ]);
     let (stdout, err) = text(&o);
     assert!(!o.status.success(), "{stdout}");
-    assert!(
-        err.contains("demo-summary.json: it is not a regular file"),
-        "{err}"
-    );
+    assert!(err.contains("demo-summary.json: it is a folder"), "{err}");
     assert!(
         !stdout.contains("swarmpilot demo:"),
         "refused before the flight: {stdout}"
