@@ -72,6 +72,11 @@ pub fn parse_threads(s: &str) -> Result<usize, String> {
     count(s, "threads", 256)
 }
 
+/// Parses `eval --batch-episodes`: 1 to 4096 (every worker's batch rows are sized by it).
+pub fn parse_batch_episodes(s: &str) -> Result<usize, String> {
+    count(s, "episodes per batch", 4096)
+}
+
 /// Parses a count of timed ticks: 1 to a million (each is kept to take the median).
 pub fn parse_ticks(s: &str) -> Result<usize, String> {
     count(s, "ticks", 1_000_000)

@@ -62,7 +62,7 @@ pub struct EvalArgs {
     /// Each worker's policy batch, in episodes' worth of rows (times `--drones`): a flying
     /// drone holds a row, and an episode starts once it finds one for each of its drones (a
     /// bigger batch costs less per drone). Results do not depend on it.
-    #[arg(long, default_value_t = 8, value_parser = parse_batch_episodes)]
+    #[arg(long, default_value_t = 8, value_parser = super::args::parse_batch_episodes)]
     pub batch_episodes: usize,
     /// Output folder for eval.json, summary.csv, episodes.csv and eval.md
     /// (default: runs/eval/<model>/).
@@ -78,14 +78,6 @@ pub struct EvalArgs {
     /// braking. Simulation only.
     #[arg(long, requires = "via_mavlink")]
     pub unshielded: bool,
-}
-
-/// Parses `--batch-episodes`: 1 to 4096 (rows of every worker's batch are sized by it).
-fn parse_batch_episodes(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(n) if (1..=4096).contains(&n) => Ok(n),
-        _ => Err(format!("`{s}` episodes per batch: use 1 to 4096")),
-    }
 }
 
 fn parse_scenes(s: &str) -> Result<SceneList, String> {
