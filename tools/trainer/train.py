@@ -47,13 +47,14 @@ from .runs import (AT_LEAST_1, NON_NEGATIVE, POSITIVE, SEED, UNIT, Progress, che
                    fresh_run, iterations_of, load_checkpoint, on_device, parse_args, priced, save_checkpoint, vec_env)
 
 # What each numeric flag may be, besides finite (runs.check_flags). A coefficient below 0
-# would train against its own term; --reset-std 0 means "keep the checkpoint's".
+# would train against its own term; --reset-std 0 means "keep the checkpoint's", and past 1
+# its noise would be wider than the action range [-1, 1] itself.
 RULES = {**{k: AT_LEAST_1 for k in ("drones", "num_envs", "total_steps", "rollout", "epochs", "minibatches",
                                     "width", "heads", "layers", "checkpoint_every")},
          **{k: POSITIVE for k in ("lr", "clip", "max_grad_norm")},
-         **{k: UNIT for k in ("gamma", "gae_lambda")},
+         **{k: UNIT for k in ("gamma", "gae_lambda", "reset_std")},
          **{k: NON_NEGATIVE for k in ("actor_coef", "critic_coef", "predictor_coef", "entropy_coef",
-                                      "contact_penalty", "threads", "reset_std", "keep_every")},
+                                      "contact_penalty", "threads", "keep_every")},
          "seed": SEED}
 
 

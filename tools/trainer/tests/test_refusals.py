@@ -53,6 +53,7 @@ def nothing_in(folder: Path) -> bool:
     (["--seed", "-1"], "--seed -1"),
     (["--seed", str(2 ** 32)], "--seed 4294967296"),
     (["--reset-std", "-1"], "--reset-std -1.0"),
+    (["--resume", "x.pt", "--reset-std", "5"], "--reset-std 5.0: must be in \\[0, 1\\]"),
     (["--reset-std", "0.3"], "--reset-std: only with --resume"),
     (["--total-steps", "0"], "--total-steps 0"),
     (["--total-steps", "-64"], "--total-steps -64"),
