@@ -98,6 +98,27 @@ fn sim_and_demo_refuse_their_output_paths_before_flying() {
 }
 
 #[test]
+fn a_demo_with_a_bad_model_is_refused_before_anything_is_written() {
+    let d = scratch("demo-bad-model");
+    let model = d.join("model");
+    std::fs::create_dir_all(&model).unwrap();
+    std::fs::write(model.join("model.toml"), "name = \"x\"\nio = 3\n").unwrap();
+    let out = d.join("out");
+    let o = swarmpilot(&[
+        "demo",
+        "--model",
+        model.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let (stdout, err) = text(&o);
+    assert!(!o.status.success(), "{stdout}");
+    assert!(err.contains("model.toml"), "names the card: {err}");
+    assert!(!stdout.contains("swarmpilot demo:"), "before the flight: {stdout}");
+    assert!(!out.exists(), "nothing written: {:?}", std::fs::read_dir(&out).ok());
+}
+
+#[test]
 fn demo_flags_that_would_be_ignored_are_refused() {
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/mappo");
     let m = model.to_str().unwrap();
