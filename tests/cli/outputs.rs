@@ -114,8 +114,15 @@ fn a_demo_with_a_bad_model_is_refused_before_anything_is_written() {
     let (stdout, err) = text(&o);
     assert!(!o.status.success(), "{stdout}");
     assert!(err.contains("model.toml"), "names the card: {err}");
-    assert!(!stdout.contains("swarmpilot demo:"), "before the flight: {stdout}");
-    assert!(!out.exists(), "nothing written: {:?}", std::fs::read_dir(&out).ok());
+    assert!(
+        !stdout.contains("swarmpilot demo:"),
+        "before the flight: {stdout}"
+    );
+    assert!(
+        !out.exists(),
+        "nothing written: {:?}",
+        std::fs::read_dir(&out).ok()
+    );
 }
 
 #[test]

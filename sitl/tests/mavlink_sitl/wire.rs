@@ -345,3 +345,64 @@ fn px4_keeps_its_first_udp_sender_as_partner() {
     );
     assert_eq!(first.arm(1, false), Some(MavResult::MAV_RESULT_ACCEPTED));
 }
+
+#[test]
+fn ardupilot_over_udp_talks_to_its_udpclient_address_alone() {
+    let gcs = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let remote = gcs.local_addr().unwrap();
+    let s = sitl(Flavour::ArduPilot, 1, 1.0, None, |c| {
+        c.endpoints = vec![Endpoint::Udp {
+            bind: "127.0.0.1:0".parse().unwrap(),
+            remote,
+        }]
+    });
+    let Endpoint::Udp { bind, .. } = s.endpoints()[0] else {
+        unreachable!()
+    };
+    gcs.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let mut buf = [0u8; 512];
+    let (_, from) = gcs
+        .recv_from(&mut buf)
+        .expect("telemetry before anyone speaks");
+    assert_eq!(from, bind);
+    let guided = |mode: f32| {
+        let mut frame = Vec::new();
+        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_DO_SET_MODE,
+            param1: 1.0,
+            param2: mode,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        });
+        let header = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 1,
+        };
+        mavlink::write_v2_msg(&mut frame, header, &msg).unwrap();
+        frame
+    };
+    // A stranger's valid command, then the client's: read in order, the stranger's dropped.
+    let stranger = UdpSocket::bind("127.0.0.1:0").unwrap();
+    stranger.send_to(&guided(4.0), bind).unwrap();
+    gcs.send_to(&guided(5.0), bind).unwrap();
+    let r = &report_when(&s, 10.0, |r| r[0].link.frames >= 1)[0];
+    assert_eq!(
+        (r.link.frames, r.mode.as_str()),
+        (1, "LOITER"),
+        "{:?}",
+        r.link
+    );
+    stranger
+        .set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    assert!(
+        stranger.recv_from(&mut buf).is_err(),
+        "nothing to the stranger"
+    );
+    let (_, from) = gcs
+        .recv_from(&mut buf)
+        .expect("telemetry still to the client");
+    assert_eq!(from, bind);
+}

@@ -14,15 +14,17 @@ use crate::scene::Scene;
 /// How a drone is reached.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 pub enum Endpoint {
-    /// PX4 style: listen on `bind`, send to `remote` until a peer speaks, then to that peer
-    /// (PX4: the first for good; ArduPilot: the latest).
+    /// Listen on `bind` and send to `remote`. PX4 (udpout's peer): to `remote` until a peer
+    /// speaks, then to the first for good. ArduPilot (`udpclient:remote`): to `remote`
+    /// only, reading nobody else.
     Udp {
         /// Local address.
         bind: SocketAddr,
         /// Where telemetry goes before anyone has spoken.
         remote: SocketAddr,
     },
-    /// ArduPilot style: a TCP server; every client is a link of its own.
+    /// ArduPilot style (SITL's `tcp:5760`): a TCP server; every client is a link of its
+    /// own. ArduPilot serves one client at a time; serving several at once is ours.
     TcpServer {
         /// Local address.
         bind: SocketAddr,

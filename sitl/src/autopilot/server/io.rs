@@ -84,8 +84,8 @@ impl Sitl {
         }
     }
 
-    /// Drone `i`'s UDP datagrams, on its one link: PX4 keeps its first sender as partner,
-    /// ArduPilot follows whoever last sent a valid frame.
+    /// Drone `i`'s UDP datagrams, on its one link: PX4 keeps its first sender as partner;
+    /// ArduPilot (`--serial0 udpclient:remote`, a connected socket) reads `remote` alone.
     fn read_udp(&mut self, i: usize, now: f64, datagram: &mut [u8]) {
         let mut datagrams = Vec::new();
         if let Some(sock) = &self.io[i].udp {
@@ -105,17 +105,15 @@ impl Sitl {
             datagrams.clear();
         }
         for (bytes, from) in datagrams {
-            let flavour = self.cfg.flavour;
-            let follow = match flavour {
-                Flavour::Px4 if !self.px4_partner(i, now, from) => continue,
-                Flavour::Px4 => None,
-                // ArduPilot's follows a sender only once it has sent a valid (and, with
-                // signing, verified) frame: garbage or forgeries cannot steal telemetry.
-                Flavour::ArduPilot => Some(from),
+            let read = match self.cfg.flavour {
+                Flavour::Px4 => self.px4_partner(i, now, from),
+                Flavour::ArduPilot => self.ardupilot_peer(i, from),
             };
-            let before = self.io[i].links[0].scanner.stats.frames;
+            if !read {
+                continue;
+            }
             self.io[i].links[0].scanner.push_datagram(&bytes);
-            self.drain_from(i, 0, now, follow, before);
+            self.drain(i, 0, now);
             self.io[i].links[0].scanner.end_datagram();
         }
     }
@@ -137,6 +135,19 @@ impl Sitl {
             tracing::info!(drone = i, %from, "partner address locked");
         }
         true
+    }
+
+    /// ArduPilot's UDP client (AP_HAL_SITL `_udp_start_client`) connects its socket to
+    /// `remote`: the kernel drops every other sender's datagrams, so none is ever read or
+    /// answered. Whether drone `i`'s datagram from `from` is read.
+    fn ardupilot_peer(&self, i: usize, from: SocketAddr) -> bool {
+        let LinkIo::Udp { partner, .. } = &self.io[i].links[0].io else {
+            return true;
+        };
+        if *partner != from {
+            tracing::debug!(drone = i, %from, "datagram from another address than udpclient's: dropped");
+        }
+        *partner == from
     }
 
     /// What drone `i`'s TCP clients sent; a client that hung up or failed is marked closed.
@@ -186,27 +197,7 @@ impl Sitl {
     }
 
     fn drain(&mut self, i: usize, l: usize, now: f64) {
-        self.drain_from(i, l, now, None, 0);
-    }
-
-    fn drain_from(
-        &mut self,
-        i: usize,
-        l: usize,
-        now: f64,
-        from: Option<SocketAddr>,
-        mut seen: u64,
-    ) {
         while let Some(s) = self.io[i].links[l].scanner.next_frame() {
-            if let Some(addr) = from
-                && self.io[i].links[l].scanner.stats.frames > seen
-            {
-                self.io[i].links[l].io = LinkIo::Udp {
-                    partner: addr,
-                    locked: false,
-                };
-                seen = u64::MAX;
-            }
             match s {
                 Scanned::Frame(f) => {
                     self.log(&f.bytes);

@@ -22,7 +22,8 @@ pub(super) struct Link {
 
 /// Where a link's frames go.
 pub(super) enum LinkIo {
-    /// To `partner`; `locked` once a PX4 link has taken its first sender for good.
+    /// To `partner`; `locked` once a PX4 link has taken its first sender for good (an
+    /// ArduPilot link's stays its `remote`).
     Udp {
         partner: SocketAddr,
         locked: bool,
