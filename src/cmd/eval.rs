@@ -276,6 +276,8 @@ impl EvalSettings {
             .iter()
             .flat_map(|&k| densities.iter().map(move |&d| Cell::generated(k, d, arena)))
             .collect();
+        // `empty` at several densities is one cell (it has none).
+        cells.dedup_by(|a, b| a.label == b.label);
         for (path, cell) in &files {
             check_first_episode(path, cell, drones, a.seed)?;
         }

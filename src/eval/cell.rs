@@ -39,8 +39,14 @@ pub struct Cell {
 }
 
 impl Cell {
-    /// Generated scenes of `kind` at `density` on `arena`.
+    /// Generated scenes of `kind` at `density` on `arena` (`empty` at 0, whatever is asked:
+    /// the generator ignores an empty scene's density).
     pub fn generated(kind: SceneKind, density: f32, arena: Arena) -> Self {
+        let density = if kind == SceneKind::Empty {
+            0.0
+        } else {
+            density
+        };
         let family = match kind {
             SceneKind::Forest => 1,
             SceneKind::Urban => 2,

@@ -341,3 +341,29 @@ fn a_generated_scene_file_is_its_own_row_once_and_generator_flags_need_scenes() 
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn empty_at_several_densities_is_one_row() {
+    let out = std::env::temp_dir().join(format!("swarmpilot-eval-empty-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let o = swarmpilot(&[
+        "eval",
+        "--model",
+        "zero",
+        "--scenes",
+        "empty,forest",
+        "--densities",
+        "25,50",
+        "--drones",
+        "2",
+        "--episodes",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let c = cells(&out);
+    let names: Vec<&str> = c.iter().map(|c| c["scene"].as_str().unwrap()).collect();
+    assert_eq!(names, ["empty 0%", "forest 25%", "forest 50%"]);
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -147,12 +147,17 @@ pub fn generate(spec: &SceneSpec) -> Result<Scene, GenerateError> {
         ny: ((spec.arena.size_y / CELL).floor() as usize).max(3),
     };
     let cells = layout.nx * layout.ny;
-    let target = (spec.density.clamp(0.0, 1.0) * cells as f32).round() as usize;
+    // An empty scene has no density: whatever one asks for, one name and one draw.
+    let density = match spec.kind {
+        SceneKind::Empty => 0.0,
+        _ => spec.density,
+    };
+    let target = (density.clamp(0.0, 1.0) * cells as f32).round() as usize;
     let kind_id = spec.kind as u64 + 1;
     for attempt in 0..ATTEMPTS {
         let mut r = rng::stream(
             spec.seed,
-            (kind_id << 32) ^ (u64::from(spec.density.to_bits()) << 8) ^ attempt,
+            (kind_id << 32) ^ (u64::from(density.to_bits()) << 8) ^ attempt,
         );
         let travel = Travel {
             axis: r.random_range(0..2),
@@ -185,14 +190,12 @@ pub fn generate(spec: &SceneSpec) -> Result<Scene, GenerateError> {
         let free = FreeSpace::for_drone(&world, spec.drone_radius);
         if let Some((starts, goals)) = draw_pairs(&mut r, spec, &world, &free, travel)? {
             return Ok(Scene {
-                name: format!(
-                    "{}-{:.0}-seed{}",
-                    spec.kind,
-                    spec.density * 100.0,
-                    spec.seed
-                ),
+                name: match spec.kind {
+                    SceneKind::Empty => format!("empty-seed{}", spec.seed),
+                    kind => format!("{kind}-{:.0}-seed{}", density * 100.0, spec.seed),
+                },
                 kind: Some(spec.kind),
-                density: Some(spec.density),
+                density: Some(density),
                 seed: Some(spec.seed),
                 arena: spec.arena,
                 origin: GeoOrigin::default(),
@@ -204,7 +207,7 @@ pub fn generate(spec: &SceneSpec) -> Result<Scene, GenerateError> {
     }
     Err(GenerateError::Infeasible {
         kind: spec.kind,
-        density: spec.density,
+        density,
         seed: spec.seed,
         attempts: ATTEMPTS,
     })
@@ -258,6 +261,14 @@ mod tests {
             assert_eq!(a, b);
             assert_ne!(a.obstacles, c.obstacles);
         }
+    }
+
+    #[test]
+    fn an_empty_scene_is_the_same_whatever_density_is_asked() {
+        let a = generate(&SceneSpec::new(SceneKind::Empty, 0.25, 8, 3)).unwrap();
+        let b = generate(&SceneSpec::new(SceneKind::Empty, 0.0, 8, 3)).unwrap();
+        assert_eq!(a, b);
+        assert_eq!((a.name.as_str(), a.density), ("empty-seed3", Some(0.0)));
     }
 
     #[test]
