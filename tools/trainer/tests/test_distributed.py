@@ -18,11 +18,15 @@ def rows(path):
         return list(csv.DictReader(f))
 
 
-def torchrun(ranks, run_dir, *flags):
+def launch(ranks, run_dir, *flags, timeout=600):
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(ranks),
            "-m", "tools.trainer.train", *TINY, "--run-dir", str(run_dir), *flags]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MASTER_ADDR": "127.0.0.1"}
-    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def torchrun(ranks, run_dir, *flags):
+    done = launch(ranks, run_dir, *flags)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     (run,) = [p for p in Path(run_dir).iterdir() if p.is_dir()]
     return run
@@ -44,3 +48,15 @@ def test_two_ranks_hold_one_set_of_weights_and_twice_the_samples(tmp_path, algo)
     torchrun(2, tmp_path / "two", "--algo", algo, "--total-steps", "512", "--resume", str(two / "checkpoint.pt"))
     assert steps(two)[-2:] == [384, 512]
     assert all(float(r["weight_spread"]) == 0.0 for r in rows(two / "ranks.csv"))
+
+
+@pytest.mark.parametrize("flags, says", [
+    (["--lr", "nan"], "--lr nan: must be a finite number"),
+    (["--resume", "nowhere.pt"], "nowhere.pt: not a checkpoint file (no such file)"),
+])
+def test_a_refused_run_under_torchrun_ends_every_rank_with_its_message(tmp_path, flags, says):
+    # A rank left waiting on one that refused would hang until gloo's 30-minute timeout.
+    done = launch(2, tmp_path / "runs", "--total-steps", "128", *flags, timeout=120)
+    assert done.returncode != 0
+    assert says in done.stderr, done.stderr[-3000:]
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
