@@ -175,6 +175,11 @@ impl Vehicle {
 
     fn go(&mut self, to: Phase, now: Instant, why: impl Into<String>) {
         let why = why.into();
+        // A stage's requests get their own tries: a take-off that took four must not leave
+        // the landing one refusal from giving up.
+        if matches!(to, Phase::Flying | Phase::Holding | Phase::Landing) && to != self.phase {
+            self.attempts = 0;
+        }
         tracing::info!(vehicle = %self.cfg.name, from = self.phase.name(), to = to.name(), "{why}");
         self.transitions.push(Transition {
             at: now,
@@ -197,7 +202,17 @@ impl Vehicle {
     /// quarantined or another process's). A lost one still gets it: on `udpout` the heartbeat
     /// is what shows a restarted autopilot where to send, so the vehicle can be recovered.
     pub fn in_charge(&self) -> bool {
-        self.cfg.commanded && !matches!(self.phase, Phase::Quarantined(_) | Phase::Observed)
+        self.cfg.commanded
+            && !matches!(self.phase, Phase::Quarantined(_) | Phase::Observed)
+            && !self.given_up_in_the_air()
+    }
+
+    /// Aborted in the air and still in our mode (a landing refused five times): the daemon
+    /// will do nothing more, so its heartbeat stops and the companion-loss failsafe it set
+    /// takes over, where ArduPilot would hover in GUIDED for as long as the daemon runs. One
+    /// that left our mode (a pilot's) keeps it: that failsafe would land under the pilot.
+    fn given_up_in_the_air(&self) -> bool {
+        matches!(self.phase, Phase::Aborted(_)) && self.tel.airborne() && self.in_control_mode()
     }
 
     /// Quarantines the vehicle: it is never commanded again.

@@ -114,6 +114,74 @@ async fn px4_from_connecting_to_landed() {
     );
 }
 
+/// Flies a flying PX4 vehicle in OFFBOARD to its goal; it is then landing, its NAV_LAND
+/// sent.
+async fn to_landing(v: &mut Vehicle, f: &mut Fake) {
+    f.mode = px4::custom_mode(px4::OFFBOARD, 0);
+    while f.pos.distance(v.cfg.goal) > 0.5 {
+        f.pos += (v.cfg.goal - f.pos).clamp_length_max(0.5);
+        step(v, f, true).await;
+    }
+    while v.phase != Phase::Landing {
+        step(v, f, true).await;
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn take_off_tries_do_not_count_against_the_landing() {
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    to_taking_off(&mut v, &mut f).await;
+    // As an ArduPilot take-off refused four times and then accepted leaves it.
+    v.attempts = ATTEMPTS - 1;
+    f.landed = MavLandedState::MAV_LANDED_STATE_IN_AIR;
+    f.pos.z = -4.6;
+    step(&mut v, &f, true).await;
+    assert_eq!(v.phase, Phase::Flying);
+    to_landing(&mut v, &mut f).await;
+    let (cmd, _) = sent_command(&mut v).unwrap();
+    ack(
+        &mut v,
+        cmd,
+        MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+        &f.frame,
+    );
+    step(&mut v, &f, true).await;
+    assert_eq!(v.phase, Phase::Landing, "one refusal of five: retried");
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_landing_refused_to_the_end_hands_the_vehicle_to_its_failsafe() {
+    let mut v = vehicle();
+    let mut f = Fake::px4();
+    to_flying(&mut v, &mut f).await;
+    to_landing(&mut v, &mut f).await;
+    for _ in 0..400 {
+        if let Some((c, _)) = sent_command(&mut v) {
+            assert_eq!(c, MavCmd::MAV_CMD_NAV_LAND);
+            ack(&mut v, c, MavResult::MAV_RESULT_DENIED, &f.frame);
+        }
+        assert!(v.in_charge(), "ours while it retries ({:?})", v.phase);
+        step(&mut v, &f, true).await;
+        if v.phase.is_final() {
+            break;
+        }
+    }
+    assert!(
+        matches!(&v.phase, Phase::Aborted(w) if w.contains("NAV_LAND")),
+        "{:?}",
+        v.phase
+    );
+    assert!(
+        !v.in_charge(),
+        "airborne in OFFBOARD and given up: no heartbeat"
+    );
+    // Once its failsafe (or anyone) takes it out of our mode, the heartbeat is back.
+    f.mode = px4::custom_mode(px4::AUTO, px4::AUTO_LAND);
+    step(&mut v, &f, true).await;
+    assert!(v.in_charge());
+}
+
 #[tokio::test(start_paused = true)]
 async fn refused_arming_is_retried_then_aborts_with_the_reason() {
     let (mut v, mut f) = configured().await;
