@@ -77,9 +77,6 @@ fn check_kept(t: &Telemetry) {
         assert!(s.pos.is_finite() && s.pos.length() <= MAX_RANGE_M, "{s:?}");
         assert!(s.vel.is_finite() && s.vel.length() <= MAX_SPEED, "{s:?}");
     }
-    if let Some(h) = t.home {
-        assert!(h.is_finite(), "{h}");
-    }
     if let Some(o) = &t.obstacles {
         assert!(o.increment_deg.is_finite() && o.increment_deg > 0.0 && o.offset_deg.is_finite());
         assert!(o.bins.iter().flatten().all(|d| !d.is_nan() && *d >= 0.0));

@@ -5,7 +5,7 @@ use mavlink::dialects::common::MavMessage;
 use swarmpilot_sitl::Vec3;
 use tokio::time::Instant;
 
-use super::{Phase, Vehicle};
+use super::{Phase, Sample, Vehicle};
 use crate::daemon::frame::GeoFrame;
 
 /// An offset this far (m) from the kept one is a jump of the local frame, not noise.
@@ -13,6 +13,30 @@ const OFFSET_JUMP_M: f32 = 2.0;
 /// Consecutive agreeing pairs that confirm a jump. Each message pairs with the other
 /// kind's latest, so one bad sample makes at most two.
 const OFFSET_JUMP_PAIRS: u8 = 5;
+/// The most a pair's samples may be measured apart (s): at 1 Hz, the nearest are half a
+/// period apart at worst; projected by the velocity, hover or cruise, the error is small.
+const PAIR_MEASURED_S: f32 = 0.6;
+/// The most a pair's samples may arrive apart (s).
+const PAIR_STALE_S: f32 = 1.5;
+/// Without `time_boot_ms`, the most a pair's samples may arrive apart (s).
+const PAIR_ARRIVAL_S: f32 = 0.03;
+
+/// Seconds from a global sample's measurement to a local one's (positive: the local later)
+/// by the autopilot's clock, or None where they are too far apart to pair. By arrival,
+/// PX4's two streams at a low `position_hz` can stay up to half a period apart for good
+/// (each keeps its own phase), and a backlog read at once would look simultaneous.
+fn measured_gap(g: &Sample, l: &Sample) -> Option<f32> {
+    let (first, last) = (g.at.min(l.at), g.at.max(l.at));
+    let arrival = last.saturating_duration_since(first).as_secs_f32();
+    if g.boot_ms == 0 || l.boot_ms == 0 {
+        // No clock to read: only arrivals this close are a pair.
+        let signed = if l.at >= g.at { arrival } else { -arrival };
+        return (arrival <= PAIR_ARRIVAL_S).then_some(signed);
+    }
+    // Arrivals far apart are from either side of a stall or a reboot, whatever the clock.
+    let measured = (f64::from(l.boot_ms) - f64::from(g.boot_ms)) as f32 * 1e-3;
+    (arrival <= PAIR_STALE_S && measured.abs() <= PAIR_MEASURED_S).then_some(measured)
+}
 
 impl Vehicle {
     /// Takes one message from the vehicle's autopilot.
@@ -49,18 +73,14 @@ impl Vehicle {
         let (Some(g), Some(l)) = (self.tel.global, self.tel.local) else {
             return;
         };
-        let dt =
-            g.at.max(l.at)
-                .saturating_duration_since(g.at.min(l.at))
-                .as_secs_f32();
-        if dt > 0.03 {
+        let Some(dt) = measured_gap(&g, &l) else {
             return;
-        }
+        };
         // Project the older sample to the newer one's time with its velocity.
-        let (gp, lp) = if g.at >= l.at {
-            (g.pos, l.pos + l.vel * dt)
-        } else {
+        let (gp, lp) = if dt >= 0.0 {
             (g.pos + g.vel * dt, l.pos)
+        } else {
+            (g.pos, l.pos - l.vel * dt)
         };
         let off = gp - lp;
         match self.local_offset {

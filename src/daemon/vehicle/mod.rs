@@ -25,14 +25,13 @@ use super::config::{SafetyConfig, VehicleConfig};
 use super::safety::Neighbour;
 
 /// Streams asked for while configuring: (message id, rate in Hz).
-pub const STREAMS: [(u32, f32); 5] = [
+pub const STREAMS: [(u32, f32); 4] = [
     // The shared-frame position.
     (msg::GLOBAL_POSITION_INT, 20.0),
     // The vehicle's own frame, for position setpoints.
     (msg::LOCAL_POSITION_NED, 20.0),
     // The landed state.
     (msg::EXTENDED_SYS_STATE, 5.0),
-    (msg::HOME_POSITION, 1.0),
     // Where the vehicle has a sensor.
     (msg::OBSTACLE_DISTANCE, 10.0),
 ];

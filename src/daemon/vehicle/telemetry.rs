@@ -20,6 +20,9 @@ pub const MAX_SPEED: f32 = 60.0;
 pub const SPEED_WINDOW_S: f32 = 1.0;
 /// What a receiver's position may jump besides MAX_SPEED (m): GNSS noise and re-locks.
 pub const POSITION_NOISE_M: f32 = 5.0;
+/// The speed window keeps one position per this many seconds (200 Hz, the highest
+/// `position_hz`, is 5 ms apart).
+const SPEED_SPACING_S: f32 = 0.004;
 
 /// How fast the boot clock's base pair is let age (s per s): more than two clocks drift.
 const CLOCK_CREEP: f64 = 1e-3;
@@ -136,8 +139,6 @@ pub struct Telemetry {
     pub global: Option<Sample>,
     /// The vehicle's own LOCAL_POSITION_NED.
     pub local: Option<Sample>,
-    /// Shared-frame home.
-    pub home: Option<Vec3>,
     /// Last OBSTACLE_DISTANCE.
     pub obstacles: Option<Obstacles>,
     /// Heading from GLOBAL_POSITION_INT.hdg (deg clockwise from north), when it is known.
@@ -226,7 +227,13 @@ impl Telemetry {
                 )));
             }
         }
-        self.recent.push_back((now, pos));
+        // One position per SPEED_SPACING_S (the slot's first): a flood stamped alike cannot
+        // grow the window, and this loop over it, past SPEED_WINDOW_S / SPEED_SPACING_S.
+        if self.recent.back().is_none_or(|&(at, _)| {
+            now.saturating_duration_since(at).as_secs_f32() >= SPEED_SPACING_S
+        }) {
+            self.recent.push_back((now, pos));
+        }
         Ok(())
     }
 
@@ -258,14 +265,6 @@ impl Telemetry {
             MavMessage::HEARTBEAT(h) => self.on_heartbeat(h, now),
             MavMessage::GLOBAL_POSITION_INT(g) => self.on_global(g, now, frame)?,
             MavMessage::LOCAL_POSITION_NED(l) => self.on_local(l, now)?,
-            MavMessage::HOME_POSITION(h) => {
-                let p = frame.to_ned(
-                    f64::from(h.latitude) * 1e-7,
-                    f64::from(h.longitude) * 1e-7,
-                    f64::from(h.altitude) * 1e-3,
-                );
-                self.home = Some(check("HOME_POSITION", p, MAX_RANGE_M)?);
-            }
             MavMessage::EXTENDED_SYS_STATE(e) => self.landed = Some(e.landed_state),
             MavMessage::OBSTACLE_DISTANCE(o) => self.on_obstacles(o, now),
             MavMessage::STATUSTEXT(t) => {
@@ -281,8 +280,13 @@ impl Telemetry {
     }
 
     /// HEARTBEAT: its flavour (kept when the autopilot field names neither), mode and
-    /// armed state.
+    /// armed state. One that says it is no autopilot (MAV_AUTOPILOT_INVALID: a GCS or a
+    /// companion on the vehicle's ids) is not the vehicle's: its zero mode and disarmed
+    /// state would stand the daemon down.
     fn on_heartbeat(&mut self, h: &HEARTBEAT_DATA, now: Instant) {
+        if h.autopilot == MavAutopilot::MAV_AUTOPILOT_INVALID {
+            return;
+        }
         self.last_heartbeat = Some(now);
         self.flavour = match h.autopilot {
             MavAutopilot::MAV_AUTOPILOT_PX4 => Some(Flavour::Px4),

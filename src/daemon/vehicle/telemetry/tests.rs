@@ -209,6 +209,56 @@ async fn a_clock_that_crawls_then_leaps_cannot_empty_the_speed_window() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn a_heartbeat_of_no_autopilot_is_not_the_vehicles() {
+    let frame = GeoFrame::new(GeoOrigin::default());
+    let mut t = Telemetry::default();
+    let beat = |autopilot, custom_mode, base_mode| {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            autopilot,
+            custom_mode,
+            base_mode,
+            ..Default::default()
+        })
+    };
+    let armed = MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    t.update(
+        &beat(MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA, 4, armed),
+        Instant::now(),
+        &frame,
+    )
+    .unwrap();
+    t.update(
+        &beat(MavAutopilot::MAV_AUTOPILOT_INVALID, 0, MavModeFlag::empty()),
+        Instant::now(),
+        &frame,
+    )
+    .unwrap();
+    assert_eq!(
+        (t.armed, t.custom_mode, t.flavour),
+        (true, 4, Some(Flavour::ArduPilot))
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_flood_of_positions_keeps_the_speed_window_bounded() {
+    let frame = GeoFrame::new(GeoOrigin::default());
+    let mut t = Telemetry::default();
+    // 20,000 at one instant (a stalled clock), then 1 s of them 1 ms apart.
+    for _ in 0..20_000 {
+        t.update(&north_at(0.0, 7), Instant::now(), &frame).unwrap();
+    }
+    assert_eq!(t.recent.len(), 1);
+    for _ in 0..1000 {
+        tokio::time::advance(Duration::from_millis(1)).await;
+        t.update(&north_at(0.0, 7), Instant::now(), &frame).unwrap();
+    }
+    assert!(t.recent.len() <= 251, "{}", t.recent.len());
+    // Still judged against where it was: a jump is refused.
+    let e = t.update(&north_at(100.0, 7), Instant::now(), &frame);
+    assert!(e.is_err(), "{e:?}");
+}
+
+#[tokio::test(start_paused = true)]
 async fn a_fast_drift_is_refused_however_finely_it_is_sampled() {
     // 120 m/s in 6 m steps: each step alone is within MAX_SPEED * dt + the noise allowance.
     assert!(matches!(samples_until_refused(6.0).await, Some(k) if k <= 3));

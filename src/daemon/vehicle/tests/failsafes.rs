@@ -235,3 +235,41 @@ async fn one_bad_local_sample_does_not_move_the_offset_an_ekf_reset_does() {
         "offset {moved}, was {kept}"
     );
 }
+
+/// PX4's position streams at 10 Hz each keep their own phase, here 50 ms apart (more than
+/// arrival alone would pair): the pairs are made by `time_boot_ms`, the older sample
+/// projected by its velocity, so the offset comes out right while the vehicle moves.
+#[tokio::test(start_paused = true)]
+async fn position_streams_out_of_phase_pair_by_the_autopilots_clock() {
+    let mut v = vehicle();
+    let f = Fake::px4();
+    let vel = Vec3::new(2.0, 0.0, 0.0);
+    for k in 0..8u32 {
+        let pos = f.pos + vel * (k as f32 * 0.05);
+        let time_boot_ms = 1000 + 50 * k;
+        let msg = if k % 2 == 0 {
+            let (lat, lon, alt) = f.frame.to_geodetic(pos);
+            MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                time_boot_ms,
+                lat: (lat * 1e7).round() as i32,
+                lon: (lon * 1e7).round() as i32,
+                alt: (alt * 1e3).round() as i32,
+                vx: 200,
+                ..Default::default()
+            })
+        } else {
+            MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms,
+                x: pos.x - 10.0,
+                y: pos.y,
+                z: pos.z,
+                vx: vel.x,
+                ..Default::default()
+            })
+        };
+        v.on_message(&msg, Instant::now(), &f.frame);
+        advance(Duration::from_millis(50)).await;
+    }
+    let off = v.local_offset.expect("pairs 50 ms apart are paired");
+    assert!((off - Vec3::new(10.0, 0.0, 0.0)).length() < 0.02, "{off}");
+}
