@@ -413,3 +413,29 @@ async fn a_serial_device_that_drops_out_is_reopened_when_it_comes_back() {
     drop(slave);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[tokio::test]
+async fn a_silent_tcpin_client_gives_way_to_the_vehicle() {
+    let (in_tx, mut in_rx) = mpsc::channel(16);
+    let (_health, health_rx) = stale_health();
+    let ep = Endpoint::TcpIn("127.0.0.1:0".parse().unwrap());
+    let link = spawn(0, spec(ep), in_tx, health_rx, None).await.unwrap();
+    let addr = link.local.borrow().expect("bound");
+    // Connected first and never a word: served, while the vehicle waits in the backlog.
+    let _silent = tokio::net::TcpStream::connect(addr).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let mut vehicle = tokio::net::TcpStream::connect(addr).await.unwrap();
+    tokio::io::AsyncWriteExt::write_all(&mut vehicle, &frame(1, None, &autopilot_beat()))
+        .await
+        .unwrap();
+    let got = tokio::time::timeout(
+        transport::TCPIN_SILENCE + Duration::from_secs(3),
+        in_rx.recv(),
+    )
+    .await;
+    assert!(
+        got.is_ok_and(|m| m.is_some()),
+        "the vehicle's frame never came"
+    );
+    assert_eq!(link.stats.lock().unwrap().refused_clients, 1);
+}

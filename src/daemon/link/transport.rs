@@ -14,6 +14,11 @@ use tokio::sync::{mpsc, watch};
 use super::Opened;
 use super::framing::{Io, heartbeat};
 
+/// A `tcpin` client is closed once the vehicle's autopilot has sent nothing on it this
+/// long (from the start): one that never speaks, or a connection gone half-open, would
+/// otherwise keep the vehicle's own (re)connection waiting in the backlog for good.
+pub(super) const TCPIN_SILENCE: Duration = Duration::from_secs(5);
+
 pub(super) async fn run(
     opened: Opened,
     mut io: Io,
@@ -35,7 +40,7 @@ pub(super) async fn run(
                         let _ = s.set_nodelay(true);
                         local.send_replace(s.local_addr().ok());
                         tracing::info!("link tcpout:{addr}: connected");
-                        if !stream(s, &mut io, &mut rx).await.0 {
+                        if !stream(s, &mut io, &mut rx, None).await.0 {
                             return Ok(());
                         }
                         tracing::warn!("link tcpout:{addr}: connection closed; reconnecting");
@@ -87,7 +92,7 @@ pub(super) async fn run(
                 }
                 let _ = s.set_nodelay(true);
                 tracing::info!("link tcpin: client {peer}");
-                let (alive, spoke) = stream(s, &mut io, &mut rx).await;
+                let (alive, spoke) = stream(s, &mut io, &mut rx, Some(TCPIN_SILENCE)).await;
                 if spoke {
                     host.get_or_insert(peer.ip());
                 }
@@ -102,7 +107,7 @@ pub(super) async fn run(
             loop {
                 if let Some(p) = port.take() {
                     failures = 0;
-                    if !stream(p, &mut io, &mut rx).await.0 {
+                    if !stream(p, &mut io, &mut rx, None).await.0 {
                         return Ok(());
                     }
                     tracing::warn!("link serial:{}: device closed; reopening", path.display());
@@ -225,26 +230,51 @@ async fn udp(
     }
 }
 
-/// Runs a byte stream (TCP, serial) until it closes -> (false when the daemon is gone,
-/// whether the vehicle's autopilot spoke on it).
+/// Runs a byte stream (TCP, serial) until it closes, or with `silence` until the vehicle's
+/// autopilot has sent nothing for that long -> (false when the daemon is gone, whether the
+/// vehicle's autopilot spoke on it).
 async fn stream<S: AsyncRead + AsyncWrite + Unpin>(
     s: S,
     io: &mut Io,
     rx: &mut mpsc::Receiver<MavMessage>,
+    silence: Option<Duration>,
 ) -> (bool, bool) {
     let (mut r, mut w) = tokio::io::split(s);
     let mut buf = vec![0u8; 8192];
     let mut beat = tokio::time::interval(Duration::from_secs(1));
     let mut spoke = false;
+    let mut heard = tokio::time::Instant::now();
     loop {
+        let quiet = async {
+            match silence {
+                Some(d) => tokio::time::sleep_until(heard + d).await,
+                None => std::future::pending().await,
+            }
+        };
         tokio::select! {
             n = r.read(&mut buf) => match n {
                 Ok(0) | Err(_) => return (true, spoke),
                 Ok(n) => match io.take(&buf[..n], false, None).await {
-                    Some(autopilot) => spoke |= autopilot,
+                    Some(autopilot) => {
+                        spoke |= autopilot;
+                        if autopilot {
+                            heard = tokio::time::Instant::now();
+                        }
+                    }
                     None => return (false, spoke),
                 },
             },
+            () = quiet => {
+                tracing::warn!(
+                    "link tcpin: no frame of sysid {}'s autopilot for {} s: client closed",
+                    io.vehicle_sysid,
+                    silence.unwrap_or_default().as_secs()
+                );
+                if !spoke {
+                    io.refused_client();
+                }
+                return (true, spoke);
+            }
             m = rx.recv() => {
                 let Some(m) = m else { return (false, spoke) };
                 let bytes = io.encode(&m).to_vec();
