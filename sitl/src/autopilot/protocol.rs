@@ -1,10 +1,12 @@
 //! MAVLink numbers the daemon and the SITL share: message ids and setpoint type masks.
 
 use mavlink::MessageData;
+#[allow(deprecated)]
 use mavlink::dialects::common::{
     ATTITUDE_DATA, AUTOPILOT_VERSION_DATA, EXTENDED_SYS_STATE_DATA, GLOBAL_POSITION_INT_DATA,
-    HEARTBEAT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, OBSTACLE_DISTANCE_DATA,
-    POSITION_TARGET_LOCAL_NED_DATA, SYS_STATUS_DATA, SYSTEM_TIME_DATA,
+    GPS_RAW_INT_DATA, HEARTBEAT_DATA, HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA,
+    OBSTACLE_DISTANCE_DATA, POSITION_TARGET_LOCAL_NED_DATA, PROTOCOL_VERSION_DATA, SYS_STATUS_DATA,
+    SYSTEM_TIME_DATA, VFR_HUD_DATA,
 };
 
 /// Message ids, as SET_MESSAGE_INTERVAL and REQUEST_MESSAGE name them.
@@ -24,6 +26,10 @@ pub mod msg {
     pub const HOME_POSITION: u32 = HOME_POSITION_DATA::ID;
     pub const EXTENDED_SYS_STATE: u32 = EXTENDED_SYS_STATE_DATA::ID;
     pub const OBSTACLE_DISTANCE: u32 = OBSTACLE_DISTANCE_DATA::ID;
+    pub const GPS_RAW_INT: u32 = GPS_RAW_INT_DATA::ID;
+    pub const VFR_HUD: u32 = VFR_HUD_DATA::ID;
+    #[allow(deprecated)]
+    pub const PROTOCOL_VERSION: u32 = PROTOCOL_VERSION_DATA::ID;
 }
 
 /// POSITION_TARGET_*_NED type-mask bits: a set bit means the field is ignored.

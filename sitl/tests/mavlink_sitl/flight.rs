@@ -98,10 +98,7 @@ fn stream_rates_and_set_message_interval() {
         let p = [id, us, 0.0, 0.0, 0.0, 0.0, 0.0];
         g.command(1, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p)
     };
-    assert_eq!(
-        interval(f32::NAN, 1e5),
-        Some(MavResult::MAV_RESULT_UNSUPPORTED)
-    );
+    assert_eq!(interval(f32::NAN, 1e5), Some(MavResult::MAV_RESULT_FAILED));
     assert_eq!(interval(30.0, 1e-30), Some(MavResult::MAV_RESULT_ACCEPTED));
     // Deprecated for REQUEST_MESSAGE, but what ground stations still send (and PX4 answers).
     #[allow(deprecated)]

@@ -426,6 +426,7 @@ fn home_amsl(g: &Gcs, sysid: u8) -> f32 {
     g.global(sysid).alt as f32 / 1000.0
 }
 
+mod clients;
 mod failsafes;
 mod flight;
 mod protocol;

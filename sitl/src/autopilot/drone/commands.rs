@@ -63,6 +63,11 @@ impl Drone {
             MavMessage::PARAM_SET(r) if self.for_me(r.target_system, r.target_component) => {
                 self.param_set(r, out)
             }
+            // Superseded by DO_SET_MODE, but what QGroundControl and MAVROS still send.
+            #[allow(deprecated)]
+            MavMessage::SET_MODE(m) if self.for_me(m.target_system, 0) => {
+                self.set_mode_message(from, m, now, out)
+            }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
                 if !self.setpoint_for_me(s.target_system, s.target_component) {
                     return;
@@ -149,13 +154,22 @@ impl Drone {
                 Some(arm) => self.arm_disarm(arm, p[1] == 21196.0, now, out),
                 None => self.unsupported_arming(p[0], out),
             },
-            MavCmd::MAV_CMD_DO_SET_MODE => self.set_mode(p, now, out),
+            // Worded per flavour already: ArduPilot's DENIED there is its own.
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                let r = self.set_mode(p, now, out);
+                return self.answer(from, cmd, r, out);
+            }
             MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(p[6], int.map(|i| i.0), now, frame, out),
             MavCmd::MAV_CMD_NAV_LAND => self.enter_auto(Behaviour::Land, now),
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.enter_auto(Behaviour::Return, now),
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
         };
         let result = self.flavour_result(result);
+        self.answer(from, cmd, result, out);
+    }
+
+    /// Acks `cmd` to `from` with `result`, counted.
+    fn answer(&mut self, from: MavHeader, cmd: MavCmd, result: MavResult, out: &mut Outbox) {
         out.reply.push(ack(from, cmd, result));
         self.counters.commands += 1;
         if result != MavResult::MAV_RESULT_ACCEPTED {
@@ -163,8 +177,9 @@ impl Drone {
         }
     }
 
-    /// A refusal as the flavour words it: ArduPilot answers FAILED whatever stood in the way
-    /// (an arm or disarm refused, a mode it would not enter, do_user_takeoff declining).
+    /// A refusal as the flavour words it: PX4's Commander answers TEMPORARILY_REJECTED
+    /// (an arm, disarm or mode refused), where ArduPilot answers FAILED whatever stood in
+    /// the way (do_user_takeoff declining too).
     fn flavour_result(&self, r: MavResult) -> MavResult {
         use MavResult::*;
         match (self.flavour, r) {
@@ -223,7 +238,7 @@ impl Drone {
                     MavSeverity::MAV_SEVERITY_CRITICAL,
                     "Arming denied: vehicle crashed",
                 );
-                return MavResult::MAV_RESULT_DENIED;
+                return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
             }
             let refusal = match (self.flavour, self.behaviour) {
                 (Flavour::Px4, Behaviour::External) if !self.setpoints_streaming(now) => Some((
@@ -231,7 +246,7 @@ impl Drone {
                     "Arming denied: offboard signal lost",
                 )),
                 (_, Behaviour::Land | Behaviour::Return) if self.on_ground() => Some((
-                    MavResult::MAV_RESULT_DENIED,
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
                     "Arming denied: mode not armable",
                 )),
                 _ => None,
@@ -261,7 +276,7 @@ impl Drone {
                     MavSeverity::MAV_SEVERITY_CRITICAL,
                     "Disarming denied: not landed",
                 );
-                return MavResult::MAV_RESULT_DENIED;
+                return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
             }
             self.disarm(out, "Disarmed by external command");
             MavResult::MAV_RESULT_ACCEPTED
@@ -287,8 +302,13 @@ impl Drone {
 
     fn set_mode(&mut self, p: [f32; 7], now: f64, out: &mut Outbox) -> MavResult {
         if (p[0] as u32) & 1 == 0 {
-            // Only custom modes mean anything to PX4 and ArduPilot.
-            return MavResult::MAV_RESULT_UNSUPPORTED;
+            // Only custom modes are simulated: PX4 finds no mode in the base mode's other
+            // flags here and answers ACCEPTED, changing nothing; ArduPilot's
+            // _set_mode_common calls the command invalid (DENIED).
+            return match self.flavour {
+                Flavour::Px4 => MavResult::MAV_RESULT_ACCEPTED,
+                Flavour::ArduPilot => MavResult::MAV_RESULT_DENIED,
+            };
         }
         match self.flavour.decode_set_mode(p[1], p[2]) {
             Ok((custom, b)) => {
@@ -315,9 +335,42 @@ impl Drone {
                     MavSeverity::MAV_SEVERITY_WARNING,
                     &format!("Mode refused: {what} not simulated"),
                 );
-                MavResult::MAV_RESULT_DENIED
+                self.flavour_result(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
             }
-            Err(ModeRefusal::Unknown) => MavResult::MAV_RESULT_DENIED,
+            Err(ModeRefusal::Unknown) => {
+                self.flavour_result(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
+            }
+        }
+    }
+
+    /// The legacy SET_MODE message (QGroundControl's PX4 mode menu, MAVROS's set_mode,
+    /// pymavlink's set_mode on ArduPilot). PX4 makes it a DO_SET_MODE, main and sub mode
+    /// from custom_mode's top bytes (MavlinkReceiver::handle_message_set_mode), which
+    /// Commander acks; ArduPilot sets the mode (GCS_MAVLINK::handle_set_mode) and acks it
+    /// as command 11, which this dialect's MAV_CMD cannot name: that ack is not sent.
+    #[allow(deprecated)]
+    fn set_mode_message(&mut self, from: MavHeader, m: &SET_MODE_DATA, now: f64, out: &mut Outbox) {
+        let base = f32::from(m.base_mode.bits());
+        let p = match self.flavour {
+            Flavour::Px4 => [
+                base,
+                ((m.custom_mode >> 16) & 0xFF) as f32,
+                (m.custom_mode >> 24) as f32,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ],
+            Flavour::ArduPilot => [base, m.custom_mode as f32, 0.0, 0.0, 0.0, 0.0, 0.0],
+        };
+        let result = self.set_mode(p, now, out);
+        if self.flavour == Flavour::Px4 {
+            self.answer(from, MavCmd::MAV_CMD_DO_SET_MODE, result, out);
+        } else {
+            self.counters.commands += 1;
+            if result != MavResult::MAV_RESULT_ACCEPTED {
+                self.counters.refused_commands += 1;
+            }
         }
     }
 

@@ -149,6 +149,49 @@ impl Drone {
                     ..Default::default()
                 })
             }
+            msg::GPS_RAW_INT => {
+                // A healthy 3-D fix (what MAVSDK's health and QGroundControl's GPS show want).
+                let (lat, lon, alt) = frame.to_geodetic(v.pos);
+                let speed = v.vel.truncate().length();
+                let cog = if speed > 0.1 {
+                    (v.vel.y.atan2(v.vel.x).to_degrees().rem_euclid(360.0) * 100.0) as u16
+                } else {
+                    u16::MAX
+                };
+                MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+                    time_usec: (now * 1e6) as u64,
+                    fix_type: GpsFixType::GPS_FIX_TYPE_3D_FIX,
+                    lat: (lat * 1e7).round() as i32,
+                    lon: (lon * 1e7).round() as i32,
+                    alt: (alt * 1000.0).round() as i32,
+                    eph: 80,
+                    epv: 120,
+                    vel: (speed * 100.0).round() as u16,
+                    cog,
+                    satellites_visible: 14,
+                    ..Default::default()
+                })
+            }
+            msg::VFR_HUD => {
+                let (_, _, alt) = frame.to_geodetic(v.pos);
+                let speed = v.vel.truncate().length();
+                MavMessage::VFR_HUD(VFR_HUD_DATA {
+                    airspeed: speed,
+                    groundspeed: speed,
+                    alt: alt as f32,
+                    climb: -v.vel.z,
+                    heading: (self.yaw.to_degrees().rem_euclid(360.0)) as i16,
+                    throttle: if self.armed { 50 } else { 0 },
+                })
+            }
+            // Deprecated, but MAVSDK and QGroundControl still ask for it.
+            #[allow(deprecated)]
+            msg::PROTOCOL_VERSION => MavMessage::PROTOCOL_VERSION(PROTOCOL_VERSION_DATA {
+                version: 200,
+                min_version: 100,
+                max_version: 200,
+                ..Default::default()
+            }),
             msg::EXTENDED_SYS_STATE => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
                 vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
                 landed_state: self.landed_state(),

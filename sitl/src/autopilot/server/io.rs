@@ -268,12 +268,18 @@ impl Sitl {
                         }));
                     Some(MavResult::MAV_RESULT_ACCEPTED)
                 }
+                // The older requests are what ground stations still send, and both
+                // autopilots serve them as REQUEST_MESSAGE of their message.
+                #[allow(deprecated)]
                 MavCmd::MAV_CMD_REQUEST_MESSAGE
-                | MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
-                    let id = if command == MavCmd::MAV_CMD_REQUEST_MESSAGE {
-                        message_id(param1).unwrap_or(u32::MAX)
-                    } else {
-                        msg::AUTOPILOT_VERSION
+                | MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+                | MavCmd::MAV_CMD_GET_HOME_POSITION
+                | MavCmd::MAV_CMD_REQUEST_PROTOCOL_VERSION => {
+                    let id = match command {
+                        MavCmd::MAV_CMD_REQUEST_MESSAGE => message_id(param1).unwrap_or(u32::MAX),
+                        MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => msg::AUTOPILOT_VERSION,
+                        MavCmd::MAV_CMD_GET_HOME_POSITION => msg::HOME_POSITION,
+                        _ => msg::PROTOCOL_VERSION,
                     };
                     match self.drones[i].message(id, now, &self.frame, &self.world, &self.sensor) {
                         Some(m) => {
@@ -281,7 +287,11 @@ impl Sitl {
                             out.reply.push(m);
                             Some(MavResult::MAV_RESULT_ACCEPTED)
                         }
-                        None => Some(MavResult::MAV_RESULT_UNSUPPORTED),
+                        // A message it does not produce: PX4 DENIED, ArduPilot FAILED.
+                        None => Some(match self.cfg.flavour {
+                            Flavour::Px4 => MavResult::MAV_RESULT_DENIED,
+                            Flavour::ArduPilot => MavResult::MAV_RESULT_FAILED,
+                        }),
                     }
                 }
                 _ => None,
@@ -298,8 +308,9 @@ impl Sitl {
     }
 
     fn set_interval(&mut self, i: usize, l: usize, id: f32, us: f32, now: f64) -> MavResult {
+        // An id it cannot stream: both autopilots' set_message_interval fail (FAILED).
         let Some(id) = message_id(id).filter(|id| PRODUCIBLE.contains(id)) else {
-            return MavResult::MAV_RESULT_UNSUPPORTED;
+            return MavResult::MAV_RESULT_FAILED;
         };
         // PX4's set_message_interval refuses the heartbeat's, whatever the interval.
         if id == msg::HEARTBEAT && self.cfg.flavour == Flavour::Px4 {

@@ -61,6 +61,8 @@ pub(super) fn default_streams(f: Flavour) -> &'static [(u32, f64)] {
             (msg::HOME_POSITION, 0.5),
             (msg::EXTENDED_SYS_STATE, 5.0),
             (msg::OBSTACLE_DISTANCE, 10.0),
+            (msg::GPS_RAW_INT, 10.0),
+            (msg::VFR_HUD, 10.0),
         ],
         Flavour::ArduPilot => &[
             (msg::HEARTBEAT, 1.0),
@@ -73,12 +75,14 @@ pub(super) fn default_streams(f: Flavour) -> &'static [(u32, f64)] {
             (msg::HOME_POSITION, 0.2),
             (msg::EXTENDED_SYS_STATE, 2.0),
             (msg::OBSTACLE_DISTANCE, 5.0),
+            (msg::GPS_RAW_INT, 2.0),
+            (msg::VFR_HUD, 4.0),
         ],
     }
 }
 
 /// Messages that can be requested or streamed on request.
-pub(super) const PRODUCIBLE: [u32; 11] = [
+pub(super) const PRODUCIBLE: [u32; 14] = [
     msg::HEARTBEAT,
     msg::SYS_STATUS,
     msg::SYSTEM_TIME,
@@ -90,6 +94,9 @@ pub(super) const PRODUCIBLE: [u32; 11] = [
     msg::HOME_POSITION,
     msg::EXTENDED_SYS_STATE,
     msg::OBSTACLE_DISTANCE,
+    msg::GPS_RAW_INT,
+    msg::VFR_HUD,
+    msg::PROTOCOL_VERSION,
 ];
 
 impl Link {

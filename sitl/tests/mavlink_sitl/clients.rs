@@ -1,0 +1,96 @@
+//! What ground stations and scripts send and read besides the daemon's own traffic: the
+//! legacy SET_MODE message, the GPS and HUD streams, the older requests.
+
+use super::*;
+use swarmpilot_sitl::autopilot::flavour::ardupilot;
+
+#[test]
+#[allow(deprecated)]
+fn the_legacy_set_mode_message_changes_the_mode_on_both_flavours() {
+    for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+        let s = sitl(flavour, 1, 1.0, None, |_| {});
+        let g = Gcs::connect(&s.endpoints()[0], None);
+        g.heartbeat_of(1);
+        let custom = match flavour {
+            Flavour::Px4 => px4::custom_mode(px4::AUTO, px4::AUTO_LOITER),
+            Flavour::ArduPilot => ardupilot::GUIDED,
+        };
+        g.drain();
+        g.send(&MavMessage::SET_MODE(SET_MODE_DATA {
+            custom_mode: custom,
+            target_system: 1,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        }));
+        if flavour == Flavour::Px4 {
+            // PX4 makes it a DO_SET_MODE, which Commander acks.
+            let ack = g.wait(5.0, |_, m| match m {
+                MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_SET_MODE => {
+                    Some(a.result)
+                }
+                _ => None,
+            });
+            assert_eq!(ack, Some(MavResult::MAV_RESULT_ACCEPTED));
+        }
+        let now = g.wait(5.0, |_, m| match m {
+            MavMessage::HEARTBEAT(h) if h.custom_mode == custom => Some(()),
+            _ => None,
+        });
+        assert!(now.is_some(), "{flavour:?}: mode {custom:#x} not entered");
+    }
+}
+
+#[test]
+#[allow(deprecated)]
+fn gps_and_hud_stream_and_the_older_requests_are_answered() {
+    for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+        let s = sitl(flavour, 1, 1.0, None, |_| {});
+        let g = Gcs::connect(&s.endpoints()[0], None);
+        g.heartbeat_of(1);
+        let gps = g
+            .wait(5.0, |_, m| match m {
+                MavMessage::GPS_RAW_INT(x) => Some(x.clone()),
+                _ => None,
+            })
+            .expect("GPS_RAW_INT streams");
+        assert_eq!(gps.fix_type, GpsFixType::GPS_FIX_TYPE_3D_FIX);
+        let global = g.global(1);
+        assert!((gps.lat - global.lat).abs() < 100 && (gps.lon - global.lon).abs() < 100);
+        let hud = g.wait(5.0, |_, m| match m {
+            MavMessage::VFR_HUD(x) => Some(x.clone()),
+            _ => None,
+        });
+        assert!(hud.is_some_and(|h| (h.alt - global.alt as f32 * 1e-3).abs() < 1.0));
+        // REQUEST_PROTOCOL_VERSION: the message, then the ack.
+        g.drain();
+        g.send_command(
+            (1, 1),
+            MavCmd::MAV_CMD_REQUEST_PROTOCOL_VERSION,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        let v = g.wait(5.0, |_, m| match m {
+            MavMessage::PROTOCOL_VERSION(p) => Some(p.version),
+            _ => None,
+        });
+        assert_eq!(v, Some(200), "{flavour:?}");
+        let home = g.command(1, MavCmd::MAV_CMD_GET_HOME_POSITION, [0.0; 7]);
+        assert_eq!(home, Some(MavResult::MAV_RESULT_ACCEPTED));
+        // A message it does not produce, requested or streamed.
+        let unknown = [12_345.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let refused = match flavour {
+            Flavour::Px4 => MavResult::MAV_RESULT_DENIED,
+            Flavour::ArduPilot => MavResult::MAV_RESULT_FAILED,
+        };
+        assert_eq!(
+            g.command(1, MavCmd::MAV_CMD_REQUEST_MESSAGE, unknown),
+            Some(refused)
+        );
+        assert_eq!(
+            g.command(
+                1,
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [12_345.0, 1e5, 0.0, 0.0, 0.0, 0.0, 0.0]
+            ),
+            Some(MavResult::MAV_RESULT_FAILED)
+        );
+    }
+}
