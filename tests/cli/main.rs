@@ -196,6 +196,21 @@ fn bad_inputs_fail_with_a_clear_message() {
 }
 
 #[test]
+fn a_goal_above_the_models_band_is_refused_before_anything_flies() {
+    // The fence allows 40 m; models/dtppo's braking layer holds drones below 19.1 m.
+    let cfg = tmp("high-goal.toml");
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/dtppo");
+    std::fs::write(&cfg, format!("[daemon]\npolicy = {:?}\n[safety.geofence]\nalt_max = 40.0\n[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 1\ngoal = {{ ned = [50.0, 50.0, -30.0] }}\n", model.display())).unwrap();
+    let o = swarmpilot(&["run", "--config", cfg.to_str().unwrap()]);
+    let (_, err) = text(&o);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("vehicle uav1: goal at 30.0 m is outside 2.9-19.1 m"),
+        "{err}"
+    );
+}
+
+#[test]
 fn task_prints_the_contract() {
     let o = swarmpilot(&["task", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();

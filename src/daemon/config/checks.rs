@@ -63,6 +63,24 @@ pub fn safety(s: &SafetyConfig, p: &mut Problems) {
             p.push((key.into(), format!("must be a positive number, got {v}")));
         }
     }
+    // Below these the shield's bounds run to infinity: a gap over a horizon of 1e-30 s, a
+    // braking reach at 1e-30 m/s^2; drones hover where they should back out, or freeze. And
+    // drones kept apart by less than they touch at are not kept apart.
+    let contact = 2.0 * swarmpilot_sitl::rules::DRONE_RADIUS;
+    for (key, v, min, unit) in [
+        ("safety.horizon_s", s.horizon_s, 0.1, "s"),
+        ("safety.brake_accel", s.brake_accel, 0.5, "m/s^2"),
+        (
+            "safety.min_separation",
+            s.min_separation,
+            contact,
+            "m, where two drones touch",
+        ),
+    ] {
+        if v.is_finite() && v > 0.0 && v < min {
+            p.push((key.into(), format!("{v}: must be at least {min} {unit}")));
+        }
+    }
     let g = &s.geofence;
     if !(g.margin.is_finite() && (0.0..=50.0).contains(&g.margin)) {
         p.push((
@@ -297,5 +315,29 @@ pub fn geofence(s: &SafetyConfig, p: &mut Problems) {
             "safety.geofence.alt_min".into(),
             format!("{lo} m is not below alt_max {hi} m"),
         ));
+    }
+}
+
+/// Refuses a goal closer than `min_separation` to an earlier vehicle's (`goals`: each
+/// resolved vehicle's index and goal): the two cannot both hold their goals, the arrival
+/// hold being a position setpoint at the goal itself.
+pub fn goals_apart(
+    goals: &[(usize, swarmpilot_sitl::Vec3)],
+    min_separation: f32,
+    p: &mut Problems,
+) {
+    for (k, &(j, g)) in goals.iter().enumerate() {
+        if let Some(&(i, o)) = goals[..k]
+            .iter()
+            .find(|(_, o)| o.distance(g) < min_separation)
+        {
+            p.push((
+                format!("vehicle[{j}].goal"),
+                format!(
+                    "{:.2} m from vehicle[{i}]'s: goals must be safety.min_separation ({min_separation} m) apart",
+                    o.distance(g)
+                ),
+            ));
+        }
     }
 }

@@ -193,11 +193,14 @@ impl Config {
         if d.takeoff_alt.is_finite() && d.takeoff_alt > 0.0 {
             place.takeoff("daemon.takeoff_alt", d.takeoff_alt, &mut p);
         }
+        let mut goals = Vec::new();
         for i in 0..file.vehicles.len() {
             if let Some(v) = place.vehicle(&file, i, &mut p) {
+                goals.push((i, v.goal));
                 vehicles.push(v);
             }
         }
+        checks::goals_apart(&goals, safety.min_separation, &mut p);
         check_own(&file, &mut p);
         if !p.is_empty() {
             return Err(ConfigError::Invalid {

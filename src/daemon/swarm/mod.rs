@@ -64,6 +64,10 @@ pub enum DaemonError {
         "daemon.rate_hz = {rate} Hz, but the policy was trained at {trained} Hz (task policy_dt)"
     )]
     Rate { rate: f32, trained: f32 },
+    /// A vehicle's goal or take-off altitude lies outside the band the model's braking
+    /// layer holds drones in.
+    #[error("{0}")]
+    OutsideBand(String),
 }
 
 /// The tlog is flushed every this many ticks (a second at 10 Hz).

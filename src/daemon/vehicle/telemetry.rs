@@ -111,7 +111,8 @@ impl Obstacles {
         let k = ranges.len();
         for (ray, r) in ranges.iter_mut().enumerate() {
             let bearing = ray as f32 * 360.0 / k as f32;
-            let rel = (bearing - turn - self.offset_deg).rem_euclid(360.0);
+            // rem_euclid rounds a hair below 0 up to 360.0 itself: that is bearing 0.
+            let rel = (bearing - turn - self.offset_deg).rem_euclid(360.0) % 360.0;
             let bin = (rel / self.increment_deg).floor() as usize;
             if let Some(Some(d)) = self.bins.get(bin) {
                 *r = r.min(d.min(max_range));

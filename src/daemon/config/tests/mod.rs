@@ -177,6 +177,29 @@ fn absurd_durations_are_refused_with_their_key() {
 }
 
 #[test]
+fn a_shield_too_weak_to_hold_and_goals_too_close_to_hold_are_refused() {
+    for (safety, key) in [
+        ("[safety]\nhorizon_s = 1e-30", "safety.horizon_s"),
+        ("[safety]\nbrake_accel = 1e-30", "safety.brake_accel"),
+        ("[safety]\nmin_separation = 0.5", "safety.min_separation"),
+    ] {
+        assert_eq!(problem_keys(safety), [key], "{safety}");
+    }
+    assert!(
+        problem_keys("[safety]\nhorizon_s = 0.1\nbrake_accel = 0.5\nmin_separation = 0.6")
+            .is_empty()
+    );
+    // A second vehicle whose goal is 1 m from the first's (the default separation 1.5 m).
+    let second = "[[vehicle]]\nendpoint = \"udpin:127.0.0.1:0\"\nsysid = 2\ngoal = { ned = [11.0, 10.0, -5.0] }";
+    let p = problems_with("", second);
+    assert_eq!(p.len(), 1, "{p:?}");
+    assert!(
+        p[0].0 == "vehicle[1].goal" && p[0].1.contains("vehicle[0]"),
+        "{p:?}"
+    );
+}
+
+#[test]
 fn a_bad_fence_an_unsafe_flight_and_a_borrowed_sysid_are_refused() {
     for (section, key) in [
         (
