@@ -94,3 +94,73 @@ fn gps_and_hud_stream_and_the_older_requests_are_answered() {
         );
     }
 }
+
+/// DO_REPOSITION as COMMAND_INT (MAVSDK's goto_location) `north` metres north of where
+/// the drone is, at its altitude (AMSL), with param2 = `flags` -> the ack.
+fn goto_north(g: &Gcs, north: f64, flags: f32) -> Option<MavResult> {
+    let here = g.global(1);
+    g.drain();
+    g.send(&MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+        param1: -1.0,
+        param2: flags,
+        param4: f32::NAN,
+        x: here.lat + (north / 111_195.0 * 1e7) as i32,
+        y: here.lon,
+        z: here.alt as f32 * 1e-3,
+        command: MavCmd::MAV_CMD_DO_REPOSITION,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_GLOBAL,
+        ..Default::default()
+    }));
+    g.wait(3.0, |_, m| match m {
+        MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_REPOSITION => Some(a.result),
+        _ => None,
+    })
+}
+
+#[test]
+fn do_reposition_flies_to_the_target_on_both_flavours() {
+    for flavour in [Flavour::Px4, Flavour::ArduPilot] {
+        let s = sitl(flavour, 1, 4.0, None, |_| {});
+        let g = Gcs::connect(&s.endpoints()[0], None);
+        g.heartbeat_of(1);
+        if flavour == Flavour::ArduPilot {
+            assert_eq!(
+                g.set_mode(1, 4.0, 0.0),
+                Some(MavResult::MAV_RESULT_ACCEPTED)
+            );
+        }
+        assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+        let up = match flavour {
+            Flavour::Px4 => [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, f32::NAN],
+            Flavour::ArduPilot => [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0],
+        };
+        assert_eq!(
+            g.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, up),
+            Some(MavResult::MAV_RESULT_ACCEPTED)
+        );
+        g.wait_altitude(1, 2.0, 15.0);
+        let x0 = g.local(1).x;
+        if flavour == Flavour::Px4 {
+            // PX4 wants exactly the change-mode flag.
+            assert_eq!(
+                goto_north(&g, 10.0, 0.0),
+                Some(MavResult::MAV_RESULT_UNSUPPORTED)
+            );
+        }
+        assert_eq!(
+            goto_north(&g, 10.0, 1.0),
+            Some(MavResult::MAV_RESULT_ACCEPTED),
+            "{flavour:?}"
+        );
+        let l = g.local_when(1, 20.0, |l| l.x > x0 + 9.5);
+        assert!(l.x > x0 + 9.5 && l.x < x0 + 10.5, "{flavour:?}: {l:?}");
+        let mode = g.heartbeat_of(1).custom_mode;
+        let want = match flavour {
+            Flavour::Px4 => px4::custom_mode(px4::AUTO, px4::AUTO_LOITER),
+            Flavour::ArduPilot => ardupilot::GUIDED,
+        };
+        assert_eq!(mode, want, "{flavour:?}");
+    }
+}

@@ -4,7 +4,7 @@
 use mavlink::MavHeader;
 use mavlink::dialects::common::*;
 
-use super::super::flavour::{Behaviour, Flavour, ModeRefusal};
+use super::super::flavour::{Behaviour, Flavour};
 use super::super::geo::LocalFrame;
 use super::{Drone, Outbox, ack};
 
@@ -148,7 +148,6 @@ impl Drone {
         frame: &LocalFrame,
         out: &mut Outbox,
     ) {
-        let _ = int;
         let result = match cmd {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => match self.arming_action(p[0]) {
                 Some(arm) => self.arm_disarm(arm, p[1] == 21196.0, now, out),
@@ -160,6 +159,7 @@ impl Drone {
                 return self.answer(from, cmd, r, out);
             }
             MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(p[6], int.map(|i| i.0), now, frame, out),
+            MavCmd::MAV_CMD_DO_REPOSITION => self.reposition(p, int, frame, now),
             MavCmd::MAV_CMD_NAV_LAND => self.enter_auto(Behaviour::Land, now),
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.enter_auto(Behaviour::Return, now),
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
@@ -169,7 +169,13 @@ impl Drone {
     }
 
     /// Acks `cmd` to `from` with `result`, counted.
-    fn answer(&mut self, from: MavHeader, cmd: MavCmd, result: MavResult, out: &mut Outbox) {
+    pub(super) fn answer(
+        &mut self,
+        from: MavHeader,
+        cmd: MavCmd,
+        result: MavResult,
+        out: &mut Outbox,
+    ) {
         out.reply.push(ack(from, cmd, result));
         self.counters.commands += 1;
         if result != MavResult::MAV_RESULT_ACCEPTED {
@@ -180,7 +186,7 @@ impl Drone {
     /// A refusal as the flavour words it: PX4's Commander answers TEMPORARILY_REJECTED
     /// (an arm, disarm or mode refused), where ArduPilot answers FAILED whatever stood in
     /// the way (do_user_takeoff declining too).
-    fn flavour_result(&self, r: MavResult) -> MavResult {
+    pub(super) fn flavour_result(&self, r: MavResult) -> MavResult {
         use MavResult::*;
         match (self.flavour, r) {
             (Flavour::ArduPilot, MAV_RESULT_DENIED | MAV_RESULT_TEMPORARILY_REJECTED) => {
@@ -298,80 +304,6 @@ impl Drone {
             self.behaviour = Behaviour::Hold;
         }
         self.text(out, MavSeverity::MAV_SEVERITY_INFO, why);
-    }
-
-    fn set_mode(&mut self, p: [f32; 7], now: f64, out: &mut Outbox) -> MavResult {
-        if (p[0] as u32) & 1 == 0 {
-            // Only custom modes are simulated: PX4 finds no mode in the base mode's other
-            // flags here and answers ACCEPTED, changing nothing; ArduPilot's
-            // _set_mode_common calls the command invalid (DENIED).
-            return match self.flavour {
-                Flavour::Px4 => MavResult::MAV_RESULT_ACCEPTED,
-                Flavour::ArduPilot => MavResult::MAV_RESULT_DENIED,
-            };
-        }
-        match self.flavour.decode_set_mode(p[1], p[2]) {
-            Ok((custom, b)) => {
-                if self.flavour == Flavour::Px4
-                    && b == Behaviour::External
-                    && !self.on_ground()
-                    && !self.setpoints_streaming(now)
-                {
-                    self.text(
-                        out,
-                        MavSeverity::MAV_SEVERITY_CRITICAL,
-                        "Switching to Offboard denied: no setpoints",
-                    );
-                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
-                }
-                if custom != self.custom_mode {
-                    self.set_behaviour(b, custom, now);
-                }
-                MavResult::MAV_RESULT_ACCEPTED
-            }
-            Err(ModeRefusal::Unsupported(what)) => {
-                self.text(
-                    out,
-                    MavSeverity::MAV_SEVERITY_WARNING,
-                    &format!("Mode refused: {what} not simulated"),
-                );
-                self.flavour_result(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
-            }
-            Err(ModeRefusal::Unknown) => {
-                self.flavour_result(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
-            }
-        }
-    }
-
-    /// The legacy SET_MODE message (QGroundControl's PX4 mode menu, MAVROS's set_mode,
-    /// pymavlink's set_mode on ArduPilot). PX4 makes it a DO_SET_MODE, main and sub mode
-    /// from custom_mode's top bytes (MavlinkReceiver::handle_message_set_mode), which
-    /// Commander acks; ArduPilot sets the mode (GCS_MAVLINK::handle_set_mode) and acks it
-    /// as command 11, which this dialect's MAV_CMD cannot name: that ack is not sent.
-    #[allow(deprecated)]
-    fn set_mode_message(&mut self, from: MavHeader, m: &SET_MODE_DATA, now: f64, out: &mut Outbox) {
-        let base = f32::from(m.base_mode.bits());
-        let p = match self.flavour {
-            Flavour::Px4 => [
-                base,
-                ((m.custom_mode >> 16) & 0xFF) as f32,
-                (m.custom_mode >> 24) as f32,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ],
-            Flavour::ArduPilot => [base, m.custom_mode as f32, 0.0, 0.0, 0.0, 0.0, 0.0],
-        };
-        let result = self.set_mode(p, now, out);
-        if self.flavour == Flavour::Px4 {
-            self.answer(from, MavCmd::MAV_CMD_DO_SET_MODE, result, out);
-        } else {
-            self.counters.commands += 1;
-            if result != MavResult::MAV_RESULT_ACCEPTED {
-                self.counters.refused_commands += 1;
-            }
-        }
     }
 
     // The *_INT frames are deprecated synonyms that older senders still use.

@@ -313,6 +313,7 @@ mod config;
 mod failsafe;
 mod flight;
 mod missions;
+mod modes;
 mod param_requests;
 mod setpoints;
 mod telemetry;

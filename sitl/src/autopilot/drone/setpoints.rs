@@ -17,7 +17,7 @@ const YAW_IGNORE: u16 = 1 << 10;
 /// A yaw beyond two turns either way is no heading a sender meant (rad).
 const MAX_YAW: f32 = 4.0 * std::f32::consts::PI;
 /// A position this far from home (m) is no target a sender meant.
-const MAX_DISTANCE: f32 = 10_000.0;
+pub(super) const MAX_DISTANCE: f32 = 10_000.0;
 /// An acceleration beyond 10 g (m/s^2) is none a multirotor flies, nor one a sender meant.
 const MAX_ACCELERATION: f32 = 100.0;
 
