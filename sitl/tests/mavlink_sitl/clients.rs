@@ -164,3 +164,42 @@ fn do_reposition_flies_to_the_target_on_both_flavours() {
         assert_eq!(mode, want, "{flavour:?}");
     }
 }
+
+#[test]
+fn ardupilot_takes_off_once_and_only_above_home() {
+    let s = sitl(Flavour::ArduPilot, 1, 4.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    g.heartbeat_of(1);
+    assert_eq!(
+        g.set_mode(1, 4.0, 0.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
+    // As COMMAND_INT in an AMSL frame: a bad parameter (DENIED), nothing happens.
+    g.drain();
+    g.send(&MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+        z: 4.0,
+        command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_GLOBAL,
+        ..Default::default()
+    }));
+    let r = g.wait(3.0, |_, m| match m {
+        MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_NAV_TAKEOFF => Some(a.result),
+        _ => None,
+    });
+    assert_eq!(r, Some(MavResult::MAV_RESULT_DENIED));
+    let up = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0];
+    assert_eq!(
+        g.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, up),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    g.wait_altitude(1, 3.9, 15.0);
+    // Off the ground, do_user_takeoff declines another (higher or not).
+    let higher = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 8.0];
+    assert_eq!(
+        g.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, higher),
+        Some(MavResult::MAV_RESULT_FAILED)
+    );
+}

@@ -158,7 +158,11 @@ impl Drone {
                 let r = self.set_mode(p, now, out);
                 return self.answer(from, cmd, r, out);
             }
-            MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(p[6], int.map(|i| i.0), now, frame, out),
+            // Worded per flavour already: ArduPilot's DENIED of a frame is its own.
+            MavCmd::MAV_CMD_NAV_TAKEOFF => {
+                let r = self.takeoff(p[6], int.map(|i| i.0), now, frame, out);
+                return self.answer(from, cmd, r, out);
+            }
             MavCmd::MAV_CMD_DO_REPOSITION => self.reposition(p, int, frame, now),
             MavCmd::MAV_CMD_NAV_LAND => self.enter_auto(Behaviour::Land, now),
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.enter_auto(Behaviour::Return, now),
@@ -316,9 +320,9 @@ impl Drone {
         frame: &LocalFrame,
         out: &mut Outbox,
     ) -> MavResult {
-        // PX4 reads param7 (COMMAND_LONG) as AMSL (NaN: MIS_TAKEOFF_ALT above home);
-        // ArduPilot as metres above home. A COMMAND_INT says which by its frame. Both become
-        // metres above the world's ground here.
+        // PX4 reads param7 (COMMAND_LONG) as AMSL (NaN: MIS_TAKEOFF_ALT above home), or as
+        // a COMMAND_INT's frame says; ArduPilot as metres above home, and no other frame.
+        // Both become metres above the world's ground here.
         use MavFrame::*;
         let amsl = match int_frame {
             Some(MAV_FRAME_GLOBAL_RELATIVE_ALT | MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) => false,
@@ -334,13 +338,23 @@ impl Drone {
             Flavour::Px4 if amsl => from_amsl(param7),
             Flavour::Px4 => self.home_alt_target(param7),
             Flavour::ArduPilot => {
+                // handle_MAV_CMD_NAV_TAKEOFF: a frame other than above home is a bad
+                // parameter; a COMMAND_LONG is read as above home.
+                if int_frame.is_some_and(|f| {
+                    !matches!(
+                        f,
+                        MAV_FRAME_GLOBAL_RELATIVE_ALT | MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+                    )
+                }) {
+                    return MavResult::MAV_RESULT_DENIED;
+                }
                 if !matches!(self.behaviour, Behaviour::External | Behaviour::Takeoff) {
                     self.text(
                         out,
                         MavSeverity::MAV_SEVERITY_WARNING,
                         "Takeoff: not in GUIDED",
                     );
-                    return MavResult::MAV_RESULT_DENIED;
+                    return self.flavour_result(MavResult::MAV_RESULT_DENIED);
                 }
                 if !self.armed {
                     self.text(
@@ -348,21 +362,19 @@ impl Drone {
                         MavSeverity::MAV_SEVERITY_WARNING,
                         "Takeoff: motors not armed",
                     );
-                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                    return self.flavour_result(MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
                 }
-                if amsl {
-                    from_amsl(param7)
-                } else {
-                    self.home_alt_target(param7)
+                let target = self.home_alt_target(param7);
+                // do_user_takeoff: not again once off the ground, and never downwards.
+                if !self.on_ground() || target <= self.vehicle.altitude() {
+                    return self.flavour_result(MavResult::MAV_RESULT_DENIED);
                 }
+                target
             }
         };
         // Below the ground would be "reached" on the ground: refused, as one above 1 km.
-        if !(0.0..=1000.0).contains(&target) {
-            return MavResult::MAV_RESULT_DENIED;
-        }
-        if self.crashed() {
-            return MavResult::MAV_RESULT_DENIED;
+        if !(0.0..=1000.0).contains(&target) || self.crashed() {
+            return self.flavour_result(MavResult::MAV_RESULT_DENIED);
         }
         if target <= self.vehicle.altitude() + 0.1 && !self.on_ground() {
             self.text(
