@@ -203,3 +203,39 @@ fn ardupilot_takes_off_once_and_only_above_home() {
         Some(MavResult::MAV_RESULT_FAILED)
     );
 }
+
+#[test]
+fn heartbeat_mode_flags_are_each_autopilots() {
+    use MavModeFlag as F;
+    let flags = |g: &Gcs| {
+        g.heartbeat_of(1).base_mode
+            & (F::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+                | F::MAV_MODE_FLAG_STABILIZE_ENABLED
+                | F::MAV_MODE_FLAG_GUIDED_ENABLED
+                | F::MAV_MODE_FLAG_AUTO_ENABLED)
+    };
+    let (manual, stabilize, guided, auto) = (
+        F::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+        F::MAV_MODE_FLAG_STABILIZE_ENABLED,
+        F::MAV_MODE_FLAG_GUIDED_ENABLED,
+        F::MAV_MODE_FLAG_AUTO_ENABLED,
+    );
+    let s = sitl(Flavour::Px4, 1, 1.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    assert_eq!(flags(&g), manual | stabilize | guided, "POSCTL");
+    assert_eq!(
+        g.set_mode(1, px4::OFFBOARD.into(), 0.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    g.drain();
+    assert_eq!(flags(&g), auto | stabilize | guided, "OFFBOARD");
+    let s = sitl(Flavour::ArduPilot, 1, 1.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    assert_eq!(flags(&g), manual | stabilize, "STABILIZE");
+    assert_eq!(
+        g.set_mode(1, 4.0, 0.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    g.drain();
+    assert_eq!(flags(&g), manual | stabilize | guided, "GUIDED: never AUTO");
+}

@@ -226,20 +226,7 @@ impl Drone {
     }
 
     fn heartbeat(&self) -> HEARTBEAT_DATA {
-        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
-        if matches!(self.behaviour, Behaviour::External) {
-            base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
-        }
-        if matches!(
-            self.behaviour,
-            Behaviour::Takeoff | Behaviour::Land | Behaviour::Return
-        ) || (self.flavour == Flavour::Px4
-            && (self.custom_mode >> 16) & 0xff == u32::from(px4::AUTO))
-        {
-            base |=
-                MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED | MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
-        }
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | self.mode_flags();
         if self.armed {
             base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
         }
@@ -256,6 +243,36 @@ impl Drone {
                 MavState::MAV_STATE_STANDBY
             },
             mavlink_version: 3,
+        }
+    }
+
+    /// HEARTBEAT.base_mode's mode flags as each autopilot sets them: PX4 by main mode
+    /// (get_mavlink_mode_state), ArduCopter stabilised and manual input in every mode,
+    /// guided in the modes that navigate, never auto (GCS_MAVLINK_Copter::base_mode).
+    fn mode_flags(&self) -> MavModeFlag {
+        use MavModeFlag as F;
+        let (manual, stabilize, guided, auto) = (
+            F::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+            F::MAV_MODE_FLAG_STABILIZE_ENABLED,
+            F::MAV_MODE_FLAG_GUIDED_ENABLED,
+            F::MAV_MODE_FLAG_AUTO_ENABLED,
+        );
+        match self.flavour {
+            Flavour::Px4 => match ((self.custom_mode >> 16) & 0xff) as u8 {
+                px4::MANUAL | px4::ALTCTL | px4::STABILIZED => manual | stabilize,
+                px4::POSCTL => manual | stabilize | guided,
+                px4::AUTO | px4::OFFBOARD => auto | stabilize | guided,
+                px4::ACRO => manual,
+                _ => F::empty(),
+            },
+            Flavour::ArduPilot => {
+                use super::super::flavour::ardupilot as ap;
+                let navigates = matches!(
+                    self.custom_mode,
+                    ap::AUTO | ap::GUIDED | ap::LOITER | ap::RTL | ap::POSHOLD | ap::BRAKE
+                );
+                manual | stabilize | if navigates { guided } else { F::empty() }
+            }
         }
     }
 
