@@ -72,9 +72,17 @@ pub fn rig(spec: &DemoSpec, autopilot: AutopilotConfig) -> anyhow::Result<Rig> {
 /// As [`rig`], for a given scene (its drones; `spec`'s scene fields are not used).
 pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> anyhow::Result<Rig> {
     let drones = scene.drones();
-    // Loaded once here, before anything is written or bound, so a bad model is refused
-    // without a SITL started or a scene left in --out; the daemon loads its own.
-    crate::policy::Policy::load(&spec.model, drones)?;
+    // Loaded once here, before anything is written or bound, so a bad model (or goals it
+    // cannot reach) is refused without a SITL started or a scene left in --out; the daemon
+    // loads its own.
+    let policy = crate::policy::Policy::load(&spec.model, drones)?;
+    let names: Vec<String> = (1..=drones).map(|i| format!("uav{i}")).collect();
+    let goals = names
+        .iter()
+        .map(String::as_str)
+        .zip(scene.goals.iter().copied());
+    crate::policy::goals_within_band(&policy.card, &spec.model, goals)
+        .map_err(anyhow::Error::msg)?;
     std::fs::create_dir_all(&spec.out_dir)
         .with_context(|| format!("cannot create {}", spec.out_dir.display()))?;
     // Written after the flight: a path in the way found then would lose its result.

@@ -93,10 +93,11 @@ impl PolicyBrake {
     /// As [`PolicyBrake::apply`], the drone also stopped at altitude `top` (its cruise
     /// ceiling) as at the band's.
     pub fn apply_under(&self, action: [f32; 3], step: &[f32], d: usize, top: f32) -> [f32; 3] {
-        // A NaN is the action map's to repair and count: through clamp and max it would
-        // come out a braked-looking number (max(NaN, -up) is -up, the fastest climb).
+        // A NaN anywhere is a broken output: all of it is the action map's to repair (a
+        // hover) and count. Through clamp and max a NaN would come out a braked-looking
+        // number (max(NaN, -up) is -up, the fastest climb), and its finite axes unbraked.
         if action.iter().any(|x| x.is_nan()) {
-            return action;
+            return [f32::NAN; 3];
         }
         let a = action.map(|x| x.clamp(-1.0, 1.0));
         let ego = &step[..d];
@@ -291,12 +292,16 @@ mod tests {
     #[test]
     fn a_nan_action_is_left_for_the_action_map_to_repair_and_count() {
         let b = PolicyBrake::new(&trained_card(false), RAYS).unwrap();
-        let out = b.apply([0.2, f32::NAN, f32::NAN], &ego(10.0, 2.0), D);
-        assert!(out[1].is_nan() && out[2].is_nan(), "{out:?}");
+        // Full speed at a wall 2 m ahead, its climb NaN: none of it flies.
+        let out = b.apply([1.0, 0.0, f32::NAN], &ego(10.0, 2.0), D);
+        assert!(out.iter().all(|x| x.is_nan()), "{out:?}");
         let m = swarmpilot_sitl::task::TaskConfig::default()
             .action_map()
             .map(out);
-        assert!(m.repaired && m.velocity.z == 0.0, "{m:?}");
+        assert!(
+            m.repaired && m.velocity == swarmpilot_sitl::Vec3::ZERO,
+            "{m:?}"
+        );
     }
 
     #[test]

@@ -130,3 +130,33 @@ pub struct CardIo {
     /// Output names: `action`, `value`.
     pub outputs: Vec<String>,
 }
+
+/// Refuses a goal (named, shared-frame NED) more than the task's goal radius outside the
+/// altitudes the model's braking layer holds drones in (its card's `[brake]` floor and
+/// ceiling less its keep): the drone would never arrive. `model` names the folder.
+pub fn goals_within_band<'a>(
+    card: &ModelCard,
+    model: &Path,
+    goals: impl IntoIterator<Item = (&'a str, swarmpilot_sitl::Vec3)>,
+) -> Result<(), String> {
+    let Some(b) = &card.brake else {
+        return Ok(());
+    };
+    let reach = swarmpilot_sitl::task::TaskConfig::default().goal_radius;
+    let (lo, hi) = (b.floor + b.keep, b.ceiling - b.keep);
+    for (name, goal) in goals {
+        let alt = -goal.z;
+        if !(lo - reach..=hi + reach).contains(&alt) {
+            return Err(format!(
+                "{name}: goal at {alt:.1} m is more than the goal radius ({reach} m) outside \
+                 {lo:.1}-{hi:.1} m, the altitudes {} holds drones in (model.toml [brake] floor \
+                 {} and ceiling {}, less keep {}): it would never be reached",
+                model.display(),
+                b.floor,
+                b.ceiling,
+                b.keep
+            ));
+        }
+    }
+    Ok(())
+}

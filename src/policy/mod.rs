@@ -22,7 +22,7 @@ mod step;
 pub use brake::PolicyBrake;
 #[cfg(test)]
 pub(crate) use brake::trained_card;
-pub use card::{CardBrake, CardIo, CardSplit, CardStep, ModelCard};
+pub use card::{CardBrake, CardIo, CardSplit, CardStep, ModelCard, goals_within_band};
 
 use swarmpilot_sitl::task::{RUNS_VERSIONS, TASK_VERSION, TaskConfig};
 use tract_onnx::prelude::*;

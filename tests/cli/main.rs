@@ -205,9 +205,10 @@ fn a_goal_above_the_models_band_is_refused_before_anything_flies() {
     let (_, err) = text(&o);
     assert!(!o.status.success());
     assert!(
-        err.contains("vehicle uav1: goal at 30.0 m is outside 2.9-19.1 m"),
+        err.contains("uav1: goal at 30.0 m is more than the goal radius"),
         "{err}"
     );
+    assert!(err.contains("outside 2.9-19.1 m"), "{err}");
 }
 
 #[test]

@@ -239,3 +239,69 @@ fn heartbeat_mode_flags_are_each_autopilots() {
     g.drain();
     assert_eq!(flags(&g), manual | stabilize | guided, "GUIDED: never AUTO");
 }
+
+#[test]
+fn do_set_mode_without_the_custom_flag_reads_the_base_mode_on_px4_only() {
+    let main = |g: &Gcs| (g.heartbeat_of(1).custom_mode >> 16) & 0xff;
+    let by_base = |g: &Gcs, base: f32| {
+        g.command(
+            1,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [base, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
+    };
+    let s = sitl(Flavour::Px4, 1, 1.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    // Manual input and stabilise: STABILIZED; auto: AUTO.MISSION, which is not simulated.
+    assert_eq!(
+        by_base(&g, 64.0 + 16.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    g.drain();
+    assert_eq!(main(&g), u32::from(px4::STABILIZED));
+    assert_eq!(
+        by_base(&g, 4.0),
+        Some(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
+    );
+    assert_eq!(by_base(&g, 0.0), Some(MavResult::MAV_RESULT_ACCEPTED));
+    g.drain();
+    assert_eq!(
+        main(&g),
+        u32::from(px4::STABILIZED),
+        "no flag: nothing changes"
+    );
+    let s = sitl(Flavour::ArduPilot, 1, 1.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    assert_eq!(by_base(&g, 64.0 + 16.0), Some(MavResult::MAV_RESULT_DENIED));
+}
+
+#[test]
+fn ardupilot_refuses_a_reposition_outside_guided_or_to_nowhere() {
+    let s = sitl(Flavour::ArduPilot, 1, 1.0, None, |_| {});
+    let g = Gcs::connect(&s.endpoints()[0], None);
+    g.heartbeat_of(1);
+    // In STABILIZE without the change-mode flag: DENIED, as a bad parameter, not FAILED.
+    assert_eq!(
+        goto_north(&g, 10.0, 0.0),
+        Some(MavResult::MAV_RESULT_DENIED)
+    );
+    g.drain();
+    g.send(&MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+        param2: 1.0,
+        z: 5.0,
+        command: MavCmd::MAV_CMD_DO_REPOSITION,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_GLOBAL,
+        ..Default::default()
+    }));
+    let r = g.wait(3.0, |_, m| match m {
+        MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_REPOSITION => Some(a.result),
+        _ => None,
+    });
+    assert_eq!(
+        r,
+        Some(MavResult::MAV_RESULT_DENIED),
+        "0, 0 is no place to go"
+    );
+}

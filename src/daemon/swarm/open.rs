@@ -13,7 +13,7 @@ use crate::daemon::safety::Shield;
 use crate::daemon::vehicle::Vehicle;
 use crate::daemon::viz::Viz;
 use crate::daemon::worker::Worker;
-use crate::policy::ModelCard;
+use crate::policy::{ModelCard, goals_within_band};
 
 /// Every vehicle's link, opened at start (a port in use fails the run, naming the
 /// vehicle), and the channel their frames arrive on.
@@ -46,33 +46,6 @@ async fn open_links(
     Ok((members, in_rx))
 }
 
-/// Refuses a commanded vehicle whose goal or take-off altitude lies outside the band the
-/// model's braking layer holds drones in (its card's `[brake]` floor and ceiling, less its
-/// keep): the drone would never get there, and would be sent back at the first tick.
-fn within_band(cfg: &Config, card: &ModelCard) -> Result<(), DaemonError> {
-    let Some(b) = &card.brake else {
-        return Ok(());
-    };
-    let (lo, hi) = (b.floor + b.keep, b.ceiling - b.keep);
-    for v in cfg.vehicles.iter().filter(|v| v.commanded) {
-        for (what, alt) in [("goal", -v.goal.z), ("take-off altitude", v.takeoff_alt)] {
-            if !(lo..=hi).contains(&alt) {
-                return Err(DaemonError::OutsideBand(format!(
-                    "vehicle {}: {what} at {alt:.1} m is outside {lo:.1}-{hi:.1} m, the altitudes \
-                     {} holds drones in (its model.toml [brake] floor {} and ceiling {}, less \
-                     keep {}): it would never be reached",
-                    v.name,
-                    cfg.daemon.policy.display(),
-                    b.floor,
-                    b.ceiling,
-                    b.keep
-                )));
-            }
-        }
-    }
-    Ok(())
-}
-
 /// Checks the rate, loads the policy, opens the outputs and every vehicle's link.
 pub(super) async fn open(cfg: Config) -> Result<(Swarm, Io), DaemonError> {
     let task = TaskConfig::default();
@@ -90,7 +63,14 @@ pub(super) async fn open(cfg: Config) -> Result<(Swarm, Io), DaemonError> {
         .iter()
         .map(|&i| cfg.vehicles[i].cruise_ceiling)
         .collect();
-    within_band(&cfg, &ModelCard::read(&cfg.daemon.policy)?)?;
+    let card = ModelCard::read(&cfg.daemon.policy)?;
+    let goals = cfg.vehicles.iter().filter(|v| v.commanded);
+    goals_within_band(
+        &card,
+        &cfg.daemon.policy,
+        goals.map(|v| (v.name.as_str(), v.goal)),
+    )
+    .map_err(DaemonError::OutsideBand)?;
     let worker = Worker::start(&cfg.daemon.policy, tops.len().max(1), shield.band(), &tops)?;
     let viz = Viz::open(&cfg.rerun).map_err(DaemonError::Viz)?;
     let tlog: Option<Tlog> = match &cfg.daemon.tlog {

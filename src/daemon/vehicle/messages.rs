@@ -10,8 +10,8 @@ use crate::daemon::frame::GeoFrame;
 
 /// An offset this far (m) from the kept one is a jump of the local frame, not noise.
 const OFFSET_JUMP_M: f32 = 2.0;
-/// Consecutive agreeing pairs that confirm a jump. Each message pairs with the other
-/// kind's latest, so one bad sample makes at most two.
+/// Consecutive agreeing pairs that confirm a jump. A pair takes a new sample of each kind,
+/// so one bad sample is in one pair, however slow the other stream.
 const OFFSET_JUMP_PAIRS: u8 = 5;
 /// The most a pair's samples may be measured apart (s): at 1 Hz, the nearest are half a
 /// period apart at worst; projected by the velocity, hover or cruise, the error is small.
@@ -76,6 +76,10 @@ impl Vehicle {
         let Some(dt) = measured_gap(&g, &l) else {
             return;
         };
+        if self.paired.is_some_and(|(pg, pl)| pg == g || pl == l) {
+            return;
+        }
+        self.paired = Some((g, l));
         // Project the older sample to the newer one's time with its velocity.
         let (gp, lp) = if dt >= 0.0 {
             (g.pos + g.vel * dt, l.pos)

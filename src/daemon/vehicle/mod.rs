@@ -78,6 +78,8 @@ pub struct Vehicle {
     /// A new offset that pairs of samples agree on, and how many in a row, before it
     /// replaces `local_offset`.
     offset_jump: Option<(Vec3, u8)>,
+    /// The samples of the last pair the offset was judged on.
+    paired: Option<(Sample, Sample)>,
     /// When it started flying under the policy.
     pub flight_start: Option<Instant>,
     /// When it reached its goal.
@@ -113,6 +115,7 @@ impl Vehicle {
             resume_airborne: false,
             local_offset: None,
             offset_jump: None,
+            paired: None,
             flight_start: None,
             arrived_at: None,
             recoveries: 0,

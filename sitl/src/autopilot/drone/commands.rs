@@ -163,7 +163,11 @@ impl Drone {
                 let r = self.takeoff(p[6], int.map(|i| i.0), now, frame, out);
                 return self.answer(from, cmd, r, out);
             }
-            MavCmd::MAV_CMD_DO_REPOSITION => self.reposition(p, int, frame, now),
+            // Worded per flavour already: ArduPilot answers DENIED here, not FAILED.
+            MavCmd::MAV_CMD_DO_REPOSITION => {
+                let r = self.reposition(p, int, frame, now);
+                return self.answer(from, cmd, r, out);
+            }
             MavCmd::MAV_CMD_NAV_LAND => self.enter_auto(Behaviour::Land, now),
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.enter_auto(Behaviour::Return, now),
             _ => MavResult::MAV_RESULT_UNSUPPORTED,

@@ -12,14 +12,24 @@ use crate::dynamics::Axes;
 
 impl Drone {
     pub(super) fn set_mode(&mut self, p: [f32; 7], now: f64, out: &mut Outbox) -> MavResult {
-        if (p[0] as u32) & 1 == 0 {
-            // Only custom modes are simulated: PX4 finds no mode in the base mode's other
-            // flags here and answers ACCEPTED, changing nothing; ArduPilot's
-            // _set_mode_common calls the command invalid (DENIED).
-            return match self.flavour {
-                Flavour::Px4 => MavResult::MAV_RESULT_ACCEPTED,
-                Flavour::ArduPilot => MavResult::MAV_RESULT_DENIED,
+        let base = p[0] as u32;
+        if base & 1 == 0 {
+            // Without the custom-mode flag ArduPilot's _set_mode_common calls the command
+            // invalid (DENIED); PX4's Commander reads the base mode's flags: auto is
+            // AUTO.MISSION, manual input POSCTL (guided), STABILIZED or MANUAL, and no
+            // flag of these changes nothing.
+            if self.flavour == Flavour::ArduPilot {
+                return MavResult::MAV_RESULT_DENIED;
+            }
+            use super::super::flavour::px4;
+            let (main, sub) = match base {
+                b if b & 4 != 0 => (px4::AUTO, px4::AUTO_MISSION),
+                b if b & 64 != 0 && b & 8 != 0 => (px4::POSCTL, 0),
+                b if b & 64 != 0 && b & 16 != 0 => (px4::STABILIZED, 0),
+                b if b & 64 != 0 => (px4::MANUAL, 0),
+                _ => return MavResult::MAV_RESULT_ACCEPTED,
             };
+            return self.set_mode([1.0, main.into(), sub.into(), 0.0, 0.0, 0.0, 0.0], now, out);
         }
         match self.flavour.decode_set_mode(p[1], p[2]) {
             Ok((custom, b)) => {
@@ -95,8 +105,9 @@ impl Drone {
     /// exactly the change-mode flag (param2 = 1, else UNSUPPORTED), enters AUTO.LOITER and,
     /// armed, loiters at the target (Commander; Navigator takes the target only armed).
     /// ArduPilot takes it as COMMAND_INT alone, in GUIDED or with the flag, and flies to it
-    /// in GUIDED (handle_command_int_do_reposition). A NaN (or, as COMMAND_INT, zero)
-    /// latitude and longitude, or a NaN altitude, keeps the current one.
+    /// in GUIDED (handle_command_int_do_reposition). PX4 keeps the current latitude and
+    /// longitude for NaN (COMMAND_INT: INT32_MAX) and altitude for NaN; ArduPilot refuses
+    /// 0, 0 and a relative altitude of 0 (DENIED).
     pub(super) fn reposition(
         &mut self,
         p: [f32; 7],
@@ -159,7 +170,10 @@ impl Drone {
     ) -> Option<crate::Vec3> {
         let (lat0, lon0, alt0) = frame.to_geodetic(self.vehicle.pos);
         let (lat, lon, relative) = match int {
-            Some((_, 0, 0)) => (lat0, lon0, false),
+            // PX4's "no position" (MavlinkReceiver turns it into NaN): where it is. To
+            // ArduPilot 0, 0 is a position to sanitise, which it refuses.
+            Some((_, i32::MAX, i32::MAX)) if self.flavour == Flavour::Px4 => (lat0, lon0, false),
+            Some((_, 0, 0)) if self.flavour == Flavour::ArduPilot => return None,
             Some((f, x, y)) => (
                 f64::from(x) * 1e-7,
                 f64::from(y) * 1e-7,
@@ -173,6 +187,10 @@ impl Drone {
             None => (f64::from(p[4]), f64::from(p[5]), false),
         };
         if !(lat.abs() <= 90.0 && lon.abs() <= 180.0) {
+            return None;
+        }
+        // Location::sanitize also replaces (and refuses) a relative altitude of 0.
+        if self.flavour == Flavour::ArduPilot && relative && p[6] == 0.0 {
             return None;
         }
         let alt = match p[6] {

@@ -219,8 +219,9 @@ async fn one_bad_local_sample_does_not_move_the_offset_an_ekf_reset_does() {
         alt: (alt * 1e3).round() as i32,
         ..Default::default()
     });
-    // Each message makes a pair with the other kind's latest: 2 per sample, 5 to confirm.
-    for k in 0..3 {
+    // A pair takes a new sample of each kind: 5 pairs, each a new global and local, to
+    // confirm.
+    for k in 0..5 {
         assert!(
             (v.local_offset.unwrap() - kept).length() < 0.05,
             "sample {k}"
