@@ -64,8 +64,7 @@ pub enum DaemonError {
         "daemon.rate_hz = {rate} Hz, but the policy was trained at {trained} Hz (task policy_dt)"
     )]
     Rate { rate: f32, trained: f32 },
-    /// A vehicle's goal or take-off altitude lies outside the band the model's braking
-    /// layer holds drones in.
+    /// A vehicle's goal lies outside the band the model's braking layer holds drones in.
     #[error("{0}")]
     OutsideBand(String),
 }
