@@ -179,6 +179,35 @@ fn check_first_episode(
         .map_err(|e| EvalError::Settings(format!("{}: {e}", path.display())))
 }
 
+/// Refuses, before anything flies, a `--via-mavlink` episode (the first `n` of each cell)
+/// with a goal the model's braking band cannot reach: the daemon would refuse it at its
+/// start, after the core's episodes had flown.
+fn via_mavlink_goals_reachable(
+    dir: &Path,
+    cells: &[Cell],
+    n: usize,
+    drones: usize,
+    seed: u64,
+) -> Result<(), EvalError> {
+    let card = crate::policy::ModelCard::read(dir)?;
+    let names: Vec<String> = (1..=drones).map(|i| format!("uav{i}")).collect();
+    for cell in cells {
+        for e in 0..n {
+            let scene = cell
+                .scene_for(&cell.seeds(seed, e), drones)
+                .map_err(|err| EvalError::Settings(format!("{}: {err}", cell.label)))?;
+            let goals = names
+                .iter()
+                .map(String::as_str)
+                .zip(scene.goals.iter().copied());
+            crate::policy::goals_within_band(&card, dir, goals).map_err(|m| {
+                EvalError::Settings(format!("--via-mavlink, {} episode {e}: {m}", cell.label))
+            })?;
+        }
+    }
+    Ok(())
+}
+
 /// Checks, before anything flies, that every file the run writes can be: into `out`, and
 /// with `--via-mavlink` into `out/via-mavlink/` (a path in the way found after the
 /// episodes would lose them).
@@ -282,6 +311,9 @@ impl EvalSettings {
             check_first_episode(path, cell, drones, a.seed)?;
         }
         cells.extend(files.into_iter().map(|(_, c)| c));
+        if let (Some(n), Controller::Model(dir)) = (a.via_mavlink, &controller) {
+            via_mavlink_goals_reachable(dir, &cells, n, drones, a.seed)?;
+        }
         Ok(Self {
             controller,
             cells,

@@ -367,3 +367,44 @@ fn empty_at_several_densities_is_one_row() {
     assert_eq!(names, ["empty 0%", "forest 25%", "forest 50%"]);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn via_mavlink_refuses_a_goal_the_models_band_cannot_reach_before_any_episode() {
+    let dir = std::env::temp_dir().join(format!("swarmpilot-eval-high-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    // A 40 m band, a goal at 30 m: models/dtppo's braking layer holds drones under 19.1 m.
+    let file = map_file(
+        &dir,
+        "high.toml",
+        &[([10.0, 30.0, 5.0], [50.0, 30.0, 30.0])],
+    );
+    let text = std::fs::read_to_string(&file).unwrap();
+    std::fs::write(&file, text.replace("ceiling = 20.0", "ceiling = 40.0")).unwrap();
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/dtppo");
+    let out = dir.join("out");
+    let o = swarmpilot(&[
+        "eval",
+        "--model",
+        model.to_str().unwrap(),
+        "--scene-file",
+        file.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--via-mavlink",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("--via-mavlink, high episode 0: uav1: goal at 30.0 m"),
+        "{err}"
+    );
+    assert!(
+        !out.join("eval.json").exists(),
+        "refused before the core's episodes"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
