@@ -190,17 +190,12 @@ fn via_mavlink_goals_reachable(
     seed: u64,
 ) -> Result<(), EvalError> {
     let card = crate::policy::ModelCard::read(dir)?;
-    let names: Vec<String> = (1..=drones).map(|i| format!("uav{i}")).collect();
     for cell in cells {
         for e in 0..n {
             let scene = cell
                 .scene_for(&cell.seeds(seed, e), drones)
                 .map_err(|err| EvalError::Settings(format!("{}: {err}", cell.label)))?;
-            let goals = names
-                .iter()
-                .map(String::as_str)
-                .zip(scene.goals.iter().copied());
-            crate::policy::goals_within_band(&card, dir, goals).map_err(|m| {
+            crate::daemon::demo::goals_reachable(&card, dir, &scene).map_err(|m| {
                 EvalError::Settings(format!("--via-mavlink, {} episode {e}: {m}", cell.label))
             })?;
         }

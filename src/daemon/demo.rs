@@ -19,6 +19,7 @@ use super::config::{
 };
 use super::summary::RunSummary;
 use super::swarm::{Bound, Control};
+use crate::policy::ModelCard;
 
 /// What the demo flies.
 #[derive(Clone, Debug)]
@@ -69,6 +70,22 @@ pub fn rig(spec: &DemoSpec, autopilot: AutopilotConfig) -> anyhow::Result<Rig> {
     rig_for(scene, spec, autopilot)
 }
 
+/// The rig's name for drone `i` (sysid i + 1).
+fn vehicle_name(i: usize) -> String {
+    format!("uav{}", i + 1)
+}
+
+/// Refuses a scene whose goals `card`'s braking band cannot reach (the daemon's start
+/// check, [`crate::policy::goals_within_band`]), each named as the rig names its drone.
+pub fn goals_reachable(card: &ModelCard, model: &Path, scene: &Scene) -> Result<(), String> {
+    let names: Vec<String> = (0..scene.goals.len()).map(vehicle_name).collect();
+    let goals = names
+        .iter()
+        .map(String::as_str)
+        .zip(scene.goals.iter().copied());
+    crate::policy::goals_within_band(card, model, goals)
+}
+
 /// As [`rig`], for a given scene (its drones; `spec`'s scene fields are not used).
 pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> anyhow::Result<Rig> {
     let drones = scene.drones();
@@ -76,13 +93,7 @@ pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> any
     // cannot reach) is refused without a SITL started or a scene left in --out; the daemon
     // loads its own.
     let policy = crate::policy::Policy::load(&spec.model, drones)?;
-    let names: Vec<String> = (1..=drones).map(|i| format!("uav{i}")).collect();
-    let goals = names
-        .iter()
-        .map(String::as_str)
-        .zip(scene.goals.iter().copied());
-    crate::policy::goals_within_band(&policy.card, &spec.model, goals)
-        .map_err(anyhow::Error::msg)?;
+    goals_reachable(&policy.card, &spec.model, &scene).map_err(anyhow::Error::msg)?;
     std::fs::create_dir_all(&spec.out_dir)
         .with_context(|| format!("cannot create {}", spec.out_dir.display()))?;
     // Written after the flight: a path in the way found then would lose its result.
@@ -109,7 +120,7 @@ pub fn rig_for(scene: Scene, spec: &DemoSpec, autopilot: AutopilotConfig) -> any
         .iter()
         .enumerate()
         .map(|(i, ep)| VehicleSection {
-            name: Some(format!("uav{}", i + 1)),
+            name: Some(vehicle_name(i)),
             endpoint: match ep {
                 SitlEndpoint::Udp { bind, .. } => format!("udpout:{bind}"),
                 SitlEndpoint::TcpServer { bind } => format!("tcpout:{bind}"),

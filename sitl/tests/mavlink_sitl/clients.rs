@@ -95,12 +95,26 @@ fn gps_and_hud_stream_and_the_older_requests_are_answered() {
     }
 }
 
+/// `c` sent as a COMMAND_INT to drone 1 (component 1) -> its ack.
+fn command_int(g: &Gcs, c: COMMAND_INT_DATA) -> Option<MavResult> {
+    let cmd = c.command;
+    g.drain();
+    g.send(&MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+        target_system: 1,
+        target_component: 1,
+        ..c
+    }));
+    g.wait(3.0, |_, m| match m {
+        MavMessage::COMMAND_ACK(a) if a.command == cmd => Some(a.result),
+        _ => None,
+    })
+}
+
 /// DO_REPOSITION as COMMAND_INT (MAVSDK's goto_location) `north` metres north of where
 /// the drone is, at its altitude (AMSL), with param2 = `flags` -> the ack.
 fn goto_north(g: &Gcs, north: f64, flags: f32) -> Option<MavResult> {
     let here = g.global(1);
-    g.drain();
-    g.send(&MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+    let c = COMMAND_INT_DATA {
         param1: -1.0,
         param2: flags,
         param4: f32::NAN,
@@ -108,15 +122,10 @@ fn goto_north(g: &Gcs, north: f64, flags: f32) -> Option<MavResult> {
         y: here.lon,
         z: here.alt as f32 * 1e-3,
         command: MavCmd::MAV_CMD_DO_REPOSITION,
-        target_system: 1,
-        target_component: 1,
         frame: MavFrame::MAV_FRAME_GLOBAL,
         ..Default::default()
-    }));
-    g.wait(3.0, |_, m| match m {
-        MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_REPOSITION => Some(a.result),
-        _ => None,
-    })
+    };
+    command_int(g, c)
 }
 
 #[test]
@@ -176,20 +185,13 @@ fn ardupilot_takes_off_once_and_only_above_home() {
     );
     assert_eq!(g.arm(1, true), Some(MavResult::MAV_RESULT_ACCEPTED));
     // As COMMAND_INT in an AMSL frame: a bad parameter (DENIED), nothing happens.
-    g.drain();
-    g.send(&MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+    let c = COMMAND_INT_DATA {
         z: 4.0,
         command: MavCmd::MAV_CMD_NAV_TAKEOFF,
-        target_system: 1,
-        target_component: 1,
         frame: MavFrame::MAV_FRAME_GLOBAL,
         ..Default::default()
-    }));
-    let r = g.wait(3.0, |_, m| match m {
-        MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_NAV_TAKEOFF => Some(a.result),
-        _ => None,
-    });
-    assert_eq!(r, Some(MavResult::MAV_RESULT_DENIED));
+    };
+    assert_eq!(command_int(&g, c), Some(MavResult::MAV_RESULT_DENIED));
     let up = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0];
     assert_eq!(
         g.command(1, MavCmd::MAV_CMD_NAV_TAKEOFF, up),
@@ -285,20 +287,14 @@ fn ardupilot_refuses_a_reposition_outside_guided_or_to_nowhere() {
         goto_north(&g, 10.0, 0.0),
         Some(MavResult::MAV_RESULT_DENIED)
     );
-    g.drain();
-    g.send(&MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+    let c = COMMAND_INT_DATA {
         param2: 1.0,
         z: 5.0,
         command: MavCmd::MAV_CMD_DO_REPOSITION,
-        target_system: 1,
-        target_component: 1,
         frame: MavFrame::MAV_FRAME_GLOBAL,
         ..Default::default()
-    }));
-    let r = g.wait(3.0, |_, m| match m {
-        MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_REPOSITION => Some(a.result),
-        _ => None,
-    });
+    };
+    let r = command_int(&g, c);
     assert_eq!(
         r,
         Some(MavResult::MAV_RESULT_DENIED),

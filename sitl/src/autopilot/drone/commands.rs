@@ -185,6 +185,11 @@ impl Drone {
         out: &mut Outbox,
     ) {
         out.reply.push(ack(from, cmd, result));
+        self.count_command(result);
+    }
+
+    /// Counts a command executed with `result`.
+    pub(super) fn count_command(&mut self, result: MavResult) {
         self.counters.commands += 1;
         if result != MavResult::MAV_RESULT_ACCEPTED {
             self.counters.refused_commands += 1;

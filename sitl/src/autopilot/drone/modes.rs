@@ -94,10 +94,7 @@ impl Drone {
         if self.flavour == Flavour::Px4 {
             self.answer(from, MavCmd::MAV_CMD_DO_SET_MODE, result, out);
         } else {
-            self.counters.commands += 1;
-            if result != MavResult::MAV_RESULT_ACCEPTED {
-                self.counters.refused_commands += 1;
-            }
+            self.count_command(result);
         }
     }
 
